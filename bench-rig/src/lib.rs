@@ -1,0 +1,64 @@
+//! The `bench` command line: every role and tool of the HIL bench as a subcommand.
+
+pub mod acai;
+pub mod cli_args;
+
+use std::process::ExitCode;
+
+use clap::{Parser, Subcommand};
+
+/// Multicopter hardware-in-the-loop bench: control-authority safety monitoring.
+#[derive(Debug, Parser)]
+#[command(name = "bench", version, about, propagate_version = true)]
+pub struct Cli {
+    #[command(subcommand)]
+    pub command: Command,
+}
+
+#[derive(Debug, Subcommand)]
+pub enum Command {
+    /// Control authority (ACAI ρ, σ, s) of an airframe at one disturbance.
+    Acai(acai::AcaiArgs),
+}
+
+/// An error with the exit code it deserves: 2 for bad input (arguments, files), 1 otherwise.
+#[derive(Debug)]
+pub struct CliError {
+    pub error: anyhow::Error,
+    pub usage: bool,
+}
+
+impl CliError {
+    pub fn usage(error: anyhow::Error) -> Self {
+        CliError { error, usage: true }
+    }
+
+    pub fn exit_code(&self) -> u8 {
+        if self.usage { 2 } else { 1 }
+    }
+}
+
+impl std::fmt::Display for CliError {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        if f.alternate() { write!(f, "{:#}", self.error) } else { write!(f, "{}", self.error) }
+    }
+}
+
+impl From<anyhow::Error> for CliError {
+    fn from(error: anyhow::Error) -> Self {
+        CliError { error, usage: false }
+    }
+}
+
+pub fn run(cli: Cli) -> Result<ExitCode, CliError> {
+    match cli.command {
+        Command::Acai(args) => acai::run(&args),
+    }
+}
+
+/// Logs to stderr, filtered by RUST_LOG (default: warnings).
+pub fn init_tracing() {
+    let filter = tracing_subscriber::EnvFilter::try_from_default_env()
+        .unwrap_or_else(|_| tracing_subscriber::EnvFilter::new("warn"));
+    let _ = tracing_subscriber::fmt().with_env_filter(filter).with_writer(std::io::stderr).try_init();
+}

@@ -1,0 +1,256 @@
+//! Airframe configs: mass, inertia, rotor geometry and the effectiveness matrix B_f.
+
+use std::path::{Path, PathBuf};
+
+use nalgebra::SMatrix;
+use serde::Deserialize;
+
+use crate::MAX_ROTORS;
+use crate::config::{Positive, Threshold, TomlError, from_toml_str};
+
+/// Rotor spin direction seen from above.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum Spin {
+    /// Counter-clockwise: +k_mu in the yaw row (w_i = +1).
+    Ccw,
+    /// Clockwise: −k_mu in the yaw row (w_i = −1).
+    Cw,
+}
+
+impl Spin {
+    pub fn sign(self) -> f64 {
+        match self {
+            Spin::Ccw => 1.0,
+            Spin::Cw => -1.0,
+        }
+    }
+}
+
+#[derive(Debug, Clone, Deserialize)]
+#[serde(deny_unknown_fields)]
+struct RotorToml {
+    angle_deg: crate::config::Finite,
+    arm_m: Positive,
+    spin: Spin,
+    max_thrust_n: Positive,
+    torque_ratio_m: Positive,
+}
+
+#[derive(Debug, Clone, Deserialize)]
+#[serde(deny_unknown_fields)]
+struct AirframeToml {
+    name: String,
+    mass_kg: Positive,
+    #[serde(default = "default_gravity")]
+    gravity_mps2: Positive,
+    inertia_kgm2: [Positive; 3],
+    #[serde(default = "default_sigma_th")]
+    sigma_th: [Threshold; 3],
+    rotor: Vec<RotorToml>,
+}
+
+fn default_gravity() -> Positive {
+    Positive(9.81)
+}
+
+fn default_sigma_th() -> [Threshold; 3] {
+    [Threshold(0.4); 3]
+}
+
+/// One propulsor, in the body frame (x forward, y right, z down).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Rotor {
+    /// Angle from body x towards body y, degrees.
+    pub angle_deg: f64,
+    pub arm_m: f64,
+    pub spin: Spin,
+    /// K_i, the maximum thrust, N.
+    pub max_thrust_n: f64,
+    /// k_mu,i, yaw reaction torque per newton of thrust, m.
+    pub torque_ratio_m: f64,
+}
+
+impl Rotor {
+    /// Column b_i of B_f: [1, −r sin φ, r cos φ, w k_mu].
+    pub fn effectiveness(&self) -> [f64; 4] {
+        let phi = self.angle_deg.to_radians();
+        [
+            1.0,
+            -self.arm_m * phi.sin(),
+            self.arm_m * phi.cos(),
+            self.spin.sign() * self.torque_ratio_m,
+        ]
+    }
+
+    /// Rotor position in the body frame (x, y), m.
+    pub fn position(&self) -> [f64; 2] {
+        let phi = self.angle_deg.to_radians();
+        [self.arm_m * phi.cos(), self.arm_m * phi.sin()]
+    }
+}
+
+/// A validated airframe.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Airframe {
+    pub name: String,
+    pub mass_kg: f64,
+    pub gravity_mps2: f64,
+    pub inertia_kgm2: [f64; 3],
+    /// Safety thresholds σ_th for M1, M2, M3.
+    pub sigma_th: [f64; 3],
+    pub rotors: Vec<Rotor>,
+}
+
+#[derive(Debug, thiserror::Error)]
+pub enum AirframeError {
+    #[error("cannot read airframe file {path}: {source}")]
+    Read { path: PathBuf, source: std::io::Error },
+    #[error("airframe {0}")]
+    Toml(#[from] TomlError),
+    #[error("airframe {path}: field `rotor`: {count} rotors given, 1 to {MAX_ROTORS} supported")]
+    RotorCount { path: PathBuf, count: usize },
+}
+
+impl Airframe {
+    pub fn load(path: &Path) -> Result<Self, AirframeError> {
+        let text = std::fs::read_to_string(path).map_err(|source| AirframeError::Read {
+            path: path.to_path_buf(),
+            source,
+        })?;
+        Self::from_toml(path, &text)
+    }
+
+    /// Parse an airframe; `path` only names the source in errors.
+    pub fn from_toml(path: &Path, text: &str) -> Result<Self, AirframeError> {
+        let raw: AirframeToml = from_toml_str(path, text)?;
+        if raw.rotor.is_empty() || raw.rotor.len() > MAX_ROTORS {
+            return Err(AirframeError::RotorCount {
+                path: path.to_path_buf(),
+                count: raw.rotor.len(),
+            });
+        }
+        Ok(Airframe {
+            name: raw.name,
+            mass_kg: raw.mass_kg.0,
+            gravity_mps2: raw.gravity_mps2.0,
+            inertia_kgm2: raw.inertia_kgm2.map(|p| p.0),
+            sigma_th: raw.sigma_th.map(|t| t.0),
+            rotors: raw
+                .rotor
+                .iter()
+                .map(|r| Rotor {
+                    angle_deg: r.angle_deg.0,
+                    arm_m: r.arm_m.0,
+                    spin: r.spin,
+                    max_thrust_n: r.max_thrust_n.0,
+                    torque_ratio_m: r.torque_ratio_m.0,
+                })
+                .collect(),
+        })
+    }
+
+    pub fn n_rotors(&self) -> usize {
+        self.rotors.len()
+    }
+
+    /// B_f, with zero columns beyond the last rotor.
+    pub fn effectiveness(&self) -> SMatrix<f64, 4, MAX_ROTORS> {
+        let mut b = SMatrix::<f64, 4, MAX_ROTORS>::zeros();
+        for (i, r) in self.rotors.iter().enumerate() {
+            b.set_column(i, &r.effectiveness().into());
+        }
+        b
+    }
+
+    /// K_i per rotor, zero beyond the last rotor.
+    pub fn max_thrust(&self) -> [f64; MAX_ROTORS] {
+        let mut k = [0.0; MAX_ROTORS];
+        for (k, r) in k.iter_mut().zip(&self.rotors) {
+            *k = r.max_thrust_n;
+        }
+        k
+    }
+
+    /// Weight m g, N.
+    pub fn weight_n(&self) -> f64 {
+        self.mass_kg * self.gravity_mps2
+    }
+
+    /// The lumped disturbance at nominal hover, [m g, 0, 0, 0].
+    pub fn hover_disturbance(&self) -> [f64; 4] {
+        [self.weight_n(), 0.0, 0.0, 0.0]
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    const HEXA: &str = r#"
+name = "t"
+mass_kg = 1.535
+gravity_mps2 = 9.80
+inertia_kgm2 = [0.0411, 0.0478, 0.0599]
+[[rotor]]
+angle_deg = 90.0
+arm_m = 0.275
+spin = "cw"
+max_thrust_n = 6.125
+torque_ratio_m = 0.1
+"#;
+
+    fn parse(t: &str) -> Result<Airframe, AirframeError> {
+        Airframe::from_toml(Path::new("x.toml"), t)
+    }
+
+    #[test]
+    fn effectiveness_column_follows_design() {
+        let a = parse(HEXA).expect("valid");
+        let b = a.effectiveness();
+        assert_eq!(b[(0, 0)], 1.0);
+        assert!((b[(1, 0)] + 0.275).abs() < 1e-12);
+        assert!(b[(2, 0)].abs() < 1e-12);
+        assert_eq!(b[(3, 0)], -0.1);
+        assert_eq!(b.column(1).norm(), 0.0);
+        assert_eq!(a.sigma_th, [0.4; 3]);
+    }
+
+    #[test]
+    fn negative_mass_names_line_and_field() {
+        let t = HEXA.replace("mass_kg = 1.535", "mass_kg = -1.0");
+        let e = parse(&t).expect_err("negative mass").to_string();
+        assert!(e.contains("x.toml:3:"), "{e}");
+        assert!(e.contains("greater than 0"), "{e}");
+    }
+
+    #[test]
+    fn unknown_field_and_spin_are_rejected() {
+        let e = parse(&HEXA.replace("arm_m", "arm_len")).expect_err("unknown").to_string();
+        assert!(e.contains("arm_len"), "{e}");
+        let e = parse(&HEXA.replace("\"cw\"", "\"left\"")).expect_err("spin").to_string();
+        assert!(e.contains("left") && e.contains("x.toml:9:"), "{e}");
+    }
+
+    #[test]
+    fn nan_inertia_is_rejected() {
+        let t = HEXA.replace("0.0478", "nan");
+        let e = parse(&t).expect_err("nan").to_string();
+        assert!(e.contains("x.toml:5:") && e.contains("NaN"), "{e}");
+    }
+
+    #[test]
+    fn rotor_count_is_bounded() {
+        let one = &HEXA[HEXA.find("[[rotor]]").expect("rotor")..];
+        let nine = format!("{}{}", &HEXA[..HEXA.find("[[rotor]]").expect("rotor")], one.repeat(9));
+        let e = parse(&nine).expect_err("nine").to_string();
+        assert!(e.contains("9 rotors"), "{e}");
+    }
+
+    #[test]
+    fn threshold_must_be_below_one() {
+        let t = HEXA.replace("inertia_kgm2", "sigma_th = [0.4, 1.0, 0.4]\ninertia_kgm2");
+        let e = parse(&t).expect_err("σ_th = 1").to_string();
+        assert!(e.contains("[0, 1)"), "{e}");
+    }
+}

@@ -1,0 +1,132 @@
+//! Shared helpers for TOML configs: errors that carry file, line, column and field.
+
+use std::fmt;
+use std::path::{Path, PathBuf};
+
+/// Where in a config file something went wrong.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct Location {
+    pub path: PathBuf,
+    pub line: usize,
+    pub column: usize,
+}
+
+impl fmt::Display for Location {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        write!(f, "{}:{}:{}", self.path.display(), self.line, self.column)
+    }
+}
+
+/// 1-based line and column of a byte offset.
+pub fn line_col(text: &str, offset: usize) -> (usize, usize) {
+    let offset = offset.min(text.len());
+    let before = &text[..offset];
+    let line = before.matches('\n').count() + 1;
+    let column = before.rfind('\n').map_or(offset, |nl| offset - nl - 1) + 1;
+    (line, column)
+}
+
+/// A TOML parse or schema error, located in its file.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct TomlError {
+    pub location: Location,
+    pub message: String,
+}
+
+impl fmt::Display for TomlError {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        write!(f, "{}: {}", self.location, self.message)
+    }
+}
+
+impl std::error::Error for TomlError {}
+
+/// Deserialize `text` (read from `path`) with the toml crate, turning its span into a location.
+pub fn from_toml_str<T: serde::de::DeserializeOwned>(path: &Path, text: &str) -> Result<T, TomlError> {
+    toml::from_str(text).map_err(|e| {
+        let (line, column) = e.span().map_or((1, 1), |s| line_col(text, s.start));
+        TomlError {
+            location: Location { path: path.to_path_buf(), line, column },
+            message: e.message().trim().to_string(),
+        }
+    })
+}
+
+/// A finite, strictly positive number. Checked while parsing, so the error carries the span.
+#[derive(Debug, Clone, Copy, PartialEq, PartialOrd, serde::Deserialize, serde::Serialize)]
+#[serde(try_from = "f64", into = "f64")]
+pub struct Positive(pub f64);
+
+impl TryFrom<f64> for Positive {
+    type Error = String;
+    fn try_from(v: f64) -> Result<Self, Self::Error> {
+        if v.is_finite() && v > 0.0 {
+            Ok(Positive(v))
+        } else {
+            Err(format!("must be a finite number greater than 0, got {v}"))
+        }
+    }
+}
+
+impl From<Positive> for f64 {
+    fn from(p: Positive) -> f64 {
+        p.0
+    }
+}
+
+/// A finite number.
+#[derive(Debug, Clone, Copy, PartialEq, PartialOrd, serde::Deserialize, serde::Serialize)]
+#[serde(try_from = "f64", into = "f64")]
+pub struct Finite(pub f64);
+
+impl TryFrom<f64> for Finite {
+    type Error = String;
+    fn try_from(v: f64) -> Result<Self, Self::Error> {
+        if v.is_finite() {
+            Ok(Finite(v))
+        } else {
+            Err(format!("must be a finite number, got {v}"))
+        }
+    }
+}
+
+impl From<Finite> for f64 {
+    fn from(p: Finite) -> f64 {
+        p.0
+    }
+}
+
+/// A number in [0, 1): a safety threshold σ_th (eq. 14 needs σ_th < 1).
+#[derive(Debug, Clone, Copy, PartialEq, PartialOrd, serde::Deserialize, serde::Serialize)]
+#[serde(try_from = "f64", into = "f64")]
+pub struct Threshold(pub f64);
+
+impl TryFrom<f64> for Threshold {
+    type Error = String;
+    fn try_from(v: f64) -> Result<Self, Self::Error> {
+        if (0.0..1.0).contains(&v) {
+            Ok(Threshold(v))
+        } else {
+            Err(format!("a safety threshold must lie in [0, 1), got {v}"))
+        }
+    }
+}
+
+impl From<Threshold> for f64 {
+    fn from(p: Threshold) -> f64 {
+        p.0
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn line_col_counts_from_one() {
+        let t = "a = 1\nbb = 2\n";
+        assert_eq!(line_col(t, 0), (1, 1));
+        assert_eq!(line_col(t, 6), (2, 1));
+        assert_eq!(line_col(t, 11), (2, 6));
+    }
+}

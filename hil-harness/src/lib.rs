@@ -1,0 +1,10 @@
+//! The wiring of the bench: config schemas (airframes, later scenarios), and the
+//! fixed-layout samples and bus that the roles share. Depends on no other crate here.
+
+pub mod airframe;
+pub mod config;
+
+pub use airframe::{Airframe, AirframeError, Rotor, Spin};
+
+/// Largest rotor count a sample or an effectiveness matrix can carry.
+pub const MAX_ROTORS: usize = 8;

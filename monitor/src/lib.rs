@@ -1,0 +1,12 @@
+//! The safety monitor's mathematics: the attainable set and ACAI, the degree of
+//! controllability σ, the safety measure s, and mode selection.
+
+pub mod authority;
+pub mod linalg;
+pub mod modes;
+
+pub use authority::{
+    AttainableSet, Authority, AuthorityError, Model, ModelAuthority, acai_lower_bound, doc_from_rho,
+    safety_measure,
+};
+pub use modes::{Mode, ModeFilter, select_mode};

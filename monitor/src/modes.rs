@@ -1,0 +1,187 @@
+//! Mode selection (seed Table 1) and a dwell-time filter against chattering.
+
+/// Control mode of the switching framework.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, PartialOrd, Ord)]
+pub enum Mode {
+    /// Full 4-DoF control.
+    M1,
+    /// Yaw given up.
+    M2,
+    /// Level only, controlled descent.
+    M3,
+    /// No model is safe: land or terminate.
+    Land,
+}
+
+impl Mode {
+    pub fn name(self) -> &'static str {
+        match self {
+            Mode::M1 => "M1",
+            Mode::M2 => "M2",
+            Mode::M3 => "M3",
+            Mode::Land => "LAND",
+        }
+    }
+
+    /// Wire code: 1..=3 for M1..M3, 4 for land (0 is reserved for "invalid").
+    pub fn code(self) -> u32 {
+        match self {
+            Mode::M1 => 1,
+            Mode::M2 => 2,
+            Mode::M3 => 3,
+            Mode::Land => 4,
+        }
+    }
+
+    pub fn from_code(code: u32) -> Option<Mode> {
+        match code {
+            1 => Some(Mode::M1),
+            2 => Some(Mode::M2),
+            3 => Some(Mode::M3),
+            4 => Some(Mode::Land),
+            _ => None,
+        }
+    }
+}
+
+impl std::fmt::Display for Mode {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str(self.name())
+    }
+}
+
+impl std::str::FromStr for Mode {
+    type Err = String;
+    fn from_str(s: &str) -> Result<Self, Self::Err> {
+        match s.to_ascii_uppercase().as_str() {
+            "M1" => Ok(Mode::M1),
+            "M2" => Ok(Mode::M2),
+            "M3" => Ok(Mode::M3),
+            "LAND" => Ok(Mode::Land),
+            _ => Err(format!("unknown mode `{s}`: expected M1, M2, M3 or LAND")),
+        }
+    }
+}
+
+/// Table 1: the most capable model whose measure is positive. Where Table 1 lists no row
+/// (e.g. s1 > 0 but s3 ≤ 0) the priority order decides, as DESIGN §2 states. NaN is never
+/// positive, so a NaN measure can only lower the mode.
+pub fn select_mode(s: [f64; 3]) -> Mode {
+    if s[0] > 0.0 {
+        Mode::M1
+    } else if s[1] > 0.0 {
+        Mode::M2
+    } else if s[2] > 0.0 {
+        Mode::M3
+    } else {
+        Mode::Land
+    }
+}
+
+/// Minimum dwell time between switches. A switch to a less capable mode happens as soon
+/// as the current mode has been held for `min_dwell` cycles: losing authority is urgent.
+/// A switch back to a more capable mode also needs Table 1 to have asked for it
+/// continuously for `min_dwell` cycles, so a noisy s cannot chatter back and forth.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct ModeFilter {
+    min_dwell: u64,
+    mode: Mode,
+    held: u64,
+    upgrade_for: u64,
+}
+
+impl ModeFilter {
+    pub fn new(initial: Mode, min_dwell_cycles: u64) -> Self {
+        ModeFilter { min_dwell: min_dwell_cycles, mode: initial, held: min_dwell_cycles, upgrade_for: 0 }
+    }
+
+    pub fn mode(&self) -> Mode {
+        self.mode
+    }
+
+    /// Feed one cycle's Table 1 decision; returns the filtered mode.
+    pub fn update(&mut self, wanted: Mode) -> Mode {
+        self.held = self.held.saturating_add(1);
+        if wanted < self.mode {
+            self.upgrade_for = self.upgrade_for.saturating_add(1);
+        } else {
+            self.upgrade_for = 0;
+        }
+        let dwelt = self.held >= self.min_dwell;
+        let switch = if wanted > self.mode {
+            dwelt
+        } else if wanted < self.mode {
+            dwelt && self.upgrade_for >= self.min_dwell
+        } else {
+            false
+        };
+        if switch {
+            self.mode = wanted;
+            self.held = 0;
+            self.upgrade_for = 0;
+        }
+        self.mode
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn table_one() {
+        assert_eq!(select_mode([0.1, 0.2, 0.3]), Mode::M1);
+        assert_eq!(select_mode([0.0, 0.2, 0.3]), Mode::M2);
+        assert_eq!(select_mode([-0.5, 0.0, 0.3]), Mode::M3);
+        assert_eq!(select_mode([-0.5, -0.1, 0.0]), Mode::Land);
+        assert_eq!(select_mode([f64::NAN, 0.2, 0.3]), Mode::M2);
+        assert_eq!(select_mode([f64::NAN; 3]), Mode::Land);
+    }
+
+    #[test]
+    fn downgrade_is_immediate_after_dwell() {
+        let mut f = ModeFilter::new(Mode::M1, 5);
+        assert_eq!(f.update(Mode::M2), Mode::M2);
+        // Held for less than the dwell: a further loss waits.
+        for _ in 0..3 {
+            assert_eq!(f.update(Mode::M3), Mode::M2);
+        }
+        assert_eq!(f.update(Mode::M3), Mode::M2);
+        assert_eq!(f.update(Mode::M3), Mode::M3);
+    }
+
+    #[test]
+    fn noisy_measure_cannot_chatter() {
+        let mut f = ModeFilter::new(Mode::M1, 10);
+        let mut switches = 0;
+        let mut last = f.mode();
+        for k in 0..1000 {
+            let wanted = if k % 2 == 0 { Mode::M1 } else { Mode::M2 };
+            let m = f.update(wanted);
+            if m != last {
+                switches += 1;
+                last = m;
+            }
+        }
+        // One downgrade, never an upgrade: M1 is never asked for 10 cycles in a row.
+        assert_eq!(switches, 1);
+        assert_eq!(f.mode(), Mode::M2);
+    }
+
+    #[test]
+    fn upgrade_needs_a_steady_request() {
+        let mut f = ModeFilter::new(Mode::M2, 3);
+        assert_eq!(f.update(Mode::M1), Mode::M2);
+        assert_eq!(f.update(Mode::M1), Mode::M2);
+        assert_eq!(f.update(Mode::M1), Mode::M1);
+    }
+
+    #[test]
+    fn codes_round_trip() {
+        for m in [Mode::M1, Mode::M2, Mode::M3, Mode::Land] {
+            assert_eq!(Mode::from_code(m.code()), Some(m));
+            assert_eq!(m.name().parse::<Mode>(), Ok(m));
+        }
+        assert_eq!(Mode::from_code(0), None);
+    }
+}
