@@ -75,12 +75,7 @@ impl Rotor {
     /// Column b_i of B_f: [1, −r sin φ, r cos φ, w k_mu].
     pub fn effectiveness(&self) -> [f64; 4] {
         let phi = self.angle_deg.to_radians();
-        [
-            1.0,
-            -self.arm_m * phi.sin(),
-            self.arm_m * phi.cos(),
-            self.spin.sign() * self.torque_ratio_m,
-        ]
+        [1.0, -self.arm_m * phi.sin(), self.arm_m * phi.cos(), self.spin.sign() * self.torque_ratio_m]
     }
 
     /// Rotor position in the body frame (x, y), m.
@@ -114,10 +109,8 @@ pub enum AirframeError {
 
 impl Airframe {
     pub fn load(path: &Path) -> Result<Self, AirframeError> {
-        let text = std::fs::read_to_string(path).map_err(|source| AirframeError::Read {
-            path: path.to_path_buf(),
-            source,
-        })?;
+        let text =
+            std::fs::read_to_string(path).map_err(|source| AirframeError::Read { path: path.to_path_buf(), source })?;
         Self::from_toml(path, &text)
     }
 
@@ -125,10 +118,7 @@ impl Airframe {
     pub fn from_toml(path: &Path, text: &str) -> Result<Self, AirframeError> {
         let raw: AirframeToml = from_toml_str(path, text)?;
         if raw.rotor.is_empty() || raw.rotor.len() > MAX_ROTORS {
-            return Err(AirframeError::RotorCount {
-                path: path.to_path_buf(),
-                count: raw.rotor.len(),
-            });
+            return Err(AirframeError::RotorCount { path: path.to_path_buf(), count: raw.rotor.len() });
         }
         Ok(Airframe {
             name: raw.name,

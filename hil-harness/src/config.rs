@@ -82,11 +82,7 @@ pub struct Finite(pub f64);
 impl TryFrom<f64> for Finite {
     type Error = String;
     fn try_from(v: f64) -> Result<Self, Self::Error> {
-        if v.is_finite() {
-            Ok(Finite(v))
-        } else {
-            Err(format!("must be a finite number, got {v}"))
-        }
+        if v.is_finite() { Ok(Finite(v)) } else { Err(format!("must be a finite number, got {v}")) }
     }
 }
 

@@ -130,8 +130,7 @@ fn det_small(a: &[[f64; 3]; 3], k: usize) -> f64 {
         1 => a[0][0],
         2 => a[0][0] * a[1][1] - a[0][1] * a[1][0],
         _ => {
-            a[0][0] * (a[1][1] * a[2][2] - a[1][2] * a[2][1])
-                - a[0][1] * (a[1][0] * a[2][2] - a[1][2] * a[2][0])
+            a[0][0] * (a[1][1] * a[2][2] - a[1][2] * a[2][1]) - a[0][1] * (a[1][0] * a[2][2] - a[1][2] * a[2][0])
                 + a[0][2] * (a[1][0] * a[2][1] - a[1][1] * a[2][0])
         }
     }
@@ -330,8 +329,9 @@ impl<const N: usize> AttainableSet<N> {
             .tol_feas(1e-12)
             .build()
             .map_err(|e| ExteriorError::Solver(e.to_string()))?;
-        let mut solver = DefaultSolver::new(&CscMatrix::from(&p), &vec![0.0; nv], &CscMatrix::from(&a), &b, &cones, settings)
-            .map_err(|e| ExteriorError::Solver(e.to_string()))?;
+        let mut solver =
+            DefaultSolver::new(&CscMatrix::from(&p), &vec![0.0; nv], &CscMatrix::from(&a), &b, &cones, settings)
+                .map_err(|e| ExteriorError::Solver(e.to_string()))?;
         solver.solve();
         match solver.solution.status {
             SolverStatus::Solved | SolverStatus::AlmostSolved => {}

@@ -6,7 +6,6 @@ pub mod linalg;
 pub mod modes;
 
 pub use authority::{
-    AttainableSet, Authority, AuthorityError, Model, ModelAuthority, acai_lower_bound, doc_from_rho,
-    safety_measure,
+    AttainableSet, Authority, AuthorityError, Model, ModelAuthority, acai_lower_bound, doc_from_rho, safety_measure,
 };
 pub use modes::{Mode, ModeFilter, select_mode};

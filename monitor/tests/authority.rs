@@ -140,9 +140,15 @@ fn rank_deficient_subsets_are_skipped() {
     k2[6] = k[0] / 2.0;
     let whole = Authority::from_matrix(&b, &k, &HEALTHY, 6).expect("whole");
     let split = Authority::from_matrix(&b2, &k2, &HEALTHY, 7).expect("split");
-    for d in [Vector4::from(a.hover_disturbance()), Vector4::new(20.0, 0.3, -0.2, 0.1), Vector4::new(40.0, 0.0, 0.0, 0.0)] {
+    for d in
+        [Vector4::from(a.hover_disturbance()), Vector4::new(20.0, 0.3, -0.2, 0.1), Vector4::new(40.0, 0.0, 0.0, 0.0)]
+    {
         assert!((whole.m1.acai(&d) - split.m1.acai(&d)).abs() < 1e-12);
-        assert!((whole.m2.acai(&d.fixed_rows::<3>(0).into_owned()) - split.m2.acai(&d.fixed_rows::<3>(0).into_owned())).abs() < 1e-12);
+        assert!(
+            (whole.m2.acai(&d.fixed_rows::<3>(0).into_owned()) - split.m2.acai(&d.fixed_rows::<3>(0).into_owned()))
+                .abs()
+                < 1e-12
+        );
     }
     assert_eq!(whole.m1.n_facets(), split.m1.n_facets());
 }

@@ -86,11 +86,12 @@ apt_update() {
   suites=$(grep -v '^#' "$LOCK_FILE" | awk 'NF {print $2}' | sort -u)
   for s in $suites sid; do echo "deb [signed-by=$KEYRING] $MIRROR $s main"; done | sort -u >"$D/apt/sources.list"
   say "reading package indexes from $MIRROR ($(echo $suites sid | tr '\n' ' '))"
-  apt-get "${APT[@]}" update ||
+  # --error-on=any: by default apt only warns when an index cannot be fetched.
+  apt-get "${APT[@]}" --error-on=any update ||
     die "apt-get update against $MIRROR failed: no network, mirror down, or the archive keyring cannot verify it"
   updated=1
 }
-index_sha() { apt-cache "${APT[@]}" show "$1" 2>/dev/null | sed -n 's/^SHA256: //p' | head -n1; }
+index_sha() { { apt-cache "${APT[@]}" show "$1" 2>/dev/null || true; } | sed -n 's/^SHA256: //p' | head -n1; }
 deb_sha() { sha256sum <"$1" | cut -d' ' -f1; }
 
 # fetch PKG SUITE VERSION SHA256: leaves the .deb in $D/debs and records what it used.
