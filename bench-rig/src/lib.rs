@@ -2,6 +2,7 @@
 
 pub mod acai;
 pub mod cli_args;
+pub mod sim;
 
 use std::process::ExitCode;
 
@@ -19,6 +20,8 @@ pub struct Cli {
 pub enum Command {
     /// Control authority (ACAI ρ, σ, s) of an airframe at one disturbance.
     Acai(acai::AcaiArgs),
+    /// Run a scenario's closed loop (plant, controller, observer, monitor) in one process.
+    Sim(sim::SimArgs),
 }
 
 /// An error with the exit code it deserves: 2 for bad input (arguments, files), 1 otherwise.
@@ -53,6 +56,7 @@ impl From<anyhow::Error> for CliError {
 pub fn run(cli: Cli) -> Result<ExitCode, CliError> {
     match cli.command {
         Command::Acai(args) => acai::run(&args),
+        Command::Sim(args) => sim::run(&args),
     }
 }
 

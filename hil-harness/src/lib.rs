@@ -3,8 +3,10 @@
 
 pub mod airframe;
 pub mod config;
+pub mod scenario;
 
 pub use airframe::{Airframe, AirframeError, Rotor, Spin};
+pub use scenario::{Scenario, ScenarioError};
 
 /// Largest rotor count a sample or an effectiveness matrix can carry.
 pub const MAX_ROTORS: usize = 8;

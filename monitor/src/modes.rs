@@ -80,8 +80,9 @@ pub fn select_mode(s: [f64; 3]) -> Mode {
 
 /// Minimum dwell time between switches. A switch to a less capable mode happens as soon
 /// as the current mode has been held for `min_dwell` cycles: losing authority is urgent.
-/// A switch back to a more capable mode also needs Table 1 to have asked for it
-/// continuously for `min_dwell` cycles, so a noisy s cannot chatter back and forth.
+/// A switch back to a more capable mode also needs it to have been asked for continuously
+/// for `min_dwell` cycles, with s above an upgrade margin (the caller applies Table 1 to
+/// s − margin), so a noisy or marginal s cannot chatter back and forth.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub struct ModeFilter {
     min_dwell: u64,
@@ -101,7 +102,13 @@ impl ModeFilter {
 
     /// Feed one cycle's Table 1 decision; returns the filtered mode.
     pub fn update(&mut self, wanted: Mode) -> Mode {
+        self.update_with_margin(wanted, wanted)
+    }
+
+    /// `wanted`: Table 1 on s; `upgrade`: Table 1 on s − margin, which alone may raise the mode.
+    pub fn update_with_margin(&mut self, wanted: Mode, upgrade: Mode) -> Mode {
         self.held = self.held.saturating_add(1);
+        let wanted = if wanted < self.mode { upgrade.max(wanted).min(self.mode) } else { wanted };
         if wanted < self.mode {
             self.upgrade_for = self.upgrade_for.saturating_add(1);
         } else {
@@ -174,6 +181,17 @@ mod tests {
         assert_eq!(f.update(Mode::M1), Mode::M2);
         assert_eq!(f.update(Mode::M1), Mode::M2);
         assert_eq!(f.update(Mode::M1), Mode::M1);
+    }
+
+    #[test]
+    fn marginal_measure_does_not_upgrade() {
+        let mut f = ModeFilter::new(Mode::M2, 2);
+        for _ in 0..10 {
+            // s1 is positive but below the margin: Table 1 says M1, the margin says M2.
+            assert_eq!(f.update_with_margin(Mode::M1, Mode::M2), Mode::M2);
+        }
+        f.update_with_margin(Mode::M1, Mode::M1);
+        assert_eq!(f.update_with_margin(Mode::M1, Mode::M1), Mode::M1);
     }
 
     #[test]

@@ -39,6 +39,7 @@ JOB=$(mktemp -d "/tmp/umljob.XXXXXX") || {
   exit 125
 }
 uml_pid=
+# shellcheck disable=SC2317 # called by the EXIT trap
 cleanup() {
   if [ -n "$uml_pid" ] && kill -0 "$uml_pid" 2>/dev/null; then
     kill "$uml_pid" 2>/dev/null

@@ -85,7 +85,7 @@ apt_update() {
   local suites s
   suites=$(grep -v '^#' "$LOCK_FILE" | awk 'NF {print $2}' | sort -u)
   for s in $suites sid; do echo "deb [signed-by=$KEYRING] $MIRROR $s main"; done | sort -u >"$D/apt/sources.list"
-  say "reading package indexes from $MIRROR ($(echo $suites sid | tr '\n' ' '))"
+  say "reading package indexes from $MIRROR (${suites//$'\n'/ } sid)"
   # --error-on=any: by default apt only warns when an index cannot be fetched.
   apt-get "${APT[@]}" --error-on=any update ||
     die "apt-get update against $MIRROR failed: no network, mirror down, or the archive keyring cannot verify it"
@@ -121,7 +121,7 @@ fetch() {
   fi
   rm -f "$D"/dl/*
   (cd "$D/dl" && apt-get "${APT[@]}" download "$spec") || die "apt-get download $spec from $MIRROR failed"
-  f=$(ls "$D"/dl/*.deb 2>/dev/null | head -n1)
+  f=$(find "$D/dl" -name '*.deb' | head -n1)
   [ -n "$f" ] || die "apt-get download $spec left no .deb"
   got=$(deb_sha "$f")
   [ "$got" = "$want" ] || die "$spec: sha256 $got does not match apt's index ($want)"
@@ -148,7 +148,7 @@ for f in "$D"/debs/*.deb; do dpkg-deb -x "$f" "$D/x" || die "dpkg-deb -x $f fail
 
 # Kernels before 6.13 die on this CPU ("ptrace set fp regs failed"): its register area is larger
 # than older UML expects.
-V=$(ls "$D/x/usr/lib/uml/modules" 2>/dev/null | head -n1)
+V=$(find "$D/x/usr/lib/uml/modules" -mindepth 1 -maxdepth 1 -printf '%f\n' 2>/dev/null | head -n1)
 [ -n "$V" ] || die "the user-mode-linux package has no /usr/lib/uml/modules"
 [ "$(printf '%s\n' 6.13 "$V" | sort -V | head -n1)" = 6.13 ] || die "UML kernel $V is older than 6.13"
 # UML needs a newer glibc than an old host may have: check the packaged one satisfies it.

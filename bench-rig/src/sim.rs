@@ -1,0 +1,125 @@
+//! `bench sim`: the closed loop in one process, with a human or JSON summary and a CSV log.
+
+use std::io::Write;
+use std::path::PathBuf;
+use std::process::ExitCode;
+
+use anyhow::Context;
+use clap::Args;
+use hil_harness::Scenario;
+use sim_plant::{CycleRecord, Summary, run_scenario};
+
+use crate::CliError;
+
+#[derive(Debug, Args)]
+pub struct SimArgs {
+    /// Scenario TOML (see configs/scenarios/).
+    pub scenario: PathBuf,
+    /// Print the summary as JSON.
+    #[arg(long)]
+    pub json: bool,
+    /// Write every cycle to this CSV file.
+    #[arg(long, value_name = "FILE")]
+    pub csv: Option<PathBuf>,
+}
+
+/// The CSV header; one row per cycle follows.
+pub fn csv_header(n: usize) -> String {
+    let mut h = vec![
+        "cycle", "t_s", "x_m", "y_m", "z_m", "vx_mps", "vy_mps", "vz_mps", "roll_rad", "pitch_rad", "yaw_rad", "p_radps",
+        "q_radps", "r_radps", "h_meas_m", "roll_meas_rad", "pitch_meas_rad", "yaw_meas_rad",
+    ]
+    .into_iter()
+    .map(String::from)
+    .collect::<Vec<_>>();
+    h.extend((1..=n).map(|i| format!("f_cmd{i}_n")));
+    h.extend((1..=n).map(|i| format!("f{i}_n")));
+    h.extend(["d1_n", "d2_nm", "d3_nm", "d4_nm", "sigma1", "sigma2", "sigma3", "s1", "s2", "s3", "mode", "valid"].map(String::from));
+    h.join(",")
+}
+
+/// One CSV row. `{}` prints the shortest representation that round-trips, so equal rows
+/// mean bit-identical values.
+pub fn csv_row(r: &CycleRecord, n: usize) -> String {
+    let p = &r.plant;
+    let mut v: Vec<String> = vec![p.cycle.to_string(), p.t_s.to_string()];
+    v.extend(p.position_ned.iter().chain(&p.velocity_ned).chain(&p.euler).chain(&p.rates).map(f64::to_string));
+    v.push(p.sensed.altitude_m.to_string());
+    v.extend(p.sensed.euler.iter().map(f64::to_string));
+    v.extend(p.command.f_cmd.iter().take(n).map(f64::to_string));
+    v.extend(p.thrust.iter().take(n).map(f64::to_string));
+    v.extend(r.estimate.d_hat.iter().map(f64::to_string));
+    v.extend(r.verdict.models.iter().map(|m| m.sigma.to_string()));
+    v.extend(r.verdict.models.iter().map(|m| m.s.to_string()));
+    v.push(p.mode.name().to_string());
+    v.push((r.verdict.validity == monitor::Validity::Valid).to_string());
+    v.join(",")
+}
+
+/// The human summary, shared with `bench run`.
+pub fn print_summary(s: &Summary) {
+    println!("scenario {} (seed {}): {} cycles, {} s", s.scenario, s.seed, s.cycles, s.duration_s);
+    if s.mode_switches.is_empty() {
+        println!("mode switches: none");
+    }
+    for w in &s.mode_switches {
+        println!("mode switch at t = {:.3} s: {} -> {}", w.t_s, w.from, w.to);
+    }
+    println!("min s: m1 {:.4}, m2 {:.4}, m3 {:.4}", s.min_s[0], s.min_s[1], s.min_s[2]);
+    println!(
+        "final: altitude {:.3} m, tilt {:.2}°, {}",
+        s.final_state.altitude_m,
+        s.final_state.tilt_deg,
+        if s.crashed {
+            "CRASHED"
+        } else if s.landed {
+            "landed"
+        } else {
+            "airborne"
+        }
+    );
+    if s.invalid_verdicts > 0 {
+        println!("invalid verdicts: {}", s.invalid_verdicts);
+    }
+    for e in &s.expectations {
+        println!("  [{}] {}: {}", if e.passed { "pass" } else { "FAIL" }, e.name, e.detail);
+    }
+    let failed = s.expectations.iter().filter(|e| !e.passed).count();
+    println!("expectations: {} passed, {} failed", s.expectations.len() - failed, failed);
+}
+
+pub fn run(args: &SimArgs) -> Result<ExitCode, CliError> {
+    let scenario = Scenario::load(&args.scenario).map_err(|e| CliError::usage(e.into()))?;
+    let n = scenario.airframe.n_rotors();
+    let mut csv = match &args.csv {
+        Some(path) => {
+            let f = std::fs::File::create(path).with_context(|| format!("cannot create CSV file {}", path.display()))?;
+            let mut w = std::io::BufWriter::new(f);
+            writeln!(w, "{}", csv_header(n)).context("writing CSV")?;
+            Some((w, path.clone()))
+        }
+        None => None,
+    };
+    let mut io_error = None;
+    let summary = run_scenario(&scenario, |r| {
+        if let Some((w, _)) = csv.as_mut()
+            && io_error.is_none()
+            && let Err(e) = writeln!(w, "{}", csv_row(r, n))
+        {
+            io_error = Some(e);
+        }
+    })
+    .map_err(|e| CliError::usage(anyhow::Error::from(e).context(format!("scenario {}", args.scenario.display()))))?;
+    if let Some((mut w, path)) = csv {
+        if let Some(e) = io_error {
+            return Err(anyhow::Error::from(e).context(format!("writing {}", path.display())).into());
+        }
+        w.flush().with_context(|| format!("writing {}", path.display()))?;
+    }
+    if args.json {
+        println!("{}", serde_json::to_string_pretty(&summary).map_err(anyhow::Error::from)?);
+    } else {
+        print_summary(&summary);
+    }
+    Ok(if summary.passed() { ExitCode::SUCCESS } else { ExitCode::from(1) })
+}

@@ -1,0 +1,661 @@
+//! Scenario configs: the airframe, timing, plant, sensor, controller, observer and monitor
+//! settings, a fault timeline and the expectations checked at the end of a run.
+
+use std::path::{Path, PathBuf};
+
+use serde::Deserialize;
+
+use crate::airframe::{Airframe, AirframeError};
+use crate::config::{Finite, Positive, TomlError, from_toml_str};
+
+#[derive(Debug, Clone, Deserialize)]
+#[serde(deny_unknown_fields)]
+struct ScenarioToml {
+    airframe: PathBuf,
+    #[serde(default = "default_duration")]
+    duration_s: Positive,
+    #[serde(default = "default_rate")]
+    rate_hz: u32,
+    #[serde(default)]
+    seed: u64,
+    #[serde(default)]
+    initial: Initial,
+    #[serde(default)]
+    plant: PlantParams,
+    #[serde(default)]
+    sensors: SensorParams,
+    #[serde(default)]
+    controller: ControllerParams,
+    #[serde(default)]
+    observer: ObserverParams,
+    #[serde(default)]
+    monitor: MonitorParams,
+    #[serde(default)]
+    fault: Vec<Fault>,
+    #[serde(default)]
+    expect: Vec<Expect>,
+}
+
+fn default_duration() -> Positive {
+    Positive(10.0)
+}
+fn default_rate() -> u32 {
+    1000
+}
+
+/// Initial condition: hover at `altitude_m`, level, heading `yaw_deg`.
+#[derive(Debug, Clone, Copy, PartialEq, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct Initial {
+    pub altitude_m: f64,
+    pub yaw_deg: f64,
+}
+
+impl Default for Initial {
+    fn default() -> Self {
+        Initial { altitude_m: 1.0, yaw_deg: 0.0 }
+    }
+}
+
+/// Physical parameters of the simulation beyond the airframe file.
+#[derive(Debug, Clone, Copy, PartialEq, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct PlantParams {
+    /// First-order motor lag, s.
+    pub motor_time_constant_s: f64,
+    /// Linear translational drag on the air-relative velocity, N per m/s.
+    pub drag_n_per_mps: f64,
+    /// Rotational drag per body axis, N·m per rad/s. Yaw damping (rotor drag) bounds the
+    /// spin of a vehicle that has given up yaw.
+    pub rotational_drag_nm_per_radps: [f64; 3],
+    /// Vertical speed at ground contact above which a touchdown counts as a crash, m/s.
+    pub crash_speed_mps: f64,
+    /// Tilt at ground contact above which a touchdown counts as a crash, degrees.
+    pub crash_tilt_deg: f64,
+}
+
+impl Default for PlantParams {
+    fn default() -> Self {
+        PlantParams {
+            motor_time_constant_s: 0.02,
+            drag_n_per_mps: 0.25,
+            rotational_drag_nm_per_radps: [0.002, 0.002, 0.03],
+            crash_speed_mps: 2.0,
+            crash_tilt_deg: 45.0,
+        }
+    }
+}
+
+/// Sensor noise (1σ), constant bias and delay of the measured outputs.
+#[derive(Debug, Clone, Copy, PartialEq, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct SensorParams {
+    /// Altitude noise σ_p, m.
+    pub noise_altitude_m: f64,
+    /// Vertical speed noise, m/s.
+    pub noise_vertical_speed_mps: f64,
+    /// Attitude noise σ_a (roll, pitch, yaw), rad.
+    pub noise_angle_rad: f64,
+    /// Gyro noise, rad/s.
+    pub noise_rate_radps: f64,
+    /// Bias on [altitude m, roll rad, pitch rad, yaw rad].
+    pub bias: [f64; 4],
+    /// Delay of every measurement, in plant cycles.
+    pub delay_cycles: u32,
+}
+
+impl Default for SensorParams {
+    fn default() -> Self {
+        SensorParams {
+            noise_altitude_m: 0.01,
+            noise_vertical_speed_mps: 0.02,
+            noise_angle_rad: 0.002,
+            noise_rate_radps: 0.01,
+            bias: [0.0; 4],
+            delay_cycles: 0,
+        }
+    }
+}
+
+/// Control allocation method.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Deserialize, Default)]
+#[serde(rename_all = "lowercase")]
+pub enum Allocation {
+    /// Pseudo-inverse with clipping (seed eq. 2).
+    #[default]
+    Pinv,
+    /// Box-constrained weighted least squares solved with clarabel.
+    Qp,
+}
+
+/// Cascaded PID gains. Angular gains are in (rad/s²) per unit error and get multiplied by
+/// the airframe's inertia, altitude gains in (m/s²) per unit error times the mass, so the
+/// defaults suit any airframe.
+#[derive(Debug, Clone, Copy, PartialEq, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct ControllerParams {
+    pub allocation: Allocation,
+    pub altitude_kp: f64,
+    pub altitude_ki: f64,
+    pub altitude_kd: f64,
+    /// Angle error → rate setpoint, 1/s (roll, pitch).
+    pub angle_kp: f64,
+    pub rate_kp: f64,
+    pub rate_ki: f64,
+    pub rate_kd: f64,
+    pub yaw_kp: f64,
+    pub yaw_rate_kp: f64,
+    pub yaw_rate_ki: f64,
+    /// Limits: tilt setpoint and body-rate setpoint.
+    pub max_rate_radps: f64,
+    /// Integrator limits, as accelerations: m/s² (altitude) and rad/s² (attitude).
+    pub altitude_i_limit: f64,
+    pub rate_i_limit: f64,
+    /// Descent rate in M3 and in landing, m/s.
+    pub descent_rate_mps: f64,
+    /// Altitude reference, m (the initial altitude when absent).
+    pub altitude_ref_m: Option<f64>,
+    /// Whether the monitor's verdict switches the controller's mode.
+    pub switching: bool,
+}
+
+impl Default for ControllerParams {
+    fn default() -> Self {
+        ControllerParams {
+            allocation: Allocation::Pinv,
+            altitude_kp: 6.0,
+            altitude_ki: 5.0,
+            altitude_kd: 5.0,
+            angle_kp: 6.0,
+            rate_kp: 25.0,
+            rate_ki: 15.0,
+            rate_kd: 0.0,
+            yaw_kp: 3.0,
+            yaw_rate_kp: 10.0,
+            yaw_rate_ki: 2.0,
+            max_rate_radps: 4.0,
+            altitude_i_limit: 6.0,
+            rate_i_limit: 40.0,
+            descent_rate_mps: 0.5,
+            altitude_ref_m: None,
+            switching: true,
+        }
+    }
+}
+
+/// The Kalman disturbance observer's tuning and the study's estimation errors.
+#[derive(Debug, Clone, Copy, PartialEq, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct ObserverParams {
+    /// Design measurement noise: altitude χ_p (m), seed §5.1.2.
+    pub sigma_p: f64,
+    /// Design gyro noise, rad/s (the observer fuses body rates, not Euler angles).
+    pub sigma_rate: f64,
+    /// Random-walk intensity of d: thrust (N/√s) and torques (N·m/√s).
+    pub q_thrust: f64,
+    pub q_torque: f64,
+    /// Process noise on the accelerations (model error), m/s²/√s and rad/s²/√s.
+    pub q_accel: f64,
+    /// Bias added to the estimate d̂ (the Figure 8a study), input-space units.
+    pub bias: [f64; 4],
+    /// Delay of the published estimate, s (Figure 8c).
+    pub delay_s: f64,
+}
+
+impl Default for ObserverParams {
+    fn default() -> Self {
+        ObserverParams {
+            sigma_p: 0.1,
+            sigma_rate: 0.02,
+            q_thrust: 20.0,
+            q_torque: 2.0,
+            q_accel: 0.5,
+            bias: [0.0; 4],
+            delay_s: 0.0,
+        }
+    }
+}
+
+/// Safety monitor settings.
+#[derive(Debug, Clone, Copy, PartialEq, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct MonitorParams {
+    /// Minimum dwell time of a mode, s.
+    pub min_dwell_s: f64,
+    /// k of the confidence bound ρ(d̂) − k √λmax(P_dd).
+    pub confidence_k: f64,
+    /// An estimate older than this is stale, s.
+    pub stale_after_s: f64,
+    /// Settling time before the monitor may switch, s (the observer converges first).
+    pub arm_after_s: f64,
+    /// Switching back to a more capable mode needs its s above this margin.
+    pub upgrade_margin: f64,
+}
+
+impl Default for MonitorParams {
+    fn default() -> Self {
+        MonitorParams { min_dwell_s: 0.5, confidence_k: 3.0, stale_after_s: 0.05, arm_after_s: 1.0, upgrade_margin: 0.1 }
+    }
+}
+
+/// A channel of the measured outputs.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum SensorChannel {
+    Altitude,
+    Roll,
+    Pitch,
+    Yaw,
+}
+
+impl SensorChannel {
+    pub fn index(self) -> usize {
+        self as usize
+    }
+}
+
+/// What a fault does. Scenario `[[fault]]` tables carry `at_s` and `kind` plus these fields.
+#[derive(Debug, Clone, Copy, PartialEq, Deserialize)]
+#[serde(tag = "kind", rename_all = "lowercase", deny_unknown_fields)]
+pub enum FaultKind {
+    /// Rotor `rotor` (1-based) at efficiency η (1 healthy, 0 failed).
+    Rotor { rotor: usize, efficiency: f64 },
+    /// Attach (or detach) a point payload at `offset_m` from the CoG, body frame.
+    Payload {
+        mass_kg: f64,
+        #[serde(default)]
+        offset_m: [f64; 3],
+        #[serde(default = "yes")]
+        attach: bool,
+    },
+    /// Battery: maximum thrust scales down by `drain_per_s` (fraction per second) from now,
+    /// never below `min_scale`.
+    Battery {
+        drain_per_s: f64,
+        #[serde(default = "default_min_scale")]
+        min_scale: f64,
+    },
+    /// Wind: mean velocity (NED, m/s) plus gusts of 1σ `gust_mps` with time constant `gust_tau_s`.
+    Wind {
+        velocity_mps: [f64; 3],
+        #[serde(default)]
+        gust_mps: f64,
+        #[serde(default = "default_gust_tau")]
+        gust_tau_s: f64,
+    },
+    /// Sensor: add `bias` and scale the noise of one channel.
+    Sensor {
+        channel: SensorChannel,
+        #[serde(default)]
+        bias: f64,
+        #[serde(default = "one")]
+        noise_scale: f64,
+    },
+    /// A constant external wrench: force (body frame, N) and torque (body, N·m).
+    Disturbance {
+        #[serde(default)]
+        force_n: [f64; 3],
+        #[serde(default)]
+        torque_nm: [f64; 3],
+    },
+}
+
+fn yes() -> bool {
+    true
+}
+fn one() -> f64 {
+    1.0
+}
+fn default_min_scale() -> f64 {
+    0.0
+}
+fn default_gust_tau() -> f64 {
+    1.0
+}
+
+/// A timed fault.
+#[derive(Debug, Clone, Copy, PartialEq, Deserialize)]
+pub struct Fault {
+    pub at_s: Finite,
+    #[serde(flatten)]
+    pub kind: FaultKind,
+}
+
+/// Model names in expectations.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum ModelName {
+    M1,
+    M2,
+    M3,
+}
+
+impl ModelName {
+    pub fn index(self) -> usize {
+        self as usize
+    }
+}
+
+/// Sign of s in an expectation.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum Sign {
+    Positive,
+    Negative,
+}
+
+/// Checked at the end of a run; any failure makes the command exit non-zero.
+#[derive(Debug, Clone, PartialEq, Deserialize)]
+#[serde(tag = "kind", rename_all = "snake_case", deny_unknown_fields)]
+pub enum Expect {
+    /// The (filtered) mode at time `t_s` is `mode` (M1, M2, M3, LAND).
+    ModeAt { t_s: f64, mode: String },
+    /// A switch to `mode` happens within `within_s` after `after_s`.
+    SwitchWithin { mode: String, after_s: f64, within_s: f64 },
+    /// No mode switch at all.
+    NoSwitch {},
+    /// Altitude never drops below `value` after `after_s` (default 0).
+    MinAltitudeM {
+        value: f64,
+        #[serde(default)]
+        after_s: f64,
+    },
+    /// Tilt never exceeds `value` degrees after `after_s`.
+    MaxTiltDeg {
+        value: f64,
+        #[serde(default)]
+        after_s: f64,
+    },
+    /// s of `model` has `sign` over [after_s, until_s] (until the end when absent),
+    /// allowing a `settle_s` grace period after `after_s`.
+    SSign {
+        model: ModelName,
+        sign: Sign,
+        after_s: f64,
+        until_s: Option<f64>,
+    },
+    /// s of `model` at the end is below its value at `from_s` by at least `by`, and the
+    /// 1-s averages never rise by more than `tolerance` (a steady fall).
+    SFalls {
+        model: ModelName,
+        from_s: f64,
+        by: f64,
+        #[serde(default = "default_fall_tolerance")]
+        tolerance: f64,
+    },
+    /// The vehicle does not crash.
+    NoCrash {},
+    /// The vehicle crashes (for scenarios that must end badly).
+    Crash {},
+}
+
+fn default_fall_tolerance() -> f64 {
+    0.01
+}
+
+impl Expect {
+    /// A short human name, e.g. `mode_at(t=6, M2)`.
+    pub fn name(&self) -> String {
+        match self {
+            Expect::ModeAt { t_s, mode } => format!("mode_at(t={t_s}, {mode})"),
+            Expect::SwitchWithin { mode, after_s, within_s } => {
+                format!("switch_within({mode}, {within_s} s after t={after_s})")
+            }
+            Expect::NoSwitch {} => "no_switch".into(),
+            Expect::MinAltitudeM { value, after_s } => format!("min_altitude_m({value} after t={after_s})"),
+            Expect::MaxTiltDeg { value, after_s } => format!("max_tilt_deg({value} after t={after_s})"),
+            Expect::SSign { model, sign, after_s, until_s } => {
+                let until = until_s.map_or("end".to_string(), |u| u.to_string());
+                format!("s_sign({model:?} {sign:?} over [{after_s}, {until}])").to_lowercase()
+            }
+            Expect::SFalls { model, from_s, by, .. } => format!("s_falls({model:?} by {by} from t={from_s})").to_lowercase(),
+            Expect::NoCrash {} => "no_crash".into(),
+            Expect::Crash {} => "crash".into(),
+        }
+    }
+}
+
+/// A loaded scenario, its airframe resolved.
+#[derive(Debug, Clone)]
+pub struct Scenario {
+    pub name: String,
+    pub path: PathBuf,
+    pub airframe_path: PathBuf,
+    pub airframe: Airframe,
+    pub duration_s: f64,
+    pub rate_hz: u32,
+    pub seed: u64,
+    pub initial: Initial,
+    pub plant: PlantParams,
+    pub sensors: SensorParams,
+    pub controller: ControllerParams,
+    pub observer: ObserverParams,
+    pub monitor: MonitorParams,
+    pub faults: Vec<Fault>,
+    pub expect: Vec<Expect>,
+}
+
+#[derive(Debug, thiserror::Error)]
+pub enum ScenarioError {
+    #[error("cannot read scenario file {path}: {source}")]
+    Read { path: PathBuf, source: std::io::Error },
+    #[error("scenario {0}")]
+    Toml(#[from] TomlError),
+    #[error("scenario {path}: field `airframe` ({airframe}): {source}")]
+    Airframe { path: PathBuf, airframe: PathBuf, source: Box<AirframeError> },
+    #[error("scenario {path}: field `{field}`: {message}")]
+    Invalid { path: PathBuf, field: String, message: String },
+}
+
+impl Scenario {
+    pub fn load(path: &Path) -> Result<Self, ScenarioError> {
+        let text = std::fs::read_to_string(path)
+            .map_err(|source| ScenarioError::Read { path: path.to_path_buf(), source })?;
+        Self::from_toml(path, &text)
+    }
+
+    /// Parse a scenario; its `airframe` path is relative to the scenario file.
+    pub fn from_toml(path: &Path, text: &str) -> Result<Self, ScenarioError> {
+        let raw: ScenarioToml = from_toml_str(path, text)?;
+        let base = path.parent().unwrap_or(Path::new("."));
+        let airframe_path = base.join(&raw.airframe);
+        let airframe = Airframe::load(&airframe_path).map_err(|e| ScenarioError::Airframe {
+            path: path.to_path_buf(),
+            airframe: raw.airframe.clone(),
+            source: Box::new(e),
+        })?;
+        let name = path.file_stem().map_or_else(|| "scenario".into(), |s| s.to_string_lossy().into_owned());
+        let s = Scenario {
+            name,
+            path: path.to_path_buf(),
+            airframe_path,
+            airframe,
+            duration_s: raw.duration_s.0,
+            rate_hz: raw.rate_hz,
+            seed: raw.seed,
+            initial: raw.initial,
+            plant: raw.plant,
+            sensors: raw.sensors,
+            controller: raw.controller,
+            observer: raw.observer,
+            monitor: raw.monitor,
+            faults: raw.fault,
+            expect: raw.expect,
+        };
+        s.validate()?;
+        Ok(s)
+    }
+
+    fn invalid(&self, field: &str, message: impl Into<String>) -> ScenarioError {
+        ScenarioError::Invalid { path: self.path.clone(), field: field.into(), message: message.into() }
+    }
+
+    fn validate(&self) -> Result<(), ScenarioError> {
+        if !(250..=10_000).contains(&self.rate_hz) {
+            return Err(self.invalid("rate_hz", format!("{} Hz outside 250..=10000", self.rate_hz)));
+        }
+        let nonneg = |field: &str, v: f64| -> Result<(), ScenarioError> {
+            if v.is_finite() && v >= 0.0 { Ok(()) } else { Err(self.invalid(field, format!("must be finite and ≥ 0, got {v}"))) }
+        };
+        let pos = |field: &str, v: f64| -> Result<(), ScenarioError> {
+            if v.is_finite() && v > 0.0 { Ok(()) } else { Err(self.invalid(field, format!("must be finite and > 0, got {v}"))) }
+        };
+        pos("initial.altitude_m", self.initial.altitude_m)?;
+        nonneg("initial.yaw_deg", self.initial.yaw_deg.abs())?;
+        pos("plant.motor_time_constant_s", self.plant.motor_time_constant_s)?;
+        nonneg("plant.drag_n_per_mps", self.plant.drag_n_per_mps)?;
+        for v in self.plant.rotational_drag_nm_per_radps {
+            nonneg("plant.rotational_drag_nm_per_radps", v)?;
+        }
+        pos("plant.crash_speed_mps", self.plant.crash_speed_mps)?;
+        pos("plant.crash_tilt_deg", self.plant.crash_tilt_deg)?;
+        let s = &self.sensors;
+        for (f, v) in [
+            ("sensors.noise_altitude_m", s.noise_altitude_m),
+            ("sensors.noise_vertical_speed_mps", s.noise_vertical_speed_mps),
+            ("sensors.noise_angle_rad", s.noise_angle_rad),
+            ("sensors.noise_rate_radps", s.noise_rate_radps),
+        ] {
+            nonneg(f, v)?;
+        }
+        for v in s.bias {
+            nonneg("sensors.bias", v.abs())?;
+        }
+        if s.delay_cycles > 4096 {
+            return Err(self.invalid("sensors.delay_cycles", format!("{} > 4096", s.delay_cycles)));
+        }
+        let c = &self.controller;
+        for (f, v) in [
+            ("controller.altitude_kp", c.altitude_kp),
+            ("controller.altitude_ki", c.altitude_ki),
+            ("controller.altitude_kd", c.altitude_kd),
+            ("controller.angle_kp", c.angle_kp),
+            ("controller.rate_kp", c.rate_kp),
+            ("controller.rate_ki", c.rate_ki),
+            ("controller.rate_kd", c.rate_kd),
+            ("controller.yaw_kp", c.yaw_kp),
+            ("controller.yaw_rate_kp", c.yaw_rate_kp),
+            ("controller.yaw_rate_ki", c.yaw_rate_ki),
+            ("controller.altitude_i_limit", c.altitude_i_limit),
+            ("controller.rate_i_limit", c.rate_i_limit),
+        ] {
+            nonneg(f, v)?;
+        }
+        pos("controller.max_rate_radps", c.max_rate_radps)?;
+        pos("controller.descent_rate_mps", c.descent_rate_mps)?;
+        if let Some(h) = c.altitude_ref_m {
+            pos("controller.altitude_ref_m", h)?;
+        }
+        let o = &self.observer;
+        pos("observer.sigma_p", o.sigma_p)?;
+        pos("observer.sigma_rate", o.sigma_rate)?;
+        pos("observer.q_thrust", o.q_thrust)?;
+        pos("observer.q_torque", o.q_torque)?;
+        pos("observer.q_accel", o.q_accel)?;
+        for v in o.bias {
+            nonneg("observer.bias", v.abs())?;
+        }
+        nonneg("observer.delay_s", o.delay_s)?;
+        if o.delay_s * f64::from(self.rate_hz) > 4096.0 {
+            return Err(self.invalid("observer.delay_s", "more than 4096 cycles"));
+        }
+        let m = &self.monitor;
+        nonneg("monitor.min_dwell_s", m.min_dwell_s)?;
+        nonneg("monitor.confidence_k", m.confidence_k)?;
+        pos("monitor.stale_after_s", m.stale_after_s)?;
+        nonneg("monitor.arm_after_s", m.arm_after_s)?;
+        nonneg("monitor.upgrade_margin", m.upgrade_margin)?;
+        for (i, f) in self.faults.iter().enumerate() {
+            let field = format!("fault[{i}]");
+            if f.at_s.0 < 0.0 {
+                return Err(self.invalid(&format!("{field}.at_s"), format!("{} < 0", f.at_s.0)));
+            }
+            validate_fault(&f.kind, self.airframe.n_rotors()).map_err(|(k, msg)| self.invalid(&format!("{field}.{k}"), msg))?;
+        }
+        for (i, e) in self.expect.iter().enumerate() {
+            let mode = match e {
+                Expect::ModeAt { mode, .. } | Expect::SwitchWithin { mode, .. } => Some(mode),
+                _ => None,
+            };
+            if let Some(mode) = mode
+                && !["M1", "M2", "M3", "LAND"].contains(&mode.to_ascii_uppercase().as_str())
+            {
+                return Err(self.invalid(&format!("expect[{i}].mode"), format!("`{mode}`: expected M1, M2, M3 or LAND")));
+            }
+        }
+        Ok(())
+    }
+
+    /// Plant cycles in the run.
+    pub fn cycles(&self) -> u64 {
+        (self.duration_s * f64::from(self.rate_hz)).round() as u64
+    }
+
+    pub fn dt(&self) -> f64 {
+        1.0 / f64::from(self.rate_hz)
+    }
+
+    /// The cycle at which a time falls: faults land on exactly this cycle in every run.
+    pub fn cycle_at(&self, t_s: f64) -> u64 {
+        (t_s * f64::from(self.rate_hz)).round() as u64
+    }
+}
+
+/// Check a fault's values; the error names the field.
+pub fn validate_fault(kind: &FaultKind, n_rotors: usize) -> Result<(), (&'static str, String)> {
+    let finite3 = |v: &[f64; 3]| v.iter().all(|x| x.is_finite());
+    match *kind {
+        FaultKind::Rotor { rotor, efficiency } => {
+            if rotor == 0 || rotor > n_rotors {
+                return Err(("rotor", format!("rotor {rotor} outside 1..={n_rotors}")));
+            }
+            if !(0.0..=1.0).contains(&efficiency) {
+                return Err(("efficiency", format!("{efficiency} outside [0, 1]")));
+            }
+        }
+        FaultKind::Payload { mass_kg, offset_m, .. } => {
+            if !(mass_kg.is_finite() && mass_kg >= 0.0) {
+                return Err(("mass_kg", format!("must be finite and ≥ 0, got {mass_kg}")));
+            }
+            if !finite3(&offset_m) {
+                return Err(("offset_m", "must be finite".into()));
+            }
+        }
+        FaultKind::Battery { drain_per_s, min_scale } => {
+            if !(drain_per_s.is_finite() && drain_per_s >= 0.0) {
+                return Err(("drain_per_s", format!("must be finite and ≥ 0, got {drain_per_s}")));
+            }
+            if !(0.0..=1.0).contains(&min_scale) {
+                return Err(("min_scale", format!("{min_scale} outside [0, 1]")));
+            }
+        }
+        FaultKind::Wind { velocity_mps, gust_mps, gust_tau_s } => {
+            if !finite3(&velocity_mps) {
+                return Err(("velocity_mps", "must be finite".into()));
+            }
+            if !(gust_mps.is_finite() && gust_mps >= 0.0) {
+                return Err(("gust_mps", format!("must be finite and ≥ 0, got {gust_mps}")));
+            }
+            if !(gust_tau_s.is_finite() && gust_tau_s > 0.0) {
+                return Err(("gust_tau_s", format!("must be finite and > 0, got {gust_tau_s}")));
+            }
+        }
+        FaultKind::Sensor { bias, noise_scale, .. } => {
+            if !bias.is_finite() {
+                return Err(("bias", "must be finite".into()));
+            }
+            if !(noise_scale.is_finite() && noise_scale >= 0.0) {
+                return Err(("noise_scale", format!("must be finite and ≥ 0, got {noise_scale}")));
+            }
+        }
+        FaultKind::Disturbance { force_n, torque_nm } => {
+            if !finite3(&force_n) {
+                return Err(("force_n", "must be finite".into()));
+            }
+            if !finite3(&torque_nm) {
+                return Err(("torque_nm", "must be finite".into()));
+            }
+        }
+    }
+    Ok(())
+}

@@ -1,0 +1,193 @@
+//! The monitor step: estimate → verdict (ρ, σ, s per model with confidence bounds, and the
+//! dwell-filtered mode). A non-finite or stale estimate gives an explicit invalid verdict.
+
+use nalgebra::Matrix2;
+
+use crate::authority::{Authority, Model, ModelAuthority, acai_lower_bound, doc_from_rho, safety_measure};
+use crate::modes::{Mode, ModeFilter, select_mode};
+use crate::observer::Estimate;
+
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct MonitorSettings {
+    pub sigma_th: [f64; 3],
+    /// k in ρ(d̂) − k √λmax(P_dd).
+    pub confidence_k: f64,
+    pub min_dwell_cycles: u64,
+    /// Switching back to a more capable mode needs its s above this margin.
+    pub upgrade_margin: f64,
+    /// An estimate older than this many cycles is stale.
+    pub stale_after_cycles: u64,
+    /// Before this cycle the monitor reports but does not switch (observer settling).
+    pub arm_at_cycle: u64,
+}
+
+/// Why a verdict is invalid. Codes go on the wire.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
+pub enum Validity {
+    Valid = 0,
+    NonFinite = 1,
+    Stale = 2,
+}
+
+impl Validity {
+    pub fn code(self) -> u32 {
+        self as u32
+    }
+}
+
+/// The monitor's output for one cycle.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Verdict {
+    pub cycle: u64,
+    pub validity: Validity,
+    /// ρ, ρ_max, σ, s of M1, M2, M3 at d̂ (NaN-free only when valid).
+    pub models: [ModelAuthority; 3],
+    /// Confidence lower bounds of ρ and s.
+    pub rho_lower: [f64; 3],
+    pub s_lower: [f64; 3],
+    /// Table 1 on this cycle's s alone.
+    pub wanted: Mode,
+    /// The dwell-filtered mode the controller should fly. Invalid verdicts hold the last mode.
+    pub mode: Mode,
+}
+
+#[derive(Debug, Clone)]
+pub struct SafetyMonitor {
+    authority: Authority,
+    settings: MonitorSettings,
+    filter: ModeFilter,
+    invalid: u64,
+}
+
+impl SafetyMonitor {
+    pub fn new(authority: Authority, settings: MonitorSettings) -> Self {
+        SafetyMonitor { authority, settings, filter: ModeFilter::new(Mode::M1, settings.min_dwell_cycles), invalid: 0 }
+    }
+
+    /// Replace Ω, e.g. after an operator declares a known rotor fault.
+    pub fn set_authority(&mut self, authority: Authority) {
+        self.authority = authority;
+    }
+
+    pub fn mode(&self) -> Mode {
+        self.filter.mode()
+    }
+
+    /// Invalid verdicts so far.
+    pub fn invalid_count(&self) -> u64 {
+        self.invalid
+    }
+
+    /// Evaluate the estimate that arrived at plant cycle `now`.
+    pub fn step(&mut self, now: u64, est: &Estimate) -> Verdict {
+        let finite = est.d_hat.iter().chain(est.p_dd.iter()).all(|v| v.is_finite());
+        let stale = now.saturating_sub(est.cycle) > self.settings.stale_after_cycles;
+        let validity = if !finite {
+            Validity::NonFinite
+        } else if stale {
+            Validity::Stale
+        } else {
+            Validity::Valid
+        };
+        let nan = ModelAuthority { rho: f64::NAN, rho_max: f64::NAN, sigma: f64::NAN, s: f64::NAN };
+        if validity != Validity::Valid {
+            self.invalid += 1;
+            return Verdict {
+                cycle: now,
+                validity,
+                models: [nan; 3],
+                rho_lower: [f64::NAN; 3],
+                s_lower: [f64::NAN; 3],
+                wanted: self.filter.mode(),
+                mode: self.filter.mode(),
+            };
+        }
+        let models = self.authority.evaluate_all(&est.d_hat, &self.settings.sigma_th);
+        let p = &est.p_dd;
+        let k = self.settings.confidence_k;
+        let rho_lower = [
+            acai_lower_bound(models[0].rho, p, k),
+            acai_lower_bound(models[1].rho, &p.fixed_view::<3, 3>(0, 0).into_owned(), k),
+            acai_lower_bound(models[2].rho, &Matrix2::new(p[(1, 1)], p[(1, 2)], p[(2, 1)], p[(2, 2)]), k),
+        ];
+        let s_lower = Model::ALL.map(|m| {
+            let i = m.index();
+            safety_measure(doc_from_rho(rho_lower[i], models[i].rho_max), self.settings.sigma_th[i])
+        });
+        let s = [models[0].s, models[1].s, models[2].s];
+        let wanted = select_mode(s);
+        let upgrade = select_mode(s.map(|v| v - self.settings.upgrade_margin));
+        let mode = if now >= self.settings.arm_at_cycle {
+            self.filter.update_with_margin(wanted, upgrade)
+        } else {
+            self.filter.mode()
+        };
+        Verdict { cycle: now, validity, models, rho_lower, s_lower, wanted, mode }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use hil_harness::MAX_ROTORS;
+    use nalgebra::{Matrix4, SMatrix, Vector4};
+
+    fn hexa() -> Authority {
+        // PNPNPN hexacopter of the seed.
+        let mut b = SMatrix::<f64, 4, MAX_ROTORS>::zeros();
+        for j in 0..6 {
+            let phi = (60.0 * j as f64).to_radians();
+            let w = if j % 2 == 0 { 0.1 } else { -0.1 };
+            b.set_column(j, &Vector4::new(1.0, -0.275 * phi.sin(), 0.275 * phi.cos(), w));
+        }
+        let mut k = [0.0; MAX_ROTORS];
+        k[..6].fill(6.125);
+        Authority::from_matrix(&b, &k, &[1.0; MAX_ROTORS], 6).expect("authority")
+    }
+
+    fn settings() -> MonitorSettings {
+        MonitorSettings {
+            sigma_th: [0.4; 3],
+            confidence_k: 3.0,
+            min_dwell_cycles: 3,
+            upgrade_margin: 0.0,
+            stale_after_cycles: 5,
+            arm_at_cycle: 0,
+        }
+    }
+
+    fn est(cycle: u64, d: Vector4<f64>) -> Estimate {
+        Estimate { cycle, d_hat: d, p_dd: Matrix4::identity() * 1e-4 }
+    }
+
+    #[test]
+    fn hover_is_m1_and_seed_d0_is_m2() {
+        let mut m = SafetyMonitor::new(hexa(), settings());
+        let v = m.step(0, &est(0, Vector4::new(15.043, 0.0, 0.0, 0.0)));
+        assert_eq!(v.validity, Validity::Valid);
+        assert_eq!(v.mode, Mode::M1);
+        assert!(v.s_lower[0] < v.models[0].s);
+        // The seed's post-failure disturbance d0 ≈ [21, −1.4, 0.9, 0.6].
+        let d0 = Vector4::new(21.168, -1.4587, 0.8422, -0.6125);
+        let v = m.step(1, &est(1, d0));
+        assert!(v.models[0].s < 0.0 && v.models[1].s > 0.0);
+        assert_eq!(v.wanted, Mode::M2);
+        assert_eq!(v.mode, Mode::M2);
+    }
+
+    #[test]
+    fn nan_and_stale_estimates_are_invalid_and_hold_the_mode() {
+        let mut m = SafetyMonitor::new(hexa(), settings());
+        let mut e = est(10, Vector4::new(15.0, 0.0, 0.0, 0.0));
+        e.d_hat[2] = f64::NAN;
+        let v = m.step(10, &e);
+        assert_eq!(v.validity, Validity::NonFinite);
+        assert_eq!(v.mode, Mode::M1);
+        let v = m.step(20, &est(10, Vector4::new(15.0, 0.0, 0.0, 0.0)));
+        assert_eq!(v.validity, Validity::Stale);
+        let mut e = est(21, Vector4::new(15.0, 0.0, 0.0, 0.0));
+        e.p_dd[(0, 3)] = f64::INFINITY;
+        assert_eq!(m.step(21, &e).validity, Validity::NonFinite);
+        assert_eq!(m.invalid_count(), 3);
+    }
+}

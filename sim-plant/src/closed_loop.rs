@@ -1,0 +1,439 @@
+//! The closed loop in one process: plant + controller, observer and monitor, stepped through
+//! exactly the functions the separate roles call. Also the run summary and expectations.
+
+use hil_harness::scenario::{Expect, FaultKind, Sign};
+use hil_harness::{MAX_ROTORS, Scenario};
+use monitor::{
+    Authority, AuthorityError, DisturbanceObserver, Estimate, Measurement, Mode, MonitorSettings, ObserverTuning,
+    SafetyMonitor, Verdict, observer::ObserverError,
+};
+use serde::Serialize;
+
+use crate::allocation::{AllocationError, Thrusts};
+use crate::controller::{Command, FlightController, Sensed};
+use crate::dynamics::euler;
+use crate::plant::{Contact, Plant};
+
+#[derive(Debug, thiserror::Error)]
+pub enum SimError {
+    #[error(transparent)]
+    Allocation(#[from] AllocationError),
+    #[error(transparent)]
+    Authority(#[from] AuthorityError),
+    #[error(transparent)]
+    Observer(#[from] ObserverError),
+}
+
+/// The fault timeline of a scenario, as (cycle, fault) sorted by cycle (stable: file order
+/// within a cycle). The fault injector publishes exactly these.
+pub fn fault_schedule(s: &Scenario) -> Vec<(u64, FaultKind)> {
+    let mut v: Vec<(u64, FaultKind)> = s.faults.iter().map(|f| (s.cycle_at(f.at_s.0), f.kind)).collect();
+    v.sort_by_key(|(c, _)| *c);
+    v
+}
+
+pub fn observer_tuning(s: &Scenario) -> ObserverTuning {
+    let o = &s.observer;
+    ObserverTuning {
+        dt: s.dt(),
+        mass_kg: s.airframe.mass_kg,
+        inertia_kgm2: s.airframe.inertia_kgm2,
+        gravity_mps2: s.airframe.gravity_mps2,
+        rotational_damping: s.plant.rotational_drag_nm_per_radps,
+        sigma_p: o.sigma_p,
+        sigma_rate: o.sigma_rate,
+        q_thrust: o.q_thrust,
+        q_torque: o.q_torque,
+        q_accel: o.q_accel,
+        bias: o.bias,
+        delay_cycles: (o.delay_s * f64::from(s.rate_hz)).round() as usize,
+    }
+}
+
+pub fn monitor_settings(s: &Scenario) -> MonitorSettings {
+    let m = &s.monitor;
+    let cycles = |t: f64| (t * f64::from(s.rate_hz)).round() as u64;
+    MonitorSettings {
+        sigma_th: s.airframe.sigma_th,
+        confidence_k: m.confidence_k,
+        min_dwell_cycles: cycles(m.min_dwell_s),
+        upgrade_margin: m.upgrade_margin,
+        stale_after_cycles: cycles(m.stale_after_s).max(1) + cycles(s.observer.delay_s),
+        arm_at_cycle: cycles(m.arm_after_s),
+    }
+}
+
+/// The monitor as the scenario configures it: nominal Ω (the fault is unknown to it).
+pub fn safety_monitor(s: &Scenario) -> Result<SafetyMonitor, SimError> {
+    Ok(SafetyMonitor::new(Authority::new(&s.airframe, &[1.0; MAX_ROTORS])?, monitor_settings(s)))
+}
+
+pub fn disturbance_observer(s: &Scenario) -> Result<DisturbanceObserver, SimError> {
+    Ok(DisturbanceObserver::new(observer_tuning(s), s.initial.altitude_m)?)
+}
+
+/// What the plant publishes each cycle.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct PlantOutput {
+    pub cycle: u64,
+    /// Simulated time at the end of the step, s.
+    pub t_s: f64,
+    pub position_ned: [f64; 3],
+    pub velocity_ned: [f64; 3],
+    /// True roll, pitch, yaw, rad.
+    pub euler: [f64; 3],
+    pub rates: [f64; 3],
+    /// Measured outputs at the end of the step (what the observer and the next cycle's
+    /// controller see).
+    pub sensed: Sensed,
+    pub command: Command,
+    /// Actual rotor thrusts, N.
+    pub thrust: Thrusts,
+    /// The mode the controller flew this cycle.
+    pub mode: Mode,
+    pub contact: Contact,
+    pub tilt_deg: f64,
+}
+
+impl PlantOutput {
+    /// The observer's input for this cycle.
+    pub fn measurement(&self) -> Measurement {
+        Measurement {
+            cycle: self.cycle,
+            y: [self.sensed.altitude_m, self.sensed.euler[0], self.sensed.euler[1], self.sensed.euler[2]],
+            rates: self.sensed.rates,
+            u_cmd: self.command.u_cmd.into(),
+        }
+    }
+}
+
+/// Plant + flight controller: the `plant` role's per-cycle work.
+#[derive(Debug, Clone)]
+pub struct PlantLoop {
+    plant: Plant,
+    controller: FlightController,
+    sensed: Sensed,
+    switching: bool,
+    /// Landed in LAND mode or crashed: motors stopped for good (a real vehicle disarms).
+    disarmed: bool,
+}
+
+impl PlantLoop {
+    pub fn new(s: &Scenario) -> Result<Self, SimError> {
+        let yaw = s.initial.yaw_deg.to_radians();
+        let altitude_ref = s.controller.altitude_ref_m.unwrap_or(s.initial.altitude_m);
+        let controller = FlightController::new(&s.airframe, s.controller, s.dt(), altitude_ref, yaw)?;
+        let hover = controller.hover_command();
+        let plant = Plant::new(&s.airframe, s.plant, s.sensors, s.dt(), s.seed, s.initial.altitude_m, yaw, &hover.f_cmd);
+        let sensed = Sensed { altitude_m: s.initial.altitude_m, climb_mps: 0.0, euler: [0.0, 0.0, yaw], rates: [0.0; 3] };
+        Ok(PlantLoop { plant, controller, sensed, switching: s.controller.switching, disarmed: false })
+    }
+
+    pub fn plant(&self) -> &Plant {
+        &self.plant
+    }
+
+    /// Cycle k: apply the faults due at k and the latest valid verdict's mode, run the
+    /// controller on the last measurement, integrate one step.
+    pub fn cycle(&mut self, k: u64, faults: &[FaultKind], verdict_mode: Option<Mode>) -> PlantOutput {
+        for f in faults {
+            self.plant.apply_fault(f);
+        }
+        if self.switching
+            && !self.disarmed
+            && let Some(mode) = verdict_mode
+        {
+            self.controller.set_mode(mode, self.sensed.euler[2]);
+        }
+        let mode = self.controller.mode();
+        let mut command = self.controller.update(&self.sensed);
+        if self.disarmed {
+            command.f_cmd = Thrusts::zeros();
+            command.u_cmd = nalgebra::Vector4::zeros();
+        }
+        self.sensed = self.plant.step(&command.f_cmd);
+        let contact = self.plant.contact();
+        if (mode == Mode::Land && contact != Contact::Airborne) || contact == Contact::Crashed {
+            self.disarmed = true;
+        }
+        let b = &self.plant.body;
+        PlantOutput {
+            cycle: k,
+            t_s: self.plant.time_s(),
+            position_ned: b.position.into(),
+            velocity_ned: b.velocity.into(),
+            euler: euler(&b.attitude),
+            rates: b.rates.into(),
+            sensed: self.sensed,
+            command,
+            thrust: *self.plant.thrust(),
+            mode,
+            contact: self.plant.contact(),
+            tilt_deg: self.plant.tilt_deg(),
+        }
+    }
+}
+
+/// One cycle of the whole loop.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct CycleRecord {
+    pub plant: PlantOutput,
+    pub estimate: Estimate,
+    pub verdict: Verdict,
+}
+
+/// The in-process closed loop (`bench sim`).
+#[derive(Debug)]
+pub struct ClosedLoop {
+    pub plant: PlantLoop,
+    pub observer: DisturbanceObserver,
+    pub monitor: SafetyMonitor,
+    schedule: Vec<(u64, FaultKind)>,
+    next_fault: usize,
+    cycle: u64,
+    last_mode: Option<Mode>,
+    due: Vec<FaultKind>,
+}
+
+impl ClosedLoop {
+    pub fn new(s: &Scenario) -> Result<Self, SimError> {
+        let schedule = fault_schedule(s);
+        Ok(ClosedLoop {
+            plant: PlantLoop::new(s)?,
+            observer: disturbance_observer(s)?,
+            monitor: safety_monitor(s)?,
+            due: Vec::with_capacity(schedule.len()),
+            schedule,
+            next_fault: 0,
+            cycle: 0,
+            last_mode: None,
+        })
+    }
+
+    /// One cycle: plant k, estimate k, verdict k (used by the plant at k + 1).
+    pub fn step(&mut self) -> CycleRecord {
+        let k = self.cycle;
+        self.due.clear();
+        while let Some((c, f)) = self.schedule.get(self.next_fault)
+            && *c <= k
+        {
+            self.due.push(*f);
+            self.next_fault += 1;
+        }
+        let plant = self.plant.cycle(k, &self.due, self.last_mode);
+        let estimate = self.observer.step(&plant.measurement());
+        let verdict = self.monitor.step(k, &estimate);
+        self.last_mode = verdict_mode(&verdict);
+        self.cycle += 1;
+        CycleRecord { plant, estimate, verdict }
+    }
+}
+
+/// The mode a verdict asks the plant to fly; invalid verdicts ask for nothing.
+pub fn verdict_mode(v: &Verdict) -> Option<Mode> {
+    (v.validity == monitor::Validity::Valid).then_some(v.mode)
+}
+
+#[derive(Debug, Clone, Serialize, PartialEq)]
+pub struct ModeSwitch {
+    pub t_s: f64,
+    pub from: String,
+    pub to: String,
+}
+
+#[derive(Debug, Clone, Serialize, PartialEq)]
+pub struct FinalState {
+    pub altitude_m: f64,
+    pub tilt_deg: f64,
+}
+
+#[derive(Debug, Clone, Serialize, PartialEq)]
+pub struct ExpectationResult {
+    pub name: String,
+    pub passed: bool,
+    pub detail: String,
+}
+
+/// The run summary (`--json`).
+#[derive(Debug, Clone, Serialize, PartialEq)]
+pub struct Summary {
+    pub scenario: String,
+    pub seed: u64,
+    pub cycles: u64,
+    pub duration_s: f64,
+    pub mode_switches: Vec<ModeSwitch>,
+    /// Minimum s per model over valid verdicts after the monitor armed.
+    pub min_s: [f64; 3],
+    #[serde(rename = "final")]
+    pub final_state: FinalState,
+    pub crashed: bool,
+    pub landed: bool,
+    pub invalid_verdicts: u64,
+    pub expectations: Vec<ExpectationResult>,
+}
+
+impl Summary {
+    pub fn passed(&self) -> bool {
+        self.expectations.iter().all(|e| e.passed)
+    }
+}
+
+/// The compact per-cycle trace the expectations are checked on.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct TracePoint {
+    pub t_s: f64,
+    pub altitude_m: f64,
+    pub tilt_deg: f64,
+    pub mode: Mode,
+    pub s: [f64; 3],
+    pub valid: bool,
+}
+
+impl TracePoint {
+    pub fn of(r: &CycleRecord) -> Self {
+        TracePoint {
+            t_s: r.plant.t_s,
+            altitude_m: -r.plant.position_ned[2],
+            tilt_deg: r.plant.tilt_deg,
+            mode: r.plant.mode,
+            s: r.verdict.models.map(|m| m.s),
+            valid: r.verdict.validity == monitor::Validity::Valid,
+        }
+    }
+}
+
+/// Build the summary and check every expectation of the scenario on a trace.
+pub fn summarise(s: &Scenario, trace: &[TracePoint], contact: Contact, invalid: u64) -> Summary {
+    let mut switches = Vec::new();
+    for w in trace.windows(2) {
+        if w[1].mode != w[0].mode {
+            switches.push(ModeSwitch { t_s: w[1].t_s, from: w[0].mode.name().into(), to: w[1].mode.name().into() });
+        }
+    }
+    let arm = s.monitor.arm_after_s;
+    let mut min_s = [f64::INFINITY; 3];
+    for p in trace.iter().filter(|p| p.valid && p.t_s >= arm) {
+        for i in 0..3 {
+            min_s[i] = min_s[i].min(p.s[i]);
+        }
+    }
+    let last = trace.last().copied();
+    let final_state = FinalState {
+        altitude_m: last.map_or(f64::NAN, |p| p.altitude_m),
+        tilt_deg: last.map_or(f64::NAN, |p| p.tilt_deg),
+    };
+    let crashed = contact == Contact::Crashed;
+    let expectations = s.expect.iter().map(|e| check(e, trace, &switches, crashed)).collect();
+    Summary {
+        scenario: s.name.clone(),
+        seed: s.seed,
+        cycles: trace.len() as u64,
+        duration_s: s.duration_s,
+        mode_switches: switches,
+        min_s,
+        final_state,
+        crashed,
+        landed: contact == Contact::Landed,
+        invalid_verdicts: invalid,
+        expectations,
+    }
+}
+
+fn parse_mode(m: &str) -> Mode {
+    m.parse().unwrap_or(Mode::Land)
+}
+
+fn check(e: &Expect, trace: &[TracePoint], switches: &[ModeSwitch], crashed: bool) -> ExpectationResult {
+    let (passed, detail) = match e {
+        Expect::ModeAt { t_s, mode } => {
+            let want = parse_mode(mode);
+            match trace.iter().find(|p| p.t_s >= *t_s - 1e-9) {
+                Some(p) => (p.mode == want, format!("mode at t={:.3} s is {}", p.t_s, p.mode)),
+                None => (false, format!("the run ended before t={t_s}")),
+            }
+        }
+        Expect::SwitchWithin { mode, after_s, within_s } => {
+            let want = parse_mode(mode);
+            match switches.iter().find(|w| w.t_s >= *after_s && parse_mode(&w.to) == want) {
+                Some(w) => {
+                    let dt = w.t_s - after_s;
+                    (dt <= *within_s, format!("switched to {} {:.3} s after t={after_s}", w.to, dt))
+                }
+                None => (false, format!("no switch to {mode} after t={after_s}")),
+            }
+        }
+        Expect::NoSwitch {} => (switches.is_empty(), format!("{} switches", switches.len())),
+        Expect::MinAltitudeM { value, after_s } => {
+            let m = trace.iter().filter(|p| p.t_s >= *after_s).map(|p| p.altitude_m).fold(f64::INFINITY, f64::min);
+            (m >= *value, format!("minimum altitude {m:.3} m"))
+        }
+        Expect::MaxTiltDeg { value, after_s } => {
+            let m = trace.iter().filter(|p| p.t_s >= *after_s).map(|p| p.tilt_deg).fold(0.0, f64::max);
+            (m <= *value, format!("maximum tilt {m:.2}°"))
+        }
+        Expect::SSign { model, sign, after_s, until_s } => {
+            let i = model.index();
+            let until = until_s.unwrap_or(f64::INFINITY);
+            let window: Vec<&TracePoint> = trace.iter().filter(|p| p.t_s >= *after_s && p.t_s <= until).collect();
+            let bad = window.iter().find(|p| {
+                !p.valid
+                    || match sign {
+                        Sign::Positive => p.s[i].is_nan() || p.s[i] <= 0.0,
+                        Sign::Negative => p.s[i].is_nan() || p.s[i] >= 0.0,
+                    }
+            });
+            let (lo, hi) = window.iter().fold((f64::INFINITY, f64::NEG_INFINITY), |(lo, hi), p| (lo.min(p.s[i]), hi.max(p.s[i])));
+            match (window.is_empty(), bad) {
+                (true, _) => (false, "no samples in the window".into()),
+                (false, Some(p)) => (false, format!("s{} = {:.4} at t={:.3} s", i + 1, p.s[i], p.t_s)),
+                (false, None) => (true, format!("s{} in [{lo:.4}, {hi:.4}]", i + 1)),
+            }
+        }
+        Expect::SFalls { model, from_s, by, tolerance } => {
+            let i = model.index();
+            // 1-s means of s over the window: a steady fall never rises by more than `tolerance`.
+            let pts: Vec<&TracePoint> = trace.iter().filter(|p| p.t_s >= *from_s && p.valid).collect();
+            let mut means = Vec::new();
+            let mut start = *from_s;
+            let (mut sum, mut n) = (0.0, 0usize);
+            for p in &pts {
+                if p.t_s >= start + 1.0 {
+                    if n > 0 {
+                        means.push(sum / n as f64);
+                    }
+                    start += 1.0;
+                    sum = 0.0;
+                    n = 0;
+                }
+                sum += p.s[i];
+                n += 1;
+            }
+            if means.len() < 2 {
+                (false, "window shorter than 2 s".into())
+            } else {
+                let fall = means[0] - means[means.len() - 1];
+                let worst_rise = means.windows(2).map(|w| w[1] - w[0]).fold(f64::NEG_INFINITY, f64::max);
+                (
+                    fall >= *by && worst_rise <= *tolerance,
+                    format!("1-s means of s{} fall by {fall:.4} (largest rise {worst_rise:.4})", i + 1),
+                )
+            }
+        }
+        Expect::NoCrash {} => (!crashed, if crashed { "crashed".into() } else { "no crash".into() }),
+        Expect::Crash {} => (crashed, if crashed { "crashed".into() } else { "no crash".into() }),
+    };
+    ExpectationResult { name: e.name(), passed, detail }
+}
+
+/// Run a scenario to the end, calling `each` on every cycle.
+pub fn run_scenario(s: &Scenario, mut each: impl FnMut(&CycleRecord)) -> Result<Summary, SimError> {
+    let mut sim = ClosedLoop::new(s)?;
+    let n = s.cycles();
+    let mut trace = Vec::with_capacity(n as usize);
+    for _ in 0..n {
+        let r = sim.step();
+        each(&r);
+        trace.push(TracePoint::of(&r));
+    }
+    Ok(summarise(s, &trace, sim.plant.plant().contact(), sim.monitor.invalid_count()))
+}
