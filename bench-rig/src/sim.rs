@@ -21,20 +21,56 @@ pub struct SimArgs {
     /// Write every cycle to this CSV file.
     #[arg(long, value_name = "FILE")]
     pub csv: Option<PathBuf>,
+    /// Override the scenario's control allocation: pinv (seed eq. 2) or qp (clarabel).
+    #[arg(long, value_parser = ["pinv", "qp"])]
+    pub allocation: Option<String>,
+    /// Override the scenario's seed.
+    #[arg(long)]
+    pub seed: Option<u64>,
+}
+
+/// Apply the command-line overrides shared by `sim` and `run`.
+pub fn apply_overrides(s: &mut Scenario, allocation: Option<&str>, seed: Option<u64>) {
+    if let Some(a) = allocation {
+        s.controller.allocation =
+            if a == "qp" { hil_harness::scenario::Allocation::Qp } else { hil_harness::scenario::Allocation::Pinv };
+    }
+    if let Some(seed) = seed {
+        s.seed = seed;
+    }
 }
 
 /// The CSV header; one row per cycle follows.
 pub fn csv_header(n: usize) -> String {
     let mut h = vec![
-        "cycle", "t_s", "x_m", "y_m", "z_m", "vx_mps", "vy_mps", "vz_mps", "roll_rad", "pitch_rad", "yaw_rad", "p_radps",
-        "q_radps", "r_radps", "h_meas_m", "roll_meas_rad", "pitch_meas_rad", "yaw_meas_rad",
+        "cycle",
+        "t_s",
+        "x_m",
+        "y_m",
+        "z_m",
+        "vx_mps",
+        "vy_mps",
+        "vz_mps",
+        "roll_rad",
+        "pitch_rad",
+        "yaw_rad",
+        "p_radps",
+        "q_radps",
+        "r_radps",
+        "h_meas_m",
+        "roll_meas_rad",
+        "pitch_meas_rad",
+        "yaw_meas_rad",
     ]
     .into_iter()
     .map(String::from)
     .collect::<Vec<_>>();
     h.extend((1..=n).map(|i| format!("f_cmd{i}_n")));
     h.extend((1..=n).map(|i| format!("f{i}_n")));
-    h.extend(["d1_n", "d2_nm", "d3_nm", "d4_nm", "sigma1", "sigma2", "sigma3", "s1", "s2", "s3", "mode", "valid"].map(String::from));
+    h.extend(
+        ["d1_n", "d2_nm", "d3_nm", "d4_nm", "sigma1", "sigma2", "sigma3", "s1", "s2", "s3", "mode", "valid"]
+            .map(String::from),
+    );
     h.join(",")
 }
 
@@ -89,11 +125,13 @@ pub fn print_summary(s: &Summary) {
 }
 
 pub fn run(args: &SimArgs) -> Result<ExitCode, CliError> {
-    let scenario = Scenario::load(&args.scenario).map_err(|e| CliError::usage(e.into()))?;
+    let mut scenario = Scenario::load(&args.scenario).map_err(|e| CliError::usage(e.into()))?;
+    apply_overrides(&mut scenario, args.allocation.as_deref(), args.seed);
     let n = scenario.airframe.n_rotors();
     let mut csv = match &args.csv {
         Some(path) => {
-            let f = std::fs::File::create(path).with_context(|| format!("cannot create CSV file {}", path.display()))?;
+            let f =
+                std::fs::File::create(path).with_context(|| format!("cannot create CSV file {}", path.display()))?;
             let mut w = std::io::BufWriter::new(f);
             writeln!(w, "{}", csv_header(n)).context("writing CSV")?;
             Some((w, path.clone()))

@@ -207,8 +207,8 @@ impl Default for ObserverParams {
         ObserverParams {
             sigma_p: 0.1,
             sigma_rate: 0.02,
-            q_thrust: 20.0,
-            q_torque: 2.0,
+            q_thrust: 2.0,
+            q_torque: 0.5,
             q_accel: 0.5,
             bias: [0.0; 4],
             delay_s: 0.0,
@@ -222,6 +222,9 @@ impl Default for ObserverParams {
 pub struct MonitorParams {
     /// Minimum dwell time of a mode, s.
     pub min_dwell_s: f64,
+    /// A downgrade must be asked for continuously this long, s (one noisy sample cannot
+    /// drop the mode).
+    pub confirm_s: f64,
     /// k of the confidence bound ρ(d̂) − k √λmax(P_dd).
     pub confidence_k: f64,
     /// An estimate older than this is stale, s.
@@ -234,7 +237,14 @@ pub struct MonitorParams {
 
 impl Default for MonitorParams {
     fn default() -> Self {
-        MonitorParams { min_dwell_s: 0.5, confidence_k: 3.0, stale_after_s: 0.05, arm_after_s: 1.0, upgrade_margin: 0.1 }
+        MonitorParams {
+            min_dwell_s: 0.5,
+            confirm_s: 0.05,
+            confidence_k: 3.0,
+            stale_after_s: 0.05,
+            arm_after_s: 1.0,
+            upgrade_margin: 0.1,
+        }
     }
 }
 
@@ -368,12 +378,7 @@ pub enum Expect {
     },
     /// s of `model` has `sign` over [after_s, until_s] (until the end when absent),
     /// allowing a `settle_s` grace period after `after_s`.
-    SSign {
-        model: ModelName,
-        sign: Sign,
-        after_s: f64,
-        until_s: Option<f64>,
-    },
+    SSign { model: ModelName, sign: Sign, after_s: f64, until_s: Option<f64> },
     /// s of `model` at the end is below its value at `from_s` by at least `by`, and the
     /// 1-s averages never rise by more than `tolerance` (a steady fall).
     SFalls {
@@ -408,7 +413,9 @@ impl Expect {
                 let until = until_s.map_or("end".to_string(), |u| u.to_string());
                 format!("s_sign({model:?} {sign:?} over [{after_s}, {until}])").to_lowercase()
             }
-            Expect::SFalls { model, from_s, by, .. } => format!("s_falls({model:?} by {by} from t={from_s})").to_lowercase(),
+            Expect::SFalls { model, from_s, by, .. } => {
+                format!("s_falls({model:?} by {by} from t={from_s})").to_lowercase()
+            }
             Expect::NoCrash {} => "no_crash".into(),
             Expect::Crash {} => "crash".into(),
         }
@@ -449,8 +456,8 @@ pub enum ScenarioError {
 
 impl Scenario {
     pub fn load(path: &Path) -> Result<Self, ScenarioError> {
-        let text = std::fs::read_to_string(path)
-            .map_err(|source| ScenarioError::Read { path: path.to_path_buf(), source })?;
+        let text =
+            std::fs::read_to_string(path).map_err(|source| ScenarioError::Read { path: path.to_path_buf(), source })?;
         Self::from_toml(path, &text)
     }
 
@@ -495,10 +502,18 @@ impl Scenario {
             return Err(self.invalid("rate_hz", format!("{} Hz outside 250..=10000", self.rate_hz)));
         }
         let nonneg = |field: &str, v: f64| -> Result<(), ScenarioError> {
-            if v.is_finite() && v >= 0.0 { Ok(()) } else { Err(self.invalid(field, format!("must be finite and ≥ 0, got {v}"))) }
+            if v.is_finite() && v >= 0.0 {
+                Ok(())
+            } else {
+                Err(self.invalid(field, format!("must be finite and ≥ 0, got {v}")))
+            }
         };
         let pos = |field: &str, v: f64| -> Result<(), ScenarioError> {
-            if v.is_finite() && v > 0.0 { Ok(()) } else { Err(self.invalid(field, format!("must be finite and > 0, got {v}"))) }
+            if v.is_finite() && v > 0.0 {
+                Ok(())
+            } else {
+                Err(self.invalid(field, format!("must be finite and > 0, got {v}")))
+            }
         };
         pos("initial.altitude_m", self.initial.altitude_m)?;
         nonneg("initial.yaw_deg", self.initial.yaw_deg.abs())?;
@@ -561,6 +576,7 @@ impl Scenario {
         }
         let m = &self.monitor;
         nonneg("monitor.min_dwell_s", m.min_dwell_s)?;
+        nonneg("monitor.confirm_s", m.confirm_s)?;
         nonneg("monitor.confidence_k", m.confidence_k)?;
         pos("monitor.stale_after_s", m.stale_after_s)?;
         nonneg("monitor.arm_after_s", m.arm_after_s)?;
@@ -570,7 +586,8 @@ impl Scenario {
             if f.at_s.0 < 0.0 {
                 return Err(self.invalid(&format!("{field}.at_s"), format!("{} < 0", f.at_s.0)));
             }
-            validate_fault(&f.kind, self.airframe.n_rotors()).map_err(|(k, msg)| self.invalid(&format!("{field}.{k}"), msg))?;
+            validate_fault(&f.kind, self.airframe.n_rotors())
+                .map_err(|(k, msg)| self.invalid(&format!("{field}.{k}"), msg))?;
         }
         for (i, e) in self.expect.iter().enumerate() {
             let mode = match e {
@@ -580,7 +597,9 @@ impl Scenario {
             if let Some(mode) = mode
                 && !["M1", "M2", "M3", "LAND"].contains(&mode.to_ascii_uppercase().as_str())
             {
-                return Err(self.invalid(&format!("expect[{i}].mode"), format!("`{mode}`: expected M1, M2, M3 or LAND")));
+                return Err(
+                    self.invalid(&format!("expect[{i}].mode"), format!("`{mode}`: expected M1, M2, M3 or LAND"))
+                );
             }
         }
         Ok(())
@@ -658,4 +677,61 @@ pub fn validate_fault(kind: &FaultKind, n_rotors: usize) -> Result<(), (&'static
         }
     }
     Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn dir() -> PathBuf {
+        Path::new(env!("CARGO_MANIFEST_DIR")).join("../configs/scenarios")
+    }
+
+    fn parse(text: &str) -> Result<Scenario, ScenarioError> {
+        Scenario::from_toml(&dir().join("test.toml"), text)
+    }
+
+    const OK: &str = r#"
+airframe = "../airframes/hexa-du2015-pnpnpn.toml"
+duration_s = 2.0
+[[fault]]
+at_s = 1.0
+kind = "rotor"
+rotor = 2
+efficiency = 0.0
+[[expect]]
+kind = "mode_at"
+t_s = 1.5
+mode = "M2"
+"#;
+
+    #[test]
+    fn minimal_scenario_loads_with_defaults() {
+        let s = parse(OK).expect("valid");
+        assert_eq!(s.rate_hz, 1000);
+        assert_eq!(s.cycles(), 2000);
+        assert_eq!(s.cycle_at(1.0), 1000);
+        assert_eq!(s.faults[0].kind, FaultKind::Rotor { rotor: 2, efficiency: 0.0 });
+        assert_eq!(s.initial.altitude_m, 1.0);
+    }
+
+    #[test]
+    fn errors_name_file_line_and_field() {
+        let e = parse(&OK.replace("duration_s = 2.0", "duration_s = 2.0\nduraton = 1")).expect_err("typo").to_string();
+        assert!(e.contains("test.toml:4:1") && e.contains("duraton"), "{e}");
+        let e = parse(&OK.replace("kind = \"rotor\"", "kind = \"propeller\"")).expect_err("kind").to_string();
+        assert!(e.contains("test.toml:") && e.contains("propeller"), "{e}");
+        let e = parse(&OK.replace("rotor = 2", "rotor = 7")).expect_err("rotor").to_string();
+        assert!(e.contains("fault[0].rotor") && e.contains("rotor 7"), "{e}");
+        let e = parse(&OK.replace("mode = \"M2\"", "mode = \"M5\"")).expect_err("mode").to_string();
+        assert!(e.contains("expect[0].mode"), "{e}");
+        let e =
+            parse(&OK.replace("duration_s = 2.0", "duration_s = 2.0\nrate_hz = 100")).expect_err("rate").to_string();
+        assert!(e.contains("rate_hz"), "{e}");
+        let e =
+            parse(&OK.replace("../airframes/hexa-du2015-pnpnpn.toml", "nope.toml")).expect_err("airframe").to_string();
+        assert!(e.contains("nope.toml"), "{e}");
+        let e = parse(&OK.replace("efficiency = 0.0", "efficiency = 0.0\nmass_kg = 1")).expect_err("field").to_string();
+        assert!(e.contains("mass_kg"), "{e}");
+    }
 }

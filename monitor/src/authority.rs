@@ -458,3 +458,31 @@ impl Authority {
         }
     }
 }
+
+/// The largest payload (kg) at `offset_m` from the CoG (body frame) for which hover keeps
+/// σ1 ≥ σ_th: the payload adds weight Δm g and the torque of that weight about the CoG,
+/// d = [(m + Δm) g, −r_y Δm g, r_x Δm g, 0]. Bisection to 0.1 g; None if even hover
+/// without payload is below the threshold.
+pub fn max_payload_kg(airframe: &Airframe, offset_m: [f64; 3], sigma_th: f64) -> Result<Option<f64>, AuthorityError> {
+    let auth = Authority::new(airframe, &[1.0; MAX_ROTORS])?;
+    let g = airframe.gravity_mps2;
+    let sigma = |dm: f64| {
+        let d = Vector4::new((airframe.mass_kg + dm) * g, -offset_m[1] * dm * g, offset_m[0] * dm * g, 0.0);
+        auth.m1.degree_of_controllability(&d)
+    };
+    if sigma(0.0) < sigma_th {
+        return Ok(None);
+    }
+    let (mut lo, mut hi) = (0.0, airframe.mass_kg);
+    while sigma(hi) >= sigma_th {
+        hi *= 2.0;
+        if hi > 1e6 {
+            return Ok(Some(f64::INFINITY));
+        }
+    }
+    while hi - lo > 1e-4 {
+        let mid = 0.5 * (lo + hi);
+        if sigma(mid) >= sigma_th { lo = mid } else { hi = mid }
+    }
+    Ok(Some(lo))
+}

@@ -83,17 +83,32 @@ pub fn select_mode(s: [f64; 3]) -> Mode {
 /// A switch back to a more capable mode also needs it to have been asked for continuously
 /// for `min_dwell` cycles, with s above an upgrade margin (the caller applies Table 1 to
 /// s − margin), so a noisy or marginal s cannot chatter back and forth.
+/// A downgrade also needs Table 1 to have asked for a lower mode for `confirm` cycles in a
+/// row: one noisy sample cannot drop the mode, at a cost of `confirm` cycles of latency.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub struct ModeFilter {
     min_dwell: u64,
+    confirm: u64,
     mode: Mode,
     held: u64,
     upgrade_for: u64,
+    downgrade_for: u64,
 }
 
 impl ModeFilter {
     pub fn new(initial: Mode, min_dwell_cycles: u64) -> Self {
-        ModeFilter { min_dwell: min_dwell_cycles, mode: initial, held: min_dwell_cycles, upgrade_for: 0 }
+        Self::with_confirmation(initial, min_dwell_cycles, 1)
+    }
+
+    pub fn with_confirmation(initial: Mode, min_dwell_cycles: u64, confirm_cycles: u64) -> Self {
+        ModeFilter {
+            min_dwell: min_dwell_cycles,
+            confirm: confirm_cycles.max(1),
+            mode: initial,
+            held: min_dwell_cycles,
+            upgrade_for: 0,
+            downgrade_for: 0,
+        }
     }
 
     pub fn mode(&self) -> Mode {
@@ -114,9 +129,14 @@ impl ModeFilter {
         } else {
             self.upgrade_for = 0;
         }
+        if wanted > self.mode {
+            self.downgrade_for = self.downgrade_for.saturating_add(1);
+        } else {
+            self.downgrade_for = 0;
+        }
         let dwelt = self.held >= self.min_dwell;
         let switch = if wanted > self.mode {
-            dwelt
+            dwelt && self.downgrade_for >= self.confirm
         } else if wanted < self.mode {
             dwelt && self.upgrade_for >= self.min_dwell
         } else {
@@ -126,6 +146,7 @@ impl ModeFilter {
             self.mode = wanted;
             self.held = 0;
             self.upgrade_for = 0;
+            self.downgrade_for = 0;
         }
         self.mode
     }
@@ -181,6 +202,16 @@ mod tests {
         assert_eq!(f.update(Mode::M1), Mode::M2);
         assert_eq!(f.update(Mode::M1), Mode::M2);
         assert_eq!(f.update(Mode::M1), Mode::M1);
+    }
+
+    #[test]
+    fn one_noisy_sample_does_not_downgrade() {
+        let mut f = ModeFilter::with_confirmation(Mode::M1, 0, 3);
+        assert_eq!(f.update(Mode::M2), Mode::M1);
+        assert_eq!(f.update(Mode::M1), Mode::M1);
+        assert_eq!(f.update(Mode::M2), Mode::M1);
+        assert_eq!(f.update(Mode::M2), Mode::M1);
+        assert_eq!(f.update(Mode::M2), Mode::M2);
     }
 
     #[test]

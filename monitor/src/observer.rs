@@ -148,7 +148,12 @@ impl DisturbanceObserver {
             let qd = if i == 0 { t.q_thrust } else { t.q_torque };
             q[(8 + i, 8 + i)] = qd * qd * dt;
         }
-        let r = [t.sigma_p * t.sigma_p, t.sigma_rate * t.sigma_rate, t.sigma_rate * t.sigma_rate, t.sigma_rate * t.sigma_rate];
+        let r = [
+            t.sigma_p * t.sigma_p,
+            t.sigma_rate * t.sigma_rate,
+            t.sigma_rate * t.sigma_rate,
+            t.sigma_rate * t.sigma_rate,
+        ];
         let mut x = Vec12::zeros();
         x[0] = altitude_m;
         x[8] = t.mass_kg * t.gravity_mps2;
@@ -298,8 +303,10 @@ mod tests {
 
     #[test]
     fn yaw_innovation_wraps() {
-        assert!((wrap_angle(3.0 * std::f64::consts::PI) - std::f64::consts::PI).abs() < 1e-12
-            || (wrap_angle(3.0 * std::f64::consts::PI) + std::f64::consts::PI).abs() < 1e-12);
+        assert!(
+            (wrap_angle(3.0 * std::f64::consts::PI) - std::f64::consts::PI).abs() < 1e-12
+                || (wrap_angle(3.0 * std::f64::consts::PI) + std::f64::consts::PI).abs() < 1e-12
+        );
         assert!((wrap_angle(0.1 - std::f64::consts::TAU) - 0.1).abs() < 1e-12);
     }
 

@@ -13,6 +13,8 @@ pub struct MonitorSettings {
     /// k in ρ(d̂) − k √λmax(P_dd).
     pub confidence_k: f64,
     pub min_dwell_cycles: u64,
+    /// A downgrade must be asked for this many cycles in a row.
+    pub confirm_cycles: u64,
     /// Switching back to a more capable mode needs its s above this margin.
     pub upgrade_margin: f64,
     /// An estimate older than this many cycles is stale.
@@ -61,7 +63,8 @@ pub struct SafetyMonitor {
 
 impl SafetyMonitor {
     pub fn new(authority: Authority, settings: MonitorSettings) -> Self {
-        SafetyMonitor { authority, settings, filter: ModeFilter::new(Mode::M1, settings.min_dwell_cycles), invalid: 0 }
+        let filter = ModeFilter::with_confirmation(Mode::M1, settings.min_dwell_cycles, settings.confirm_cycles);
+        SafetyMonitor { authority, settings, filter, invalid: 0 }
     }
 
     /// Replace Ω, e.g. after an operator declares a known rotor fault.
@@ -150,6 +153,7 @@ mod tests {
             sigma_th: [0.4; 3],
             confidence_k: 3.0,
             min_dwell_cycles: 3,
+            confirm_cycles: 1,
             upgrade_margin: 0.0,
             stale_after_cycles: 5,
             arm_at_cycle: 0,

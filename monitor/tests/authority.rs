@@ -261,3 +261,14 @@ proptest! {
         prop_assert!(set.acai(&m) <= set.rho_max() + 1e-12);
     }
 }
+
+/// The seed's m_max = 126 g for the Qball-X4 at σ_th = 0.3993 (§5.2), which the shipped
+/// Qball-like airframe reproduces at the CoG; off-centre the limit is lower.
+#[test]
+fn qball_max_payload() {
+    let a = airframe("qball-x4-like.toml");
+    let m = monitor::authority::max_payload_kg(&a, [0.0; 3], a.sigma_th[0]).expect("ok").expect("some");
+    assert!((m - 0.126).abs() < 0.001, "{m}");
+    let off = monitor::authority::max_payload_kg(&a, [0.1, 0.0, 0.0], a.sigma_th[0]).expect("ok").expect("some");
+    assert!(off < m, "{off} vs {m}");
+}

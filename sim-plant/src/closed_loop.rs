@@ -57,6 +57,7 @@ pub fn monitor_settings(s: &Scenario) -> MonitorSettings {
         sigma_th: s.airframe.sigma_th,
         confidence_k: m.confidence_k,
         min_dwell_cycles: cycles(m.min_dwell_s),
+        confirm_cycles: cycles(m.confirm_s).max(1),
         upgrade_margin: m.upgrade_margin,
         stale_after_cycles: cycles(m.stale_after_s).max(1) + cycles(s.observer.delay_s),
         arm_at_cycle: cycles(m.arm_after_s),
@@ -124,8 +125,9 @@ impl PlantLoop {
         let altitude_ref = s.controller.altitude_ref_m.unwrap_or(s.initial.altitude_m);
         let controller = FlightController::new(&s.airframe, s.controller, s.dt(), altitude_ref, yaw)?;
         let hover = controller.hover_command();
-        let plant = Plant::new(&s.airframe, s.plant, s.sensors, s.dt(), s.seed, s.initial.altitude_m, yaw, &hover.f_cmd);
-        let sensed = Sensed { altitude_m: s.initial.altitude_m, climb_mps: 0.0, euler: [0.0, 0.0, yaw], rates: [0.0; 3] };
+        let plant = Plant::new(s, &hover.f_cmd);
+        let sensed =
+            Sensed { altitude_m: s.initial.altitude_m, climb_mps: 0.0, euler: [0.0, 0.0, yaw], rates: [0.0; 3] };
         Ok(PlantLoop { plant, controller, sensed, switching: s.controller.switching, disarmed: false })
     }
 
@@ -382,7 +384,8 @@ fn check(e: &Expect, trace: &[TracePoint], switches: &[ModeSwitch], crashed: boo
                         Sign::Negative => p.s[i].is_nan() || p.s[i] >= 0.0,
                     }
             });
-            let (lo, hi) = window.iter().fold((f64::INFINITY, f64::NEG_INFINITY), |(lo, hi), p| (lo.min(p.s[i]), hi.max(p.s[i])));
+            let (lo, hi) =
+                window.iter().fold((f64::INFINITY, f64::NEG_INFINITY), |(lo, hi), p| (lo.min(p.s[i]), hi.max(p.s[i])));
             match (window.is_empty(), bad) {
                 (true, _) => (false, "no samples in the window".into()),
                 (false, Some(p)) => (false, format!("s{} = {:.4} at t={:.3} s", i + 1, p.s[i], p.t_s)),

@@ -2,7 +2,7 @@
 //! battery, wind, ground contact and noisy, biased, delayed sensors.
 
 use hil_harness::scenario::{FaultKind, PlantParams, SensorParams};
-use hil_harness::{Airframe, MAX_ROTORS};
+use hil_harness::{Airframe, MAX_ROTORS, Scenario};
 use nalgebra::{Matrix3, UnitQuaternion, Vector3};
 use rand::SeedableRng;
 use rand_distr::{Distribution, StandardNormal};
@@ -55,7 +55,7 @@ pub struct Plant {
     pub body: RigidBodyState,
     /// Actual rotor thrusts (after lag, clamp and efficiency), N.
     thrust: Thrusts,
-    /// Thrust the motors are converging to before efficiency, N.
+    /// Commanded thrust after motor lag, before efficiency and battery, N.
     motor: Thrusts,
     efficiency: [f64; MAX_ROTORS],
     payload: Option<Payload>,
@@ -74,17 +74,11 @@ pub struct Plant {
 }
 
 impl Plant {
-    /// Hovering at `altitude_m`, level, heading `yaw_rad`, with rotors at `hover_thrust`.
-    pub fn new(
-        airframe: &Airframe,
-        params: PlantParams,
-        sensors: SensorParams,
-        dt: f64,
-        seed: u64,
-        altitude_m: f64,
-        yaw_rad: f64,
-        hover_thrust: &Thrusts,
-    ) -> Self {
+    /// Hovering at the scenario's initial altitude, level, at its initial heading, with
+    /// rotors at `hover_thrust`.
+    pub fn new(s: &Scenario, hover_thrust: &Thrusts) -> Self {
+        let (airframe, params, sensors, dt, seed) = (&s.airframe, s.plant, s.sensors, s.dt(), s.seed);
+        let (altitude_m, yaw_rad) = (s.initial.altitude_m, s.initial.yaw_deg.to_radians());
         let body = RigidBodyState {
             position: Vector3::new(0.0, 0.0, -altitude_m),
             velocity: Vector3::zeros(),
@@ -164,7 +158,8 @@ impl Plant {
             }
             FaultKind::Wind { velocity_mps, gust_mps, gust_tau_s } => {
                 let gust = self.wind.map_or(Vector3::zeros(), |w| w.gust);
-                self.wind = Some(Wind { mean: Vector3::from(velocity_mps), gust_sigma: gust_mps, gust_tau: gust_tau_s, gust });
+                self.wind =
+                    Some(Wind { mean: Vector3::from(velocity_mps), gust_sigma: gust_mps, gust_tau: gust_tau_s, gust });
             }
             FaultKind::Sensor { channel, bias, noise_scale } => {
                 self.sensor_bias[channel.index()] = self.sensors.bias[channel.index()] + bias;
@@ -206,10 +201,12 @@ impl Plant {
                 self.thrust[i] = 0.0;
                 continue;
             }
-            let target = f_cmd[i].clamp(0.0, self.airframe.rotors[i].max_thrust_n * scale);
+            let target = f_cmd[i].clamp(0.0, self.airframe.rotors[i].max_thrust_n);
             let target = if target.is_finite() { target } else { 0.0 };
             self.motor[i] += alpha * (target - self.motor[i]);
-            self.thrust[i] = self.motor[i] * self.efficiency[i];
+            // A sagging battery gives less thrust for the same command, up to a lower maximum:
+            // to the controller it looks like added weight (seed §5.2).
+            self.thrust[i] = self.motor[i] * self.efficiency[i] * scale;
         }
 
         let b = self.airframe.effectiveness();
@@ -220,7 +217,8 @@ impl Plant {
                 let r = p.offset_m;
                 let j = j0 + p.mass_kg * (Matrix3::identity() * r.norm_squared() - r * r.transpose());
                 // The payload's weight acts at its offset: a torque about the CoG in the body frame.
-                let w_body = self.body.attitude.inverse() * Vector3::new(0.0, 0.0, p.mass_kg * self.airframe.gravity_mps2);
+                let w_body =
+                    self.body.attitude.inverse() * Vector3::new(0.0, 0.0, p.mass_kg * self.airframe.gravity_mps2);
                 (self.airframe.mass_kg + p.mass_kg, j, r.cross(&w_body))
             }
             None => (self.airframe.mass_kg, j0, Vector3::zeros()),

@@ -1,0 +1,102 @@
+//! `bench sim` as a user runs it.
+
+use std::path::PathBuf;
+use std::process::{Command, Output};
+
+fn scenarios() -> PathBuf {
+    PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../configs/scenarios")
+}
+
+fn bench(args: &[&str]) -> Output {
+    Command::new(env!("CARGO_BIN_EXE_bench")).args(args).output().expect("bench runs")
+}
+
+fn tmp(name: &str) -> PathBuf {
+    let d = std::env::temp_dir().join(format!("bench-sim-{}-{name}", std::process::id()));
+    std::fs::create_dir_all(&d).expect("tmp");
+    d
+}
+
+#[test]
+fn json_summary_has_the_documented_fields() {
+    let f = scenarios().join("hexa-rotor2-fail.toml");
+    let out = bench(&["sim", f.to_str().expect("utf8"), "--json"]);
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    let v: serde_json::Value = serde_json::from_slice(&out.stdout).expect("json");
+    let sw = v["mode_switches"].as_array().expect("switches");
+    assert_eq!(sw[0]["from"], "M1");
+    assert_eq!(sw[0]["to"], "M2");
+    assert!(sw[0]["t_s"].as_f64().expect("t") > 5.0);
+    assert_eq!(v["min_s"].as_array().expect("min_s").len(), 3);
+    assert!(v["final"]["altitude_m"].is_f64() && v["final"]["tilt_deg"].is_f64());
+    assert_eq!(v["crashed"], false);
+    assert!(v["expectations"].as_array().expect("list").iter().all(|e| e["passed"] == true && e["name"].is_string()));
+}
+
+#[test]
+fn csv_is_bit_identical_across_runs() {
+    let d = tmp("csv");
+    let f = scenarios().join("hexa-rotor2-fail.toml");
+    let (a, b) = (d.join("a.csv"), d.join("b.csv"));
+    for p in [&a, &b] {
+        let out = bench(&["sim", f.to_str().expect("utf8"), "--csv", p.to_str().expect("utf8")]);
+        assert!(out.status.success());
+    }
+    let (x, y) = (std::fs::read(&a).expect("a"), std::fs::read(&b).expect("b"));
+    assert!(x.len() > 1_000_000, "a full log: {} bytes", x.len());
+    assert!(x == y, "two runs differ");
+    let text = String::from_utf8(x).expect("utf8");
+    let header = text.lines().next().expect("header");
+    for col in ["t_s", "f_cmd6_n", "f6_n", "d1_n", "sigma1", "s3", "mode", "h_meas_m"] {
+        assert!(header.split(',').any(|c| c == col), "{col} in {header}");
+    }
+    assert_eq!(text.lines().count(), 12_001);
+    std::fs::remove_dir_all(&d).ok();
+}
+
+#[test]
+fn failed_expectation_exits_non_zero() {
+    let d = tmp("fail");
+    let f = d.join("impossible.toml");
+    let airframe = scenarios().join("../airframes/hexa-du2015-pnpnpn.toml");
+    std::fs::write(
+        &f,
+        format!(
+            "airframe = {:?}\nduration_s = 1.0\n[[expect]]\nkind = \"mode_at\"\nt_s = 0.5\nmode = \"M3\"\n",
+            airframe.to_str().expect("utf8")
+        ),
+    )
+    .expect("write");
+    let out = bench(&["sim", f.to_str().expect("utf8")]);
+    assert_eq!(out.status.code(), Some(1));
+    assert!(String::from_utf8_lossy(&out.stdout).contains("[FAIL] mode_at"));
+    std::fs::remove_dir_all(&d).ok();
+}
+
+#[test]
+fn malformed_scenario_names_file_line_and_field() {
+    let d = tmp("bad");
+    let f = d.join("bad.toml");
+    let text = std::fs::read_to_string(scenarios().join("hexa-rotor2-fail.toml"))
+        .expect("read")
+        .replace("../airframes/", &format!("{}/", scenarios().join("../airframes").display()))
+        .replace("efficiency = 0.0", "efficency = 0.0");
+    std::fs::write(&f, text).expect("write");
+    let out = bench(&["sim", f.to_str().expect("utf8")]);
+    assert_eq!(out.status.code(), Some(2));
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(err.contains("bad.toml:") && err.contains("efficency"), "{err}");
+    let out = bench(&["sim", "no/such/scenario.toml"]);
+    assert_eq!(out.status.code(), Some(2));
+    assert!(String::from_utf8_lossy(&out.stderr).contains("no/such/scenario.toml"));
+    std::fs::remove_dir_all(&d).ok();
+}
+
+#[test]
+fn qp_allocation_runs_the_failure_scenario() {
+    let f = scenarios().join("hexa-rotor2-fail.toml");
+    let out = bench(&["sim", f.to_str().expect("utf8"), "--allocation", "qp", "--json"]);
+    let v: serde_json::Value = serde_json::from_slice(&out.stdout).expect("json");
+    assert_eq!(v["crashed"], false, "{v}");
+    assert_eq!(v["mode_switches"][0]["to"], "M2");
+}
