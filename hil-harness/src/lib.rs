@@ -2,7 +2,9 @@
 //! fixed-layout samples and bus that the roles share. Depends on no other crate here.
 
 pub mod airframe;
+pub mod bus;
 pub mod config;
+pub mod samples;
 pub mod scenario;
 
 pub use airframe::{Airframe, AirframeError, Rotor, Spin};

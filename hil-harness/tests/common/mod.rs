@@ -1,0 +1,68 @@
+//! Shared test helpers: an isolated run per test, and re-executing the test binary as a child
+//! role.
+
+#![allow(dead_code)]
+
+use std::process::{Child, Command, ExitStatus};
+use std::time::{Duration, Instant};
+
+use hil_harness::bus::{self, BusConfig, RUN_ID_ENV};
+
+/// Env var that turns a test binary into a child role: value = child mode.
+pub const CHILD_ENV: &str = "HIL_TEST_CHILD";
+
+/// One isolated iceoryx2 instance; removes the run's files when dropped.
+pub struct TestRun {
+    pub bus: BusConfig,
+}
+
+impl TestRun {
+    pub fn new(tag: &str) -> Self {
+        let id = BusConfig::new_run_id(tag);
+        Self { bus: BusConfig::for_run(&id).expect("valid run id") }
+    }
+}
+
+impl Drop for TestRun {
+    fn drop(&mut self) {
+        if let Err(e) = bus::remove_run_files(&self.bus) {
+            eprintln!("cleanup of {} failed: {e}", self.bus.prefix());
+        }
+    }
+}
+
+/// If this process was started as a child, runs `body(mode, bus)` and exits with its code.
+pub fn child_entry(body: impl FnOnce(&str, BusConfig) -> i32) {
+    if let Ok(mode) = std::env::var(CHILD_ENV) {
+        let bus = BusConfig::from_env().expect("child got a run id");
+        let code = body(&mode, bus);
+        std::process::exit(code);
+    }
+}
+
+/// Re-executes this test binary, running only `test_name`, in child `mode`.
+pub fn spawn_child(test_name: &str, mode: &str, bus: &BusConfig) -> Child {
+    let exe = std::env::current_exe().expect("test binary path");
+    Command::new(exe)
+        .args(["--exact", test_name, "--nocapture", "--test-threads=1"])
+        .env(CHILD_ENV, mode)
+        .env(RUN_ID_ENV, bus.run_id())
+        .spawn()
+        .expect("spawn child")
+}
+
+/// Waits for the child; kills it after `watchdog` so a broken test fails instead of hanging.
+pub fn wait_child(child: &mut Child, watchdog: Duration) -> ExitStatus {
+    let start = Instant::now();
+    loop {
+        if let Some(status) = child.try_wait().expect("try_wait") {
+            return status;
+        }
+        if start.elapsed() > watchdog {
+            let _ = child.kill();
+            let status = child.wait().expect("wait");
+            panic!("child hung for {watchdog:?}, killed: {status}");
+        }
+        std::thread::sleep(Duration::from_millis(5));
+    }
+}

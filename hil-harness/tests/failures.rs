@@ -1,0 +1,218 @@
+//! A role that is `kill -9`'d mid-run, and a role stopped by SIGTERM/SIGINT while waiting.
+
+mod common;
+
+use std::time::Duration;
+
+use common::{TestRun, child_entry, spawn_child, wait_child};
+use hil_harness::bus::{self, Backpressure, BusError, RoleNode, SubscriberOptions, WaitStrategy};
+use hil_harness::samples::{DisturbanceEstimate, PlantSample, Role, SampleHeader};
+use rustix::process::{Pid, Signal, kill_process};
+
+const TIMEOUT: Duration = Duration::from_secs(10);
+const WATCHDOG: Duration = Duration::from_secs(60);
+
+/// Child observer: echoes until killed, or until a stop request when `expect_stop`.
+fn observer(bus: &bus::BusConfig, wait: WaitStrategy) -> Result<(), BusError> {
+    let node = RoleNode::create(bus, Role::Observer)?;
+    let plant = node.subscriber::<PlantSample>(SubscriberOptions::default())?;
+    let estimate = node.publisher::<DisturbanceEstimate>(Backpressure::default())?;
+    let control = node.control()?;
+    control.announce_ready()?;
+    loop {
+        let s = plant.recv(wait, Duration::from_secs(60))?;
+        let mut out = DisturbanceEstimate { header: SampleHeader::new(s.header.cycle, 0), ..Default::default() };
+        estimate.publish(&mut out)?;
+    }
+}
+
+/// Child observer that waits in a WaitSet and relies on iceoryx2's own termination report.
+fn waitset_observer(bus: &bus::BusConfig) -> i32 {
+    use iceoryx2::prelude::CallbackProgression;
+    use iceoryx2::waitset::WaitSetRunResult;
+    let node = RoleNode::create(bus, Role::Observer).expect("node");
+    let plant = node.subscriber::<PlantSample>(SubscriberOptions::default()).expect("sub");
+    let estimate = node.publisher::<DisturbanceEstimate>(Backpressure::default()).expect("pub");
+    let control = node.control().expect("control");
+    control.announce_ready().expect("ready");
+    let waitset = node.waitset().expect("waitset");
+    let _guard = waitset.attach_notification(plant.listener()).expect("attach");
+    // The interval bounds the wait in case the signal lands on another thread (libtest).
+    let _tick = waitset.attach_interval(Duration::from_millis(50)).expect("tick");
+    let result = waitset.wait_and_process(|_| {
+        let _ = plant.drain_wakeups();
+        while let Ok(Some(s)) = plant.try_recv() {
+            let mut out = DisturbanceEstimate { header: SampleHeader::new(s.header.cycle, 0), ..Default::default() };
+            if estimate.publish(&mut out).is_err() {
+                return CallbackProgression::Stop;
+            }
+        }
+        CallbackProgression::Continue
+    });
+    match result {
+        Ok(WaitSetRunResult::TerminationRequest | WaitSetRunResult::Interrupt) if bus::stop_requested() => 0,
+        other => {
+            eprintln!("waitset ended with {other:?}");
+            1
+        }
+    }
+}
+
+fn child_body(mode: &str, bus: bus::BusConfig) -> i32 {
+    if mode == "waitset" {
+        return waitset_observer(&bus);
+    }
+    let wait = match mode {
+        "spin" => WaitStrategy::Spin,
+        _ => WaitStrategy::Block,
+    };
+    match observer(&bus, wait) {
+        Err(BusError::Stopped { .. }) => 0,
+        other => {
+            eprintln!("observer ended with {other:?}");
+            1
+        }
+    }
+}
+
+struct Plant {
+    node: RoleNode,
+    control: bus::ControlChannel,
+    estimates: bus::TopicSubscriber<DisturbanceEstimate>,
+    publisher: bus::TopicPublisher<PlantSample>,
+}
+
+impl Plant {
+    fn new(run: &TestRun) -> Self {
+        let node = RoleNode::create(&run.bus, Role::Plant).expect("node");
+        let control = node.control().expect("control");
+        let estimates = node.subscriber(SubscriberOptions::default()).expect("sub");
+        let publisher = node.publisher(Backpressure::Block { give_up_after: Duration::from_millis(200) }).expect("pub");
+        Self { node, control, estimates, publisher }
+    }
+
+    fn start(&self, test: &str, mode: &str) -> std::process::Child {
+        let mut child = spawn_child(test, mode, self.node.bus());
+        self.control
+            .wait_for_ready(&[Role::Observer], TIMEOUT, || match child.try_wait() {
+                Ok(None) => Ok(()),
+                _ => Err(BusError::NotReady { missing: vec![Role::Observer], waited: Duration::ZERO }),
+            })
+            .expect("observer ready");
+        child
+    }
+
+    fn cycles(&self, range: std::ops::Range<u64>) {
+        for k in range {
+            let mut s = PlantSample { header: SampleHeader::new(k, 0), ..Default::default() };
+            assert_eq!(self.publisher.publish(&mut s).expect("publish"), 1);
+            self.estimates.recv_cycle(k, WaitStrategy::Block, TIMEOUT).expect("estimate");
+        }
+    }
+}
+
+fn node_monitors(run: &TestRun) -> usize {
+    bus::run_files(&run.bus).iter().filter(|p| p.to_string_lossy().ends_with(".node_monitor")).count()
+}
+
+#[test]
+fn stale_resources_of_a_killed_role_are_removed() {
+    child_entry(child_body);
+    let run = TestRun::new("kill");
+    {
+        let plant = Plant::new(&run);
+        let mut child = plant.start("stale_resources_of_a_killed_role_are_removed", "block");
+        plant.cycles(0..100);
+
+        child.kill().expect("kill -9"); // SIGKILL: no destructor runs
+        let _ = child.wait();
+        assert_eq!(node_monitors(&run), 2, "dead node still on disk");
+        assert_eq!(plant.publisher.subscriber_count(), 1, "dead subscriber still attached");
+        // The dead subscriber's queue fills up, then backpressure gives up: the peer-loss signal.
+        let queue = SubscriberOptions::default().buffer;
+        let mut accepted = 0;
+        let err = loop {
+            let mut s = PlantSample { header: SampleHeader::new(100 + accepted as u64, 0), ..Default::default() };
+            match plant.publisher.publish(&mut s) {
+                Ok(1) => accepted += 1,
+                other => break other,
+            }
+        };
+        assert_eq!(accepted, queue);
+        assert!(matches!(err, Err(BusError::Backpressure { role: Role::Plant, .. })), "{err:?}");
+
+        let report = bus::cleanup_dead_nodes(&run.bus).expect("cleanup");
+        assert_eq!((report.alive, report.cleaned, report.failed), (1, 1, 0), "{report:?}");
+        assert_eq!(node_monitors(&run), 1);
+        assert_eq!(plant.publisher.subscriber_count(), 0);
+        assert_eq!(plant.publisher.publish(&mut PlantSample::default()).expect("no subscriber left"), 0);
+
+        // A restarted observer gets the same services back.
+        let mut child = plant.start("stale_resources_of_a_killed_role_are_removed", "block");
+        plant.cycles(100..200);
+        kill_process(Pid::from_child(&child), Signal::TERM).expect("SIGTERM");
+        assert!(wait_child(&mut child, WATCHDOG).success());
+    }
+    bus::remove_run_files(&run.bus).expect("remove");
+    assert!(bus::run_files(&run.bus).is_empty(), "{:?}", bus::run_files(&run.bus));
+}
+
+fn stop_by_signal(test: &str, mode: &str, signal: Signal) {
+    let run = TestRun::new("sig");
+    {
+        let plant = Plant::new(&run);
+        let mut child = plant.start(test, mode);
+        plant.cycles(0..10);
+        // Child now waits for cycle 10 (blocked in the kernel or spinning).
+        std::thread::sleep(Duration::from_millis(50));
+        kill_process(Pid::from_child(&child), signal).expect("signal");
+        let status = wait_child(&mut child, WATCHDOG);
+        assert!(status.success(), "{status}");
+        let report = bus::cleanup_dead_nodes(&run.bus).expect("list");
+        assert_eq!((report.alive, report.cleaned), (1, 0), "child exited cleanly: {report:?}");
+    }
+    bus::remove_run_files(&run.bus).expect("remove");
+    assert!(bus::run_files(&run.bus).is_empty(), "{:?}", bus::run_files(&run.bus));
+}
+
+#[test]
+fn sigterm_stops_a_blocked_role() {
+    child_entry(child_body);
+    stop_by_signal("sigterm_stops_a_blocked_role", "block", Signal::TERM);
+}
+
+#[test]
+fn sigint_stops_a_spinning_role() {
+    child_entry(child_body);
+    stop_by_signal("sigint_stops_a_spinning_role", "spin", Signal::INT);
+}
+
+#[test]
+fn sweep_removes_a_whole_killed_run_but_not_a_live_one() {
+    child_entry(child_body);
+    let dead = TestRun::new("swd");
+    let live = TestRun::new("swl");
+    let mut child = spawn_child("sweep_removes_a_whole_killed_run_but_not_a_live_one", "block", &dead.bus);
+    // Wait until the child's node exists, then kill the whole "run".
+    let t = std::time::Instant::now();
+    while bus::alive_nodes(&dead.bus).expect("list") == 0 {
+        assert!(t.elapsed() < TIMEOUT, "child never created its node");
+        std::thread::sleep(Duration::from_millis(5));
+    }
+    let _live_node = RoleNode::create(&live.bus, Role::Monitor).expect("live node");
+    child.kill().expect("kill -9");
+    let _ = child.wait();
+    assert!(!bus::run_files(&dead.bus).is_empty());
+
+    let removed = bus::sweep_dead_runs(bus::DEFAULT_ROOT).expect("sweep");
+    assert!(removed.contains(&dead.bus.run_id().to_owned()), "{removed:?}");
+    assert!(!removed.contains(&live.bus.run_id().to_owned()), "{removed:?}");
+    assert!(bus::run_files(&dead.bus).is_empty(), "{:?}", bus::run_files(&dead.bus));
+    assert!(!bus::run_files(&live.bus).is_empty());
+}
+
+#[test]
+fn sigterm_ends_a_waitset_loop() {
+    child_entry(child_body);
+    stop_by_signal("sigterm_ends_a_waitset_loop", "waitset", Signal::TERM);
+}
