@@ -2,6 +2,10 @@
 
 pub mod acai;
 pub mod cli_args;
+pub mod inject;
+pub mod record;
+pub mod roles;
+pub mod run;
 pub mod sim;
 
 use std::process::ExitCode;
@@ -22,6 +26,20 @@ pub enum Command {
     Acai(acai::AcaiArgs),
     /// Run a scenario's closed loop (plant, controller, observer, monitor) in one process.
     Sim(sim::SimArgs),
+    /// Run a scenario on the bench: every role a separate process over iceoryx2.
+    Run(run::RunArgs),
+    /// Send a fault to a running bench, applied at its next cycle.
+    Inject(inject::InjectArgs),
+    /// Show the running benches, their run ids and roles.
+    List,
+    /// Role: the plant simulator and flight controller (started by `bench run`).
+    Plant(roles::RoleArgs),
+    /// Role: the Kalman disturbance observer (started by `bench run`).
+    Observer(roles::RoleArgs),
+    /// Role: the safety monitor (started by `bench run`).
+    Monitor(roles::RoleArgs),
+    /// Role: the fault injector (started by `bench run`).
+    FaultInjector(roles::RoleArgs),
 }
 
 /// An error with the exit code it deserves: 2 for bad input (arguments, files), 1 otherwise.
@@ -57,6 +75,13 @@ pub fn run(cli: Cli) -> Result<ExitCode, CliError> {
     match cli.command {
         Command::Acai(args) => acai::run(&args),
         Command::Sim(args) => sim::run(&args),
+        Command::Run(args) => run::run(&args),
+        Command::Inject(args) => inject::inject(&args),
+        Command::List => inject::list(),
+        Command::Plant(args) => Ok(roles::plant(&args)?),
+        Command::Observer(args) => Ok(roles::observer(&args)?),
+        Command::Monitor(args) => Ok(roles::monitor(&args)?),
+        Command::FaultInjector(args) => Ok(roles::fault_injector(&args)?),
     }
 }
 

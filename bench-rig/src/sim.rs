@@ -7,7 +7,11 @@ use std::process::ExitCode;
 use anyhow::Context;
 use clap::Args;
 use hil_harness::Scenario;
+use hil_harness::samples::{FaultCommand, HEADER_FINAL, Role, SampleHeader};
+use sim_plant::closed_loop::{cycle_samples, fault_schedule};
 use sim_plant::{CycleRecord, Summary, run_scenario};
+
+use crate::record::Recorder;
 
 use crate::CliError;
 
@@ -27,6 +31,9 @@ pub struct SimArgs {
     /// Override the scenario's seed.
     #[arg(long)]
     pub seed: Option<u64>,
+    /// Also write a run folder (run.mcap, summary.json) laid out as `bench run` writes it.
+    #[arg(long, value_name = "DIR")]
+    pub out: Option<PathBuf>,
 }
 
 /// Apply the command-line overrides shared by `sim` and `run`.
@@ -138,13 +145,48 @@ pub fn run(args: &SimArgs) -> Result<ExitCode, CliError> {
         }
         None => None,
     };
+    let mut recorder = match &args.out {
+        Some(dir) => {
+            std::fs::create_dir_all(dir).with_context(|| format!("cannot create run folder {}", dir.display()))?;
+            let mut rec = Recorder::create(&dir.join("run.mcap"))?;
+            // The fault timeline as the fault injector publishes it, end marker included.
+            for (cycle, kind) in fault_schedule(&scenario) {
+                let mut f = FaultCommand::from_kind(cycle, &kind);
+                f.header.source = Role::FaultInjector as u32;
+                rec.fault(&f)?;
+            }
+            let mut end = FaultCommand {
+                header: SampleHeader { flags: HEADER_FINAL, ..Default::default() },
+                ..Default::default()
+            };
+            end.header.source = Role::FaultInjector as u32;
+            rec.fault(&end)?;
+            Some(rec)
+        }
+        None => None,
+    };
     let mut io_error = None;
+    let mut rec_error = None;
+    let last = scenario.cycles().saturating_sub(1);
     let summary = run_scenario(&scenario, |r| {
         if let Some((w, _)) = csv.as_mut()
             && io_error.is_none()
             && let Err(e) = writeln!(w, "{}", csv_row(r, n))
         {
             io_error = Some(e);
+        }
+        if let Some(rec) = recorder.as_mut()
+            && rec_error.is_none()
+        {
+            let (mut p, mut e, mut v) = cycle_samples(&scenario, r);
+            if r.plant.cycle == last {
+                for h in [&mut p.header, &mut e.header, &mut v.header] {
+                    h.flags |= HEADER_FINAL;
+                }
+            }
+            if let Err(err) = rec.plant(&p).and_then(|_| rec.estimate(&e)).and_then(|_| rec.verdict(&v)) {
+                rec_error = Some(err);
+            }
         }
     })
     .map_err(|e| CliError::usage(anyhow::Error::from(e).context(format!("scenario {}", args.scenario.display()))))?;
@@ -153,6 +195,14 @@ pub fn run(args: &SimArgs) -> Result<ExitCode, CliError> {
             return Err(anyhow::Error::from(e).context(format!("writing {}", path.display())).into());
         }
         w.flush().with_context(|| format!("writing {}", path.display()))?;
+    }
+    if let Some(e) = rec_error {
+        return Err(e.into());
+    }
+    if let (Some(rec), Some(dir)) = (recorder, &args.out) {
+        rec.finish()?;
+        std::fs::write(dir.join("summary.json"), serde_json::to_vec_pretty(&summary).map_err(anyhow::Error::from)?)
+            .with_context(|| format!("writing {}", dir.join("summary.json").display()))?;
     }
     if args.json {
         println!("{}", serde_json::to_string_pretty(&summary).map_err(anyhow::Error::from)?);

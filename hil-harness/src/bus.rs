@@ -100,6 +100,9 @@ const MAX_BLOCK_SLICE: Duration = Duration::from_millis(100);
 
 #[derive(Debug, thiserror::Error)]
 pub enum BusError {
+    /// A peer process failed (reported by whoever supervises it).
+    #[error("{0}")]
+    Peer(String),
     #[error("run id {run_id:?} is invalid: {reason}")]
     InvalidRunId { run_id: String, reason: &'static str },
     #[error("environment variable {RUN_ID_ENV} is not set")]

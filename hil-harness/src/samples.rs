@@ -176,6 +176,8 @@ macro_rules! impl_header {
 
 /// `PlantSample::status` bit: the airframe hit the ground or left the envelope.
 pub const PLANT_CRASHED: u32 = 1 << 0;
+/// `PlantSample::status` bit: on the ground after a gentle touchdown.
+pub const PLANT_LANDED: u32 = 1 << 2;
 /// `PlantSample::status` bit: rotor thrust came from real ESC telemetry (HIL).
 pub const PLANT_ESC_IN_LOOP: u32 = 1 << 1;
 
@@ -238,19 +240,22 @@ impl Topic for PlantSample {
 /// Published by the observer for every plant cycle.
 #[repr(C)]
 #[derive(Debug, Clone, Copy, Default, PartialEq, ZeroCopySend, serde::Serialize)]
-#[type_name("hil/DisturbanceEstimate/v1")]
+#[type_name("hil/DisturbanceEstimate/v2")]
 pub struct DisturbanceEstimate {
     pub header: SampleHeader,
     /// `d̂ = [m g + d_u, −d_τ]` (N, N·m).
     pub d_hat: [f64; 4],
     /// Covariance `P_dd`, 4×4 row-major.
     pub p_dd: [f64; 16],
+    /// Plant cycle of the measurement the estimate used (older than `header.cycle` when the
+    /// estimate is delayed).
+    pub measured_cycle: u64,
     /// Non-zero once the filter has converged and its inputs were fresh.
     pub valid: u32,
     #[serde(skip)]
     pub _pad: u32,
 }
-const _: () = assert!(size_of::<DisturbanceEstimate>() == 200 && align_of::<DisturbanceEstimate>() == 8);
+const _: () = assert!(size_of::<DisturbanceEstimate>() == 208 && align_of::<DisturbanceEstimate>() == 8);
 
 impl Topic for DisturbanceEstimate {
     const SERVICE: &'static str = "hil/observer/estimate";
@@ -416,6 +421,30 @@ impl Topic for FaultCommand {
     impl_header!();
     fn is_finite(&self) -> bool {
         finite(&self.values)
+    }
+}
+
+/// `bench inject` → fault injector: a fault to apply as soon as possible. The injector
+/// stamps it with the plant's next cycle and publishes it as a [`FaultCommand`].
+#[repr(C)]
+#[derive(Debug, Clone, Copy, Default, PartialEq, ZeroCopySend, serde::Serialize)]
+#[type_name("hil/OperatorCommand/v1")]
+pub struct OperatorCommand {
+    pub fault: FaultCommand,
+}
+const _: () = assert!(size_of::<OperatorCommand>() == 88 && align_of::<OperatorCommand>() == 8);
+
+impl Topic for OperatorCommand {
+    const SERVICE: &'static str = "hil/operator/command";
+    const MAX_PUBLISHERS: usize = 8;
+    fn header(&self) -> &SampleHeader {
+        &self.fault.header
+    }
+    fn header_mut(&mut self) -> &mut SampleHeader {
+        &mut self.fault.header
+    }
+    fn is_finite(&self) -> bool {
+        self.fault.is_finite()
     }
 }
 

@@ -1,12 +1,16 @@
 //! The closed loop in one process: plant + controller, observer and monitor, stepped through
 //! exactly the functions the separate roles call. Also the run summary and expectations.
 
+use hil_harness::samples::{
+    DisturbanceEstimate, PLANT_CRASHED, PLANT_LANDED, PlantSample, Role, SafetyVerdict, verdict_reason,
+};
 use hil_harness::scenario::{Expect, FaultKind, Sign};
 use hil_harness::{MAX_ROTORS, Scenario};
 use monitor::{
     Authority, AuthorityError, DisturbanceObserver, Estimate, Measurement, Mode, MonitorSettings, ObserverTuning,
     SafetyMonitor, Verdict, observer::ObserverError,
 };
+use nalgebra::UnitQuaternion;
 use serde::Serialize;
 
 use crate::allocation::{AllocationError, Thrusts};
@@ -83,6 +87,8 @@ pub struct PlantOutput {
     pub velocity_ned: [f64; 3],
     /// True roll, pitch, yaw, rad.
     pub euler: [f64; 3],
+    /// True attitude quaternion body → NED, [w, x, y, z].
+    pub attitude: [f64; 4],
     pub rates: [f64; 3],
     /// Measured outputs at the end of the step (what the observer and the next cycle's
     /// controller see).
@@ -165,6 +171,7 @@ impl PlantLoop {
             position_ned: b.position.into(),
             velocity_ned: b.velocity.into(),
             euler: euler(&b.attitude),
+            attitude: [b.attitude.w, b.attitude.i, b.attitude.j, b.attitude.k],
             rates: b.rates.into(),
             sensed: self.sensed,
             command,
@@ -292,16 +299,43 @@ pub struct TracePoint {
 }
 
 impl TracePoint {
-    pub fn of(r: &CycleRecord) -> Self {
+    /// From the bus samples of one cycle: `bench sim` and `bench run` summarise the same way.
+    pub fn of(p: &PlantSample, v: &SafetyVerdict) -> Self {
+        let [w, x, y, z] = p.attitude;
+        let q = UnitQuaternion::from_quaternion(nalgebra::Quaternion::new(w, x, y, z));
         TracePoint {
-            t_s: r.plant.t_s,
-            altitude_m: -r.plant.position_ned[2],
-            tilt_deg: r.plant.tilt_deg,
-            mode: r.plant.mode,
-            s: r.verdict.models.map(|m| m.s),
-            valid: r.verdict.validity == monitor::Validity::Valid,
+            t_s: p.header.t_sim_ns as f64 * 1e-9,
+            altitude_m: -p.position_ned[2],
+            tilt_deg: crate::dynamics::tilt(&q).to_degrees(),
+            mode: Mode::from_code(p.mode).unwrap_or(Mode::Land),
+            s: v.s,
+            valid: v.reason == verdict_reason::OK,
         }
     }
+}
+
+/// Ground contact as the plant sample reports it.
+pub fn contact_of(p: &PlantSample) -> Contact {
+    if p.status & PLANT_CRASHED != 0 {
+        Contact::Crashed
+    } else if p.status & PLANT_LANDED != 0 {
+        Contact::Landed
+    } else {
+        Contact::Airborne
+    }
+}
+
+/// The bus samples of one in-process cycle, stamped as the roles would stamp them.
+pub fn cycle_samples(s: &Scenario, r: &CycleRecord) -> (PlantSample, DisturbanceEstimate, SafetyVerdict) {
+    let dt_ns = (1e9 / f64::from(s.rate_hz)).round() as u64;
+    let mut p = crate::wire::plant_sample(&r.plant, s.airframe.n_rotors(), dt_ns);
+    let t = p.header.t_sim_ns;
+    let mut e = crate::wire::estimate_sample(r.plant.cycle, &r.estimate, t);
+    let mut v = crate::wire::verdict_sample(&r.verdict, t);
+    p.header.source = Role::Plant as u32;
+    e.header.source = Role::Observer as u32;
+    v.header.source = Role::Monitor as u32;
+    (p, e, v)
 }
 
 /// Build the summary and check every expectation of the scenario on a trace.
@@ -433,10 +467,14 @@ pub fn run_scenario(s: &Scenario, mut each: impl FnMut(&CycleRecord)) -> Result<
     let mut sim = ClosedLoop::new(s)?;
     let n = s.cycles();
     let mut trace = Vec::with_capacity(n as usize);
+    let (mut contact, mut invalid) = (Contact::Airborne, 0);
     for _ in 0..n {
         let r = sim.step();
         each(&r);
-        trace.push(TracePoint::of(&r));
+        let (p, _, v) = cycle_samples(s, &r);
+        trace.push(TracePoint::of(&p, &v));
+        contact = contact_of(&p);
+        invalid += u64::from(v.reason != verdict_reason::OK);
     }
-    Ok(summarise(s, &trace, sim.plant.plant().contact(), sim.monitor.invalid_count()))
+    Ok(summarise(s, &trace, contact, invalid))
 }

@@ -1,0 +1,189 @@
+//! `bench inject` (an operator fails a propulsor on a running bench) and `bench list`.
+
+use std::path::PathBuf;
+use std::process::ExitCode;
+use std::time::Duration;
+
+use anyhow::{Context, bail};
+use clap::{Args, Subcommand};
+use hil_harness::bus::{Backpressure, BusConfig, RoleNode};
+use hil_harness::samples::{FaultCommand, OperatorCommand, Role};
+use hil_harness::scenario::{FaultKind, SensorChannel, validate_fault};
+
+use crate::CliError;
+use crate::run::{RunEntry, registry_dir};
+
+#[derive(Debug, Args)]
+pub struct InjectArgs {
+    /// Run id (see `bench list`); may be left out when exactly one bench is running.
+    #[arg(long)]
+    pub run: Option<String>,
+    #[command(subcommand)]
+    pub fault: InjectFault,
+}
+
+fn vec3(s: &str) -> Result<[f64; 3], String> {
+    let v: Vec<&str> = s.split(',').map(str::trim).collect();
+    if v.len() != 3 {
+        return Err(format!("expected X,Y,Z, got `{s}`"));
+    }
+    let mut out = [0.0; 3];
+    for (o, p) in out.iter_mut().zip(v) {
+        *o = p.parse::<f64>().ok().filter(|x| x.is_finite()).ok_or_else(|| format!("`{p}` is not a finite number"))?;
+    }
+    Ok(out)
+}
+
+#[derive(Debug, Subcommand)]
+pub enum InjectFault {
+    /// Rotor ROTOR (1-based) at efficiency η: 1 healthy, 0 failed.
+    Rotor {
+        rotor: usize,
+        #[arg(long)]
+        efficiency: f64,
+    },
+    /// Attach a payload (total mass) at an offset from the CoG, or detach it.
+    Payload {
+        #[arg(long, default_value_t = 0.0)]
+        mass_kg: f64,
+        #[arg(long, value_parser = vec3, default_value = "0,0,0", allow_hyphen_values = true)]
+        offset_m: [f64; 3],
+        #[arg(long)]
+        detach: bool,
+    },
+    /// Battery sag: thrust per command falls by this fraction per second.
+    Battery {
+        #[arg(long)]
+        drain_per_s: f64,
+        #[arg(long, default_value_t = 0.0)]
+        min_scale: f64,
+    },
+    /// Wind: mean NED velocity plus gusts.
+    Wind {
+        #[arg(long, value_parser = vec3, allow_hyphen_values = true)]
+        velocity_mps: [f64; 3],
+        #[arg(long, default_value_t = 0.0)]
+        gust_mps: f64,
+        #[arg(long, default_value_t = 1.0)]
+        gust_tau_s: f64,
+    },
+    /// Sensor fault on one channel: altitude, roll, pitch or yaw.
+    Sensor {
+        #[arg(value_parser = ["altitude", "roll", "pitch", "yaw"])]
+        channel: String,
+        #[arg(long, default_value_t = 0.0, allow_hyphen_values = true)]
+        bias: f64,
+        #[arg(long, default_value_t = 1.0)]
+        noise_scale: f64,
+    },
+    /// Constant external wrench in body axes.
+    Disturbance {
+        #[arg(long, value_parser = vec3, default_value = "0,0,0", allow_hyphen_values = true)]
+        force_n: [f64; 3],
+        #[arg(long, value_parser = vec3, default_value = "0,0,0", allow_hyphen_values = true)]
+        torque_nm: [f64; 3],
+    },
+}
+
+impl InjectFault {
+    pub fn kind(&self) -> FaultKind {
+        match *self {
+            InjectFault::Rotor { rotor, efficiency } => FaultKind::Rotor { rotor, efficiency },
+            InjectFault::Payload { mass_kg, offset_m, detach } => {
+                FaultKind::Payload { mass_kg, offset_m, attach: !detach }
+            }
+            InjectFault::Battery { drain_per_s, min_scale } => FaultKind::Battery { drain_per_s, min_scale },
+            InjectFault::Wind { velocity_mps, gust_mps, gust_tau_s } => {
+                FaultKind::Wind { velocity_mps, gust_mps, gust_tau_s }
+            }
+            InjectFault::Sensor { ref channel, bias, noise_scale } => {
+                let channel = match channel.as_str() {
+                    "altitude" => SensorChannel::Altitude,
+                    "roll" => SensorChannel::Roll,
+                    "pitch" => SensorChannel::Pitch,
+                    _ => SensorChannel::Yaw,
+                };
+                FaultKind::Sensor { channel, bias, noise_scale }
+            }
+            InjectFault::Disturbance { force_n, torque_nm } => FaultKind::Disturbance { force_n, torque_nm },
+        }
+    }
+}
+
+/// Runs whose orchestrator is alive (stale registry entries are removed).
+pub fn running() -> Vec<RunEntry> {
+    let mut out = Vec::new();
+    let Ok(dir) = std::fs::read_dir(registry_dir()) else { return out };
+    for e in dir.flatten() {
+        let p: PathBuf = e.path();
+        let Some(entry) = std::fs::read(&p).ok().and_then(|b| serde_json::from_slice::<RunEntry>(&b).ok()) else {
+            continue;
+        };
+        if PathBuf::from(format!("/proc/{}", entry.pid)).exists() {
+            out.push(entry);
+        } else {
+            std::fs::remove_file(&p).ok();
+        }
+    }
+    out.sort_by(|a, b| a.run_id.cmp(&b.run_id));
+    out
+}
+
+pub fn inject(args: &InjectArgs) -> Result<ExitCode, CliError> {
+    let runs = running();
+    let entry = match &args.run {
+        Some(id) => runs.iter().find(|r| &r.run_id == id).cloned().ok_or_else(|| {
+            CliError::usage(anyhow::anyhow!("no running bench with run id `{id}` (see `bench list`)"))
+        })?,
+        None => match runs.as_slice() {
+            [one] => one.clone(),
+            [] => return Err(CliError::usage(anyhow::anyhow!("no bench is running (start one with `bench run`)"))),
+            many => {
+                let ids: Vec<&str> = many.iter().map(|r| r.run_id.as_str()).collect();
+                return Err(CliError::usage(anyhow::anyhow!(
+                    "{} benches are running ({}): pick one with --run",
+                    ids.len(),
+                    ids.join(", ")
+                )));
+            }
+        },
+    };
+    let kind = args.fault.kind();
+    validate_fault(&kind, entry.n_rotors).map_err(|(field, msg)| {
+        CliError::usage(anyhow::anyhow!("{field}: {msg} (run {} has {} rotors)", entry.run_id, entry.n_rotors))
+    })?;
+    send(&entry.run_id, &kind)?;
+    println!("sent to run {}: {kind:?} (applies at the plant's next cycle)", entry.run_id);
+    Ok(ExitCode::SUCCESS)
+}
+
+fn send(run_id: &str, kind: &FaultKind) -> anyhow::Result<()> {
+    let b = BusConfig::for_run(run_id)?;
+    let node = RoleNode::create(&b, Role::Operator)?;
+    let publisher = node.publisher::<OperatorCommand>(Backpressure::default())?;
+    publisher.wait_for_subscribers(1, Duration::from_secs(2)).context("the run's fault injector does not listen")?;
+    let delivered = publisher.publish(&mut OperatorCommand { fault: FaultCommand::from_kind(0, kind) })?;
+    if delivered == 0 {
+        bail!("the fault injector of run {run_id} did not take the command");
+    }
+    Ok(())
+}
+
+pub fn list() -> Result<ExitCode, CliError> {
+    let runs = running();
+    if runs.is_empty() {
+        println!("no bench is running");
+    }
+    for r in runs {
+        let roles: Vec<String> = r.roles.iter().map(|(n, pid)| format!("{n} ({pid})")).collect();
+        println!(
+            "{}  scenario {}  orchestrator pid {}  roles: {}  folder {}",
+            r.run_id,
+            r.scenario,
+            r.pid,
+            roles.join(", "),
+            r.out.display()
+        );
+    }
+    Ok(ExitCode::SUCCESS)
+}

@@ -1,0 +1,451 @@
+//! `bench run`: the orchestrator. It re-executes this binary once per role, records every
+//! sample to MCAP, pairs plant sample k with verdict k for the summary and the monitor-path
+//! latency, and shuts everything down on the scenario's end, Ctrl-C or a dead role.
+
+use std::collections::VecDeque;
+use std::path::{Path, PathBuf};
+use std::process::{Child, Command, ExitCode, ExitStatus, Stdio};
+use std::time::{Duration, Instant};
+
+use anyhow::{Context, bail};
+use clap::Args;
+use hdrhistogram::Histogram;
+use hil_harness::Scenario;
+use hil_harness::bus::{self, BusConfig, RoleNode, SubscriberOptions};
+use hil_harness::samples::{DisturbanceEstimate, FaultCommand, PlantSample, Role, SafetyVerdict, verdict_reason};
+use serde::{Deserialize, Serialize};
+use sim_plant::closed_loop::{Summary, TracePoint, contact_of, summarise};
+use sim_plant::plant::Contact;
+
+use crate::CliError;
+use crate::record::Recorder;
+use crate::roles::{Clock, PlantTiming};
+
+/// The built-in default scenario (the README's main job).
+pub const DEFAULT_SCENARIO: &str = "hexa-rotor2-fail";
+
+#[derive(Debug, Args)]
+pub struct RunArgs {
+    /// Scenario TOML, or the name of a shipped scenario; default: hexa-rotor2-fail.
+    pub scenario: Option<String>,
+    /// Plant waits for verdict k before step k + 1 (deterministic; the default).
+    #[arg(long, conflicts_with = "realtime")]
+    pub lockstep: bool,
+    /// Plant steps on an absolute timer at the scenario rate and flies the latest verdict.
+    #[arg(long)]
+    pub realtime: bool,
+    /// Print the summary as JSON.
+    #[arg(long)]
+    pub json: bool,
+    /// Run folder; default runs/<timestamp>-<scenario>/.
+    #[arg(long, value_name = "DIR")]
+    pub out: Option<PathBuf>,
+    /// Wait strategy of the roles: block, yield, spin or spin-then-block:<µs>.
+    #[arg(long, default_value = "block", value_parser = crate::roles::parse_wait)]
+    pub wait: bus::WaitStrategy,
+    /// CPU for all roles ("none" to leave placement to the kernel). Default: the last CPU,
+    /// so the chain's wake-ups stay on one core (see README, Performance).
+    #[arg(long)]
+    pub cpu: Option<String>,
+    #[arg(long, value_parser = ["pinv", "qp"])]
+    pub allocation: Option<String>,
+    #[arg(long)]
+    pub seed: Option<u64>,
+    /// Override the scenario's plant rate, Hz (real-time runs at 1–4 kHz).
+    #[arg(long)]
+    pub rate_hz: Option<u32>,
+    /// Override the scenario's duration, s.
+    #[arg(long)]
+    pub duration_s: Option<f64>,
+    /// Run id (1–20 letters or digits); default: a fresh one.
+    #[arg(long)]
+    pub run_id: Option<String>,
+}
+
+/// Monitor-path latency t_pub(verdict k) − t_pub(plant k), µs.
+#[derive(Debug, Clone, Serialize, Deserialize)]
+pub struct Latency {
+    pub samples: u64,
+    pub p50_us: f64,
+    pub p99_us: f64,
+    pub p999_us: f64,
+    pub max_us: f64,
+}
+
+/// `summary.json` of a run: the `bench sim` summary plus timing.
+#[derive(Debug, Clone, Serialize)]
+pub struct RunSummary {
+    #[serde(flatten)]
+    pub summary: Summary,
+    pub run_id: String,
+    pub clock: Clock,
+    pub latency: Latency,
+    pub wall_s: f64,
+    pub cycles_per_s: f64,
+    pub realtime_factor: f64,
+    pub plant_timing: Option<PlantTiming>,
+}
+
+/// What `bench list` shows; written to <root>/runs/<id>.json while a run is alive.
+#[derive(Debug, Clone, Serialize, Deserialize)]
+pub struct RunEntry {
+    pub run_id: String,
+    pub pid: u32,
+    pub scenario: String,
+    pub out: PathBuf,
+    pub n_rotors: usize,
+    pub roles: Vec<(String, u32)>,
+}
+
+pub fn registry_dir() -> PathBuf {
+    Path::new(bus::DEFAULT_ROOT).join("runs")
+}
+
+/// A shipped scenario by name, or a path.
+pub fn resolve_scenario(arg: Option<&str>) -> anyhow::Result<PathBuf> {
+    let name = arg.unwrap_or(DEFAULT_SCENARIO);
+    let p = PathBuf::from(name);
+    if p.exists() || name.ends_with(".toml") || name.contains('/') {
+        return Ok(p);
+    }
+    let shipped = Path::new(env!("CARGO_MANIFEST_DIR")).join("../configs/scenarios").join(format!("{name}.toml"));
+    let cwd = Path::new("configs/scenarios").join(format!("{name}.toml"));
+    for c in [cwd, shipped] {
+        if c.exists() {
+            return Ok(c);
+        }
+    }
+    bail!("no scenario `{name}`: give a TOML path or the name of a file in configs/scenarios/")
+}
+
+const ROLES: [Role; 4] = [Role::Plant, Role::Observer, Role::Monitor, Role::FaultInjector];
+
+struct RoleProc {
+    role: Role,
+    child: Child,
+    status: Option<ExitStatus>,
+}
+
+fn describe(status: &ExitStatus) -> String {
+    use std::os::unix::process::ExitStatusExt;
+    match (status.code(), status.signal()) {
+        (Some(c), _) => format!("exit status {c}"),
+        (None, Some(s)) => format!("killed by signal {s}"),
+        _ => "unknown status".into(),
+    }
+}
+
+fn terminate(procs: &mut [RoleProc]) {
+    for p in procs.iter_mut().filter(|p| p.status.is_none()) {
+        let pid = rustix::process::Pid::from_raw(p.child.id() as i32);
+        if let Some(pid) = pid {
+            let _ = rustix::process::kill_process(pid, rustix::process::Signal::TERM);
+        }
+    }
+    let start = Instant::now();
+    while procs.iter().any(|p| p.status.is_none()) && start.elapsed() < Duration::from_secs(5) {
+        for p in procs.iter_mut().filter(|p| p.status.is_none()) {
+            p.status = p.child.try_wait().ok().flatten();
+        }
+        std::thread::sleep(Duration::from_millis(5));
+    }
+    for p in procs.iter_mut().filter(|p| p.status.is_none()) {
+        let _ = p.child.kill();
+        p.status = p.child.wait().ok();
+    }
+}
+
+fn timestamp() -> String {
+    let secs = std::time::SystemTime::now().duration_since(std::time::UNIX_EPOCH).map_or(0, |d| d.as_secs());
+    // UTC calendar time without a date crate: days since epoch → civil date (Hinnant's algorithm).
+    let (days, rem) = ((secs / 86_400) as i64, secs % 86_400);
+    let z = days + 719_468;
+    let era = z.div_euclid(146_097);
+    let doe = z - era * 146_097;
+    let yoe = (doe - doe / 1460 + doe / 36_524 - doe / 146_096) / 365;
+    let doy = doe - (365 * yoe + yoe / 4 - yoe / 100);
+    let mp = (5 * doy + 2) / 153;
+    let d = doy - (153 * mp + 2) / 5 + 1;
+    let m = if mp < 10 { mp + 3 } else { mp - 9 };
+    let y = yoe + era * 400 + i64::from(m <= 2);
+    format!("{y:04}{m:02}{d:02}-{:02}{:02}{:02}", rem / 3600, rem % 3600 / 60, rem % 60)
+}
+
+pub fn run(args: &RunArgs) -> Result<ExitCode, CliError> {
+    let path = resolve_scenario(args.scenario.as_deref()).map_err(CliError::usage)?;
+    let mut scenario = Scenario::load(&path).map_err(|e| CliError::usage(e.into()))?;
+    crate::sim::apply_overrides(&mut scenario, args.allocation.as_deref(), args.seed);
+    if let Some(r) = args.rate_hz {
+        if !(250..=10_000).contains(&r) {
+            return Err(CliError::usage(anyhow::anyhow!("--rate-hz {r} outside 250..=10000")));
+        }
+        scenario.rate_hz = r;
+    }
+    if let Some(d) = args.duration_s {
+        if !(d.is_finite() && d > 0.0) {
+            return Err(CliError::usage(anyhow::anyhow!("--duration-s {d} must be > 0")));
+        }
+        scenario.duration_s = d;
+    }
+    let clock = if args.realtime { Clock::Realtime } else { Clock::Lockstep };
+    let cpu = match args.cpu.as_deref() {
+        None => Some(std::thread::available_parallelism().map_or(1, |n| n.get()) - 1),
+        Some("none") => None,
+        Some(c) => Some(
+            c.parse::<usize>().map_err(|_| CliError::usage(anyhow::anyhow!("--cpu `{c}`: a CPU number or none")))?,
+        ),
+    };
+    let out =
+        args.out.clone().unwrap_or_else(|| PathBuf::from("runs").join(format!("{}-{}", timestamp(), scenario.name)));
+    std::fs::create_dir_all(&out).with_context(|| format!("cannot create run folder {}", out.display()))?;
+    let r = orchestrate(args, &path, &scenario, clock, cpu, &out)?;
+    std::fs::write(out.join("summary.json"), serde_json::to_vec_pretty(&r).map_err(anyhow::Error::from)?)
+        .with_context(|| format!("writing {}", out.join("summary.json").display()))?;
+    if args.json {
+        println!("{}", serde_json::to_string_pretty(&r).map_err(anyhow::Error::from)?);
+    } else {
+        crate::sim::print_summary(&r.summary);
+        print_timing(&r, &out);
+    }
+    Ok(if r.summary.passed() { ExitCode::SUCCESS } else { ExitCode::from(1) })
+}
+
+fn print_timing(r: &RunSummary, out: &Path) {
+    let l = &r.latency;
+    println!(
+        "monitor path (verdict k − plant sample k): p50 {:.1} µs, p99 {:.1} µs, p99.9 {:.1} µs, max {:.1} µs over {} cycles",
+        l.p50_us, l.p99_us, l.p999_us, l.max_us, l.samples
+    );
+    println!(
+        "{:?}: {:.0} cycles/s, {:.1}× real time, wall {:.2} s",
+        r.clock, r.cycles_per_s, r.realtime_factor, r.wall_s
+    );
+    if let Some(t) = r.plant_timing.as_ref().filter(|t| t.clock == Some(Clock::Realtime)) {
+        println!(
+            "real time at {} Hz: {} late verdicts, {} deadline misses, wake-up jitter p50 {} µs, p99 {} µs, max {} µs",
+            t.rate_hz, t.late_verdicts, t.deadline_misses, t.jitter_us_p50, t.jitter_us_p99, t.jitter_us_max
+        );
+    }
+    println!("run folder: {}", out.display());
+}
+
+fn orchestrate(
+    args: &RunArgs,
+    path: &Path,
+    s: &Scenario,
+    clock: Clock,
+    cpu: Option<usize>,
+    out: &Path,
+) -> anyhow::Result<RunSummary> {
+    // Runs killed with -9 leave their shm behind; each run has its own prefix, so they never
+    // collide, and this removes what they left.
+    for gone in bus::sweep_dead_runs(bus::DEFAULT_ROOT).unwrap_or_default() {
+        tracing::info!(run = gone, "removed resources of a dead run");
+    }
+    let run_id = args.run_id.clone().unwrap_or_else(|| BusConfig::new_run_id("run"));
+    let b = BusConfig::for_run(&run_id)?;
+    let node = RoleNode::create(&b, Role::Orchestrator)?;
+    let control = node.control()?;
+    // Subscribers first: every role waits for them before it reports ready.
+    let opts = SubscriberOptions { buffer: 1024 };
+    let plant_sub = node.subscriber::<PlantSample>(opts)?;
+    let est_sub = node.subscriber::<DisturbanceEstimate>(opts)?;
+    let verdict_sub = node.subscriber::<SafetyVerdict>(opts)?;
+    let fault_sub = node.subscriber::<FaultCommand>(opts)?;
+    let mut recorder = Recorder::create(&out.join("run.mcap"))?;
+
+    let exe = std::env::current_exe().context("cannot find the bench executable to start the roles")?;
+    let scenario_abs = std::fs::canonicalize(path).with_context(|| format!("{}", path.display()))?;
+    let mut procs = Vec::new();
+    for role in ROLES {
+        let mut c = Command::new(&exe);
+        c.arg(role.as_str())
+            .arg("--scenario")
+            .arg(&scenario_abs)
+            .arg("--run")
+            .arg(&run_id)
+            .arg("--clock")
+            .arg(match clock {
+                Clock::Lockstep => "lockstep",
+                Clock::Realtime => "realtime",
+            })
+            .arg("--wait")
+            .arg(wait_arg(args.wait))
+            .arg("--out")
+            .arg(out)
+            .arg("--seed")
+            .arg(s.seed.to_string());
+        if let Some(a) = &args.allocation {
+            c.arg("--allocation").arg(a);
+        }
+        if let Some(cpu) = cpu {
+            c.arg("--cpu").arg(cpu.to_string());
+        }
+        if let Some(r) = args.rate_hz {
+            c.arg("--rate-hz").arg(r.to_string());
+        }
+        if let Some(d) = args.duration_s {
+            c.arg("--duration-s").arg(d.to_string());
+        }
+        c.stdin(Stdio::null());
+        let child = c.spawn().with_context(|| format!("starting role {role}"))?;
+        procs.push(RoleProc { role, child, status: None });
+    }
+    let entry = RunEntry {
+        run_id: run_id.clone(),
+        pid: std::process::id(),
+        scenario: s.name.clone(),
+        out: out.to_path_buf(),
+        n_rotors: s.airframe.n_rotors(),
+        roles: procs.iter().map(|p| (p.role.as_str().to_string(), p.child.id())).collect(),
+    };
+    let reg = registry_dir();
+    std::fs::create_dir_all(&reg).ok();
+    let reg_file = reg.join(format!("{run_id}.json"));
+    std::fs::write(&reg_file, serde_json::to_vec_pretty(&entry)?).ok();
+
+    let result = supervise(s, &control, &mut procs, &plant_sub, &est_sub, &verdict_sub, &fault_sub, &mut recorder);
+    terminate(&mut procs);
+    let messages = recorder.finish();
+    std::fs::remove_file(&reg_file).ok();
+    drop((plant_sub, est_sub, verdict_sub, fault_sub, control));
+    drop(node);
+    bus::cleanup_dead_nodes(&b).ok();
+    if let Err(e) = bus::remove_run_files(&b) {
+        tracing::warn!(error = %e, "shared memory of the run not fully removed");
+    }
+    let (trace, contact, invalid, latency, wall) = result?;
+    messages?;
+    let summary = summarise(s, &trace, contact, invalid);
+    let plant_timing = std::fs::read(out.join("plant-timing.json")).ok().and_then(|b| serde_json::from_slice(&b).ok());
+    let cycles = trace.len() as f64;
+    Ok(RunSummary {
+        summary,
+        run_id,
+        clock,
+        latency,
+        wall_s: wall,
+        cycles_per_s: cycles / wall,
+        realtime_factor: cycles / wall / f64::from(s.rate_hz),
+        plant_timing,
+    })
+}
+
+fn wait_arg(w: bus::WaitStrategy) -> String {
+    match w {
+        bus::WaitStrategy::Block => "block".into(),
+        bus::WaitStrategy::Spin => "spin".into(),
+        bus::WaitStrategy::Yield => "yield".into(),
+        bus::WaitStrategy::SpinThenBlock { spin } => format!("spin-then-block:{}", spin.as_micros()),
+    }
+}
+
+type Outcome = (Vec<TracePoint>, Contact, u64, Latency, f64);
+
+#[allow(clippy::too_many_arguments)]
+fn supervise(
+    s: &Scenario,
+    control: &bus::ControlChannel,
+    procs: &mut [RoleProc],
+    plant_sub: &bus::TopicSubscriber<PlantSample>,
+    est_sub: &bus::TopicSubscriber<DisturbanceEstimate>,
+    verdict_sub: &bus::TopicSubscriber<SafetyVerdict>,
+    fault_sub: &bus::TopicSubscriber<FaultCommand>,
+    rec: &mut Recorder,
+) -> anyhow::Result<Outcome> {
+    let check_children = |procs: &mut [RoleProc]| -> anyhow::Result<()> {
+        for p in procs.iter_mut().filter(|p| p.status.is_none()) {
+            if let Some(st) = p.child.try_wait()? {
+                p.status = Some(st);
+                if !st.success() {
+                    bail!("role {} died ({}); stopping the run", p.role, describe(&st));
+                }
+            }
+        }
+        Ok(())
+    };
+    control
+        .wait_for_ready(&ROLES, Duration::from_secs(30), || {
+            check_children(procs).map_err(|e| bus::BusError::Peer(format!("{e:#}")))
+        })
+        .context("starting the roles")?;
+    let n = s.cycles();
+    control.broadcast_start(n)?;
+    let start = Instant::now();
+
+    let mut pending: VecDeque<PlantSample> = VecDeque::new();
+    let mut verdicts: VecDeque<SafetyVerdict> = VecDeque::new();
+    let mut trace = Vec::with_capacity(n as usize);
+    let mut contact = Contact::Airborne;
+    let mut invalid = 0u64;
+    let mut hist = Histogram::<u64>::new_with_bounds(1, 60_000_000_000, 3)?;
+    let mut done = false;
+    while !done {
+        let mut got = false;
+        while let Some(p) = plant_sub.try_recv()? {
+            rec.plant(&p)?;
+            pending.push_back(p);
+            got = true;
+        }
+        while let Some(e) = est_sub.try_recv()? {
+            rec.estimate(&e)?;
+            got = true;
+        }
+        while let Some(f) = fault_sub.try_recv()? {
+            rec.fault(&f)?;
+        }
+        while let Some(v) = verdict_sub.try_recv()? {
+            rec.verdict(&v)?;
+            verdicts.push_back(v);
+            got = true;
+        }
+        // Pair plant sample k with verdict k; each stream is in cycle order.
+        while let (Some(p), Some(v)) = (pending.front(), verdicts.front()) {
+            match p.header.cycle.cmp(&v.header.cycle) {
+                std::cmp::Ordering::Less => {
+                    pending.pop_front();
+                }
+                std::cmp::Ordering::Greater => {
+                    verdicts.pop_front();
+                }
+                std::cmp::Ordering::Equal => {
+                    trace.push(TracePoint::of(p, v));
+                    contact = contact_of(p);
+                    invalid += u64::from(v.reason != verdict_reason::OK);
+                    hist.saturating_record(v.header.t_pub_ns.saturating_sub(p.header.t_pub_ns).max(1));
+                    done |= v.header.is_final();
+                    pending.pop_front();
+                    verdicts.pop_front();
+                }
+            }
+        }
+        for sub in [plant_sub.listener(), est_sub.listener(), verdict_sub.listener(), fault_sub.listener()] {
+            let _ = sub.try_wait(|_| {});
+        }
+        if bus::stop_requested() {
+            bail!("interrupted (Ctrl-C): the run was stopped after {} cycles", trace.len());
+        }
+        check_children(procs)?;
+        if !got && !done {
+            // Poll rather than block on a listener: the recorder must not add wake-ups to
+            // the roles' chain.
+            std::thread::sleep(Duration::from_micros(500));
+        }
+    }
+    let wall = start.elapsed().as_secs_f64();
+    // Let the roles exit on their own, then reap them.
+    let t = Instant::now();
+    while procs.iter().any(|p| p.status.is_none()) && t.elapsed() < Duration::from_secs(5) {
+        check_children(procs)?;
+        std::thread::sleep(Duration::from_millis(2));
+    }
+    let us = |q: f64| hist.value_at_quantile(q) as f64 / 1000.0;
+    let latency = Latency {
+        samples: hist.len(),
+        p50_us: us(0.5),
+        p99_us: us(0.99),
+        p999_us: us(0.999),
+        max_us: hist.max() as f64 / 1000.0,
+    };
+    Ok((trace, contact, invalid, latency, wall))
+}
