@@ -6,7 +6,7 @@ use std::time::Duration;
 
 use anyhow::{Context, bail};
 use clap::{Args, Subcommand};
-use hil_harness::bus::{Backpressure, BusConfig, RoleNode};
+use hil_harness::bus::{Backpressure, BusConfig, BusError, RoleNode, SubscriberOptions, WaitStrategy};
 use hil_harness::samples::{FaultCommand, OperatorCommand, Role};
 use hil_harness::scenario::{FaultKind, SensorChannel, validate_fault};
 
@@ -152,21 +152,35 @@ pub fn inject(args: &InjectArgs) -> Result<ExitCode, CliError> {
     validate_fault(&kind, entry.n_rotors).map_err(|(field, msg)| {
         CliError::usage(anyhow::anyhow!("{field}: {msg} (run {} has {} rotors)", entry.run_id, entry.n_rotors))
     })?;
-    send(&entry.run_id, &kind)?;
-    println!("sent to run {}: {kind:?} (applies at the plant's next cycle)", entry.run_id);
+    let cycle = send(&entry.run_id, &kind)?;
+    println!("run {}: {kind:?} applies at plant cycle {cycle}", entry.run_id);
     Ok(ExitCode::SUCCESS)
 }
 
-fn send(run_id: &str, kind: &FaultKind) -> anyhow::Result<()> {
+/// Send the command and wait until the fault injector has stamped it with a cycle: the
+/// publisher must outlive the delivery, and the operator learns when the fault lands.
+fn send(run_id: &str, kind: &FaultKind) -> anyhow::Result<u64> {
     let b = BusConfig::for_run(run_id)?;
     let node = RoleNode::create(&b, Role::Operator)?;
+    let stamped = node.subscriber::<FaultCommand>(SubscriberOptions::default())?;
     let publisher = node.publisher::<OperatorCommand>(Backpressure::default())?;
     publisher.wait_for_subscribers(1, Duration::from_secs(2)).context("the run's fault injector does not listen")?;
-    let delivered = publisher.publish(&mut OperatorCommand { fault: FaultCommand::from_kind(0, kind) })?;
+    let cmd = FaultCommand::from_kind(0, kind);
+    let delivered = publisher.publish(&mut OperatorCommand { fault: cmd })?;
     if delivered == 0 {
         bail!("the fault injector of run {run_id} did not take the command");
     }
-    Ok(())
+    let deadline = std::time::Instant::now() + Duration::from_secs(3);
+    while std::time::Instant::now() < deadline {
+        match stamped.recv(WaitStrategy::Block, Duration::from_millis(100)) {
+            Ok(f) if f.kind == cmd.kind && f.index == cmd.index && f.values == cmd.values && f.header.cycle > 0 => {
+                return Ok(f.header.cycle);
+            }
+            Ok(_) | Err(BusError::Timeout { .. }) => {}
+            Err(e) => return Err(e.into()),
+        }
+    }
+    bail!("run {run_id}: the fault injector did not confirm the command within 3 s (is the run still going?)")
 }
 
 pub fn list() -> Result<ExitCode, CliError> {

@@ -1,0 +1,199 @@
+//! `bench run` over real processes and real iceoryx2: expectations, bit-identical records,
+//! dead roles, stale shared memory, malformed input and live fault injection.
+
+use std::collections::BTreeMap;
+use std::process::{Command, Stdio};
+use std::time::{Duration, Instant};
+
+use bench_rig::record::{Recorded, read};
+use hil_tests::{TempDir, bench_exe, bench_with_watchdog, leftovers, run_id, scenario, wait_with_watchdog};
+use serde_json::Value;
+
+const LIMIT: Duration = Duration::from_secs(120);
+
+fn text(b: &[u8]) -> String {
+    String::from_utf8_lossy(b).into_owned()
+}
+
+/// Messages per topic, bodies only: every field but the publish clock, which the recorder
+/// keeps out of the body.
+fn streams(path: &std::path::Path) -> BTreeMap<String, Vec<(u64, Value)>> {
+    let mut m: BTreeMap<String, Vec<(u64, Value)>> = BTreeMap::new();
+    for Recorded { topic, log_time, body, .. } in read(path).expect("recording readable") {
+        m.entry(topic).or_default().push((log_time, body));
+    }
+    m
+}
+
+#[test]
+fn lockstep_run_passes_and_matches_sim_and_itself() {
+    let tmp = TempDir::new("lockstep");
+    let f = scenario("hexa-rotor2-fail.toml");
+    let f = f.to_str().expect("utf8");
+    let (a, b, sim) = (tmp.path().join("a"), tmp.path().join("b"), tmp.path().join("sim"));
+    for (dir, id) in [(&a, run_id("lsa")), (&b, run_id("lsb"))] {
+        let out = bench_with_watchdog(
+            &["run", f, "--lockstep", "--out", dir.to_str().expect("utf8"), "--run-id", &id],
+            LIMIT,
+        );
+        assert!(out.status.success(), "stdout {}\nstderr {}", text(&out.stdout), text(&out.stderr));
+        let stdout = text(&out.stdout);
+        assert!(stdout.contains("M1 -> M2") && stdout.contains("monitor path"), "{stdout}");
+        assert!(leftovers(&id).is_empty(), "shm left: {:?}", leftovers(&id));
+    }
+    let out = bench_with_watchdog(&["sim", f, "--out", sim.to_str().expect("utf8")], LIMIT);
+    assert!(out.status.success());
+
+    let (ra, rb, rs) = (streams(&a.join("run.mcap")), streams(&b.join("run.mcap")), streams(&sim.join("run.mcap")));
+    for topic in ["/plant", "/estimate", "/verdict", "/fault"] {
+        assert_eq!(ra[topic].len(), rs[topic].len(), "{topic} count");
+        assert!(ra[topic] == rb[topic], "{topic}: two runs differ");
+        assert!(ra[topic] == rs[topic], "{topic}: bench run differs from bench sim");
+    }
+    assert_eq!(ra["/plant"].len(), 12_000);
+
+    let summary: Value =
+        serde_json::from_slice(&std::fs::read(a.join("summary.json")).expect("summary")).expect("json");
+    let sim_summary: Value =
+        serde_json::from_slice(&std::fs::read(sim.join("summary.json")).expect("summary")).expect("json");
+    for k in ["mode_switches", "min_s", "final", "crashed", "expectations"] {
+        assert_eq!(summary[k], sim_summary[k], "{k}");
+    }
+    assert!(summary["latency"]["p50_us"].as_f64().expect("p50") > 0.0);
+    assert!(summary["latency"]["p999_us"].as_f64().is_some() && summary["latency"]["max_us"].as_f64().is_some());
+    assert!(summary["cycles_per_s"].as_f64().expect("throughput") > 0.0);
+}
+
+/// Start a real-time run that lasts long enough to be interfered with.
+fn start_realtime(id: &str, dir: &std::path::Path, seconds: &str) -> std::process::Child {
+    Command::new(bench_exe())
+        .args(["run", scenario("hexa-rotor2-fail.toml").to_str().expect("utf8"), "--realtime", "--duration-s", seconds])
+        .args(["--run-id", id, "--out", dir.to_str().expect("utf8")])
+        .stdout(Stdio::piped())
+        .stderr(Stdio::piped())
+        .spawn()
+        .expect("bench run starts")
+}
+
+/// The pid of `role` in run `id`, from the registry `bench list` reads.
+fn role_pid(id: &str, role: &str) -> u32 {
+    let start = Instant::now();
+    loop {
+        let p = std::path::Path::new("/tmp/hil/runs").join(format!("{id}.json"));
+        if let Some(v) = std::fs::read(&p).ok().and_then(|b| serde_json::from_slice::<Value>(&b).ok()) {
+            for r in v["roles"].as_array().expect("roles") {
+                if r[0] == role {
+                    return r[1].as_u64().expect("pid") as u32;
+                }
+            }
+        }
+        assert!(start.elapsed() < Duration::from_secs(20), "run {id} never registered");
+        std::thread::sleep(Duration::from_millis(50));
+    }
+}
+
+fn kill9(pid: u32) {
+    let ok = Command::new("kill").args(["-9", &pid.to_string()]).status().expect("kill");
+    assert!(ok.success());
+}
+
+#[test]
+fn killing_the_observer_stops_the_run_cleanly() {
+    let tmp = TempDir::new("killobs");
+    let id = run_id("kob");
+    let child = start_realtime(&id, tmp.path(), "30");
+    let obs = role_pid(&id, "observer");
+    std::thread::sleep(Duration::from_millis(800));
+    kill9(obs);
+    let out = wait_with_watchdog(child, LIMIT);
+    assert!(!out.status.success());
+    let err = text(&out.stderr);
+    assert!(err.contains("role observer died") && err.contains("signal 9"), "{err}");
+    assert!(leftovers(&id).is_empty(), "shm left: {:?}", leftovers(&id));
+    // The recording is finalised and readable.
+    assert!(!read(&tmp.path().join("run.mcap")).expect("readable after a dead role").is_empty());
+}
+
+#[test]
+fn a_run_starts_fine_after_a_kill_9_left_stale_shm() {
+    let tmp = TempDir::new("stale");
+    let id = run_id("stl");
+    let child = start_realtime(&id, &tmp.path().join("dead"), "30");
+    let pids: Vec<u32> = ["plant", "observer", "monitor", "fault-injector"].iter().map(|r| role_pid(&id, r)).collect();
+    std::thread::sleep(Duration::from_millis(500));
+    kill9(child.id());
+    for p in pids {
+        kill9(p);
+    }
+    let _ = wait_with_watchdog(child, LIMIT);
+    assert!(!leftovers(&id).is_empty(), "kill -9 should have left shared memory behind");
+    let id2 = run_id("st2");
+    let f = scenario("hexa-rotor2-fail.toml");
+    let out = bench_with_watchdog(
+        &["run", f.to_str().expect("utf8"), "--run-id", &id2, "--out", tmp.path().join("ok").to_str().expect("utf8")],
+        LIMIT,
+    );
+    assert!(out.status.success(), "{}", text(&out.stderr));
+    assert!(leftovers(&id).is_empty(), "the dead run's shm was not swept: {:?}", leftovers(&id));
+    assert!(leftovers(&id2).is_empty());
+}
+
+#[test]
+fn malformed_scenario_names_file_line_and_field() {
+    let tmp = TempDir::new("bad");
+    let f = tmp.path().join("broken.toml");
+    let good = std::fs::read_to_string(scenario("hexa-rotor2-fail.toml")).expect("read");
+    let af = hil_tests::repo().join("configs/airframes/hexa-du2015-pnpnpn.toml");
+    let bad = good
+        .replace("../airframes/hexa-du2015-pnpnpn.toml", af.to_str().expect("utf8"))
+        .replace("rotor = 2", "rotr = 2");
+    std::fs::write(&f, bad).expect("write");
+    let out = bench_with_watchdog(&["run", f.to_str().expect("utf8")], LIMIT);
+    assert_eq!(out.status.code(), Some(2));
+    let err = text(&out.stderr);
+    assert!(err.contains("broken.toml:") && err.contains("rotr"), "{err}");
+    let out = bench_with_watchdog(&["run", "no-such-scenario"], LIMIT);
+    assert_eq!(out.status.code(), Some(2));
+    assert!(text(&out.stderr).contains("no-such-scenario"));
+}
+
+#[test]
+fn bench_inject_fails_a_rotor_on_a_running_bench() {
+    let tmp = TempDir::new("inject");
+    let af = hil_tests::repo().join("configs/airframes/hexa-du2015-pnpnpn.toml");
+    let f = tmp.path().join("hover.toml");
+    std::fs::write(
+        &f,
+        format!("airframe = {:?}\nduration_s = 5.0\n[observer]\nq_torque = 1.0\n[[expect]]\nkind = \"no_crash\"\n", af),
+    )
+    .expect("write");
+    let id = run_id("inj");
+    let child = Command::new(bench_exe())
+        .args(["run", f.to_str().expect("utf8"), "--realtime", "--json", "--run-id", &id])
+        .args(["--out", tmp.path().join("run").to_str().expect("utf8")])
+        .stdout(Stdio::piped())
+        .stderr(Stdio::piped())
+        .spawn()
+        .expect("start");
+    role_pid(&id, "fault-injector");
+    std::thread::sleep(Duration::from_millis(1500));
+    let list = Command::new(bench_exe()).arg("list").output().expect("list");
+    assert!(text(&list.stdout).contains(&id), "{}", text(&list.stdout));
+    let inj = Command::new(bench_exe())
+        .args(["inject", "--run", &id, "rotor", "2", "--efficiency", "0"])
+        .output()
+        .expect("inject");
+    assert!(inj.status.success(), "{}", text(&inj.stderr));
+    let bad = Command::new(bench_exe())
+        .args(["inject", "--run", &id, "rotor", "9", "--efficiency", "0"])
+        .output()
+        .expect("inject");
+    assert_eq!(bad.status.code(), Some(2));
+    let out = wait_with_watchdog(child, LIMIT);
+    assert!(out.status.success(), "{}", text(&out.stderr));
+    let v: Value = serde_json::from_slice(&out.stdout).expect("json");
+    let sw = v["mode_switches"].as_array().expect("switches");
+    assert!(!sw.is_empty() && sw[0]["to"] == "M2", "the injected failure must switch to M2: {v}");
+    let applied = v["plant_timing"]["faults_applied"].as_array().expect("faults");
+    assert!(applied.iter().any(|f| f[1].as_str().is_some_and(|s| s.contains("Rotor"))), "{applied:?}");
+}
