@@ -4,6 +4,7 @@ pub mod acai;
 pub mod cli_args;
 pub mod inject;
 pub mod record;
+pub mod report;
 pub mod roles;
 pub mod run;
 pub mod sim;
@@ -32,6 +33,8 @@ pub enum Command {
     Inject(inject::InjectArgs),
     /// Show the running benches, their run ids and roles.
     List,
+    /// Draw a run's figures (states, measures and mode; rotor thrusts; latency) and export CSV.
+    Report(report::ReportArgs),
     /// Role: the plant simulator and flight controller (started by `bench run`).
     Plant(roles::RoleArgs),
     /// Role: the Kalman disturbance observer (started by `bench run`).
@@ -78,6 +81,7 @@ pub fn run(cli: Cli) -> Result<ExitCode, CliError> {
         Command::Run(args) => run::run(&args),
         Command::Inject(args) => inject::inject(&args),
         Command::List => inject::list(),
+        Command::Report(args) => report::run(&args),
         Command::Plant(args) => Ok(roles::plant(&args)?),
         Command::Observer(args) => Ok(roles::observer(&args)?),
         Command::Monitor(args) => Ok(roles::monitor(&args)?),

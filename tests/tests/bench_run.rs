@@ -62,6 +62,19 @@ fn lockstep_run_passes_and_matches_sim_and_itself() {
     assert!(summary["latency"]["p50_us"].as_f64().expect("p50") > 0.0);
     assert!(summary["latency"]["p999_us"].as_f64().is_some() && summary["latency"]["max_us"].as_f64().is_some());
     assert!(summary["cycles_per_s"].as_f64().expect("throughput") > 0.0);
+
+    // The report draws the figures and exports the cycles from the recording.
+    let out = bench_with_watchdog(&["report", a.to_str().expect("utf8")], LIMIT);
+    assert!(out.status.success(), "{}", text(&out.stderr));
+    for f in ["fig6-states-and-measures.svg", "fig7-rotor-thrusts.svg", "latency-histogram.svg", "cycles.csv"] {
+        let body = std::fs::read_to_string(a.join(f)).expect(f);
+        assert!(body.len() > 1000, "{f} is nearly empty");
+    }
+    let csv = std::fs::read_to_string(a.join("cycles.csv")).expect("csv");
+    assert_eq!(csv.lines().count(), 12_001);
+    assert!(std::fs::read_to_string(a.join("fig6-states-and-measures.svg")).expect("svg").contains("s2"));
+    let out = bench_with_watchdog(&["report", tmp.path().to_str().expect("utf8")], LIMIT);
+    assert_eq!(out.status.code(), Some(2), "a folder without run.mcap is bad input");
 }
 
 /// Start a real-time run that lasts long enough to be interfered with.
