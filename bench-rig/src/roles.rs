@@ -174,6 +174,12 @@ fn plant_loop(
     }
 
     let mut jitter = Histogram::<u64>::new_with_bounds(1, 60_000_000, 3)?;
+    if args.clock == Clock::Realtime {
+        // The default 50 µs timer slack would eat the whole spin window.
+        if let Err(e) = rustix::thread::set_current_timer_slack(std::num::NonZeroU64::new(1)) {
+            tracing::warn!(error = %e, "cannot lower the timer slack; wake-ups will be late by up to 50 µs");
+        }
+    }
     let period = dt_ns;
     let t0 = bus::monotonic_ns() + 5_000_000;
     let mut last_mode = None;
@@ -274,7 +280,10 @@ pub fn observer(args: &RoleArgs) -> anyhow::Result<ExitCode> {
     let input = node.subscriber::<PlantSample>(SubscriberOptions { buffer: 1024 })?;
     let out = node.publisher::<DisturbanceEstimate>(Backpressure::default())?;
     out.wait_for_subscribers(ESTIMATE_SUBSCRIBERS, READY_TIMEOUT)?;
-    node.control()?.announce_ready()?;
+    // Kept for the role's lifetime: a publisher dropped right after sending can take its
+    // sample with it before the orchestrator reads it.
+    let control = node.control()?;
+    control.announce_ready()?;
     let r = (|| -> anyhow::Result<()> {
         let mut obs = disturbance_observer(&s)?;
         loop {
@@ -298,7 +307,10 @@ pub fn monitor(args: &RoleArgs) -> anyhow::Result<ExitCode> {
     let input = node.subscriber::<DisturbanceEstimate>(SubscriberOptions { buffer: 1024 })?;
     let out = node.publisher::<SafetyVerdict>(Backpressure::default())?;
     out.wait_for_subscribers(VERDICT_SUBSCRIBERS, READY_TIMEOUT)?;
-    node.control()?.announce_ready()?;
+    // Kept for the role's lifetime: a publisher dropped right after sending can take its
+    // sample with it before the orchestrator reads it.
+    let control = node.control()?;
+    control.announce_ready()?;
     let r = (|| -> anyhow::Result<()> {
         let mut mon = safety_monitor(&s)?;
         loop {
