@@ -1,6 +1,7 @@
 //! The `bench` command line: every role and tool of the HIL bench as a subcommand.
 
 pub mod acai;
+pub mod budgets;
 pub mod cli_args;
 pub mod inject;
 pub mod record;
@@ -33,6 +34,8 @@ pub enum Command {
     Inject(inject::InjectArgs),
     /// Show the running benches, their run ids and roles.
     List,
+    /// Check criterion results against configs/budgets.toml; non-zero exit on any excess.
+    Budgets(budgets::BudgetsArgs),
     /// Draw a run's figures (states, measures and mode; rotor thrusts; latency) and export CSV.
     Report(report::ReportArgs),
     /// Role: the plant simulator and flight controller (started by `bench run`).
@@ -82,6 +85,7 @@ pub fn run(cli: Cli) -> Result<ExitCode, CliError> {
         Command::Inject(args) => inject::inject(&args),
         Command::List => inject::list(),
         Command::Report(args) => report::run(&args),
+        Command::Budgets(args) => budgets::run(&args),
         Command::Plant(args) => Ok(roles::plant(&args)?),
         Command::Observer(args) => Ok(roles::observer(&args)?),
         Command::Monitor(args) => Ok(roles::monitor(&args)?),

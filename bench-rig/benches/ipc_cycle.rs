@@ -1,0 +1,230 @@
+//! `ipc_cycle`: the cross-process monitor path plant → observer → monitor → plant over
+//! iceoryx2, with real child processes pinned as `bench run` pins its roles (all on the last
+//! CPU, blocking waits). `ipc_cycle/bench` runs the bench's own code (PlantLoop, observer,
+//! monitor, the bus layer); `ipc_cycle/raw` is a raw iceoryx2 chain of the same three hops
+//! and sample sizes with no bench logic, measured in the same run as the baseline.
+
+use std::path::Path;
+use std::process::{Child, Command};
+use std::time::Duration;
+
+use criterion::Criterion;
+use hil_harness::Scenario;
+use hil_harness::bus::{self, Backpressure, BusConfig, RoleNode, SubscriberOptions, WaitStrategy};
+use hil_harness::samples::{DisturbanceEstimate, PlantSample, Role, SafetyVerdict};
+use iceoryx2::prelude::*;
+use sim_plant::PlantLoop;
+use sim_plant::closed_loop::{disturbance_observer, safety_monitor};
+use sim_plant::wire;
+
+const CHILD: &str = "HIL_IPC_BENCH_CHILD";
+const TIMEOUT: Duration = Duration::from_secs(10);
+
+fn scenario() -> Scenario {
+    Scenario::load(&Path::new(env!("CARGO_MANIFEST_DIR")).join("../configs/scenarios/hexa-rotor2-fail.toml"))
+        .expect("scenario")
+}
+
+fn last_cpu() -> usize {
+    std::thread::available_parallelism().map_or(1, |n| n.get()) - 1
+}
+
+// ---- the bench's own chain -------------------------------------------------------------
+
+fn observer_child(b: &BusConfig) {
+    let s = scenario();
+    let node = RoleNode::create(b, Role::Observer).expect("node");
+    let input = node.subscriber::<PlantSample>(SubscriberOptions::default()).expect("sub");
+    let out = node.publisher::<DisturbanceEstimate>(Backpressure::default()).expect("pub");
+    let mut obs = disturbance_observer(&s).expect("observer");
+    while let Ok(p) = input.recv(WaitStrategy::Block, TIMEOUT) {
+        let est = obs.step(&wire::measurement(&p));
+        let mut e = wire::estimate_sample(p.header.cycle, &est, p.header.t_sim_ns);
+        out.publish(&mut e).expect("publish");
+    }
+}
+
+fn monitor_child(b: &BusConfig) {
+    let s = scenario();
+    let node = RoleNode::create(b, Role::Monitor).expect("node");
+    let input = node.subscriber::<DisturbanceEstimate>(SubscriberOptions::default()).expect("sub");
+    let out = node.publisher::<SafetyVerdict>(Backpressure::default()).expect("pub");
+    let mut mon = safety_monitor(&s).expect("monitor");
+    while let Ok(e) = input.recv(WaitStrategy::Block, TIMEOUT) {
+        let v = mon.step(e.header.cycle, &wire::estimate(&e));
+        out.publish(&mut wire::verdict_sample(&v, e.header.t_sim_ns)).expect("publish");
+    }
+}
+
+// ---- raw iceoryx2 chain: same hops and sizes, no bench code -------------------------------
+
+type Raw<const N: usize> = [u8; N];
+
+struct RawPort<const N: usize, const M: usize> {
+    sub: iceoryx2::port::subscriber::Subscriber<ipc::Service, Raw<N>, ()>,
+    listener: iceoryx2::port::listener::Listener<ipc::Service>,
+    publisher: iceoryx2::port::publisher::Publisher<ipc::Service, Raw<M>, ()>,
+    notifier: iceoryx2::port::notifier::Notifier<ipc::Service>,
+}
+
+fn raw_node(b: &BusConfig) -> Node<ipc::Service> {
+    NodeBuilder::new().config(b.config()).create::<ipc::Service>().expect("raw node")
+}
+
+fn raw_port<const N: usize, const M: usize>(node: &Node<ipc::Service>, input: &str, output: &str) -> RawPort<N, M> {
+    let ps_in = node
+        .service_builder(&ServiceName::new(input).expect("name"))
+        .publish_subscribe::<Raw<N>>()
+        .open_or_create()
+        .expect("in service");
+    let ev_in =
+        node.service_builder(&ServiceName::new(input).expect("name")).event().open_or_create().expect("in event");
+    let ps_out = node
+        .service_builder(&ServiceName::new(output).expect("name"))
+        .publish_subscribe::<Raw<M>>()
+        .open_or_create()
+        .expect("out service");
+    let ev_out =
+        node.service_builder(&ServiceName::new(output).expect("name")).event().open_or_create().expect("out event");
+    RawPort {
+        sub: ps_in.subscriber_builder().create().expect("sub"),
+        listener: ev_in.listener_builder().create().expect("listener"),
+        publisher: ps_out.publisher_builder().create().expect("pub"),
+        notifier: ev_out.notifier_builder().create().expect("notifier"),
+    }
+}
+
+impl<const N: usize, const M: usize> RawPort<N, M> {
+    fn send(&self, byte: u8) {
+        self.publisher.loan_uninit().expect("loan").write_payload([byte; M]).send().expect("send");
+        self.notifier.notify().expect("notify");
+    }
+    /// The next sample, blocking on the wake-up event; None after `patience` of silence.
+    fn recv(&self, patience: Duration) -> Option<u8> {
+        let deadline = std::time::Instant::now() + patience;
+        loop {
+            if let Some(s) = self.sub.receive().expect("receive") {
+                return Some(s.payload()[0]);
+            }
+            let left = deadline.saturating_duration_since(std::time::Instant::now());
+            if left.is_zero() || self.listener.timed_wait(|_| {}, left).is_err() {
+                return None;
+            }
+        }
+    }
+}
+
+fn raw_hop<const N: usize, const M: usize>(b: &BusConfig, input: &str, output: &str) {
+    let node = raw_node(b);
+    let port = raw_port::<N, M>(&node, input, output);
+    while let Some(x) = port.recv(TIMEOUT) {
+        port.send(x);
+    }
+}
+
+const PLANT: usize = size_of::<PlantSample>();
+const EST: usize = size_of::<DisturbanceEstimate>();
+const VERDICT: usize = size_of::<SafetyVerdict>();
+
+fn spawn(mode: &str, b: &BusConfig) -> Child {
+    Command::new(std::env::current_exe().expect("exe"))
+        .env(CHILD, mode)
+        .env(bus::RUN_ID_ENV, b.run_id())
+        .spawn()
+        .expect("child")
+}
+
+fn child_main(mode: &str) {
+    let _ = bus::pin_to_cpu(last_cpu());
+    let b = BusConfig::from_env().expect("run id");
+    match mode {
+        "observer" => observer_child(&b),
+        "monitor" => monitor_child(&b),
+        "raw-observer" => raw_hop::<PLANT, EST>(&b, "raw/plant", "raw/estimate"),
+        "raw-monitor" => raw_hop::<EST, VERDICT>(&b, "raw/estimate", "raw/verdict"),
+        _ => panic!("unknown child {mode}"),
+    }
+}
+
+fn benches(c: &mut Criterion) {
+    let _ = bus::pin_to_cpu(last_cpu());
+    let mut g = c.benchmark_group("ipc_cycle");
+    g.measurement_time(Duration::from_secs(3)).warm_up_time(Duration::from_secs(1));
+
+    // Bench chain: the plant cycle, the two hops and the monitor, as `bench run` does them.
+    {
+        let b = BusConfig::for_run(&BusConfig::new_run_id("ipcb")).expect("bus");
+        let node = RoleNode::create(&b, Role::Plant).expect("node");
+        let verdicts = node.subscriber::<SafetyVerdict>(SubscriberOptions::default()).expect("sub");
+        let out = node.publisher::<PlantSample>(Backpressure::default()).expect("pub");
+        let mut kids = vec![spawn("observer", &b), spawn("monitor", &b)];
+        out.wait_for_subscribers(1, TIMEOUT).expect("observer up");
+        let s = scenario();
+        let mut plant = PlantLoop::new(&s).expect("plant");
+        let dt_ns = (1e9 / f64::from(s.rate_hz)) as u64;
+        let n = s.airframe.n_rotors();
+        // The monitor's publisher exists once the verdict arrives: prime the chain.
+        let mut k = 0u64;
+        let mut step = |k: u64| {
+            let o = plant.cycle(k, &[], None);
+            out.publish(&mut wire::plant_sample(&o, n, dt_ns)).expect("publish");
+            verdicts.recv_cycle(k, WaitStrategy::Block, TIMEOUT).expect("verdict")
+        };
+        step(k);
+        g.bench_function("bench", |bch| {
+            bch.iter(|| {
+                k += 1;
+                step(k)
+            })
+        });
+        drop(out);
+        for kid in &mut kids {
+            let _ = kid.wait();
+        }
+        drop((verdicts, node));
+        let _ = bus::remove_run_files(&b);
+    }
+
+    // Raw chain, same run.
+    {
+        let b = BusConfig::for_run(&BusConfig::new_run_id("ipcr")).expect("bus");
+        let node = raw_node(&b);
+        let port = raw_port::<VERDICT, PLANT>(&node, "raw/verdict", "raw/plant");
+        let mut kids = vec![spawn("raw-observer", &b), spawn("raw-monitor", &b)];
+        // Prime until the whole chain answers.
+        let mut primed = false;
+        for _ in 0..200 {
+            port.send(1);
+            if port.recv(Duration::from_millis(100)).is_some() {
+                primed = true;
+                break;
+            }
+        }
+        assert!(primed, "raw chain did not answer");
+        g.bench_function("raw", |bch| {
+            bch.iter(|| {
+                port.send(7);
+                port.recv(TIMEOUT)
+            })
+        });
+        drop(port);
+        for kid in &mut kids {
+            let _ = kid.kill();
+            let _ = kid.wait();
+        }
+        drop(node);
+        let _ = bus::cleanup_dead_nodes(&b);
+        let _ = bus::remove_run_files(&b);
+    }
+    g.finish();
+}
+
+fn main() {
+    if let Ok(mode) = std::env::var(CHILD) {
+        child_main(&mode);
+        return;
+    }
+    let mut c = Criterion::default().configure_from_args();
+    benches(&mut c);
+    c.final_summary();
+}

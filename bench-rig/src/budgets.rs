@@ -1,0 +1,223 @@
+//! `bench budgets`: check criterion's results against `configs/budgets.toml` and fail on
+//! any excess. Absolute budgets are medians (and optionally the 99th percentile of
+//! criterion's per-sample means); cross-process figures are budgeted as a ratio to a
+//! baseline measured in the same run, because this machine's noise moves both together.
+
+use std::path::{Path, PathBuf};
+use std::process::ExitCode;
+
+use anyhow::Context;
+use clap::Args;
+use serde::Deserialize;
+
+use crate::CliError;
+
+#[derive(Debug, Args)]
+pub struct BudgetsArgs {
+    /// Criterion's output folder.
+    #[arg(long, default_value = "target/criterion")]
+    pub criterion_dir: PathBuf,
+    /// Budget file.
+    #[arg(long, default_value = "configs/budgets.toml")]
+    pub budgets: PathBuf,
+}
+
+#[derive(Debug, Clone, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Budget {
+    /// `group/function` or `function`, as criterion names it.
+    pub bench: String,
+    pub median_ns: Option<f64>,
+    pub p99_ns: Option<f64>,
+    /// For ratio budgets: the bench measured in the same run to divide by.
+    pub baseline: Option<String>,
+    pub median_ratio: Option<f64>,
+    pub p99_ratio: Option<f64>,
+    /// Why this number (kept in the file for the reader).
+    #[serde(default)]
+    pub note: String,
+}
+
+#[derive(Debug, Clone, Deserialize)]
+#[serde(deny_unknown_fields)]
+struct BudgetFile {
+    budget: Vec<Budget>,
+    /// Instruction-count limits, enforced by the gungraun benches themselves.
+    #[serde(default)]
+    #[allow(dead_code)]
+    instructions: std::collections::BTreeMap<String, u64>,
+}
+
+/// Median and p99 of one criterion bench, ns.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Measured {
+    pub median_ns: f64,
+    pub p99_ns: f64,
+}
+
+#[derive(Deserialize)]
+struct Estimate {
+    point_estimate: f64,
+}
+#[derive(Deserialize)]
+struct Estimates {
+    median: Estimate,
+}
+#[derive(Deserialize)]
+struct Sample {
+    iters: Vec<f64>,
+    times: Vec<f64>,
+}
+
+pub fn measured(dir: &Path, bench: &str) -> anyhow::Result<Measured> {
+    let base = dir.join(bench).join("new");
+    let est_path = base.join("estimates.json");
+    let est: Estimates = serde_json::from_slice(
+        &std::fs::read(&est_path)
+            .with_context(|| format!("no criterion result for `{bench}` ({})", est_path.display()))?,
+    )
+    .with_context(|| format!("{} is not a criterion estimates file", est_path.display()))?;
+    let sample_path = base.join("sample.json");
+    let s: Sample = serde_json::from_slice(
+        &std::fs::read(&sample_path).with_context(|| format!("reading {}", sample_path.display()))?,
+    )
+    .with_context(|| format!("{} is not a criterion sample file", sample_path.display()))?;
+    let mut per: Vec<f64> = s.iters.iter().zip(&s.times).filter(|(i, _)| **i > 0.0).map(|(i, t)| t / i).collect();
+    per.sort_by(f64::total_cmp);
+    let p99 = per.get(((per.len() as f64 * 0.99).ceil() as usize).saturating_sub(1)).copied().unwrap_or(f64::NAN);
+    Ok(Measured { median_ns: est.median.point_estimate, p99_ns: p99 })
+}
+
+/// One row of the table.
+#[derive(Debug, Clone)]
+pub struct Row {
+    pub bench: String,
+    pub what: String,
+    pub measured: f64,
+    pub budget: f64,
+    pub unit: &'static str,
+}
+
+impl Row {
+    pub fn ok(&self) -> bool {
+        self.measured <= self.budget
+    }
+    pub fn headroom(&self) -> f64 {
+        self.budget / self.measured
+    }
+}
+
+pub fn check(dir: &Path, budgets: &[Budget]) -> anyhow::Result<Vec<Row>> {
+    let mut rows = Vec::new();
+    for b in budgets {
+        let m = measured(dir, &b.bench)?;
+        let mut row = |what: &str, measured: f64, budget: Option<f64>, unit: &'static str| {
+            if let Some(budget) = budget {
+                rows.push(Row { bench: b.bench.clone(), what: what.into(), measured, budget, unit });
+            }
+        };
+        row("median", m.median_ns, b.median_ns, "ns");
+        row("p99", m.p99_ns, b.p99_ns, "ns");
+        if let Some(base) = &b.baseline {
+            let bm = measured(dir, base)?;
+            row(&format!("median / {base}"), m.median_ns / bm.median_ns, b.median_ratio, "×");
+            row(&format!("p99 / {base}"), m.p99_ns / bm.p99_ns, b.p99_ratio, "×");
+        }
+    }
+    Ok(rows)
+}
+
+pub fn load(path: &Path) -> Result<Vec<Budget>, CliError> {
+    let text = std::fs::read_to_string(path)
+        .with_context(|| format!("cannot read budget file {}", path.display()))
+        .map_err(CliError::usage)?;
+    let f: BudgetFile = hil_harness::config::from_toml_str(path, &text).map_err(|e| CliError::usage(e.into()))?;
+    for b in &f.budget {
+        let any = b.median_ns.or(b.p99_ns).or(b.median_ratio).or(b.p99_ratio).is_some();
+        let ratio_without_base = (b.median_ratio.is_some() || b.p99_ratio.is_some()) && b.baseline.is_none();
+        if !any || ratio_without_base {
+            return Err(CliError::usage(anyhow::anyhow!(
+                "{}: budget for `{}` needs median_ns/p99_ns, or baseline with median_ratio/p99_ratio",
+                path.display(),
+                b.bench
+            )));
+        }
+    }
+    Ok(f.budget)
+}
+
+pub fn run(args: &BudgetsArgs) -> Result<ExitCode, CliError> {
+    let budgets = load(&args.budgets)?;
+    let rows = check(&args.criterion_dir, &budgets).map_err(CliError::usage)?;
+    println!("{:<34} {:<26} {:>12} {:>12} {:>9}", "bench", "figure", "measured", "budget", "headroom");
+    let fmt = |v: f64, unit: &str| if unit == "ns" { format!("{v:.1} ns") } else { format!("{v:.3}{unit}") };
+    for r in &rows {
+        println!(
+            "{:<34} {:<26} {:>12} {:>12} {:>8.2}× {}",
+            r.bench,
+            r.what,
+            fmt(r.measured, r.unit),
+            fmt(r.budget, r.unit),
+            r.headroom(),
+            if r.ok() { "" } else { "OVER BUDGET" }
+        );
+    }
+    let over = rows.iter().filter(|r| !r.ok()).count();
+    if over > 0 {
+        println!("{over} of {} figures over budget", rows.len());
+        return Ok(ExitCode::from(1));
+    }
+    println!("all {} figures within budget", rows.len());
+    Ok(ExitCode::SUCCESS)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn fake(dir: &Path, bench: &str, median: f64, per_sample: &[f64]) {
+        let d = dir.join(bench).join("new");
+        std::fs::create_dir_all(&d).expect("dir");
+        std::fs::write(
+            d.join("estimates.json"),
+            format!(r#"{{"median":{{"point_estimate":{median}}},"mean":{{"point_estimate":{median}}}}}"#),
+        )
+        .expect("write");
+        let iters: Vec<String> = per_sample.iter().map(|_| "10".to_string()).collect();
+        let times: Vec<String> = per_sample.iter().map(|t| (t * 10.0).to_string()).collect();
+        std::fs::write(
+            d.join("sample.json"),
+            format!(r#"{{"iters":[{}],"times":[{}]}}"#, iters.join(","), times.join(",")),
+        )
+        .expect("write");
+    }
+
+    #[test]
+    fn excess_and_ratio_are_caught() {
+        let dir = std::env::temp_dir().join(format!("budgets-{}", std::process::id()));
+        let _ = std::fs::remove_dir_all(&dir);
+        fake(&dir, "a", 100.0, &[90.0, 100.0, 200.0]);
+        fake(&dir, "g/raw", 10.0, &[10.0, 11.0]);
+        fake(&dir, "g/bench", 16.0, &[16.0, 30.0]);
+        let b = |bench: &str| Budget {
+            bench: bench.into(),
+            median_ns: None,
+            p99_ns: None,
+            baseline: None,
+            median_ratio: None,
+            p99_ratio: None,
+            note: String::new(),
+        };
+        let budgets = vec![
+            Budget { median_ns: Some(150.0), p99_ns: Some(150.0), ..b("a") },
+            Budget { baseline: Some("g/raw".into()), median_ratio: Some(1.5), ..b("g/bench") },
+        ];
+        let rows = check(&dir, &budgets).expect("check");
+        assert_eq!(rows.len(), 3);
+        assert!(rows[0].ok(), "median 100 within 150");
+        assert!(!rows[1].ok(), "p99 200 over 150");
+        assert!(!rows[2].ok() && (rows[2].measured - 1.6).abs() < 1e-12, "ratio 1.6 over 1.5");
+        assert!(check(&dir, &[b("missing")]).expect_err("missing").to_string().contains("missing"));
+        std::fs::remove_dir_all(&dir).ok();
+    }
+}
