@@ -3,7 +3,7 @@
 
 use hil_harness::scenario::{FaultKind, PlantParams, SensorParams};
 use hil_harness::{Airframe, MAX_ROTORS, Scenario};
-use nalgebra::{Matrix3, UnitQuaternion, Vector3};
+use nalgebra::{Matrix3, SMatrix, UnitQuaternion, Vector3};
 use rand::SeedableRng;
 use rand_distr::{Distribution, StandardNormal};
 use rand_pcg::Pcg64Mcg;
@@ -48,6 +48,8 @@ struct Wind {
 #[derive(Debug, Clone)]
 pub struct Plant {
     airframe: Airframe,
+    /// B_f of the airframe, computed once: it is fixed for a run (faults act through η).
+    effectiveness: SMatrix<f64, 4, MAX_ROTORS>,
     params: PlantParams,
     sensors: SensorParams,
     dt: f64,
@@ -87,6 +89,7 @@ impl Plant {
         };
         let mut plant = Plant {
             airframe: airframe.clone(),
+            effectiveness: airframe.effectiveness(),
             params,
             sensors,
             dt,
@@ -209,8 +212,7 @@ impl Plant {
             self.thrust[i] = self.motor[i] * self.efficiency[i] * scale;
         }
 
-        let b = self.airframe.effectiveness();
-        let u = b * self.thrust;
+        let u = self.effectiveness * self.thrust;
         let j0 = Matrix3::from_diagonal(&Vector3::from(self.airframe.inertia_kgm2));
         let (mass, inertia, payload_torque) = match self.payload {
             Some(p) => {
