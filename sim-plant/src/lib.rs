@@ -6,5 +6,6 @@ pub mod closed_loop;
 pub mod controller;
 pub mod dynamics;
 pub mod plant;
+pub mod threshold;
 
 pub use closed_loop::{ClosedLoop, CycleRecord, PlantLoop, PlantOutput, SimError, Summary, run_scenario};

@@ -1,0 +1,263 @@
+//! Threshold determination (Algorithm 1): grid, binning, stopping rule, determinism and the
+//! disturbance mapping.
+
+use std::path::Path;
+use std::sync::atomic::AtomicBool;
+
+use hil_harness::{Airframe, MAX_ROTORS};
+use monitor::{Authority, Mode, Model};
+use nalgebra::Vector4;
+use sim_plant::PlantLoop;
+use sim_plant::threshold::{
+    BinTally, Grid, Outcome, PlantModel, StabilityCriterion, ThresholdError, ThresholdRun, ThresholdSetup, algorithm1,
+    bin_of, bounding_box, default_base, disturbance_fault, run_threshold, threshold_from_bins,
+};
+
+fn airframe(name: &str) -> Airframe {
+    let p = Path::new(env!("CARGO_MANIFEST_DIR")).join("../configs/airframes").join(name);
+    Airframe::load(&p).expect("airframe")
+}
+
+fn setup(a: &Airframe, model: Model, plant: PlantModel, criterion: StabilityCriterion) -> ThresholdSetup {
+    ThresholdSetup::new(default_base(a.clone(), "test.toml".into(), 250), model, plant, criterion).expect("setup")
+}
+
+fn run(a: &Airframe, model: Model, nd: usize, criterion: StabilityCriterion) -> ThresholdRun {
+    let s = setup(a, model, PlantModel::Nonlinear, criterion);
+    let grid = Grid::new(model, nd, bounding_box(a, model)).expect("grid");
+    run_threshold(&s, &grid, 0.1, &|_| {}, &AtomicBool::new(false)).expect("run")
+}
+
+/// Bin of σ for Δσ = 0.1 in integer arithmetic on σ in units of 1e-9 (on an edge: the bin
+/// above it), written independently of `threshold::bin_of`.
+fn reference_bin(sigma: f64) -> usize {
+    let s = (sigma * 1e9).round() as i64;
+    let below_one = 1_000_000_000 - s;
+    (below_one + 99_999_999).div_euclid(100_000_000).clamp(0, 10) as usize
+}
+
+#[test]
+fn small_grid_bin_totals_match_sigma_computed_independently() {
+    let a = airframe("hexa-du2015-pnpnpn.toml");
+    let auth = Authority::new(&a, &[1.0; MAX_ROTORS]).expect("authority");
+    let criterion = StabilityCriterion { horizon_s: 2.0, ..Default::default() };
+    for model in Model::ALL {
+        let nd = 5;
+        let r = run(&a, model, nd, criterion);
+        let bbox = bounding_box(&a, model);
+        let axes = bbox.len();
+        let mut totals = [0u64; 11];
+        let mut zero = 0u64;
+        for index in 0..nd.pow(axes as u32) {
+            // Decode the index on its own: first axis slowest.
+            let mut p = Vec::new();
+            let mut rest = index;
+            for axis in (0..axes).rev() {
+                let j = rest % nd;
+                rest /= nd;
+                let (lo, hi) = bbox[axis];
+                p.push(lo + (hi - lo) * j as f64 / (nd - 1) as f64);
+            }
+            p.reverse();
+            let sigma = match model {
+                Model::M1 => auth.m1.degree_of_controllability(&nalgebra::Vector4::new(p[0], p[1], p[2], p[3])),
+                Model::M2 => auth.m2.degree_of_controllability(&nalgebra::Vector3::new(p[0], p[1], p[2])),
+                Model::M3 => auth.m3.degree_of_controllability(&nalgebra::Vector2::new(p[0], p[1])),
+            };
+            totals[reference_bin(sigma)] += 1;
+            zero += u64::from(sigma <= 0.0);
+        }
+        let got: Vec<u64> = r.bins.iter().map(|b| b.total).collect();
+        assert_eq!(got, totals.to_vec(), "{model}");
+        assert_eq!(r.bins[10].sigma_zero, zero, "{model}: σ = 0 points sit in the lowest bin");
+        assert!(zero > 0 && r.simulated == r.points.len() as u64 - zero, "{model}: only σ > 0 is simulated");
+        assert!(r.bins[10].stable <= r.bins[10].total - zero, "{model}: σ = 0 counts unstable");
+    }
+}
+
+#[test]
+fn sigma_on_a_bin_edge_goes_to_the_bin_it_bounds_from_below() {
+    for k in 0..=10 {
+        let edge = 1.0 - k as f64 / 10.0;
+        assert_eq!(bin_of(edge, 0.1), k, "σ = {edge}");
+        assert_eq!(bin_of(edge - 1e-12, 0.1), k, "σ = {edge} − 1e-12");
+        if k < 10 {
+            assert_eq!(bin_of(edge - 1e-6, 0.1), k + 1, "σ = {edge} − 1e-6");
+        }
+        assert_eq!(bin_of(edge, 0.1), reference_bin(edge));
+    }
+}
+
+fn tally(lo: f64, hi: f64, total: u64, stable: u64) -> BinTally {
+    BinTally { lo, hi, total, stable, decided: total, sigma_zero: 0 }
+}
+
+#[test]
+fn algorithm1_stopping_rule_on_synthetic_data() {
+    // Table 2 of the seed: first unstable point in [0.3, 0.4) → σ_th = 0.4.
+    let table2 = [
+        (1, 1),
+        (12, 12),
+        (90, 90),
+        (242, 242),
+        (478, 478),
+        (843, 843),
+        (1329, 1329),
+        (1865, 1848),
+        (2705, 2380),
+        (3190, 2245),
+        (183_727, 1544),
+    ];
+    let bins: Vec<BinTally> = table2
+        .iter()
+        .enumerate()
+        .map(|(k, &(t, s))| tally(1.0 - k as f64 / 10.0, 1.1 - k as f64 / 10.0, t, s))
+        .collect();
+    assert_eq!(threshold_from_bins(&bins, 0.1), Some(0.4));
+
+    // On (σ, stable) data.
+    let data = |unstable_below: f64| {
+        (0..=100).map(move |i| {
+            let sigma = i as f64 / 100.0;
+            (sigma, sigma >= unstable_below)
+        })
+    };
+    assert_eq!(algorithm1(data(0.4), 0.1).1, 0.4);
+    assert_eq!(algorithm1(data(0.35), 0.1).1, 0.4, "one unstable point fails its whole bin");
+    assert_eq!(algorithm1(data(0.0), 0.1).1, 0.0, "all stable: k reaches 11, σ_th = 1 − 10Δσ");
+    assert_eq!(algorithm1(data(0.95), 0.1).1, 1.0, "first bin below σ = 1 fails");
+    assert_eq!(algorithm1([(1.0, false), (0.5, true)], 0.1).1, 1.1, "the σ = 1 bin (k = 0) fails");
+    // Empty bins are passed (every point of an empty Ξ_k is stable).
+    assert_eq!(algorithm1([(1.0, true), (0.45, true), (0.15, false)], 0.1).1, 0.2);
+    // A Δσ that does not divide 1: bins [0.7,1), [0.4,0.7), [0.1,0.4); σ < 0.1 is never checked.
+    assert_eq!(algorithm1(data(0.05), 0.3).1, 0.1);
+    assert_eq!(algorithm1(data(0.3), 0.3).1, 0.4);
+    assert_eq!(algorithm1(data(0.3), 0.25).1, 0.5);
+    // Interrupted: an undecided bin above the first failure leaves σ_th open.
+    let mut open = bins.clone();
+    open[3].decided -= 1;
+    open[3].stable -= 1;
+    assert_eq!(threshold_from_bins(&open, 0.1), None);
+    let mut failed_first = bins;
+    failed_first[2].stable -= 1;
+    failed_first[3].decided = 0;
+    failed_first[3].stable = 0;
+    assert_eq!(threshold_from_bins(&failed_first, 0.1), Some(0.9), "a failure above the gap decides");
+}
+
+#[test]
+fn the_result_is_the_same_for_any_thread_count() {
+    let a = airframe("hexa-du2015-pnpnpn.toml");
+    let criterion = StabilityCriterion { horizon_s: 4.0, ..Default::default() };
+    let s = setup(&a, Model::M1, PlantModel::Nonlinear, criterion);
+    let grid = Grid::new(Model::M1, 5, bounding_box(&a, Model::M1)).expect("grid");
+    let with = |threads: usize| {
+        let pool = rayon::ThreadPoolBuilder::new().num_threads(threads).build().expect("pool");
+        pool.install(|| run_threshold(&s, &grid, 0.1, &|_| {}, &AtomicBool::new(false)).expect("run"))
+    };
+    let one = with(1);
+    for n in [2, 3] {
+        let other = with(n);
+        assert_eq!(one.bins, other.bins, "{n} threads");
+        assert_eq!(one.sigma_th, other.sigma_th);
+        for (p, q) in one.points.iter().zip(&other.points) {
+            assert_eq!(p.sigma.to_bits(), q.sigma.to_bits());
+            assert_eq!((p.bin, p.outcome, p.cycles), (q.bin, q.outcome, q.cycles));
+        }
+    }
+}
+
+#[test]
+fn trimmed_thrusts_reproduce_the_lumped_disturbance() {
+    let a = airframe("hexa-du2015-pnpnpn.toml");
+    let grid = Grid::new(Model::M1, 21, bounding_box(&a, Model::M1)).expect("grid");
+    // Grid point (thrust 16.54, τx 0.29, τy −0.34, τz 0.37): inside Ω, away from its boundary.
+    let index = ((9 * 21 + 11) * 21 + 9) * 21 + 12;
+    let d = grid.disturbance(index, &a);
+    assert!((d[0] - 16.5375).abs() < 1e-9 && d[1] > 0.0 && d[2] < 0.0 && (d[3] - 0.3675).abs() < 1e-9, "{d}");
+    let mut base = default_base(a.clone(), "test.toml".into(), 250);
+    base.controller.switching = true;
+    let mut plant = PlantLoop::new(&base).expect("plant");
+    let fault = disturbance_fault(&d, &a);
+    let mut last = None;
+    for k in 0..250 * 25 {
+        let faults = if k == 0 { std::slice::from_ref(&fault) } else { &[] };
+        last = Some(plant.cycle(k, faults, Some(Mode::M1)));
+    }
+    let out = last.expect("ran");
+    let u = a.effectiveness() * out.thrust;
+    for i in 0..4 {
+        assert!((u[i] - d[i]).abs() < 1e-3 * (1.0 + d[i].abs()), "B_f f = {u} vs d = {d}");
+    }
+    assert!((-out.position_ned[2] - 1.0).abs() < 0.01 && out.tilt_deg < 0.1, "{out:?}");
+    // And the threshold run calls this point stable.
+    let s = setup(&a, Model::M1, PlantModel::Nonlinear, StabilityCriterion::default());
+    assert_eq!(s.simulate(&d).expect("sim").0, Outcome::Stable);
+}
+
+#[test]
+fn hover_points_are_stable_in_every_mode_and_on_both_plants() {
+    let a = airframe("hexa-du2015-pnpnpn.toml");
+    let hover = Vector4::new(a.weight_n(), 0.0, 0.0, 0.0);
+    for model in Model::ALL {
+        for plant in [PlantModel::Nonlinear, PlantModel::Linear] {
+            let s = setup(&a, model, plant, StabilityCriterion::default());
+            assert_eq!(s.simulate(&hover).expect("sim").0, Outcome::Stable, "{model} {plant:?}");
+        }
+    }
+    // A thrust deficit of half the weight: the vehicle drops to the ground.
+    let s = setup(&a, Model::M1, PlantModel::Nonlinear, StabilityCriterion::default());
+    let heavy = Vector4::new(2.0 * a.weight_n(), 0.0, 0.0, 0.0);
+    assert!(matches!(s.simulate(&heavy).expect("sim").0, Outcome::Unstable(_)));
+}
+
+#[test]
+fn early_exit_does_not_change_any_verdict() {
+    let a = airframe("qball-x4-like.toml");
+    let early = run(&a, Model::M1, 5, StabilityCriterion::default());
+    let full = run(&a, Model::M1, 5, StabilityCriterion { early_exit: false, ..Default::default() });
+    for (p, q) in early.points.iter().zip(&full.points) {
+        assert_eq!(p.outcome == Outcome::Stable, q.outcome == Outcome::Stable);
+    }
+    assert_eq!(early.sigma_th, full.sigma_th);
+    assert!(early.cycles() < full.cycles());
+}
+
+#[test]
+fn bad_grids_and_settings_are_errors_naming_the_argument() {
+    let a = airframe("hexa-du2015-pnpnpn.toml");
+    let bbox = bounding_box(&a, Model::M1);
+    let e = Grid::new(Model::M1, 1, bbox.clone()).expect_err("nd = 1");
+    assert!(matches!(e, ThresholdError::Nd(1)) && e.to_string().contains("--nd"), "{e}");
+    let e = Grid::new(Model::M2, 5, bbox.clone()).expect_err("4 ranges for M2");
+    assert!(e.to_string().contains("--box") && e.to_string().contains("3 axes"), "{e}");
+    let e = Grid::new(Model::M3, 5, vec![(1.0, 0.0), (0.0, 1.0)]).expect_err("inverted");
+    assert!(e.to_string().contains("axis 1"), "{e}");
+    let e = Grid::new(Model::M3, 5, vec![(f64::NAN, 0.0), (0.0, 1.0)]).expect_err("NaN");
+    assert!(e.to_string().contains("--box"), "{e}");
+    let e = Grid::new(Model::M1, 100, bbox.clone()).expect_err("10^8 points");
+    assert!(e.to_string().contains("--nd 100"), "{e}");
+    let s = setup(&a, Model::M1, PlantModel::Nonlinear, StabilityCriterion::default());
+    let grid = Grid::new(Model::M1, 3, bbox).expect("grid");
+    for ds in [0.0, -0.1, 1.5, f64::NAN] {
+        let e = run_threshold(&s, &grid, ds, &|_| {}, &AtomicBool::new(false)).expect_err("Δσ");
+        assert!(e.to_string().contains("--dsigma"), "{e}");
+    }
+    for h in [0.0, -1.0, f64::INFINITY] {
+        let c = StabilityCriterion { horizon_s: h, ..Default::default() };
+        let e = ThresholdSetup::new(default_base(a.clone(), "t".into(), 250), Model::M1, PlantModel::Nonlinear, c)
+            .expect_err("horizon");
+        assert!(e.to_string().contains("--horizon-s"), "{e}");
+    }
+}
+
+#[test]
+fn a_cancelled_run_returns_a_partial_table() {
+    let a = airframe("hexa-du2015-pnpnpn.toml");
+    let s = setup(&a, Model::M1, PlantModel::Nonlinear, StabilityCriterion::default());
+    let grid = Grid::new(Model::M1, 5, bounding_box(&a, Model::M1)).expect("grid");
+    let r = run_threshold(&s, &grid, 0.1, &|_| {}, &AtomicBool::new(true)).expect("run");
+    assert!(r.interrupted && r.simulated == 0 && r.to_simulate > 0);
+    assert_eq!(r.bins.iter().map(|b| b.total).sum::<u64>(), 625);
+    assert_eq!(r.sigma_th, None);
+}
