@@ -3,6 +3,7 @@
 pub mod acai;
 pub mod cli_args;
 pub mod sim;
+pub mod threshold;
 
 use std::process::ExitCode;
 
@@ -22,6 +23,8 @@ pub enum Command {
     Acai(acai::AcaiArgs),
     /// Run a scenario's closed loop (plant, controller, observer, monitor) in one process.
     Sim(sim::SimArgs),
+    /// Find σ_th by the seed's Algorithm 1: closed loop over a disturbance grid, binned by σ.
+    Threshold(threshold::ThresholdArgs),
 }
 
 /// An error with the exit code it deserves: 2 for bad input (arguments, files), 1 otherwise.
@@ -57,6 +60,7 @@ pub fn run(cli: Cli) -> Result<ExitCode, CliError> {
     match cli.command {
         Command::Acai(args) => acai::run(&args),
         Command::Sim(args) => sim::run(&args),
+        Command::Threshold(args) => threshold::run(&args),
     }
 }
 

@@ -1,0 +1,435 @@
+//! `bench threshold`: the seed's Algorithm 1 over a disturbance grid, in parallel, with a
+//! Table-2-style result and optionally the threshold written into the airframe file.
+
+use std::path::{Path, PathBuf};
+use std::process::ExitCode;
+use std::sync::Arc;
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::time::Instant;
+
+use anyhow::Context;
+use clap::Args;
+use hil_harness::{Airframe, Scenario};
+use indicatif::{ProgressBar, ProgressStyle};
+use monitor::Model;
+use serde::Serialize;
+use sim_plant::threshold::{
+    BinTally, Grid, Outcome, PlantModel, Progress, StabilityCriterion, ThresholdError, ThresholdRun, ThresholdSetup,
+    axis_names, bounding_box, default_base, exact_sensors, run_threshold,
+};
+
+use crate::CliError;
+
+/// Default plant and controller rate of threshold runs: a quarter of `bench sim`'s 1000 Hz,
+/// a quarter of the cost, and the same verdict at every point (README, "Thresholds").
+pub const DEFAULT_RATE_HZ: u32 = 250;
+
+/// `LO..HI,LO..HI,...`: one finite range per axis of the model.
+#[derive(Debug, Clone, PartialEq)]
+pub struct BoxArg(pub Vec<(f64, f64)>);
+
+pub fn parse_box(s: &str) -> Result<BoxArg, String> {
+    let mut v = Vec::new();
+    for (i, part) in s.split(',').map(str::trim).enumerate() {
+        let (lo, hi) = part
+            .split_once("..")
+            .ok_or_else(|| format!("axis {}: expected LO..HI such as -1.5..1.5, got `{part}`", i + 1))?;
+        let num = |x: &str| -> Result<f64, String> {
+            let v: f64 = x.trim().parse().map_err(|_| format!("axis {}: `{}` is not a number", i + 1, x.trim()))?;
+            if v.is_finite() { Ok(v) } else { Err(format!("axis {}: `{}` is not finite", i + 1, x.trim())) }
+        };
+        let (lo, hi) = (num(lo)?, num(hi)?);
+        if lo > hi {
+            return Err(format!("axis {}: LO {lo} is above HI {hi}", i + 1));
+        }
+        v.push((lo, hi));
+    }
+    Ok(BoxArg(v))
+}
+
+fn parse_model(s: &str) -> Result<Model, String> {
+    s.parse()
+}
+
+#[derive(Debug, Args)]
+pub struct ThresholdArgs {
+    /// Airframe TOML (see configs/airframes/).
+    #[arg(long, value_name = "FILE")]
+    pub airframe: PathBuf,
+    /// Model whose threshold to find: m1 (4-DoF), m2 (yaw given up), m3 (level only).
+    #[arg(long, default_value = "m1", value_parser = parse_model)]
+    pub model: Model,
+    /// Grid points per axis, endpoints included.
+    #[arg(long, default_value_t = 21)]
+    pub nd: usize,
+    /// Bin width Δσ, in (0, 1].
+    #[arg(long, default_value_t = 0.1)]
+    pub dsigma: f64,
+    /// Disturbance box, one LO..HI per model axis (M1: thrust,τx,τy,τz; M2: thrust,τx,τy;
+    /// M3: τx,τy). Default: the bounding box of Ω.
+    #[arg(long = "box", value_name = "LO..HI,...", value_parser = parse_box, allow_hyphen_values = true)]
+    pub bounds: Option<BoxArg>,
+    /// Simulated time per point, s (points stop earlier once clearly stable or diverging).
+    #[arg(long, default_value_t = 30.0)]
+    pub horizon_s: f64,
+    /// Take plant, sensor, controller and initial-condition settings from this scenario
+    /// (its faults, expectations and rate are not used).
+    #[arg(long, value_name = "FILE")]
+    pub scenario: Option<PathBuf>,
+    /// Plant: nonlinear (as `bench sim`) or linear (the seed's model (3)).
+    #[arg(long, default_value = "nonlinear", value_parser = ["nonlinear", "linear"])]
+    pub plant: String,
+    /// Plant and controller rate of the threshold runs, Hz.
+    #[arg(long, default_value_t = DEFAULT_RATE_HZ)]
+    pub rate_hz: u32,
+    /// Worker threads (default: all cores, or RAYON_NUM_THREADS).
+    #[arg(long)]
+    pub threads: Option<usize>,
+    /// Simulate every point to the end of the horizon (checks the early exit).
+    #[arg(long)]
+    pub no_early_exit: bool,
+    /// Write every grid point (disturbance, σ, bin, verdict, cycles) to this CSV file.
+    #[arg(long, value_name = "FILE")]
+    pub csv: Option<PathBuf>,
+    /// Print JSON instead of a table.
+    #[arg(long)]
+    pub json: bool,
+    /// Write σ_th into the airframe file's `sigma_th` entry for the model.
+    #[arg(long)]
+    pub write: bool,
+}
+
+#[derive(Debug, Serialize)]
+struct JsonBin {
+    lo: f64,
+    hi: f64,
+    total: u64,
+    stable: u64,
+    sigma_zero: u64,
+    decided: u64,
+}
+
+#[derive(Debug, Serialize)]
+struct JsonReport<'a> {
+    airframe: &'a str,
+    model: &'a str,
+    nd: usize,
+    dsigma: f64,
+    #[serde(rename = "box")]
+    bounds: &'a [(f64, f64)],
+    plant: &'a str,
+    rate_hz: u32,
+    criterion: StabilityCriterion,
+    bins: Vec<JsonBin>,
+    sigma_th: Option<f64>,
+    points: usize,
+    simulated: u64,
+    sigma_zero: u64,
+    cycles: u64,
+    unstable: std::collections::BTreeMap<&'static str, u64>,
+    interrupted: bool,
+    seconds: f64,
+    written: bool,
+}
+
+fn usage(e: impl Into<anyhow::Error>) -> CliError {
+    CliError::usage(e.into())
+}
+
+/// The setup, grid and Δσ from the arguments; every error here is bad input.
+pub fn prepare(args: &ThresholdArgs) -> Result<(ThresholdSetup, Grid), CliError> {
+    let airframe = Airframe::load(&args.airframe).map_err(usage)?;
+    if !(args.dsigma > 0.0 && args.dsigma <= 1.0) {
+        return Err(usage(anyhow::anyhow!("--dsigma: {} outside (0, 1]", args.dsigma)));
+    }
+    let mut base = match &args.scenario {
+        Some(p) => {
+            let mut s = Scenario::load(p).map_err(usage)?;
+            s.airframe = airframe.clone();
+            s.airframe_path = args.airframe.clone();
+            s
+        }
+        None => {
+            let mut s = default_base(airframe.clone(), args.airframe.clone(), args.rate_hz);
+            s.sensors = exact_sensors();
+            s
+        }
+    };
+    base.rate_hz = args.rate_hz;
+    let plant_model = if args.plant == "linear" { PlantModel::Linear } else { PlantModel::Nonlinear };
+    let criterion =
+        StabilityCriterion { horizon_s: args.horizon_s, early_exit: !args.no_early_exit, ..Default::default() };
+    let setup = ThresholdSetup::new(base, args.model, plant_model, criterion).map_err(|e| match e {
+        ThresholdError::Sim(_) => {
+            usage(anyhow::Error::from(e).context(format!("airframe {}", args.airframe.display())))
+        }
+        e => usage(e),
+    })?;
+    let bounds = args.bounds.clone().map_or_else(|| bounding_box(&airframe, args.model), |b| b.0);
+    let grid = Grid::new(args.model, args.nd, bounds).map_err(usage)?;
+    Ok((setup, grid))
+}
+
+fn percentage(b: &BinTally) -> String {
+    if b.decided == 0 {
+        return "-".into();
+    }
+    let p = 100.0 * b.stable as f64 / b.decided as f64;
+    // Never print 100% for a bin that has an unstable point.
+    let p = if b.stable < b.decided { p.min(99.9) } else { p };
+    if b.stable == b.decided { "100%".into() } else { format!("{p:.1}%") }
+}
+
+fn fmt_edge(x: f64) -> String {
+    let s = format!("{x:.3}");
+    let s = s.trim_end_matches('0').trim_end_matches('.');
+    if s.is_empty() || s == "-0" { "0".into() } else { s.into() }
+}
+
+fn bin_label(k: usize, b: &BinTally) -> String {
+    if k == 0 { "σ = 1".into() } else { format!("[{}, {})", fmt_edge(b.lo), fmt_edge(b.hi)) }
+}
+
+fn print_table(args: &ThresholdArgs, setup: &ThresholdSetup, run: &ThresholdRun, airframe: &Airframe, secs: f64) {
+    let m = args.model;
+    let n = m.index() + 1;
+    println!(
+        "threshold: airframe {}, model {} ({} axes), n_d = {}, Δσ = {}",
+        airframe.name,
+        m,
+        run.grid.axes(),
+        run.grid.nd,
+        args.dsigma
+    );
+    let names = axis_names(m);
+    let bx: Vec<String> = run
+        .grid
+        .bounds
+        .iter()
+        .zip(names)
+        .map(|((lo, hi), name)| format!("{name} [{}, {}]", fmt_edge(*lo), fmt_edge(*hi)))
+        .collect();
+    println!("box: {}", bx.join(", "));
+    println!(
+        "closed loop: {} plant, {} Hz, horizon {} s, {} controller forced",
+        args.plant,
+        setup.base.rate_hz,
+        setup.criterion.horizon_s,
+        sim_plant::threshold::mode_of(m)
+    );
+    println!();
+    println!("{:<14} {:>9} {:>9} {:>11}", format!("σ{n}"), "N_total", "N_stable", "Percentage");
+    for (k, b) in run.bins.iter().enumerate() {
+        let partial =
+            if b.decided < b.total { format!("  ({} of {} decided)", b.decided, b.total) } else { String::new() };
+        println!("{:<14} {:>9} {:>9} {:>11}{partial}", bin_label(k, b), b.total, b.stable, percentage(b));
+    }
+    let zero: u64 = run.bins.iter().map(|b| b.sigma_zero).sum();
+    if let Some((k, b)) = run.bins.iter().enumerate().find(|(_, b)| b.sigma_zero > 0) {
+        println!(
+            "  {zero} points with σ = 0 (outside Ω: uncontrollable by Theorem 1) are counted unstable in {} without simulation",
+            bin_label(k, b)
+        );
+    }
+    println!();
+    match run.sigma_th {
+        Some(th) if th < 1.0 => println!("σ{n},th = {}  (Algorithm 1, Δσ = {})", fmt_edge(th), args.dsigma),
+        Some(th) => println!("σ{n},th = {}: even the top bin has an unstable point; no usable threshold", fmt_edge(th)),
+        None => println!("σ{n},th: not determined (interrupted before Algorithm 1 could stop)"),
+    }
+    let reasons: Vec<String> = run.unstable_reasons().iter().map(|(u, c)| format!("{} {c}", u.name())).collect();
+    if !reasons.is_empty() {
+        println!("unstable: {}", reasons.join(", "));
+    }
+    println!(
+        "points {}, simulated {} ({} plant cycles) in {:.1} s{}",
+        run.points.len(),
+        run.simulated,
+        run.cycles(),
+        secs,
+        if run.interrupted {
+            format!(", INTERRUPTED after {} of {}", run.simulated, run.to_simulate)
+        } else {
+            String::new()
+        }
+    );
+}
+
+/// One row per grid point, in grid order.
+pub fn write_points_csv(path: &Path, run: &ThresholdRun) -> anyhow::Result<()> {
+    use std::io::Write;
+    let f = std::fs::File::create(path).with_context(|| format!("cannot create CSV file {}", path.display()))?;
+    let mut w = std::io::BufWriter::new(f);
+    let names = axis_names(run.grid.model);
+    let werr = |e: std::io::Error| anyhow::Error::from(e).context(format!("writing {}", path.display()));
+    writeln!(w, "index,{},sigma,bin_lo,bin_hi,verdict,cycles", names.join(",")).map_err(werr)?;
+    for (i, p) in run.points.iter().enumerate() {
+        let d = run.grid.point(i);
+        let coords: Vec<String> = d[..run.grid.axes()].iter().map(f64::to_string).collect();
+        let b = &run.bins[p.bin as usize];
+        let verdict = match p.outcome {
+            Outcome::Stable => "stable",
+            Outcome::Unstable(u) => u.name(),
+            Outcome::Skipped => "skipped",
+        };
+        writeln!(w, "{i},{},{},{},{},{verdict},{}", coords.join(","), p.sigma, b.lo, b.hi, p.cycles).map_err(werr)?;
+    }
+    w.flush().map_err(werr)?;
+    Ok(())
+}
+
+/// Set entry `index` of the file's `sigma_th` array to `value`, keeping the rest of the file
+/// (comments, layout) as it is. The edited text must still load as an airframe.
+pub fn write_threshold(path: &Path, index: usize, value: f64) -> anyhow::Result<()> {
+    let text =
+        std::fs::read_to_string(path).with_context(|| format!("cannot read airframe file {}", path.display()))?;
+    let current = Airframe::from_toml(path, &text)?.sigma_th;
+    let mut doc: toml_edit::DocumentMut =
+        text.parse().with_context(|| format!("airframe {}: not valid TOML", path.display()))?;
+    match doc.get_mut("sigma_th") {
+        Some(item) => {
+            let arr = item
+                .as_array_mut()
+                .with_context(|| format!("airframe {}: field `sigma_th` is not an inline array", path.display()))?;
+            anyhow::ensure!(
+                arr.len() == 3,
+                "airframe {}: field `sigma_th` has {} entries, expected 3",
+                path.display(),
+                arr.len()
+            );
+            arr.replace(index, value);
+        }
+        None => {
+            let mut th = current;
+            th[index] = value;
+            let mut arr = toml_edit::Array::new();
+            for v in th {
+                arr.push(v);
+            }
+            doc.insert("sigma_th", toml_edit::value(arr));
+        }
+    }
+    let out = doc.to_string();
+    Airframe::from_toml(path, &out).context("the edited airframe does not load")?;
+    // Write beside and rename: an interrupted write never leaves half a file.
+    let tmp = path.with_extension("toml.threshold-tmp");
+    std::fs::write(&tmp, &out).with_context(|| format!("cannot write {}", tmp.display()))?;
+    std::fs::rename(&tmp, path).with_context(|| format!("cannot replace {}", path.display()))?;
+    Ok(())
+}
+
+pub fn run(args: &ThresholdArgs) -> Result<ExitCode, CliError> {
+    let (setup, grid) = prepare(args)?;
+    if args.threads == Some(0) {
+        return Err(usage(anyhow::anyhow!("--threads: must be at least 1")));
+    }
+    let cancel = Arc::new(AtomicBool::new(false));
+    {
+        let cancel = cancel.clone();
+        // First Ctrl-C: finish the points in flight and print the partial table. Second: quit.
+        let handler = move || {
+            if cancel.swap(true, Ordering::SeqCst) {
+                std::process::exit(130);
+            }
+        };
+        if let Err(e) = ctrlc::set_handler(handler) {
+            tracing::warn!("cannot install the Ctrl-C handler: {e}");
+        }
+    }
+    let pool = match args.threads {
+        Some(n) => Some(rayon::ThreadPoolBuilder::new().num_threads(n).build().context("thread pool")?),
+        None => None,
+    };
+    eprintln!(
+        "threshold: {} grid points ({} per axis on {} axes); Ctrl-C prints the partial table",
+        grid.len(),
+        grid.nd,
+        grid.axes()
+    );
+    let bar = ProgressBar::hidden();
+    let progress = |p: Progress| match p {
+        Progress::Planned(n) => {
+            bar.set_draw_target(indicatif::ProgressDrawTarget::stderr());
+            bar.set_length(n);
+            bar.set_style(
+                ProgressStyle::with_template("{elapsed_precise} [{bar:40}] {pos}/{len} points simulated, ETA {eta}")
+                    .unwrap_or_else(|_| ProgressStyle::default_bar())
+                    .progress_chars("=> "),
+            );
+        }
+        Progress::Done(n) => bar.inc(n),
+    };
+    let start = Instant::now();
+    let work = || run_threshold(&setup, &grid, args.dsigma, &progress, &cancel);
+    let result = match &pool {
+        Some(p) => p.install(work),
+        None => work(),
+    };
+    bar.finish_and_clear();
+    let secs = start.elapsed().as_secs_f64();
+    let run = result.map_err(|e| CliError::from(anyhow::Error::from(e)))?;
+
+    if let Some(path) = &args.csv {
+        write_points_csv(path, &run)?;
+    }
+    let mut written = false;
+    if args.write {
+        match run.sigma_th {
+            _ if run.interrupted => {
+                eprintln!("--write: not writing a threshold from an interrupted run");
+            }
+            Some(th) if (0.0..1.0).contains(&th) => {
+                write_threshold(&args.airframe, args.model.index(), th)?;
+                written = true;
+                eprintln!("wrote sigma_th[{}] = {} into {}", args.model.index(), th, args.airframe.display());
+            }
+            th => {
+                return Err(anyhow::anyhow!(
+                    "--write: Algorithm 1 gave σ_th = {th:?}, outside [0, 1): nothing written to {}",
+                    args.airframe.display()
+                )
+                .into());
+            }
+        }
+    }
+
+    let airframe = &setup.base.airframe;
+    if args.json {
+        let bins = run
+            .bins
+            .iter()
+            .map(|b| JsonBin {
+                lo: b.lo,
+                hi: b.hi,
+                total: b.total,
+                stable: b.stable,
+                sigma_zero: b.sigma_zero,
+                decided: b.decided,
+            })
+            .collect();
+        let report = JsonReport {
+            airframe: &airframe.name,
+            model: args.model.name(),
+            nd: grid.nd,
+            dsigma: args.dsigma,
+            bounds: &grid.bounds,
+            plant: &args.plant,
+            rate_hz: setup.base.rate_hz,
+            criterion: setup.criterion,
+            bins,
+            sigma_th: run.sigma_th,
+            points: run.points.len(),
+            simulated: run.simulated,
+            sigma_zero: run.bins.iter().map(|b| b.sigma_zero).sum(),
+            cycles: run.cycles(),
+            unstable: run.unstable_reasons().into_iter().map(|(u, c)| (u.name(), c)).collect(),
+            interrupted: run.interrupted,
+            seconds: secs,
+            written,
+        };
+        println!("{}", serde_json::to_string_pretty(&report).map_err(anyhow::Error::from)?);
+    } else {
+        print_table(args, &setup, &run, airframe, secs);
+    }
+    Ok(if run.interrupted { ExitCode::from(130) } else { ExitCode::SUCCESS })
+}
