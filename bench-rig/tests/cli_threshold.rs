@@ -98,7 +98,8 @@ fn write_sets_one_entry_and_keeps_the_comments() {
     assert_eq!(v["written"], true);
     let th = v["sigma_th"].as_f64().expect("σ_th");
     let text = std::fs::read_to_string(&f).expect("read");
-    assert_eq!(Airframe::load(&f).expect("loads").sigma_th, [0.4, 0.4, th]);
+    let before = Airframe::load(std::path::Path::new(&hexa())).expect("loads").sigma_th;
+    assert_eq!(Airframe::load(&f).expect("loads").sigma_th, [before[0], before[1], th]);
     // Only that line changed.
     let changed: Vec<(&str, &str)> = original.lines().zip(text.lines()).filter(|(a, b)| a != b).collect();
     assert_eq!(changed.len(), 1, "{changed:?}");
