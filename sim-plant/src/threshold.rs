@@ -21,6 +21,9 @@ use crate::closed_loop::{PlantLoop, SimError};
 use crate::controller::{FlightController, Sensed};
 use crate::plant::Contact;
 
+/// Points simulated per parallel block (see [`run_threshold`]).
+const BLOCK: usize = 1024;
+
 /// Grids larger than this are refused: the per-point results alone would take gigabytes.
 pub const MAX_POINTS: usize = 20_000_000;
 
@@ -795,27 +798,34 @@ pub fn run_threshold(
             cycles: 0,
         })
         .collect();
-    // Top bin first, as Algorithm 1 walks them: an interrupted run has its upper bins done.
+    // Top bin first, as Algorithm 1 walks them, in blocks run one after the other (each in
+    // parallel): an interrupted run has every block before the last one done, so its upper
+    // bins are whole. A block is large enough that the wait at its end costs little.
     let mut order: Vec<usize> = (0..points.len()).filter(|&i| points[i].sigma > 0.0).collect();
     order.sort_by_key(|&i| (points[i].bin, i));
     progress(Progress::Planned(order.len() as u64));
-    let results: Vec<Result<Option<(Outcome, u32)>, SimError>> = order
-        .par_iter()
-        .map(|&i| {
-            if cancel.load(Ordering::Relaxed) {
-                return Ok(None);
-            }
-            let r = setup.simulate(&grid.disturbance(i, airframe))?;
-            progress(Progress::Done(1));
-            Ok(Some(r))
-        })
-        .collect();
     let mut simulated = 0;
-    for (&i, r) in order.iter().zip(results) {
-        if let Some((outcome, cycles)) = r? {
-            points[i].outcome = outcome;
-            points[i].cycles = cycles;
-            simulated += 1;
+    for block in order.chunks(BLOCK) {
+        if cancel.load(Ordering::Relaxed) {
+            break;
+        }
+        let results: Vec<Result<Option<(Outcome, u32)>, SimError>> = block
+            .par_iter()
+            .map(|&i| {
+                if cancel.load(Ordering::Relaxed) {
+                    return Ok(None);
+                }
+                let r = setup.simulate(&grid.disturbance(i, airframe))?;
+                progress(Progress::Done(1));
+                Ok(Some(r))
+            })
+            .collect();
+        for (&i, r) in block.iter().zip(results) {
+            if let Some((outcome, cycles)) = r? {
+                points[i].outcome = outcome;
+                points[i].cycles = cycles;
+                simulated += 1;
+            }
         }
     }
     let mut bins = empty_bins(dsigma);
