@@ -9,6 +9,7 @@ pub mod report;
 pub mod roles;
 pub mod run;
 pub mod sim;
+pub mod threshold;
 
 use std::process::ExitCode;
 
@@ -46,6 +47,8 @@ pub enum Command {
     Monitor(roles::RoleArgs),
     /// Role: the fault injector (started by `bench run`).
     FaultInjector(roles::RoleArgs),
+    /// Find σ_th by the seed's Algorithm 1: closed loop over a disturbance grid, binned by σ.
+    Threshold(threshold::ThresholdArgs),
 }
 
 /// An error with the exit code it deserves: 2 for bad input (arguments, files), 1 otherwise.
@@ -90,6 +93,7 @@ pub fn run(cli: Cli) -> Result<ExitCode, CliError> {
         Command::Observer(args) => Ok(roles::observer(&args)?),
         Command::Monitor(args) => Ok(roles::monitor(&args)?),
         Command::FaultInjector(args) => Ok(roles::fault_injector(&args)?),
+        Command::Threshold(args) => threshold::run(&args),
     }
 }
 

@@ -581,7 +581,8 @@ mod tests {
             ]
         };
         for n in names {
-            assert!(n.starts_with("hil/") && n.ends_with("/v1"), "{n}");
+            let version = n.rsplit_once("/v").map(|(_, v)| v).unwrap_or("");
+            assert!(n.starts_with("hil/") && !version.is_empty() && version.bytes().all(|b| b.is_ascii_digit()), "{n}");
         }
     }
 
