@@ -1,7 +1,9 @@
 //! The `bench` command line: every role and tool of the HIL bench as a subcommand.
 
 pub mod acai;
+pub mod can_decode;
 pub mod cli_args;
+pub mod dronecan;
 pub mod inject;
 pub mod record;
 pub mod report;
@@ -35,6 +37,8 @@ pub enum Command {
     List,
     /// Draw a run's figures (states, measures and mode; rotor thrusts; latency) and export CSV.
     Report(report::ReportArgs),
+    /// DroneCAN tools: `bench can decode` turns candump logs into JSON lines.
+    Can(can_decode::CanArgs),
     /// Role: the plant simulator and flight controller (started by `bench run`).
     Plant(roles::RoleArgs),
     /// Role: the Kalman disturbance observer (started by `bench run`).
@@ -82,6 +86,7 @@ pub fn run(cli: Cli) -> Result<ExitCode, CliError> {
         Command::Inject(args) => inject::inject(&args),
         Command::List => inject::list(),
         Command::Report(args) => report::run(&args),
+        Command::Can(args) => can_decode::run(&args),
         Command::Plant(args) => Ok(roles::plant(&args)?),
         Command::Observer(args) => Ok(roles::observer(&args)?),
         Command::Monitor(args) => Ok(roles::monitor(&args)?),

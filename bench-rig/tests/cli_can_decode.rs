@@ -1,0 +1,97 @@
+//! `bench can decode` as a user runs it: files, stdin, bad lines with their numbers.
+
+use std::io::Write;
+use std::process::{Command, Output, Stdio};
+
+fn bench_stdin(args: &[&str], input: &str) -> Output {
+    let mut child = Command::new(env!("CARGO_BIN_EXE_bench"))
+        .args(args)
+        .stdin(Stdio::piped())
+        .stdout(Stdio::piped())
+        .stderr(Stdio::piped())
+        .spawn()
+        .expect("bench runs");
+    child.stdin.take().expect("stdin").write_all(input.as_bytes()).expect("write stdin");
+    child.wait_with_output().expect("output")
+}
+
+fn text(b: &[u8]) -> String {
+    String::from_utf8_lossy(b).into_owned()
+}
+
+// pydronecan 1.0.27 vectors (issue 5): RawCommand [1000, 2000, 3000, -8192] from node 10,
+// priority 0, TID 0; NodeStatus uptime 100 s, OK, operational, node 10, priority 24, TID 3.
+const RAW: &str = "0004060A#E80F407B82C020C0";
+const NODE_STATUS: &str = "1801550A#64000000000000C3";
+// ESC Status (3 frames) from node 20, TID 5.
+const STATUS: [&str; 3] = ["10040A14#B628070000002085", "10040A14#4C80C0B05CC7CF25", "10040A14#D50C45"];
+
+#[test]
+fn decodes_candump_l_and_bare_lines_from_a_file() {
+    let dir = std::env::temp_dir().join(format!("bench-can-decode-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).expect("tmp");
+    let f = dir.join("bus.log");
+    let log = format!(
+        "(1700000000.000000) vcan0 {RAW}\n{NODE_STATUS}\n(1700000000.001000) vcan0 {}\n(1700000000.001100) vcan0 {}\n(1700000000.001200) vcan0 {}\n",
+        STATUS[0], STATUS[1], STATUS[2]
+    );
+    std::fs::write(&f, log).expect("write");
+    let out = Command::new(env!("CARGO_BIN_EXE_bench"))
+        .args(["can", "decode", f.to_str().expect("utf8"), "--strict"])
+        .output()
+        .expect("runs");
+    assert!(out.status.success(), "{}", text(&out.stderr));
+    let lines: Vec<serde_json::Value> =
+        text(&out.stdout).lines().map(|l| serde_json::from_str(l).expect("one JSON object per line")).collect();
+    assert_eq!(lines.len(), 3);
+    assert_eq!(lines[0]["type"], "uavcan.equipment.esc.RawCommand");
+    assert_eq!(lines[0]["source_node"], 10);
+    assert_eq!(lines[0]["transfer_id"], 0);
+    assert_eq!(lines[0]["priority"], 0);
+    assert_eq!(lines[0]["fields"]["cmd"], serde_json::json!([1000, 2000, 3000, -8192]));
+    assert_eq!(lines[1]["type"], "uavcan.protocol.NodeStatus");
+    assert_eq!((lines[1]["transfer_id"].as_u64(), lines[1]["priority"].as_u64()), (Some(3), Some(24)));
+    assert_eq!(lines[1]["fields"]["uptime_sec"], 100);
+    assert_eq!(lines[1]["fields"]["health"], 0);
+    assert_eq!(lines[1]["fields"]["mode"], 0);
+    assert_eq!(lines[2]["type"], "uavcan.equipment.esc.Status");
+    assert_eq!(lines[2]["data_type_id"], 1034);
+    assert_eq!(lines[2]["line"], 5);
+    assert_eq!(lines[2]["timestamp_ns"], 1_700_000_000_001_200_000u64);
+    std::fs::remove_dir_all(&dir).ok();
+}
+
+#[test]
+fn bad_lines_are_reported_with_their_numbers_from_stdin() {
+    let input = format!("{RAW}\nnot a frame\n\n123#00\n{}\n10040A14#4C80C0B05CC7CF00\n", STATUS[1]);
+    let out = bench_stdin(&["can", "decode", "-"], &input);
+    assert!(out.status.success(), "without --strict bad lines are reported, not fatal");
+    assert_eq!(text(&out.stdout).lines().count(), 1);
+    let err = text(&out.stderr);
+    assert!(err.contains("<stdin>:2:") && err.contains("no '#'"), "{err}");
+    assert!(err.contains("<stdin>:4:") && err.contains("standard 11-bit"), "{err}");
+    assert!(err.contains("<stdin>:5:") && err.contains("without start-of-transfer"), "{err}");
+    assert!(err.contains("1 transfers") && err.contains("4 bad lines"), "{err}");
+    let strict = bench_stdin(&["can", "decode", "--strict"], &input);
+    assert_eq!(strict.status.code(), Some(1));
+}
+
+#[test]
+fn a_corrupted_transfer_is_rejected_by_its_crc() {
+    // Flip one payload bit in the middle frame: same toggle and TID, wrong CRC at the end.
+    let input = format!("{}\n10040A14#4C80C0B05CC7CE25\n{}\n", STATUS[0], STATUS[2]);
+    let out = bench_stdin(&["can", "decode"], &input);
+    assert_eq!(text(&out.stdout), "");
+    let err = text(&out.stderr);
+    assert!(err.contains("<stdin>:3:") && err.contains("CRC"), "{err}");
+}
+
+#[test]
+fn a_missing_file_is_bad_input() {
+    let out = Command::new(env!("CARGO_BIN_EXE_bench"))
+        .args(["can", "decode", "/nonexistent/bus.log"])
+        .output()
+        .expect("runs");
+    assert_eq!(out.status.code(), Some(2));
+    assert!(text(&out.stderr).contains("/nonexistent/bus.log"));
+}
