@@ -2,6 +2,7 @@
 
 pub mod acai;
 pub mod can_decode;
+pub mod can_io;
 pub mod cli_args;
 pub mod dronecan;
 pub mod inject;

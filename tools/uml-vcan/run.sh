@@ -10,7 +10,9 @@
 # message says what failed), or when setup.sh has not been run.
 #
 # Env: UMLVCAN_DIR (default /var/tmp/umlvcan), UML_MEM (guest memory, default 1G),
-#      UML_TIMEOUT (seconds, default 900), VCAN_IFACES (comma list, default vcan0)
+#      UML_TIMEOUT (seconds, default 900), VCAN_IFACES (comma list, default vcan0),
+#      VCAN_TMPFS (comma list of folders that get a guest-private tmpfs, default /tmp/hil;
+#      empty for none)
 set -uo pipefail
 
 D=${UMLVCAN_DIR:-/var/tmp/umlvcan}
@@ -27,6 +29,11 @@ if [ ! -f "$D/.installed" ] || [ ! -x "$D/linux.uml" ] || [ ! -x "$D/init" ]; th
 fi
 [[ ${VCAN_IFACES:-vcan0} =~ ^[A-Za-z0-9_,-]+$ ]] || {
   echo "$me: VCAN_IFACES='$VCAN_IFACES' must be a comma-separated list of interface names" >&2
+  exit 125
+}
+TMPFS=${VCAN_TMPFS-/tmp/hil}
+[[ -z $TMPFS || $TMPFS =~ ^/[A-Za-z0-9_./,-]+$ ]] || {
+  echo "$me: VCAN_TMPFS='$TMPFS' must be a comma-separated list of absolute folders" >&2
   exit 125
 }
 [[ $T =~ ^[0-9]+$ ]] || {
@@ -51,8 +58,15 @@ trap cleanup EXIT
 trap 'exit 130' INT
 trap 'exit 143' TERM
 
-# The guest's script: the caller's environment and directory, then CMD.
+# The guest's script: guest-private folders, the caller's environment and directory, then CMD.
+# The guest's processes have their own PIDs, so files of host processes in a shared folder
+# (iceoryx2's /tmp/hil) would look dead to them and be "cleaned up": VCAN_TMPFS hides them.
 {
+  IFS=, read -r -a tmpfs_dirs <<<"$TMPFS"
+  for t in "${tmpfs_dirs[@]}"; do
+    printf '%q mkdir -p %q && %q mount -t tmpfs tmpfs %q || { echo "uml-vcan guest: cannot mount a tmpfs on %q" >&2; exit 125; }\n' \
+      "$D/busybox" "$t" "$D/busybox" "$t" "$t"
+  done
   export -p
   printf 'cd %q || exit 126\n' "$PWD"
   printf 'exec'
