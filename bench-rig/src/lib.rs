@@ -2,7 +2,10 @@
 
 pub mod acai;
 pub mod budgets;
+pub mod can_decode;
+pub mod can_io;
 pub mod cli_args;
+pub mod dronecan;
 pub mod inject;
 pub mod record;
 pub mod report;
@@ -39,6 +42,8 @@ pub enum Command {
     Budgets(budgets::BudgetsArgs),
     /// Draw a run's figures (states, measures and mode; rotor thrusts; latency) and export CSV.
     Report(report::ReportArgs),
+    /// DroneCAN tools: `bench can decode` turns candump logs into JSON lines.
+    Can(can_decode::CanArgs),
     /// Role: the plant simulator and flight controller (started by `bench run`).
     Plant(roles::RoleArgs),
     /// Role: the Kalman disturbance observer (started by `bench run`).
@@ -89,6 +94,7 @@ pub fn run(cli: Cli) -> Result<ExitCode, CliError> {
         Command::List => inject::list(),
         Command::Report(args) => report::run(&args),
         Command::Budgets(args) => budgets::run(&args),
+        Command::Can(args) => can_decode::run(&args),
         Command::Plant(args) => Ok(roles::plant(&args)?),
         Command::Observer(args) => Ok(roles::observer(&args)?),
         Command::Monitor(args) => Ok(roles::monitor(&args)?),
