@@ -1,11 +1,14 @@
 //! The `bench` command line: every role and tool of the HIL bench as a subcommand.
 
 pub mod acai;
+pub mod can_bridge;
 pub mod can_decode;
 pub mod can_io;
 pub mod cli_args;
 pub mod dronecan;
+pub mod esc_sim;
 pub mod inject;
+pub mod interlock;
 pub mod record;
 pub mod report;
 pub mod roles;
@@ -48,6 +51,11 @@ pub enum Command {
     Monitor(roles::RoleArgs),
     /// Role: the fault injector (started by `bench run`).
     FaultInjector(roles::RoleArgs),
+    /// Role: the DroneCAN bridge to the ESCs, with the safety interlocks (started by
+    /// `bench run` when the scenario has a `[can]` table).
+    CanBridge(can_bridge::CanBridgeArgs),
+    /// Virtual DroneCAN ESCs on a CAN interface (started by `bench run` for `[can.esc_sim]`).
+    EscSim(esc_sim::EscSimArgs),
 }
 
 /// An error with the exit code it deserves: 2 for bad input (arguments, files), 1 otherwise.
@@ -92,6 +100,8 @@ pub fn run(cli: Cli) -> Result<ExitCode, CliError> {
         Command::Observer(args) => Ok(roles::observer(&args)?),
         Command::Monitor(args) => Ok(roles::monitor(&args)?),
         Command::FaultInjector(args) => Ok(roles::fault_injector(&args)?),
+        Command::CanBridge(args) => Ok(can_bridge::can_bridge(&args)?),
+        Command::EscSim(args) => Ok(esc_sim::esc_sim(&args)?),
     }
 }
 

@@ -1,11 +1,19 @@
 //! CAN tests on a real kernel vcan (tools/test runs this binary under tools/vcan-run with
-//! HIL_VCAN=1; see `bench_rig::can_io::vcan_gate` for when it skips). Run one test at a time:
-//! they share vcan0.
+//! HIL_VCAN=1; see `bench_rig::can_io::vcan_gate` for when it skips). They share vcan0: run
+//! them one at a time (`--test-threads=1`, as tools/test does).
+//!
+//! The bridge ↔ esc-sim tests stand in for the plant: they publish EscCommands, read the
+//! bridge's EscTelemetry, and watch the frames on the bus through a socket of their own.
 
-use std::time::Duration;
+use std::path::{Path, PathBuf};
+use std::process::{Child, Command, Stdio};
+use std::time::{Duration, Instant};
 
 use bench_rig::can_io::{BusFrame, CanBus, CanIoError, vcan_gate};
-use bench_rig::dronecan::{Message, RawCommand, Receiver, Transmitter};
+use bench_rig::dronecan::{DEFAULT_TRANSFER_TIMEOUT_NS, Message, RawCommand, Receiver, Transmitter};
+use hil_harness::bus::{self, Backpressure, BusConfig, RoleNode, SubscriberOptions, WaitStrategy};
+use hil_harness::samples::{EscCommand, EscTelemetry, FaultCommand, HEADER_FINAL, Role, SampleHeader, bridge_state};
+use hil_harness::scenario::FaultKind;
 
 const IFACE: &str = "vcan0";
 
@@ -31,7 +39,7 @@ fn transport_sends_and_receives_dronecan_with_timestamps() {
         n += 1;
     }
     assert!(n > 1, "six commands take more than one frame");
-    let mut receiver = Receiver::new(bench_rig::dronecan::DEFAULT_TRANSFER_TIMEOUT_NS);
+    let mut receiver = Receiver::new(DEFAULT_TRANSFER_TIMEOUT_NS);
     let mut got = None;
     while got.is_none() {
         assert!(rx.wait_readable(Duration::from_secs(5)).expect("poll"), "nothing received in 5 s");
@@ -60,4 +68,314 @@ fn a_missing_interface_is_named_with_how_to_create_it() {
     assert!(text.contains("vcan9") && text.contains("ip link add dev vcan9 type vcan"), "{text}");
     let err = CanBus::open("lo", false).expect_err("lo is not CAN");
     assert!(err.to_string().contains("not a CAN interface"), "{err}");
+}
+
+// ---------------------------------------------------------------------------------------------
+// Bridge ↔ esc-sim
+
+fn bench() -> PathBuf {
+    PathBuf::from(env!("CARGO_BIN_EXE_bench"))
+}
+
+fn repo() -> PathBuf {
+    PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("..")
+}
+
+/// A quad on vcan0 with `extra` lines added to its `[can]` table.
+fn scenario(dir: &Path, extra: &str) -> PathBuf {
+    let af = repo().join("configs/airframes/quad-x-450.toml");
+    let text = format!(
+        "airframe = {af:?}\nduration_s = 5.0\n[can]\niface = \"vcan0\"\ntelemetry_timeout_s = 0.3\ncommand_timeout_s = 0.5\nzero_hold_s = 0.3\nstatus_timeout_s = 0.1\n{extra}\n[can.esc_sim]\n"
+    );
+    let p = dir.join("can.toml");
+    std::fs::write(&p, text).expect("write scenario");
+    p
+}
+
+struct Rig {
+    dir: PathBuf,
+    bus_cfg: BusConfig,
+    commands: bus::TopicPublisher<EscCommand>,
+    telemetry: bus::TopicSubscriber<EscTelemetry>,
+    faults: bus::TopicPublisher<FaultCommand>,
+    _control: bus::ControlChannel,
+    _node: RoleNode,
+    bridge: Child,
+    esc: Child,
+    sniff: CanBus,
+    rx: Receiver,
+    seq: u64,
+    /// RawCommands the bridge (node 100) sent, with their receive times.
+    raw: Vec<(u64, Vec<i16>)>,
+}
+
+impl Rig {
+    fn start(tag: &str, extra: &str) -> Rig {
+        let dir = std::env::temp_dir().join(format!("can-vcan-{tag}-{}", std::process::id()));
+        let _ = std::fs::remove_dir_all(&dir);
+        std::fs::create_dir_all(&dir).expect("dir");
+        let sc = scenario(&dir, extra);
+        let id = BusConfig::new_run_id(tag);
+        let bus_cfg = BusConfig::for_run(&id).expect("bus");
+        let node = RoleNode::create(&bus_cfg, Role::Plant).expect("node");
+        let telemetry = node.subscriber::<EscTelemetry>(SubscriberOptions { buffer: 1024 }).expect("sub");
+        let commands = node.publisher::<EscCommand>(Backpressure::default()).expect("pub");
+        let faults = node.publisher::<FaultCommand>(Backpressure::default()).expect("pub");
+        let control = node.control().expect("control");
+        let sniff = CanBus::open(IFACE, false).expect("sniffer");
+        while sniff.recv().expect("drain").is_some() {}
+        let sc_s = sc.to_str().expect("utf8");
+        let esc = Command::new(bench())
+            .args(["esc-sim", "--scenario", sc_s, "--run", &id, "--clock", "lockstep"])
+            .stdin(Stdio::null())
+            .spawn()
+            .expect("esc-sim starts");
+        let bridge = Command::new(bench())
+            .args(["can-bridge", "--scenario", sc_s, "--run", &id, "--clock", "lockstep"])
+            .args(["--out", dir.to_str().expect("utf8")])
+            .stdin(Stdio::null())
+            .stderr(Stdio::piped())
+            .spawn()
+            .expect("can-bridge starts");
+        control
+            .wait_for_ready(&[Role::CanBridge, Role::EscSim], Duration::from_secs(30), || Ok(()))
+            .expect("bridge and esc-sim ready");
+        commands.wait_for_subscribers(2, Duration::from_secs(10)).expect("bridge and esc-sim subscribe");
+        faults.wait_for_subscribers(1, Duration::from_secs(10)).expect("esc-sim subscribes to faults");
+        Rig {
+            dir,
+            bus_cfg,
+            commands,
+            telemetry,
+            faults,
+            _control: control,
+            _node: node,
+            bridge,
+            esc,
+            sniff,
+            rx: Receiver::new(DEFAULT_TRANSFER_TIMEOUT_NS),
+            seq: 0,
+            raw: Vec::new(),
+        }
+    }
+
+    fn send(&mut self, cycle: u64, thrust: f64, armed: bool, flags: u32) {
+        let mut c = EscCommand {
+            header: SampleHeader { flags, ..SampleHeader::new(cycle, (cycle + 1) * 1_000_000) },
+            seq: self.seq,
+            armed: u32::from(armed),
+            n_rotors: 4,
+            ..Default::default()
+        };
+        c.thrust_n[..4].fill(thrust);
+        self.commands.publish(&mut c).expect("publish");
+        self.seq += 1;
+    }
+
+    /// One lockstep cycle: command, then the telemetry that answers it.
+    fn cycle(&mut self, cycle: u64, thrust: f64, armed: bool) -> EscTelemetry {
+        self.send(cycle, thrust, armed, 0);
+        let want = self.seq - 1;
+        loop {
+            let t = self.telemetry.recv(WaitStrategy::Block, Duration::from_secs(10)).expect("telemetry");
+            if t.command_seq == want {
+                self.sniff_now();
+                return t;
+            }
+        }
+    }
+
+    fn sniff_now(&mut self) {
+        while let Some(r) = self.sniff.recv().expect("sniff") {
+            if let BusFrame::Extended(f) = r.frame
+                && let Ok(Some(t)) = self.rx.push(&f, r.wall_ns)
+                && t.id.source_node == 100
+                && let Message::RawCommand(c) = t.message
+            {
+                self.raw.push((r.wall_ns, c.cmd().to_vec()));
+            }
+        }
+    }
+
+    /// Sniffs until the bridge exits; its exit status and stderr.
+    fn wait_bridge(&mut self) -> (std::process::ExitStatus, String) {
+        let start = Instant::now();
+        loop {
+            self.sniff_now();
+            if let Some(st) = self.bridge.try_wait().expect("wait") {
+                self.sniff_now();
+                let mut err = String::new();
+                if let Some(mut e) = self.bridge.stderr.take() {
+                    use std::io::Read;
+                    let _ = e.read_to_string(&mut err);
+                }
+                return (st, err);
+            }
+            assert!(start.elapsed() < Duration::from_secs(30), "watchdog: can-bridge did not exit");
+            let _ = self.sniff.wait_readable(Duration::from_millis(5));
+        }
+    }
+
+    fn signal(&self, child: &Child, sig: &str) {
+        let ok = Command::new("kill").args([sig, &child.id().to_string()]).status().expect("kill");
+        assert!(ok.success());
+    }
+
+    /// The zero hold: every RawCommand after the last non-zero one is zero, and they span
+    /// a good part of the hold time.
+    fn assert_zeroed_then_stopped(&self, hold_s: f64) {
+        let last_nz = self.raw.iter().rposition(|(_, c)| c.iter().any(|v| *v != 0)).expect("some non-zero command");
+        let zeros = &self.raw[last_nz + 1..];
+        assert!(zeros.len() >= 2, "no zero commands after the last non-zero one");
+        let span = (zeros[zeros.len() - 1].0 - zeros[0].0) as f64 * 1e-9;
+        // Half the hold at least: a guest with one CPU may starve the bridge near the end of the
+        // hold, so no tighter timing claim here (the interlock unit tests check the hold itself).
+        assert!(span >= hold_s / 2.0, "zero commands for only {span:.3} s, expected {hold_s} s");
+    }
+}
+
+impl Drop for Rig {
+    fn drop(&mut self) {
+        for c in [&mut self.bridge, &mut self.esc] {
+            let _ = c.kill();
+            let _ = c.wait();
+        }
+        let _ = bus::cleanup_dead_nodes(&self.bus_cfg);
+        let _ = std::fs::remove_dir_all(&self.dir);
+    }
+}
+
+/// Arms and flies `n` cycles at `thrust`; returns the last telemetry.
+fn fly(rig: &mut Rig, from: u64, n: u64, thrust: f64) -> EscTelemetry {
+    let mut t = EscTelemetry::default();
+    for k in from..from + n {
+        t = rig.cycle(k, thrust, true);
+    }
+    t
+}
+
+#[test]
+fn no_non_zero_command_before_an_explicit_arm() {
+    if !vcan() {
+        return;
+    }
+    let mut rig = Rig::start("arm", "");
+    for k in 0..20 {
+        let t = rig.cycle(k, 3.0, false);
+        assert_eq!(t.bridge_state, bridge_state::DISARMED);
+    }
+    assert!(!rig.raw.is_empty() && rig.raw.iter().all(|(_, c)| c.iter().all(|v| *v == 0)), "{:?}", rig.raw.last());
+    let t = fly(&mut rig, 20, 200, 3.0);
+    assert_eq!(t.bridge_state, bridge_state::ARMED);
+    assert!(rig.raw.last().expect("raw").1[0] > 0);
+    assert_eq!(t.online, 0b1111, "every ESC reports");
+    assert!(t.rpm[0] > 1000.0, "esc-sim's motor follows the command: {:?}", t.rpm);
+}
+
+#[test]
+fn commands_are_clamped_and_ramp_limited_on_the_bus() {
+    if !vcan() {
+        return;
+    }
+    // 0.5 of full scale at most; 10 /s at 1 kHz is 0.01 of full scale (82 counts) per cycle.
+    let mut rig = Rig::start("clamp", "max_command = 0.5\nramp_per_s = 10.0");
+    fly(&mut rig, 0, 150, 100.0);
+    let firsts: Vec<i16> = rig.raw.iter().take(5).map(|(_, c)| c[0]).collect();
+    for w in firsts.windows(2) {
+        assert!((w[1] - w[0]).abs() <= 82, "ramp exceeded: {firsts:?}");
+    }
+    assert!(firsts[0] <= 82, "the first armed command is one ramp step: {firsts:?}");
+    let max = rig.raw.iter().flat_map(|(_, c)| c.iter().copied()).max().expect("commands");
+    assert_eq!(max, (0.5f64 * 8191.0).round() as i16, "clamped at 0.5 of full scale");
+}
+
+#[test]
+fn end_of_run_zeroes_then_stops() {
+    if !vcan() {
+        return;
+    }
+    let mut rig = Rig::start("end", "");
+    fly(&mut rig, 0, 100, 3.0);
+    rig.send(100, 3.0, true, HEADER_FINAL);
+    let (st, err) = rig.wait_bridge();
+    assert!(st.success(), "{err}");
+    rig.assert_zeroed_then_stopped(0.3);
+}
+
+#[test]
+fn sigterm_and_sigint_zero_then_stop() {
+    if !vcan() {
+        return;
+    }
+    for sig in ["-TERM", "-INT"] {
+        let mut rig = Rig::start("sig", "");
+        fly(&mut rig, 0, 100, 3.0);
+        rig.signal(&rig.bridge, sig);
+        let (st, err) = rig.wait_bridge();
+        assert!(st.success(), "{sig}: {err}");
+        rig.assert_zeroed_then_stopped(0.3);
+    }
+}
+
+#[test]
+fn losing_the_plant_zeroes_then_stops() {
+    if !vcan() {
+        return;
+    }
+    // The plant (or any role it waits on) dies: no more EscCommands.
+    let mut rig = Rig::start("peer", "");
+    fly(&mut rig, 0, 100, 3.0);
+    let (st, err) = rig.wait_bridge();
+    assert!(!st.success());
+    assert!(err.contains("PeerLost"), "{err}");
+    rig.assert_zeroed_then_stopped(0.3);
+}
+
+#[test]
+fn telemetry_timeout_zeroes_then_stops() {
+    if !vcan() {
+        return;
+    }
+    let mut rig = Rig::start("tel", "");
+    fly(&mut rig, 0, 100, 3.0);
+    // Every ESC stops answering from cycle 101 (live faults through the run's fault topic).
+    for rotor in 1..=4 {
+        let mut f = FaultCommand::from_kind(101, &FaultKind::Rotor { rotor, efficiency: 0.0 });
+        rig.faults.publish(&mut f).expect("fault");
+    }
+    let mut k = 100;
+    let start = Instant::now();
+    while rig.bridge.try_wait().expect("wait").is_none() {
+        rig.send(k, 3.0, true, 0);
+        k += 1;
+        rig.sniff_now();
+        std::thread::sleep(Duration::from_millis(5));
+        assert!(start.elapsed() < Duration::from_secs(30), "watchdog: no telemetry timeout");
+    }
+    let (st, err) = rig.wait_bridge();
+    assert!(!st.success());
+    assert!(err.contains("TelemetryTimeout"), "{err}");
+    rig.assert_zeroed_then_stopped(0.3);
+}
+
+#[test]
+fn disarm_zeroes_and_a_failed_esc_goes_offline() {
+    if !vcan() {
+        return;
+    }
+    let mut rig = Rig::start("disarm", "");
+    fly(&mut rig, 0, 100, 3.0);
+    // ESC of rotor 3 fails at cycle 101: offline in the telemetry, the others carry on.
+    let mut f = FaultCommand::from_kind(101, &FaultKind::Rotor { rotor: 3, efficiency: 0.0 });
+    rig.faults.publish(&mut f).expect("fault");
+    let t = fly(&mut rig, 100, 5, 3.0);
+    assert_eq!(t.online, 0b1011, "rotor 3 offline");
+    assert_eq!(t.bridge_state, bridge_state::ARMED);
+    let t = rig.cycle(105, 3.0, false);
+    assert_eq!(t.bridge_state, bridge_state::ZERO_HOLD);
+    assert!(rig.raw.last().expect("raw").1.iter().all(|v| *v == 0));
+    for k in 106..110 {
+        rig.cycle(k, 3.0, false);
+    }
+    assert!(rig.raw.last().expect("raw").1.iter().all(|v| *v == 0), "disarmed commands stay zero");
 }

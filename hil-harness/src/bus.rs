@@ -709,6 +709,18 @@ impl<T: Topic> TopicSubscriber<T> {
         &self.listener
     }
 
+    /// The wake-up listener's descriptor, to poll(2) it together with other descriptors (a
+    /// CAN socket). Readable when a wake-up is pending; drain it with [`Self::drain_wakeups`].
+    pub fn wakeup_fd(&self) -> std::os::fd::BorrowedFd<'_> {
+        use iceoryx2::prelude::FileDescriptorBased;
+        // The descriptor lives as long as the listener, which the borrow is tied to, and is
+        // never closed through it.
+        #[allow(unsafe_code)]
+        unsafe {
+            std::os::fd::BorrowedFd::borrow_raw(self.listener.file_descriptor().native_handle())
+        }
+    }
+
     /// Publishers attached to the topic right now (all processes).
     pub fn publisher_count(&self) -> usize {
         self.pubsub.dynamic_config().number_of_publishers()

@@ -3,6 +3,7 @@
 
 pub mod airframe;
 pub mod bus;
+pub mod can;
 pub mod config;
 pub mod samples;
 pub mod scenario;

@@ -134,6 +134,8 @@ const _: () = assert!(size_of::<SampleHeader>() == 32 && align_of::<SampleHeader
 
 /// Last sample of a run on this topic: the subscriber may finish once it has processed it.
 pub const HEADER_FINAL: u32 = 1 << 0;
+/// HIL spin-up before cycle 0: the airframe is held while the motors come up to speed.
+pub const HEADER_PREROLL: u32 = 1 << 1;
 
 impl SampleHeader {
     pub const fn new(cycle: u64, t_sim_ns: u64) -> Self {
@@ -451,18 +453,21 @@ impl Topic for OperatorCommand {
 /// Plant (controller) → can-bridge: rotor commands of one cycle.
 #[repr(C)]
 #[derive(Debug, Clone, Copy, Default, PartialEq, ZeroCopySend, serde::Serialize)]
-#[type_name("hil/EscCommand/v1")]
+#[type_name("hil/EscCommand/v2")]
 pub struct EscCommand {
     pub header: SampleHeader,
-    /// Normalised throttle per rotor, [0, 1]; the bridge maps it to RawCommand.
+    /// Thrust per rotor as a fraction of its maximum, [0, 1] (for logs).
     pub throttle: [f64; MAX_ROTORS],
-    /// Commanded thrust per rotor, N (for logs and esc-sim).
+    /// Commanded thrust per rotor, N: the bridge maps it through the rotor's
+    /// `thrust_to_command` curve to a RawCommand.
     pub thrust_n: [f64; MAX_ROTORS],
+    /// Counts every command of the run, spin-up included; telemetry echoes it.
+    pub seq: u64,
     /// Non-zero when the controller asks for armed ESCs; the bridge owns the interlock.
     pub armed: u32,
     pub n_rotors: u32,
 }
-const _: () = assert!(size_of::<EscCommand>() == 168 && align_of::<EscCommand>() == 8);
+const _: () = assert!(size_of::<EscCommand>() == 176 && align_of::<EscCommand>() == 8);
 
 impl Topic for EscCommand {
     const SERVICE: &'static str = "hil/esc/command";
@@ -472,10 +477,20 @@ impl Topic for EscCommand {
     }
 }
 
-/// can-bridge → plant: ESC Status of every rotor, as of `header.t_pub_ns`.
+/// `EscTelemetry::bridge_state` codes (the bridge's interlock).
+pub mod bridge_state {
+    pub const DISARMED: u32 = 0;
+    pub const ARMED: u32 = 1;
+    /// Sending zero commands before stopping (or disarming).
+    pub const ZERO_HOLD: u32 = 2;
+    /// Latched off after a fault; restart the bridge to arm again.
+    pub const STOPPED: u32 = 3;
+}
+
+/// can-bridge → plant: ESC Status of every rotor (index = rotor), as of `header.t_pub_ns`.
 #[repr(C)]
 #[derive(Debug, Clone, Copy, Default, PartialEq, ZeroCopySend, serde::Serialize)]
-#[type_name("hil/EscTelemetry/v1")]
+#[type_name("hil/EscTelemetry/v2")]
 pub struct EscTelemetry {
     pub header: SampleHeader,
     pub rpm: [f64; MAX_ROTORS],
@@ -485,11 +500,17 @@ pub struct EscTelemetry {
     pub temperature: [f64; MAX_ROTORS],
     /// DroneCAN error counts per ESC.
     pub error_count: [u32; MAX_ROTORS],
-    /// Bit i set: ESC i reported within the telemetry timeout.
+    /// `EscCommand::seq` of the last command sent before this telemetry was complete.
+    pub command_seq: u64,
+    /// Bit i set: rotor i's ESC node is alive and its Status is within the timeout.
     pub online: u32,
+    /// Bit i set: rotor i's Status arrived after command `command_seq` was sent.
+    pub fresh: u32,
+    /// `bridge_state::*` code.
+    pub bridge_state: u32,
     pub n_rotors: u32,
 }
-const _: () = assert!(size_of::<EscTelemetry>() == 328 && align_of::<EscTelemetry>() == 8);
+const _: () = assert!(size_of::<EscTelemetry>() == 344 && align_of::<EscTelemetry>() == 8);
 
 impl Topic for EscTelemetry {
     const SERVICE: &'static str = "hil/esc/telemetry";
@@ -581,7 +602,7 @@ mod tests {
             ]
         };
         for n in names {
-            assert!(n.starts_with("hil/") && n.ends_with("/v1"), "{n}");
+            assert!(n.starts_with("hil/") && (n.ends_with("/v1") || n.ends_with("/v2")), "{n}");
         }
     }
 

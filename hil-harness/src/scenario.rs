@@ -34,6 +34,9 @@ struct ScenarioToml {
     fault: Vec<Fault>,
     #[serde(default)]
     expect: Vec<Expect>,
+    /// HIL over DroneCAN (see [`crate::can`]); absent: a pure simulation.
+    #[serde(default)]
+    can: Option<crate::can::CanToml>,
 }
 
 fn default_duration() -> Positive {
@@ -440,6 +443,8 @@ pub struct Scenario {
     pub monitor: MonitorParams,
     pub faults: Vec<Fault>,
     pub expect: Vec<Expect>,
+    /// `[can]`: rotor thrust comes from ESC telemetry over DroneCAN (HIL mode).
+    pub can: Option<crate::can::CanConfig>,
 }
 
 #[derive(Debug, thiserror::Error)]
@@ -471,6 +476,14 @@ impl Scenario {
             airframe: raw.airframe.clone(),
             source: Box::new(e),
         })?;
+        let can = match raw.can {
+            Some(c) => Some(c.resolve(&airframe).map_err(|(field, message)| ScenarioError::Invalid {
+                path: path.to_path_buf(),
+                field,
+                message,
+            })?),
+            None => None,
+        };
         let name = path.file_stem().map_or_else(|| "scenario".into(), |s| s.to_string_lossy().into_owned());
         let s = Scenario {
             name,
@@ -488,6 +501,7 @@ impl Scenario {
             monitor: raw.monitor,
             faults: raw.fault,
             expect: raw.expect,
+            can,
         };
         s.validate()?;
         Ok(s)
@@ -716,6 +730,23 @@ mode = "M2"
     }
 
     #[test]
+    fn can_table_resolves_defaults_per_rotor() {
+        let s = parse(&format!("{OK}\n[can]\niface = \"vcan0\"\n[can.esc_sim]\n")).expect("valid");
+        let c = s.can.expect("[can]");
+        assert_eq!(c.motors.len(), 6);
+        assert_eq!((c.motors[2].esc_index, c.motors[2].node_id), (2, 22));
+        assert_eq!(c.command_rate_hz, 400.0);
+        assert_eq!(c.node_timeout_s, 3.0);
+        assert!(c.esc_sim.is_some());
+        // Default curves: thrust ∝ RPM², command ∝ RPM, consistent with each other.
+        let k = s.airframe.rotors[0].max_thrust_n;
+        assert!((c.thrust_from_rpm(0, c.max_rpm, k) - k).abs() < 1e-12);
+        assert!((c.thrust_from_rpm(0, c.max_rpm / 2.0, k) - k / 4.0).abs() < 1e-9);
+        assert!((c.motors[0].thrust_to_command.eval(k / 4.0) - 0.5).abs() < 1e-9);
+        assert!(parse(OK).expect("valid").can.is_none());
+    }
+
+    #[test]
     fn errors_name_file_line_and_field() {
         let e = parse(&OK.replace("duration_s = 2.0", "duration_s = 2.0\nduraton = 1")).expect_err("typo").to_string();
         assert!(e.contains("test.toml:4:1") && e.contains("duraton"), "{e}");
@@ -728,6 +759,21 @@ mode = "M2"
         let e =
             parse(&OK.replace("duration_s = 2.0", "duration_s = 2.0\nrate_hz = 100")).expect_err("rate").to_string();
         assert!(e.contains("rate_hz"), "{e}");
+        let e = parse(&format!("{OK}\n[can]\niface = \"vcan0\"\nbitrate = 1\n")).expect_err("key").to_string();
+        assert!(e.contains("test.toml:") && e.contains("bitrate"), "{e}");
+        let e = parse(&format!("{OK}\n[can]\niface = \"vcan0\"\nzero_hold_s = 9.0\n")).expect_err("hold").to_string();
+        assert!(e.contains("can.zero_hold_s"), "{e}");
+        let e = parse(&format!("{OK}\n[can]\niface = \"can/0\"\n")).expect_err("iface").to_string();
+        assert!(e.contains("can.iface"), "{e}");
+        let motors = "[[can.motor]]\nesc_index = 0\n".repeat(6);
+        let e = parse(&format!("{OK}\n[can]\niface = \"vcan0\"\n{motors}")).expect_err("dup").to_string();
+        assert!(e.contains("can.motor[1].esc_index") && e.contains("two rotors"), "{e}");
+        let e = parse(&format!(
+            "{OK}\n[can]\niface = \"vcan0\"\n[[can.motor]]\nesc_index = 0\nrpm_to_thrust = [[0.0, 1.0], [1.0, 0.5]]\n"
+        ))
+        .expect_err("curve")
+        .to_string();
+        assert!(e.contains("test.toml:") && e.contains("y must not decrease"), "{e}");
         let e =
             parse(&OK.replace("../airframes/hexa-du2015-pnpnpn.toml", "nope.toml")).expect_err("airframe").to_string();
         assert!(e.contains("nope.toml"), "{e}");

@@ -1,0 +1,400 @@
+//! `bench can-bridge`: EscCommand → DroneCAN RawCommand, ESC Status → EscTelemetry, its own
+//! NodeStatus heartbeat, ESC online tracking, the interlocks (see [`crate::interlock`]) and a
+//! candump capture of the bus in the run folder.
+//!
+//! Lockstep: each EscCommand goes out at once, and the telemetry that answers it is published
+//! when every ESC expected to answer has sent a Status (or `status_timeout_s` passed).
+//! Real time: the latest command goes out at `command_rate_hz`, telemetry with it.
+
+use std::process::ExitCode;
+use std::time::Duration;
+
+use anyhow::{Context, bail};
+use clap::Args;
+use hil_harness::bus::{self, Backpressure, RoleNode, SubscriberOptions};
+use hil_harness::can::CanConfig;
+use hil_harness::samples::{EscCommand, EscTelemetry, HEADER_FINAL, HEADER_PREROLL, Role, SampleHeader, control_kind};
+use hil_harness::{MAX_ROTORS, Scenario};
+
+use crate::can_io::{BusFrame, CanBus, Capture, wait_any};
+use crate::dronecan::{self, Message, NodeStatus, RawCommand, Receiver, Transmitter};
+use crate::interlock::{EscTracker, Interlock, InterlockConfig, State, StopReason, raw_command};
+use crate::roles::{Clock, RoleArgs};
+
+#[derive(Debug, Clone, Args)]
+pub struct CanBridgeArgs {
+    #[command(flatten)]
+    pub role: RoleArgs,
+    /// CAN interface (default: the scenario's `[can] iface`).
+    #[arg(long)]
+    pub iface: Option<String>,
+}
+
+/// File name of the bus capture in the run folder.
+pub const CAPTURE_FILE: &str = "can-bus.log";
+/// Priorities: commands first, then Status, heartbeats last (DroneCAN convention).
+const PRIO_COMMAND: u8 = 8;
+const PRIO_HEARTBEAT: u8 = 24;
+
+fn s_to_ns(s: f64) -> u64 {
+    (s * 1e9) as u64
+}
+
+pub fn interlock_config(c: &CanConfig) -> InterlockConfig {
+    InterlockConfig {
+        max_command: c.max_command,
+        ramp_per_s: c.ramp_per_s,
+        zero_hold_ns: s_to_ns(c.zero_hold_s),
+        command_timeout_ns: s_to_ns(c.command_timeout_s),
+        telemetry_timeout_ns: s_to_ns(c.telemetry_timeout_s),
+    }
+}
+
+struct Bridge<'a> {
+    can: &'a CanConfig,
+    bus: CanBus,
+    capture: Option<Capture>,
+    tx: Transmitter,
+    rx: Receiver,
+    il: Interlock,
+    tracker: EscTracker,
+    tel: EscTelemetry,
+    n: usize,
+    raw_len: usize,
+    start_ns: u64,
+    tx_dropped: u64,
+    foreign: u64,
+}
+
+impl Bridge<'_> {
+    fn send_raw(&mut self, now: u64) {
+        let mut cmd = [0i16; RawCommand::MAX_LEN];
+        for (i, m) in self.can.motors.iter().enumerate() {
+            cmd[usize::from(m.esc_index)] = raw_command(self.il.output().get(i).copied().unwrap_or(0.0));
+        }
+        let Ok(raw) = RawCommand::new(&cmd[..self.raw_len]) else { return };
+        let Ok(t) = self.tx.encode(&Message::RawCommand(raw), PRIO_COMMAND, self.can.bridge_node_id) else { return };
+        for f in t.frames() {
+            if self.bus.send(&f).is_err() {
+                self.tx_dropped += 1;
+            }
+        }
+        self.il.sent(now);
+    }
+
+    fn heartbeat(&mut self, now: u64) {
+        let health = match self.il.state() {
+            State::Stopped(r) if r.latches() && r != StopReason::EndOfRun && r != StopReason::Signal => {
+                NodeStatus::HEALTH_ERROR
+            }
+            _ => NodeStatus::HEALTH_OK,
+        };
+        let ns = NodeStatus {
+            uptime_sec: ((now - self.start_ns) / 1_000_000_000) as u32,
+            health,
+            mode: NodeStatus::MODE_OPERATIONAL,
+            sub_mode: 0,
+            vendor_specific_status_code: self.il.state_code() as u16,
+        };
+        if let Ok(t) = self.tx.encode(&Message::NodeStatus(ns), PRIO_HEARTBEAT, self.can.bridge_node_id) {
+            for f in t.frames() {
+                if self.bus.send(&f).is_err() {
+                    self.tx_dropped += 1;
+                }
+            }
+        }
+    }
+
+    /// Drains the socket; returns the rotors whose Status arrived.
+    fn receive(&mut self, now: u64) -> anyhow::Result<u32> {
+        let mut got = 0u32;
+        while let Some(r) = self.bus.recv()? {
+            if let Some(c) = self.capture.as_mut()
+                && let Err(e) = c.write(&r)
+            {
+                tracing::warn!(error = %e, "bus capture failed; not capturing any more");
+                self.capture = None;
+            }
+            let BusFrame::Extended(f) = r.frame else { continue };
+            if f.id() & 0x7F == u32::from(self.can.bridge_node_id) {
+                continue; // our own frame (captured, not decoded)
+            }
+            let Ok(Some(t)) = self.rx.push(&f, r.wall_ns) else { continue };
+            let node = t.id.source_node;
+            match t.message {
+                Message::NodeStatus(_) => {
+                    for (i, m) in self.can.motors.iter().enumerate() {
+                        if m.node_id == node {
+                            self.tracker.node_status(i, now);
+                        }
+                    }
+                }
+                Message::EscStatus(s) => {
+                    let Some(i) = self.can.rotor_of_esc(s.esc_index).filter(|&i| self.can.motors[i].node_id == node)
+                    else {
+                        self.foreign += 1;
+                        continue;
+                    };
+                    self.tracker.status(i, now);
+                    self.il.answered();
+                    self.tel.rpm[i] = f64::from(s.rpm);
+                    self.tel.voltage[i] = f64::from(s.voltage);
+                    self.tel.current[i] = f64::from(s.current);
+                    self.tel.temperature[i] = f64::from(s.temperature) - 273.15;
+                    self.tel.error_count[i] = s.error_count;
+                    got |= 1 << i;
+                }
+                Message::RawCommand(_) => {
+                    // Another node commands these ESCs: two masters on one bus.
+                    if self.foreign == 0 {
+                        tracing::error!(node, "another node sends RawCommand on {}", self.bus.iface());
+                    }
+                    self.foreign += 1;
+                }
+            }
+        }
+        Ok(got)
+    }
+
+    fn publish(
+        &mut self,
+        out: &bus::TopicPublisher<EscTelemetry>,
+        header: SampleHeader,
+        seq: u64,
+        fresh: u32,
+        now: u64,
+    ) -> anyhow::Result<()> {
+        self.tel.header = SampleHeader { flags: header.flags & (HEADER_PREROLL | HEADER_FINAL), ..header };
+        self.tel.command_seq = seq;
+        self.tel.fresh = fresh;
+        self.tel.online = self.tracker.online(now);
+        self.tel.bridge_state = self.il.state_code();
+        self.tel.n_rotors = self.n as u32;
+        let mut t = self.tel;
+        out.publish(&mut t)?;
+        Ok(())
+    }
+}
+
+struct Waiting {
+    header: SampleHeader,
+    seq: u64,
+    sent_ns: u64,
+    expected: u32,
+    got: u32,
+}
+
+pub fn can_bridge(args: &CanBridgeArgs) -> anyhow::Result<ExitCode> {
+    let a = &args.role;
+    if let Some(cpu) = a.cpu {
+        bus::pin_to_cpu(cpu).with_context(|| format!("can-bridge: pinning to CPU {cpu}"))?;
+    }
+    let mut s = Scenario::load(&a.scenario)?;
+    if let Some(r) = a.rate_hz {
+        s.rate_hz = r;
+    }
+    let Some(mut can) = s.can.clone() else {
+        bail!("can-bridge: scenario {} has no [can] table", a.scenario.display());
+    };
+    if let Some(i) = &args.iface {
+        can.iface.clone_from(i);
+    }
+    let b = bus::BusConfig::for_run(&a.run)?;
+    let node = RoleNode::create(&b, Role::CanBridge)?;
+    let commands = node.subscriber::<EscCommand>(SubscriberOptions { buffer: 1024 })?;
+    let out = node.publisher::<EscTelemetry>(Backpressure::default())?;
+    let can_bus = CanBus::open(&can.iface, true).context("can-bridge")?;
+    let capture = match &a.out {
+        Some(dir) => {
+            let p = dir.join(CAPTURE_FILE);
+            Some(Capture::create(&p, &can.iface).with_context(|| format!("creating {}", p.display()))?)
+        }
+        None => None,
+    };
+    let n = s.airframe.n_rotors();
+    let now = bus::monotonic_ns();
+    let mut br = Bridge {
+        can: &can,
+        bus: can_bus,
+        capture,
+        tx: Transmitter::new(),
+        rx: Receiver::new(dronecan::DEFAULT_TRANSFER_TIMEOUT_NS),
+        il: Interlock::new(interlock_config(&can), n),
+        tracker: EscTracker::new(n, s_to_ns(can.node_timeout_s), s_to_ns(can.status_timeout_s)),
+        tel: EscTelemetry::default(),
+        n,
+        raw_len: can.motors.iter().map(|m| usize::from(m.esc_index) + 1).max().unwrap_or(0),
+        start_ns: now,
+        tx_dropped: 0,
+        foreign: 0,
+    };
+    out.wait_for_subscribers(1, Duration::from_secs(20)).context("can-bridge: the plant never subscribed")?;
+
+    // Ready once every ESC node has said NodeStatus: arming needs them all.
+    let deadline = now + s_to_ns(can.ready_timeout_s);
+    let mut next_hb = now;
+    loop {
+        let now = bus::monotonic_ns();
+        br.receive(now)?;
+        if br.tracker.all_nodes_alive(now) {
+            break;
+        }
+        if bus::stop_requested() {
+            return Ok(ExitCode::SUCCESS);
+        }
+        if now >= next_hb {
+            br.heartbeat(now);
+            next_hb += 1_000_000_000;
+        }
+        if now > deadline {
+            let alive = br.tracker.nodes_alive(now);
+            let missing: Vec<String> = can
+                .motors
+                .iter()
+                .enumerate()
+                .filter(|(i, _)| alive & (1 << i) == 0)
+                .map(|(i, m)| format!("rotor {} (ESC {}, node {})", i + 1, m.esc_index, m.node_id))
+                .collect();
+            bail!(
+                "can-bridge: no NodeStatus on {} within {} s from {} (check wiring, bitrate and node IDs)",
+                can.iface,
+                can.ready_timeout_s,
+                missing.join(", ")
+            );
+        }
+        br.bus.wait_readable(Duration::from_millis(20))?;
+    }
+    let control = node.control()?;
+    control.announce_ready()?;
+    tracing::info!(iface = can.iface, escs = n, "can-bridge armed for commands");
+
+    let lockstep = a.clock == Clock::Lockstep;
+    let dt_cycle = 1.0 / f64::from(s.rate_hz);
+    let period = (1e9 / can.command_rate_hz) as u64;
+    let mut next_send = bus::monotonic_ns();
+    let mut waiting: Option<Waiting> = None;
+    let mut last: Option<(SampleHeader, u64)> = None;
+    let mut last_send_ns: Option<u64> = None;
+    let mut latest = ([0.0; MAX_ROTORS], false);
+    let mut signalled = false;
+    let r = loop {
+        let now = bus::monotonic_ns();
+        if bus::stop_requested() && !signalled {
+            signalled = true;
+            br.il.trip(now, StopReason::Signal);
+        }
+        while let Some(c) = control.poll()? {
+            if c.kind == control_kind::STOP {
+                br.il.trip(now, StopReason::EndOfRun);
+            }
+        }
+        while let Some(c) = commands.try_recv()? {
+            let mut demand = [0.0; MAX_ROTORS];
+            for i in 0..n {
+                demand[i] = can.motors[i].thrust_to_command.eval(c.thrust_n[i]);
+            }
+            let dt = dt_cycle;
+            let alive = br.tracker.all_nodes_alive(now);
+            latest = (demand, c.armed != 0);
+            if lockstep {
+                br.il.command(now, &demand[..n], c.armed != 0, alive, dt);
+            } else {
+                br.il.command_received(now);
+            }
+            if c.header.is_final() {
+                br.il.trip(now, StopReason::EndOfRun);
+            }
+            last = Some((c.header, c.seq));
+            if lockstep {
+                br.send_raw(now);
+                if let Some(w) = waiting.take() {
+                    // A new command before the old one was answered: answer it as it stands.
+                    br.publish(&out, w.header, w.seq, w.got, now)?;
+                }
+                waiting = Some(Waiting {
+                    header: c.header,
+                    seq: c.seq,
+                    sent_ns: now,
+                    expected: br.tracker.expected(now),
+                    got: 0,
+                });
+            }
+        }
+        commands.drain_wakeups()?;
+        let got = br.receive(now)?;
+        if let Some(w) = waiting.as_mut() {
+            w.got |= got;
+            let missing = w.expected & !w.got;
+            let timed_out = now.saturating_sub(w.sent_ns) > br.tracker.status_timeout_ns();
+            if missing == 0 || timed_out {
+                if missing != 0 {
+                    tracing::warn!(missing = format!("{missing:#b}"), "ESC Status timeout: rotors offline");
+                    br.tracker.mark_silent(missing);
+                }
+                let (h, seq, fresh) = (w.header, w.seq, w.got);
+                waiting = None;
+                br.publish(&out, h, seq, fresh, now)?;
+            }
+        }
+        br.il.tick(now);
+        let holding = matches!(br.il.state(), State::ZeroHold { .. });
+        if now >= next_send {
+            // Real time: the latest command at the rate. Lockstep sends on each command and
+            // only keeps the zero hold going at the rate.
+            if br.il.sending() && (!lockstep || holding) {
+                if !lockstep {
+                    let dt = last_send_ns.map_or(0.0, |t| now.saturating_sub(t) as f64 * 1e-9);
+                    let alive = br.tracker.all_nodes_alive(now);
+                    br.il.update(now, &latest.0[..n], latest.1, alive, dt);
+                }
+                last_send_ns = Some(now);
+                br.send_raw(now);
+                if let (false, Some((h, seq))) = (lockstep, last) {
+                    br.publish(&out, h, seq, got, now)?;
+                }
+            }
+            next_send = next_send.saturating_add(period).max(now);
+        }
+        if now >= next_hb {
+            br.heartbeat(now);
+            next_hb += 1_000_000_000;
+        }
+        match br.il.state() {
+            State::Stopped(StopReason::EndOfRun | StopReason::Signal) => break Ok(()),
+            State::Stopped(reason) => break Err(reason),
+            _ => {}
+        }
+        let mut deadline = next_hb.min(next_send);
+        if let Some(w) = &waiting {
+            deadline = deadline.min(w.sent_ns + br.tracker.status_timeout_ns() + 1);
+        }
+        let wait = Duration::from_nanos(deadline.saturating_sub(bus::monotonic_ns()).min(20_000_000));
+        wait_any(&[br.bus.as_fd(), commands.wakeup_fd()], wait)?;
+    };
+    // Our last frames come back through the socket (own-frame echo): capture them too.
+    let until = bus::monotonic_ns() + 20_000_000;
+    while bus::monotonic_ns() < until && br.bus.wait_readable(Duration::from_millis(5))? {
+        br.receive(bus::monotonic_ns())?;
+    }
+    if let Some(c) = br.capture.as_mut() {
+        c.flush().context("writing the bus capture")?;
+    }
+    let st = br.rx.stats();
+    tracing::info!(
+        transfers = st.transfers,
+        rx_errors = st.errors(),
+        refused = br.il.refused,
+        clamped = br.il.clamped,
+        tx_dropped = br.tx_dropped,
+        foreign = br.foreign,
+        "can-bridge done"
+    );
+    match r {
+        Ok(()) => Ok(ExitCode::SUCCESS),
+        Err(reason) => bail!(
+            "can-bridge: interlock {reason:?} on {}: commands zeroed for {} s, bridge stopped",
+            can.iface,
+            can.zero_hold_s
+        ),
+    }
+}

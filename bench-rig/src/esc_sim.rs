@@ -1,0 +1,467 @@
+//! `bench esc-sim`: N virtual DroneCAN ESCs on a CAN interface. Each is its own node: NodeStatus
+//! at 1 Hz, RawCommand drives a first-order motor model, ESC Status reports it. Faults: stop
+//! responding, a capped maximum RPM (degraded motor), noisy RPM; set at start-up with
+//! `--fault` and live through the run's fault commands (rotor faults), so the fault injector
+//! fails a motor on the far side of the real CAN path.
+
+use std::path::PathBuf;
+use std::process::ExitCode;
+use std::time::Duration;
+
+use anyhow::{Context, bail};
+use clap::Args;
+use hil_harness::Scenario;
+use hil_harness::bus::{self, BusConfig, RoleNode, SubscriberOptions};
+use hil_harness::can::Curve;
+use hil_harness::samples::{EscCommand, FaultCommand, HEADER_FINAL, HEADER_PREROLL, Role, control_kind};
+use hil_harness::scenario::FaultKind;
+use rand::SeedableRng;
+use rand_distr::{Distribution, StandardNormal};
+use rand_pcg::Pcg64Mcg;
+
+use crate::can_io::{BusFrame, CanBus};
+use crate::dronecan::{self, EscStatus, Message, NodeStatus, Receiver, Transmitter};
+use crate::roles::Clock;
+
+/// A fault of one virtual ESC.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub enum EscFault {
+    /// No frames at all (a dead ESC): its motor stops.
+    Silent,
+    /// The motor cannot exceed this RPM (degraded motor).
+    MaxRpm(f64),
+    /// 1σ noise added to the reported RPM.
+    Noise(f64),
+    /// Back to normal.
+    Healthy,
+}
+
+/// `I=silent`, `I=max-rpm:R`, `I=noise:SIGMA`, `I=healthy` with I the ESC index.
+pub fn parse_fault(s: &str) -> Result<(u8, EscFault), String> {
+    let (i, f) = s.split_once('=').ok_or_else(|| format!("expected ESC=FAULT such as 2=silent, got `{s}`"))?;
+    let i: u8 = i.trim().parse().map_err(|_| format!("ESC index `{i}` is not a number 0..=19"))?;
+    if i > hil_harness::can::MAX_ESC_INDEX {
+        return Err(format!("ESC index {i} outside 0..=19"));
+    }
+    let num = |v: &str, what: &str| -> Result<f64, String> {
+        v.parse::<f64>()
+            .ok()
+            .filter(|x| x.is_finite() && *x >= 0.0)
+            .ok_or_else(|| format!("{what} `{v}` must be a number ≥ 0"))
+    };
+    let fault = match f.trim().split_once(':') {
+        None if f.trim() == "silent" => EscFault::Silent,
+        None if f.trim() == "healthy" => EscFault::Healthy,
+        Some(("max-rpm", v)) => EscFault::MaxRpm(num(v, "max-rpm")?),
+        Some(("noise", v)) => EscFault::Noise(num(v, "noise")?),
+        _ => return Err(format!("fault `{f}`: use silent, healthy, max-rpm:RPM or noise:SIGMA")),
+    };
+    Ok((i, fault))
+}
+
+#[derive(Debug, Clone, Args)]
+pub struct EscSimArgs {
+    /// CAN interface (default: the scenario's `[can] iface`, else vcan0).
+    #[arg(long)]
+    pub iface: Option<String>,
+    /// Number of ESCs, indices 0..N (default: one per rotor of the scenario, else 4).
+    #[arg(long)]
+    pub escs: Option<usize>,
+    /// Node ID of ESC 0; ESC i is node BASE + i (a scenario's `[[can.motor]] node_id` wins).
+    #[arg(long, default_value_t = 20)]
+    pub node_id_base: u8,
+    /// Status rate per ESC in real time, Hz.
+    #[arg(long)]
+    pub status_hz: Option<f64>,
+    /// Motor lag, s.
+    #[arg(long)]
+    pub time_constant_s: Option<f64>,
+    /// RPM at full command.
+    #[arg(long)]
+    pub max_rpm: Option<f64>,
+    /// 1σ RPM noise of every ESC.
+    #[arg(long)]
+    pub rpm_noise: Option<f64>,
+    #[arg(long)]
+    pub seed: Option<u64>,
+    /// Start-up faults, ESC=FAULT: silent, healthy, max-rpm:RPM, noise:SIGMA. Repeatable.
+    #[arg(long = "fault", value_parser = parse_fault)]
+    pub faults: Vec<(u8, EscFault)>,
+    /// Scenario whose `[can]` table configures the ESCs.
+    #[arg(long)]
+    pub scenario: Option<PathBuf>,
+    /// Join this bench run: live rotor faults and its cycle clock (from EscCommand headers
+    /// only; the commands themselves come over CAN).
+    #[arg(long)]
+    pub run: Option<String>,
+    /// lockstep: each RawCommand steps the motors by one plant cycle and gets one Status per
+    /// ESC (deterministic). realtime (default): wall-clock motors, Status at --status-hz.
+    #[arg(long, value_enum)]
+    pub clock: Option<Clock>,
+    /// Plant rate, Hz (lockstep step length); default the scenario's.
+    #[arg(long)]
+    pub rate_hz: Option<u32>,
+    #[arg(long)]
+    pub cpu: Option<usize>,
+}
+
+/// One virtual ESC's motor: first-order lag from command to RPM.
+#[derive(Debug, Clone)]
+pub struct Motor {
+    pub esc_index: u8,
+    pub node_id: u8,
+    pub rpm: f64,
+    /// Command, fraction of full scale.
+    pub command: f64,
+    pub max_rpm: f64,
+    pub cap_rpm: Option<f64>,
+    pub silent: bool,
+    pub noise: f64,
+    rng: Pcg64Mcg,
+}
+
+impl Motor {
+    pub fn new(esc_index: u8, node_id: u8, max_rpm: f64, noise: f64, seed: u64) -> Self {
+        Motor {
+            esc_index,
+            node_id,
+            rpm: 0.0,
+            command: 0.0,
+            max_rpm,
+            cap_rpm: None,
+            silent: false,
+            noise,
+            rng: Pcg64Mcg::seed_from_u64(seed ^ (u64::from(esc_index) << 32)),
+        }
+    }
+
+    pub fn apply(&mut self, f: EscFault) {
+        match f {
+            EscFault::Silent => self.silent = true,
+            EscFault::MaxRpm(r) => self.cap_rpm = Some(r),
+            EscFault::Noise(s) => self.noise = s,
+            EscFault::Healthy => {
+                self.silent = false;
+                self.cap_rpm = None;
+            }
+        }
+    }
+
+    /// Advances the motor by `dt_s`. A silent ESC is dead: its motor winds down.
+    pub fn step(&mut self, dt_s: f64, time_constant_s: f64) {
+        let target = if self.silent {
+            0.0
+        } else {
+            let t = self.command.clamp(0.0, 1.0) * self.max_rpm;
+            self.cap_rpm.map_or(t, |c| t.min(c))
+        };
+        let alpha = 1.0 - (-dt_s.max(0.0) / time_constant_s).exp();
+        self.rpm += alpha * (target - self.rpm);
+    }
+
+    /// The ESC Status it reports now.
+    pub fn status(&mut self) -> EscStatus {
+        let noise = if self.noise > 0.0 {
+            let n: f64 = StandardNormal.sample(&mut self.rng);
+            self.noise * n
+        } else {
+            0.0
+        };
+        let load = (self.rpm / self.max_rpm).clamp(0.0, 1.0);
+        EscStatus {
+            error_count: 0,
+            voltage: (16.0 - 0.8 * load) as f32,
+            current: (25.0 * load.powi(3)) as f32,
+            temperature: (300.0 + 20.0 * load) as f32,
+            rpm: (self.rpm + noise).round().clamp(0.0, 131_071.0) as i32,
+            power_rating_pct: (self.command.clamp(0.0, 1.0) * 100.0).round() as u8,
+            esc_index: self.esc_index,
+        }
+    }
+}
+
+/// A rotor fault of the scenario timeline or `bench inject`, as an ESC fault: η = 0 stops
+/// responding, η = 1 heals, anything between caps the RPM where the rotor's curve gives η of
+/// its full-command thrust.
+pub fn rotor_fault(efficiency: f64, rpm_to_thrust: &Curve, max_rpm: f64) -> EscFault {
+    if efficiency <= 0.0 {
+        EscFault::Silent
+    } else if efficiency >= 1.0 {
+        EscFault::Healthy
+    } else {
+        EscFault::MaxRpm(rpm_to_thrust.inverse(efficiency * rpm_to_thrust.eval(max_rpm)))
+    }
+}
+
+struct RunLink {
+    faults: bus::TopicSubscriber<FaultCommand>,
+    commands: bus::TopicSubscriber<EscCommand>,
+    control: bus::ControlChannel,
+    _node: RoleNode,
+}
+
+pub fn esc_sim(args: &EscSimArgs) -> anyhow::Result<ExitCode> {
+    if let Some(cpu) = args.cpu {
+        bus::pin_to_cpu(cpu).with_context(|| format!("esc-sim: pinning to CPU {cpu}"))?;
+    }
+    let scenario = match &args.scenario {
+        Some(p) => Some(Scenario::load(p)?),
+        None => None,
+    };
+    let can = scenario.as_ref().and_then(|s| s.can.clone());
+    let sim = can.as_ref().and_then(|c| c.esc_sim).unwrap_or_default();
+    let iface = args.iface.clone().or_else(|| can.as_ref().map(|c| c.iface.clone())).unwrap_or_else(|| "vcan0".into());
+    let max_rpm = args.max_rpm.or(can.as_ref().map(|c| c.max_rpm)).unwrap_or(10_000.0);
+    let tau = args.time_constant_s.unwrap_or(sim.time_constant_s);
+    let status_hz = args.status_hz.unwrap_or(sim.status_rate_hz);
+    let noise = args.rpm_noise.unwrap_or(sim.rpm_noise);
+    let seed = args.seed.unwrap_or(sim.seed);
+    let clock = args.clock.unwrap_or(Clock::Realtime);
+    let rate_hz = args.rate_hz.or(scenario.as_ref().map(|s| s.rate_hz)).unwrap_or(1000);
+    let dt_s = 1.0 / f64::from(rate_hz);
+    for (what, v) in [("--max-rpm", max_rpm), ("--time-constant-s", tau), ("--status-hz", status_hz)] {
+        if !(v.is_finite() && v > 0.0) {
+            bail!("esc-sim: {what} must be > 0, got {v}");
+        }
+    }
+    let mut motors: Vec<Motor> = match (&can, args.escs) {
+        (Some(c), None) => c.motors.iter().map(|m| Motor::new(m.esc_index, m.node_id, max_rpm, noise, seed)).collect(),
+        (_, n) => {
+            let n = n.unwrap_or(4);
+            if n == 0 || n > 20 {
+                bail!("esc-sim: --escs {n} outside 1..=20");
+            }
+            (0..n as u8).map(|i| Motor::new(i, args.node_id_base.saturating_add(i), max_rpm, noise, seed)).collect()
+        }
+    };
+    if let Some(m) = motors.iter().find(|m| !(1..=127).contains(&m.node_id)) {
+        bail!("esc-sim: ESC {} would be node {}, outside 1..=127 (lower --node-id-base)", m.esc_index, m.node_id);
+    }
+    for (i, f) in &args.faults {
+        let m = motors.iter_mut().find(|m| m.esc_index == *i).with_context(|| format!("--fault {i}=…: no ESC {i}"))?;
+        m.apply(*f);
+    }
+    let bus_can = CanBus::open(&iface, false).with_context(|| "esc-sim".to_string())?;
+
+    let link = match &args.run {
+        Some(run) => {
+            let b = BusConfig::for_run(run)?;
+            let node = RoleNode::create(&b, Role::EscSim)?;
+            let faults = node.subscriber::<FaultCommand>(SubscriberOptions { buffer: 1024 })?;
+            let commands = node.subscriber::<EscCommand>(SubscriberOptions { buffer: 1024 })?;
+            let control = node.control()?;
+            control.announce_ready()?;
+            Some(RunLink { faults, commands, control, _node: node })
+        }
+        None => None,
+    };
+    tracing::info!(iface, escs = motors.len(), ?clock, "esc-sim up");
+
+    let mut tx = Transmitter::new();
+    let mut rx = Receiver::new(dronecan::DEFAULT_TRANSFER_TIMEOUT_NS);
+    let own: Vec<u8> = motors.iter().map(|m| m.node_id).collect();
+    let start = bus::monotonic_ns();
+    let mut next_heartbeat = start;
+    let status_period = (1e9 / status_hz) as u64;
+    let mut next_status = start;
+    let mut last_step = start;
+    let mut last_command = start;
+    let mut pending: Vec<(u64, FaultKind)> = Vec::new();
+    let mut cycle: u64 = 0;
+    let mut stop_asked = false;
+    let send = |tx: &mut Transmitter, m: &Message, prio: u8, node: u8| -> anyhow::Result<()> {
+        let t = tx.encode(m, prio, node)?;
+        for f in t.frames() {
+            if let Err(e) = bus_can.send(&f) {
+                tracing::warn!(error = %e, "esc-sim: frame dropped");
+            }
+        }
+        Ok(())
+    };
+    loop {
+        let now = bus::monotonic_ns();
+        if bus::stop_requested() {
+            break;
+        }
+        if let Some(l) = &link {
+            while let Some(f) = l.faults.try_recv()? {
+                if f.header.flags & HEADER_FINAL == 0
+                    && let Some(s) = &scenario
+                    && let Ok(kind) = f.to_kind(s.airframe.n_rotors())
+                {
+                    pending.push((f.header.cycle, kind));
+                }
+            }
+            while let Some(c) = l.commands.try_recv()? {
+                if c.header.flags & HEADER_PREROLL == 0 {
+                    cycle = cycle.max(c.header.cycle);
+                }
+            }
+            let _ = l.faults.drain_wakeups();
+            let _ = l.commands.drain_wakeups();
+            while let Some(c) = l.control.poll()? {
+                stop_asked |= c.kind == control_kind::STOP;
+            }
+            // Keep answering the bridge's zero hold after the run's end, then leave.
+            if stop_asked && now.saturating_sub(last_command) > 300_000_000 {
+                break;
+            }
+        }
+        // The ESCs' own safety: no command for 0.5 s means stop.
+        if now.saturating_sub(last_command) > 500_000_000 {
+            for m in &mut motors {
+                m.command = 0.0;
+            }
+        }
+        let mut commanded = false;
+        while let Some(r) = bus_can.recv()? {
+            let BusFrame::Extended(f) = r.frame else { continue };
+            if let Ok(Some(t)) = rx.push(&f, r.wall_ns)
+                && !own.contains(&t.id.source_node)
+                && let Message::RawCommand(cmd) = t.message
+            {
+                for m in &mut motors {
+                    if let Some(&c) = cmd.cmd().get(usize::from(m.esc_index)) {
+                        m.command = f64::from(c.max(0)) / 8191.0;
+                    }
+                }
+                commanded = true;
+                last_command = now;
+                if clock == Clock::Lockstep {
+                    apply_due(&mut pending, cycle, &mut motors, scenario.as_ref(), max_rpm);
+                    for m in &mut motors {
+                        m.step(dt_s, tau);
+                        if !m.silent {
+                            let s = Message::EscStatus(m.status());
+                            send(&mut tx, &s, 16, m.node_id)?;
+                        }
+                    }
+                }
+            }
+        }
+        if clock == Clock::Realtime {
+            apply_due(&mut pending, cycle, &mut motors, scenario.as_ref(), max_rpm);
+            if now >= next_status {
+                let dt = (now - last_step) as f64 * 1e-9;
+                last_step = now;
+                for m in &mut motors {
+                    m.step(dt, tau);
+                    if !m.silent {
+                        let s = Message::EscStatus(m.status());
+                        send(&mut tx, &s, 16, m.node_id)?;
+                    }
+                }
+                next_status = next_status.saturating_add(status_period).max(now);
+            }
+        }
+        if now >= next_heartbeat {
+            let uptime = ((now - start) / 1_000_000_000) as u32;
+            for m in motors.iter().filter(|m| !m.silent) {
+                let ns = Message::NodeStatus(NodeStatus {
+                    uptime_sec: uptime,
+                    health: NodeStatus::HEALTH_OK,
+                    mode: NodeStatus::MODE_OPERATIONAL,
+                    sub_mode: 0,
+                    vendor_specific_status_code: 0,
+                });
+                send(&mut tx, &ns, 24, m.node_id)?;
+            }
+            next_heartbeat += 1_000_000_000;
+        }
+        if commanded {
+            continue;
+        }
+        let mut deadline = next_heartbeat;
+        if clock == Clock::Realtime {
+            deadline = deadline.min(next_status);
+        }
+        let wait = Duration::from_nanos(deadline.saturating_sub(bus::monotonic_ns()).min(20_000_000));
+        bus_can.wait_readable(wait)?;
+    }
+    let s = rx.stats();
+    tracing::info!(transfers = s.transfers, errors = s.errors(), "esc-sim done");
+    Ok(ExitCode::SUCCESS)
+}
+
+fn apply_due(
+    pending: &mut Vec<(u64, FaultKind)>,
+    cycle: u64,
+    motors: &mut [Motor],
+    scenario: Option<&Scenario>,
+    max_rpm: f64,
+) {
+    let Some(can) = scenario.and_then(|s| s.can.as_ref()) else { return };
+    pending.retain(|(c, kind)| {
+        if *c > cycle {
+            return true;
+        }
+        if let FaultKind::Rotor { rotor, efficiency } = *kind
+            && let Some(m) = can.motors.get(rotor.wrapping_sub(1))
+            && let Some(esc) = motors.iter_mut().find(|e| e.esc_index == m.esc_index)
+        {
+            let f = rotor_fault(efficiency, &m.rpm_to_thrust, max_rpm);
+            tracing::info!(rotor, esc = m.esc_index, ?f, cycle, "esc-sim: fault");
+            esc.apply(f);
+        }
+        false
+    });
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn faults_parse() {
+        assert_eq!(parse_fault("2=silent"), Ok((2, EscFault::Silent)));
+        assert_eq!(parse_fault("0=max-rpm:5000"), Ok((0, EscFault::MaxRpm(5000.0))));
+        assert_eq!(parse_fault("3=noise:40"), Ok((3, EscFault::Noise(40.0))));
+        assert!(parse_fault("2").is_err());
+        assert!(parse_fault("25=silent").is_err());
+        assert!(parse_fault("1=max-rpm:-3").is_err());
+        assert!(parse_fault("1=explode").is_err());
+    }
+
+    #[test]
+    fn motor_follows_its_command_with_lag_and_caps() {
+        let mut m = Motor::new(0, 20, 10_000.0, 0.0, 1);
+        m.command = 0.5;
+        m.step(0.02, 0.02);
+        assert!((m.rpm - 5000.0 * (1.0 - (-1.0f64).exp())).abs() < 1e-6);
+        for _ in 0..100 {
+            m.step(0.01, 0.02);
+        }
+        assert!((m.rpm - 5000.0).abs() < 1.0);
+        m.apply(EscFault::MaxRpm(3000.0));
+        for _ in 0..100 {
+            m.step(0.01, 0.02);
+        }
+        assert!((m.status().rpm - 3000).abs() <= 1);
+        m.apply(EscFault::Silent);
+        for _ in 0..100 {
+            m.step(0.01, 0.02);
+        }
+        assert!(m.rpm < 1.0, "a dead ESC's motor stops");
+    }
+
+    #[test]
+    fn rotor_faults_map_to_esc_faults() {
+        let c = Curve::sampled(10_000.0, 21, |r| 6.0 * (r / 10_000.0).powi(2));
+        assert_eq!(rotor_fault(0.0, &c, 10_000.0), EscFault::Silent);
+        assert_eq!(rotor_fault(1.0, &c, 10_000.0), EscFault::Healthy);
+        let EscFault::MaxRpm(r) = rotor_fault(0.25, &c, 10_000.0) else { panic!("cap") };
+        assert!((r - 5000.0).abs() < 1.0, "a quarter of the thrust at half the RPM: {r}");
+    }
+
+    #[test]
+    fn noise_is_seeded() {
+        let mut a = Motor::new(1, 21, 10_000.0, 50.0, 7);
+        let mut b = Motor::new(1, 21, 10_000.0, 50.0, 7);
+        a.rpm = 5000.0;
+        b.rpm = 5000.0;
+        let sa: Vec<i32> = (0..5).map(|_| a.status().rpm).collect();
+        let sb: Vec<i32> = (0..5).map(|_| b.status().rpm).collect();
+        assert_eq!(sa, sb);
+        assert!(sa.iter().any(|r| *r != 5000));
+    }
+}

@@ -1,0 +1,423 @@
+//! The bridge's safety interlocks as plain state: arming, command clamp, ramp limit, the
+//! zero-then-stop sequence and the ESC online/offline tracking. No I/O here: the bridge feeds
+//! in times (CLOCK_MONOTONIC ns) and events, and sends what this says.
+
+use hil_harness::MAX_ROTORS;
+use hil_harness::samples::bridge_state;
+
+/// Why the bridge zeroes its commands.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum StopReason {
+    /// The plant's last command (HEADER_FINAL) or the orchestrator's STOP.
+    EndOfRun,
+    /// SIGINT or SIGTERM (the orchestrator sends SIGTERM when any role dies).
+    Signal,
+    /// No EscCommand for `command_timeout` while armed: the plant or the run is gone.
+    PeerLost,
+    /// Commands went out but no ESC answered for `telemetry_timeout`.
+    TelemetryTimeout,
+    /// The controller cleared `armed`.
+    Disarm,
+}
+
+impl StopReason {
+    /// Latched reasons need a new bridge to arm again; a disarm can be re-armed.
+    pub fn latches(self) -> bool {
+        !matches!(self, StopReason::Disarm)
+    }
+}
+
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub enum State {
+    /// Zero commands; waiting for an arm request with every ESC online.
+    Disarmed,
+    Armed,
+    /// Zero commands until `until_ns`, then `Disarmed` or `Stopped`.
+    ZeroHold {
+        until_ns: u64,
+        reason: StopReason,
+    },
+    /// Nothing is sent any more.
+    Stopped(StopReason),
+}
+
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct InterlockConfig {
+    /// Largest command, fraction of full scale (0, 1].
+    pub max_command: f64,
+    /// Largest command change per second, fraction of full scale.
+    pub ramp_per_s: f64,
+    pub zero_hold_ns: u64,
+    pub command_timeout_ns: u64,
+    pub telemetry_timeout_ns: u64,
+}
+
+/// Arming state machine, clamp and ramp limiter for `n` rotors.
+#[derive(Debug, Clone)]
+pub struct Interlock {
+    cfg: InterlockConfig,
+    state: State,
+    n: usize,
+    output: [f64; MAX_ROTORS],
+    /// The arm request must drop before a disarmed bridge arms again.
+    armed_seen_low: bool,
+    last_command_ns: Option<u64>,
+    /// Send time of the oldest command that no ESC has answered yet.
+    unanswered_since_ns: Option<u64>,
+    /// Non-zero commands asked for while not armed (refused).
+    pub refused: u64,
+    /// Commands cut by the clamp.
+    pub clamped: u64,
+}
+
+impl Interlock {
+    pub fn new(cfg: InterlockConfig, n: usize) -> Self {
+        Interlock {
+            cfg,
+            state: State::Disarmed,
+            n: n.min(MAX_ROTORS),
+            output: [0.0; MAX_ROTORS],
+            armed_seen_low: true,
+            last_command_ns: None,
+            unanswered_since_ns: None,
+            refused: 0,
+            clamped: 0,
+        }
+    }
+
+    pub fn state(&self) -> State {
+        self.state
+    }
+
+    pub fn state_code(&self) -> u32 {
+        match self.state {
+            State::Disarmed => bridge_state::DISARMED,
+            State::Armed => bridge_state::ARMED,
+            State::ZeroHold { .. } => bridge_state::ZERO_HOLD,
+            State::Stopped(_) => bridge_state::STOPPED,
+        }
+    }
+
+    /// Whether anything should go on the bus (zeros count).
+    pub fn sending(&self) -> bool {
+        !matches!(self.state, State::Stopped(_))
+    }
+
+    /// Commands to send now, fractions of full scale.
+    pub fn output(&self) -> &[f64] {
+        &self.output[..self.n]
+    }
+
+    /// A command from the controller at `now`: `demand` are fractions of full scale (any
+    /// value, NaN included), `arm` the controller's request, `all_online` whether every ESC
+    /// is alive, `dt_s` the time the ramp may use. Returns the commands to send.
+    pub fn command(&mut self, now: u64, demand: &[f64], arm: bool, all_online: bool, dt_s: f64) -> &[f64] {
+        self.command_received(now);
+        self.update(now, demand, arm, all_online, dt_s)
+    }
+
+    /// An EscCommand arrived (feeds the peer-loss timeout).
+    pub fn command_received(&mut self, now: u64) {
+        self.last_command_ns = Some(now);
+    }
+
+    /// As [`Interlock::command`], without counting as a new command (real time: the bridge
+    /// re-sends the latest demand at its own rate).
+    pub fn update(&mut self, now: u64, demand: &[f64], arm: bool, all_online: bool, dt_s: f64) -> &[f64] {
+        self.tick(now);
+        match self.state {
+            State::Disarmed => {
+                if !arm {
+                    self.armed_seen_low = true;
+                } else if self.armed_seen_low && all_online {
+                    self.state = State::Armed;
+                }
+            }
+            State::Armed if !arm => self.trip(now, StopReason::Disarm),
+            _ => {}
+        }
+        if self.state != State::Armed {
+            self.refused += u64::from(demand.iter().any(|d| *d != 0.0));
+            self.output = [0.0; MAX_ROTORS];
+            return self.output();
+        }
+        let step = (self.cfg.ramp_per_s * dt_s.max(0.0)).max(0.0);
+        for i in 0..self.n {
+            let d = demand.get(i).copied().unwrap_or(0.0);
+            let d = if d.is_finite() { d } else { 0.0 };
+            let target = d.clamp(0.0, self.cfg.max_command);
+            self.clamped += u64::from(target != d);
+            let cur = self.output[i];
+            self.output[i] = cur + (target - cur).clamp(-step, step);
+        }
+        self.output()
+    }
+
+    /// Zero everything now; after the hold, stop (or disarm, for a disarm).
+    pub fn trip(&mut self, now: u64, reason: StopReason) {
+        self.output = [0.0; MAX_ROTORS];
+        match self.state {
+            State::Stopped(_) => {}
+            // A latching reason overrides a disarm in progress, never the other way round.
+            State::ZeroHold { until_ns, reason: old } if old.latches() || !reason.latches() => {
+                self.state = State::ZeroHold { until_ns, reason: old };
+            }
+            _ => self.state = State::ZeroHold { until_ns: now.saturating_add(self.cfg.zero_hold_ns), reason },
+        }
+        if reason == StopReason::Disarm {
+            self.armed_seen_low = false;
+        }
+    }
+
+    /// Time passes: ends a zero hold, checks the command and telemetry timeouts.
+    pub fn tick(&mut self, now: u64) {
+        if let State::ZeroHold { until_ns, reason } = self.state
+            && now >= until_ns
+        {
+            self.state = if reason.latches() { State::Stopped(reason) } else { State::Disarmed };
+        }
+        if self.state == State::Armed {
+            if self.last_command_ns.is_some_and(|t| now.saturating_sub(t) > self.cfg.command_timeout_ns) {
+                self.trip(now, StopReason::PeerLost);
+            } else if self.unanswered_since_ns.is_some_and(|t| now.saturating_sub(t) > self.cfg.telemetry_timeout_ns) {
+                self.trip(now, StopReason::TelemetryTimeout);
+            }
+        }
+    }
+
+    /// A RawCommand went out at `now`.
+    pub fn sent(&mut self, now: u64) {
+        self.unanswered_since_ns.get_or_insert(now);
+    }
+
+    /// Some ESC's Status arrived.
+    pub fn answered(&mut self) {
+        self.unanswered_since_ns = None;
+    }
+}
+
+/// Full-scale fraction → RawCommand value (0..=8191).
+pub fn raw_command(fraction: f64) -> i16 {
+    (fraction.clamp(0.0, 1.0) * 8191.0).round() as i16
+}
+
+/// Which ESC nodes are alive (NodeStatus within `node_timeout`) and which have a recent
+/// Status (within `status_timeout`).
+#[derive(Debug, Clone)]
+pub struct EscTracker {
+    n: usize,
+    node_timeout_ns: u64,
+    status_timeout_ns: u64,
+    last_node_status: [Option<u64>; MAX_ROTORS],
+    last_status: [Option<u64>; MAX_ROTORS],
+    /// Gave no Status within the timeout when it was waited for: not waited for again until
+    /// it reports.
+    silent: u32,
+}
+
+impl EscTracker {
+    pub fn new(n: usize, node_timeout_ns: u64, status_timeout_ns: u64) -> Self {
+        EscTracker {
+            n: n.min(MAX_ROTORS),
+            node_timeout_ns,
+            status_timeout_ns,
+            last_node_status: [None; MAX_ROTORS],
+            last_status: [None; MAX_ROTORS],
+            silent: 0,
+        }
+    }
+
+    fn all(&self) -> u32 {
+        (1u32 << self.n) - 1
+    }
+
+    pub fn node_status(&mut self, rotor: usize, now: u64) {
+        if rotor < self.n {
+            self.last_node_status[rotor] = Some(now);
+        }
+    }
+
+    pub fn status(&mut self, rotor: usize, now: u64) {
+        if rotor < self.n {
+            self.last_status[rotor] = Some(now);
+            self.silent &= !(1 << rotor);
+        }
+    }
+
+    fn fresh(t: Option<u64>, now: u64, timeout: u64) -> bool {
+        t.is_some_and(|t| now.saturating_sub(t) <= timeout)
+    }
+
+    /// Rotors whose node sent NodeStatus within the node timeout.
+    pub fn nodes_alive(&self, now: u64) -> u32 {
+        (0..self.n)
+            .filter(|&i| Self::fresh(self.last_node_status[i], now, self.node_timeout_ns))
+            .fold(0, |m, i| m | 1 << i)
+    }
+
+    pub fn all_nodes_alive(&self, now: u64) -> bool {
+        self.nodes_alive(now) == self.all()
+    }
+
+    /// Rotors online: node alive, and a Status within the status timeout.
+    pub fn online(&self, now: u64) -> u32 {
+        let status = (0..self.n)
+            .filter(|&i| Self::fresh(self.last_status[i], now, self.status_timeout_ns))
+            .fold(0, |m, i| m | 1 << i);
+        self.nodes_alive(now) & status
+    }
+
+    /// The rotors a command sent now should get a Status back from.
+    pub fn expected(&self, now: u64) -> u32 {
+        self.nodes_alive(now) & !self.silent
+    }
+
+    /// A wait for `missing` timed out: stop waiting for them until they report again.
+    pub fn mark_silent(&mut self, missing: u32) {
+        self.silent |= missing & self.all();
+    }
+
+    pub fn status_timeout_ns(&self) -> u64 {
+        self.status_timeout_ns
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    const MS: u64 = 1_000_000;
+
+    fn cfg() -> InterlockConfig {
+        InterlockConfig {
+            max_command: 0.8,
+            ramp_per_s: 10.0,
+            zero_hold_ns: 500 * MS,
+            command_timeout_ns: 200 * MS,
+            telemetry_timeout_ns: 100 * MS,
+        }
+    }
+
+    #[test]
+    fn no_non_zero_command_before_an_explicit_arm() {
+        let mut il = Interlock::new(cfg(), 2);
+        assert_eq!(il.command(0, &[0.5, 0.5], false, true, 1.0), [0.0, 0.0]);
+        assert_eq!(il.refused, 1);
+        // Arm asked for but an ESC is offline: still zero.
+        assert_eq!(il.command(MS, &[0.5, 0.5], true, false, 1.0), [0.0, 0.0]);
+        assert_eq!(il.state(), State::Disarmed);
+        assert_eq!(il.command(2 * MS, &[0.5, 0.5], true, true, 1.0), [0.5, 0.5]);
+        assert_eq!(il.state(), State::Armed);
+    }
+
+    #[test]
+    fn clamp_limits_every_command() {
+        let mut il = Interlock::new(cfg(), 3);
+        let out = il.command(0, &[1.0, -0.3, f64::NAN], true, true, 1.0).to_vec();
+        assert_eq!(out, [0.8, 0.0, 0.0]);
+        assert_eq!(il.clamped, 2, "too high and negative both count");
+        assert_eq!(raw_command(out[0]), 6553);
+        assert_eq!(raw_command(2.0), 8191);
+        assert_eq!(raw_command(-1.0), 0);
+    }
+
+    #[test]
+    fn ramp_limits_the_change_per_second_both_ways() {
+        let mut il = Interlock::new(cfg(), 1);
+        // 10 /s over 10 ms: at most 0.1 per step.
+        let step = |il: &mut Interlock, t: u64, d: f64| il.command(t * MS, &[d], true, true, 0.01)[0];
+        assert!((step(&mut il, 0, 0.8) - 0.1).abs() < 1e-12);
+        assert!((step(&mut il, 10, 0.8) - 0.2).abs() < 1e-12);
+        assert!((step(&mut il, 20, 0.25) - 0.25).abs() < 1e-12);
+        assert!((step(&mut il, 30, 0.0) - 0.15).abs() < 1e-12);
+    }
+
+    #[test]
+    fn end_of_run_and_signal_zero_then_stop() {
+        for reason in [StopReason::EndOfRun, StopReason::Signal] {
+            let mut il = Interlock::new(cfg(), 2);
+            il.command(0, &[0.5, 0.5], true, true, 1.0);
+            il.trip(10 * MS, reason);
+            assert_eq!(il.output(), [0.0, 0.0]);
+            assert!(il.sending());
+            il.tick(509 * MS);
+            assert!(matches!(il.state(), State::ZeroHold { .. }));
+            // A command during the hold stays zero.
+            assert_eq!(il.command(400 * MS, &[0.5, 0.5], true, true, 1.0), [0.0, 0.0]);
+            il.tick(510 * MS);
+            assert_eq!(il.state(), State::Stopped(reason));
+            assert!(!il.sending());
+            assert_eq!(il.command(600 * MS, &[0.5, 0.5], true, true, 1.0), [0.0, 0.0], "latched");
+        }
+    }
+
+    #[test]
+    fn peer_loss_trips_after_the_command_timeout() {
+        let mut il = Interlock::new(cfg(), 1);
+        il.command(0, &[0.5], true, true, 1.0);
+        il.tick(200 * MS);
+        assert_eq!(il.state(), State::Armed);
+        il.tick(201 * MS);
+        assert!(matches!(il.state(), State::ZeroHold { reason: StopReason::PeerLost, .. }));
+        assert_eq!(il.output(), [0.0]);
+    }
+
+    #[test]
+    fn telemetry_timeout_trips_when_commands_go_unanswered() {
+        let mut il = Interlock::new(cfg(), 1);
+        il.command(0, &[0.5], true, true, 1.0);
+        il.sent(0);
+        il.answered();
+        il.command(50 * MS, &[0.5], true, true, 1.0);
+        il.sent(50 * MS);
+        il.command(100 * MS, &[0.5], true, true, 1.0);
+        il.sent(100 * MS);
+        il.tick(150 * MS);
+        assert_eq!(il.state(), State::Armed, "100 ms since the first unanswered command");
+        il.command(151 * MS, &[0.5], true, true, 1.0);
+        assert!(matches!(il.state(), State::ZeroHold { reason: StopReason::TelemetryTimeout, .. }));
+    }
+
+    #[test]
+    fn disarm_zeroes_then_can_be_re_armed() {
+        let mut il = Interlock::new(cfg(), 1);
+        il.command(0, &[0.5], true, true, 1.0);
+        assert_eq!(il.command(MS, &[0.5], false, true, 1.0), [0.0]);
+        il.tick(600 * MS);
+        assert_eq!(il.state(), State::Disarmed);
+        // Still asking to arm from before: not enough, the request must drop first.
+        assert_eq!(il.command(601 * MS, &[0.5], true, true, 1.0), [0.0]);
+        il.command(602 * MS, &[0.0], false, true, 1.0);
+        assert_eq!(il.command(603 * MS, &[0.5], true, true, 1.0), [0.5]);
+    }
+
+    #[test]
+    fn a_latching_trip_overrides_a_disarm_in_progress() {
+        let mut il = Interlock::new(cfg(), 1);
+        il.command(0, &[0.5], true, true, 1.0);
+        il.trip(MS, StopReason::Disarm);
+        il.trip(2 * MS, StopReason::Signal);
+        il.trip(3 * MS, StopReason::Disarm);
+        il.tick(2000 * MS);
+        assert_eq!(il.state(), State::Stopped(StopReason::Signal));
+    }
+
+    #[test]
+    fn tracker_online_offline() {
+        let mut t = EscTracker::new(2, 3000 * MS, 100 * MS);
+        assert_eq!(t.nodes_alive(0), 0);
+        t.node_status(0, 0);
+        t.node_status(1, 0);
+        assert!(t.all_nodes_alive(MS));
+        assert_eq!(t.online(MS), 0, "no Status yet");
+        t.status(0, MS);
+        t.status(1, MS);
+        assert_eq!(t.online(2 * MS), 0b11);
+        assert_eq!(t.online(102 * MS), 0, "Status timeout");
+        assert_eq!(t.nodes_alive(3001 * MS), 0, "NodeStatus timeout (3 s)");
+        t.mark_silent(0b10);
+        assert_eq!(t.expected(MS), 0b01);
+        t.status(1, 5 * MS);
+        assert_eq!(t.expected(5 * MS), 0b11);
+    }
+}

@@ -1,0 +1,379 @@
+//! The scenario's `[can]` table: HIL over DroneCAN. The bridge, the virtual ESCs and the
+//! plant all read the same table, so the rotor ↔ ESC map and the curves agree.
+
+use serde::Deserialize;
+
+use crate::MAX_ROTORS;
+use crate::airframe::Airframe;
+
+/// A piecewise-linear curve through `(x, y)` points, x strictly increasing, y not
+/// decreasing. Outside the points it holds the end values.
+#[derive(Debug, Clone, PartialEq, Deserialize)]
+#[serde(try_from = "Vec<[f64; 2]>")]
+pub struct Curve(Vec<[f64; 2]>);
+
+impl TryFrom<Vec<[f64; 2]>> for Curve {
+    type Error = String;
+    fn try_from(points: Vec<[f64; 2]>) -> Result<Self, String> {
+        if points.len() < 2 {
+            return Err(format!("a curve needs at least 2 [x, y] points, got {}", points.len()));
+        }
+        for (i, p) in points.iter().enumerate() {
+            if !(p[0].is_finite() && p[1].is_finite()) {
+                return Err(format!("point {i} {p:?} is not finite"));
+            }
+            if i > 0 && !(p[0] > points[i - 1][0] && p[1] >= points[i - 1][1]) {
+                return Err(format!(
+                    "point {i} {p:?}: x must increase and y must not decrease (previous {:?})",
+                    points[i - 1]
+                ));
+            }
+        }
+        Ok(Curve(points))
+    }
+}
+
+impl Curve {
+    pub fn points(&self) -> &[[f64; 2]] {
+        &self.0
+    }
+
+    /// y(x); NaN gives the first y.
+    pub fn eval(&self, x: f64) -> f64 {
+        interp(&self.0, x, 0, 1)
+    }
+
+    /// The smallest x with y(x) = y (the curve's inverse, clamped to its range).
+    pub fn inverse(&self, y: f64) -> f64 {
+        interp(&self.0, y, 1, 0)
+    }
+
+    /// Sampled from a function at `n` x values evenly spaced over [0, x_max].
+    pub fn sampled(x_max: f64, n: usize, f: impl Fn(f64) -> f64) -> Curve {
+        Curve(
+            (0..n)
+                .map(|j| {
+                    let x = x_max * j as f64 / (n - 1) as f64;
+                    [x, f(x)]
+                })
+                .collect(),
+        )
+    }
+}
+
+fn interp(p: &[[f64; 2]], v: f64, from: usize, to: usize) -> f64 {
+    if v.is_nan() || v <= p[0][from] {
+        return p[0][to];
+    }
+    for w in p.windows(2) {
+        let (a, b) = (w[0], w[1]);
+        if v <= b[from] {
+            let span = b[from] - a[from];
+            if span <= 0.0 {
+                return a[to];
+            }
+            return a[to] + (b[to] - a[to]) * (v - a[from]) / span;
+        }
+    }
+    p[p.len() - 1][to]
+}
+
+fn d_bridge_node() -> u8 {
+    100
+}
+fn d_esc_node_base() -> u8 {
+    20
+}
+fn d_command_rate() -> f64 {
+    400.0
+}
+fn d_node_timeout() -> f64 {
+    3.0
+}
+fn d_status_timeout() -> f64 {
+    0.1
+}
+fn d_telemetry_timeout() -> f64 {
+    0.25
+}
+fn d_command_timeout() -> f64 {
+    0.5
+}
+fn d_zero_hold() -> f64 {
+    0.5
+}
+fn d_max_command() -> f64 {
+    1.0
+}
+fn d_ramp() -> f64 {
+    20.0
+}
+fn d_spinup() -> f64 {
+    1.0
+}
+fn d_max_rpm() -> f64 {
+    10_000.0
+}
+fn d_ready_timeout() -> f64 {
+    10.0
+}
+
+/// `[can.esc_sim]`: the virtual ESCs' motor model.
+#[derive(Debug, Clone, Copy, PartialEq, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct EscSimParams {
+    /// First-order motor lag from command to RPM, s.
+    pub time_constant_s: f64,
+    /// Status rate per ESC in real time, Hz (in lockstep each RawCommand gets one Status).
+    pub status_rate_hz: f64,
+    /// 1σ noise on the reported RPM of every ESC.
+    pub rpm_noise: f64,
+    /// Seed of the noise.
+    pub seed: u64,
+}
+
+impl Default for EscSimParams {
+    fn default() -> Self {
+        EscSimParams { time_constant_s: 0.02, status_rate_hz: 200.0, rpm_noise: 0.0, seed: 1 }
+    }
+}
+
+#[derive(Debug, Clone, Deserialize)]
+#[serde(deny_unknown_fields)]
+struct MotorToml {
+    esc_index: u8,
+    node_id: Option<u8>,
+    thrust_to_command: Option<Curve>,
+    rpm_to_thrust: Option<Curve>,
+}
+
+#[derive(Debug, Clone, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub(crate) struct CanToml {
+    iface: String,
+    #[serde(default)]
+    esc_sim: Option<EscSimParams>,
+    #[serde(default = "d_bridge_node")]
+    bridge_node_id: u8,
+    #[serde(default = "d_esc_node_base")]
+    esc_node_id_base: u8,
+    #[serde(default = "d_command_rate")]
+    command_rate_hz: f64,
+    #[serde(default = "d_node_timeout")]
+    node_timeout_s: f64,
+    #[serde(default = "d_status_timeout")]
+    status_timeout_s: f64,
+    #[serde(default = "d_telemetry_timeout")]
+    telemetry_timeout_s: f64,
+    #[serde(default = "d_command_timeout")]
+    command_timeout_s: f64,
+    #[serde(default = "d_zero_hold")]
+    zero_hold_s: f64,
+    #[serde(default = "d_max_command")]
+    max_command: f64,
+    #[serde(default = "d_ramp")]
+    ramp_per_s: f64,
+    #[serde(default = "d_spinup")]
+    spinup_s: f64,
+    #[serde(default = "d_max_rpm")]
+    max_rpm: f64,
+    #[serde(default = "d_ready_timeout")]
+    ready_timeout_s: f64,
+    #[serde(default)]
+    motor: Vec<MotorToml>,
+}
+
+/// One rotor's ESC.
+#[derive(Debug, Clone, PartialEq)]
+pub struct CanMotor {
+    /// Index into RawCommand.cmd and ESC Status.esc_index.
+    pub esc_index: u8,
+    /// The node that sends this ESC's NodeStatus and Status.
+    pub node_id: u8,
+    /// Thrust (N) → command (fraction of full scale, 0..1).
+    pub thrust_to_command: Curve,
+    /// Measured RPM → thrust (N).
+    pub rpm_to_thrust: Curve,
+}
+
+/// The resolved `[can]` table; `motors[i]` drives rotor i + 1.
+#[derive(Debug, Clone, PartialEq)]
+pub struct CanConfig {
+    pub iface: String,
+    /// `Some`: `bench run` starts `bench esc-sim` with these parameters (virtual ESCs).
+    pub esc_sim: Option<EscSimParams>,
+    pub bridge_node_id: u8,
+    pub command_rate_hz: f64,
+    pub node_timeout_s: f64,
+    pub status_timeout_s: f64,
+    pub telemetry_timeout_s: f64,
+    pub command_timeout_s: f64,
+    pub zero_hold_s: f64,
+    pub max_command: f64,
+    pub ramp_per_s: f64,
+    pub spinup_s: f64,
+    pub max_rpm: f64,
+    pub ready_timeout_s: f64,
+    pub motors: Vec<CanMotor>,
+}
+
+/// Largest RawCommand index (RawCommand carries at most 20 commands, ESC Status 5 bits).
+pub const MAX_ESC_INDEX: u8 = 19;
+
+impl CanToml {
+    /// Resolves defaults against the airframe; errors are (field, message).
+    pub(crate) fn resolve(self, airframe: &Airframe) -> Result<CanConfig, (String, String)> {
+        let e = |f: &str, m: String| Err((format!("can.{f}"), m));
+        let iface_ok = !self.iface.is_empty()
+            && self.iface.len() < 16
+            && self.iface.bytes().all(|b| b.is_ascii_alphanumeric() || b == b'_' || b == b'-');
+        if !iface_ok {
+            return e("iface", format!("`{}` is not an interface name (1–15 letters, digits, _ or -)", self.iface));
+        }
+        for (f, v) in [
+            ("command_rate_hz", self.command_rate_hz),
+            ("node_timeout_s", self.node_timeout_s),
+            ("status_timeout_s", self.status_timeout_s),
+            ("telemetry_timeout_s", self.telemetry_timeout_s),
+            ("command_timeout_s", self.command_timeout_s),
+            ("ramp_per_s", self.ramp_per_s),
+            ("max_rpm", self.max_rpm),
+            ("ready_timeout_s", self.ready_timeout_s),
+        ] {
+            if !(v.is_finite() && v > 0.0) {
+                return e(f, format!("must be finite and > 0, got {v}"));
+            }
+        }
+        if !(1.0..=2000.0).contains(&self.command_rate_hz) {
+            return e("command_rate_hz", format!("{} outside 1..=2000", self.command_rate_hz));
+        }
+        // The orchestrator gives a role 5 s after SIGTERM before it kills it.
+        if !(0.0..=4.0).contains(&self.zero_hold_s) {
+            return e("zero_hold_s", format!("{} outside [0, 4] s", self.zero_hold_s));
+        }
+        if !(0.0..=30.0).contains(&self.spinup_s) {
+            return e("spinup_s", format!("{} outside [0, 30] s", self.spinup_s));
+        }
+        // ESC Status carries RPM as int18.
+        if self.max_rpm > 131_071.0 {
+            return e("max_rpm", format!("{} exceeds 131071, the largest RPM ESC Status carries", self.max_rpm));
+        }
+        if !(self.max_command > 0.0 && self.max_command <= 1.0) {
+            return e("max_command", format!("{} outside (0, 1]", self.max_command));
+        }
+        if let Some(p) = &self.esc_sim {
+            for (f, v) in [("esc_sim.time_constant_s", p.time_constant_s), ("esc_sim.status_rate_hz", p.status_rate_hz)]
+            {
+                if !(v.is_finite() && v > 0.0) {
+                    return e(f, format!("must be finite and > 0, got {v}"));
+                }
+            }
+            if !(p.rpm_noise.is_finite() && p.rpm_noise >= 0.0) {
+                return e("esc_sim.rpm_noise", format!("must be finite and ≥ 0, got {}", p.rpm_noise));
+            }
+        }
+        let n = airframe.n_rotors();
+        if !self.motor.is_empty() && self.motor.len() != n {
+            return e(
+                "motor",
+                format!("{} [[can.motor]] tables for {n} rotors: give one per rotor or none", self.motor.len()),
+            );
+        }
+        let node_ok = |v: u8| (1..=127).contains(&v);
+        if !node_ok(self.bridge_node_id) {
+            return e("bridge_node_id", format!("{} outside 1..=127", self.bridge_node_id));
+        }
+        let mut motors = Vec::with_capacity(n);
+        for i in 0..n {
+            let k = airframe.rotors[i].max_thrust_n;
+            let max_rpm = self.max_rpm;
+            // Defaults: command ∝ RPM (what esc-sim does), thrust ∝ RPM².
+            let default_rpm_to_thrust = Curve::sampled(max_rpm, 21, |r| k * (r / max_rpm).powi(2));
+            let default_thrust_to_command =
+                Curve(default_rpm_to_thrust.points().iter().map(|p| [p[1], p[0] / max_rpm]).collect::<Vec<_>>());
+            let m = match self.motor.get(i) {
+                Some(m) => CanMotor {
+                    esc_index: m.esc_index,
+                    node_id: m.node_id.unwrap_or(self.esc_node_id_base.saturating_add(m.esc_index)),
+                    thrust_to_command: m.thrust_to_command.clone().unwrap_or(default_thrust_to_command),
+                    rpm_to_thrust: m.rpm_to_thrust.clone().unwrap_or(default_rpm_to_thrust),
+                },
+                None => CanMotor {
+                    esc_index: i as u8,
+                    node_id: self.esc_node_id_base.saturating_add(i as u8),
+                    thrust_to_command: default_thrust_to_command,
+                    rpm_to_thrust: default_rpm_to_thrust,
+                },
+            };
+            let f = |x: &str| format!("motor[{i}].{x}");
+            if m.esc_index > MAX_ESC_INDEX {
+                return e(&f("esc_index"), format!("{} outside 0..={MAX_ESC_INDEX}", m.esc_index));
+            }
+            if !node_ok(m.node_id) || m.node_id == self.bridge_node_id {
+                return e(
+                    &f("node_id"),
+                    format!("{} must be in 1..=127 and differ from bridge_node_id {}", m.node_id, self.bridge_node_id),
+                );
+            }
+            if motors.iter().any(|o: &CanMotor| o.esc_index == m.esc_index) {
+                return e(&f("esc_index"), format!("ESC index {} is used by two rotors", m.esc_index));
+            }
+            let c = m.thrust_to_command.points();
+            if c[0][1] < 0.0 || c[c.len() - 1][1] > 1.0 {
+                return e(&f("thrust_to_command"), "commands must lie in [0, 1] (fraction of full scale)".into());
+            }
+            motors.push(m);
+        }
+        debug_assert!(motors.len() <= MAX_ROTORS);
+        Ok(CanConfig {
+            iface: self.iface,
+            esc_sim: self.esc_sim,
+            bridge_node_id: self.bridge_node_id,
+            command_rate_hz: self.command_rate_hz,
+            node_timeout_s: self.node_timeout_s,
+            status_timeout_s: self.status_timeout_s,
+            telemetry_timeout_s: self.telemetry_timeout_s,
+            command_timeout_s: self.command_timeout_s,
+            zero_hold_s: self.zero_hold_s,
+            max_command: self.max_command,
+            ramp_per_s: self.ramp_per_s,
+            spinup_s: self.spinup_s,
+            max_rpm: self.max_rpm,
+            ready_timeout_s: self.ready_timeout_s,
+            motors,
+        })
+    }
+}
+
+impl CanConfig {
+    /// Thrust (N) of rotor `i` at a measured RPM, within [0, max].
+    pub fn thrust_from_rpm(&self, i: usize, rpm: f64, max_thrust_n: f64) -> f64 {
+        self.motors[i].rpm_to_thrust.eval(rpm.abs()).clamp(0.0, max_thrust_n)
+    }
+
+    /// Rotor index of an ESC index.
+    pub fn rotor_of_esc(&self, esc_index: u8) -> Option<usize> {
+        self.motors.iter().position(|m| m.esc_index == esc_index)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn curves_interpolate_invert_and_clamp() {
+        let c = Curve::try_from(vec![[0.0, 0.0], [1.0, 2.0], [3.0, 4.0]]).expect("valid");
+        assert_eq!(c.eval(0.5), 1.0);
+        assert_eq!(c.eval(2.0), 3.0);
+        assert_eq!(c.eval(-1.0), 0.0);
+        assert_eq!(c.eval(10.0), 4.0);
+        assert_eq!(c.eval(f64::NAN), 0.0);
+        assert_eq!(c.inverse(3.0), 2.0);
+        assert_eq!(c.inverse(9.0), 3.0);
+        assert!(Curve::try_from(vec![[0.0, 0.0]]).is_err());
+        assert!(Curve::try_from(vec![[0.0, 1.0], [1.0, 0.5]]).expect_err("decreasing").contains("point 1"));
+        assert!(Curve::try_from(vec![[0.0, 0.0], [0.0, 1.0]]).is_err());
+        assert!(Curve::try_from(vec![[0.0, 0.0], [f64::NAN, 1.0]]).is_err());
+    }
+}
