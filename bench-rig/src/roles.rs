@@ -12,7 +12,8 @@ use hdrhistogram::Histogram;
 use hil_harness::Scenario;
 use hil_harness::bus::{self, Backpressure, BusConfig, BusError, RoleNode, SubscriberOptions, WaitStrategy};
 use hil_harness::samples::{
-    DisturbanceEstimate, FaultCommand, HEADER_FINAL, OperatorCommand, PlantSample, Role, SafetyVerdict, Topic,
+    DisturbanceEstimate, EscCommand, EscTelemetry, FaultCommand, HEADER_FINAL, HEADER_PREROLL, OperatorCommand,
+    PLANT_ESC_IN_LOOP, PlantSample, Role, SafetyVerdict, SampleHeader, Topic,
 };
 use hil_harness::scenario::FaultKind;
 use serde::{Deserialize, Serialize};
@@ -71,7 +72,7 @@ const PEER_TIMEOUT: Duration = Duration::from_secs(10);
 const PLANT_SUBSCRIBERS: usize = 3; // observer, fault injector, recorder
 const ESTIMATE_SUBSCRIBERS: usize = 2; // monitor, recorder
 const VERDICT_SUBSCRIBERS: usize = 2; // plant, recorder
-const FAULT_SUBSCRIBERS: usize = 2; // plant, recorder
+const FAULT_SUBSCRIBERS: usize = 2; // plant, recorder (+ esc-sim)
 const READY_TIMEOUT: Duration = Duration::from_secs(20);
 
 /// Timing of a real-time plant, written to `plant-timing.json`.
@@ -131,13 +132,23 @@ pub fn plant(args: &RoleArgs) -> anyhow::Result<ExitCode> {
     let node = RoleNode::create(&b, Role::Plant)?;
     let verdicts = node.subscriber::<SafetyVerdict>(SubscriberOptions::default())?;
     let faults = node.subscriber::<FaultCommand>(SubscriberOptions { buffer: 1024 })?;
+    let esc = match &s.can {
+        Some(can) => {
+            let telemetry = node.subscriber::<EscTelemetry>(SubscriberOptions { buffer: 1024 })?;
+            let commands = node.publisher::<EscCommand>(Backpressure::default())?;
+            // can-bridge, and esc-sim for its cycle clock.
+            commands.wait_for_subscribers(1 + usize::from(can.esc_sim.is_some()), READY_TIMEOUT)?;
+            Some(EscPorts { telemetry, commands, seq: 0 })
+        }
+        None => None,
+    };
     let out = node.publisher::<PlantSample>(Backpressure::default())?;
     out.wait_for_subscribers(PLANT_SUBSCRIBERS, READY_TIMEOUT)?;
     let control = node.control()?;
     control.announce_ready()?;
     let r = (|| -> anyhow::Result<()> {
         control.wait_for_start(READY_TIMEOUT)?;
-        let timing = plant_loop(args, &s, &verdicts, &faults, &out)?;
+        let timing = plant_loop(args, &s, &verdicts, &faults, &out, esc)?;
         if let Some(dir) = &args.out {
             let f = dir.join("plant-timing.json");
             std::fs::write(&f, serde_json::to_vec_pretty(&timing)?)
@@ -148,12 +159,68 @@ pub fn plant(args: &RoleArgs) -> anyhow::Result<ExitCode> {
     role_exit(r, Role::Plant)
 }
 
+/// HIL: the plant's link to the can-bridge.
+struct EscPorts {
+    telemetry: bus::TopicSubscriber<EscTelemetry>,
+    commands: bus::TopicPublisher<EscCommand>,
+    seq: u64,
+}
+
+impl EscPorts {
+    /// Sends the thrusts and returns the ones measured on the ESCs: in lockstep the
+    /// telemetry that answers this very command, in real time the latest there is.
+    fn exchange(
+        &mut self,
+        s: &Scenario,
+        header: SampleHeader,
+        f_cmd: &sim_plant::allocation::Thrusts,
+        armed: bool,
+        clock: Clock,
+        last: &mut EscTelemetry,
+    ) -> anyhow::Result<sim_plant::allocation::Thrusts> {
+        let can = s.can.as_ref().context("HIL without [can]")?;
+        let n = s.airframe.n_rotors();
+        let mut c =
+            EscCommand { header, seq: self.seq, armed: u32::from(armed), n_rotors: n as u32, ..Default::default() };
+        for i in 0..n {
+            let k = s.airframe.rotors[i].max_thrust_n;
+            c.thrust_n[i] = if armed { f_cmd[i] } else { 0.0 };
+            c.throttle[i] = c.thrust_n[i] / k;
+        }
+        self.commands.publish(&mut c)?;
+        match clock {
+            Clock::Lockstep => loop {
+                let t = self.telemetry.recv(WaitStrategy::Block, PEER_TIMEOUT).context("waiting for ESC telemetry")?;
+                if t.command_seq == self.seq {
+                    *last = t;
+                    break;
+                }
+            },
+            Clock::Realtime => {
+                if let Some(t) = self.telemetry.recv_latest()? {
+                    *last = t;
+                }
+            }
+        }
+        self.seq += 1;
+        let mut f = sim_plant::allocation::Thrusts::zeros();
+        for i in 0..n {
+            // An offline ESC gives no thrust: the bench assumes the worst.
+            if last.online & (1 << i) != 0 {
+                f[i] = can.thrust_from_rpm(i, last.rpm[i], s.airframe.rotors[i].max_thrust_n);
+            }
+        }
+        Ok(f)
+    }
+}
+
 fn plant_loop(
     args: &RoleArgs,
     s: &Scenario,
     verdicts: &bus::TopicSubscriber<SafetyVerdict>,
     faults: &bus::TopicSubscriber<FaultCommand>,
     out: &bus::TopicPublisher<PlantSample>,
+    mut esc: Option<EscPorts>,
 ) -> anyhow::Result<PlantTiming> {
     let n = s.cycles();
     let n_rotors = s.airframe.n_rotors();
@@ -181,6 +248,21 @@ fn plant_loop(
         }
     }
     let period = dt_ns;
+    let mut last_tel = EscTelemetry::default();
+    // HIL spin-up: the airframe is held at its initial hover while the motors come up to the
+    // hover command (through the bridge's arming and ramp limit), so cycle 0 starts in hover.
+    if let (Some(e), Some(can)) = (esc.as_mut(), s.can.as_ref()) {
+        let hover = plant.hover_command().f_cmd;
+        let spinup = (can.spinup_s * f64::from(s.rate_hz)).round() as u64;
+        let t_start = bus::monotonic_ns();
+        for j in 0..spinup {
+            if args.clock == Clock::Realtime {
+                sleep_until(t_start + j * period, args.spin_us * 1000);
+            }
+            let h = SampleHeader { flags: HEADER_PREROLL, ..SampleHeader::new(0, 0) };
+            e.exchange(s, h, &hover, true, args.clock, &mut last_tel).context("HIL spin-up")?;
+        }
+    }
     let t0 = bus::monotonic_ns() + 5_000_000;
     let mut last_mode = None;
     let mut last_verdict: Option<u64> = None;
@@ -213,8 +295,33 @@ fn plant_loop(
         for f in &due {
             timing.faults_applied.push((k, format!("{f:?}")));
         }
-        let o = plant.cycle(k, &due, last_mode);
+        let o = match esc.as_mut() {
+            None => plant.cycle(k, &due, last_mode),
+            Some(e) => {
+                let mut header = SampleHeader::new(k, (k + 1) * dt_ns);
+                if k + 1 == n {
+                    header.flags |= HEADER_FINAL;
+                }
+                let mut failed = None;
+                let o = plant.cycle_hil(k, &due, last_mode, |cmd, armed| {
+                    match e.exchange(s, header, &cmd.f_cmd, armed, args.clock, &mut last_tel) {
+                        Ok(f) => f,
+                        Err(err) => {
+                            failed = Some(err);
+                            sim_plant::allocation::Thrusts::zeros()
+                        }
+                    }
+                });
+                if let Some(err) = failed {
+                    return Err(err.context(format!("cycle {k}")));
+                }
+                o
+            }
+        };
         let mut sample = wire::plant_sample(&o, n_rotors, dt_ns);
+        if esc.is_some() {
+            sample.status |= PLANT_ESC_IN_LOOP;
+        }
         if k + 1 == n {
             sample.header.flags |= HEADER_FINAL;
         }
@@ -346,7 +453,8 @@ pub fn fault_injector(args: &RoleArgs) -> anyhow::Result<ExitCode> {
     let plant = node.subscriber::<PlantSample>(SubscriberOptions { buffer: 1024 })?;
     let operator = node.subscriber::<OperatorCommand>(SubscriberOptions::default())?;
     let out = node.publisher::<FaultCommand>(Backpressure::default())?;
-    out.wait_for_subscribers(FAULT_SUBSCRIBERS, READY_TIMEOUT)?;
+    let esc_sim = s.can.as_ref().is_some_and(|c| c.esc_sim.is_some());
+    out.wait_for_subscribers(FAULT_SUBSCRIBERS + usize::from(esc_sim), READY_TIMEOUT)?;
     let control = node.control()?;
     control.announce_ready()?;
     let r = (|| -> anyhow::Result<()> {

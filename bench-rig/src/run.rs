@@ -256,19 +256,46 @@ fn orchestrate(
 
     let exe = std::env::current_exe().context("cannot find the bench executable to start the roles")?;
     let scenario_abs = std::fs::canonicalize(path).with_context(|| format!("{}", path.display()))?;
+    let mut roles = ROLES.to_vec();
+    if let Some(can) = &s.can {
+        if can.esc_sim.is_some() {
+            roles.push(Role::EscSim);
+        }
+        roles.push(Role::CanBridge);
+    }
+    let clock_arg = match clock {
+        Clock::Lockstep => "lockstep",
+        Clock::Realtime => "realtime",
+    };
     let mut procs = Vec::new();
-    for role in ROLES {
+    for &role in &roles {
         let mut c = Command::new(&exe);
+        if role == Role::EscSim {
+            c.arg(role.as_str())
+                .arg("--scenario")
+                .arg(&scenario_abs)
+                .arg("--run")
+                .arg(&run_id)
+                .arg("--clock")
+                .arg(clock_arg);
+            if let Some(cpu) = cpu {
+                c.arg("--cpu").arg(cpu.to_string());
+            }
+            if let Some(r) = args.rate_hz {
+                c.arg("--rate-hz").arg(r.to_string());
+            }
+            c.stdin(Stdio::null());
+            let child = c.spawn().with_context(|| format!("starting role {role}"))?;
+            procs.push(RoleProc { role, child, status: None });
+            continue;
+        }
         c.arg(role.as_str())
             .arg("--scenario")
             .arg(&scenario_abs)
             .arg("--run")
             .arg(&run_id)
             .arg("--clock")
-            .arg(match clock {
-                Clock::Lockstep => "lockstep",
-                Clock::Realtime => "realtime",
-            })
+            .arg(clock_arg)
             .arg("--wait")
             .arg(wait_arg(args.wait))
             .arg("--out")
@@ -304,7 +331,8 @@ fn orchestrate(
     let reg_file = reg.join(format!("{run_id}.json"));
     std::fs::write(&reg_file, serde_json::to_vec_pretty(&entry)?).ok();
 
-    let result = supervise(s, &control, &mut procs, &plant_sub, &est_sub, &verdict_sub, &fault_sub, &mut recorder);
+    let result =
+        supervise(s, &roles, &control, &mut procs, &plant_sub, &est_sub, &verdict_sub, &fault_sub, &mut recorder);
     terminate(&mut procs);
     let messages = recorder.finish();
     std::fs::remove_file(&reg_file).ok();
@@ -345,6 +373,7 @@ type Outcome = (Vec<TracePoint>, Contact, u64, Latency, f64);
 #[allow(clippy::too_many_arguments)]
 fn supervise(
     s: &Scenario,
+    roles: &[Role],
     control: &bus::ControlChannel,
     procs: &mut [RoleProc],
     plant_sub: &bus::TopicSubscriber<PlantSample>,
@@ -365,7 +394,7 @@ fn supervise(
         Ok(())
     };
     control
-        .wait_for_ready(&ROLES, Duration::from_secs(30), || {
+        .wait_for_ready(roles, Duration::from_secs(30), || {
             check_children(procs).map_err(|e| bus::BusError::Peer(format!("{e:#}")))
         })
         .context("starting the roles")?;
@@ -433,6 +462,8 @@ fn supervise(
         }
     }
     let wall = start.elapsed().as_secs_f64();
+    // The roles that have no last sample to go by (esc-sim) leave on STOP.
+    control.broadcast_stop(u64::MAX, 0)?;
     // Let the roles exit on their own, then reap them.
     let t = Instant::now();
     while procs.iter().any(|p| p.status.is_none()) && t.elapsed() < Duration::from_secs(5) {

@@ -144,7 +144,38 @@ impl PlantLoop {
     /// Cycle k: apply the faults due at k and the latest valid verdict's mode, run the
     /// controller on the last measurement, integrate one step.
     pub fn cycle(&mut self, k: u64, faults: &[FaultKind], verdict_mode: Option<Mode>) -> PlantOutput {
+        self.cycle_with(k, faults, verdict_mode, None::<fn(&Command, bool) -> Thrusts>)
+    }
+
+    /// HIL cycle k: as [`PlantLoop::cycle`], but `esc(command, armed)` sends the command to
+    /// the ESCs and returns the thrusts measured on them, which the step integrates.
+    pub fn cycle_hil(
+        &mut self,
+        k: u64,
+        faults: &[FaultKind],
+        verdict_mode: Option<Mode>,
+        esc: impl FnMut(&Command, bool) -> Thrusts,
+    ) -> PlantOutput {
+        self.cycle_with(k, faults, verdict_mode, Some(esc))
+    }
+
+    /// The controller's command for a held airframe at the initial hover (HIL spin-up).
+    pub fn hover_command(&self) -> Command {
+        self.controller.hover_command()
+    }
+
+    fn cycle_with(
+        &mut self,
+        k: u64,
+        faults: &[FaultKind],
+        verdict_mode: Option<Mode>,
+        esc: Option<impl FnMut(&Command, bool) -> Thrusts>,
+    ) -> PlantOutput {
         for f in faults {
+            // HIL: rotor faults reach the plant through the ESCs' telemetry, not from here.
+            if esc.is_some() && matches!(f, FaultKind::Rotor { .. }) {
+                continue;
+            }
             self.plant.apply_fault(f);
         }
         if self.switching
@@ -159,7 +190,13 @@ impl PlantLoop {
             command.f_cmd = Thrusts::zeros();
             command.u_cmd = nalgebra::Vector4::zeros();
         }
-        self.sensed = self.plant.step(&command.f_cmd);
+        self.sensed = match esc {
+            Some(mut esc) => {
+                let measured = esc(&command, !self.disarmed);
+                self.plant.step_measured(&measured)
+            }
+            None => self.plant.step(&command.f_cmd),
+        };
         let contact = self.plant.contact();
         if (mode == Mode::Land && contact != Contact::Airborne) || contact == Contact::Crashed {
             self.disarmed = true;

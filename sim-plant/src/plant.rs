@@ -208,7 +208,25 @@ impl Plant {
             // to the controller it looks like added weight (seed §5.2).
             self.thrust[i] = self.motor[i] * self.efficiency[i] * scale;
         }
+        self.integrate()
+    }
 
+    /// HIL: one step with rotor thrusts measured on real or virtual ESCs (RPM through the
+    /// motor's curve). The motors' own lag is in the measurement, and propulsor faults
+    /// reach the plant through it, so neither lag, efficiency nor battery is applied here.
+    pub fn step_measured(&mut self, thrust: &Thrusts) -> Sensed {
+        let n = self.airframe.n_rotors();
+        for i in 0..MAX_ROTORS {
+            let t = if i < n { thrust[i].clamp(0.0, self.airframe.rotors[i].max_thrust_n) } else { 0.0 };
+            self.thrust[i] = if t.is_finite() { t } else { 0.0 };
+            self.motor[i] = self.thrust[i];
+        }
+        self.integrate()
+    }
+
+    /// Rigid body, ground contact and sensors over one step, from `self.thrust`.
+    fn integrate(&mut self) -> Sensed {
+        let dt = self.dt;
         let b = self.airframe.effectiveness();
         let u = b * self.thrust;
         let j0 = Matrix3::from_diagonal(&Vector3::from(self.airframe.inertia_kgm2));

@@ -1,16 +1,142 @@
-//! End to end over CAN: `bench run` with can-bridge and esc-sim on a real vcan (tools/test
-//! runs this binary under tools/vcan-run with HIL_VCAN=1).
+//! End to end over CAN: `bench run` with can-bridge and esc-sim on a real vcan0 (tools/test
+//! runs this binary under tools/vcan-run with HIL_VCAN=1; in a UML guest every process of the
+//! run is inside the guest). One test at a time: they share vcan0.
 
-use bench_rig::can_io::vcan_gate;
+use std::path::Path;
+use std::process::{Command, Stdio};
+use std::time::{Duration, Instant};
+
+use bench_rig::can_io::{decode_capture, vcan_gate};
+use bench_rig::dronecan::Message;
+use hil_tests::{TempDir, bench_exe, bench_with_watchdog, leftovers, run_id, scenario, wait_with_watchdog};
+use serde_json::Value;
+
+const LIMIT: Duration = Duration::from_secs(900);
 
 fn vcan() -> bool {
     vcan_gate("vcan0").unwrap_or_else(|e| panic!("{e}"))
 }
 
+fn text(b: &[u8]) -> String {
+    String::from_utf8_lossy(b).into_owned()
+}
+
+/// RawCommands of the bridge (node 100) in the run's bus capture: (wall ns, commands).
+fn bridge_commands(dir: &Path) -> Vec<(u64, Vec<i16>)> {
+    let d = decode_capture(&dir.join("can-bus.log")).expect("can-bus.log in the run folder");
+    d.transfers
+        .iter()
+        .filter(|t| t.source_node == 100)
+        .filter_map(|t| match t.fields {
+            Message::RawCommand(c) => Some((t.timestamp_ns.unwrap_or(0), c.cmd().to_vec())),
+            _ => None,
+        })
+        .collect()
+}
+
+/// Every command after the last non-zero one is zero, for at least `hold_s`.
+fn assert_zeroed_at_the_end(raw: &[(u64, Vec<i16>)], hold_s: f64) {
+    let last_nz = raw.iter().rposition(|(_, c)| c.iter().any(|v| *v != 0)).expect("some non-zero command");
+    let zeros = &raw[last_nz + 1..];
+    assert!(zeros.len() >= 2, "the bridge sent no zero commands at the end");
+    let span = (zeros[zeros.len() - 1].0 - zeros[0].0) as f64 * 1e-9;
+    // Half the hold at least: a guest with one CPU may starve the bridge near the end of the
+    // hold, so no tighter timing claim here (the interlock unit tests check the hold itself).
+    assert!(span >= hold_s / 2.0, "zero commands for only {span:.3} s");
+}
+
 #[test]
-fn vcan0_is_there() {
+fn rotor_2_esc_fails_monitor_switches_to_m2_bridge_zeroes_at_the_end() {
     if !vcan() {
         return;
     }
-    assert!(bench_rig::can_io::check_interface("vcan0").expect("vcan0 up") >= 16);
+    let tmp = TempDir::new("cane2e");
+    let id = run_id("can");
+    let f = scenario("hexa-rotor2-fail-can.toml");
+    let out = bench_with_watchdog(
+        &[
+            "run",
+            f.to_str().expect("utf8"),
+            "--lockstep",
+            "--json",
+            "--out",
+            tmp.path().to_str().expect("utf8"),
+            "--run-id",
+            &id,
+        ],
+        LIMIT,
+    );
+    assert!(out.status.success(), "stdout {}\nstderr {}", text(&out.stdout), text(&out.stderr));
+    let v: Value = serde_json::from_slice(&out.stdout).expect("json summary");
+    let sw = v["mode_switches"].as_array().expect("switches");
+    assert!(!sw.is_empty() && sw[0]["to"] == "M2", "{v}");
+    assert!(v["min_s"][0].as_f64().expect("s1") < 0.0, "s1 < 0 after the ESC failed: {v}");
+    assert!(v["expectations"].as_array().expect("e").iter().all(|e| e["passed"] == true), "{v}");
+    assert_eq!(v["crashed"], false);
+    assert!(leftovers(&id).is_empty(), "shm left: {:?}", leftovers(&id));
+
+    let raw = bridge_commands(tmp.path());
+    assert!(raw.len() > 12_000, "one RawCommand per cycle and spin-up step: {}", raw.len());
+    assert_zeroed_at_the_end(&raw, 0.5);
+    // ESC 1 (rotor 2) went silent at t = 5 s: its Status stops, the others' carry on.
+    let d = decode_capture(&tmp.path().join("can-bus.log")).expect("capture");
+    assert!(d.errors.is_empty(), "{:?}", &d.errors[..d.errors.len().min(5)]);
+    let status_of = |esc: u8| {
+        d.transfers.iter().filter(|t| matches!(t.fields, Message::EscStatus(s) if s.esc_index == esc)).count()
+    };
+    let (s1, s0) = (status_of(1), status_of(0));
+    assert!(s1 > 5_000 && s0 > s1 + 5_000, "Status of ESC 1: {s1}, of ESC 0: {s0}");
+}
+
+/// The pid of `role` in run `id`, from the registry `bench list` reads.
+fn role_pid(id: &str, role: &str) -> u32 {
+    let start = Instant::now();
+    loop {
+        let p = Path::new("/tmp/hil/runs").join(format!("{id}.json"));
+        if let Some(v) = std::fs::read(&p).ok().and_then(|b| serde_json::from_slice::<Value>(&b).ok()) {
+            for r in v["roles"].as_array().expect("roles") {
+                if r[0] == role {
+                    return r[1].as_u64().expect("pid") as u32;
+                }
+            }
+        }
+        assert!(start.elapsed() < Duration::from_secs(60), "run {id} never registered");
+        std::thread::sleep(Duration::from_millis(50));
+    }
+}
+
+#[test]
+fn a_dead_role_makes_the_bridge_zero_the_motors() {
+    if !vcan() {
+        return;
+    }
+    let tmp = TempDir::new("candead");
+    let id = run_id("cand");
+    let f = scenario("hexa-rotor2-fail-can.toml");
+    let child = Command::new(bench_exe())
+        .args(["run", f.to_str().expect("utf8"), "--out", tmp.path().to_str().expect("utf8"), "--run-id", &id])
+        .stdout(Stdio::piped())
+        .stderr(Stdio::piped())
+        .spawn()
+        .expect("bench run starts");
+    let obs = role_pid(&id, "observer");
+    // Let it arm and fly: wait until the capture shows non-zero commands.
+    let start = Instant::now();
+    while !bridge_commands_exist(tmp.path()) {
+        assert!(start.elapsed() < Duration::from_secs(120), "the run never commanded the motors");
+        std::thread::sleep(Duration::from_millis(200));
+    }
+    std::thread::sleep(Duration::from_millis(500));
+    let ok = Command::new("kill").args(["-9", &obs.to_string()]).status().expect("kill");
+    assert!(ok.success());
+    let out = wait_with_watchdog(child, LIMIT);
+    assert!(!out.status.success());
+    let err = text(&out.stderr);
+    assert!(err.contains("role observer died"), "{err}");
+    assert_zeroed_at_the_end(&bridge_commands(tmp.path()), 0.5);
+    assert!(leftovers(&id).is_empty(), "shm left: {:?}", leftovers(&id));
+}
+
+fn bridge_commands_exist(dir: &Path) -> bool {
+    std::fs::metadata(dir.join("can-bus.log")).is_ok_and(|m| m.len() > 200_000)
 }
