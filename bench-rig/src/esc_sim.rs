@@ -1,8 +1,8 @@
 //! `bench esc-sim`: N virtual DroneCAN ESCs on a CAN interface. Each is its own node: NodeStatus
 //! at 1 Hz, RawCommand drives a first-order motor model, ESC Status reports it. Faults: stop
 //! responding, a capped maximum RPM (degraded motor), noisy RPM; set at start-up with
-//! `--fault` and live through the run's fault commands (rotor faults), so the fault injector
-//! fails a motor on the far side of the real CAN path.
+//! `--fault` and live through the run's fault commands (rotor and esc_noise faults), so the
+//! fault injector fails a motor on the far side of the real CAN path.
 
 use std::path::PathBuf;
 use std::process::ExitCode;
@@ -395,11 +395,17 @@ fn apply_due(
         if *c > cycle {
             return true;
         }
-        if let FaultKind::Rotor { rotor, efficiency } = *kind
-            && let Some(m) = can.motors.get(rotor.wrapping_sub(1))
+        let (rotor, f) = match *kind {
+            FaultKind::Rotor { rotor, efficiency } => match can.motors.get(rotor.wrapping_sub(1)) {
+                Some(m) => (rotor, rotor_fault(efficiency, &m.rpm_to_thrust, max_rpm)),
+                None => return false,
+            },
+            FaultKind::EscNoise { rotor, rpm_sigma } => (rotor, EscFault::Noise(rpm_sigma)),
+            _ => return false,
+        };
+        if let Some(m) = can.motors.get(rotor.wrapping_sub(1))
             && let Some(esc) = motors.iter_mut().find(|e| e.esc_index == m.esc_index)
         {
-            let f = rotor_fault(efficiency, &m.rpm_to_thrust, max_rpm);
             tracing::info!(rotor, esc = m.esc_index, ?f, cycle, "esc-sim: fault");
             esc.apply(f);
         }

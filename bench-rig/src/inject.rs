@@ -76,6 +76,12 @@ pub enum InjectFault {
         #[arg(long, default_value_t = 1.0)]
         noise_scale: f64,
     },
+    /// HIL: the virtual ESC of ROTOR reports its RPM with this 1σ noise (0 ends it).
+    EscNoise {
+        rotor: usize,
+        #[arg(long)]
+        rpm_sigma: f64,
+    },
     /// Constant external wrench in body axes.
     Disturbance {
         #[arg(long, value_parser = vec3, default_value = "0,0,0", allow_hyphen_values = true)]
@@ -106,6 +112,7 @@ impl InjectFault {
                 FaultKind::Sensor { channel, bias, noise_scale }
             }
             InjectFault::Disturbance { force_n, torque_nm } => FaultKind::Disturbance { force_n, torque_nm },
+            InjectFault::EscNoise { rotor, rpm_sigma } => FaultKind::EscNoise { rotor, rpm_sigma },
         }
     }
 }

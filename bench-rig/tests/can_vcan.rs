@@ -359,22 +359,37 @@ fn telemetry_timeout_zeroes_then_stops() {
 }
 
 #[test]
-fn disarm_zeroes_and_a_failed_esc_goes_offline() {
+fn live_esc_faults_arrive_over_the_run_and_disarm_zeroes() {
     if !vcan() {
         return;
     }
     let mut rig = Rig::start("disarm", "");
     fly(&mut rig, 0, 100, 3.0);
-    // ESC of rotor 3 fails at cycle 101: offline in the telemetry, the others carry on.
-    let mut f = FaultCommand::from_kind(101, &FaultKind::Rotor { rotor: 3, efficiency: 0.0 });
-    rig.faults.publish(&mut f).expect("fault");
-    let t = fly(&mut rig, 100, 5, 3.0);
+    // ESC of rotor 3 fails at cycle 101: offline in the telemetry, the others carry on. Rotor
+    // 4's gets noisy and rotor 1's degraded (capped at a quarter of its thrust: half its RPM).
+    for kind in [
+        FaultKind::Rotor { rotor: 3, efficiency: 0.0 },
+        FaultKind::EscNoise { rotor: 4, rpm_sigma: 500.0 },
+        FaultKind::Rotor { rotor: 1, efficiency: 0.25 },
+    ] {
+        rig.faults.publish(&mut FaultCommand::from_kind(101, &kind)).expect("fault");
+    }
+    let before = rig.cycle(100, 3.0, true);
+    let mut rpm4 = Vec::new();
+    let mut t = before;
+    for k in 101..300 {
+        t = rig.cycle(k, 3.0, true);
+        rpm4.push(t.rpm[3]);
+    }
     assert_eq!(t.online, 0b1011, "rotor 3 offline");
+    let jumps = rpm4.windows(2).filter(|w| (w[1] - w[0]).abs() > 100.0).count();
+    assert!(jumps > 50, "rotor 4's RPM is noisy: {:?}", &rpm4[..10]);
+    assert!(t.rpm[0] <= 5001.0 && before.rpm[0] > 5001.0, "rotor 1 capped: {} (was {})", t.rpm[0], before.rpm[0]);
     assert_eq!(t.bridge_state, bridge_state::ARMED);
-    let t = rig.cycle(105, 3.0, false);
+    let t = rig.cycle(300, 3.0, false);
     assert_eq!(t.bridge_state, bridge_state::ZERO_HOLD);
     assert!(rig.raw.last().expect("raw").1.iter().all(|v| *v == 0));
-    for k in 106..110 {
+    for k in 301..305 {
         rig.cycle(k, 3.0, false);
     }
     assert!(rig.raw.last().expect("raw").1.iter().all(|v| *v == 0), "disarmed commands stay zero");

@@ -327,6 +327,7 @@ pub mod fault_kind {
     pub const WIND: u32 = 4;
     pub const SENSOR: u32 = 5;
     pub const DISTURBANCE: u32 = 6;
+    pub const ESC_NOISE: u32 = 7;
 }
 
 /// A fault to apply at `header.cycle` (the plant applies it at the start of that cycle).
@@ -376,6 +377,11 @@ impl FaultCommand {
                 c.values[0] = bias;
                 c.values[1] = noise_scale;
             }
+            FaultKind::EscNoise { rotor, rpm_sigma } => {
+                c.kind = fault_kind::ESC_NOISE;
+                c.index = rotor as u32;
+                c.values[0] = rpm_sigma;
+            }
             FaultKind::Disturbance { force_n, torque_nm } => {
                 c.kind = fault_kind::DISTURBANCE;
                 c.values[..3].copy_from_slice(&force_n);
@@ -409,6 +415,7 @@ impl FaultCommand {
                 FaultKind::Sensor { channel, bias: v[0], noise_scale: v[1] }
             }
             fault_kind::DISTURBANCE => FaultKind::Disturbance { force_n: v3(0), torque_nm: v3(3) },
+            fault_kind::ESC_NOISE => FaultKind::EscNoise { rotor: self.index as usize, rpm_sigma: v[0] },
             k => return Err(format!("fault command: unknown kind code {k}")),
         };
         validate_fault(&kind, n_rotors).map_err(|(field, msg)| format!("fault command: {field}: {msg}"))?;
@@ -625,6 +632,7 @@ mod tests {
             FaultKind::Wind { velocity_mps: [3.0, 0.0, 0.0], gust_mps: 1.0, gust_tau_s: 2.0 },
             FaultKind::Sensor { channel: SensorChannel::Pitch, bias: 0.01, noise_scale: 2.0 },
             FaultKind::Disturbance { force_n: [0.0, 0.0, -1.0], torque_nm: [0.1, 0.0, 0.0] },
+            FaultKind::EscNoise { rotor: 4, rpm_sigma: 250.0 },
         ];
         for k in kinds {
             assert_eq!(FaultCommand::from_kind(7, &k).to_kind(6), Ok(k));

@@ -304,6 +304,10 @@ pub enum FaultKind {
         #[serde(default = "one")]
         noise_scale: f64,
     },
+    /// HIL: the ESC of rotor `rotor` (1-based) reports its RPM with 1σ noise `rpm_sigma`
+    /// (0 ends it). Only virtual ESCs (`bench esc-sim`) act on it; a pure simulation ignores it.
+    #[serde(rename = "esc_noise")]
+    EscNoise { rotor: usize, rpm_sigma: f64 },
     /// A constant external wrench: force (body frame, N) and torque (body, N·m).
     Disturbance {
         #[serde(default)]
@@ -679,6 +683,14 @@ pub fn validate_fault(kind: &FaultKind, n_rotors: usize) -> Result<(), (&'static
             }
             if !(noise_scale.is_finite() && noise_scale >= 0.0) {
                 return Err(("noise_scale", format!("must be finite and ≥ 0, got {noise_scale}")));
+            }
+        }
+        FaultKind::EscNoise { rotor, rpm_sigma } => {
+            if rotor == 0 || rotor > n_rotors {
+                return Err(("rotor", format!("rotor {rotor} outside 1..={n_rotors}")));
+            }
+            if !(rpm_sigma.is_finite() && rpm_sigma >= 0.0) {
+                return Err(("rpm_sigma", format!("must be finite and ≥ 0, got {rpm_sigma}")));
             }
         }
         FaultKind::Disturbance { force_n, torque_nm } => {
