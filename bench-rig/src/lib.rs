@@ -2,11 +2,14 @@
 
 pub mod acai;
 pub mod budgets;
+pub mod can_bridge;
 pub mod can_decode;
 pub mod can_io;
 pub mod cli_args;
 pub mod dronecan;
+pub mod esc_sim;
 pub mod inject;
+pub mod interlock;
 pub mod record;
 pub mod report;
 pub mod roles;
@@ -54,6 +57,11 @@ pub enum Command {
     FaultInjector(roles::RoleArgs),
     /// Find σ_th by the seed's Algorithm 1: closed loop over a disturbance grid, binned by σ.
     Threshold(threshold::ThresholdArgs),
+    /// Role: the DroneCAN bridge to the ESCs, with the safety interlocks (started by
+    /// `bench run` when the scenario has a `[can]` table).
+    CanBridge(can_bridge::CanBridgeArgs),
+    /// Virtual DroneCAN ESCs on a CAN interface (started by `bench run` for `[can.esc_sim]`).
+    EscSim(esc_sim::EscSimArgs),
 }
 
 /// An error with the exit code it deserves: 2 for bad input (arguments, files), 1 otherwise.
@@ -100,6 +108,8 @@ pub fn run(cli: Cli) -> Result<ExitCode, CliError> {
         Command::Monitor(args) => Ok(roles::monitor(&args)?),
         Command::FaultInjector(args) => Ok(roles::fault_injector(&args)?),
         Command::Threshold(args) => threshold::run(&args),
+        Command::CanBridge(args) => Ok(can_bridge::can_bridge(&args)?),
+        Command::EscSim(args) => Ok(esc_sim::esc_sim(&args)?),
     }
 }
 

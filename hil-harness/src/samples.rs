@@ -134,6 +134,8 @@ const _: () = assert!(size_of::<SampleHeader>() == 32 && align_of::<SampleHeader
 
 /// Last sample of a run on this topic: the subscriber may finish once it has processed it.
 pub const HEADER_FINAL: u32 = 1 << 0;
+/// HIL spin-up before cycle 0: the airframe is held while the motors come up to speed.
+pub const HEADER_PREROLL: u32 = 1 << 1;
 
 impl SampleHeader {
     pub const fn new(cycle: u64, t_sim_ns: u64) -> Self {
@@ -325,6 +327,7 @@ pub mod fault_kind {
     pub const WIND: u32 = 4;
     pub const SENSOR: u32 = 5;
     pub const DISTURBANCE: u32 = 6;
+    pub const ESC_NOISE: u32 = 7;
 }
 
 /// A fault to apply at `header.cycle` (the plant applies it at the start of that cycle).
@@ -374,6 +377,11 @@ impl FaultCommand {
                 c.values[0] = bias;
                 c.values[1] = noise_scale;
             }
+            FaultKind::EscNoise { rotor, rpm_sigma } => {
+                c.kind = fault_kind::ESC_NOISE;
+                c.index = rotor as u32;
+                c.values[0] = rpm_sigma;
+            }
             FaultKind::Disturbance { force_n, torque_nm } => {
                 c.kind = fault_kind::DISTURBANCE;
                 c.values[..3].copy_from_slice(&force_n);
@@ -407,6 +415,7 @@ impl FaultCommand {
                 FaultKind::Sensor { channel, bias: v[0], noise_scale: v[1] }
             }
             fault_kind::DISTURBANCE => FaultKind::Disturbance { force_n: v3(0), torque_nm: v3(3) },
+            fault_kind::ESC_NOISE => FaultKind::EscNoise { rotor: self.index as usize, rpm_sigma: v[0] },
             k => return Err(format!("fault command: unknown kind code {k}")),
         };
         validate_fault(&kind, n_rotors).map_err(|(field, msg)| format!("fault command: {field}: {msg}"))?;
@@ -451,18 +460,21 @@ impl Topic for OperatorCommand {
 /// Plant (controller) → can-bridge: rotor commands of one cycle.
 #[repr(C)]
 #[derive(Debug, Clone, Copy, Default, PartialEq, ZeroCopySend, serde::Serialize)]
-#[type_name("hil/EscCommand/v1")]
+#[type_name("hil/EscCommand/v2")]
 pub struct EscCommand {
     pub header: SampleHeader,
-    /// Normalised throttle per rotor, [0, 1]; the bridge maps it to RawCommand.
+    /// Thrust per rotor as a fraction of its maximum, [0, 1] (for logs).
     pub throttle: [f64; MAX_ROTORS],
-    /// Commanded thrust per rotor, N (for logs and esc-sim).
+    /// Commanded thrust per rotor, N: the bridge maps it through the rotor's
+    /// `thrust_to_command` curve to a RawCommand.
     pub thrust_n: [f64; MAX_ROTORS],
+    /// Counts every command of the run, spin-up included; telemetry echoes it.
+    pub seq: u64,
     /// Non-zero when the controller asks for armed ESCs; the bridge owns the interlock.
     pub armed: u32,
     pub n_rotors: u32,
 }
-const _: () = assert!(size_of::<EscCommand>() == 168 && align_of::<EscCommand>() == 8);
+const _: () = assert!(size_of::<EscCommand>() == 176 && align_of::<EscCommand>() == 8);
 
 impl Topic for EscCommand {
     const SERVICE: &'static str = "hil/esc/command";
@@ -472,10 +484,20 @@ impl Topic for EscCommand {
     }
 }
 
-/// can-bridge → plant: ESC Status of every rotor, as of `header.t_pub_ns`.
+/// `EscTelemetry::bridge_state` codes (the bridge's interlock).
+pub mod bridge_state {
+    pub const DISARMED: u32 = 0;
+    pub const ARMED: u32 = 1;
+    /// Sending zero commands before stopping (or disarming).
+    pub const ZERO_HOLD: u32 = 2;
+    /// Latched off after a fault; restart the bridge to arm again.
+    pub const STOPPED: u32 = 3;
+}
+
+/// can-bridge → plant: ESC Status of every rotor (index = rotor), as of `header.t_pub_ns`.
 #[repr(C)]
 #[derive(Debug, Clone, Copy, Default, PartialEq, ZeroCopySend, serde::Serialize)]
-#[type_name("hil/EscTelemetry/v1")]
+#[type_name("hil/EscTelemetry/v2")]
 pub struct EscTelemetry {
     pub header: SampleHeader,
     pub rpm: [f64; MAX_ROTORS],
@@ -485,11 +507,17 @@ pub struct EscTelemetry {
     pub temperature: [f64; MAX_ROTORS],
     /// DroneCAN error counts per ESC.
     pub error_count: [u32; MAX_ROTORS],
-    /// Bit i set: ESC i reported within the telemetry timeout.
+    /// `EscCommand::seq` of the last command sent before this telemetry was complete.
+    pub command_seq: u64,
+    /// Bit i set: rotor i's ESC node is alive and its Status is within the timeout.
     pub online: u32,
+    /// Bit i set: rotor i's Status arrived after command `command_seq` was sent.
+    pub fresh: u32,
+    /// `bridge_state::*` code.
+    pub bridge_state: u32,
     pub n_rotors: u32,
 }
-const _: () = assert!(size_of::<EscTelemetry>() == 328 && align_of::<EscTelemetry>() == 8);
+const _: () = assert!(size_of::<EscTelemetry>() == 344 && align_of::<EscTelemetry>() == 8);
 
 impl Topic for EscTelemetry {
     const SERVICE: &'static str = "hil/esc/telemetry";
@@ -605,6 +633,7 @@ mod tests {
             FaultKind::Wind { velocity_mps: [3.0, 0.0, 0.0], gust_mps: 1.0, gust_tau_s: 2.0 },
             FaultKind::Sensor { channel: SensorChannel::Pitch, bias: 0.01, noise_scale: 2.0 },
             FaultKind::Disturbance { force_n: [0.0, 0.0, -1.0], torque_nm: [0.1, 0.0, 0.0] },
+            FaultKind::EscNoise { rotor: 4, rpm_sigma: 250.0 },
         ];
         for k in kinds {
             assert_eq!(FaultCommand::from_kind(7, &k).to_kind(6), Ok(k));

@@ -168,6 +168,8 @@ impl Plant {
                 self.sensor_bias[channel.index()] = self.sensors.bias[channel.index()] + bias;
                 self.sensor_noise_scale[channel.index()] = noise_scale;
             }
+            // The virtual ESCs' business (HIL); the simulated motors report no RPM.
+            FaultKind::EscNoise { .. } => {}
             FaultKind::Disturbance { force_n, torque_nm } => {
                 self.extra_force = Vector3::from(force_n);
                 self.extra_torque = Vector3::from(torque_nm);
@@ -211,7 +213,25 @@ impl Plant {
             // to the controller it looks like added weight (seed §5.2).
             self.thrust[i] = self.motor[i] * self.efficiency[i] * scale;
         }
+        self.integrate()
+    }
 
+    /// HIL: one step with rotor thrusts measured on real or virtual ESCs (RPM through the
+    /// motor's curve). The motors' own lag is in the measurement, and propulsor faults
+    /// reach the plant through it, so neither lag, efficiency nor battery is applied here.
+    pub fn step_measured(&mut self, thrust: &Thrusts) -> Sensed {
+        let n = self.airframe.n_rotors();
+        for i in 0..MAX_ROTORS {
+            let t = if i < n { thrust[i].clamp(0.0, self.airframe.rotors[i].max_thrust_n) } else { 0.0 };
+            self.thrust[i] = if t.is_finite() { t } else { 0.0 };
+            self.motor[i] = self.thrust[i];
+        }
+        self.integrate()
+    }
+
+    /// Rigid body, ground contact and sensors over one step, from `self.thrust`.
+    fn integrate(&mut self) -> Sensed {
+        let dt = self.dt;
         let u = self.effectiveness * self.thrust;
         let j0 = Matrix3::from_diagonal(&Vector3::from(self.airframe.inertia_kgm2));
         let (mass, inertia, payload_torque) = match self.payload {

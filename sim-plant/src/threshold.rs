@@ -593,6 +593,7 @@ pub fn default_base(airframe: Airframe, airframe_path: std::path::PathBuf, rate_
         monitor: Default::default(),
         faults: Vec::new(),
         expect: Vec::new(),
+        can: None,
     }
 }
 
