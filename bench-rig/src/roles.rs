@@ -60,6 +60,34 @@ pub struct RoleArgs {
     /// Real time: busy-wait this long before each deadline instead of sleeping through it.
     #[arg(long, default_value_t = 50)]
     pub spin_us: u64,
+    /// Run under SCHED_FIFO at this priority (1–99).
+    #[arg(long, value_parser = clap::value_parser!(u8).range(1..=99))]
+    pub rt_priority: Option<u8>,
+}
+
+/// Puts the calling thread (and the threads it starts later) under SCHED_FIFO at `prio`.
+pub fn set_realtime_priority(prio: u8) -> anyhow::Result<()> {
+    use thread_priority::{
+        Error, RealtimeThreadSchedulePolicy, ThreadPriority, ThreadSchedulePolicy, set_thread_priority_and_policy,
+        thread_native_id,
+    };
+    let priority = ThreadPriority::try_from(prio).map_err(|e| anyhow::anyhow!("--rt-priority {prio}: {e}"))?;
+    let policy = ThreadSchedulePolicy::Realtime(RealtimeThreadSchedulePolicy::Fifo);
+    set_thread_priority_and_policy(thread_native_id(), priority, policy).map_err(|e| match e {
+        Error::OS(code) if code == rustix::io::Errno::PERM.raw_os_error() => anyhow::anyhow!(
+            "--rt-priority {prio}: not permitted to use SCHED_FIFO; run as root, give the binary CAP_SYS_NICE \
+             (setcap cap_sys_nice+ep), or raise the rtprio limit (ulimit -r {prio})"
+        ),
+        e => anyhow::anyhow!("--rt-priority {prio}: cannot set SCHED_FIFO: {e}"),
+    })
+}
+
+/// Tries SCHED_FIFO at `prio` on a throwaway thread, so `bench run` can refuse before it
+/// starts any role.
+pub fn check_realtime_priority(prio: u8) -> anyhow::Result<()> {
+    std::thread::spawn(move || set_realtime_priority(prio))
+        .join()
+        .map_err(|_| anyhow::anyhow!("--rt-priority {prio}: the check thread panicked"))?
 }
 
 pub fn parse_wait(s: &str) -> Result<WaitStrategy, String> {
@@ -96,6 +124,9 @@ pub struct PlantTiming {
 fn setup(args: &RoleArgs, role: Role) -> anyhow::Result<(Scenario, BusConfig)> {
     if let Some(cpu) = args.cpu {
         bus::pin_to_cpu(cpu).with_context(|| format!("{role}: pinning to CPU {cpu}"))?;
+    }
+    if let Some(prio) = args.rt_priority {
+        set_realtime_priority(prio).with_context(|| format!("{role}"))?;
     }
     let mut s = Scenario::load(&args.scenario)?;
     crate::sim::apply_overrides(&mut s, args.allocation.as_deref(), args.seed);

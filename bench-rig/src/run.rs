@@ -60,6 +60,11 @@ pub struct RunArgs {
     /// Run id (1–20 letters or digits); default: a fresh one.
     #[arg(long)]
     pub run_id: Option<String>,
+    /// Run plant, observer and monitor under SCHED_FIFO at this priority (1–99), as
+    /// `chrt -f` would. Needs root or CAP_SYS_NICE (or an rtprio limit); with --wait block
+    /// or yield only, since a FIFO spinner would starve its peers on a shared core.
+    #[arg(long, value_name = "PRIO", value_parser = clap::value_parser!(u8).range(1..=99))]
+    pub rt_priority: Option<u8>,
 }
 
 /// Monitor-path latency t_pub(verdict k) − t_pub(plant k), µs.
@@ -119,6 +124,8 @@ pub fn resolve_scenario(arg: Option<&str>) -> anyhow::Result<PathBuf> {
 }
 
 const ROLES: [Role; 4] = [Role::Plant, Role::Observer, Role::Monitor, Role::FaultInjector];
+/// The monitor path: the roles `--rt-priority` applies to.
+const CHAIN: [Role; 3] = [Role::Plant, Role::Observer, Role::Monitor];
 
 struct RoleProc {
     role: Role,
@@ -188,6 +195,20 @@ pub fn run(args: &RunArgs) -> Result<ExitCode, CliError> {
         scenario.duration_s = d;
     }
     let clock = if args.realtime { Clock::Realtime } else { Clock::Lockstep };
+    if let Some(prio) = args.rt_priority {
+        if !matches!(args.wait, bus::WaitStrategy::Block | bus::WaitStrategy::Yield) {
+            return Err(CliError::usage(anyhow::anyhow!(
+                "--rt-priority needs --wait block or yield: a SCHED_FIFO role that spins never lets its peers on the same core run"
+            )));
+        }
+        // Fail before any role starts, not in the middle of the start-up.
+        crate::roles::check_realtime_priority(prio)?;
+    }
+    if let Some(can) = &scenario.can {
+        // A missing or down interface is bad input: say so before any role starts.
+        crate::can_io::check_interface(&can.iface)
+            .map_err(|e| CliError::usage(anyhow::anyhow!("{}: [can] iface: {e}", path.display())))?;
+    }
     let cpu = match args.cpu.as_deref() {
         None => Some(std::thread::available_parallelism().map_or(1, |n| n.get()) - 1),
         Some("none") => None,
@@ -313,6 +334,9 @@ fn orchestrate(
         }
         if let Some(d) = args.duration_s {
             c.arg("--duration-s").arg(d.to_string());
+        }
+        if let Some(p) = args.rt_priority.filter(|_| CHAIN.contains(&role)) {
+            c.arg("--rt-priority").arg(p.to_string());
         }
         c.stdin(Stdio::null());
         let child = c.spawn().with_context(|| format!("starting role {role}"))?;

@@ -171,6 +171,30 @@ fn malformed_scenario_names_file_line_and_field() {
 }
 
 #[test]
+fn a_can_scenario_on_a_missing_interface_is_refused_before_any_role_starts() {
+    let tmp = TempDir::new("nocan");
+    let f = tmp.path().join("nocan.toml");
+    let good = std::fs::read_to_string(scenario("hexa-rotor2-fail-can.toml")).expect("read");
+    let af = hil_tests::repo().join("configs/airframes/hexa-du2015-pnpnpn.toml");
+    let bad = good
+        .replace("../airframes/hexa-du2015-pnpnpn.toml", af.to_str().expect("utf8"))
+        .replace("iface = \"vcan0\"", "iface = \"nocan7\"");
+    assert_ne!(good, bad, "the CAN scenario no longer names vcan0");
+    std::fs::write(&f, bad).expect("write");
+    let id = run_id("nocan");
+    let out = tmp.path().join("run");
+    let res = bench_with_watchdog(
+        &["run", f.to_str().expect("utf8"), "--run-id", &id, "--out", out.to_str().expect("utf8")],
+        LIMIT,
+    );
+    assert_eq!(res.status.code(), Some(2), "{}", text(&res.stderr));
+    let err = text(&res.stderr);
+    assert!(err.contains("nocan.toml") && err.contains("nocan7"), "{err}");
+    assert!(leftovers(&id).is_empty(), "a role started: {:?}", leftovers(&id));
+    assert!(!out.join("run.mcap").exists(), "the recorder started");
+}
+
+#[test]
 fn bench_inject_fails_a_rotor_on_a_running_bench() {
     let tmp = TempDir::new("inject");
     let af = hil_tests::repo().join("configs/airframes/hexa-du2015-pnpnpn.toml");
