@@ -22,31 +22,7 @@ pub struct BudgetsArgs {
     pub budgets: PathBuf,
 }
 
-#[derive(Debug, Clone, Deserialize)]
-#[serde(deny_unknown_fields)]
-pub struct Budget {
-    /// `group/function` or `function`, as criterion names it.
-    pub bench: String,
-    pub median_ns: Option<f64>,
-    pub p99_ns: Option<f64>,
-    /// For ratio budgets: the bench measured in the same run to divide by.
-    pub baseline: Option<String>,
-    pub median_ratio: Option<f64>,
-    pub p99_ratio: Option<f64>,
-    /// Why this number (kept in the file for the reader).
-    #[serde(default)]
-    pub note: String,
-}
-
-#[derive(Debug, Clone, Deserialize)]
-#[serde(deny_unknown_fields)]
-struct BudgetFile {
-    budget: Vec<Budget>,
-    /// Instruction-count limits, enforced by the gungraun benches themselves.
-    #[serde(default)]
-    #[allow(dead_code)]
-    instructions: std::collections::BTreeMap<String, u64>,
-}
+pub use hil_harness::budgets::Budget;
 
 /// Median and p99 of one criterion bench, ns.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -128,22 +104,7 @@ pub fn check(dir: &Path, budgets: &[Budget]) -> anyhow::Result<Vec<Row>> {
 }
 
 pub fn load(path: &Path) -> Result<Vec<Budget>, CliError> {
-    let text = std::fs::read_to_string(path)
-        .with_context(|| format!("cannot read budget file {}", path.display()))
-        .map_err(CliError::usage)?;
-    let f: BudgetFile = hil_harness::config::from_toml_str(path, &text).map_err(|e| CliError::usage(e.into()))?;
-    for b in &f.budget {
-        let any = b.median_ns.or(b.p99_ns).or(b.median_ratio).or(b.p99_ratio).is_some();
-        let ratio_without_base = (b.median_ratio.is_some() || b.p99_ratio.is_some()) && b.baseline.is_none();
-        if !any || ratio_without_base {
-            return Err(CliError::usage(anyhow::anyhow!(
-                "{}: budget for `{}` needs median_ns/p99_ns, or baseline with median_ratio/p99_ratio",
-                path.display(),
-                b.bench
-            )));
-        }
-    }
-    Ok(f.budget)
+    Ok(hil_harness::budgets::Budgets::load(path).map_err(|e| CliError::usage(e.into()))?.budget)
 }
 
 pub fn run(args: &BudgetsArgs) -> Result<ExitCode, CliError> {

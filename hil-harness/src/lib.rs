@@ -2,6 +2,7 @@
 //! fixed-layout samples and bus that the roles share. Depends on no other crate here.
 
 pub mod airframe;
+pub mod budgets;
 pub mod bus;
 pub mod can;
 pub mod config;

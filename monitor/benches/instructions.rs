@@ -6,7 +6,8 @@ use std::hint::black_box;
 use std::path::Path;
 
 use gungraun::{Callgrind, EventKind, LibraryBenchmarkConfig, library_benchmark, library_benchmark_group, main};
-use hil_harness::{Airframe, MAX_ROTORS};
+use hil_harness::budgets::Budgets;
+use hil_harness::{Airframe, MAX_ROTORS, Scenario};
 use monitor::{
     Authority, DisturbanceObserver, Estimate, Measurement, ModelAuthority, MonitorSettings, ObserverTuning,
     SafetyMonitor, Verdict,
@@ -21,10 +22,9 @@ fn airframe() -> Airframe {
 /// The hard instruction limit of `name` from configs/budgets.toml.
 fn limit(name: &str) -> LibraryBenchmarkConfig {
     let text = include_str!("../../configs/budgets.toml");
-    let v: toml::Table = toml::from_str(text).expect("budgets.toml");
-    let n =
-        v["instructions"][name].as_integer().unwrap_or_else(|| panic!("budgets.toml: [instructions] {name} missing"));
-    LibraryBenchmarkConfig::default().tool(Callgrind::default().hard_limits([(EventKind::Ir, n as u64)])).clone()
+    let n = Budgets::parse(Path::new("configs/budgets.toml"), text).and_then(|b| b.instruction_limit(name));
+    let n = n.unwrap_or_else(|e| panic!("{e}"));
+    LibraryBenchmarkConfig::default().tool(Callgrind::default().hard_limits([(EventKind::Ir, n)])).clone()
 }
 
 fn setup_authority() -> (Authority, Vector4<f64>, [f64; 3]) {
@@ -40,23 +40,14 @@ fn authority(input: (Authority, Vector4<f64>, [f64; 3])) -> [ModelAuthority; 3] 
     black_box(auth.evaluate_all(black_box(&d), black_box(&th)))
 }
 
+fn scenario() -> Scenario {
+    Scenario::load(&Path::new(env!("CARGO_MANIFEST_DIR")).join("../configs/scenarios/hexa-rotor2-fail.toml"))
+        .expect("scenario")
+}
+
 fn setup_observer() -> DisturbanceObserver {
-    let a = airframe();
-    let t = ObserverTuning {
-        dt: 0.001,
-        mass_kg: a.mass_kg,
-        inertia_kgm2: a.inertia_kgm2,
-        gravity_mps2: a.gravity_mps2,
-        rotational_damping: [0.002, 0.002, 0.03],
-        sigma_p: 0.1,
-        sigma_rate: 0.02,
-        q_thrust: 2.0,
-        q_torque: 0.5,
-        q_accel: 0.5,
-        bias: [0.0; 4],
-        delay_cycles: 0,
-    };
-    DisturbanceObserver::new(t, 1.0).expect("observer")
+    let s = scenario();
+    DisturbanceObserver::new(ObserverTuning::for_scenario(&s), s.initial.altitude_m).expect("observer")
 }
 
 #[library_benchmark(config = limit("observer_step"))]
@@ -67,20 +58,10 @@ fn observer_step(mut obs: DisturbanceObserver) -> Estimate {
 }
 
 fn setup_monitor() -> SafetyMonitor {
-    let a = airframe();
-    let auth = Authority::new(&a, &[1.0; MAX_ROTORS]).expect("authority");
-    SafetyMonitor::new(
-        auth,
-        MonitorSettings {
-            sigma_th: a.sigma_th,
-            confidence_k: 3.0,
-            min_dwell_cycles: 500,
-            confirm_cycles: 50,
-            stale_after_cycles: 50,
-            arm_at_cycle: 0,
-            upgrade_margin: 0.1,
-        },
-    )
+    let s = scenario();
+    let auth = Authority::new(&s.airframe, &[1.0; MAX_ROTORS]).expect("authority");
+    // Armed from cycle 0, so the measured step runs the mode filter too.
+    SafetyMonitor::new(auth, MonitorSettings { arm_at_cycle: 0, ..MonitorSettings::for_scenario(&s) })
 }
 
 #[library_benchmark(config = limit("monitor_step"))]

@@ -4,27 +4,14 @@ use std::hint::black_box;
 use std::path::Path;
 
 use criterion::{Criterion, criterion_group, criterion_main};
-use hil_harness::{Airframe, MAX_ROTORS};
+use hil_harness::{MAX_ROTORS, Scenario};
 use monitor::{Authority, DisturbanceObserver, Estimate, Measurement, MonitorSettings, ObserverTuning, SafetyMonitor};
 use nalgebra::{Matrix4, Vector4};
 
 fn bench(c: &mut Criterion) {
-    let path = Path::new(env!("CARGO_MANIFEST_DIR")).join("../configs/airframes/hexa-du2015-pnpnpn.toml");
-    let a = Airframe::load(&path).expect("airframe");
-    let tuning = ObserverTuning {
-        dt: 0.001,
-        mass_kg: a.mass_kg,
-        inertia_kgm2: a.inertia_kgm2,
-        gravity_mps2: a.gravity_mps2,
-        rotational_damping: [0.002, 0.002, 0.03],
-        sigma_p: 0.1,
-        sigma_rate: 0.02,
-        q_thrust: 2.0,
-        q_torque: 0.5,
-        q_accel: 0.5,
-        bias: [0.0; 4],
-        delay_cycles: 0,
-    };
+    let path = Path::new(env!("CARGO_MANIFEST_DIR")).join("../configs/scenarios/hexa-rotor2-fail.toml");
+    let s = Scenario::load(&path).expect("scenario");
+    let tuning = ObserverTuning::for_scenario(&s);
     let mut obs = DisturbanceObserver::new(tuning, 1.0).expect("observer");
     let mut k = 0u64;
     c.bench_function("observer_step", |b| {
@@ -40,16 +27,9 @@ fn bench(c: &mut Criterion) {
         })
     });
 
-    let auth = Authority::new(&a, &[1.0; MAX_ROTORS]).expect("authority");
-    let settings = MonitorSettings {
-        sigma_th: a.sigma_th,
-        confidence_k: 3.0,
-        min_dwell_cycles: 500,
-        confirm_cycles: 50,
-        stale_after_cycles: 50,
-        arm_at_cycle: 0,
-        upgrade_margin: 0.1,
-    };
+    let auth = Authority::new(&s.airframe, &[1.0; MAX_ROTORS]).expect("authority");
+    // Armed from cycle 0, so the measured step runs the mode filter too.
+    let settings = MonitorSettings { arm_at_cycle: 0, ..MonitorSettings::for_scenario(&s) };
     let mut mon = SafetyMonitor::new(auth, settings);
     let est = Estimate { cycle: 0, d_hat: Vector4::new(20.0, -1.1, 0.65, -0.5), p_dd: Matrix4::identity() * 1e-3 };
     let mut k = 0u64;

@@ -46,6 +46,27 @@ pub struct ObserverTuning {
     pub delay_cycles: usize,
 }
 
+impl ObserverTuning {
+    /// The tuning a scenario configures: its airframe, plant damping, rate and `[observer]`.
+    pub fn for_scenario(s: &hil_harness::Scenario) -> Self {
+        let o = &s.observer;
+        Self {
+            dt: s.dt(),
+            mass_kg: s.airframe.mass_kg,
+            inertia_kgm2: s.airframe.inertia_kgm2,
+            gravity_mps2: s.airframe.gravity_mps2,
+            rotational_damping: s.plant.rotational_drag_nm_per_radps,
+            sigma_p: o.sigma_p,
+            sigma_rate: o.sigma_rate,
+            q_thrust: o.q_thrust,
+            q_torque: o.q_torque,
+            q_accel: o.q_accel,
+            bias: o.bias,
+            delay_cycles: (o.delay_s * f64::from(s.rate_hz)).round() as usize,
+        }
+    }
+}
+
 /// One published estimate.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct Estimate {

@@ -23,6 +23,23 @@ pub struct MonitorSettings {
     pub arm_at_cycle: u64,
 }
 
+impl MonitorSettings {
+    /// The settings a scenario configures: the airframe's σ_th and `[monitor]`, in cycles.
+    pub fn for_scenario(s: &hil_harness::Scenario) -> Self {
+        let m = &s.monitor;
+        let cycles = |t: f64| (t * f64::from(s.rate_hz)).round() as u64;
+        Self {
+            sigma_th: s.airframe.sigma_th,
+            confidence_k: m.confidence_k,
+            min_dwell_cycles: cycles(m.min_dwell_s),
+            confirm_cycles: cycles(m.confirm_s).max(1),
+            upgrade_margin: m.upgrade_margin,
+            stale_after_cycles: cycles(m.stale_after_s).max(1) + cycles(s.observer.delay_s),
+            arm_at_cycle: cycles(m.arm_after_s),
+        }
+    }
+}
+
 /// Why a verdict is invalid. Codes go on the wire.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
 pub enum Validity {

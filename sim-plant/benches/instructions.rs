@@ -6,14 +6,14 @@ use std::path::Path;
 
 use gungraun::{Callgrind, EventKind, LibraryBenchmarkConfig, library_benchmark, library_benchmark_group, main};
 use hil_harness::Scenario;
+use hil_harness::budgets::Budgets;
 use sim_plant::{PlantLoop, PlantOutput};
 
 fn limit(name: &str) -> LibraryBenchmarkConfig {
     let text = include_str!("../../configs/budgets.toml");
-    let v: toml::Table = toml::from_str(text).expect("budgets.toml");
-    let n =
-        v["instructions"][name].as_integer().unwrap_or_else(|| panic!("budgets.toml: [instructions] {name} missing"));
-    LibraryBenchmarkConfig::default().tool(Callgrind::default().hard_limits([(EventKind::Ir, n as u64)])).clone()
+    let n = Budgets::parse(Path::new("configs/budgets.toml"), text).and_then(|b| b.instruction_limit(name));
+    let n = n.unwrap_or_else(|e| panic!("{e}"));
+    LibraryBenchmarkConfig::default().tool(Callgrind::default().hard_limits([(EventKind::Ir, n)])).clone()
 }
 
 fn setup_plant() -> PlantLoop {

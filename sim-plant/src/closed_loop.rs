@@ -36,45 +36,13 @@ pub fn fault_schedule(s: &Scenario) -> Vec<(u64, FaultKind)> {
     v
 }
 
-pub fn observer_tuning(s: &Scenario) -> ObserverTuning {
-    let o = &s.observer;
-    ObserverTuning {
-        dt: s.dt(),
-        mass_kg: s.airframe.mass_kg,
-        inertia_kgm2: s.airframe.inertia_kgm2,
-        gravity_mps2: s.airframe.gravity_mps2,
-        rotational_damping: s.plant.rotational_drag_nm_per_radps,
-        sigma_p: o.sigma_p,
-        sigma_rate: o.sigma_rate,
-        q_thrust: o.q_thrust,
-        q_torque: o.q_torque,
-        q_accel: o.q_accel,
-        bias: o.bias,
-        delay_cycles: (o.delay_s * f64::from(s.rate_hz)).round() as usize,
-    }
-}
-
-pub fn monitor_settings(s: &Scenario) -> MonitorSettings {
-    let m = &s.monitor;
-    let cycles = |t: f64| (t * f64::from(s.rate_hz)).round() as u64;
-    MonitorSettings {
-        sigma_th: s.airframe.sigma_th,
-        confidence_k: m.confidence_k,
-        min_dwell_cycles: cycles(m.min_dwell_s),
-        confirm_cycles: cycles(m.confirm_s).max(1),
-        upgrade_margin: m.upgrade_margin,
-        stale_after_cycles: cycles(m.stale_after_s).max(1) + cycles(s.observer.delay_s),
-        arm_at_cycle: cycles(m.arm_after_s),
-    }
-}
-
 /// The monitor as the scenario configures it: nominal Ω (the fault is unknown to it).
 pub fn safety_monitor(s: &Scenario) -> Result<SafetyMonitor, SimError> {
-    Ok(SafetyMonitor::new(Authority::new(&s.airframe, &[1.0; MAX_ROTORS])?, monitor_settings(s)))
+    Ok(SafetyMonitor::new(Authority::new(&s.airframe, &[1.0; MAX_ROTORS])?, MonitorSettings::for_scenario(s)))
 }
 
 pub fn disturbance_observer(s: &Scenario) -> Result<DisturbanceObserver, SimError> {
-    Ok(DisturbanceObserver::new(observer_tuning(s), s.initial.altitude_m)?)
+    Ok(DisturbanceObserver::new(ObserverTuning::for_scenario(s), s.initial.altitude_m)?)
 }
 
 /// What the plant publishes each cycle.

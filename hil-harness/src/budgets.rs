@@ -1,0 +1,101 @@
+//! `configs/budgets.toml`: criterion time budgets (checked by `bench budgets`) and
+//! instruction-count limits (enforced by the gungraun benches). One parser for both readers.
+
+use std::collections::BTreeMap;
+use std::path::{Path, PathBuf};
+
+use serde::Deserialize;
+
+use crate::config::{TomlError, from_toml_str};
+
+#[derive(Debug, thiserror::Error)]
+pub enum BudgetError {
+    #[error("cannot read budget file {path}: {source}")]
+    Read { path: PathBuf, source: std::io::Error },
+    #[error(transparent)]
+    Toml(#[from] TomlError),
+    #[error("{path}: budget for `{bench}` needs median_ns/p99_ns, or baseline with median_ratio/p99_ratio")]
+    Incomplete { path: PathBuf, bench: String },
+    #[error("{path}: [instructions] has no `{name}`")]
+    NoInstructionLimit { path: PathBuf, name: String },
+}
+
+/// One criterion budget.
+#[derive(Debug, Clone, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Budget {
+    /// `group/function` or `function`, as criterion names it.
+    pub bench: String,
+    pub median_ns: Option<f64>,
+    pub p99_ns: Option<f64>,
+    /// For ratio budgets: the bench measured in the same run to divide by.
+    pub baseline: Option<String>,
+    pub median_ratio: Option<f64>,
+    pub p99_ratio: Option<f64>,
+    /// Why this number (kept in the file for the reader).
+    #[serde(default)]
+    pub note: String,
+}
+
+#[derive(Debug, Clone, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Budgets {
+    pub budget: Vec<Budget>,
+    /// Instructions per call (callgrind Ir), by gungraun bench name.
+    #[serde(default)]
+    pub instructions: BTreeMap<String, u64>,
+    #[serde(skip)]
+    path: PathBuf,
+}
+
+impl Budgets {
+    pub fn load(path: &Path) -> Result<Self, BudgetError> {
+        let text =
+            std::fs::read_to_string(path).map_err(|source| BudgetError::Read { path: path.to_path_buf(), source })?;
+        Self::parse(path, &text)
+    }
+
+    /// `path` only names the file in errors (the gungraun benches embed the text).
+    pub fn parse(path: &Path, text: &str) -> Result<Self, BudgetError> {
+        let mut b: Budgets = from_toml_str(path, text)?;
+        b.path = path.to_path_buf();
+        for x in &b.budget {
+            let any = x.median_ns.or(x.p99_ns).or(x.median_ratio).or(x.p99_ratio).is_some();
+            let ratio_without_base = (x.median_ratio.is_some() || x.p99_ratio.is_some()) && x.baseline.is_none();
+            if !any || ratio_without_base {
+                return Err(BudgetError::Incomplete { path: b.path.clone(), bench: x.bench.clone() });
+            }
+        }
+        Ok(b)
+    }
+
+    pub fn instruction_limit(&self, name: &str) -> Result<u64, BudgetError> {
+        self.instructions
+            .get(name)
+            .copied()
+            .ok_or_else(|| BudgetError::NoInstructionLimit { path: self.path.clone(), name: name.to_string() })
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn shipped_file_parses_and_names_what_is_missing() {
+        let path = Path::new(env!("CARGO_MANIFEST_DIR")).join("../configs/budgets.toml");
+        let b = Budgets::load(&path).expect("configs/budgets.toml");
+        assert!(b.instruction_limit("authority").is_ok());
+        let e = b.instruction_limit("nope").expect_err("no such limit").to_string();
+        assert!(e.contains("budgets.toml") && e.contains("`nope`"), "{e}");
+    }
+
+    #[test]
+    fn a_ratio_without_baseline_and_an_unknown_key_are_rejected() {
+        let p = Path::new("b.toml");
+        let e = Budgets::parse(p, "[[budget]]\nbench = \"x\"\nmedian_ratio = 1.5\n").expect_err("no baseline");
+        assert!(e.to_string().contains("`x`"), "{e}");
+        let e = Budgets::parse(p, "[[budget]]\nbench = \"x\"\nmedian_nss = 1\n").expect_err("typo");
+        assert!(e.to_string().contains("b.toml:3"), "{e}");
+    }
+}
