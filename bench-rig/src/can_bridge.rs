@@ -228,7 +228,9 @@ pub fn can_bridge(args: &CanBridgeArgs) -> anyhow::Result<ExitCode> {
         tx_dropped: 0,
         foreign: 0,
     };
-    out.wait_for_subscribers(1, Duration::from_secs(20)).context("can-bridge: the plant never subscribed")?;
+    // The plant and the recorder: no telemetry may go out before both listen.
+    out.wait_for_subscribers(2, Duration::from_secs(20))
+        .context("can-bridge: the plant or the recorder never subscribed")?;
 
     // Ready once every ESC node has said NodeStatus: arming needs them all.
     let deadline = now + s_to_ns(can.ready_timeout_s);

@@ -9,12 +9,15 @@ use std::io::BufWriter;
 use std::path::{Path, PathBuf};
 
 use anyhow::Context;
-use hil_harness::samples::{DisturbanceEstimate, FaultCommand, PlantSample, SafetyVerdict, Topic};
+use hil_harness::samples::{
+    DisturbanceEstimate, EscCommand, EscTelemetry, FaultCommand, PlantSample, SafetyVerdict, Topic,
+};
 use serde::Serialize;
 use serde_json::{Value, json};
 
-/// The channels of a run recording, by topic.
-pub const TOPICS: [&str; 4] = ["/plant", "/estimate", "/verdict", "/fault"];
+/// The channels of a run recording, by topic. The /esc ones carry messages only in runs
+/// with a `[can]` table (commands to the bridge and the telemetry it answers with).
+pub const TOPICS: [&str; 6] = ["/plant", "/estimate", "/verdict", "/fault", "/esc/command", "/esc/telemetry"];
 
 /// JSON Schema of a serialised sample, derived from its shape.
 fn schema_of(v: &Value) -> Value {
@@ -37,12 +40,14 @@ enum Chan {
     Estimate = 1,
     Verdict = 2,
     Fault = 3,
+    EscCommand = 4,
+    EscTelemetry = 5,
 }
 
 pub struct Recorder {
     path: PathBuf,
     writer: mcap::Writer<BufWriter<File>>,
-    channels: [u16; 4],
+    channels: [u16; 6],
     sequence: u32,
     messages: u64,
 }
@@ -76,6 +81,8 @@ impl Recorder {
             add::<DisturbanceEstimate>(&mut writer, TOPICS[1])?,
             add::<SafetyVerdict>(&mut writer, TOPICS[2])?,
             add::<FaultCommand>(&mut writer, TOPICS[3])?,
+            add::<EscCommand>(&mut writer, TOPICS[4])?,
+            add::<EscTelemetry>(&mut writer, TOPICS[5])?,
         ];
         Ok(Recorder { path: path.to_path_buf(), writer, channels, sequence: 0, messages: 0 })
     }
@@ -110,6 +117,12 @@ impl Recorder {
     }
     pub fn fault(&mut self, s: &FaultCommand) -> anyhow::Result<()> {
         self.write(Chan::Fault, s)
+    }
+    pub fn esc_command(&mut self, s: &EscCommand) -> anyhow::Result<()> {
+        self.write(Chan::EscCommand, s)
+    }
+    pub fn esc_telemetry(&mut self, s: &EscTelemetry) -> anyhow::Result<()> {
+        self.write(Chan::EscTelemetry, s)
     }
 
     /// Write the summary section and close the file. Readable afterwards.

@@ -167,8 +167,8 @@ pub fn plant(args: &RoleArgs) -> anyhow::Result<ExitCode> {
         Some(can) => {
             let telemetry = node.subscriber::<EscTelemetry>(SubscriberOptions { buffer: 1024 })?;
             let commands = node.publisher::<EscCommand>(Backpressure::default())?;
-            // can-bridge, and esc-sim for its cycle clock.
-            commands.wait_for_subscribers(1 + usize::from(can.esc_sim.is_some()), READY_TIMEOUT)?;
+            // can-bridge, the recorder, and esc-sim for its cycle clock.
+            commands.wait_for_subscribers(2 + usize::from(can.esc_sim.is_some()), READY_TIMEOUT)?;
             Some(EscPorts { telemetry, commands, seq: 0 })
         }
         None => None,

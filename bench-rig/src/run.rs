@@ -12,7 +12,9 @@ use clap::Args;
 use hdrhistogram::Histogram;
 use hil_harness::Scenario;
 use hil_harness::bus::{self, BusConfig, RoleNode, SubscriberOptions};
-use hil_harness::samples::{DisturbanceEstimate, FaultCommand, PlantSample, Role, SafetyVerdict, verdict_reason};
+use hil_harness::samples::{
+    DisturbanceEstimate, EscCommand, EscTelemetry, FaultCommand, PlantSample, Role, SafetyVerdict, verdict_reason,
+};
 use serde::{Deserialize, Serialize};
 use sim_plant::closed_loop::{Summary, TracePoint, contact_of, summarise};
 use sim_plant::plant::Contact;
@@ -142,6 +144,31 @@ fn describe(status: &ExitStatus) -> String {
     }
 }
 
+/// Reaps the roles that have exited; returns the first one that failed, described.
+fn reap_exited(procs: &mut [RoleProc]) -> std::io::Result<Option<String>> {
+    let mut failed = None;
+    for p in procs.iter_mut().filter(|p| p.status.is_none()) {
+        if let Some(st) = p.child.try_wait()? {
+            p.status = Some(st);
+            if !st.success() && failed.is_none() {
+                failed = Some(format!("role {} died ({})", p.role, describe(&st)));
+            }
+        }
+    }
+    Ok(failed)
+}
+
+/// Polls until every role has exited or `within` has passed; returns the first failure seen.
+fn wait_all_exit(procs: &mut [RoleProc], within: Duration) -> std::io::Result<Option<String>> {
+    let start = Instant::now();
+    let mut failed = None;
+    while procs.iter().any(|p| p.status.is_none()) && start.elapsed() < within {
+        failed = failed.or(reap_exited(procs)?);
+        std::thread::sleep(Duration::from_millis(2));
+    }
+    Ok(failed)
+}
+
 fn terminate(procs: &mut [RoleProc]) {
     for p in procs.iter_mut().filter(|p| p.status.is_none()) {
         let pid = rustix::process::Pid::from_raw(p.child.id() as i32);
@@ -149,13 +176,7 @@ fn terminate(procs: &mut [RoleProc]) {
             let _ = rustix::process::kill_process(pid, rustix::process::Signal::TERM);
         }
     }
-    let start = Instant::now();
-    while procs.iter().any(|p| p.status.is_none()) && start.elapsed() < Duration::from_secs(5) {
-        for p in procs.iter_mut().filter(|p| p.status.is_none()) {
-            p.status = p.child.try_wait().ok().flatten();
-        }
-        std::thread::sleep(Duration::from_millis(5));
-    }
+    let _ = wait_all_exit(procs, Duration::from_secs(5));
     for p in procs.iter_mut().filter(|p| p.status.is_none()) {
         let _ = p.child.kill();
         p.status = p.child.wait().ok();
@@ -269,10 +290,16 @@ fn orchestrate(
     let control = node.control()?;
     // Subscribers first: every role waits for them before it reports ready.
     let opts = SubscriberOptions { buffer: 1024 };
-    let plant_sub = node.subscriber::<PlantSample>(opts)?;
-    let est_sub = node.subscriber::<DisturbanceEstimate>(opts)?;
-    let verdict_sub = node.subscriber::<SafetyVerdict>(opts)?;
-    let fault_sub = node.subscriber::<FaultCommand>(opts)?;
+    let taps = Taps {
+        plant: node.subscriber(opts)?,
+        estimate: node.subscriber(opts)?,
+        verdict: node.subscriber(opts)?,
+        fault: node.subscriber(opts)?,
+        esc: match s.can {
+            Some(_) => Some((node.subscriber(opts)?, node.subscriber(opts)?)),
+            None => None,
+        },
+    };
     let mut recorder = Recorder::create(&out.join("run.mcap"))?;
 
     let exe = std::env::current_exe().context("cannot find the bench executable to start the roles")?;
@@ -355,12 +382,11 @@ fn orchestrate(
     let reg_file = reg.join(format!("{run_id}.json"));
     std::fs::write(&reg_file, serde_json::to_vec_pretty(&entry)?).ok();
 
-    let result =
-        supervise(s, &roles, &control, &mut procs, &plant_sub, &est_sub, &verdict_sub, &fault_sub, &mut recorder);
+    let result = supervise(s, &roles, &control, &mut procs, &taps, &mut recorder);
     terminate(&mut procs);
     let messages = recorder.finish();
     std::fs::remove_file(&reg_file).ok();
-    drop((plant_sub, est_sub, verdict_sub, fault_sub, control));
+    drop((taps, control));
     drop(node);
     bus::cleanup_dead_nodes(&b).ok();
     if let Err(e) = bus::remove_run_files(&b) {
@@ -394,28 +420,29 @@ fn wait_arg(w: bus::WaitStrategy) -> String {
 
 type Outcome = (Vec<TracePoint>, Contact, u64, Latency, f64);
 
-#[allow(clippy::too_many_arguments)]
+/// The orchestrator's subscriptions: everything it records.
+struct Taps {
+    plant: bus::TopicSubscriber<PlantSample>,
+    estimate: bus::TopicSubscriber<DisturbanceEstimate>,
+    verdict: bus::TopicSubscriber<SafetyVerdict>,
+    fault: bus::TopicSubscriber<FaultCommand>,
+    /// Runs with a `[can]` table: the plant's commands and the bridge's telemetry.
+    esc: Option<(bus::TopicSubscriber<EscCommand>, bus::TopicSubscriber<EscTelemetry>)>,
+}
+
 fn supervise(
     s: &Scenario,
     roles: &[Role],
     control: &bus::ControlChannel,
     procs: &mut [RoleProc],
-    plant_sub: &bus::TopicSubscriber<PlantSample>,
-    est_sub: &bus::TopicSubscriber<DisturbanceEstimate>,
-    verdict_sub: &bus::TopicSubscriber<SafetyVerdict>,
-    fault_sub: &bus::TopicSubscriber<FaultCommand>,
+    taps: &Taps,
     rec: &mut Recorder,
 ) -> anyhow::Result<Outcome> {
     let check_children = |procs: &mut [RoleProc]| -> anyhow::Result<()> {
-        for p in procs.iter_mut().filter(|p| p.status.is_none()) {
-            if let Some(st) = p.child.try_wait()? {
-                p.status = Some(st);
-                if !st.success() {
-                    bail!("role {} died ({}); stopping the run", p.role, describe(&st));
-                }
-            }
+        match reap_exited(procs)? {
+            Some(failed) => bail!("{failed}; stopping the run"),
+            None => Ok(()),
         }
-        Ok(())
     };
     control
         .wait_for_ready(roles, Duration::from_secs(30), || {
@@ -435,19 +462,27 @@ fn supervise(
     let mut done = false;
     while !done {
         let mut got = false;
-        while let Some(p) = plant_sub.try_recv()? {
+        while let Some(p) = taps.plant.try_recv()? {
             rec.plant(&p)?;
             pending.push_back(p);
             got = true;
         }
-        while let Some(e) = est_sub.try_recv()? {
+        while let Some(e) = taps.estimate.try_recv()? {
             rec.estimate(&e)?;
             got = true;
         }
-        while let Some(f) = fault_sub.try_recv()? {
+        while let Some(f) = taps.fault.try_recv()? {
             rec.fault(&f)?;
         }
-        while let Some(v) = verdict_sub.try_recv()? {
+        if let Some((cmd, tel)) = &taps.esc {
+            while let Some(c) = cmd.try_recv()? {
+                rec.esc_command(&c)?;
+            }
+            while let Some(t) = tel.try_recv()? {
+                rec.esc_telemetry(&t)?;
+            }
+        }
+        while let Some(v) = taps.verdict.try_recv()? {
             rec.verdict(&v)?;
             verdicts.push_back(v);
             got = true;
@@ -472,7 +507,10 @@ fn supervise(
                 }
             }
         }
-        for sub in [plant_sub.listener(), est_sub.listener(), verdict_sub.listener(), fault_sub.listener()] {
+        for sub in [taps.plant.listener(), taps.estimate.listener(), taps.verdict.listener(), taps.fault.listener()]
+            .into_iter()
+            .chain(taps.esc.iter().flat_map(|(c, t)| [c.listener(), t.listener()]))
+        {
             let _ = sub.try_wait(|_| {});
         }
         if bus::stop_requested() {
@@ -489,10 +527,8 @@ fn supervise(
     // The roles that have no last sample to go by (esc-sim) leave on STOP.
     control.broadcast_stop(u64::MAX, 0)?;
     // Let the roles exit on their own, then reap them.
-    let t = Instant::now();
-    while procs.iter().any(|p| p.status.is_none()) && t.elapsed() < Duration::from_secs(5) {
-        check_children(procs)?;
-        std::thread::sleep(Duration::from_millis(2));
+    if let Some(failed) = wait_all_exit(procs, Duration::from_secs(5))? {
+        bail!("{failed} at the end of the run");
     }
     let us = |q: f64| hist.value_at_quantile(q) as f64 / 1000.0;
     let latency = Latency {

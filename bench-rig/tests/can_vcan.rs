@@ -97,6 +97,8 @@ struct Rig {
     bus_cfg: BusConfig,
     commands: bus::TopicPublisher<EscCommand>,
     telemetry: bus::TopicSubscriber<EscTelemetry>,
+    /// Stands in for `bench run`'s recorder, which the bridge waits for too.
+    recorder: bus::TopicSubscriber<EscTelemetry>,
     faults: bus::TopicPublisher<FaultCommand>,
     _control: bus::ControlChannel,
     _node: RoleNode,
@@ -119,6 +121,7 @@ impl Rig {
         let bus_cfg = BusConfig::for_run(&id).expect("bus");
         let node = RoleNode::create(&bus_cfg, Role::Plant).expect("node");
         let telemetry = node.subscriber::<EscTelemetry>(SubscriberOptions { buffer: 1024 }).expect("sub");
+        let recorder = node.subscriber::<EscTelemetry>(SubscriberOptions { buffer: 1024 }).expect("sub");
         let commands = node.publisher::<EscCommand>(Backpressure::default()).expect("pub");
         let faults = node.publisher::<FaultCommand>(Backpressure::default()).expect("pub");
         let control = node.control().expect("control");
@@ -147,6 +150,7 @@ impl Rig {
             bus_cfg,
             commands,
             telemetry,
+            recorder,
             faults,
             _control: control,
             _node: node,
@@ -178,6 +182,7 @@ impl Rig {
         let want = self.seq - 1;
         loop {
             let t = self.telemetry.recv(WaitStrategy::Block, Duration::from_secs(10)).expect("telemetry");
+            while self.recorder.try_recv().expect("recorder stand-in").is_some() {}
             if t.command_seq == want {
                 self.sniff_now();
                 return t;

@@ -75,6 +75,22 @@ fn rotor_2_esc_fails_monitor_switches_to_m2_bridge_zeroes_at_the_end() {
     assert_eq!(v["crashed"], false);
     assert!(leftovers(&id).is_empty(), "shm left: {:?}", leftovers(&id));
 
+    // The recording has the ESC side too: every command and the telemetry that answered it.
+    let rec = bench_rig::record::read(&tmp.path().join("run.mcap")).expect("run.mcap");
+    let count = |topic: &str| rec.iter().filter(|r| r.topic == topic).count();
+    let (cmds, tels, plants) = (count("/esc/command"), count("/esc/telemetry"), count("/plant"));
+    assert!(plants == 12_000 && cmds >= plants && tels >= plants, "plant {plants}, commands {cmds}, telemetry {tels}");
+    // Rotor 2's ESC (bit 1) went silent at 5 s: online before, offline at the end; rotor 1 stays.
+    let online = |t_ns: u64| {
+        rec.iter()
+            .filter(|r| r.topic == "/esc/telemetry" && r.log_time <= t_ns)
+            .filter_map(|r| r.body["online"].as_u64())
+            .next_back()
+            .expect("telemetry")
+    };
+    assert_eq!(online(4_000_000_000) & 0b11, 0b11, "both ESCs online before the failure");
+    assert_eq!(online(12_000_000_000) & 0b11, 0b01, "rotor 2's ESC offline after it went silent");
+
     let raw = bridge_commands(tmp.path());
     assert!(raw.len() > 12_000, "one RawCommand per cycle and spin-up step: {}", raw.len());
     assert_zeroed_at_the_end(&raw, 0.5);
