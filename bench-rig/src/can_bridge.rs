@@ -167,7 +167,7 @@ impl Bridge<'_> {
         self.tel.header = SampleHeader { flags: header.flags & (HEADER_PREROLL | HEADER_FINAL), ..header };
         self.tel.command_seq = seq;
         self.tel.fresh = fresh;
-        self.tel.online = self.tracker.online(now);
+        self.tel.online = self.tracker.online_in_answer(fresh, now);
         self.tel.bridge_state = self.il.state_code();
         self.tel.n_rotors = self.n as u32;
         let mut t = self.tel;
@@ -303,7 +303,9 @@ pub fn can_bridge(args: &CanBridgeArgs) -> anyhow::Result<ExitCode> {
             } else {
                 br.il.command_received(now);
             }
-            if c.header.is_final() {
+            // Lockstep flies the last cycle like any other and ends the run once it is answered
+            // (below): zeroing first would answer it with whatever the zero hold raced in.
+            if c.header.is_final() && !lockstep {
                 br.il.trip(now, StopReason::EndOfRun);
             }
             last = Some((c.header, c.seq));
@@ -336,6 +338,9 @@ pub fn can_bridge(args: &CanBridgeArgs) -> anyhow::Result<ExitCode> {
                 let (h, seq, fresh) = (w.header, w.seq, w.got);
                 waiting = None;
                 br.publish(&out, h, seq, fresh, now)?;
+                if h.is_final() {
+                    br.il.trip(now, StopReason::EndOfRun);
+                }
             }
         }
         br.il.tick(now);

@@ -267,6 +267,15 @@ impl EscTracker {
         self.nodes_alive(now) & status
     }
 
+    /// Rotors online in the answer to a command: those whose Status answered it (`fresh`),
+    /// plus those within the status timeout that were not waited for in vain; node alive in
+    /// both cases. A lockstep answer goes out after a timed-out wait, when every Status is
+    /// ≈ status_timeout old: judged by the wall clock alone, the ESCs that did answer would
+    /// read offline in some runs and online in others.
+    pub fn online_in_answer(&self, fresh: u32, now: u64) -> u32 {
+        self.nodes_alive(now) & (fresh | (self.online(now) & !self.silent))
+    }
+
     /// The rotors a command sent now should get a Status back from.
     pub fn expected(&self, now: u64) -> u32 {
         self.nodes_alive(now) & !self.silent
@@ -287,6 +296,24 @@ mod tests {
     use super::*;
 
     const MS: u64 = 1_000_000;
+
+    #[test]
+    fn esc_that_answered_stays_online_after_a_timed_out_wait_for_another() {
+        let mut t = EscTracker::new(3, 3000 * MS, 100 * MS);
+        for i in 0..3 {
+            t.node_status(i, 0);
+        }
+        // Command at 1000 ms: rotors 0 and 2 answer at once, rotor 1 never does.
+        t.status(0, 1000 * MS + 200_000);
+        t.status(2, 1000 * MS + 300_000);
+        let now = 1000 * MS + 100 * MS + 400_000; // the wait for rotor 1 timed out
+        t.mark_silent(0b010);
+        assert_eq!(t.online(now), 0, "by the wall clock alone every Status is too old");
+        assert_eq!(t.online_in_answer(0b101, now), 0b101);
+        // A rotor that answers again is online again.
+        t.status(1, now + MS);
+        assert_eq!(t.online_in_answer(0b111, now + MS), 0b111);
+    }
 
     fn cfg() -> InterlockConfig {
         InterlockConfig {

@@ -2,6 +2,7 @@
 //! runs this binary under tools/vcan-run with HIL_VCAN=1; in a UML guest every process of the
 //! run is inside the guest). One test at a time: they share vcan0.
 
+use std::collections::BTreeMap;
 use std::path::Path;
 use std::process::{Command, Stdio};
 use std::time::{Duration, Instant};
@@ -45,27 +46,40 @@ fn assert_zeroed_at_the_end(raw: &[(u64, Vec<i16>)], hold_s: f64) {
     assert!(span >= hold_s / 2.0, "zero commands for only {span:.3} s");
 }
 
-#[test]
-fn rotor_2_esc_fails_monitor_switches_to_m2_bridge_zeroes_at_the_end() {
-    if !vcan() {
-        return;
+/// Messages per topic, bodies only (the publish clock is kept out of the body).
+fn streams(path: &Path) -> BTreeMap<String, Vec<(u64, Value)>> {
+    let mut m: BTreeMap<String, Vec<(u64, Value)>> = BTreeMap::new();
+    for bench_rig::record::Recorded { topic, log_time, body, .. } in bench_rig::record::read(path).expect("recording") {
+        m.entry(topic).or_default().push((log_time, body));
     }
-    let tmp = TempDir::new("cane2e");
-    let id = run_id("can");
+    m
+}
+
+fn run_can_scenario(dir: &Path, id: &str) -> std::process::Output {
     let f = scenario("hexa-rotor2-fail-can.toml");
-    let out = bench_with_watchdog(
+    bench_with_watchdog(
         &[
             "run",
             f.to_str().expect("utf8"),
             "--lockstep",
             "--json",
             "--out",
-            tmp.path().to_str().expect("utf8"),
+            dir.to_str().expect("utf8"),
             "--run-id",
-            &id,
+            id,
         ],
         LIMIT,
-    );
+    )
+}
+
+#[test]
+fn rotor_2_esc_fails_monitor_switches_to_m2_bridge_zeroes_and_a_rerun_is_identical() {
+    if !vcan() {
+        return;
+    }
+    let tmp = TempDir::new("cane2e");
+    let id = run_id("can");
+    let out = run_can_scenario(tmp.path(), &id);
     assert!(out.status.success(), "stdout {}\nstderr {}", text(&out.stdout), text(&out.stderr));
     let v: Value = serde_json::from_slice(&out.stdout).expect("json summary");
     let sw = v["mode_switches"].as_array().expect("switches");
@@ -102,6 +116,21 @@ fn rotor_2_esc_fails_monitor_switches_to_m2_bridge_zeroes_at_the_end() {
     };
     let (s1, s0) = (status_of(1), status_of(0));
     assert!(s1 > 5_000 && s0 > s1 + 5_000, "Status of ESC 1: {s1}, of ESC 0: {s0}");
+
+    // Lockstep over CAN repeats itself, the ESC going silent included: every stream of a
+    // second run, the ESC commands and telemetry too, equals the first message by message.
+    let tmp2 = TempDir::new("cane2e2");
+    let out2 = run_can_scenario(tmp2.path(), &run_id("canb"));
+    assert!(out2.status.success(), "second run: {}", text(&out2.stderr));
+    let (a, b) = (streams(&tmp.path().join("run.mcap")), streams(&tmp2.path().join("run.mcap")));
+    assert_eq!(a.keys().collect::<Vec<_>>(), b.keys().collect::<Vec<_>>());
+    for (topic, ma) in &a {
+        let mb = &b[topic];
+        assert_eq!(ma.len(), mb.len(), "{topic}: message counts differ");
+        if let Some(i) = ma.iter().zip(mb).position(|(x, y)| x != y) {
+            panic!("{topic}: message {i} differs:\n{:?}\n{:?}", ma[i], mb[i]);
+        }
+    }
 }
 
 /// The pid of `role` in run `id`, from the registry `bench list` reads.
