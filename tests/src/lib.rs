@@ -22,6 +22,23 @@ pub fn scenario(name: &str) -> PathBuf {
     repo().join("configs/scenarios").join(name)
 }
 
+/// Shipped scenario `name` written to `dir/file` with its airframe path made absolute and
+/// each (from, to) edit applied; an edit that matches nothing panics, so a test cannot pass
+/// on a scenario it no longer changes.
+pub fn edited_scenario(dir: &std::path::Path, name: &str, file: &str, edits: &[(&str, &str)]) -> PathBuf {
+    let airframes = repo().join("configs/airframes/");
+    let mut text = std::fs::read_to_string(scenario(name))
+        .expect("shipped scenario")
+        .replace("\"../airframes/", &format!("\"{}", airframes.to_str().expect("utf8")));
+    for (from, to) in edits {
+        assert!(text.contains(from), "{name} has no `{from}` to edit");
+        text = text.replace(from, to);
+    }
+    let path = dir.join(file);
+    std::fs::write(&path, text).expect("write the edited scenario");
+    path
+}
+
 /// A fresh temp folder, removed on drop.
 #[derive(Debug)]
 pub struct TempDir(pub PathBuf);

@@ -154,13 +154,8 @@ fn a_run_starts_fine_after_a_kill_9_left_stale_shm() {
 #[test]
 fn malformed_scenario_names_file_line_and_field() {
     let tmp = TempDir::new("bad");
-    let f = tmp.path().join("broken.toml");
-    let good = std::fs::read_to_string(scenario("hexa-rotor2-fail.toml")).expect("read");
-    let af = hil_tests::repo().join("configs/airframes/hexa-du2015-pnpnpn.toml");
-    let bad = good
-        .replace("../airframes/hexa-du2015-pnpnpn.toml", af.to_str().expect("utf8"))
-        .replace("rotor = 2", "rotr = 2");
-    std::fs::write(&f, bad).expect("write");
+    let f =
+        hil_tests::edited_scenario(tmp.path(), "hexa-rotor2-fail.toml", "broken.toml", &[("rotor = 2", "rotr = 2")]);
     let out = bench_with_watchdog(&["run", f.to_str().expect("utf8")], LIMIT);
     assert_eq!(out.status.code(), Some(2));
     let err = text(&out.stderr);
@@ -173,14 +168,8 @@ fn malformed_scenario_names_file_line_and_field() {
 #[test]
 fn a_can_scenario_on_a_missing_interface_is_refused_before_any_role_starts() {
     let tmp = TempDir::new("nocan");
-    let f = tmp.path().join("nocan.toml");
-    let good = std::fs::read_to_string(scenario("hexa-rotor2-fail-can.toml")).expect("read");
-    let af = hil_tests::repo().join("configs/airframes/hexa-du2015-pnpnpn.toml");
-    let bad = good
-        .replace("../airframes/hexa-du2015-pnpnpn.toml", af.to_str().expect("utf8"))
-        .replace("iface = \"vcan0\"", "iface = \"nocan7\"");
-    assert_ne!(good, bad, "the CAN scenario no longer names vcan0");
-    std::fs::write(&f, bad).expect("write");
+    let edit = [("iface = \"vcan0\"", "iface = \"nocan7\"")];
+    let f = hil_tests::edited_scenario(tmp.path(), "hexa-rotor2-fail-can.toml", "nocan.toml", &edit);
     let id = run_id("nocan");
     let out = tmp.path().join("run");
     let res = bench_with_watchdog(
