@@ -183,6 +183,76 @@ fn a_can_scenario_on_a_missing_interface_is_refused_before_any_role_starts() {
     assert!(!out.join("run.mcap").exists(), "the recorder started");
 }
 
+/// Scheduling policy of `pid` (0 = SCHED_OTHER, 1 = SCHED_FIFO) and its real-time priority,
+/// from /proc/PID/stat fields 40 and 41.
+fn sched_of(pid: u32) -> Option<(u32, u32)> {
+    let stat = std::fs::read_to_string(format!("/proc/{pid}/stat")).ok()?;
+    let after_comm = &stat[stat.rfind(')')? + 2..];
+    let f: Vec<&str> = after_comm.split_whitespace().collect();
+    // after_comm starts at field 3.
+    Some((f.get(40 - 3)?.parse().ok()?, f.get(41 - 3)?.parse().ok()?)).map(|(prio, policy)| (policy, prio))
+}
+
+fn is_root() -> bool {
+    std::fs::read_to_string("/proc/self/status")
+        .is_ok_and(|s| s.lines().any(|l| l.starts_with("Uid:") && l.split_whitespace().nth(1) == Some("0")))
+}
+
+#[test]
+fn rt_priority_runs_the_chain_under_sched_fifo_and_says_why_when_it_cannot() {
+    let out = bench_with_watchdog(&["run", "--rt-priority", "50", "--wait", "spin"], LIMIT);
+    assert_eq!(out.status.code(), Some(2));
+    assert!(text(&out.stderr).contains("--wait block or yield"), "{}", text(&out.stderr));
+    let out = bench_with_watchdog(&["run", "--rt-priority", "0"], LIMIT);
+    assert_eq!(out.status.code(), Some(2), "priority 0 is not a SCHED_FIFO priority");
+    if !is_root() {
+        // Without the privilege, the refusal comes before any role starts.
+        let out = bench_with_watchdog(&["run", "--realtime", "--rt-priority", "50"], LIMIT);
+        assert!(!out.status.success());
+        assert!(text(&out.stderr).contains("not permitted to use SCHED_FIFO"), "{}", text(&out.stderr));
+        return;
+    }
+    // As root: an unprivileged user (setpriv, util-linux) is refused with what to grant.
+    let np = Command::new("setpriv")
+        .args(["--reuid", "65534", "--regid", "65534", "--clear-groups"])
+        .arg(bench_exe())
+        .args(["run", "--realtime", "--rt-priority", "50", "--duration-s", "1"])
+        .current_dir("/")
+        .output()
+        .expect("setpriv runs");
+    assert!(!np.status.success());
+    assert!(text(&np.stderr).contains("not permitted to use SCHED_FIFO"), "{}", text(&np.stderr));
+    // And root gets it: plant, observer and monitor under SCHED_FIFO 50, the injector not.
+    let tmp = TempDir::new("fifo");
+    let id = run_id("fifo");
+    let child = Command::new(bench_exe())
+        .args(["run", "--realtime", "--duration-s", "3", "--rt-priority", "50", "--run-id", &id])
+        .args(["--out", tmp.path().to_str().expect("utf8")])
+        .stdout(Stdio::piped())
+        .stderr(Stdio::piped())
+        .spawn()
+        .expect("bench run starts");
+    let start = Instant::now();
+    let mut seen = BTreeMap::new();
+    for role in ["plant", "observer", "monitor", "fault-injector"] {
+        let pid = role_pid(&id, role);
+        loop {
+            let s = sched_of(pid);
+            if s == Some((1, 50)) || role == "fault-injector" || start.elapsed() > Duration::from_secs(10) {
+                seen.insert(role, s);
+                break;
+            }
+            std::thread::sleep(Duration::from_millis(20));
+        }
+    }
+    let out = wait_with_watchdog(child, LIMIT);
+    for role in ["plant", "observer", "monitor"] {
+        assert_eq!(seen[role], Some((1, 50)), "{role} not under SCHED_FIFO 50: {seen:?}");
+    }
+    assert_eq!(seen["fault-injector"].map(|s| s.0), Some(0), "{seen:?}");
+    assert!(!text(&out.stderr).contains("rt-priority"), "{}", text(&out.stderr));
+}
+
 #[test]
 fn bench_inject_fails_a_rotor_on_a_running_bench() {
     let tmp = TempDir::new("inject");
