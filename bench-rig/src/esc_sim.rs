@@ -292,11 +292,7 @@ pub fn esc_sim(args: &EscSimArgs) -> anyhow::Result<ExitCode> {
                     pending.push((f.header.cycle, kind));
                 }
             }
-            while let Some(c) = l.commands.try_recv()? {
-                if c.header.flags & HEADER_PREROLL == 0 {
-                    cycle = cycle.max(c.header.cycle);
-                }
-            }
+            follow_cycle(l, &mut cycle)?;
             let _ = l.faults.drain_wakeups();
             let _ = l.commands.drain_wakeups();
             while let Some(c) = l.control.poll()? {
@@ -328,6 +324,12 @@ pub fn esc_sim(args: &EscSimArgs) -> anyhow::Result<ExitCode> {
                 commanded = true;
                 last_command = now;
                 if clock == Clock::Lockstep {
+                    // The plant published this cycle's EscCommand before the bridge sent this
+                    // RawCommand, but maybe after the drain at the top of the loop: take it now,
+                    // or a fault due this cycle would land one cycle late in some runs.
+                    if let Some(l) = &link {
+                        follow_cycle(l, &mut cycle)?;
+                    }
                     apply_due(&mut pending, cycle, &mut motors, scenario.as_ref(), max_rpm);
                     for m in &mut motors {
                         m.step(dt_s, tau);
@@ -381,6 +383,16 @@ pub fn esc_sim(args: &EscSimArgs) -> anyhow::Result<ExitCode> {
     let s = rx.stats();
     tracing::info!(transfers = s.transfers, errors = s.errors(), "esc-sim done");
     Ok(ExitCode::SUCCESS)
+}
+
+/// The run's cycle clock: the latest cycle of the plant's EscCommands (spin-up excluded).
+fn follow_cycle(l: &RunLink, cycle: &mut u64) -> anyhow::Result<()> {
+    while let Some(c) = l.commands.try_recv()? {
+        if c.header.flags & HEADER_PREROLL == 0 {
+            *cycle = (*cycle).max(c.header.cycle);
+        }
+    }
+    Ok(())
 }
 
 fn apply_due(
