@@ -1,6 +1,7 @@
 //! Helpers for the end-to-end tests: the real `bench` binary, a watchdog on every child,
 //! and per-test run ids so parallel tests never share an iceoryx2 prefix.
 
+use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
 use std::process::{Child, Command, ExitStatus, Output, Stdio};
 use std::time::{Duration, Instant};
@@ -37,6 +38,34 @@ pub fn edited_scenario(dir: &std::path::Path, name: &str, file: &str, edits: &[(
     let path = dir.join(file);
     std::fs::write(&path, text).expect("write the edited scenario");
     path
+}
+
+/// A recording's messages per topic as (log time, body); the body leaves out the publish
+/// clock, so two runs of one scenario compare message by message.
+pub fn streams(path: &Path) -> BTreeMap<String, Vec<(u64, serde_json::Value)>> {
+    let mut m: BTreeMap<String, Vec<(u64, serde_json::Value)>> = BTreeMap::new();
+    for bench_rig::record::Recorded { topic, log_time, body, .. } in bench_rig::record::read(path).expect("recording") {
+        m.entry(topic).or_default().push((log_time, body));
+    }
+    m
+}
+
+/// The pid of `role` in run `id`, from the registry `bench list` reads; panics if the run
+/// has not registered within `within`.
+pub fn role_pid(id: &str, role: &str, within: Duration) -> u32 {
+    let start = Instant::now();
+    loop {
+        let p = Path::new("/tmp/hil/runs").join(format!("{id}.json"));
+        if let Some(v) = std::fs::read(&p).ok().and_then(|b| serde_json::from_slice::<serde_json::Value>(&b).ok()) {
+            for r in v["roles"].as_array().expect("roles") {
+                if r[0] == role {
+                    return r[1].as_u64().expect("pid") as u32;
+                }
+            }
+        }
+        assert!(start.elapsed() < within, "run {id} never registered");
+        std::thread::sleep(Duration::from_millis(50));
+    }
 }
 
 /// A fresh temp folder, removed on drop.

@@ -5,24 +5,18 @@ use std::collections::BTreeMap;
 use std::process::{Command, Stdio};
 use std::time::{Duration, Instant};
 
-use bench_rig::record::{Recorded, read};
-use hil_tests::{TempDir, bench_exe, bench_with_watchdog, leftovers, run_id, scenario, wait_with_watchdog};
+use bench_rig::record::read;
+use hil_tests::{
+    TempDir, bench_exe, bench_with_watchdog, leftovers, role_pid, run_id, scenario, streams, wait_with_watchdog,
+};
 use serde_json::Value;
 
 const LIMIT: Duration = Duration::from_secs(120);
+/// How long a run may take to register its roles.
+const REGISTERED: Duration = Duration::from_secs(20);
 
 fn text(b: &[u8]) -> String {
     String::from_utf8_lossy(b).into_owned()
-}
-
-/// Messages per topic, bodies only: every field but the publish clock, which the recorder
-/// keeps out of the body.
-fn streams(path: &std::path::Path) -> BTreeMap<String, Vec<(u64, Value)>> {
-    let mut m: BTreeMap<String, Vec<(u64, Value)>> = BTreeMap::new();
-    for Recorded { topic, log_time, body, .. } in read(path).expect("recording readable") {
-        m.entry(topic).or_default().push((log_time, body));
-    }
-    m
 }
 
 #[test]
@@ -88,23 +82,6 @@ fn start_realtime(id: &str, dir: &std::path::Path, seconds: &str) -> std::proces
         .expect("bench run starts")
 }
 
-/// The pid of `role` in run `id`, from the registry `bench list` reads.
-fn role_pid(id: &str, role: &str) -> u32 {
-    let start = Instant::now();
-    loop {
-        let p = std::path::Path::new("/tmp/hil/runs").join(format!("{id}.json"));
-        if let Some(v) = std::fs::read(&p).ok().and_then(|b| serde_json::from_slice::<Value>(&b).ok()) {
-            for r in v["roles"].as_array().expect("roles") {
-                if r[0] == role {
-                    return r[1].as_u64().expect("pid") as u32;
-                }
-            }
-        }
-        assert!(start.elapsed() < Duration::from_secs(20), "run {id} never registered");
-        std::thread::sleep(Duration::from_millis(50));
-    }
-}
-
 fn kill9(pid: u32) {
     let ok = Command::new("kill").args(["-9", &pid.to_string()]).status().expect("kill");
     assert!(ok.success());
@@ -115,7 +92,7 @@ fn killing_the_observer_stops_the_run_cleanly() {
     let tmp = TempDir::new("killobs");
     let id = run_id("kob");
     let child = start_realtime(&id, tmp.path(), "30");
-    let obs = role_pid(&id, "observer");
+    let obs = role_pid(&id, "observer", REGISTERED);
     std::thread::sleep(Duration::from_millis(800));
     kill9(obs);
     let out = wait_with_watchdog(child, LIMIT);
@@ -132,7 +109,8 @@ fn a_run_starts_fine_after_a_kill_9_left_stale_shm() {
     let tmp = TempDir::new("stale");
     let id = run_id("stl");
     let child = start_realtime(&id, &tmp.path().join("dead"), "30");
-    let pids: Vec<u32> = ["plant", "observer", "monitor", "fault-injector"].iter().map(|r| role_pid(&id, r)).collect();
+    let pids: Vec<u32> =
+        ["plant", "observer", "monitor", "fault-injector"].iter().map(|r| role_pid(&id, r, REGISTERED)).collect();
     std::thread::sleep(Duration::from_millis(500));
     kill9(child.id());
     for p in pids {
@@ -235,7 +213,7 @@ fn rt_priority_runs_the_chain_under_sched_fifo_and_says_why_when_it_cannot() {
     let start = Instant::now();
     let mut seen = BTreeMap::new();
     for role in ["plant", "observer", "monitor", "fault-injector"] {
-        let pid = role_pid(&id, role);
+        let pid = role_pid(&id, role, REGISTERED);
         loop {
             let s = sched_of(pid);
             if s == Some((1, 50)) || role == "fault-injector" || start.elapsed() > Duration::from_secs(10) {
@@ -271,7 +249,7 @@ fn bench_inject_fails_a_rotor_on_a_running_bench() {
         .stderr(Stdio::piped())
         .spawn()
         .expect("start");
-    role_pid(&id, "fault-injector");
+    role_pid(&id, "fault-injector", REGISTERED);
     std::thread::sleep(Duration::from_millis(1500));
     let list = Command::new(bench_exe()).arg("list").output().expect("list");
     assert!(text(&list.stdout).contains(&id), "{}", text(&list.stdout));

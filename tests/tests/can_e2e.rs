@@ -2,14 +2,15 @@
 //! runs this binary under tools/vcan-run with HIL_VCAN=1; in a UML guest every process of the
 //! run is inside the guest). One test at a time: they share vcan0.
 
-use std::collections::BTreeMap;
 use std::path::Path;
 use std::process::{Command, Stdio};
 use std::time::{Duration, Instant};
 
 use bench_rig::can_io::{decode_capture, vcan_gate};
 use bench_rig::dronecan::Message;
-use hil_tests::{TempDir, bench_exe, bench_with_watchdog, leftovers, run_id, scenario, wait_with_watchdog};
+use hil_tests::{
+    TempDir, bench_exe, bench_with_watchdog, leftovers, role_pid, run_id, scenario, streams, wait_with_watchdog,
+};
 use serde_json::Value;
 
 const LIMIT: Duration = Duration::from_secs(900);
@@ -44,15 +45,6 @@ fn assert_zeroed_at_the_end(raw: &[(u64, Vec<i16>)], hold_s: f64) {
     // Half the hold at least: a guest with one CPU may starve the bridge near the end of the
     // hold, so no tighter timing claim here (the interlock unit tests check the hold itself).
     assert!(span >= hold_s / 2.0, "zero commands for only {span:.3} s");
-}
-
-/// Messages per topic, bodies only (the publish clock is kept out of the body).
-fn streams(path: &Path) -> BTreeMap<String, Vec<(u64, Value)>> {
-    let mut m: BTreeMap<String, Vec<(u64, Value)>> = BTreeMap::new();
-    for bench_rig::record::Recorded { topic, log_time, body, .. } in bench_rig::record::read(path).expect("recording") {
-        m.entry(topic).or_default().push((log_time, body));
-    }
-    m
 }
 
 fn run_can_scenario(dir: &Path, id: &str) -> std::process::Output {
@@ -90,15 +82,16 @@ fn rotor_2_esc_fails_monitor_switches_to_m2_bridge_zeroes_and_a_rerun_is_identic
     assert!(leftovers(&id).is_empty(), "shm left: {:?}", leftovers(&id));
 
     // The recording has the ESC side too: every command and the telemetry that answered it.
-    let rec = bench_rig::record::read(&tmp.path().join("run.mcap")).expect("run.mcap");
-    let count = |topic: &str| rec.iter().filter(|r| r.topic == topic).count();
+    let a = streams(&tmp.path().join("run.mcap"));
+    let count = |topic: &str| a.get(topic).map_or(0, Vec::len);
     let (cmds, tels, plants) = (count("/esc/command"), count("/esc/telemetry"), count("/plant"));
     assert!(plants == 12_000 && cmds >= plants && tels >= plants, "plant {plants}, commands {cmds}, telemetry {tels}");
     // Rotor 2's ESC (bit 1) went silent at 5 s: online before, offline at the end; rotor 1 stays.
     let online = |t_ns: u64| {
-        rec.iter()
-            .filter(|r| r.topic == "/esc/telemetry" && r.log_time <= t_ns)
-            .filter_map(|r| r.body["online"].as_u64())
+        a["/esc/telemetry"]
+            .iter()
+            .filter(|(t, _)| *t <= t_ns)
+            .filter_map(|(_, body)| body["online"].as_u64())
             .next_back()
             .expect("telemetry")
     };
@@ -122,7 +115,7 @@ fn rotor_2_esc_fails_monitor_switches_to_m2_bridge_zeroes_and_a_rerun_is_identic
     let tmp2 = TempDir::new("cane2e2");
     let out2 = run_can_scenario(tmp2.path(), &run_id("canb"));
     assert!(out2.status.success(), "second run: {}", text(&out2.stderr));
-    let (a, b) = (streams(&tmp.path().join("run.mcap")), streams(&tmp2.path().join("run.mcap")));
+    let b = streams(&tmp2.path().join("run.mcap"));
     assert_eq!(a.keys().collect::<Vec<_>>(), b.keys().collect::<Vec<_>>());
     for (topic, ma) in &a {
         let mb = &b[topic];
@@ -130,23 +123,6 @@ fn rotor_2_esc_fails_monitor_switches_to_m2_bridge_zeroes_and_a_rerun_is_identic
         if let Some(i) = ma.iter().zip(mb).position(|(x, y)| x != y) {
             panic!("{topic}: message {i} differs:\n{:?}\n{:?}", ma[i], mb[i]);
         }
-    }
-}
-
-/// The pid of `role` in run `id`, from the registry `bench list` reads.
-fn role_pid(id: &str, role: &str) -> u32 {
-    let start = Instant::now();
-    loop {
-        let p = Path::new("/tmp/hil/runs").join(format!("{id}.json"));
-        if let Some(v) = std::fs::read(&p).ok().and_then(|b| serde_json::from_slice::<Value>(&b).ok()) {
-            for r in v["roles"].as_array().expect("roles") {
-                if r[0] == role {
-                    return r[1].as_u64().expect("pid") as u32;
-                }
-            }
-        }
-        assert!(start.elapsed() < Duration::from_secs(60), "run {id} never registered");
-        std::thread::sleep(Duration::from_millis(50));
     }
 }
 
@@ -164,7 +140,7 @@ fn a_dead_role_makes_the_bridge_zero_the_motors() {
         .stderr(Stdio::piped())
         .spawn()
         .expect("bench run starts");
-    let obs = role_pid(&id, "observer");
+    let obs = role_pid(&id, "observer", Duration::from_secs(60));
     // Let it arm and fly: wait until the capture shows non-zero commands.
     let start = Instant::now();
     while !bridge_commands_exist(tmp.path()) {
