@@ -11,11 +11,10 @@ use std::time::Duration;
 use criterion::Criterion;
 use hil_harness::Scenario;
 use hil_harness::bus::{self, Backpressure, BusConfig, RoleNode, SubscriberOptions, WaitStrategy};
-use hil_harness::samples::{DisturbanceEstimate, PlantSample, Role, SafetyVerdict};
+use hil_harness::wire::{DisturbanceEstimate, PlantSample, Role, SafetyVerdict};
 use iceoryx2::prelude::*;
+use monitor::{DisturbanceObserver, SafetyMonitor, wire};
 use sim_plant::PlantLoop;
-use sim_plant::closed_loop::{disturbance_observer, safety_monitor};
-use sim_plant::wire;
 
 const CHILD: &str = "HIL_IPC_BENCH_CHILD";
 const TIMEOUT: Duration = Duration::from_secs(10);
@@ -36,7 +35,7 @@ fn observer_child(b: &BusConfig) {
     let node = RoleNode::create(b, Role::Observer).expect("node");
     let input = node.subscriber::<PlantSample>(SubscriberOptions::default()).expect("sub");
     let out = node.publisher::<DisturbanceEstimate>(Backpressure::default()).expect("pub");
-    let mut obs = disturbance_observer(&s).expect("observer");
+    let mut obs = DisturbanceObserver::for_scenario(&s).expect("observer");
     while let Ok(p) = input.recv(WaitStrategy::Block, TIMEOUT) {
         let est = obs.step(&wire::measurement(&p));
         let mut e = wire::estimate_sample(p.header.cycle, &est, p.header.t_sim_ns);
@@ -49,7 +48,7 @@ fn monitor_child(b: &BusConfig) {
     let node = RoleNode::create(b, Role::Monitor).expect("node");
     let input = node.subscriber::<DisturbanceEstimate>(SubscriberOptions::default()).expect("sub");
     let out = node.publisher::<SafetyVerdict>(Backpressure::default()).expect("pub");
-    let mut mon = safety_monitor(&s).expect("monitor");
+    let mut mon = SafetyMonitor::for_scenario(&s).expect("monitor");
     while let Ok(e) = input.recv(WaitStrategy::Block, TIMEOUT) {
         let v = mon.step(e.header.cycle, &wire::estimate(&e));
         out.publish(&mut wire::verdict_sample(&v, e.header.t_sim_ns)).expect("publish");
@@ -161,13 +160,13 @@ fn benches(c: &mut Criterion) {
         out.wait_for_subscribers(1, TIMEOUT).expect("observer up");
         let s = scenario();
         let mut plant = PlantLoop::new(&s).expect("plant");
-        let dt_ns = (1e9 / f64::from(s.rate_hz)) as u64;
+        let dt_ns = s.dt_ns();
         let n = s.airframe.n_rotors();
         // The monitor's publisher exists once the verdict arrives: prime the chain.
         let mut k = 0u64;
         let mut step = |k: u64| {
             let o = plant.cycle(k, &[], None);
-            out.publish(&mut wire::plant_sample(&o, n, dt_ns)).expect("publish");
+            out.publish(&mut o.to_sample(n, dt_ns)).expect("publish");
             verdicts.recv_cycle(k, WaitStrategy::Block, TIMEOUT).expect("verdict")
         };
         step(k);

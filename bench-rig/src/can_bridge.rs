@@ -12,8 +12,8 @@ use std::time::Duration;
 use anyhow::{Context, bail};
 use clap::Args;
 use hil_harness::bus::{self, Backpressure, RoleNode, SubscriberOptions};
-use hil_harness::can::CanConfig;
-use hil_harness::samples::{EscCommand, EscTelemetry, HEADER_FINAL, HEADER_PREROLL, Role, SampleHeader, control_kind};
+use hil_harness::config::can::CanConfig;
+use hil_harness::wire::{EscCommand, EscTelemetry, HEADER_FINAL, HEADER_PREROLL, Role, SampleHeader, control_kind};
 use hil_harness::{MAX_ROTORS, Scenario};
 
 use crate::can_io::{BusFrame, CanBus, Capture, wait_any};

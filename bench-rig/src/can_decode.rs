@@ -8,7 +8,7 @@ use anyhow::Context;
 use clap::{Args, Subcommand};
 use serde::Serialize;
 
-use crate::CliError;
+use crate::cli::CliError;
 use crate::dronecan::{self, DecodedLog, LoggedTransfer, Message};
 
 #[derive(Debug, Args)]

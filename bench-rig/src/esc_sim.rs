@@ -12,9 +12,9 @@ use anyhow::{Context, bail};
 use clap::Args;
 use hil_harness::Scenario;
 use hil_harness::bus::{self, BusConfig, RoleNode, SubscriberOptions};
-use hil_harness::can::Curve;
-use hil_harness::samples::{EscCommand, FaultCommand, HEADER_FINAL, HEADER_PREROLL, Role, control_kind};
-use hil_harness::scenario::FaultKind;
+use hil_harness::config::can::Curve;
+use hil_harness::config::scenario::FaultKind;
+use hil_harness::wire::{EscCommand, FaultCommand, HEADER_FINAL, HEADER_PREROLL, Role, control_kind};
 use rand::SeedableRng;
 use rand_distr::{Distribution, StandardNormal};
 use rand_pcg::Pcg64Mcg;
@@ -40,7 +40,7 @@ pub enum EscFault {
 pub fn parse_fault(s: &str) -> Result<(u8, EscFault), String> {
     let (i, f) = s.split_once('=').ok_or_else(|| format!("expected ESC=FAULT such as 2=silent, got `{s}`"))?;
     let i: u8 = i.trim().parse().map_err(|_| format!("ESC index `{i}` is not a number 0..=19"))?;
-    if i > hil_harness::can::MAX_ESC_INDEX {
+    if i > hil_harness::config::can::MAX_ESC_INDEX {
         return Err(format!("ESC index {i} outside 0..=19"));
     }
     let num = |v: &str, what: &str| -> Result<f64, String> {

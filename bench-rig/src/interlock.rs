@@ -3,7 +3,7 @@
 //! in times (CLOCK_MONOTONIC ns) and events, and sends what this says.
 
 use hil_harness::MAX_ROTORS;
-use hil_harness::samples::bridge_state;
+use hil_harness::wire::bridge_state;
 
 /// Why the bridge zeroes its commands.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]

@@ -12,8 +12,8 @@ use std::time::{Duration, Instant};
 use bench_rig::can_io::{BusFrame, CanBus, CanIoError, vcan_gate};
 use bench_rig::dronecan::{DEFAULT_TRANSFER_TIMEOUT_NS, Message, RawCommand, Receiver, Transmitter};
 use hil_harness::bus::{self, Backpressure, BusConfig, RoleNode, SubscriberOptions, WaitStrategy};
-use hil_harness::samples::{EscCommand, EscTelemetry, FaultCommand, HEADER_FINAL, Role, SampleHeader, bridge_state};
-use hil_harness::scenario::FaultKind;
+use hil_harness::config::scenario::FaultKind;
+use hil_harness::wire::{EscCommand, EscTelemetry, FaultCommand, HEADER_FINAL, Role, SampleHeader, bridge_state};
 
 const IFACE: &str = "vcan0";
 

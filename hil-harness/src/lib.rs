@@ -1,16 +1,18 @@
-//! The wiring of the bench: config schemas (airframes, later scenarios), and the
-//! fixed-layout samples and bus that the roles share. Depends on no other crate here.
+//! The wiring of the bench, below every other crate here:
+//! - [`config`]: the file schemas (airframes, scenarios, the `[can]` table, budgets), with
+//!   errors at file:line:column; no IPC;
+//! - [`wire`]: the fixed-layout samples the roles exchange, and [`wire::Mode`] /
+//!   [`wire::Model`], defined once;
+//! - [`bus`] (default feature `bus`): the iceoryx2 runtime. The math crates build without it.
 
-pub mod airframe;
-pub mod budgets;
-pub mod bus;
-pub mod can;
 pub mod config;
-pub mod samples;
-pub mod scenario;
+pub mod wire;
 
-pub use airframe::{Airframe, AirframeError, Rotor, Spin};
-pub use scenario::{Scenario, ScenarioError};
+#[cfg(feature = "bus")]
+pub mod bus;
+
+pub use config::airframe::{Airframe, AirframeError, Rotor, Spin};
+pub use config::scenario::{Scenario, ScenarioError};
 
 /// Largest rotor count a sample or an effectiveness matrix can carry.
 pub const MAX_ROTORS: usize = 8;

@@ -6,7 +6,7 @@ use std::time::Duration;
 
 use common::{TestRun, child_entry, spawn_child, wait_child};
 use hil_harness::bus::{self, Backpressure, BusError, RoleNode, SubscriberOptions, WaitStrategy};
-use hil_harness::samples::{DisturbanceEstimate, PlantSample, Role, SampleHeader};
+use hil_harness::wire::{DisturbanceEstimate, PlantSample, Role, SampleHeader};
 use rustix::process::{Pid, Signal, kill_process};
 
 const TIMEOUT: Duration = Duration::from_secs(10);

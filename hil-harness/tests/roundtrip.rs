@@ -6,7 +6,7 @@ use std::time::Duration;
 
 use common::TestRun;
 use hil_harness::bus::{self, Backpressure, RoleNode, SubscriberOptions, WaitStrategy};
-use hil_harness::samples::{PlantSample, Role, SafetyVerdict, SampleHeader, Topic};
+use hil_harness::wire::{PlantSample, Role, SafetyVerdict, SampleHeader, Topic};
 
 const TIMEOUT: Duration = Duration::from_secs(5);
 

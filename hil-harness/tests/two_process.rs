@@ -6,7 +6,7 @@ use std::time::Duration;
 
 use common::{TestRun, child_entry, spawn_child, wait_child};
 use hil_harness::bus::{self, Backpressure, BusError, RoleNode, SubscriberOptions, WaitStrategy};
-use hil_harness::samples::{DisturbanceEstimate, HEADER_FINAL, PlantSample, Role, SampleHeader, control_kind};
+use hil_harness::wire::{DisturbanceEstimate, HEADER_FINAL, PlantSample, Role, SampleHeader, control_kind};
 
 const CYCLES: u64 = 10_000;
 const TIMEOUT: Duration = Duration::from_secs(10);

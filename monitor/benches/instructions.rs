@@ -6,7 +6,7 @@ use std::hint::black_box;
 use std::path::Path;
 
 use gungraun::{Callgrind, EventKind, LibraryBenchmarkConfig, library_benchmark, library_benchmark_group, main};
-use hil_harness::budgets::Budgets;
+use hil_harness::config::budgets::Budgets;
 use hil_harness::{Airframe, MAX_ROTORS, Scenario};
 use monitor::{
     Authority, DisturbanceObserver, Estimate, Measurement, ModelAuthority, MonitorSettings, ObserverTuning,

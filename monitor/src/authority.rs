@@ -2,6 +2,7 @@
 //! the ACAI ρ(d, ∂Ω) (seed eq. 7), the degree of controllability σ (eq. 9–10) and the
 //! input-dependent safety measure s (eq. 14).
 
+pub use hil_harness::wire::Model;
 use hil_harness::{Airframe, MAX_ROTORS};
 use nalgebra::{SMatrix, SVector, Vector4};
 
@@ -9,61 +10,6 @@ use crate::linalg::symmetric_eigen;
 
 /// Most (n−1)-subsets of 8 columns: C(8, 3) for n = 4.
 pub const MAX_FACETS: usize = 56;
-
-/// The three models of the seed: M1 4-DoF, M2 yaw given up, M3 level only.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
-pub enum Model {
-    M1,
-    M2,
-    M3,
-}
-
-impl Model {
-    pub const ALL: [Model; 3] = [Model::M1, Model::M2, Model::M3];
-
-    /// Rows of B_f (and of d) that the model keeps.
-    pub fn rows(self) -> &'static [usize] {
-        match self {
-            Model::M1 => &[0, 1, 2, 3],
-            Model::M2 => &[0, 1, 2],
-            Model::M3 => &[1, 2],
-        }
-    }
-
-    pub fn index(self) -> usize {
-        match self {
-            Model::M1 => 0,
-            Model::M2 => 1,
-            Model::M3 => 2,
-        }
-    }
-
-    pub fn name(self) -> &'static str {
-        match self {
-            Model::M1 => "m1",
-            Model::M2 => "m2",
-            Model::M3 => "m3",
-        }
-    }
-}
-
-impl std::fmt::Display for Model {
-    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
-        f.write_str(self.name())
-    }
-}
-
-impl std::str::FromStr for Model {
-    type Err = String;
-    fn from_str(s: &str) -> Result<Self, Self::Err> {
-        match s.to_ascii_lowercase().as_str() {
-            "m1" => Ok(Model::M1),
-            "m2" => Ok(Model::M2),
-            "m3" => Ok(Model::M3),
-            _ => Err(format!("unknown model `{s}`: expected m1, m2 or m3")),
-        }
-    }
-}
 
 #[derive(Debug, Clone, PartialEq, thiserror::Error)]
 pub enum AuthorityError {

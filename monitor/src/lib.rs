@@ -6,10 +6,12 @@ pub mod linalg;
 pub mod modes;
 pub mod observer;
 pub mod safety;
+pub mod wire;
 
 pub use authority::{
-    AttainableSet, Authority, AuthorityError, Model, ModelAuthority, acai_lower_bound, doc_from_rho, safety_measure,
+    AttainableSet, Authority, AuthorityError, ModelAuthority, acai_lower_bound, doc_from_rho, safety_measure,
 };
-pub use modes::{Mode, ModeFilter, select_mode};
+pub use hil_harness::wire::{Mode, Model};
+pub use modes::{ModeFilter, select_mode};
 pub use observer::{DisturbanceObserver, Estimate, Measurement, ObserverTuning};
 pub use safety::{MonitorSettings, SafetyMonitor, Validity, Verdict};

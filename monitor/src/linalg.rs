@@ -1,7 +1,13 @@
 //! Small fixed-size linear algebra that nalgebra's const-generic API does not reach
-//! without heavy trait bounds.
+//! without heavy trait bounds, and the one angle wrap every crate uses.
 
 use nalgebra::{SMatrix, SVector};
+
+/// An angle wrapped into [−π, π): yaw errors and innovations take the short way round.
+pub fn wrap_angle(a: f64) -> f64 {
+    let two_pi = std::f64::consts::TAU;
+    a - two_pi * ((a + std::f64::consts::PI) / two_pi).floor()
+}
 
 /// Eigen-decomposition of a symmetric N×N matrix by cyclic Jacobi rotations.
 /// Returns (eigenvalues, eigenvectors as columns). No allocation; N ≤ 4 converges in a

@@ -1,67 +1,6 @@
 //! Mode selection (seed Table 1) and a dwell-time filter against chattering.
 
-/// Control mode of the switching framework.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, PartialOrd, Ord)]
-pub enum Mode {
-    /// Full 4-DoF control.
-    M1,
-    /// Yaw given up.
-    M2,
-    /// Level only, controlled descent.
-    M3,
-    /// No model is safe: land or terminate.
-    Land,
-}
-
-impl Mode {
-    pub fn name(self) -> &'static str {
-        match self {
-            Mode::M1 => "M1",
-            Mode::M2 => "M2",
-            Mode::M3 => "M3",
-            Mode::Land => "LAND",
-        }
-    }
-
-    /// Wire code: 1..=3 for M1..M3, 4 for land (0 is reserved for "invalid").
-    pub fn code(self) -> u32 {
-        match self {
-            Mode::M1 => 1,
-            Mode::M2 => 2,
-            Mode::M3 => 3,
-            Mode::Land => 4,
-        }
-    }
-
-    pub fn from_code(code: u32) -> Option<Mode> {
-        match code {
-            1 => Some(Mode::M1),
-            2 => Some(Mode::M2),
-            3 => Some(Mode::M3),
-            4 => Some(Mode::Land),
-            _ => None,
-        }
-    }
-}
-
-impl std::fmt::Display for Mode {
-    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
-        f.write_str(self.name())
-    }
-}
-
-impl std::str::FromStr for Mode {
-    type Err = String;
-    fn from_str(s: &str) -> Result<Self, Self::Err> {
-        match s.to_ascii_uppercase().as_str() {
-            "M1" => Ok(Mode::M1),
-            "M2" => Ok(Mode::M2),
-            "M3" => Ok(Mode::M3),
-            "LAND" => Ok(Mode::Land),
-            _ => Err(format!("unknown mode `{s}`: expected M1, M2, M3 or LAND")),
-        }
-    }
-}
+pub use hil_harness::wire::Mode;
 
 /// Table 1: the most capable model whose measure is positive. Where Table 1 lists no row
 /// (e.g. s1 > 0 but s3 ≤ 0) the priority order decides, as DESIGN §2 states. NaN is never

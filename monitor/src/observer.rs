@@ -17,6 +17,7 @@
 //! longer holds (yaw rate couples into the roll and pitch angle rates), and that model
 //! error would land in d̂. The gyro measures ω itself, which is all d_τ needs.
 
+use crate::linalg::wrap_angle;
 use nalgebra::{Matrix4, SMatrix, SVector, Vector4};
 
 const NX: usize = 12;
@@ -111,12 +112,12 @@ pub struct DisturbanceObserver {
     rejected: u64,
 }
 
-fn wrap_angle(a: f64) -> f64 {
-    let two_pi = std::f64::consts::TAU;
-    a - two_pi * ((a + std::f64::consts::PI) / two_pi).floor()
-}
-
 impl DisturbanceObserver {
+    /// The observer a scenario configures, initialised at its hover.
+    pub fn for_scenario(s: &hil_harness::Scenario) -> Result<Self, ObserverError> {
+        Self::new(ObserverTuning::for_scenario(s), s.initial.altitude_m)
+    }
+
     /// A filter initialised at hover at `altitude_m` with d = [m g, 0, 0, 0].
     pub fn new(tuning: ObserverTuning, altitude_m: f64) -> Result<Self, ObserverError> {
         let t = &tuning;

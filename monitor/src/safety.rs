@@ -78,10 +78,22 @@ pub struct SafetyMonitor {
     invalid: u64,
 }
 
+impl Verdict {
+    /// The mode this verdict asks the plant to fly; an invalid verdict asks for nothing.
+    pub fn requested_mode(&self) -> Option<Mode> {
+        (self.validity == Validity::Valid).then_some(self.mode)
+    }
+}
+
 impl SafetyMonitor {
     pub fn new(authority: Authority, settings: MonitorSettings) -> Self {
         let filter = ModeFilter::with_confirmation(Mode::M1, settings.min_dwell_cycles, settings.confirm_cycles);
         SafetyMonitor { authority, settings, filter, invalid: 0 }
+    }
+
+    /// The monitor a scenario configures: nominal Ω (the fault is unknown to it).
+    pub fn for_scenario(s: &hil_harness::Scenario) -> Result<Self, crate::AuthorityError> {
+        Ok(Self::new(Authority::new(&s.airframe, &[1.0; hil_harness::MAX_ROTORS])?, MonitorSettings::for_scenario(s)))
     }
 
     /// Replace Ω, e.g. after an operator declares a known rotor fault.

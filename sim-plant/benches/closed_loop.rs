@@ -6,7 +6,7 @@ use std::path::Path;
 
 use criterion::{Criterion, criterion_group, criterion_main};
 use hil_harness::Scenario;
-use hil_harness::scenario::Allocation;
+use hil_harness::config::scenario::Allocation;
 use sim_plant::{ClosedLoop, PlantLoop};
 
 fn scenario(alloc: Allocation) -> Scenario {

@@ -6,7 +6,7 @@ use std::path::Path;
 
 use gungraun::{Callgrind, EventKind, LibraryBenchmarkConfig, library_benchmark, library_benchmark_group, main};
 use hil_harness::Scenario;
-use hil_harness::budgets::Budgets;
+use hil_harness::config::budgets::Budgets;
 use sim_plant::{PlantLoop, PlantOutput};
 
 fn limit(name: &str) -> LibraryBenchmarkConfig {

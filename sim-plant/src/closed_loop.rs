@@ -1,14 +1,13 @@
 //! The closed loop in one process: plant + controller, observer and monitor, stepped through
 //! exactly the functions the separate roles call. Also the run summary and expectations.
 
-use hil_harness::samples::{
-    DisturbanceEstimate, PLANT_CRASHED, PLANT_LANDED, PlantSample, Role, SafetyVerdict, verdict_reason,
+use hil_harness::config::scenario::{Expect, FaultKind, Sign};
+use hil_harness::wire::{
+    DisturbanceEstimate, PLANT_CRASHED, PLANT_LANDED, PlantSample, Role, SafetyVerdict, SampleHeader, verdict_reason,
 };
-use hil_harness::scenario::{Expect, FaultKind, Sign};
 use hil_harness::{MAX_ROTORS, Scenario};
 use monitor::{
-    Authority, AuthorityError, DisturbanceObserver, Estimate, Measurement, Mode, MonitorSettings, ObserverTuning,
-    SafetyMonitor, Verdict, observer::ObserverError,
+    AuthorityError, DisturbanceObserver, Estimate, Measurement, Mode, SafetyMonitor, Verdict, observer::ObserverError,
 };
 use nalgebra::UnitQuaternion;
 use serde::Serialize;
@@ -26,23 +25,6 @@ pub enum SimError {
     Authority(#[from] AuthorityError),
     #[error(transparent)]
     Observer(#[from] ObserverError),
-}
-
-/// The fault timeline of a scenario, as (cycle, fault) sorted by cycle (stable: file order
-/// within a cycle). The fault injector publishes exactly these.
-pub fn fault_schedule(s: &Scenario) -> Vec<(u64, FaultKind)> {
-    let mut v: Vec<(u64, FaultKind)> = s.faults.iter().map(|f| (s.cycle_at(f.at_s.0), f.kind)).collect();
-    v.sort_by_key(|(c, _)| *c);
-    v
-}
-
-/// The monitor as the scenario configures it: nominal Ω (the fault is unknown to it).
-pub fn safety_monitor(s: &Scenario) -> Result<SafetyMonitor, SimError> {
-    Ok(SafetyMonitor::new(Authority::new(&s.airframe, &[1.0; MAX_ROTORS])?, MonitorSettings::for_scenario(s)))
-}
-
-pub fn disturbance_observer(s: &Scenario) -> Result<DisturbanceObserver, SimError> {
-    Ok(DisturbanceObserver::new(ObserverTuning::for_scenario(s), s.initial.altitude_m)?)
 }
 
 /// What the plant publishes each cycle.
@@ -71,6 +53,34 @@ pub struct PlantOutput {
 }
 
 impl PlantOutput {
+    /// Plant output of cycle k → PlantSample k. `dt_ns`: the step length.
+    pub fn to_sample(&self, n_rotors: usize, dt_ns: u64) -> PlantSample {
+        let mut f_cmd = [0.0; MAX_ROTORS];
+        let mut f_actual = [0.0; MAX_ROTORS];
+        f_cmd[..n_rotors].copy_from_slice(&self.command.f_cmd.as_slice()[..n_rotors]);
+        f_actual[..n_rotors].copy_from_slice(&self.thrust.as_slice()[..n_rotors]);
+        PlantSample {
+            header: SampleHeader::new(self.cycle, (self.cycle + 1) * dt_ns),
+            position_ned: self.position_ned,
+            velocity_ned: self.velocity_ned,
+            attitude: self.attitude,
+            body_rates: self.rates,
+            y_meas: [self.sensed.altitude_m, self.sensed.euler[0], self.sensed.euler[1], self.sensed.euler[2]],
+            rates_meas: self.sensed.rates,
+            u_cmd: self.command.u_cmd.into(),
+            f_cmd,
+            f_actual,
+            n_rotors: n_rotors as u32,
+            mode: self.mode.code(),
+            status: match self.contact {
+                Contact::Crashed => PLANT_CRASHED,
+                Contact::Landed => PLANT_LANDED,
+                Contact::Airborne => 0,
+            },
+            _pad: 0,
+        }
+    }
+
     /// The observer's input for this cycle.
     pub fn measurement(&self) -> Measurement {
         Measurement {
@@ -211,11 +221,11 @@ pub struct ClosedLoop {
 
 impl ClosedLoop {
     pub fn new(s: &Scenario) -> Result<Self, SimError> {
-        let schedule = fault_schedule(s);
+        let schedule = s.fault_schedule();
         Ok(ClosedLoop {
             plant: PlantLoop::new(s)?,
-            observer: disturbance_observer(s)?,
-            monitor: safety_monitor(s)?,
+            observer: DisturbanceObserver::for_scenario(s)?,
+            monitor: SafetyMonitor::for_scenario(s)?,
             due: Vec::with_capacity(schedule.len()),
             schedule,
             next_fault: 0,
@@ -237,22 +247,17 @@ impl ClosedLoop {
         let plant = self.plant.cycle(k, &self.due, self.last_mode);
         let estimate = self.observer.step(&plant.measurement());
         let verdict = self.monitor.step(k, &estimate);
-        self.last_mode = verdict_mode(&verdict);
+        self.last_mode = verdict.requested_mode();
         self.cycle += 1;
         CycleRecord { plant, estimate, verdict }
     }
 }
 
-/// The mode a verdict asks the plant to fly; invalid verdicts ask for nothing.
-pub fn verdict_mode(v: &Verdict) -> Option<Mode> {
-    (v.validity == monitor::Validity::Valid).then_some(v.mode)
-}
-
 #[derive(Debug, Clone, Serialize, PartialEq)]
 pub struct ModeSwitch {
     pub t_s: f64,
-    pub from: String,
-    pub to: String,
+    pub from: Mode,
+    pub to: Mode,
 }
 
 #[derive(Debug, Clone, Serialize, PartialEq)]
@@ -332,11 +337,10 @@ pub fn contact_of(p: &PlantSample) -> Contact {
 
 /// The bus samples of one in-process cycle, stamped as the roles would stamp them.
 pub fn cycle_samples(s: &Scenario, r: &CycleRecord) -> (PlantSample, DisturbanceEstimate, SafetyVerdict) {
-    let dt_ns = (1e9 / f64::from(s.rate_hz)).round() as u64;
-    let mut p = crate::wire::plant_sample(&r.plant, s.airframe.n_rotors(), dt_ns);
+    let mut p = r.plant.to_sample(s.airframe.n_rotors(), s.dt_ns());
     let t = p.header.t_sim_ns;
-    let mut e = crate::wire::estimate_sample(r.plant.cycle, &r.estimate, t);
-    let mut v = crate::wire::verdict_sample(&r.verdict, t);
+    let mut e = monitor::wire::estimate_sample(r.plant.cycle, &r.estimate, t);
+    let mut v = monitor::wire::verdict_sample(&r.verdict, t);
     p.header.source = Role::Plant as u32;
     e.header.source = Role::Observer as u32;
     v.header.source = Role::Monitor as u32;
@@ -348,7 +352,7 @@ pub fn summarise(s: &Scenario, trace: &[TracePoint], contact: Contact, invalid: 
     let mut switches = Vec::new();
     for w in trace.windows(2) {
         if w[1].mode != w[0].mode {
-            switches.push(ModeSwitch { t_s: w[1].t_s, from: w[0].mode.name().into(), to: w[1].mode.name().into() });
+            switches.push(ModeSwitch { t_s: w[1].t_s, from: w[0].mode, to: w[1].mode });
         }
     }
     let arm = s.monitor.arm_after_s;
@@ -380,22 +384,18 @@ pub fn summarise(s: &Scenario, trace: &[TracePoint], contact: Contact, invalid: 
     }
 }
 
-fn parse_mode(m: &str) -> Mode {
-    m.parse().unwrap_or(Mode::Land)
-}
-
 fn check(e: &Expect, trace: &[TracePoint], switches: &[ModeSwitch], crashed: bool) -> ExpectationResult {
     let (passed, detail) = match e {
         Expect::ModeAt { t_s, mode } => {
-            let want = parse_mode(mode);
+            let want = *mode;
             match trace.iter().find(|p| p.t_s >= *t_s - 1e-9) {
                 Some(p) => (p.mode == want, format!("mode at t={:.3} s is {}", p.t_s, p.mode)),
                 None => (false, format!("the run ended before t={t_s}")),
             }
         }
         Expect::SwitchWithin { mode, after_s, within_s } => {
-            let want = parse_mode(mode);
-            match switches.iter().find(|w| w.t_s >= *after_s && parse_mode(&w.to) == want) {
+            let want = *mode;
+            match switches.iter().find(|w| w.t_s >= *after_s && w.to == want) {
                 Some(w) => {
                     let dt = w.t_s - after_s;
                     (dt <= *within_s, format!("switched to {} {:.3} s after t={after_s}", w.to, dt))

@@ -3,8 +3,9 @@
 //! and control allocation.
 
 use hil_harness::Airframe;
-use hil_harness::scenario::{Allocation, ControllerParams};
+use hil_harness::config::scenario::{Allocation, ControllerParams};
 use monitor::Mode;
+use monitor::linalg::wrap_angle;
 use nalgebra::{Vector3, Vector4};
 
 use crate::allocation::{AllocationError, Allocator, Thrusts};
@@ -32,11 +33,6 @@ pub struct Command {
     /// u = B_f f_cmd: what the allocation actually commands (the observer's input).
     pub u_cmd: Vector4<f64>,
     pub saturated: bool,
-}
-
-fn wrap(a: f64) -> f64 {
-    let two_pi = std::f64::consts::TAU;
-    a - two_pi * ((a + std::f64::consts::PI) / two_pi).floor()
 }
 
 #[derive(Debug, Clone)]
@@ -156,7 +152,7 @@ impl FlightController {
             0.0,
         );
         if self.mode == Mode::M1 {
-            rate_sp.z = (p.yaw_kp * wrap(self.yaw_ref - s.euler[2])).clamp(-lim, lim);
+            rate_sp.z = (p.yaw_kp * wrap_angle(self.yaw_ref - s.euler[2])).clamp(-lim, lim);
         }
         let e_rate = rate_sp - rates;
         // Derivative on the measurement, not on the error: no kick on setpoint steps.

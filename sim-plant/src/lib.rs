@@ -7,6 +7,5 @@ pub mod controller;
 pub mod dynamics;
 pub mod plant;
 pub mod threshold;
-pub mod wire;
 
 pub use closed_loop::{ClosedLoop, CycleRecord, PlantLoop, PlantOutput, SimError, Summary, run_scenario};

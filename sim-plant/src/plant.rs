@@ -1,7 +1,7 @@
 //! The simulated airframe: rigid body, rotors with motor lag and efficiency, payload,
 //! battery, wind, ground contact and noisy, biased, delayed sensors.
 
-use hil_harness::scenario::{FaultKind, PlantParams, SensorParams};
+use hil_harness::config::scenario::{FaultKind, PlantParams, SensorParams};
 use hil_harness::{Airframe, MAX_ROTORS, Scenario};
 use nalgebra::{Matrix3, SMatrix, UnitQuaternion, Vector3};
 use rand::SeedableRng;

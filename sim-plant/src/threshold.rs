@@ -9,7 +9,7 @@
 
 use std::sync::atomic::{AtomicBool, Ordering};
 
-use hil_harness::scenario::{FaultKind, SensorParams};
+use hil_harness::config::scenario::{FaultKind, SensorParams};
 use hil_harness::{Airframe, MAX_ROTORS, Scenario};
 use monitor::{Authority, Mode, Model};
 use nalgebra::{SMatrix, Vector4};

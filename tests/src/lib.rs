@@ -44,7 +44,9 @@ pub fn edited_scenario(dir: &std::path::Path, name: &str, file: &str, edits: &[(
 /// clock, so two runs of one scenario compare message by message.
 pub fn streams(path: &Path) -> BTreeMap<String, Vec<(u64, serde_json::Value)>> {
     let mut m: BTreeMap<String, Vec<(u64, serde_json::Value)>> = BTreeMap::new();
-    for bench_rig::record::Recorded { topic, log_time, body, .. } in bench_rig::record::read(path).expect("recording") {
+    for bench_rig::run::record::Recorded { topic, log_time, body, .. } in
+        bench_rig::run::record::read(path).expect("recording")
+    {
         m.entry(topic).or_default().push((log_time, body));
     }
     m

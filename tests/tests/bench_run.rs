@@ -5,7 +5,7 @@ use std::collections::BTreeMap;
 use std::process::{Command, Stdio};
 use std::time::{Duration, Instant};
 
-use bench_rig::record::read;
+use bench_rig::run::record::read;
 use hil_tests::{
     TempDir, bench_exe, bench_with_watchdog, leftovers, role_pid, run_id, scenario, streams, wait_with_watchdog,
 };

@@ -1,6 +1,7 @@
 //! Parsers for CLI values that clap hands over as strings; errors say what was expected.
 
-use hil_harness::MAX_ROTORS;
+use hil_harness::config::scenario::Allocation;
+use hil_harness::{MAX_ROTORS, Scenario};
 
 /// `T,TX,TY,TZ`: four finite numbers.
 pub fn parse_vec4(s: &str) -> Result<[f64; 4], String> {
@@ -31,6 +32,16 @@ pub fn parse_efficiency(s: &str) -> Result<(usize, f64), String> {
         return Err(format!("efficiency {eta} outside [0, 1] (1 healthy, 0 failed)"));
     }
     Ok((i, eta))
+}
+
+/// The `--allocation` and `--seed` overrides of `bench sim`, `bench run` and the roles.
+pub fn apply_overrides(s: &mut Scenario, allocation: Option<&str>, seed: Option<u64>) {
+    if let Some(a) = allocation {
+        s.controller.allocation = if a == "qp" { Allocation::Qp } else { Allocation::Pinv };
+    }
+    if let Some(seed) = seed {
+        s.seed = seed;
+    }
 }
 
 #[cfg(test)]

@@ -7,11 +7,11 @@ use std::time::Duration;
 use anyhow::{Context, bail};
 use clap::{Args, Subcommand};
 use hil_harness::bus::{Backpressure, BusConfig, BusError, RoleNode, SubscriberOptions, WaitStrategy};
-use hil_harness::samples::{FaultCommand, OperatorCommand, Role};
-use hil_harness::scenario::{FaultKind, SensorChannel, validate_fault};
+use hil_harness::config::scenario::{FaultKind, SensorChannel, validate_fault};
+use hil_harness::wire::{FaultCommand, OperatorCommand, Role};
 
-use crate::CliError;
-use crate::run::{RunEntry, registry_dir};
+use crate::cli::CliError;
+use crate::run::orchestrator::{RunEntry, registry_dir};
 
 #[derive(Debug, Args)]
 pub struct InjectArgs {

@@ -12,16 +12,16 @@ use clap::Args;
 use hdrhistogram::Histogram;
 use hil_harness::Scenario;
 use hil_harness::bus::{self, BusConfig, RoleNode, SubscriberOptions};
-use hil_harness::samples::{
+use hil_harness::wire::{
     DisturbanceEstimate, EscCommand, EscTelemetry, FaultCommand, PlantSample, Role, SafetyVerdict, verdict_reason,
 };
 use serde::{Deserialize, Serialize};
 use sim_plant::closed_loop::{Summary, TracePoint, contact_of, summarise};
 use sim_plant::plant::Contact;
 
-use crate::CliError;
-use crate::record::Recorder;
+use crate::cli::CliError;
 use crate::roles::{Clock, PlantTiming};
+use crate::run::record::Recorder;
 
 /// The built-in default scenario (the README's main job).
 pub const DEFAULT_SCENARIO: &str = "hexa-rotor2-fail";
@@ -202,7 +202,7 @@ fn timestamp() -> String {
 pub fn run(args: &RunArgs) -> Result<ExitCode, CliError> {
     let path = resolve_scenario(args.scenario.as_deref()).map_err(CliError::usage)?;
     let mut scenario = Scenario::load(&path).map_err(|e| CliError::usage(e.into()))?;
-    crate::sim::apply_overrides(&mut scenario, args.allocation.as_deref(), args.seed);
+    crate::cli::args::apply_overrides(&mut scenario, args.allocation.as_deref(), args.seed);
     if let Some(r) = args.rate_hz {
         if !(250..=10_000).contains(&r) {
             return Err(CliError::usage(anyhow::anyhow!("--rate-hz {r} outside 250..=10000")));
@@ -246,7 +246,7 @@ pub fn run(args: &RunArgs) -> Result<ExitCode, CliError> {
     if args.json {
         println!("{}", serde_json::to_string_pretty(&r).map_err(anyhow::Error::from)?);
     } else {
-        crate::sim::print_summary(&r.summary);
+        crate::cli::sim::print_summary(&r.summary);
         print_timing(&r, &out);
     }
     Ok(if r.summary.passed() { ExitCode::SUCCESS } else { ExitCode::from(1) })

@@ -10,8 +10,8 @@ use monitor::{Authority, Model};
 use nalgebra::Vector4;
 use serde::Serialize;
 
-use crate::CliError;
-use crate::cli_args::{parse_efficiency, parse_vec4};
+use crate::cli::CliError;
+use crate::cli::args::{parse_efficiency, parse_vec4};
 
 #[derive(Debug, Args)]
 pub struct AcaiArgs {

@@ -18,7 +18,7 @@ use sim_plant::threshold::{
     axis_names, bounding_box, default_base, exact_sensors, run_threshold,
 };
 
-use crate::CliError;
+use crate::cli::CliError;
 
 /// Default plant and controller rate of threshold runs: a quarter of `bench sim`'s 1000 Hz,
 /// a quarter of the cost, and the same verdict at every point (README, "Thresholds").

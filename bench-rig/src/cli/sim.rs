@@ -7,13 +7,15 @@ use std::process::ExitCode;
 use anyhow::Context;
 use clap::Args;
 use hil_harness::Scenario;
-use hil_harness::samples::{FaultCommand, HEADER_FINAL, Role, SampleHeader};
-use sim_plant::closed_loop::{cycle_samples, fault_schedule};
+use hil_harness::wire::{FaultCommand, HEADER_FINAL, Role, SampleHeader};
+use sim_plant::closed_loop::cycle_samples;
+
+use crate::cli::args::apply_overrides;
 use sim_plant::{CycleRecord, Summary, run_scenario};
 
-use crate::record::Recorder;
+use crate::run::record::Recorder;
 
-use crate::CliError;
+use crate::cli::CliError;
 
 #[derive(Debug, Args)]
 pub struct SimArgs {
@@ -37,16 +39,6 @@ pub struct SimArgs {
 }
 
 /// Apply the command-line overrides shared by `sim` and `run`.
-pub fn apply_overrides(s: &mut Scenario, allocation: Option<&str>, seed: Option<u64>) {
-    if let Some(a) = allocation {
-        s.controller.allocation =
-            if a == "qp" { hil_harness::scenario::Allocation::Qp } else { hil_harness::scenario::Allocation::Pinv };
-    }
-    if let Some(seed) = seed {
-        s.seed = seed;
-    }
-}
-
 /// The CSV header; one row per cycle follows.
 pub fn csv_header(n: usize) -> String {
     let mut h = vec![
@@ -150,7 +142,7 @@ pub fn run(args: &SimArgs) -> Result<ExitCode, CliError> {
             std::fs::create_dir_all(dir).with_context(|| format!("cannot create run folder {}", dir.display()))?;
             let mut rec = Recorder::create(&dir.join("run.mcap"))?;
             // The fault timeline as the fault injector publishes it, end marker included.
-            for (cycle, kind) in fault_schedule(&scenario) {
+            for (cycle, kind) in scenario.fault_schedule() {
                 let mut f = FaultCommand::from_kind(cycle, &kind);
                 f.header.source = Role::FaultInjector as u32;
                 rec.fault(&f)?;

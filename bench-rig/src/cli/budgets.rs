@@ -10,7 +10,7 @@ use anyhow::Context;
 use clap::Args;
 use serde::Deserialize;
 
-use crate::CliError;
+use crate::cli::CliError;
 
 #[derive(Debug, Args)]
 pub struct BudgetsArgs {
@@ -22,7 +22,7 @@ pub struct BudgetsArgs {
     pub budgets: PathBuf,
 }
 
-pub use hil_harness::budgets::Budget;
+pub use hil_harness::config::budgets::Budget;
 
 /// Median and p99 of one criterion bench, ns.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -104,7 +104,7 @@ pub fn check(dir: &Path, budgets: &[Budget]) -> anyhow::Result<Vec<Row>> {
 }
 
 pub fn load(path: &Path) -> Result<Vec<Budget>, CliError> {
-    Ok(hil_harness::budgets::Budgets::load(path).map_err(|e| CliError::usage(e.into()))?.budget)
+    Ok(hil_harness::config::budgets::Budgets::load(path).map_err(|e| CliError::usage(e.into()))?.budget)
 }
 
 pub fn run(args: &BudgetsArgs) -> Result<ExitCode, CliError> {

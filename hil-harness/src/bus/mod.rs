@@ -75,7 +75,7 @@ use iceoryx2::service::builder::publish_subscribe::PublishSubscribeOpenOrCreateE
 use iceoryx2::service::port_factory::{event, publish_subscribe};
 use iceoryx2::waitset::WaitSetCreateError;
 
-use crate::samples::{ControlSample, Role, SampleHeader, Topic, control_kind};
+use crate::wire::{ControlSample, Role, SampleHeader, Topic, control_kind};
 
 /// The iceoryx2 service flavour every role uses (inter-process, single-threaded ports).
 pub type Ipc = iceoryx2::service::ipc::Service;

@@ -9,7 +9,7 @@ use std::io::BufWriter;
 use std::path::{Path, PathBuf};
 
 use anyhow::Context;
-use hil_harness::samples::{
+use hil_harness::wire::{
     DisturbanceEstimate, EscCommand, EscTelemetry, FaultCommand, PlantSample, SafetyVerdict, Topic,
 };
 use serde::Serialize;

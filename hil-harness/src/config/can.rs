@@ -4,7 +4,7 @@
 use serde::Deserialize;
 
 use crate::MAX_ROTORS;
-use crate::airframe::Airframe;
+use crate::config::airframe::Airframe;
 
 /// A piecewise-linear curve through `(x, y)` points, x strictly increasing, y not
 /// decreasing. Outside the points it holds the end values.

@@ -12,8 +12,8 @@ use clap::Args;
 use plotters::prelude::*;
 use serde_json::Value;
 
-use crate::CliError;
-use crate::record::read;
+use crate::cli::CliError;
+use crate::run::record::read;
 
 #[derive(Debug, Args)]
 pub struct ReportArgs {

@@ -1,4 +1,10 @@
-//! Shared helpers for TOML configs: errors that carry file, line, column and field.
+//! The bench's config files, all TOML with `deny_unknown_fields`, and the shared helpers:
+//! errors that carry file, line, column and field.
+
+pub mod airframe;
+pub mod budgets;
+pub mod can;
+pub mod scenario;
 
 use std::fmt;
 use std::path::{Path, PathBuf};

@@ -5,8 +5,9 @@ use std::path::{Path, PathBuf};
 
 use serde::Deserialize;
 
-use crate::airframe::{Airframe, AirframeError};
+use crate::config::airframe::{Airframe, AirframeError};
 use crate::config::{Finite, Positive, TomlError, from_toml_str};
+use crate::wire::{Mode, Model};
 
 #[derive(Debug, Clone, Deserialize)]
 #[serde(deny_unknown_fields)]
@@ -34,9 +35,9 @@ struct ScenarioToml {
     fault: Vec<Fault>,
     #[serde(default)]
     expect: Vec<Expect>,
-    /// HIL over DroneCAN (see [`crate::can`]); absent: a pure simulation.
+    /// HIL over DroneCAN (see [`crate::config::can`]); absent: a pure simulation.
     #[serde(default)]
-    can: Option<crate::can::CanToml>,
+    can: Option<crate::config::can::CanToml>,
 }
 
 fn default_duration() -> Positive {
@@ -338,21 +339,6 @@ pub struct Fault {
     pub kind: FaultKind,
 }
 
-/// Model names in expectations.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Deserialize)]
-#[serde(rename_all = "lowercase")]
-pub enum ModelName {
-    M1,
-    M2,
-    M3,
-}
-
-impl ModelName {
-    pub fn index(self) -> usize {
-        self as usize
-    }
-}
-
 /// Sign of s in an expectation.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Deserialize)]
 #[serde(rename_all = "lowercase")]
@@ -366,9 +352,9 @@ pub enum Sign {
 #[serde(tag = "kind", rename_all = "snake_case", deny_unknown_fields)]
 pub enum Expect {
     /// The (filtered) mode at time `t_s` is `mode` (M1, M2, M3, LAND).
-    ModeAt { t_s: f64, mode: String },
+    ModeAt { t_s: f64, mode: Mode },
     /// A switch to `mode` happens within `within_s` after `after_s`.
-    SwitchWithin { mode: String, after_s: f64, within_s: f64 },
+    SwitchWithin { mode: Mode, after_s: f64, within_s: f64 },
     /// No mode switch at all.
     NoSwitch {},
     /// Altitude never drops below `value` after `after_s` (default 0).
@@ -385,11 +371,11 @@ pub enum Expect {
     },
     /// s of `model` has `sign` over [after_s, until_s] (until the end when absent),
     /// allowing a `settle_s` grace period after `after_s`.
-    SSign { model: ModelName, sign: Sign, after_s: f64, until_s: Option<f64> },
+    SSign { model: Model, sign: Sign, after_s: f64, until_s: Option<f64> },
     /// s of `model` at the end is below its value at `from_s` by at least `by`, and the
     /// 1-s averages never rise by more than `tolerance` (a steady fall).
     SFalls {
-        model: ModelName,
+        model: Model,
         from_s: f64,
         by: f64,
         #[serde(default = "default_fall_tolerance")]
@@ -448,7 +434,7 @@ pub struct Scenario {
     pub faults: Vec<Fault>,
     pub expect: Vec<Expect>,
     /// `[can]`: rotor thrust comes from ESC telemetry over DroneCAN (HIL mode).
-    pub can: Option<crate::can::CanConfig>,
+    pub can: Option<crate::config::can::CanConfig>,
 }
 
 #[derive(Debug, thiserror::Error)]
@@ -607,19 +593,6 @@ impl Scenario {
             validate_fault(&f.kind, self.airframe.n_rotors())
                 .map_err(|(k, msg)| self.invalid(&format!("{field}.{k}"), msg))?;
         }
-        for (i, e) in self.expect.iter().enumerate() {
-            let mode = match e {
-                Expect::ModeAt { mode, .. } | Expect::SwitchWithin { mode, .. } => Some(mode),
-                _ => None,
-            };
-            if let Some(mode) = mode
-                && !["M1", "M2", "M3", "LAND"].contains(&mode.to_ascii_uppercase().as_str())
-            {
-                return Err(
-                    self.invalid(&format!("expect[{i}].mode"), format!("`{mode}`: expected M1, M2, M3 or LAND"))
-                );
-            }
-        }
         Ok(())
     }
 
@@ -630,6 +603,19 @@ impl Scenario {
 
     pub fn dt(&self) -> f64 {
         1.0 / f64::from(self.rate_hz)
+    }
+
+    /// The step in whole ns: `SampleHeader::t_sim_ns` of cycle k is (k + 1) · dt_ns.
+    pub fn dt_ns(&self) -> u64 {
+        (1e9 / f64::from(self.rate_hz)).round() as u64
+    }
+
+    /// The fault timeline as (cycle, fault), sorted by cycle (stable: file order within a
+    /// cycle). The fault injector publishes exactly these.
+    pub fn fault_schedule(&self) -> Vec<(u64, FaultKind)> {
+        let mut v: Vec<(u64, FaultKind)> = self.faults.iter().map(|f| (self.cycle_at(f.at_s.0), f.kind)).collect();
+        v.sort_by_key(|(c, _)| *c);
+        v
     }
 
     /// The cycle at which a time falls: faults land on exactly this cycle in every run.

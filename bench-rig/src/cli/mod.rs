@@ -1,0 +1,111 @@
+//! Argument types, the subcommand table and the dispatch; each tool in its own file.
+
+pub mod acai;
+pub mod args;
+pub mod budgets;
+pub mod inject;
+pub mod sim;
+pub mod threshold;
+
+use std::process::ExitCode;
+
+use clap::{Parser, Subcommand};
+
+/// Multicopter hardware-in-the-loop bench: control-authority safety monitoring.
+#[derive(Debug, Parser)]
+#[command(name = "bench", version, about, propagate_version = true)]
+pub struct Cli {
+    #[command(subcommand)]
+    pub command: Command,
+}
+
+#[derive(Debug, Subcommand)]
+pub enum Command {
+    /// Control authority (ACAI ρ, σ, s) of an airframe at one disturbance.
+    Acai(acai::AcaiArgs),
+    /// Run a scenario's closed loop (plant, controller, observer, monitor) in one process.
+    Sim(sim::SimArgs),
+    /// Run a scenario on the bench: every role a separate process over iceoryx2.
+    Run(crate::run::orchestrator::RunArgs),
+    /// Send a fault to a running bench, applied at its next cycle.
+    Inject(inject::InjectArgs),
+    /// Show the running benches, their run ids and roles.
+    List,
+    /// Check criterion results against configs/budgets.toml; non-zero exit on any excess.
+    Budgets(budgets::BudgetsArgs),
+    /// Draw a run's figures (states, measures and mode; rotor thrusts; latency) and export CSV.
+    Report(crate::run::report::ReportArgs),
+    /// DroneCAN tools: `bench can decode` turns candump logs into JSON lines.
+    Can(crate::can_decode::CanArgs),
+    /// Role: the plant simulator and flight controller (started by `bench run`).
+    Plant(crate::roles::RoleArgs),
+    /// Role: the Kalman disturbance observer (started by `bench run`).
+    Observer(crate::roles::RoleArgs),
+    /// Role: the safety monitor (started by `bench run`).
+    Monitor(crate::roles::RoleArgs),
+    /// Role: the fault injector (started by `bench run`).
+    FaultInjector(crate::roles::RoleArgs),
+    /// Find σ_th by the seed's Algorithm 1: closed loop over a disturbance grid, binned by σ.
+    Threshold(threshold::ThresholdArgs),
+    /// Role: the DroneCAN bridge to the ESCs, with the safety interlocks (started by
+    /// `bench run` when the scenario has a `[can]` table).
+    CanBridge(crate::can_bridge::CanBridgeArgs),
+    /// Virtual DroneCAN ESCs on a CAN interface (started by `bench run` for `[can.esc_sim]`).
+    EscSim(crate::esc_sim::EscSimArgs),
+}
+
+/// An error with the exit code it deserves: 2 for bad input (arguments, files), 1 otherwise.
+#[derive(Debug)]
+pub struct CliError {
+    pub error: anyhow::Error,
+    pub usage: bool,
+}
+
+impl CliError {
+    pub fn usage(error: anyhow::Error) -> Self {
+        CliError { error, usage: true }
+    }
+
+    pub fn exit_code(&self) -> u8 {
+        if self.usage { 2 } else { 1 }
+    }
+}
+
+impl std::fmt::Display for CliError {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        if f.alternate() { write!(f, "{:#}", self.error) } else { write!(f, "{}", self.error) }
+    }
+}
+
+impl From<anyhow::Error> for CliError {
+    fn from(error: anyhow::Error) -> Self {
+        CliError { error, usage: false }
+    }
+}
+
+pub fn run(cli: Cli) -> Result<ExitCode, CliError> {
+    match cli.command {
+        Command::Acai(args) => acai::run(&args),
+        Command::Sim(args) => sim::run(&args),
+        Command::Run(args) => crate::run::orchestrator::run(&args),
+        Command::Inject(args) => inject::inject(&args),
+        Command::List => inject::list(),
+        Command::Report(args) => crate::run::report::run(&args),
+        Command::Budgets(args) => budgets::run(&args),
+        Command::Can(args) => crate::can_decode::run(&args),
+        Command::Plant(args) => Ok(crate::roles::plant(&args)?),
+        Command::Observer(args) => Ok(crate::roles::observer(&args)?),
+        Command::Monitor(args) => Ok(crate::roles::monitor(&args)?),
+        Command::FaultInjector(args) => Ok(crate::roles::fault_injector(&args)?),
+        Command::Threshold(args) => threshold::run(&args),
+        Command::CanBridge(args) => Ok(crate::can_bridge::can_bridge(&args)?),
+        Command::EscSim(args) => Ok(crate::esc_sim::esc_sim(&args)?),
+    }
+}
+
+/// Logs to stderr, filtered by RUST_LOG (default: warnings).
+pub fn init_tracing() {
+    let filter = tracing_subscriber::EnvFilter::try_from_default_env()
+        .unwrap_or_else(|_| tracing_subscriber::EnvFilter::new("warn"));
+    let _ = tracing_subscriber::fmt().with_env_filter(filter).with_writer(std::io::stderr).try_init();
+}

@@ -1,0 +1,64 @@
+//! `bench fault-injector`: the scenario's fault timeline and the operator's live faults,
+//! stamped with the plant cycle at which they apply.
+
+use std::process::ExitCode;
+use std::time::Duration;
+
+use anyhow::bail;
+use hil_harness::bus::{Backpressure, BusError, SubscriberOptions, WaitStrategy};
+use hil_harness::wire::{FaultCommand, HEADER_FINAL, OperatorCommand, PlantSample, Role};
+
+use super::{FAULT_SUBSCRIBERS, READY_TIMEOUT, RoleArgs, RoleContext};
+
+/// `bench fault-injector`: publishes the scenario's fault timeline, then turns operator
+/// commands (`bench inject`) into fault commands stamped with the plant's next cycle.
+pub fn fault_injector(args: &RoleArgs) -> anyhow::Result<ExitCode> {
+    let ctx = RoleContext::new(args, Role::FaultInjector)?;
+    let (s, node) = (&ctx.scenario, &ctx.node);
+    let plant = node.subscriber::<PlantSample>(SubscriberOptions { buffer: 1024 })?;
+    let operator = node.subscriber::<OperatorCommand>(SubscriberOptions::default())?;
+    let out = node.publisher::<FaultCommand>(Backpressure::default())?;
+    let esc_sim = s.can.as_ref().is_some_and(|c| c.esc_sim.is_some());
+    out.wait_for_subscribers(FAULT_SUBSCRIBERS + usize::from(esc_sim), READY_TIMEOUT)?;
+    let control = node.control()?;
+    control.announce_ready()?;
+    let r = (|| -> anyhow::Result<()> {
+        control.wait_for_start(READY_TIMEOUT)?;
+        for (cycle, kind) in s.fault_schedule() {
+            out.publish(&mut FaultCommand::from_kind(cycle, &kind))?;
+        }
+        out.publish(&mut FaultCommand {
+            header: hil_harness::wire::SampleHeader { flags: HEADER_FINAL, ..Default::default() },
+            ..Default::default()
+        })?;
+        let mut last_cycle = 0u64;
+        loop {
+            // Keep up with the plant's cycle without waking on each of its samples.
+            let mut finished = false;
+            while let Some(p) = plant.try_recv()? {
+                last_cycle = p.header.cycle;
+                finished |= p.header.is_final();
+            }
+            plant.drain_wakeups()?;
+            if finished {
+                return Ok(());
+            }
+            match operator.recv(WaitStrategy::Block, Duration::from_millis(2)) {
+                Ok(cmd) => {
+                    let mut f = cmd.fault;
+                    let n_rotors = s.airframe.n_rotors();
+                    if let Err(e) = f.to_kind(n_rotors) {
+                        tracing::warn!(error = %e, "operator command rejected");
+                        continue;
+                    }
+                    f.header.cycle = last_cycle + 1;
+                    tracing::info!(cycle = f.header.cycle, kind = f.kind, "operator fault");
+                    out.publish(&mut f)?;
+                }
+                Err(BusError::Timeout { .. }) => {}
+                Err(e) => bail!(e),
+            }
+        }
+    })();
+    ctx.finish(r)
+}

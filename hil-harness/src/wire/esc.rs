@@ -1,0 +1,77 @@
+//! The plant ↔ can-bridge samples: rotor commands out, ESC telemetry in.
+
+#[cfg(feature = "bus")]
+use iceoryx2::prelude::ZeroCopySend;
+
+use super::{SampleHeader, Topic, finite};
+use crate::MAX_ROTORS;
+
+/// Plant (controller) → can-bridge: rotor commands of one cycle.
+#[repr(C)]
+#[derive(Debug, Clone, Copy, Default, PartialEq, serde::Serialize)]
+#[cfg_attr(feature = "bus", derive(ZeroCopySend), type_name("hil/EscCommand/v2"))]
+pub struct EscCommand {
+    pub header: SampleHeader,
+    /// Thrust per rotor as a fraction of its maximum, [0, 1] (for logs).
+    pub throttle: [f64; MAX_ROTORS],
+    /// Commanded thrust per rotor, N: the bridge maps it through the rotor's
+    /// `thrust_to_command` curve to a RawCommand.
+    pub thrust_n: [f64; MAX_ROTORS],
+    /// Counts every command of the run, spin-up included; telemetry echoes it.
+    pub seq: u64,
+    /// Non-zero when the controller asks for armed ESCs; the bridge owns the interlock.
+    pub armed: u32,
+    pub n_rotors: u32,
+}
+const _: () = assert!(size_of::<EscCommand>() == 176 && align_of::<EscCommand>() == 8);
+
+impl Topic for EscCommand {
+    const SERVICE: &'static str = "hil/esc/command";
+    impl_header!();
+    fn is_finite(&self) -> bool {
+        finite(&self.throttle) && finite(&self.thrust_n)
+    }
+}
+
+/// `EscTelemetry::bridge_state` codes (the bridge's interlock).
+pub mod bridge_state {
+    pub const DISARMED: u32 = 0;
+    pub const ARMED: u32 = 1;
+    /// Sending zero commands before stopping (or disarming).
+    pub const ZERO_HOLD: u32 = 2;
+    /// Latched off after a fault; restart the bridge to arm again.
+    pub const STOPPED: u32 = 3;
+}
+
+/// can-bridge → plant: ESC Status of every rotor (index = rotor), as of `header.t_pub_ns`.
+#[repr(C)]
+#[derive(Debug, Clone, Copy, Default, PartialEq, serde::Serialize)]
+#[cfg_attr(feature = "bus", derive(ZeroCopySend), type_name("hil/EscTelemetry/v2"))]
+pub struct EscTelemetry {
+    pub header: SampleHeader,
+    pub rpm: [f64; MAX_ROTORS],
+    pub voltage: [f64; MAX_ROTORS],
+    pub current: [f64; MAX_ROTORS],
+    /// °C.
+    pub temperature: [f64; MAX_ROTORS],
+    /// DroneCAN error counts per ESC.
+    pub error_count: [u32; MAX_ROTORS],
+    /// `EscCommand::seq` of the last command sent before this telemetry was complete.
+    pub command_seq: u64,
+    /// Bit i set: rotor i's ESC node is alive and its Status is within the timeout.
+    pub online: u32,
+    /// Bit i set: rotor i's Status arrived after command `command_seq` was sent.
+    pub fresh: u32,
+    /// `bridge_state::*` code.
+    pub bridge_state: u32,
+    pub n_rotors: u32,
+}
+const _: () = assert!(size_of::<EscTelemetry>() == 344 && align_of::<EscTelemetry>() == 8);
+
+impl Topic for EscTelemetry {
+    const SERVICE: &'static str = "hil/esc/telemetry";
+    impl_header!();
+    fn is_finite(&self) -> bool {
+        finite(&self.rpm) && finite(&self.voltage) && finite(&self.current) && finite(&self.temperature)
+    }
+}

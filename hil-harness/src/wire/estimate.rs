@@ -1,0 +1,34 @@
+//! The observer's disturbance estimate d̂ and its covariance.
+
+#[cfg(feature = "bus")]
+use iceoryx2::prelude::ZeroCopySend;
+
+use super::{SampleHeader, Topic, finite};
+
+/// Published by the observer for every plant cycle.
+#[repr(C)]
+#[derive(Debug, Clone, Copy, Default, PartialEq, serde::Serialize)]
+#[cfg_attr(feature = "bus", derive(ZeroCopySend), type_name("hil/DisturbanceEstimate/v2"))]
+pub struct DisturbanceEstimate {
+    pub header: SampleHeader,
+    /// `d̂ = [m g + d_u, −d_τ]` (N, N·m).
+    pub d_hat: [f64; 4],
+    /// Covariance `P_dd`, 4×4 row-major.
+    pub p_dd: [f64; 16],
+    /// Plant cycle of the measurement the estimate used (older than `header.cycle` when the
+    /// estimate is delayed).
+    pub measured_cycle: u64,
+    /// Non-zero once the filter has converged and its inputs were fresh.
+    pub valid: u32,
+    #[serde(skip)]
+    pub _pad: u32,
+}
+const _: () = assert!(size_of::<DisturbanceEstimate>() == 208 && align_of::<DisturbanceEstimate>() == 8);
+
+impl Topic for DisturbanceEstimate {
+    const SERVICE: &'static str = "hil/observer/estimate";
+    impl_header!();
+    fn is_finite(&self) -> bool {
+        finite(&self.d_hat) && finite(&self.p_dd)
+    }
+}
