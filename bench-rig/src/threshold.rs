@@ -13,7 +13,7 @@ use hil_harness::{Airframe, Scenario};
 use indicatif::{ProgressBar, ProgressStyle};
 use monitor::Model;
 use serde::Serialize;
-use sim_plant::threshold::{
+use sim_plant::algorithm1::{
     BinTally, Grid, Outcome, PlantModel, Progress, StabilityCriterion, ThresholdError, ThresholdRun, ThresholdSetup,
     axis_names, bounding_box, default_base, exact_sensors, run_threshold,
 };
@@ -136,11 +136,32 @@ fn usage(e: impl Into<anyhow::Error>) -> CliError {
     CliError::usage(e.into())
 }
 
+/// The flag that sets a field of the threshold setup or grid.
+fn flag(field: &str) -> &str {
+    match field {
+        "nd" => "--nd",
+        "dsigma" => "--dsigma",
+        "bounds" => "--box",
+        "model" => "--model",
+        "horizon_s" => "--horizon-s",
+        "rate_hz" => "--rate-hz",
+        other => other,
+    }
+}
+
+/// The library's error with the flag in place of the field it names.
+fn flagged(e: ThresholdError) -> anyhow::Error {
+    match e.field() {
+        Some(field) => anyhow::anyhow!(e.describe(flag(field))),
+        None => e.into(),
+    }
+}
+
 /// The setup, grid and Δσ from the arguments; every error here is bad input.
 pub fn prepare(args: &ThresholdArgs) -> Result<(ThresholdSetup, Grid), CliError> {
     let airframe = Airframe::load(&args.airframe).map_err(usage)?;
     if !(args.dsigma > 0.0 && args.dsigma <= 1.0) {
-        return Err(usage(anyhow::anyhow!("--dsigma: {} outside (0, 1]", args.dsigma)));
+        return Err(usage(flagged(ThresholdError::Dsigma(args.dsigma))));
     }
     let mut base = match &args.scenario {
         Some(p) => {
@@ -163,10 +184,10 @@ pub fn prepare(args: &ThresholdArgs) -> Result<(ThresholdSetup, Grid), CliError>
         ThresholdError::Sim(_) => {
             usage(anyhow::Error::from(e).context(format!("airframe {}", args.airframe.display())))
         }
-        e => usage(e),
+        e => usage(flagged(e)),
     })?;
     let bounds = args.bounds.clone().map_or_else(|| bounding_box(&airframe, args.model), |b| b.0);
-    let grid = Grid::new(args.model, args.nd, bounds).map_err(usage)?;
+    let grid = Grid::new(args.model, args.nd, bounds).map_err(|e| usage(flagged(e)))?;
     Ok((setup, grid))
 }
 
@@ -186,8 +207,10 @@ fn fmt_edge(x: f64) -> String {
     if s.is_empty() || s == "-0" { "0".into() } else { s.into() }
 }
 
+/// The top bin is closed: it holds σ = 1.
 fn bin_label(k: usize, b: &BinTally) -> String {
-    if k == 0 { "σ = 1".into() } else { format!("[{}, {})", fmt_edge(b.lo), fmt_edge(b.hi)) }
+    let close = if k == 0 { ']' } else { ')' };
+    format!("[{}, {}{close}", fmt_edge(b.lo), fmt_edge(b.hi))
 }
 
 fn print_table(args: &ThresholdArgs, setup: &ThresholdSetup, run: &ThresholdRun, airframe: &Airframe, secs: f64) {
@@ -215,7 +238,7 @@ fn print_table(args: &ThresholdArgs, setup: &ThresholdSetup, run: &ThresholdRun,
         args.plant,
         setup.base.rate_hz,
         setup.criterion.horizon_s,
-        sim_plant::threshold::mode_of(m)
+        sim_plant::algorithm1::mode_of(m)
     );
     println!();
     println!("{:<14} {:>9} {:>9} {:>11}", format!("σ{n}"), "N_total", "N_stable", "Percentage");
@@ -367,7 +390,7 @@ pub fn run(args: &ThresholdArgs) -> Result<ExitCode, CliError> {
     };
     bar.finish_and_clear();
     let secs = start.elapsed().as_secs_f64();
-    let run = result.map_err(|e| CliError::from(anyhow::Error::from(e)))?;
+    let run = result.map_err(|e| CliError::from(flagged(e)))?;
 
     if let Some(path) = &args.csv {
         write_points_csv(path, &run)?;

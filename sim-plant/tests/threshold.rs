@@ -8,7 +8,7 @@ use hil_harness::{Airframe, MAX_ROTORS};
 use monitor::{Authority, Mode, Model};
 use nalgebra::Vector4;
 use sim_plant::PlantLoop;
-use sim_plant::threshold::{
+use sim_plant::algorithm1::{
     BinTally, Grid, Outcome, PlantModel, StabilityCriterion, ThresholdError, ThresholdRun, ThresholdSetup, algorithm1,
     bin_of, bounding_box, default_base, disturbance_fault, run_threshold, threshold_from_bins,
 };
@@ -29,11 +29,11 @@ fn run(a: &Airframe, model: Model, nd: usize, criterion: StabilityCriterion) -> 
 }
 
 /// Bin of σ for Δσ = 0.1 in integer arithmetic on σ in units of 1e-9 (on an edge: the bin
-/// above it), written independently of `threshold::bin_of`.
+/// above it; σ = 1 in the top bin [0.9, 1]), written independently of `algorithm1::bin_of`.
 fn reference_bin(sigma: f64) -> usize {
     let s = (sigma * 1e9).round() as i64;
     let below_one = 1_000_000_000 - s;
-    (below_one + 99_999_999).div_euclid(100_000_000).clamp(0, 10) as usize
+    ((below_one + 99_999_999).div_euclid(100_000_000) - 1).clamp(0, 9) as usize
 }
 
 #[test]
@@ -46,7 +46,7 @@ fn small_grid_bin_totals_match_sigma_computed_independently() {
         let r = run(&a, model, nd, criterion);
         let bbox = bounding_box(&a, model);
         let axes = bbox.len();
-        let mut totals = [0u64; 11];
+        let mut totals = [0u64; 10];
         let mut zero = 0u64;
         for index in 0..nd.pow(axes as u32) {
             // Decode the index on its own: first axis slowest.
@@ -69,23 +69,28 @@ fn small_grid_bin_totals_match_sigma_computed_independently() {
         }
         let got: Vec<u64> = r.bins.iter().map(|b| b.total).collect();
         assert_eq!(got, totals.to_vec(), "{model}");
-        assert_eq!(r.bins[10].sigma_zero, zero, "{model}: σ = 0 points sit in the lowest bin");
+        assert_eq!(r.bins[9].sigma_zero, zero, "{model}: σ = 0 points sit in the lowest bin");
         assert!(zero > 0 && r.simulated == r.points.len() as u64 - zero, "{model}: only σ > 0 is simulated");
-        assert!(r.bins[10].stable <= r.bins[10].total - zero, "{model}: σ = 0 counts unstable");
+        assert!(r.bins[9].stable <= r.bins[9].total - zero, "{model}: σ = 0 counts unstable");
     }
 }
 
 #[test]
 fn sigma_on_a_bin_edge_goes_to_the_bin_it_bounds_from_below() {
-    for k in 0..=10 {
+    // Edge e_k = 1 − kΔσ is the lower edge of table bin k − 1.
+    for k in 1..=10 {
         let edge = 1.0 - k as f64 / 10.0;
-        assert_eq!(bin_of(edge, 0.1), k, "σ = {edge}");
-        assert_eq!(bin_of(edge - 1e-12, 0.1), k, "σ = {edge} − 1e-12");
+        assert_eq!(bin_of(edge, 0.1), k - 1, "σ = {edge}");
+        assert_eq!(bin_of(edge - 1e-12, 0.1), k - 1, "σ = {edge} − 1e-12");
         if k < 10 {
-            assert_eq!(bin_of(edge - 1e-6, 0.1), k + 1, "σ = {edge} − 1e-6");
+            assert_eq!(bin_of(edge - 1e-6, 0.1), k, "σ = {edge} − 1e-6");
         }
         assert_eq!(bin_of(edge, 0.1), reference_bin(edge));
     }
+    // σ = 1 closes the top bin.
+    assert_eq!(bin_of(1.0, 0.1), 0);
+    assert_eq!(bin_of(1.0 - 1e-6, 0.1), 0);
+    assert_eq!(reference_bin(1.0), 0);
 }
 
 fn tally(lo: f64, hi: f64, total: u64, stable: u64) -> BinTally {
@@ -94,9 +99,9 @@ fn tally(lo: f64, hi: f64, total: u64, stable: u64) -> BinTally {
 
 #[test]
 fn algorithm1_stopping_rule_on_synthetic_data() {
-    // Table 2 of the seed: first unstable point in [0.3, 0.4) → σ_th = 0.4.
+    // Table 2 of the seed, [0.9, 1] down to [0, 0.1): first unstable point in [0.3, 0.4) →
+    // σ_th = 0.4.
     let table2 = [
-        (1, 1),
         (12, 12),
         (90, 90),
         (242, 242),
@@ -111,7 +116,7 @@ fn algorithm1_stopping_rule_on_synthetic_data() {
     let bins: Vec<BinTally> = table2
         .iter()
         .enumerate()
-        .map(|(k, &(t, s))| tally(1.0 - k as f64 / 10.0, 1.1 - k as f64 / 10.0, t, s))
+        .map(|(i, &(t, s))| tally(0.9 - i as f64 / 10.0, 1.0 - i as f64 / 10.0, t, s))
         .collect();
     assert_eq!(threshold_from_bins(&bins, 0.1), Some(0.4));
 
@@ -125,23 +130,23 @@ fn algorithm1_stopping_rule_on_synthetic_data() {
     assert_eq!(algorithm1(data(0.4), 0.1).1, 0.4);
     assert_eq!(algorithm1(data(0.35), 0.1).1, 0.4, "one unstable point fails its whole bin");
     assert_eq!(algorithm1(data(0.0), 0.1).1, 0.0, "all stable: k reaches 11, σ_th = 1 − 10Δσ");
-    assert_eq!(algorithm1(data(0.95), 0.1).1, 1.0, "first bin below σ = 1 fails");
-    assert_eq!(algorithm1([(1.0, false), (0.5, true)], 0.1).1, 1.1, "the σ = 1 bin (k = 0) fails");
+    assert_eq!(algorithm1(data(0.95), 0.1).1, 1.0, "the top bin [0.9, 1] fails");
+    assert_eq!(algorithm1([(1.0, false), (0.5, true)], 0.1).1, 1.0, "σ = 1 is in the top bin: it fails");
     // Empty bins are passed (every point of an empty Ξ_k is stable).
     assert_eq!(algorithm1([(1.0, true), (0.45, true), (0.15, false)], 0.1).1, 0.2);
-    // A Δσ that does not divide 1: bins [0.7,1), [0.4,0.7), [0.1,0.4); σ < 0.1 is never checked.
+    // A Δσ that does not divide 1: bins [0.7,1], [0.4,0.7), [0.1,0.4); σ < 0.1 is never checked.
     assert_eq!(algorithm1(data(0.05), 0.3).1, 0.1);
     assert_eq!(algorithm1(data(0.3), 0.3).1, 0.4);
     assert_eq!(algorithm1(data(0.3), 0.25).1, 0.5);
     // Interrupted: an undecided bin above the first failure leaves σ_th open.
     let mut open = bins.clone();
-    open[3].decided -= 1;
-    open[3].stable -= 1;
+    open[2].decided -= 1;
+    open[2].stable -= 1;
     assert_eq!(threshold_from_bins(&open, 0.1), None);
     let mut failed_first = bins;
-    failed_first[2].stable -= 1;
-    failed_first[3].decided = 0;
-    failed_first[3].stable = 0;
+    failed_first[1].stable -= 1;
+    failed_first[2].decided = 0;
+    failed_first[2].stable = 0;
     assert_eq!(threshold_from_bins(&failed_first, 0.1), Some(0.9), "a failure above the gap decides");
 }
 
@@ -224,31 +229,49 @@ fn early_exit_does_not_change_any_verdict() {
 }
 
 #[test]
-fn bad_grids_and_settings_are_errors_naming_the_argument() {
+fn bad_grids_and_settings_are_errors_naming_the_field() {
     let a = airframe("hexa-du2015-pnpnpn.toml");
     let bbox = bounding_box(&a, Model::M1);
+    // The message starts with the field and names no CLI flag.
+    let names = |e: &ThresholdError, field: &str| {
+        assert_eq!(e.field(), Some(field), "{e}");
+        let text = e.to_string();
+        assert!(text.starts_with(field) && !text.contains("--"), "{text}");
+        assert_eq!(e.describe("--flag"), format!("--flag{}", &text[field.len()..]));
+    };
     let e = Grid::new(Model::M1, 1, bbox.clone()).expect_err("nd = 1");
-    assert!(matches!(e, ThresholdError::Nd(1)) && e.to_string().contains("--nd"), "{e}");
+    assert!(matches!(e, ThresholdError::Nd(1)), "{e}");
+    names(&e, "nd");
     let e = Grid::new(Model::M2, 5, bbox.clone()).expect_err("4 ranges for M2");
-    assert!(e.to_string().contains("--box") && e.to_string().contains("3 axes"), "{e}");
+    assert!(e.to_string().contains("3 axes"), "{e}");
+    names(&e, "bounds");
     let e = Grid::new(Model::M3, 5, vec![(1.0, 0.0), (0.0, 1.0)]).expect_err("inverted");
     assert!(e.to_string().contains("axis 1"), "{e}");
+    names(&e, "bounds");
     let e = Grid::new(Model::M3, 5, vec![(f64::NAN, 0.0), (0.0, 1.0)]).expect_err("NaN");
-    assert!(e.to_string().contains("--box"), "{e}");
+    names(&e, "bounds");
     let e = Grid::new(Model::M1, 100, bbox.clone()).expect_err("10^8 points");
-    assert!(e.to_string().contains("--nd 100"), "{e}");
+    assert!(e.to_string().starts_with("nd 100"), "{e}");
+    names(&e, "nd");
     let s = setup(&a, Model::M1, PlantModel::Nonlinear, StabilityCriterion::default());
     let grid = Grid::new(Model::M1, 3, bbox).expect("grid");
     for ds in [0.0, -0.1, 1.5, f64::NAN] {
         let e = run_threshold(&s, &grid, ds, &|_| {}, &AtomicBool::new(false)).expect_err("Δσ");
-        assert!(e.to_string().contains("--dsigma"), "{e}");
+        names(&e, "dsigma");
     }
+    let m2 = Grid::new(Model::M2, 3, bounding_box(&a, Model::M2)).expect("grid");
+    let e = run_threshold(&s, &m2, 0.1, &|_| {}, &AtomicBool::new(false)).expect_err("M2 grid, M1 setup");
+    names(&e, "model");
     for h in [0.0, -1.0, f64::INFINITY] {
         let c = StabilityCriterion { horizon_s: h, ..Default::default() };
         let e = ThresholdSetup::new(default_base(a.clone(), "t".into(), 250), Model::M1, PlantModel::Nonlinear, c)
             .expect_err("horizon");
-        assert!(e.to_string().contains("--horizon-s"), "{e}");
+        names(&e, "horizon_s");
     }
+    let c = StabilityCriterion::default();
+    let e = ThresholdSetup::new(default_base(a.clone(), "t".into(), 100), Model::M1, PlantModel::Nonlinear, c)
+        .expect_err("rate");
+    names(&e, "rate_hz");
 }
 
 #[test]

@@ -1,0 +1,169 @@
+//! The whole of Algorithm 1 over a grid: σ at every point, then the closed loop at every
+//! point with σ > 0, top bin first, in parallel on the current rayon pool.
+
+use std::sync::atomic::{AtomicBool, Ordering};
+
+use hil_harness::{Airframe, MAX_ROTORS};
+use monitor::Authority;
+use rayon::prelude::*;
+
+use super::binning::{BinTally, bin_of, empty_bins, threshold_from_bins};
+use super::error::ThresholdError;
+use super::grid::Grid;
+use super::setup::ThresholdSetup;
+use super::stability::{Outcome, Unstable};
+use crate::closed_loop::SimError;
+
+/// Points simulated per parallel block (see [`run_threshold`]).
+const BLOCK: usize = 1024;
+
+/// One point's result: σ, its bin, the verdict and the cycles simulated.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct PointResult {
+    pub sigma: f64,
+    /// Index into [`ThresholdRun::bins`].
+    pub bin: u32,
+    pub outcome: Outcome,
+    pub cycles: u32,
+}
+
+/// The result of a threshold run.
+#[derive(Debug, Clone)]
+pub struct ThresholdRun {
+    pub grid: Grid,
+    pub dsigma: f64,
+    /// Per grid point, in grid-index order.
+    pub points: Vec<PointResult>,
+    pub bins: Vec<BinTally>,
+    /// Algorithm 1's σ_th; `None` if an interruption left it undetermined.
+    pub sigma_th: Option<f64>,
+    /// Points simulated (σ > 0 and not skipped).
+    pub simulated: u64,
+    /// Points with σ > 0 that were to be simulated.
+    pub to_simulate: u64,
+    pub interrupted: bool,
+}
+
+impl ThresholdRun {
+    /// How many points were unstable for each reason (σ = 0 included).
+    pub fn unstable_reasons(&self) -> Vec<(Unstable, u64)> {
+        let mut counts = [0u64; Unstable::ALL.len()];
+        for p in &self.points {
+            if let Outcome::Unstable(u) = p.outcome {
+                counts[Unstable::ALL.iter().position(|x| *x == u).unwrap_or(0)] += 1;
+            }
+        }
+        Unstable::ALL.iter().copied().zip(counts).filter(|(_, c)| *c > 0).collect()
+    }
+
+    /// Total plant cycles simulated.
+    pub fn cycles(&self) -> u64 {
+        self.points.iter().map(|p| u64::from(p.cycles)).sum()
+    }
+}
+
+/// What [`run_threshold`] reports as it goes.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Progress {
+    /// This many points are to be simulated (σ > 0).
+    Planned(u64),
+    /// This many more are done.
+    Done(u64),
+}
+
+/// σ of every grid point, in grid order (parallel; each point on its own).
+pub fn sigmas(grid: &Grid, airframe: &Airframe) -> Result<Vec<f64>, ThresholdError> {
+    let auth = Authority::new(airframe, &[1.0; MAX_ROTORS]).map_err(SimError::from)?;
+    let th = airframe.sigma_th;
+    Ok((0..grid.len())
+        .into_par_iter()
+        .map(|i| auth.evaluate(grid.model, &grid.disturbance(i, airframe), th[grid.model.index()]).sigma)
+        .collect())
+}
+
+/// The whole of Algorithm 1 over a grid, on the current rayon pool. `progress` hears the
+/// number of points to simulate, then each one as it finishes; `cancel` is checked before
+/// each point, and a cancelled run returns its partial table.
+pub fn run_threshold(
+    setup: &ThresholdSetup,
+    grid: &Grid,
+    dsigma: f64,
+    progress: &(dyn Fn(Progress) + Sync),
+    cancel: &AtomicBool,
+) -> Result<ThresholdRun, ThresholdError> {
+    if !(dsigma > 0.0 && dsigma <= 1.0) {
+        return Err(ThresholdError::Dsigma(dsigma));
+    }
+    if grid.model != setup.model {
+        return Err(ThresholdError::Model { setup: setup.model, grid: grid.model });
+    }
+    let airframe = &setup.base.airframe;
+    let sigma = sigmas(grid, airframe)?;
+    let mut points: Vec<PointResult> = sigma
+        .iter()
+        .map(|&s| PointResult {
+            sigma: s,
+            bin: bin_of(s, dsigma) as u32,
+            // σ = 0 (and NaN): outside Ω, Theorem 1; not simulated.
+            outcome: if s > 0.0 { Outcome::Skipped } else { Outcome::Unstable(Unstable::OutsideOmega) },
+            cycles: 0,
+        })
+        .collect();
+    // Top bin first, as Algorithm 1 walks them, in blocks run one after the other (each in
+    // parallel): an interrupted run has every block before the last one done, so its upper
+    // bins are whole. A block is large enough that the wait at its end costs little.
+    let mut order: Vec<usize> = (0..points.len()).filter(|&i| points[i].sigma > 0.0).collect();
+    order.sort_by_key(|&i| (points[i].bin, i));
+    progress(Progress::Planned(order.len() as u64));
+    let mut simulated = 0;
+    for block in order.chunks(BLOCK) {
+        if cancel.load(Ordering::Relaxed) {
+            break;
+        }
+        let results: Vec<Result<Option<(Outcome, u32)>, SimError>> = block
+            .par_iter()
+            .map(|&i| {
+                if cancel.load(Ordering::Relaxed) {
+                    return Ok(None);
+                }
+                let r = setup.simulate(&grid.disturbance(i, airframe))?;
+                progress(Progress::Done(1));
+                Ok(Some(r))
+            })
+            .collect();
+        for (&i, r) in block.iter().zip(results) {
+            if let Some((outcome, cycles)) = r? {
+                points[i].outcome = outcome;
+                points[i].cycles = cycles;
+                simulated += 1;
+            }
+        }
+    }
+    let mut bins = empty_bins(dsigma);
+    for p in &points {
+        let b = &mut bins[p.bin as usize];
+        b.total += 1;
+        match p.outcome {
+            Outcome::Stable => {
+                b.stable += 1;
+                b.decided += 1;
+            }
+            Outcome::Unstable(u) => {
+                b.decided += 1;
+                b.sigma_zero += u64::from(u == Unstable::OutsideOmega);
+            }
+            Outcome::Skipped => {}
+        }
+    }
+    let to_simulate = order.len() as u64;
+    Ok(ThresholdRun {
+        grid: grid.clone(),
+        dsigma,
+        sigma_th: threshold_from_bins(&bins, dsigma),
+        points,
+        bins,
+        simulated,
+        to_simulate,
+        interrupted: simulated < to_simulate,
+    })
+}
