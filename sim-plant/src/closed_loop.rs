@@ -471,7 +471,8 @@ fn check(e: &Expect, trace: &[TracePoint], switches: &[ModeSwitch], crashed: boo
 pub fn run_scenario(s: &Scenario, mut each: impl FnMut(&CycleRecord)) -> Result<Summary, SimError> {
     let mut sim = ClosedLoop::new(s)?;
     let n = s.cycles();
-    let mut trace = Vec::with_capacity(n as usize);
+    // Grown as it fills: nothing is reserved from a user-given duration.
+    let mut trace = Vec::new();
     let (mut contact, mut invalid) = (Contact::Airborne, 0);
     for _ in 0..n {
         let r = sim.step();

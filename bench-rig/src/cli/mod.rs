@@ -73,8 +73,24 @@ impl CliError {
 
 impl std::fmt::Display for CliError {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
-        if f.alternate() { write!(f, "{:#}", self.error) } else { write!(f, "{}", self.error) }
+        if f.alternate() { f.write_str(&error_line(&self.error)) } else { write!(f, "{}", self.error) }
     }
+}
+
+/// An error and its causes on one line, each said once: many errors (ours, io, iceoryx2)
+/// already quote their source in their own message, so a cause already shown is skipped.
+pub fn error_line(e: &anyhow::Error) -> String {
+    let mut out = String::new();
+    for cause in e.chain() {
+        let msg = cause.to_string();
+        if !out.contains(&msg) {
+            if !out.is_empty() {
+                out.push_str(": ");
+            }
+            out.push_str(&msg);
+        }
+    }
+    out
 }
 
 impl From<anyhow::Error> for CliError {

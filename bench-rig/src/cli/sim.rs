@@ -11,6 +11,7 @@ use hil_harness::wire::{FaultCommand, HEADER_FINAL, Role, SampleHeader};
 use sim_plant::closed_loop::cycle_samples;
 
 use crate::cli::args::apply_overrides;
+use crate::run::orchestrator::resolve_scenario;
 use sim_plant::{CycleRecord, Summary, run_scenario};
 
 use crate::run::record::Recorder;
@@ -19,8 +20,8 @@ use crate::cli::CliError;
 
 #[derive(Debug, Args)]
 pub struct SimArgs {
-    /// Scenario TOML (see configs/scenarios/).
-    pub scenario: PathBuf,
+    /// Scenario TOML, or the name of a shipped scenario (as `bench run` takes it).
+    pub scenario: String,
     /// Print the summary as JSON.
     #[arg(long)]
     pub json: bool,
@@ -124,7 +125,8 @@ pub fn print_summary(s: &Summary) {
 }
 
 pub fn run(args: &SimArgs) -> Result<ExitCode, CliError> {
-    let mut scenario = Scenario::load(&args.scenario).map_err(|e| CliError::usage(e.into()))?;
+    let path = resolve_scenario(Some(&args.scenario)).map_err(CliError::usage)?;
+    let mut scenario = Scenario::load(&path).map_err(|e| CliError::usage(e.into()))?;
     apply_overrides(&mut scenario, args.allocation.as_deref(), args.seed);
     let n = scenario.airframe.n_rotors();
     let mut csv = match &args.csv {
@@ -181,7 +183,7 @@ pub fn run(args: &SimArgs) -> Result<ExitCode, CliError> {
             }
         }
     })
-    .map_err(|e| CliError::usage(anyhow::Error::from(e).context(format!("scenario {}", args.scenario.display()))))?;
+    .map_err(|e| CliError::usage(anyhow::Error::from(e).context(format!("scenario {}", path.display()))))?;
     if let Some((mut w, path)) = csv {
         if let Some(e) = io_error {
             return Err(anyhow::Error::from(e).context(format!("writing {}", path.display())).into());

@@ -155,6 +155,7 @@ impl RoleContext {
         rt_priority: Option<u8>,
         overrides: impl FnOnce(&mut Scenario),
     ) -> anyhow::Result<Self> {
+        die_with_parent(role)?;
         if let Some(cpu) = cpu {
             bus::pin_to_cpu(cpu).with_context(|| format!("{role}: pinning to CPU {cpu}"))?;
         }
@@ -182,6 +183,25 @@ impl RoleContext {
         }
     }
 }
+
+/// No orphans: the kernel sends SIGTERM when the orchestrator dies, which each role handles
+/// like a Ctrl-C (the bridge zeroes its ESCs first). A parent that is already gone (reparented
+/// to init or a subreaper before the call) ends the role at once.
+fn die_with_parent(role: Role) -> anyhow::Result<()> {
+    let parent = std::env::var(PARENT_PID_ENV).ok().and_then(|p| p.parse::<i32>().ok());
+    rustix::process::set_parent_process_death_signal(Some(rustix::process::Signal::TERM))
+        .with_context(|| format!("{role}: PR_SET_PDEATHSIG"))?;
+    let ppid = rustix::process::getppid().map_or(0, |p| p.as_raw_nonzero().get());
+    if let Some(parent) = parent
+        && parent != ppid
+    {
+        anyhow::bail!("{role}: the orchestrator (pid {parent}) is gone; exiting");
+    }
+    Ok(())
+}
+
+/// Set by `bench run` for its roles: the pid they must die with.
+pub const PARENT_PID_ENV: &str = "HIL_PARENT_PID";
 
 /// Block for the next sample, in slices, until it comes or a stop is requested.
 fn next<T: Topic>(sub: &bus::TopicSubscriber<T>, wait: WaitStrategy, patience: Duration) -> Result<T, BusError> {

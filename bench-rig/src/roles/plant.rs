@@ -8,7 +8,7 @@ use std::time::Duration;
 use anyhow::Context;
 use hdrhistogram::Histogram;
 use hil_harness::Scenario;
-use hil_harness::bus::{self, Backpressure, SubscriberOptions, WaitStrategy};
+use hil_harness::bus::{self, Backpressure, BusError, SubscriberOptions, WaitStrategy};
 use hil_harness::config::scenario::FaultKind;
 use hil_harness::wire::{
     EscCommand, EscTelemetry, FaultCommand, HEADER_FINAL, HEADER_PREROLL, PLANT_ESC_IN_LOOP, PlantSample, Role,
@@ -148,6 +148,9 @@ fn plant_loop(
         let spinup = (can.spinup_s * f64::from(s.rate_hz)).round() as u64;
         let t_start = bus::monotonic_ns();
         for j in 0..spinup {
+            if bus::stop_requested() {
+                return Err(BusError::Stopped { role: Role::Plant, service: "the HIL spin-up" }.into());
+            }
             if args.clock == Clock::Realtime {
                 sleep_until(t_start + j * period, args.spin_us * 1000);
             }
@@ -159,6 +162,10 @@ fn plant_loop(
     let mut last_mode = None;
     let mut last_verdict: Option<u64> = None;
     for k in 0..n {
+        // Lockstep waits return on a stop request; the real-time timer does not.
+        if bus::stop_requested() {
+            return Err(BusError::Stopped { role: Role::Plant, service: "the cycle timer" }.into());
+        }
         if args.clock == Clock::Realtime {
             let deadline = t0 + k * period;
             sleep_until(deadline, args.spin_us * 1000);

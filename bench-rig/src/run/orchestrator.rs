@@ -67,6 +67,10 @@ pub struct RunArgs {
     /// or yield only, since a FIFO spinner would starve its peers on a shared core.
     #[arg(long, value_name = "PRIO", value_parser = clap::value_parser!(u8).range(1..=99))]
     pub rt_priority: Option<u8>,
+    /// A role that makes no progress this long is hung: the run stops and exits 1.
+    /// Default: 100 ms in real time, 1000 ms in lockstep.
+    #[arg(long, value_name = "MS", value_parser = clap::value_parser!(u64).range(1..=600_000))]
+    pub hang_ms: Option<u64>,
 }
 
 /// Monitor-path latency t_pub(verdict k) − t_pub(plant k), µs.
@@ -91,6 +95,27 @@ pub struct RunSummary {
     pub cycles_per_s: f64,
     pub realtime_factor: f64,
     pub plant_timing: Option<PlantTiming>,
+    /// "completed", or why the run stopped early (a failed or hung role, a signal).
+    pub ended: String,
+}
+
+/// How a run ended.
+#[derive(Debug, Clone, PartialEq)]
+enum Ending {
+    Completed,
+    /// SIGINT or SIGTERM to the orchestrator: exit 130.
+    Interrupted(String),
+    /// A role died, hung or left early: exit 1.
+    Failed(String),
+}
+
+impl Ending {
+    fn describe(&self) -> String {
+        match self {
+            Ending::Completed => "completed".into(),
+            Ending::Interrupted(m) | Ending::Failed(m) => m.clone(),
+        }
+    }
 }
 
 /// What `bench list` shows; written to <root>/runs/<id>.json while a run is alive.
@@ -133,6 +158,16 @@ struct RoleProc {
     role: Role,
     child: Child,
     status: Option<ExitStatus>,
+    /// Since when /proc says the process is stopped (SIGSTOP, a debugger).
+    stopped_since: Option<Instant>,
+}
+
+/// True when /proc/PID/stat says the process is stopped (state T or t).
+fn is_stopped(pid: u32) -> bool {
+    std::fs::read_to_string(format!("/proc/{pid}/stat"))
+        .ok()
+        .and_then(|s| s.rsplit_once(')').map(|(_, rest)| rest.trim_start().starts_with(['T', 't'])))
+        .unwrap_or(false)
 }
 
 fn describe(status: &ExitStatus) -> String {
@@ -146,16 +181,21 @@ fn describe(status: &ExitStatus) -> String {
 
 /// Reaps the roles that have exited; returns the first one that failed, described.
 fn reap_exited(procs: &mut [RoleProc]) -> std::io::Result<Option<String>> {
-    let mut failed = None;
+    Ok(reap(procs)?
+        .into_iter()
+        .find_map(|(role, st)| (!st.success()).then(|| format!("role {role} died ({})", describe(&st)))))
+}
+
+/// Reaps the roles that have exited since the last call, with their status.
+fn reap(procs: &mut [RoleProc]) -> std::io::Result<Vec<(Role, ExitStatus)>> {
+    let mut exited = Vec::new();
     for p in procs.iter_mut().filter(|p| p.status.is_none()) {
         if let Some(st) = p.child.try_wait()? {
             p.status = Some(st);
-            if !st.success() && failed.is_none() {
-                failed = Some(format!("role {} died ({})", p.role, describe(&st)));
-            }
+            exited.push((p.role, st));
         }
     }
-    Ok(failed)
+    Ok(exited)
 }
 
 /// Polls until every role has exited or `within` has passed; returns the first failure seen.
@@ -210,10 +250,13 @@ pub fn run(args: &RunArgs) -> Result<ExitCode, CliError> {
         scenario.rate_hz = r;
     }
     if let Some(d) = args.duration_s {
-        if !(d.is_finite() && d > 0.0) {
-            return Err(CliError::usage(anyhow::anyhow!("--duration-s {d} must be > 0")));
-        }
+        hil_harness::config::scenario::check_length(d, scenario.rate_hz)
+            .map_err(|e| CliError::usage(anyhow::anyhow!("--duration-s {e}")))?;
         scenario.duration_s = d;
+    }
+    if args.rate_hz.is_some() {
+        hil_harness::config::scenario::check_length(scenario.duration_s, scenario.rate_hz)
+            .map_err(|e| CliError::usage(anyhow::anyhow!("--rate-hz with duration_s {e}")))?;
     }
     let clock = if args.realtime { Clock::Realtime } else { Clock::Lockstep };
     if let Some(prio) = args.rt_priority {
@@ -240,16 +283,25 @@ pub fn run(args: &RunArgs) -> Result<ExitCode, CliError> {
     let out =
         args.out.clone().unwrap_or_else(|| PathBuf::from("runs").join(format!("{}-{}", timestamp(), scenario.name)));
     std::fs::create_dir_all(&out).with_context(|| format!("cannot create run folder {}", out.display()))?;
-    let r = orchestrate(args, &path, &scenario, clock, cpu, &out)?;
+    let (r, ending) = orchestrate(args, &path, &scenario, clock, cpu, &out)?;
     std::fs::write(out.join("summary.json"), serde_json::to_vec_pretty(&r).map_err(anyhow::Error::from)?)
         .with_context(|| format!("writing {}", out.join("summary.json").display()))?;
     if args.json {
         println!("{}", serde_json::to_string_pretty(&r).map_err(anyhow::Error::from)?);
-    } else {
+    } else if ending == Ending::Completed {
         crate::cli::sim::print_summary(&r.summary);
         print_timing(&r, &out);
     }
-    Ok(if r.summary.passed() { ExitCode::SUCCESS } else { ExitCode::from(1) })
+    match ending {
+        Ending::Completed => Ok(if r.summary.passed() { ExitCode::SUCCESS } else { ExitCode::from(1) }),
+        Ending::Interrupted(m) => {
+            eprintln!("{m}; summary in {}", out.join("summary.json").display());
+            Ok(ExitCode::from(130))
+        }
+        Ending::Failed(m) => {
+            Err(anyhow::anyhow!("{m}; stopping the run (summary in {})", out.join("summary.json").display()).into())
+        }
+    }
 }
 
 fn print_timing(r: &RunSummary, out: &Path) {
@@ -278,7 +330,7 @@ fn orchestrate(
     clock: Clock,
     cpu: Option<usize>,
     out: &Path,
-) -> anyhow::Result<RunSummary> {
+) -> anyhow::Result<(RunSummary, Ending)> {
     // Runs killed with -9 leave their shm behind; each run has its own prefix, so they never
     // collide, and this removes what they left.
     for gone in bus::sweep_dead_runs(bus::DEFAULT_ROOT).unwrap_or_default() {
@@ -332,9 +384,9 @@ fn orchestrate(
             if let Some(r) = args.rate_hz {
                 c.arg("--rate-hz").arg(r.to_string());
             }
-            c.stdin(Stdio::null());
+            c.stdin(Stdio::null()).env(crate::roles::PARENT_PID_ENV, std::process::id().to_string());
             let child = c.spawn().with_context(|| format!("starting role {role}"))?;
-            procs.push(RoleProc { role, child, status: None });
+            procs.push(RoleProc { role, child, status: None, stopped_since: None });
             continue;
         }
         c.arg(role.as_str())
@@ -365,9 +417,9 @@ fn orchestrate(
         if let Some(p) = args.rt_priority.filter(|_| CHAIN.contains(&role)) {
             c.arg("--rt-priority").arg(p.to_string());
         }
-        c.stdin(Stdio::null());
+        c.stdin(Stdio::null()).env(crate::roles::PARENT_PID_ENV, std::process::id().to_string());
         let child = c.spawn().with_context(|| format!("starting role {role}"))?;
-        procs.push(RoleProc { role, child, status: None });
+        procs.push(RoleProc { role, child, status: None, stopped_since: None });
     }
     let entry = RunEntry {
         run_id: run_id.clone(),
@@ -382,7 +434,11 @@ fn orchestrate(
     let reg_file = reg.join(format!("{run_id}.json"));
     std::fs::write(&reg_file, serde_json::to_vec_pretty(&entry)?).ok();
 
-    let result = supervise(s, &roles, &control, &mut procs, &taps, &mut recorder);
+    let hang = Duration::from_millis(args.hang_ms.unwrap_or(match clock {
+        Clock::Realtime => 100,
+        Clock::Lockstep => 1000,
+    }));
+    let result = supervise(s, &roles, &control, &mut procs, &taps, &mut recorder, hang);
     terminate(&mut procs);
     let messages = recorder.finish();
     std::fs::remove_file(&reg_file).ok();
@@ -392,12 +448,13 @@ fn orchestrate(
     if let Err(e) = bus::remove_run_files(&b) {
         tracing::warn!(error = %e, "shared memory of the run not fully removed");
     }
-    let (trace, contact, invalid, latency, wall) = result?;
+    let ((trace, contact, invalid, latency, wall), ending) = result?;
     messages?;
     let summary = summarise(s, &trace, contact, invalid);
     let plant_timing = std::fs::read(out.join("plant-timing.json")).ok().and_then(|b| serde_json::from_slice(&b).ok());
     let cycles = trace.len() as f64;
-    Ok(RunSummary {
+    let ended = ending.describe();
+    let r = RunSummary {
         summary,
         run_id,
         clock,
@@ -406,7 +463,9 @@ fn orchestrate(
         cycles_per_s: cycles / wall,
         realtime_factor: cycles / wall / f64::from(s.rate_hz),
         plant_timing,
-    })
+        ended,
+    };
+    Ok((r, ending))
 }
 
 fn wait_arg(w: bus::WaitStrategy) -> String {
@@ -437,7 +496,8 @@ fn supervise(
     procs: &mut [RoleProc],
     taps: &Taps,
     rec: &mut Recorder,
-) -> anyhow::Result<Outcome> {
+    hang: Duration,
+) -> anyhow::Result<(Outcome, Ending)> {
     let check_children = |procs: &mut [RoleProc]| -> anyhow::Result<()> {
         match reap_exited(procs)? {
             Some(failed) => bail!("{failed}; stopping the run"),
@@ -455,20 +515,33 @@ fn supervise(
 
     let mut pending: VecDeque<PlantSample> = VecDeque::new();
     let mut verdicts: VecDeque<SafetyVerdict> = VecDeque::new();
-    let mut trace = Vec::with_capacity(n as usize);
+    // Grown as it fills: nothing is reserved from a user-given duration.
+    let mut trace = Vec::new();
     let mut contact = Contact::Airborne;
     let mut invalid = 0u64;
     let mut hist = Histogram::<u64>::new_with_bounds(1, 60_000_000_000, 3)?;
     let mut done = false;
-    while !done {
+    // Progress of the chain: the last cycle seen from each role, and when anything last moved.
+    let (mut plant_k, mut estimate_k, mut verdict_k) = (None::<u64>, None::<u64>, None::<u64>);
+    let mut last_progress = Instant::now();
+    let mut last_state_check = Instant::now();
+    // The plant's last sample (or command) has been published: a clean exit is no longer early.
+    let mut final_seen = false;
+    // A clean exit seen before that: judged after one more drain of the taps, since the last
+    // samples may have arrived between the drain and the reap.
+    let mut early_exit: Option<String> = None;
+    let ending = loop {
         let mut got = false;
         while let Some(p) = taps.plant.try_recv()? {
             rec.plant(&p)?;
+            plant_k = Some(p.header.cycle);
+            final_seen |= p.header.is_final();
             pending.push_back(p);
             got = true;
         }
         while let Some(e) = taps.estimate.try_recv()? {
             rec.estimate(&e)?;
+            estimate_k = Some(e.header.cycle);
             got = true;
         }
         while let Some(f) = taps.fault.try_recv()? {
@@ -477,13 +550,17 @@ fn supervise(
         if let Some((cmd, tel)) = &taps.esc {
             while let Some(c) = cmd.try_recv()? {
                 rec.esc_command(&c)?;
+                final_seen |= c.header.is_final();
+                got = true;
             }
             while let Some(t) = tel.try_recv()? {
                 rec.esc_telemetry(&t)?;
+                got = true;
             }
         }
         while let Some(v) = taps.verdict.try_recv()? {
             rec.verdict(&v)?;
+            verdict_k = Some(v.header.cycle);
             verdicts.push_back(v);
             got = true;
         }
@@ -507,6 +584,9 @@ fn supervise(
                 }
             }
         }
+        if done {
+            break Ending::Completed;
+        }
         for sub in [taps.plant.listener(), taps.estimate.listener(), taps.verdict.listener(), taps.fault.listener()]
             .into_iter()
             .chain(taps.esc.iter().flat_map(|(c, t)| [c.listener(), t.listener()]))
@@ -514,29 +594,85 @@ fn supervise(
             let _ = sub.try_wait(|_| {});
         }
         if bus::stop_requested() {
-            bail!("interrupted (Ctrl-C): the run was stopped after {} cycles", trace.len());
+            break Ending::Interrupted(format!("interrupted (SIGINT/SIGTERM) after {} cycles", trace.len()));
         }
-        check_children(procs)?;
-        if !got && !done {
-            // Poll rather than block on a listener: the recorder must not add wake-ups to
-            // the roles' chain.
-            std::thread::sleep(Duration::from_micros(500));
+        if let Some(e) = early_exit.take()
+            && !final_seen
+        {
+            break Ending::Failed(e);
         }
-    }
+        let cycle = plant_k.map_or(0, |k| k + 1);
+        let mut failed = None;
+        for (role, st) in reap(procs)? {
+            if !st.success() {
+                failed.get_or_insert(format!("role {role} died ({}) at cycle {cycle}", describe(&st)));
+            } else if !final_seen {
+                early_exit.get_or_insert(format!("role {role} exited early ({}) at cycle {cycle}", describe(&st)));
+            }
+        }
+        if let Some(f) = failed {
+            break Ending::Failed(f);
+        }
+        let now = Instant::now();
+        if got {
+            last_progress = now;
+        }
+        // A stopped process (SIGSTOP) is a hang whatever the chain does.
+        if now - last_state_check >= Duration::from_millis(10) {
+            last_state_check = now;
+            for p in procs.iter_mut().filter(|p| p.status.is_none()) {
+                p.stopped_since = if is_stopped(p.child.id()) { p.stopped_since.or(Some(now)) } else { None };
+            }
+        }
+        if let Some(p) = procs.iter().find(|p| p.stopped_since.is_some_and(|t| now - t >= hang)) {
+            break Ending::Failed(format!(
+                "role {} hung at cycle {cycle}: stopped (SIGSTOP) for {} ms",
+                p.role,
+                hang.as_millis()
+            ));
+        }
+        if now - last_progress >= hang {
+            // The chain is plant → observer → monitor → plant: the first role whose output
+            // lags its input is the one that hangs.
+            let role = if estimate_k < plant_k {
+                Role::Observer
+            } else if verdict_k < estimate_k {
+                Role::Monitor
+            } else {
+                Role::Plant
+            };
+            break Ending::Failed(format!(
+                "role {role} hung at cycle {cycle}: no progress for {} ms",
+                hang.as_millis()
+            ));
+        }
+        // Poll rather than block on a listener: the recorder must not add wake-ups to the
+        // roles' chain.
+        std::thread::sleep(Duration::from_micros(500));
+    };
     let wall = start.elapsed().as_secs_f64();
+    if ending != Ending::Completed {
+        return Ok(((trace, contact, invalid, latency_of(&hist), wall), ending));
+    }
     // The roles that have no last sample to go by (esc-sim) leave on STOP.
     control.broadcast_stop(u64::MAX, 0)?;
     // Let the roles exit on their own, then reap them.
     if let Some(failed) = wait_all_exit(procs, Duration::from_secs(5))? {
-        bail!("{failed} at the end of the run");
+        return Ok((
+            (trace, contact, invalid, latency_of(&hist), wall),
+            Ending::Failed(format!("{failed} at the end of the run")),
+        ));
     }
+    Ok(((trace, contact, invalid, latency_of(&hist), wall), Ending::Completed))
+}
+
+fn latency_of(hist: &Histogram<u64>) -> Latency {
     let us = |q: f64| hist.value_at_quantile(q) as f64 / 1000.0;
-    let latency = Latency {
+    Latency {
         samples: hist.len(),
         p50_us: us(0.5),
         p99_us: us(0.99),
         p999_us: us(0.999),
         max_us: hist.max() as f64 / 1000.0,
-    };
-    Ok((trace, contact, invalid, latency, wall))
+    }
 }

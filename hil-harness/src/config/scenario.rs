@@ -505,6 +505,9 @@ impl Scenario {
         if !(250..=10_000).contains(&self.rate_hz) {
             return Err(self.invalid("rate_hz", format!("{} Hz outside 250..=10000", self.rate_hz)));
         }
+        if let Err(msg) = check_length(self.duration_s, self.rate_hz) {
+            return Err(self.invalid("duration_s", msg));
+        }
         let nonneg = |field: &str, v: f64| -> Result<(), ScenarioError> {
             if v.is_finite() && v >= 0.0 {
                 Ok(())
@@ -625,6 +628,25 @@ impl Scenario {
 }
 
 /// Check a fault's values; the error names the field.
+/// The longest run: the summary keeps one trace point (≈ 64 B) per cycle in memory, so this
+/// bounds it to ≈ 6.4 GB (27.7 h at 1 kHz) instead of letting an allocation abort the bench.
+pub const MAX_CYCLES: u64 = 100_000_000;
+
+/// `duration_s` at `rate_hz` is a positive, finite run of at most [`MAX_CYCLES`] cycles.
+pub fn check_length(duration_s: f64, rate_hz: u32) -> Result<(), String> {
+    if !(duration_s.is_finite() && duration_s > 0.0) {
+        return Err(format!("{duration_s} s: must be finite and > 0"));
+    }
+    let cycles = duration_s * f64::from(rate_hz);
+    if cycles > MAX_CYCLES as f64 {
+        return Err(format!(
+            "{duration_s} s at {rate_hz} Hz is {cycles:.3e} cycles, more than the limit of {MAX_CYCLES} ({:.1} h at this rate)",
+            MAX_CYCLES as f64 / f64::from(rate_hz) / 3600.0
+        ));
+    }
+    Ok(())
+}
+
 pub fn validate_fault(kind: &FaultKind, n_rotors: usize) -> Result<(), (&'static str, String)> {
     let finite3 = |v: &[f64; 3]| v.iter().all(|x| x.is_finite());
     match *kind {
@@ -752,8 +774,9 @@ mode = "M2"
         assert!(e.contains("test.toml:") && e.contains("propeller"), "{e}");
         let e = parse(&OK.replace("rotor = 2", "rotor = 7")).expect_err("rotor").to_string();
         assert!(e.contains("fault[0].rotor") && e.contains("rotor 7"), "{e}");
+        // An unknown mode fails at load, at its line and column (its [[expect]] table).
         let e = parse(&OK.replace("mode = \"M2\"", "mode = \"M5\"")).expect_err("mode").to_string();
-        assert!(e.contains("expect[0].mode"), "{e}");
+        assert!(e.contains("test.toml:9:1") && e.contains("unknown mode `M5`"), "{e}");
         let e =
             parse(&OK.replace("duration_s = 2.0", "duration_s = 2.0\nrate_hz = 100")).expect_err("rate").to_string();
         assert!(e.contains("rate_hz"), "{e}");
