@@ -113,8 +113,10 @@ fn a_run_starts_fine_after_a_kill_9_left_stale_shm() {
         ["plant", "observer", "monitor", "fault-injector"].iter().map(|r| role_pid(&id, r, REGISTERED)).collect();
     std::thread::sleep(Duration::from_millis(500));
     kill9(child.id());
+    // The roles die with the orchestrator (SIGTERM from PR_SET_PDEATHSIG); kill any that
+    // are still there so that nothing cleans up after them.
     for p in pids {
-        kill9(p);
+        let _ = Command::new("kill").args(["-9", &p.to_string()]).status();
     }
     let _ = wait_with_watchdog(child, LIMIT);
     assert!(!leftovers(&id).is_empty(), "kill -9 should have left shared memory behind");

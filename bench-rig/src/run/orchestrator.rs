@@ -214,8 +214,11 @@ fn terminate(procs: &mut [RoleProc]) {
         let pid = rustix::process::Pid::from_raw(p.child.id() as i32);
         if let Some(pid) = pid {
             let _ = rustix::process::kill_process(pid, rustix::process::Signal::TERM);
+            // A stopped (hung) role acts on SIGTERM only once it runs again.
+            let _ = rustix::process::kill_process(pid, rustix::process::Signal::CONT);
         }
     }
+    // Roles honour SIGTERM at once; the grace covers the bridge's zero-throttle hold.
     let _ = wait_all_exit(procs, Duration::from_secs(5));
     for p in procs.iter_mut().filter(|p| p.status.is_none()) {
         let _ = p.child.kill();

@@ -1,0 +1,165 @@
+//! The failure matrix of a bench run, over real processes, real signals and real iceoryx2:
+//! for each case the named error, the exit code, a bound on the shutdown time, no process
+//! left (by PID) and no file left in /dev/shm or under the root path.
+
+use std::path::Path;
+use std::process::{Child, Command, Stdio};
+use std::time::{Duration, Instant};
+
+use hil_tests::{
+    TempDir, bench_exe, bench_with_watchdog, edited_scenario, leftovers, role_pid, run_id, scenario, wait_with_watchdog,
+};
+use serde_json::Value;
+
+const LIMIT: Duration = Duration::from_secs(120);
+const REGISTERED: Duration = Duration::from_secs(20);
+const ROLES: [&str; 4] = ["plant", "observer", "monitor", "fault-injector"];
+/// From the signal to the orchestrator's exit. The run stops at the 100-ms hang bound (real
+/// time) or 1 s (lockstep); the rest is the roles' shutdown and the recorder's finish.
+const STOPPED_WITHIN: Duration = Duration::from_secs(4);
+
+fn text(b: &[u8]) -> String {
+    String::from_utf8_lossy(b).into_owned()
+}
+
+fn start(id: &str, dir: &Path, clock: &str, seconds: &str) -> Child {
+    Command::new(bench_exe())
+        .args(["run", scenario("hexa-rotor2-fail.toml").to_str().expect("utf8"), clock, "--duration-s", seconds])
+        .args(["--run-id", id, "--out", dir.to_str().expect("utf8")])
+        .stdout(Stdio::piped())
+        .stderr(Stdio::piped())
+        .spawn()
+        .expect("bench run starts")
+}
+
+fn signal(sig: &str, pid: u32) {
+    let ok = Command::new("kill").args([sig, &pid.to_string()]).status().expect("kill");
+    assert!(ok.success(), "kill {sig} {pid}");
+}
+
+/// A live process: /proc has it and it is not a zombie.
+fn alive(pid: u32) -> bool {
+    std::fs::read_to_string(format!("/proc/{pid}/stat"))
+        .ok()
+        .and_then(|s| s.rsplit_once(')').map(|(_, rest)| !rest.trim_start().starts_with('Z')))
+        .unwrap_or(false)
+}
+
+/// Waits until none of `pids` is alive; false if one still is after `within`.
+fn all_gone(pids: &[u32], within: Duration) -> bool {
+    let t = Instant::now();
+    while pids.iter().any(|&p| alive(p)) {
+        if t.elapsed() > within {
+            return false;
+        }
+        std::thread::sleep(Duration::from_millis(10));
+    }
+    true
+}
+
+fn summary(dir: &Path) -> Value {
+    serde_json::from_slice(&std::fs::read(dir.join("summary.json")).expect("summary.json written")).expect("json")
+}
+
+/// Starts a run, waits until it flies, sends `sig` to `target` (a role, or "orchestrator"),
+/// and returns the run's exit code, stderr, the time from the signal to its exit, and the
+/// pids of every process it had.
+fn fail_run(tag: &str, clock: &str, target: &str, sig: &str, dir: &Path) -> (Option<i32>, String, Duration, Vec<u32>) {
+    let id = run_id(tag);
+    let child = start(&id, dir, clock, "30");
+    let mut pids: Vec<u32> = ROLES.iter().map(|r| role_pid(&id, r, REGISTERED)).collect();
+    pids.push(child.id());
+    // Well into the flight, past the start-up handshake.
+    std::thread::sleep(Duration::from_millis(1500));
+    let pid = if target == "orchestrator" { child.id() } else { role_pid(&id, target, REGISTERED) };
+    signal(sig, pid);
+    let t = Instant::now();
+    let out = wait_with_watchdog(child, LIMIT);
+    let took = t.elapsed();
+    if sig == "-STOP" {
+        let _ = Command::new("kill").args(["-CONT", &pid.to_string()]).status();
+    }
+    assert!(
+        all_gone(&pids, Duration::from_secs(2)),
+        "processes left: {:?}",
+        pids.iter().filter(|&&p| alive(p)).collect::<Vec<_>>()
+    );
+    assert!(leftovers(&id).is_empty(), "shm left: {:?}", leftovers(&id));
+    (out.status.code(), text(&out.stderr), took, pids)
+}
+
+#[test]
+fn a_role_that_exits_early_on_sigterm_fails_the_run() {
+    for (clock, role) in [("--realtime", "observer"), ("--realtime", "monitor"), ("--lockstep", "plant")] {
+        let tmp = TempDir::new(&format!("term{role}"));
+        let (code, err, took, _) = fail_run("trm", clock, role, "-TERM", tmp.path());
+        assert_eq!(code, Some(1), "{clock} {role}: {err}");
+        assert!(err.contains(&format!("role {role} exited early (exit status 0)")), "{clock} {role}: {err}");
+        assert!(took < STOPPED_WITHIN, "{clock} {role}: stopped after {took:?}");
+        let s = summary(tmp.path());
+        assert!(s["ended"].as_str().expect("ended").contains(&format!("role {role} exited early")), "{s}");
+    }
+}
+
+#[test]
+fn a_stopped_role_is_a_hang_named_with_its_cycle() {
+    for (clock, role) in [("--realtime", "plant"), ("--realtime", "fault-injector"), ("--lockstep", "monitor")] {
+        let tmp = TempDir::new(&format!("stop{role}"));
+        let (code, err, took, _) = fail_run("stp", clock, role, "-STOP", tmp.path());
+        assert_eq!(code, Some(1), "{clock} {role}: {err}");
+        assert!(err.contains(&format!("role {role} hung at cycle")), "{clock} {role}: {err}");
+        assert!(took < STOPPED_WITHIN, "{clock} {role}: stopped after {took:?}");
+        let s = summary(tmp.path());
+        assert!(s["ended"].as_str().expect("ended").contains("hung at cycle"), "{s}");
+        assert!(s["cycles"].as_u64().expect("cycles") > 0, "{s}");
+    }
+}
+
+#[test]
+fn sigterm_to_the_orchestrator_stops_everything_with_exit_130_and_a_summary() {
+    let tmp = TempDir::new("termorch");
+    let (code, err, took, _) = fail_run("tor", "--realtime", "orchestrator", "-TERM", tmp.path());
+    assert_eq!(code, Some(130), "{err}");
+    assert!(err.contains("interrupted"), "{err}");
+    assert!(took < STOPPED_WITHIN, "stopped after {took:?}");
+    assert!(summary(tmp.path())["ended"].as_str().expect("ended").starts_with("interrupted"));
+}
+
+#[test]
+fn the_roles_die_with_a_killed_orchestrator() {
+    let tmp = TempDir::new("kill9orch");
+    let id = run_id("k9o");
+    let child = start(&id, tmp.path(), "--realtime", "30");
+    let pids: Vec<u32> = ROLES.iter().map(|r| role_pid(&id, r, REGISTERED)).collect();
+    std::thread::sleep(Duration::from_millis(1500));
+    signal("-9", child.id());
+    let _ = wait_with_watchdog(child, LIMIT);
+    // PR_SET_PDEATHSIG: SIGTERM to every role as the orchestrator dies; each stops at once.
+    assert!(
+        all_gone(&pids, Duration::from_millis(1000)),
+        "orphans: {:?}",
+        pids.iter().filter(|&&p| alive(p)).collect::<Vec<_>>()
+    );
+}
+
+#[test]
+fn a_run_longer_than_the_limit_is_refused_at_load() {
+    let tmp = TempDir::new("toolong");
+    let f = scenario("hexa-rotor2-fail.toml");
+    let long = edited_scenario(
+        tmp.path(),
+        "hexa-rotor2-fail.toml",
+        "long.toml",
+        &[("duration_s = 12.0", "duration_s = 1e12")],
+    );
+    for args in [
+        vec!["run", f.to_str().expect("utf8"), "--duration-s", "1e12"],
+        vec!["run", long.to_str().expect("utf8")],
+        vec!["sim", long.to_str().expect("utf8")],
+    ] {
+        let out = bench_with_watchdog(&args, LIMIT);
+        let err = text(&out.stderr);
+        assert_eq!(out.status.code(), Some(2), "{args:?}: {err}");
+        assert!(err.contains("1000000000000 s at 1000 Hz") && err.contains("limit of 100000000"), "{args:?}: {err}");
+    }
+}
