@@ -6,7 +6,7 @@
 
 use std::hint::black_box;
 
-use bench_rig::dronecan::{
+use bench_rig::can::dronecan::{
     CanFrame, DEFAULT_TRANSFER_TIMEOUT_NS, EscStatus, Message, OutgoingTransfer, RawCommand, Receiver, Transmitter,
 };
 use criterion::measurement::WallTime;

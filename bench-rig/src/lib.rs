@@ -2,14 +2,9 @@
 
 pub mod acai;
 pub mod budgets;
-pub mod can_bridge;
-pub mod can_decode;
-pub mod can_io;
+pub mod can;
 pub mod cli_args;
-pub mod dronecan;
-pub mod esc_sim;
 pub mod inject;
-pub mod interlock;
 pub mod record;
 pub mod report;
 pub mod roles;
@@ -46,7 +41,7 @@ pub enum Command {
     /// Draw a run's figures (states, measures and mode; rotor thrusts; latency) and export CSV.
     Report(report::ReportArgs),
     /// DroneCAN tools: `bench can decode` turns candump logs into JSON lines.
-    Can(can_decode::CanArgs),
+    Can(can::decode::CanArgs),
     /// Role: the plant simulator and flight controller (started by `bench run`).
     Plant(roles::RoleArgs),
     /// Role: the Kalman disturbance observer (started by `bench run`).
@@ -59,9 +54,9 @@ pub enum Command {
     Threshold(threshold::ThresholdArgs),
     /// Role: the DroneCAN bridge to the ESCs, with the safety interlocks (started by
     /// `bench run` when the scenario has a `[can]` table).
-    CanBridge(can_bridge::CanBridgeArgs),
+    CanBridge(can::bridge::CanBridgeArgs),
     /// Virtual DroneCAN ESCs on a CAN interface (started by `bench run` for `[can.esc_sim]`).
-    EscSim(esc_sim::EscSimArgs),
+    EscSim(can::esc_sim::EscSimArgs),
 }
 
 /// An error with the exit code it deserves: 2 for bad input (arguments, files), 1 otherwise.
@@ -102,14 +97,14 @@ pub fn run(cli: Cli) -> Result<ExitCode, CliError> {
         Command::List => inject::list(),
         Command::Report(args) => report::run(&args),
         Command::Budgets(args) => budgets::run(&args),
-        Command::Can(args) => can_decode::run(&args),
+        Command::Can(args) => can::decode::run(&args),
         Command::Plant(args) => Ok(roles::plant(&args)?),
         Command::Observer(args) => Ok(roles::observer(&args)?),
         Command::Monitor(args) => Ok(roles::monitor(&args)?),
         Command::FaultInjector(args) => Ok(roles::fault_injector(&args)?),
         Command::Threshold(args) => threshold::run(&args),
-        Command::CanBridge(args) => Ok(can_bridge::can_bridge(&args)?),
-        Command::EscSim(args) => Ok(esc_sim::esc_sim(&args)?),
+        Command::CanBridge(args) => Ok(can::bridge::can_bridge(&args)?),
+        Command::EscSim(args) => Ok(can::esc_sim::esc_sim(&args)?),
     }
 }
 

@@ -227,7 +227,7 @@ pub fn run(args: &RunArgs) -> Result<ExitCode, CliError> {
     }
     if let Some(can) = &scenario.can {
         // A missing or down interface is bad input: say so before any role starts.
-        crate::can_io::check_interface(&can.iface)
+        crate::can::io::check_interface(&can.iface)
             .map_err(|e| CliError::usage(anyhow::anyhow!("{}: [can] iface: {e}", path.display())))?;
     }
     let cpu = match args.cpu.as_deref() {

@@ -1,5 +1,5 @@
 //! CAN tests on a real kernel vcan (tools/test runs this binary under tools/vcan-run with
-//! HIL_VCAN=1; see `bench_rig::can_io::vcan_gate` for when it skips). They share vcan0: run
+//! HIL_VCAN=1; see `bench_rig::can::io::vcan_gate` for when it skips). They share vcan0: run
 //! them one at a time (`--test-threads=1`, as tools/test does).
 //!
 //! The bridge ↔ esc-sim tests stand in for the plant: they publish EscCommands, read the
@@ -9,8 +9,8 @@ use std::path::{Path, PathBuf};
 use std::process::{Child, Command, Stdio};
 use std::time::{Duration, Instant};
 
-use bench_rig::can_io::{BusFrame, CanBus, CanIoError, vcan_gate};
-use bench_rig::dronecan::{DEFAULT_TRANSFER_TIMEOUT_NS, Message, RawCommand, Receiver, Transmitter};
+use bench_rig::can::dronecan::{DEFAULT_TRANSFER_TIMEOUT_NS, Message, RawCommand, Receiver, Transmitter};
+use bench_rig::can::io::{BusFrame, CanBus, CanIoError, vcan_gate};
 use hil_harness::bus::{self, Backpressure, BusConfig, RoleNode, SubscriberOptions, WaitStrategy};
 use hil_harness::samples::{EscCommand, EscTelemetry, FaultCommand, HEADER_FINAL, Role, SampleHeader, bridge_state};
 use hil_harness::scenario::FaultKind;
@@ -32,7 +32,7 @@ fn transport_sends_and_receives_dronecan_with_timestamps() {
     while rx.recv().expect("drain").is_some() {}
     let msg = Message::RawCommand(RawCommand::new(&[1000, 2000, 3000, -8192, 5, 6]).expect("cmd"));
     let out = Transmitter::new().encode(&msg, 0, 10).expect("encode");
-    let before = bench_rig::can_io::wall_now_ns();
+    let before = bench_rig::can::io::wall_now_ns();
     let mut n = 0;
     for f in out.frames() {
         tx.send(&f).expect("send");

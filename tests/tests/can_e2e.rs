@@ -6,8 +6,8 @@ use std::path::Path;
 use std::process::{Command, Stdio};
 use std::time::{Duration, Instant};
 
-use bench_rig::can_io::{decode_capture, vcan_gate};
-use bench_rig::dronecan::Message;
+use bench_rig::can::dronecan::Message;
+use bench_rig::can::io::{decode_capture, vcan_gate};
 use hil_tests::{
     TempDir, bench_exe, bench_with_watchdog, leftovers, role_pid, run_id, scenario, streams, wait_with_watchdog,
 };

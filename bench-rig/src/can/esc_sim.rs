@@ -19,8 +19,8 @@ use rand::SeedableRng;
 use rand_distr::{Distribution, StandardNormal};
 use rand_pcg::Pcg64Mcg;
 
-use crate::can_io::{BusFrame, CanBus};
-use crate::dronecan::{self, EscStatus, Message, NodeStatus, Receiver, Transmitter};
+use crate::can::dronecan::{self, EscStatus, Message, NodeStatus, Receiver, Transmitter};
+use crate::can::io::{BusFrame, CanBus};
 use crate::roles::Clock;
 
 /// A fault of one virtual ESC.

@@ -12,7 +12,7 @@ use socketcan::{
     SocketOptions,
 };
 
-use crate::dronecan::{self, CanFrame};
+use crate::can::dronecan::{self, CanFrame};
 
 /// `ARPHRD_CAN` in /sys/class/net/IF/type.
 const ARPHRD_CAN: u32 = 280;

@@ -1,5 +1,5 @@
 //! `bench can-bridge`: EscCommand → DroneCAN RawCommand, ESC Status → EscTelemetry, its own
-//! NodeStatus heartbeat, ESC online tracking, the interlocks (see [`crate::interlock`]) and a
+//! NodeStatus heartbeat, ESC online tracking, the interlocks (see [`crate::can::interlock`]) and a
 //! candump capture of the bus in the run folder.
 //!
 //! Lockstep: each EscCommand goes out at once, and the telemetry that answers it is published
@@ -16,9 +16,9 @@ use hil_harness::can::CanConfig;
 use hil_harness::samples::{EscCommand, EscTelemetry, HEADER_FINAL, HEADER_PREROLL, Role, SampleHeader, control_kind};
 use hil_harness::{MAX_ROTORS, Scenario};
 
-use crate::can_io::{BusFrame, CanBus, Capture, wait_any};
-use crate::dronecan::{self, Message, NodeStatus, RawCommand, Receiver, Transmitter};
-use crate::interlock::{EscTracker, Interlock, InterlockConfig, State, StopReason, raw_command};
+use crate::can::dronecan::{self, Message, NodeStatus, RawCommand, Receiver, Transmitter};
+use crate::can::interlock::{EscTracker, Interlock, InterlockConfig, State, StopReason, raw_command};
+use crate::can::io::{BusFrame, CanBus, Capture, wait_any};
 use crate::roles::{Clock, RoleArgs};
 
 #[derive(Debug, Clone, Args)]

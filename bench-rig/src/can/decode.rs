@@ -9,7 +9,7 @@ use clap::{Args, Subcommand};
 use serde::Serialize;
 
 use crate::CliError;
-use crate::dronecan::{self, DecodedLog, LoggedTransfer, Message};
+use crate::can::dronecan::{self, DecodedLog, LoggedTransfer, Message};
 
 #[derive(Debug, Args)]
 pub struct CanArgs {
