@@ -1,0 +1,355 @@
+//! The DroneCAN message types the bench uses (RawCommand, ESC Status, NodeStatus): data type
+//! IDs and signatures, and each type's encoding and decoding.
+
+use serde::{Deserialize, Serialize};
+
+use super::bits::{MAX_PAYLOAD_LEN, Payload, check_range, f16_saturated, f32_from_f16, get_bits, get_signed, put_bits};
+use super::errors::{DecodeError, EncodeError};
+
+/// The DroneCAN message types this codec knows.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Serialize, Deserialize)]
+pub enum MessageKind {
+    RawCommand,
+    EscStatus,
+    NodeStatus,
+}
+
+impl MessageKind {
+    pub const ALL: [MessageKind; 3] = [Self::RawCommand, Self::EscStatus, Self::NodeStatus];
+
+    pub const fn data_type_id(self) -> u16 {
+        match self {
+            Self::RawCommand => 1030,
+            Self::EscStatus => 1034,
+            Self::NodeStatus => 341,
+        }
+    }
+
+    /// DSDL data type signatures (as computed by pydronecan from the DSDL source).
+    pub const fn signature(self) -> u64 {
+        match self {
+            Self::RawCommand => 0x217F_5C87_D7EC_951D,
+            Self::EscStatus => 0xA9AF_28AE_A2FB_B254,
+            Self::NodeStatus => 0x0F08_68D0_C1A7_C6F1,
+        }
+    }
+
+    pub const fn full_name(self) -> &'static str {
+        match self {
+            Self::RawCommand => "uavcan.equipment.esc.RawCommand",
+            Self::EscStatus => "uavcan.equipment.esc.Status",
+            Self::NodeStatus => "uavcan.protocol.NodeStatus",
+        }
+    }
+
+    pub const fn max_payload_len(self) -> usize {
+        match self {
+            Self::RawCommand => MAX_PAYLOAD_LEN,
+            Self::EscStatus => 14,
+            Self::NodeStatus => 7,
+        }
+    }
+
+    pub fn from_data_type_id(id: u16) -> Option<Self> {
+        Self::ALL.into_iter().find(|k| k.data_type_id() == id)
+    }
+}
+
+/// `uavcan.equipment.esc.RawCommand`: `int14[<=20] cmd`, one entry per ESC index,
+/// -8192..=8191 (8191 = full throttle, negative = reverse where supported).
+///
+/// The array is the last field, so on classic CAN it has no length prefix (tail array
+/// optimisation): the element count follows from the payload length.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(try_from = "RawCommandFields", into = "RawCommandFields")]
+pub struct RawCommand {
+    len: u8,
+    cmd: [i16; RawCommand::MAX_LEN],
+}
+
+#[derive(Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+struct RawCommandFields {
+    cmd: Vec<i16>,
+}
+
+impl RawCommand {
+    pub const MAX_LEN: usize = 20;
+    pub const MIN: i16 = -8192;
+    pub const MAX: i16 = 8191;
+    const NAME: &'static str = MessageKind::RawCommand.full_name();
+
+    pub fn new(cmd: &[i16]) -> Result<Self, EncodeError> {
+        if cmd.len() > Self::MAX_LEN {
+            return Err(EncodeError::TooManyElements {
+                type_name: Self::NAME,
+                field: "cmd",
+                len: cmd.len(),
+                max: Self::MAX_LEN,
+            });
+        }
+        let mut out = [0; Self::MAX_LEN];
+        for (slot, &c) in out.iter_mut().zip(cmd) {
+            check_range(Self::NAME, "cmd", c.into(), 14, true)?;
+            *slot = c;
+        }
+        Ok(Self { len: cmd.len() as u8, cmd: out })
+    }
+
+    pub fn cmd(&self) -> &[i16] {
+        &self.cmd[..self.len as usize]
+    }
+
+    pub fn encode(&self) -> Payload {
+        let mut buf = [0u8; MAX_PAYLOAD_LEN];
+        for (i, &c) in self.cmd().iter().enumerate() {
+            put_bits(&mut buf, i * 14, 14, c as u64 & 0x3FFF);
+        }
+        Payload::from_bits(buf, self.cmd().len() * 14)
+    }
+
+    pub fn decode(payload: &[u8]) -> Result<Self, DecodeError> {
+        let bits = payload.len() * 8;
+        let n = bits / 14;
+        // More than 7 spare bits would be a whole byte that belongs to no element.
+        if bits - n * 14 >= 8 {
+            return Err(DecodeError::RaggedArray { type_name: Self::NAME, got: payload.len() });
+        }
+        if n > Self::MAX_LEN {
+            return Err(DecodeError::TooManyElements { type_name: Self::NAME, got: payload.len(), max: Self::MAX_LEN });
+        }
+        let mut cmd = [0; Self::MAX_LEN];
+        for (i, slot) in cmd.iter_mut().take(n).enumerate() {
+            *slot = get_signed(payload, i * 14, 14) as i16;
+        }
+        Ok(Self { len: n as u8, cmd })
+    }
+}
+
+impl TryFrom<RawCommandFields> for RawCommand {
+    type Error = EncodeError;
+    fn try_from(f: RawCommandFields) -> Result<Self, EncodeError> {
+        Self::new(&f.cmd)
+    }
+}
+
+impl From<RawCommand> for RawCommandFields {
+    fn from(r: RawCommand) -> Self {
+        Self { cmd: r.cmd().to_vec() }
+    }
+}
+
+/// `uavcan.equipment.esc.Status`: 110 bits, 14 bytes, so always a multi-frame transfer.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct EscStatus {
+    pub error_count: u32,
+    /// V
+    pub voltage: f32,
+    /// A; negative when braking regeneratively.
+    pub current: f32,
+    /// K
+    pub temperature: f32,
+    /// int18; negative when spinning in reverse.
+    pub rpm: i32,
+    /// uint7, percent of maximum power, 0..=127.
+    pub power_rating_pct: u8,
+    /// uint5, index into RawCommand.cmd.
+    pub esc_index: u8,
+}
+
+impl EscStatus {
+    const NAME: &'static str = MessageKind::EscStatus.full_name();
+    const LEN: usize = 14;
+
+    pub fn encode(&self) -> Result<Payload, EncodeError> {
+        let rpm = check_range(Self::NAME, "rpm", self.rpm.into(), 18, true)?;
+        let power = check_range(Self::NAME, "power_rating_pct", self.power_rating_pct.into(), 7, false)?;
+        let index = check_range(Self::NAME, "esc_index", self.esc_index.into(), 5, false)?;
+        let mut buf = [0u8; MAX_PAYLOAD_LEN];
+        put_bits(&mut buf, 0, 32, self.error_count.into());
+        put_bits(&mut buf, 32, 16, f16_saturated(self.voltage).into());
+        put_bits(&mut buf, 48, 16, f16_saturated(self.current).into());
+        put_bits(&mut buf, 64, 16, f16_saturated(self.temperature).into());
+        put_bits(&mut buf, 80, 18, rpm);
+        put_bits(&mut buf, 98, 7, power);
+        put_bits(&mut buf, 105, 5, index);
+        Ok(Payload::from_bits(buf, 110))
+    }
+
+    pub fn decode(payload: &[u8]) -> Result<Self, DecodeError> {
+        if payload.len() != Self::LEN {
+            return Err(DecodeError::WrongLength { type_name: Self::NAME, expected: Self::LEN, got: payload.len() });
+        }
+        Ok(Self {
+            error_count: get_bits(payload, 0, 32) as u32,
+            voltage: f32_from_f16(get_bits(payload, 32, 16) as u16),
+            current: f32_from_f16(get_bits(payload, 48, 16) as u16),
+            temperature: f32_from_f16(get_bits(payload, 64, 16) as u16),
+            rpm: get_signed(payload, 80, 18) as i32,
+            power_rating_pct: get_bits(payload, 98, 7) as u8,
+            esc_index: get_bits(payload, 105, 5) as u8,
+        })
+    }
+}
+
+/// `uavcan.protocol.NodeStatus`: every node's 1 Hz heartbeat, 56 bits.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct NodeStatus {
+    pub uptime_sec: u32,
+    /// uint2: HEALTH_OK, _WARNING, _ERROR, _CRITICAL.
+    pub health: u8,
+    /// uint3: MODE_OPERATIONAL, _INITIALIZATION, _MAINTENANCE, _SOFTWARE_UPDATE, _OFFLINE.
+    pub mode: u8,
+    /// uint3, vendor-specific.
+    pub sub_mode: u8,
+    pub vendor_specific_status_code: u16,
+}
+
+impl NodeStatus {
+    pub const HEALTH_OK: u8 = 0;
+    pub const HEALTH_WARNING: u8 = 1;
+    pub const HEALTH_ERROR: u8 = 2;
+    pub const HEALTH_CRITICAL: u8 = 3;
+    pub const MODE_OPERATIONAL: u8 = 0;
+    pub const MODE_INITIALIZATION: u8 = 1;
+    pub const MODE_MAINTENANCE: u8 = 2;
+    pub const MODE_SOFTWARE_UPDATE: u8 = 3;
+    pub const MODE_OFFLINE: u8 = 7;
+    const NAME: &'static str = MessageKind::NodeStatus.full_name();
+    const LEN: usize = 7;
+
+    pub fn encode(&self) -> Result<Payload, EncodeError> {
+        let health = check_range(Self::NAME, "health", self.health.into(), 2, false)?;
+        let mode = check_range(Self::NAME, "mode", self.mode.into(), 3, false)?;
+        let sub_mode = check_range(Self::NAME, "sub_mode", self.sub_mode.into(), 3, false)?;
+        let mut buf = [0u8; MAX_PAYLOAD_LEN];
+        put_bits(&mut buf, 0, 32, self.uptime_sec.into());
+        put_bits(&mut buf, 32, 2, health);
+        put_bits(&mut buf, 34, 3, mode);
+        put_bits(&mut buf, 37, 3, sub_mode);
+        put_bits(&mut buf, 40, 16, self.vendor_specific_status_code.into());
+        Ok(Payload::from_bits(buf, 56))
+    }
+
+    pub fn decode(payload: &[u8]) -> Result<Self, DecodeError> {
+        if payload.len() != Self::LEN {
+            return Err(DecodeError::WrongLength { type_name: Self::NAME, expected: Self::LEN, got: payload.len() });
+        }
+        Ok(Self {
+            uptime_sec: get_bits(payload, 0, 32) as u32,
+            health: get_bits(payload, 32, 2) as u8,
+            mode: get_bits(payload, 34, 3) as u8,
+            sub_mode: get_bits(payload, 37, 3) as u8,
+            vendor_specific_status_code: get_bits(payload, 40, 16) as u16,
+        })
+    }
+}
+
+/// Any supported message. Serializes as the bare fields of the inner struct.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize)]
+#[serde(untagged)]
+pub enum Message {
+    RawCommand(RawCommand),
+    EscStatus(EscStatus),
+    NodeStatus(NodeStatus),
+}
+
+impl Message {
+    pub const fn kind(&self) -> MessageKind {
+        match self {
+            Self::RawCommand(_) => MessageKind::RawCommand,
+            Self::EscStatus(_) => MessageKind::EscStatus,
+            Self::NodeStatus(_) => MessageKind::NodeStatus,
+        }
+    }
+
+    pub fn encode(&self) -> Result<Payload, EncodeError> {
+        match self {
+            Self::RawCommand(m) => Ok(m.encode()),
+            Self::EscStatus(m) => m.encode(),
+            Self::NodeStatus(m) => m.encode(),
+        }
+    }
+
+    pub fn decode(kind: MessageKind, payload: &[u8]) -> Result<Self, DecodeError> {
+        Ok(match kind {
+            MessageKind::RawCommand => Self::RawCommand(RawCommand::decode(payload)?),
+            MessageKind::EscStatus => Self::EscStatus(EscStatus::decode(payload)?),
+            MessageKind::NodeStatus => Self::NodeStatus(NodeStatus::decode(payload)?),
+        })
+    }
+}
+
+#[cfg(test)]
+#[allow(clippy::unwrap_used)] // in a test, a failed unwrap is a failed test
+mod tests {
+    use super::*;
+    use crate::can::dronecan::fixtures::*;
+    use proptest::prelude::*;
+
+    #[test]
+    fn value_ranges_are_checked() {
+        assert!(matches!(RawCommand::new(&[8192]), Err(EncodeError::OutOfRange { field: "cmd", .. })));
+        assert!(matches!(RawCommand::new(&[-8193]), Err(EncodeError::OutOfRange { .. })));
+        assert!(matches!(RawCommand::new(&[0; 21]), Err(EncodeError::TooManyElements { len: 21, .. })));
+        let mut s = esc_status();
+        s.rpm = 1 << 17;
+        assert!(matches!(s.encode(), Err(EncodeError::OutOfRange { field: "rpm", .. })));
+        s.rpm = -(1 << 17);
+        assert!(s.encode().is_ok());
+        s.esc_index = 32;
+        assert!(matches!(s.encode(), Err(EncodeError::OutOfRange { field: "esc_index", .. })));
+        let mut n = node_status(0);
+        n.health = 4;
+        let err = n.encode().unwrap_err();
+        assert_eq!(err.to_string(), "uavcan.protocol.NodeStatus.health = 4 is outside 0..=3");
+    }
+
+    #[test]
+    fn decode_rejects_wrong_lengths() {
+        assert_eq!(
+            NodeStatus::decode(&[0; 6]),
+            Err(DecodeError::WrongLength { type_name: "uavcan.protocol.NodeStatus", expected: 7, got: 6 })
+        );
+        assert!(matches!(EscStatus::decode(&[0; 15]), Err(DecodeError::WrongLength { .. })));
+        // 3 bytes = 24 bits: one int14 plus a byte that belongs to nothing.
+        assert!(matches!(RawCommand::decode(&[0; 3]), Err(DecodeError::RaggedArray { got: 3, .. })));
+        assert!(matches!(RawCommand::decode(&[0; 37]), Err(DecodeError::TooManyElements { .. })));
+        assert_eq!(RawCommand::decode(&[0; 2]).unwrap().cmd(), &[0]);
+    }
+
+    #[test]
+    fn serde_round_trip_of_fields() {
+        let r = RawCommand::new(&[1, -2, 3]).unwrap();
+        let json = serde_json::to_string(&r).unwrap();
+        assert_eq!(json, r#"{"cmd":[1,-2,3]}"#);
+        assert_eq!(serde_json::from_str::<RawCommand>(&json).unwrap(), r);
+        assert!(serde_json::from_str::<RawCommand>(r#"{"cmd":[9000]}"#).is_err());
+        let s = esc_status();
+        assert_eq!(serde_json::from_str::<EscStatus>(&serde_json::to_string(&s).unwrap()).unwrap(), s);
+    }
+
+    proptest! {
+        #[test]
+        fn raw_command_round_trips(r in raw_command_strategy()) {
+            let p = r.encode();
+            prop_assert_eq!(p.as_bytes().len(), (r.cmd().len() * 14).div_ceil(8));
+            prop_assert_eq!(RawCommand::decode(p.as_bytes()).unwrap(), r);
+        }
+
+        #[test]
+        fn esc_status_round_trips(s in esc_status_strategy()) {
+            let p = s.encode().unwrap();
+            prop_assert_eq!(p.as_bytes().len(), 14);
+            prop_assert_eq!(EscStatus::decode(p.as_bytes()).unwrap(), s);
+        }
+
+        #[test]
+        fn node_status_round_trips(n in node_status_strategy()) {
+            let p = n.encode().unwrap();
+            prop_assert_eq!(NodeStatus::decode(p.as_bytes()).unwrap(), n);
+        }
+    }
+}
