@@ -6,6 +6,7 @@
 //! when every ESC expected to answer has sent a Status (or `status_timeout_s` passed).
 //! Real time: the latest command goes out at `command_rate_hz`, telemetry with it.
 
+use std::path::Path;
 use std::process::ExitCode;
 use std::time::Duration;
 
@@ -62,6 +63,7 @@ struct Bridge<'a> {
     n: usize,
     raw_len: usize,
     start_ns: u64,
+    next_heartbeat_ns: u64,
     tx_dropped: u64,
     foreign: u64,
 }
@@ -176,15 +178,17 @@ impl Bridge<'_> {
     }
 }
 
-struct Waiting {
-    header: SampleHeader,
-    seq: u64,
-    sent_ns: u64,
-    expected: u32,
-    got: u32,
+/// The role's place in the run: its scenario (`--rate-hz` applied), the scenario's `[can]`
+/// table (`--iface` applied) and its iceoryx2 node with the command and telemetry ports.
+struct SetUp {
+    scenario: Scenario,
+    can: CanConfig,
+    node: RoleNode,
+    commands: bus::TopicSubscriber<EscCommand>,
+    out: bus::TopicPublisher<EscTelemetry>,
 }
 
-pub fn can_bridge(args: &CanBridgeArgs) -> anyhow::Result<ExitCode> {
+fn set_up(args: &CanBridgeArgs) -> anyhow::Result<SetUp> {
     let a = &args.role;
     if let Some(cpu) = a.cpu {
         bus::pin_to_cpu(cpu).with_context(|| format!("can-bridge: pinning to CPU {cpu}"))?;
@@ -203,86 +207,188 @@ pub fn can_bridge(args: &CanBridgeArgs) -> anyhow::Result<ExitCode> {
     let node = RoleNode::create(&b, Role::CanBridge)?;
     let commands = node.subscriber::<EscCommand>(SubscriberOptions { buffer: 1024 })?;
     let out = node.publisher::<EscTelemetry>(Backpressure::default())?;
-    let can_bus = CanBus::open(&can.iface, true).context("can-bridge")?;
-    let capture = match &a.out {
-        Some(dir) => {
-            let p = dir.join(CAPTURE_FILE);
-            Some(Capture::create(&p, &can.iface).with_context(|| format!("creating {}", p.display()))?)
-        }
-        None => None,
-    };
-    let n = s.airframe.n_rotors();
-    let now = bus::monotonic_ns();
-    let mut br = Bridge {
-        can: &can,
-        bus: can_bus,
-        capture,
-        tx: Transmitter::new(),
-        rx: Receiver::new(dronecan::DEFAULT_TRANSFER_TIMEOUT_NS),
-        il: Interlock::new(interlock_config(&can), n),
-        tracker: EscTracker::new(n, s_to_ns(can.node_timeout_s), s_to_ns(can.status_timeout_s)),
-        tel: EscTelemetry::default(),
-        n,
-        raw_len: can.motors.iter().map(|m| usize::from(m.esc_index) + 1).max().unwrap_or(0),
-        start_ns: now,
-        tx_dropped: 0,
-        foreign: 0,
-    };
+    Ok(SetUp { scenario: s, can, node, commands, out })
+}
+
+pub fn can_bridge(args: &CanBridgeArgs) -> anyhow::Result<ExitCode> {
+    let SetUp { scenario: s, can, node, commands, out } = set_up(args)?;
+    let mut br = Bridge::open(&can, s.airframe.n_rotors(), args.role.out.as_deref())?;
     // The plant and the recorder: no telemetry may go out before both listen.
     out.wait_for_subscribers(2, Duration::from_secs(20))
         .context("can-bridge: the plant or the recorder never subscribed")?;
-
-    // Ready once every ESC node has said NodeStatus: arming needs them all.
-    let deadline = now + s_to_ns(can.ready_timeout_s);
-    let mut next_hb = now;
-    loop {
-        let now = bus::monotonic_ns();
-        br.receive(now)?;
-        if br.tracker.all_nodes_alive(now) {
-            break;
-        }
-        if bus::stop_requested() {
-            return Ok(ExitCode::SUCCESS);
-        }
-        if now >= next_hb {
-            br.heartbeat(now);
-            next_hb += 1_000_000_000;
-        }
-        if now > deadline {
-            let alive = br.tracker.nodes_alive(now);
-            let missing: Vec<String> = can
-                .motors
-                .iter()
-                .enumerate()
-                .filter(|(i, _)| alive & (1 << i) == 0)
-                .map(|(i, m)| format!("rotor {} (ESC {}, node {})", i + 1, m.esc_index, m.node_id))
-                .collect();
-            bail!(
-                "can-bridge: no NodeStatus on {} within {} s from {} (check wiring, bitrate and node IDs)",
-                can.iface,
-                can.ready_timeout_s,
-                missing.join(", ")
-            );
-        }
-        br.bus.wait_readable(Duration::from_millis(20))?;
+    if !br.wait_for_escs()? {
+        return Ok(ExitCode::SUCCESS);
     }
     let control = node.control()?;
     control.announce_ready()?;
-    tracing::info!(iface = can.iface, escs = n, "can-bridge armed for commands");
+    tracing::info!(iface = can.iface, escs = br.n, "can-bridge armed for commands");
 
-    let lockstep = a.clock == Clock::Lockstep;
-    let dt_cycle = 1.0 / f64::from(s.rate_hz);
-    let period = (1e9 / can.command_rate_hz) as u64;
-    let mut next_send = bus::monotonic_ns();
-    let mut waiting: Option<Waiting> = None;
-    let mut last: Option<(SampleHeader, u64)> = None;
-    let mut last_send_ns: Option<u64> = None;
-    let mut latest = ([0.0; MAX_ROTORS], false);
-    let mut signalled = false;
+    let mut cl = CommandLoop::new(args.role.clock == Clock::Lockstep, s.rate_hz, can.command_rate_hz);
     let r = loop {
         let now = bus::monotonic_ns();
-        if bus::stop_requested() && !signalled {
-            signalled = true;
+        if let Some(r) = cl.iteration(&mut br, &control, &commands, &out, now)? {
+            break r;
+        }
+        cl.wait(&br, &commands)?;
+    };
+    br.shut_down(r)
+}
+
+impl<'a> Bridge<'a> {
+    /// Opens the CAN interface and the bus capture (in `out_dir`, when given).
+    fn open(can: &'a CanConfig, n: usize, out_dir: Option<&Path>) -> anyhow::Result<Self> {
+        let can_bus = CanBus::open(&can.iface, true).context("can-bridge")?;
+        let capture = match out_dir {
+            Some(dir) => {
+                let p = dir.join(CAPTURE_FILE);
+                Some(Capture::create(&p, &can.iface).with_context(|| format!("creating {}", p.display()))?)
+            }
+            None => None,
+        };
+        let now = bus::monotonic_ns();
+        Ok(Bridge {
+            can,
+            bus: can_bus,
+            capture,
+            tx: Transmitter::new(),
+            rx: Receiver::new(dronecan::DEFAULT_TRANSFER_TIMEOUT_NS),
+            il: Interlock::new(interlock_config(can), n),
+            tracker: EscTracker::new(n, s_to_ns(can.node_timeout_s), s_to_ns(can.status_timeout_s)),
+            tel: EscTelemetry::default(),
+            n,
+            raw_len: can.motors.iter().map(|m| usize::from(m.esc_index) + 1).max().unwrap_or(0),
+            start_ns: now,
+            next_heartbeat_ns: now,
+            tx_dropped: 0,
+            foreign: 0,
+        })
+    }
+
+    /// Our NodeStatus once a second, from start-up on.
+    fn heartbeat_if_due(&mut self, now: u64) {
+        if now >= self.next_heartbeat_ns {
+            self.heartbeat(now);
+            self.next_heartbeat_ns += 1_000_000_000;
+        }
+    }
+
+    /// Waits until every ESC node has said NodeStatus: arming needs them all. `false` when a
+    /// stop was requested first; an error after `ready_timeout_s`.
+    fn wait_for_escs(&mut self) -> anyhow::Result<bool> {
+        let deadline = self.start_ns + s_to_ns(self.can.ready_timeout_s);
+        loop {
+            let now = bus::monotonic_ns();
+            self.receive(now)?;
+            if self.tracker.all_nodes_alive(now) {
+                return Ok(true);
+            }
+            if bus::stop_requested() {
+                return Ok(false);
+            }
+            self.heartbeat_if_due(now);
+            if now > deadline {
+                let alive = self.tracker.nodes_alive(now);
+                let missing: Vec<String> = self
+                    .can
+                    .motors
+                    .iter()
+                    .enumerate()
+                    .filter(|(i, _)| alive & (1 << i) == 0)
+                    .map(|(i, m)| format!("rotor {} (ESC {}, node {})", i + 1, m.esc_index, m.node_id))
+                    .collect();
+                bail!(
+                    "can-bridge: no NodeStatus on {} within {} s from {} (check wiring, bitrate and node IDs)",
+                    self.can.iface,
+                    self.can.ready_timeout_s,
+                    missing.join(", ")
+                );
+            }
+            self.bus.wait_readable(Duration::from_millis(20))?;
+        }
+    }
+
+    /// After the command loop: captures the echo of our last frames, flushes the capture,
+    /// logs the counters, and turns the stop reason into the exit.
+    fn shut_down(mut self, r: Result<(), StopReason>) -> anyhow::Result<ExitCode> {
+        // Our last frames come back through the socket (own-frame echo): capture them too.
+        let until = bus::monotonic_ns() + 20_000_000;
+        while bus::monotonic_ns() < until && self.bus.wait_readable(Duration::from_millis(5))? {
+            self.receive(bus::monotonic_ns())?;
+        }
+        if let Some(c) = self.capture.as_mut() {
+            c.flush().context("writing the bus capture")?;
+        }
+        let st = self.rx.stats();
+        tracing::info!(
+            transfers = st.transfers,
+            rx_errors = st.errors(),
+            refused = self.il.refused,
+            clamped = self.il.clamped,
+            tx_dropped = self.tx_dropped,
+            foreign = self.foreign,
+            "can-bridge done"
+        );
+        match r {
+            Ok(()) => Ok(ExitCode::SUCCESS),
+            Err(reason) => bail!(
+                "can-bridge: interlock {reason:?} on {}: commands zeroed for {} s, bridge stopped",
+                self.can.iface,
+                self.can.zero_hold_s
+            ),
+        }
+    }
+}
+
+/// A lockstep command sent and not yet answered by every ESC expected to.
+struct Waiting {
+    header: SampleHeader,
+    seq: u64,
+    sent_ns: u64,
+    expected: u32,
+    got: u32,
+}
+
+/// The state of the command loop, from arming to the stop.
+struct CommandLoop {
+    lockstep: bool,
+    dt_cycle: f64,
+    period: u64,
+    next_send: u64,
+    waiting: Option<Waiting>,
+    last: Option<(SampleHeader, u64)>,
+    last_send_ns: Option<u64>,
+    latest: ([f64; MAX_ROTORS], bool),
+    signalled: bool,
+}
+
+impl CommandLoop {
+    fn new(lockstep: bool, rate_hz: u32, command_rate_hz: f64) -> Self {
+        CommandLoop {
+            lockstep,
+            dt_cycle: 1.0 / f64::from(rate_hz),
+            period: (1e9 / command_rate_hz) as u64,
+            next_send: bus::monotonic_ns(),
+            waiting: None,
+            last: None,
+            last_send_ns: None,
+            latest: ([0.0; MAX_ROTORS], false),
+            signalled: false,
+        }
+    }
+
+    /// One pass at `now`: stop requests, new EscCommands, the Status received, the send at
+    /// the command rate and the heartbeat. `Some` once the interlock has stopped the bridge:
+    /// `Ok` at the end of the run or on a signal, the reason otherwise.
+    fn iteration(
+        &mut self,
+        br: &mut Bridge<'_>,
+        control: &bus::ControlChannel,
+        commands: &bus::TopicSubscriber<EscCommand>,
+        out: &bus::TopicPublisher<EscTelemetry>,
+        now: u64,
+    ) -> anyhow::Result<Option<Result<(), StopReason>>> {
+        if bus::stop_requested() && !self.signalled {
+            self.signalled = true;
             br.il.trip(now, StopReason::Signal);
         }
         while let Some(c) = control.poll()? {
@@ -291,117 +397,130 @@ pub fn can_bridge(args: &CanBridgeArgs) -> anyhow::Result<ExitCode> {
             }
         }
         while let Some(c) = commands.try_recv()? {
-            let mut demand = [0.0; MAX_ROTORS];
-            for i in 0..n {
-                demand[i] = can.motors[i].thrust_to_command.eval(c.thrust_n[i]);
-            }
-            let dt = dt_cycle;
-            let alive = br.tracker.all_nodes_alive(now);
-            latest = (demand, c.armed != 0);
-            if lockstep {
-                br.il.command(now, &demand[..n], c.armed != 0, alive, dt);
-            } else {
-                br.il.command_received(now);
-            }
-            // Lockstep flies the last cycle like any other and ends the run once it is answered
-            // (below): zeroing first would answer it with whatever the zero hold raced in.
-            if c.header.is_final() && !lockstep {
-                br.il.trip(now, StopReason::EndOfRun);
-            }
-            last = Some((c.header, c.seq));
-            if lockstep {
-                br.send_raw(now);
-                if let Some(w) = waiting.take() {
-                    // A new command before the old one was answered: answer it as it stands.
-                    br.publish(&out, w.header, w.seq, w.got, now)?;
-                }
-                waiting = Some(Waiting {
-                    header: c.header,
-                    seq: c.seq,
-                    sent_ns: now,
-                    expected: br.tracker.expected(now),
-                    got: 0,
-                });
-            }
+            self.on_command(br, out, &c, now)?;
         }
         commands.drain_wakeups()?;
         let got = br.receive(now)?;
-        if let Some(w) = waiting.as_mut() {
-            w.got |= got;
-            let missing = w.expected & !w.got;
-            let timed_out = now.saturating_sub(w.sent_ns) > br.tracker.status_timeout_ns();
-            if missing == 0 || timed_out {
-                if missing != 0 {
-                    tracing::warn!(missing = format!("{missing:#b}"), "ESC Status timeout: rotors offline");
-                    br.tracker.mark_silent(missing);
-                }
-                let (h, seq, fresh) = (w.header, w.seq, w.got);
-                waiting = None;
-                br.publish(&out, h, seq, fresh, now)?;
-                if h.is_final() {
-                    br.il.trip(now, StopReason::EndOfRun);
-                }
-            }
-        }
+        self.collect_answer(br, out, got, now)?;
         br.il.tick(now);
-        let holding = matches!(br.il.state(), State::ZeroHold { .. });
-        if now >= next_send {
-            // Real time: the latest command at the rate. Lockstep sends on each command and
-            // only keeps the zero hold going at the rate.
-            if br.il.sending() && (!lockstep || holding) {
-                if !lockstep {
-                    let dt = last_send_ns.map_or(0.0, |t| now.saturating_sub(t) as f64 * 1e-9);
-                    let alive = br.tracker.all_nodes_alive(now);
-                    br.il.update(now, &latest.0[..n], latest.1, alive, dt);
-                }
-                last_send_ns = Some(now);
-                br.send_raw(now);
-                if let (false, Some((h, seq))) = (lockstep, last) {
-                    br.publish(&out, h, seq, got, now)?;
-                }
+        self.send_at_rate(br, out, got, now)?;
+        br.heartbeat_if_due(now);
+        Ok(match br.il.state() {
+            State::Stopped(StopReason::EndOfRun | StopReason::Signal) => Some(Ok(())),
+            State::Stopped(reason) => Some(Err(reason)),
+            _ => None,
+        })
+    }
+
+    /// An EscCommand from the plant: into the interlock, and in lockstep onto the bus at once.
+    fn on_command(
+        &mut self,
+        br: &mut Bridge<'_>,
+        out: &bus::TopicPublisher<EscTelemetry>,
+        c: &EscCommand,
+        now: u64,
+    ) -> anyhow::Result<()> {
+        let n = br.n;
+        let mut demand = [0.0; MAX_ROTORS];
+        for i in 0..n {
+            demand[i] = br.can.motors[i].thrust_to_command.eval(c.thrust_n[i]);
+        }
+        let dt = self.dt_cycle;
+        let alive = br.tracker.all_nodes_alive(now);
+        self.latest = (demand, c.armed != 0);
+        if self.lockstep {
+            br.il.command(now, &demand[..n], c.armed != 0, alive, dt);
+        } else {
+            br.il.command_received(now);
+        }
+        // Lockstep flies the last cycle like any other and ends the run once it is answered
+        // (below): zeroing first would answer it with whatever the zero hold raced in.
+        if c.header.is_final() && !self.lockstep {
+            br.il.trip(now, StopReason::EndOfRun);
+        }
+        self.last = Some((c.header, c.seq));
+        if self.lockstep {
+            br.send_raw(now);
+            if let Some(w) = self.waiting.take() {
+                // A new command before the old one was answered: answer it as it stands.
+                br.publish(out, w.header, w.seq, w.got, now)?;
             }
-            next_send = next_send.saturating_add(period).max(now);
+            self.waiting = Some(Waiting {
+                header: c.header,
+                seq: c.seq,
+                sent_ns: now,
+                expected: br.tracker.expected(now),
+                got: 0,
+            });
         }
-        if now >= next_hb {
-            br.heartbeat(now);
-            next_hb += 1_000_000_000;
+        Ok(())
+    }
+
+    /// Lockstep: publishes the telemetry of the waiting command once every expected ESC has
+    /// answered it (`got`: the rotors whose Status just arrived) or the status timeout passed.
+    fn collect_answer(
+        &mut self,
+        br: &mut Bridge<'_>,
+        out: &bus::TopicPublisher<EscTelemetry>,
+        got: u32,
+        now: u64,
+    ) -> anyhow::Result<()> {
+        let Some(w) = self.waiting.as_mut() else { return Ok(()) };
+        w.got |= got;
+        let missing = w.expected & !w.got;
+        let timed_out = now.saturating_sub(w.sent_ns) > br.tracker.status_timeout_ns();
+        if missing == 0 || timed_out {
+            if missing != 0 {
+                tracing::warn!(missing = format!("{missing:#b}"), "ESC Status timeout: rotors offline");
+                br.tracker.mark_silent(missing);
+            }
+            let (h, seq, fresh) = (w.header, w.seq, w.got);
+            self.waiting = None;
+            br.publish(out, h, seq, fresh, now)?;
+            if h.is_final() {
+                br.il.trip(now, StopReason::EndOfRun);
+            }
         }
-        match br.il.state() {
-            State::Stopped(StopReason::EndOfRun | StopReason::Signal) => break Ok(()),
-            State::Stopped(reason) => break Err(reason),
-            _ => {}
+        Ok(())
+    }
+
+    /// At the command rate: real time sends the latest command (and publishes the telemetry
+    /// with it); lockstep sends on each command and here only keeps the zero hold going.
+    fn send_at_rate(
+        &mut self,
+        br: &mut Bridge<'_>,
+        out: &bus::TopicPublisher<EscTelemetry>,
+        got: u32,
+        now: u64,
+    ) -> anyhow::Result<()> {
+        if now < self.next_send {
+            return Ok(());
         }
-        let mut deadline = next_hb.min(next_send);
-        if let Some(w) = &waiting {
+        let holding = matches!(br.il.state(), State::ZeroHold { .. });
+        if br.il.sending() && (!self.lockstep || holding) {
+            if !self.lockstep {
+                let dt = self.last_send_ns.map_or(0.0, |t| now.saturating_sub(t) as f64 * 1e-9);
+                let alive = br.tracker.all_nodes_alive(now);
+                br.il.update(now, &self.latest.0[..br.n], self.latest.1, alive, dt);
+            }
+            self.last_send_ns = Some(now);
+            br.send_raw(now);
+            if let (false, Some((h, seq))) = (self.lockstep, self.last) {
+                br.publish(out, h, seq, got, now)?;
+            }
+        }
+        self.next_send = self.next_send.saturating_add(self.period).max(now);
+        Ok(())
+    }
+
+    /// Sleeps until a frame or a command arrives, or the next deadline (at most 20 ms).
+    fn wait(&self, br: &Bridge<'_>, commands: &bus::TopicSubscriber<EscCommand>) -> anyhow::Result<()> {
+        let mut deadline = br.next_heartbeat_ns.min(self.next_send);
+        if let Some(w) = &self.waiting {
             deadline = deadline.min(w.sent_ns + br.tracker.status_timeout_ns() + 1);
         }
         let wait = Duration::from_nanos(deadline.saturating_sub(bus::monotonic_ns()).min(20_000_000));
         wait_any(&[br.bus.as_fd(), commands.wakeup_fd()], wait)?;
-    };
-    // Our last frames come back through the socket (own-frame echo): capture them too.
-    let until = bus::monotonic_ns() + 20_000_000;
-    while bus::monotonic_ns() < until && br.bus.wait_readable(Duration::from_millis(5))? {
-        br.receive(bus::monotonic_ns())?;
-    }
-    if let Some(c) = br.capture.as_mut() {
-        c.flush().context("writing the bus capture")?;
-    }
-    let st = br.rx.stats();
-    tracing::info!(
-        transfers = st.transfers,
-        rx_errors = st.errors(),
-        refused = br.il.refused,
-        clamped = br.il.clamped,
-        tx_dropped = br.tx_dropped,
-        foreign = br.foreign,
-        "can-bridge done"
-    );
-    match r {
-        Ok(()) => Ok(ExitCode::SUCCESS),
-        Err(reason) => bail!(
-            "can-bridge: interlock {reason:?} on {}: commands zeroed for {} s, bridge stopped",
-            can.iface,
-            can.zero_hold_s
-        ),
+        Ok(())
     }
 }

@@ -12,7 +12,7 @@ use anyhow::{Context, bail};
 use clap::Args;
 use hil_harness::Scenario;
 use hil_harness::bus::{self, BusConfig, RoleNode, SubscriberOptions};
-use hil_harness::can::Curve;
+use hil_harness::can::{CanConfig, Curve};
 use hil_harness::samples::{EscCommand, FaultCommand, HEADER_FINAL, HEADER_PREROLL, Role, control_kind};
 use hil_harness::scenario::FaultKind;
 use rand::SeedableRng;
@@ -201,6 +201,28 @@ struct RunLink {
 }
 
 pub fn esc_sim(args: &EscSimArgs) -> anyhow::Result<ExitCode> {
+    let mut escs = set_up(args)?;
+    escs.run()?;
+    let s = escs.rx.stats();
+    tracing::info!(transfers = s.transfers, errors = s.errors(), "esc-sim done");
+    Ok(ExitCode::SUCCESS)
+}
+
+/// The motor model and clock all ESCs share, from the flags, else the scenario.
+#[derive(Debug, Clone, Copy)]
+struct Params {
+    max_rpm: f64,
+    /// Motor lag, s.
+    tau: f64,
+    status_hz: f64,
+    clock: Clock,
+    /// Lockstep step length, s.
+    dt_s: f64,
+}
+
+/// Everything from the flags and the scenario: the motors, the CAN interface and, with
+/// `--run`, the iceoryx2 node joined to the run.
+fn set_up(args: &EscSimArgs) -> anyhow::Result<Escs> {
     if let Some(cpu) = args.cpu {
         bus::pin_to_cpu(cpu).with_context(|| format!("esc-sim: pinning to CPU {cpu}"))?;
     }
@@ -224,7 +246,35 @@ pub fn esc_sim(args: &EscSimArgs) -> anyhow::Result<ExitCode> {
             bail!("esc-sim: {what} must be > 0, got {v}");
         }
     }
-    let mut motors: Vec<Motor> = match (&can, args.escs) {
+    let motors = build_motors(args, can.as_ref(), max_rpm, noise, seed)?;
+    let bus_can = CanBus::open(&iface, false).with_context(|| "esc-sim".to_string())?;
+
+    let link = match &args.run {
+        Some(run) => {
+            let b = BusConfig::for_run(run)?;
+            let node = RoleNode::create(&b, Role::EscSim)?;
+            let faults = node.subscriber::<FaultCommand>(SubscriberOptions { buffer: 1024 })?;
+            let commands = node.subscriber::<EscCommand>(SubscriberOptions { buffer: 1024 })?;
+            let control = node.control()?;
+            control.announce_ready()?;
+            Some(RunLink { faults, commands, control, _node: node })
+        }
+        None => None,
+    };
+    tracing::info!(iface, escs = motors.len(), ?clock, "esc-sim up");
+    Ok(Escs::new(scenario, bus_can, link, motors, Params { max_rpm, tau, status_hz, clock, dt_s }))
+}
+
+/// One motor per rotor of the scenario's `[can]` table, else `--escs` of them (default 4)
+/// from `--node-id-base` on; then the start-up `--fault`s.
+fn build_motors(
+    args: &EscSimArgs,
+    can: Option<&CanConfig>,
+    max_rpm: f64,
+    noise: f64,
+    seed: u64,
+) -> anyhow::Result<Vec<Motor>> {
+    let mut motors: Vec<Motor> = match (can, args.escs) {
         (Some(c), None) => c.motors.iter().map(|m| Motor::new(m.esc_index, m.node_id, max_rpm, noise, seed)).collect(),
         (_, n) => {
             let n = n.unwrap_or(4);
@@ -241,148 +291,199 @@ pub fn esc_sim(args: &EscSimArgs) -> anyhow::Result<ExitCode> {
         let m = motors.iter_mut().find(|m| m.esc_index == *i).with_context(|| format!("--fault {i}=…: no ESC {i}"))?;
         m.apply(*f);
     }
-    let bus_can = CanBus::open(&iface, false).with_context(|| "esc-sim".to_string())?;
+    Ok(motors)
+}
 
-    let link = match &args.run {
-        Some(run) => {
-            let b = BusConfig::for_run(run)?;
-            let node = RoleNode::create(&b, Role::EscSim)?;
-            let faults = node.subscriber::<FaultCommand>(SubscriberOptions { buffer: 1024 })?;
-            let commands = node.subscriber::<EscCommand>(SubscriberOptions { buffer: 1024 })?;
-            let control = node.control()?;
-            control.announce_ready()?;
-            Some(RunLink { faults, commands, control, _node: node })
-        }
-        None => None,
-    };
-    tracing::info!(iface, escs = motors.len(), ?clock, "esc-sim up");
+/// The virtual ESCs on the bus, and the state of their loop.
+struct Escs {
+    scenario: Option<Scenario>,
+    bus: CanBus,
+    link: Option<RunLink>,
+    motors: Vec<Motor>,
+    p: Params,
+    tx: Transmitter,
+    rx: Receiver,
+    /// Node IDs of our ESCs: their own frames are not commands.
+    own: Vec<u8>,
+    start: u64,
+    next_heartbeat: u64,
+    status_period: u64,
+    next_status: u64,
+    last_step: u64,
+    last_command: u64,
+    /// Faults from the run, with the cycle they apply at.
+    pending: Vec<(u64, FaultKind)>,
+    cycle: u64,
+    stop_asked: bool,
+}
 
-    let mut tx = Transmitter::new();
-    let mut rx = Receiver::new(dronecan::DEFAULT_TRANSFER_TIMEOUT_NS);
-    let own: Vec<u8> = motors.iter().map(|m| m.node_id).collect();
-    let start = bus::monotonic_ns();
-    let mut next_heartbeat = start;
-    let status_period = (1e9 / status_hz) as u64;
-    let mut next_status = start;
-    let mut last_step = start;
-    let mut last_command = start;
-    let mut pending: Vec<(u64, FaultKind)> = Vec::new();
-    let mut cycle: u64 = 0;
-    let mut stop_asked = false;
-    let send = |tx: &mut Transmitter, m: &Message, prio: u8, node: u8| -> anyhow::Result<()> {
-        let t = tx.encode(m, prio, node)?;
-        for f in t.frames() {
-            if let Err(e) = bus_can.send(&f) {
-                tracing::warn!(error = %e, "esc-sim: frame dropped");
-            }
+impl Escs {
+    fn new(scenario: Option<Scenario>, bus: CanBus, link: Option<RunLink>, motors: Vec<Motor>, p: Params) -> Self {
+        let own: Vec<u8> = motors.iter().map(|m| m.node_id).collect();
+        let start = bus::monotonic_ns();
+        Escs {
+            scenario,
+            bus,
+            link,
+            motors,
+            p,
+            tx: Transmitter::new(),
+            rx: Receiver::new(dronecan::DEFAULT_TRANSFER_TIMEOUT_NS),
+            own,
+            start,
+            next_heartbeat: start,
+            status_period: (1e9 / p.status_hz) as u64,
+            next_status: start,
+            last_step: start,
+            last_command: start,
+            pending: Vec::new(),
+            cycle: 0,
+            stop_asked: false,
         }
-        Ok(())
-    };
-    loop {
-        let now = bus::monotonic_ns();
-        if bus::stop_requested() {
-            break;
-        }
-        if let Some(l) = &link {
-            while let Some(f) = l.faults.try_recv()? {
-                if f.header.flags & HEADER_FINAL == 0
-                    && let Some(s) = &scenario
-                    && let Ok(kind) = f.to_kind(s.airframe.n_rotors())
-                {
-                    pending.push((f.header.cycle, kind));
-                }
-            }
-            follow_cycle(l, &mut cycle)?;
-            let _ = l.faults.drain_wakeups();
-            let _ = l.commands.drain_wakeups();
-            while let Some(c) = l.control.poll()? {
-                stop_asked |= c.kind == control_kind::STOP;
-            }
-            // Keep answering the bridge's zero hold after the run's end, then leave.
-            if stop_asked && now.saturating_sub(last_command) > 300_000_000 {
+    }
+
+    /// Until a signal, or (with `--run`) the run's STOP once the bridge's zero hold is over.
+    fn run(&mut self) -> anyhow::Result<()> {
+        loop {
+            let now = bus::monotonic_ns();
+            if bus::stop_requested() {
                 break;
             }
+            if self.follow_run(now)? {
+                break;
+            }
+            // The ESCs' own safety: no command for 0.5 s means stop.
+            if now.saturating_sub(self.last_command) > 500_000_000 {
+                for m in &mut self.motors {
+                    m.command = 0.0;
+                }
+            }
+            let commanded = self.receive(now)?;
+            if self.p.clock == Clock::Realtime {
+                self.realtime_status(now)?;
+            }
+            if now >= self.next_heartbeat {
+                self.heartbeat(now)?;
+                self.next_heartbeat += 1_000_000_000;
+            }
+            if commanded {
+                continue;
+            }
+            let mut deadline = self.next_heartbeat;
+            if self.p.clock == Clock::Realtime {
+                deadline = deadline.min(self.next_status);
+            }
+            let wait = Duration::from_nanos(deadline.saturating_sub(bus::monotonic_ns()).min(20_000_000));
+            self.bus.wait_readable(wait)?;
         }
-        // The ESCs' own safety: no command for 0.5 s means stop.
-        if now.saturating_sub(last_command) > 500_000_000 {
-            for m in &mut motors {
-                m.command = 0.0;
+        Ok(())
+    }
+
+    /// With `--run`: takes the run's faults, cycle clock and control. `true` when it is time
+    /// to leave: STOP came and no RawCommand for 0.3 s.
+    fn follow_run(&mut self, now: u64) -> anyhow::Result<bool> {
+        let Some(l) = &self.link else { return Ok(false) };
+        while let Some(f) = l.faults.try_recv()? {
+            if f.header.flags & HEADER_FINAL == 0
+                && let Some(s) = &self.scenario
+                && let Ok(kind) = f.to_kind(s.airframe.n_rotors())
+            {
+                self.pending.push((f.header.cycle, kind));
             }
         }
+        follow_cycle(l, &mut self.cycle)?;
+        let _ = l.faults.drain_wakeups();
+        let _ = l.commands.drain_wakeups();
+        while let Some(c) = l.control.poll()? {
+            self.stop_asked |= c.kind == control_kind::STOP;
+        }
+        // Keep answering the bridge's zero hold after the run's end, then leave.
+        Ok(self.stop_asked && now.saturating_sub(self.last_command) > 300_000_000)
+    }
+
+    /// Drains the socket; a RawCommand sets the motors' commands, and in lockstep steps them
+    /// one cycle and answers with a Status per ESC. `true` when a RawCommand came.
+    fn receive(&mut self, now: u64) -> anyhow::Result<bool> {
         let mut commanded = false;
-        while let Some(r) = bus_can.recv()? {
+        while let Some(r) = self.bus.recv()? {
             let BusFrame::Extended(f) = r.frame else { continue };
-            if let Ok(Some(t)) = rx.push(&f, r.wall_ns)
-                && !own.contains(&t.id.source_node)
+            if let Ok(Some(t)) = self.rx.push(&f, r.wall_ns)
+                && !self.own.contains(&t.id.source_node)
                 && let Message::RawCommand(cmd) = t.message
             {
-                for m in &mut motors {
+                for m in &mut self.motors {
                     if let Some(&c) = cmd.cmd().get(usize::from(m.esc_index)) {
                         m.command = f64::from(c.max(0)) / 8191.0;
                     }
                 }
                 commanded = true;
-                last_command = now;
-                if clock == Clock::Lockstep {
+                self.last_command = now;
+                if self.p.clock == Clock::Lockstep {
                     // The plant published this cycle's EscCommand before the bridge sent this
                     // RawCommand, but maybe after the drain at the top of the loop: take it now,
                     // or a fault due this cycle would land one cycle late in some runs.
-                    if let Some(l) = &link {
-                        follow_cycle(l, &mut cycle)?;
+                    if let Some(l) = &self.link {
+                        follow_cycle(l, &mut self.cycle)?;
                     }
-                    apply_due(&mut pending, cycle, &mut motors, scenario.as_ref(), max_rpm);
-                    for m in &mut motors {
-                        m.step(dt_s, tau);
-                        if !m.silent {
-                            let s = Message::EscStatus(m.status());
-                            send(&mut tx, &s, 16, m.node_id)?;
-                        }
-                    }
+                    apply_due(&mut self.pending, self.cycle, &mut self.motors, self.scenario.as_ref(), self.p.max_rpm);
+                    self.step_and_report(self.p.dt_s)?;
                 }
             }
         }
-        if clock == Clock::Realtime {
-            apply_due(&mut pending, cycle, &mut motors, scenario.as_ref(), max_rpm);
-            if now >= next_status {
-                let dt = (now - last_step) as f64 * 1e-9;
-                last_step = now;
-                for m in &mut motors {
-                    m.step(dt, tau);
-                    if !m.silent {
-                        let s = Message::EscStatus(m.status());
-                        send(&mut tx, &s, 16, m.node_id)?;
-                    }
-                }
-                next_status = next_status.saturating_add(status_period).max(now);
-            }
-        }
-        if now >= next_heartbeat {
-            let uptime = ((now - start) / 1_000_000_000) as u32;
-            for m in motors.iter().filter(|m| !m.silent) {
-                let ns = Message::NodeStatus(NodeStatus {
-                    uptime_sec: uptime,
-                    health: NodeStatus::HEALTH_OK,
-                    mode: NodeStatus::MODE_OPERATIONAL,
-                    sub_mode: 0,
-                    vendor_specific_status_code: 0,
-                });
-                send(&mut tx, &ns, 24, m.node_id)?;
-            }
-            next_heartbeat += 1_000_000_000;
-        }
-        if commanded {
-            continue;
-        }
-        let mut deadline = next_heartbeat;
-        if clock == Clock::Realtime {
-            deadline = deadline.min(next_status);
-        }
-        let wait = Duration::from_nanos(deadline.saturating_sub(bus::monotonic_ns()).min(20_000_000));
-        bus_can.wait_readable(wait)?;
+        Ok(commanded)
     }
-    let s = rx.stats();
-    tracing::info!(transfers = s.transfers, errors = s.errors(), "esc-sim done");
-    Ok(ExitCode::SUCCESS)
+
+    /// Real time: faults as they fall due, and the motors stepped and reported at the Status rate.
+    fn realtime_status(&mut self, now: u64) -> anyhow::Result<()> {
+        apply_due(&mut self.pending, self.cycle, &mut self.motors, self.scenario.as_ref(), self.p.max_rpm);
+        if now >= self.next_status {
+            let dt = (now - self.last_step) as f64 * 1e-9;
+            self.last_step = now;
+            self.step_and_report(dt)?;
+            self.next_status = self.next_status.saturating_add(self.status_period).max(now);
+        }
+        Ok(())
+    }
+
+    /// Steps every motor by `dt_s`; each ESC that is not silent sends its Status.
+    fn step_and_report(&mut self, dt_s: f64) -> anyhow::Result<()> {
+        for m in &mut self.motors {
+            m.step(dt_s, self.p.tau);
+            if !m.silent {
+                let s = Message::EscStatus(m.status());
+                send(&self.bus, &mut self.tx, &s, 16, m.node_id)?;
+            }
+        }
+        Ok(())
+    }
+
+    /// Each ESC that is not silent sends its NodeStatus.
+    fn heartbeat(&mut self, now: u64) -> anyhow::Result<()> {
+        let uptime = ((now - self.start) / 1_000_000_000) as u32;
+        for m in self.motors.iter().filter(|m| !m.silent) {
+            let ns = Message::NodeStatus(NodeStatus {
+                uptime_sec: uptime,
+                health: NodeStatus::HEALTH_OK,
+                mode: NodeStatus::MODE_OPERATIONAL,
+                sub_mode: 0,
+                vendor_specific_status_code: 0,
+            });
+            send(&self.bus, &mut self.tx, &ns, 24, m.node_id)?;
+        }
+        Ok(())
+    }
+}
+
+/// Encodes `m` from `node` and puts its frames on the bus; a frame the bus refuses is logged
+/// and dropped.
+fn send(bus_can: &CanBus, tx: &mut Transmitter, m: &Message, prio: u8, node: u8) -> anyhow::Result<()> {
+    let t = tx.encode(m, prio, node)?;
+    for f in t.frames() {
+        if let Err(e) = bus_can.send(&f) {
+            tracing::warn!(error = %e, "esc-sim: frame dropped");
+        }
+    }
+    Ok(())
 }
 
 /// The run's cycle clock: the latest cycle of the plant's EscCommands (spin-up excluded).
