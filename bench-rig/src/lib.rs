@@ -4,15 +4,10 @@
 //!   threshold, budgets, inject/list);
 //! - [`run`]: the orchestrator (`bench run`), the MCAP recorder and the report;
 //! - [`roles`]: one thin file per role over one [`roles::RoleContext`];
-//! - the CAN stack (DroneCAN codec, bridge, esc-sim, interlocks, SocketCAN io).
+//! - [`can`]: the DroneCAN codec, the bridge and its interlocks, esc-sim, SocketCAN io.
 
-pub mod can_bridge;
-pub mod can_decode;
-pub mod can_io;
+pub mod can;
 pub mod cli;
-pub mod dronecan;
-pub mod esc_sim;
-pub mod interlock;
 pub mod roles;
 pub mod run;
 

@@ -36,7 +36,7 @@ pub enum Command {
     /// Draw a run's figures (states, measures and mode; rotor thrusts; latency) and export CSV.
     Report(crate::run::report::ReportArgs),
     /// DroneCAN tools: `bench can decode` turns candump logs into JSON lines.
-    Can(crate::can_decode::CanArgs),
+    Can(crate::can::decode::CanArgs),
     /// Role: the plant simulator and flight controller (started by `bench run`).
     Plant(crate::roles::RoleArgs),
     /// Role: the Kalman disturbance observer (started by `bench run`).
@@ -49,9 +49,9 @@ pub enum Command {
     Threshold(threshold::ThresholdArgs),
     /// Role: the DroneCAN bridge to the ESCs, with the safety interlocks (started by
     /// `bench run` when the scenario has a `[can]` table).
-    CanBridge(crate::can_bridge::CanBridgeArgs),
+    CanBridge(crate::can::bridge::CanBridgeArgs),
     /// Virtual DroneCAN ESCs on a CAN interface (started by `bench run` for `[can.esc_sim]`).
-    EscSim(crate::esc_sim::EscSimArgs),
+    EscSim(crate::can::esc_sim::EscSimArgs),
 }
 
 /// An error with the exit code it deserves: 2 for bad input (arguments, files), 1 otherwise.
@@ -108,14 +108,14 @@ pub fn run(cli: Cli) -> Result<ExitCode, CliError> {
         Command::List => inject::list(),
         Command::Report(args) => crate::run::report::run(&args),
         Command::Budgets(args) => budgets::run(&args),
-        Command::Can(args) => crate::can_decode::run(&args),
+        Command::Can(args) => crate::can::decode::run(&args),
         Command::Plant(args) => Ok(crate::roles::plant(&args)?),
         Command::Observer(args) => Ok(crate::roles::observer(&args)?),
         Command::Monitor(args) => Ok(crate::roles::monitor(&args)?),
         Command::FaultInjector(args) => Ok(crate::roles::fault_injector(&args)?),
         Command::Threshold(args) => threshold::run(&args),
-        Command::CanBridge(args) => Ok(crate::can_bridge::can_bridge(&args)?),
-        Command::EscSim(args) => Ok(crate::esc_sim::esc_sim(&args)?),
+        Command::CanBridge(args) => Ok(crate::can::bridge::can_bridge(&args)?),
+        Command::EscSim(args) => Ok(crate::can::esc_sim::esc_sim(&args)?),
     }
 }
 

@@ -187,7 +187,7 @@ impl RoleContext {
 /// No orphans: the kernel sends SIGTERM when the orchestrator dies, which each role handles
 /// like a Ctrl-C (the bridge zeroes its ESCs first). A parent that is already gone (reparented
 /// to init or a subreaper before the call) ends the role at once.
-fn die_with_parent(role: Role) -> anyhow::Result<()> {
+pub fn die_with_parent(role: Role) -> anyhow::Result<()> {
     let parent = std::env::var(PARENT_PID_ENV).ok().and_then(|p| p.parse::<i32>().ok());
     rustix::process::set_parent_process_death_signal(Some(rustix::process::Signal::TERM))
         .with_context(|| format!("{role}: PR_SET_PDEATHSIG"))?;

@@ -8,8 +8,8 @@ use anyhow::Context;
 use clap::{Args, Subcommand};
 use serde::Serialize;
 
+use crate::can::dronecan::{self, DecodedLog, LoggedTransfer, Message};
 use crate::cli::CliError;
-use crate::dronecan::{self, DecodedLog, LoggedTransfer, Message};
 
 #[derive(Debug, Args)]
 pub struct CanArgs {
