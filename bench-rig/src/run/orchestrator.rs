@@ -634,6 +634,20 @@ fn supervise(
                 hang.as_millis()
             ));
         }
+        // In real time the plant runs on; a role whose output falls a hang bound behind its
+        // input hangs (in lockstep the plant waits, so this is the no-progress case below).
+        let lag = (hang.as_secs_f64() * f64::from(s.rate_hz)) as u64;
+        let behind = |ahead: Option<u64>, own: Option<u64>| ahead.is_some_and(|a| a > own.map_or(0, |o| o + 1) + lag);
+        let lagging = if behind(plant_k, estimate_k) {
+            Some(Role::Observer)
+        } else if behind(estimate_k, verdict_k) {
+            Some(Role::Monitor)
+        } else {
+            None
+        };
+        if let Some(role) = lagging {
+            break Ending::Failed(format!("role {role} hung at cycle {cycle}: {lag} cycles behind its input"));
+        }
         if now - last_progress >= hang {
             // The chain is plant → observer → monitor → plant: the first role whose output
             // lags its input is the one that hangs.
