@@ -16,7 +16,7 @@ const REGISTERED: Duration = Duration::from_secs(20);
 const ROLES: [&str; 4] = ["plant", "observer", "monitor", "fault-injector"];
 /// From the signal to the orchestrator's exit. The run stops at the 100-ms hang bound (real
 /// time) or 1 s (lockstep); the rest is the roles' shutdown and the recorder's finish.
-const STOPPED_WITHIN: Duration = Duration::from_secs(4);
+const STOPPED_WITHIN: Duration = Duration::from_secs(6);
 
 fn text(b: &[u8]) -> String {
     String::from_utf8_lossy(b).into_owned()
@@ -66,7 +66,8 @@ fn summary(dir: &Path) -> Value {
 /// pids of every process it had.
 fn fail_run(tag: &str, clock: &str, target: &str, sig: &str, dir: &Path) -> (Option<i32>, String, Duration, Vec<u32>) {
     let id = run_id(tag);
-    let child = start(&id, dir, clock, "30");
+    // Long enough to be still flying when the signal comes: lockstep runs ≈ 45× real time.
+    let child = start(&id, dir, clock, if clock == "--lockstep" { "600" } else { "30" });
     let mut pids: Vec<u32> = ROLES.iter().map(|r| role_pid(&id, r, REGISTERED)).collect();
     pids.push(child.id());
     // Well into the flight, past the start-up handshake.

@@ -617,7 +617,8 @@ fn supervise(
             break Ending::Failed(f);
         }
         let now = Instant::now();
-        if got {
+        if got || early_exit.is_some() {
+            // A role that just left is judged next round, not taken for a hang of its peer.
             last_progress = now;
         }
         // A stopped process (SIGSTOP) is a hang whatever the chain does.
@@ -645,7 +646,7 @@ fn supervise(
         } else {
             None
         };
-        if let Some(role) = lagging {
+        if let Some(role) = lagging.filter(|_| early_exit.is_none()) {
             break Ending::Failed(format!("role {role} hung at cycle {cycle}: {lag} cycles behind its input"));
         }
         if now - last_progress >= hang {
