@@ -67,7 +67,7 @@ fn child_body(mode: &str, bus: bus::BusConfig) -> i32 {
         _ => WaitStrategy::Block,
     };
     match observer(&bus, wait) {
-        Err(BusError::Stopped { .. }) => 0,
+        Err(e) if e.is_stop() => 0,
         other => {
             eprintln!("observer ended with {other:?}");
             1
@@ -96,7 +96,7 @@ impl Plant {
         self.control
             .wait_for_ready(&[Role::Observer], TIMEOUT, || match child.try_wait() {
                 Ok(None) => Ok(()),
-                _ => Err(BusError::NotReady { missing: vec![Role::Observer], waited: Duration::ZERO }),
+                _ => Err(bus::HandshakeError::NotReady { missing: vec![Role::Observer], waited: Duration::ZERO }),
             })
             .expect("observer ready");
         child
@@ -139,7 +139,7 @@ fn stale_resources_of_a_killed_role_are_removed() {
             }
         };
         assert_eq!(accepted, queue);
-        assert!(matches!(err, Err(BusError::Backpressure { role: Role::Plant, .. })), "{err:?}");
+        assert!(matches!(err, Err(bus::PublishError::Backpressure { role: Role::Plant, .. })), "{err:?}");
 
         let report = bus::cleanup_dead_nodes(&run.bus).expect("cleanup");
         assert_eq!((report.alive, report.cleaned, report.failed), (1, 1, 0), "{report:?}");

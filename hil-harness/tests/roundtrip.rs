@@ -91,7 +91,7 @@ fn full_queue_blocks_then_gives_up() {
         assert_eq!(publ.publish(&mut PlantSample::default()).expect("fits"), 1);
     }
     let err = publ.publish(&mut PlantSample::default()).expect_err("queue is full");
-    assert!(matches!(err, bus::BusError::Backpressure { role: Role::Plant, .. }), "{err}");
+    assert!(matches!(err, bus::PublishError::Backpressure { role: Role::Plant, .. }), "{err}");
 }
 
 #[test]

@@ -49,7 +49,7 @@ fn run_lockstep(test_name: &str, wait: WaitStrategy, mode: &str) {
         control
             .wait_for_ready(&[Role::Observer], TIMEOUT, || match child.try_wait() {
                 Ok(None) => Ok(()),
-                _ => Err(BusError::NotReady { missing: vec![Role::Observer], waited: Duration::ZERO }),
+                _ => Err(bus::HandshakeError::NotReady { missing: vec![Role::Observer], waited: Duration::ZERO }),
             })
             .expect("observer ready");
 

@@ -6,7 +6,7 @@ use std::time::Duration;
 
 use anyhow::{Context, bail};
 use clap::{Args, Subcommand};
-use hil_harness::bus::{Backpressure, BusConfig, BusError, RoleNode, SubscriberOptions, WaitStrategy};
+use hil_harness::bus::{Backpressure, BusConfig, RecvError, RoleNode, SubscriberOptions, WaitStrategy};
 use hil_harness::config::scenario::{FaultKind, SensorChannel, validate_fault};
 use hil_harness::wire::{FaultCommand, OperatorCommand, Role};
 
@@ -159,6 +159,12 @@ pub fn inject(args: &InjectArgs) -> Result<ExitCode, CliError> {
     validate_fault(&kind, entry.n_rotors).map_err(|(field, msg)| {
         CliError::usage(anyhow::anyhow!("{field}: {msg} (run {} has {} rotors)", entry.run_id, entry.n_rotors))
     })?;
+    if matches!(kind, FaultKind::EscNoise { .. }) && !entry.can {
+        return Err(CliError::usage(anyhow::anyhow!(
+            "esc-noise: run {} has no [can] table, so no ESC to make noisy",
+            entry.run_id
+        )));
+    }
     let cycle = send(&entry.run_id, &kind)?;
     println!("run {}: {kind:?} applies at plant cycle {cycle}", entry.run_id);
     Ok(ExitCode::SUCCESS)
@@ -183,7 +189,7 @@ fn send(run_id: &str, kind: &FaultKind) -> anyhow::Result<u64> {
             Ok(f) if f.kind == cmd.kind && f.index == cmd.index && f.values == cmd.values && f.header.cycle > 0 => {
                 return Ok(f.header.cycle);
             }
-            Ok(_) | Err(BusError::Timeout { .. }) => {}
+            Ok(_) | Err(RecvError::Timeout { .. }) => {}
             Err(e) => return Err(e.into()),
         }
     }

@@ -5,7 +5,7 @@ use std::process::ExitCode;
 use std::time::Duration;
 
 use anyhow::bail;
-use hil_harness::bus::{Backpressure, BusError, SubscriberOptions, WaitStrategy};
+use hil_harness::bus::{Backpressure, RecvError, SubscriberOptions, WaitStrategy};
 use hil_harness::wire::{FaultCommand, HEADER_FINAL, OperatorCommand, PlantSample, Role};
 
 use super::{FAULT_SUBSCRIBERS, READY_TIMEOUT, RoleArgs, RoleContext};
@@ -52,10 +52,18 @@ pub fn fault_injector(args: &RoleArgs) -> anyhow::Result<ExitCode> {
                         continue;
                     }
                     f.header.cycle = last_cycle + 1;
+                    if f.header.cycle >= s.cycles() {
+                        tracing::warn!(cycle = f.header.cycle, "operator command rejected: the run ends before it");
+                        continue;
+                    }
+                    if f.kind == hil_harness::wire::fault_kind::ESC_NOISE && s.can.is_none() {
+                        tracing::warn!("operator command rejected: esc-noise on a run without [can]");
+                        continue;
+                    }
                     tracing::info!(cycle = f.header.cycle, kind = f.kind, "operator fault");
                     out.publish(&mut f)?;
                 }
-                Err(BusError::Timeout { .. }) => {}
+                Err(RecvError::Timeout { .. }) => {}
                 Err(e) => bail!(e),
             }
         }

@@ -20,7 +20,7 @@ use std::time::Duration;
 use anyhow::Context;
 use clap::{Args, ValueEnum};
 use hil_harness::Scenario;
-use hil_harness::bus::{self, BusConfig, BusError, RoleNode, WaitStrategy};
+use hil_harness::bus::{self, BusConfig, BusError, RecvError, RoleNode, WaitStrategy};
 use hil_harness::wire::{Role, Topic};
 use serde::{Deserialize, Serialize};
 
@@ -175,7 +175,12 @@ impl RoleContext {
         let role = self.role;
         match r {
             Ok(()) => Ok(ExitCode::SUCCESS),
-            Err(e) if e.downcast_ref::<BusError>().is_some_and(|b| matches!(b, BusError::Stopped { .. })) => {
+            Err(e)
+                if e.chain().any(|c| {
+                    c.downcast_ref::<RecvError>().is_some_and(RecvError::is_stop)
+                        || c.downcast_ref::<BusError>().is_some_and(BusError::is_stop)
+                }) =>
+            {
                 tracing::info!(%role, "stopped");
                 Ok(ExitCode::SUCCESS)
             }
@@ -204,16 +209,16 @@ pub fn die_with_parent(role: Role) -> anyhow::Result<()> {
 pub const PARENT_PID_ENV: &str = "HIL_PARENT_PID";
 
 /// Block for the next sample, in slices, until it comes or a stop is requested.
-fn next<T: Topic>(sub: &bus::TopicSubscriber<T>, wait: WaitStrategy, patience: Duration) -> Result<T, BusError> {
+fn next<T: Topic>(sub: &bus::TopicSubscriber<T>, wait: WaitStrategy, patience: Duration) -> Result<T, RecvError> {
     sub.recv(wait, patience)
 }
 
 /// Wait for the next sample however long it takes (the orchestrator stops us if a peer
 /// dies), waking every second to notice a stop request.
-fn next_forever<T: Topic>(sub: &bus::TopicSubscriber<T>, wait: WaitStrategy) -> Result<T, BusError> {
+fn next_forever<T: Topic>(sub: &bus::TopicSubscriber<T>, wait: WaitStrategy) -> Result<T, RecvError> {
     loop {
         match sub.recv(wait, Duration::from_secs(1)) {
-            Err(BusError::Timeout { .. }) => continue,
+            Err(RecvError::Timeout { .. }) => continue,
             r => return r,
         }
     }

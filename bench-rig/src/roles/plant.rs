@@ -8,7 +8,7 @@ use std::time::Duration;
 use anyhow::Context;
 use hdrhistogram::Histogram;
 use hil_harness::Scenario;
-use hil_harness::bus::{self, Backpressure, BusError, SubscriberOptions, WaitStrategy};
+use hil_harness::bus::{self, Backpressure, RecvError, SubscriberOptions, WaitStrategy};
 use hil_harness::config::scenario::FaultKind;
 use hil_harness::wire::{
     EscCommand, EscTelemetry, FaultCommand, HEADER_FINAL, HEADER_PREROLL, PLANT_ESC_IN_LOOP, PlantSample, Role,
@@ -149,7 +149,7 @@ fn plant_loop(
         let t_start = bus::monotonic_ns();
         for j in 0..spinup {
             if bus::stop_requested() {
-                return Err(BusError::Stopped { role: Role::Plant, service: "the HIL spin-up" }.into());
+                return Err(RecvError::Stopped { role: Role::Plant, service: "the HIL spin-up" }.into());
             }
             if args.clock == Clock::Realtime {
                 sleep_until(t_start + j * period, args.spin_us * 1000);
@@ -164,7 +164,7 @@ fn plant_loop(
     for k in 0..n {
         // Lockstep waits return on a stop request; the real-time timer does not.
         if bus::stop_requested() {
-            return Err(BusError::Stopped { role: Role::Plant, service: "the cycle timer" }.into());
+            return Err(RecvError::Stopped { role: Role::Plant, service: "the cycle timer" }.into());
         }
         if args.clock == Clock::Realtime {
             let deadline = t0 + k * period;

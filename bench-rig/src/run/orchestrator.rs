@@ -127,6 +127,9 @@ pub struct RunEntry {
     pub out: PathBuf,
     pub n_rotors: usize,
     pub roles: Vec<(String, u32)>,
+    /// The run has a `[can]` table (ESC faults apply).
+    #[serde(default)]
+    pub can: bool,
 }
 
 pub fn registry_dir() -> PathBuf {
@@ -341,7 +344,19 @@ fn orchestrate(
     }
     let run_id = args.run_id.clone().unwrap_or_else(|| BusConfig::new_run_id("run"));
     let b = BusConfig::for_run(&run_id)?;
+    // Dead runs were swept above: a file with this run's prefix now is another run's or
+    // someone else's (pre-created to hijack it). Never adopt it.
+    if let Some(f) = bus::run_files(&b).first() {
+        bail!(
+            "run {run_id}: {} already exists (owner uid {}); refusing to join files this run did not create \
+             (another bench with this --run-id, or a file planted there)",
+            f.display(),
+            std::fs::symlink_metadata(f)
+                .map_or_else(|_| "?".into(), |m| std::os::unix::fs::MetadataExt::uid(&m).to_string())
+        );
+    }
     let node = RoleNode::create(&b, Role::Orchestrator)?;
+    bus::restrict_run_files(&b)?;
     let control = node.control()?;
     // Subscribers first: every role waits for them before it reports ready.
     let opts = SubscriberOptions { buffer: 1024 };
@@ -430,6 +445,7 @@ fn orchestrate(
         scenario: s.name.clone(),
         out: out.to_path_buf(),
         n_rotors: s.airframe.n_rotors(),
+        can: s.can.is_some(),
         roles: procs.iter().map(|p| (p.role.as_str().to_string(), p.child.id())).collect(),
     };
     let reg = registry_dir();
@@ -509,7 +525,7 @@ fn supervise(
     };
     control
         .wait_for_ready(roles, Duration::from_secs(30), || {
-            check_children(procs).map_err(|e| bus::BusError::Peer(format!("{e:#}")))
+            check_children(procs).map_err(|e| bus::HandshakeError::Peer(format!("{e:#}")))
         })
         .context("starting the roles")?;
     let n = s.cycles();

@@ -595,6 +595,11 @@ impl Scenario {
             }
             validate_fault(&f.kind, self.airframe.n_rotors())
                 .map_err(|(k, msg)| self.invalid(&format!("{field}.{k}"), msg))?;
+            if matches!(f.kind, FaultKind::EscNoise { .. }) && self.can.is_none() {
+                return Err(
+                    self.invalid(&format!("{field}.kind"), "esc_noise acts on the ESCs: it needs a [can] table")
+                );
+            }
         }
         Ok(())
     }
@@ -647,8 +652,35 @@ pub fn check_length(duration_s: f64, rate_hz: u32) -> Result<(), String> {
     Ok(())
 }
 
+/// Largest magnitudes a fault may ask for, in a file or live: beyond these no lab vehicle
+/// flies, and the integrator only diverges (a 1e30-kg payload reached 1e270 m).
+pub mod fault_limits {
+    pub const MASS_KG: f64 = 100.0;
+    pub const OFFSET_M: f64 = 10.0;
+    pub const WIND_MPS: f64 = 100.0;
+    pub const FORCE_N: f64 = 10_000.0;
+    pub const TORQUE_NM: f64 = 1_000.0;
+    pub const SENSOR_BIAS: f64 = 1_000.0;
+    pub const NOISE_SCALE: f64 = 1_000.0;
+    pub const DRAIN_PER_S: f64 = 1.0;
+    pub const RPM_SIGMA: f64 = 100_000.0;
+}
+
 pub fn validate_fault(kind: &FaultKind, n_rotors: usize) -> Result<(), (&'static str, String)> {
+    use fault_limits as lim;
     let finite3 = |v: &[f64; 3]| v.iter().all(|x| x.is_finite());
+    let within3 = |field: &'static str, v: &[f64; 3], max: f64| -> Result<(), (&'static str, String)> {
+        if !finite3(v) {
+            return Err((field, "must be finite".into()));
+        }
+        match v.iter().find(|x| x.abs() > max) {
+            Some(x) => Err((field, format!("{x} beyond ±{max}"))),
+            None => Ok(()),
+        }
+    };
+    let at_most = |field: &'static str, v: f64, max: f64| -> Result<(), (&'static str, String)> {
+        if v > max { Err((field, format!("{v} above the limit {max}"))) } else { Ok(()) }
+    };
     match *kind {
         FaultKind::Rotor { rotor, efficiency } => {
             if rotor == 0 || rotor > n_rotors {
@@ -662,25 +694,24 @@ pub fn validate_fault(kind: &FaultKind, n_rotors: usize) -> Result<(), (&'static
             if !(mass_kg.is_finite() && mass_kg >= 0.0) {
                 return Err(("mass_kg", format!("must be finite and ≥ 0, got {mass_kg}")));
             }
-            if !finite3(&offset_m) {
-                return Err(("offset_m", "must be finite".into()));
-            }
+            at_most("mass_kg", mass_kg, lim::MASS_KG)?;
+            within3("offset_m", &offset_m, lim::OFFSET_M)?;
         }
         FaultKind::Battery { drain_per_s, min_scale } => {
             if !(drain_per_s.is_finite() && drain_per_s >= 0.0) {
                 return Err(("drain_per_s", format!("must be finite and ≥ 0, got {drain_per_s}")));
             }
+            at_most("drain_per_s", drain_per_s, lim::DRAIN_PER_S)?;
             if !(0.0..=1.0).contains(&min_scale) {
                 return Err(("min_scale", format!("{min_scale} outside [0, 1]")));
             }
         }
         FaultKind::Wind { velocity_mps, gust_mps, gust_tau_s } => {
-            if !finite3(&velocity_mps) {
-                return Err(("velocity_mps", "must be finite".into()));
-            }
+            within3("velocity_mps", &velocity_mps, lim::WIND_MPS)?;
             if !(gust_mps.is_finite() && gust_mps >= 0.0) {
                 return Err(("gust_mps", format!("must be finite and ≥ 0, got {gust_mps}")));
             }
+            at_most("gust_mps", gust_mps, lim::WIND_MPS)?;
             if !(gust_tau_s.is_finite() && gust_tau_s > 0.0) {
                 return Err(("gust_tau_s", format!("must be finite and > 0, got {gust_tau_s}")));
             }
@@ -689,9 +720,11 @@ pub fn validate_fault(kind: &FaultKind, n_rotors: usize) -> Result<(), (&'static
             if !bias.is_finite() {
                 return Err(("bias", "must be finite".into()));
             }
+            at_most("bias", bias.abs(), lim::SENSOR_BIAS)?;
             if !(noise_scale.is_finite() && noise_scale >= 0.0) {
                 return Err(("noise_scale", format!("must be finite and ≥ 0, got {noise_scale}")));
             }
+            at_most("noise_scale", noise_scale, lim::NOISE_SCALE)?;
         }
         FaultKind::EscNoise { rotor, rpm_sigma } => {
             if rotor == 0 || rotor > n_rotors {
@@ -700,14 +733,11 @@ pub fn validate_fault(kind: &FaultKind, n_rotors: usize) -> Result<(), (&'static
             if !(rpm_sigma.is_finite() && rpm_sigma >= 0.0) {
                 return Err(("rpm_sigma", format!("must be finite and ≥ 0, got {rpm_sigma}")));
             }
+            at_most("rpm_sigma", rpm_sigma, lim::RPM_SIGMA)?;
         }
         FaultKind::Disturbance { force_n, torque_nm } => {
-            if !finite3(&force_n) {
-                return Err(("force_n", "must be finite".into()));
-            }
-            if !finite3(&torque_nm) {
-                return Err(("torque_nm", "must be finite".into()));
-            }
+            within3("force_n", &force_n, lim::FORCE_N)?;
+            within3("torque_nm", &torque_nm, lim::TORQUE_NM)?;
         }
     }
     Ok(())

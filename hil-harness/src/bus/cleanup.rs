@@ -1,0 +1,205 @@
+//! What a run leaves in /dev/shm and under the root path, and removing it: dead nodes of a
+//! live run, every file of a finished run, whole runs that were `kill -9`'d.
+
+use iceoryx2::node::{NodeCleanupFailure, NodeListFailure, NodeState, NodeView};
+use iceoryx2::prelude::{CallbackProgression, Node};
+
+use super::{BusConfig, Ipc};
+
+/// Where iceoryx2 puts POSIX shared memory on Linux.
+pub const SHM_DIR: &str = "/dev/shm";
+
+/// Listing or removing a run's resources failed.
+#[derive(Debug, thiserror::Error)]
+pub enum CleanupError {
+    #[error("run {prefix}: cannot list nodes: {source}")]
+    NodeList { prefix: String, source: NodeListFailure },
+    #[error("run {prefix}: {alive} node(s) still alive, not removing its files")]
+    RunStillAlive { prefix: String, alive: usize },
+    #[error("run {prefix}: cannot remove {path}: {source}")]
+    Cleanup { prefix: String, path: String, source: std::io::Error },
+}
+
+/// What [`cleanup_dead_nodes`] found.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
+pub struct CleanupReport {
+    pub alive: usize,
+    pub cleaned: usize,
+    pub failed: usize,
+    /// Nodes whose state could not be read (another user's, or half-created).
+    pub unknown: usize,
+}
+
+/// Removes the shm, sockets and files of every dead node of the run (`kill -9`, crash).
+/// Safe while other nodes of the run are alive. Run it at start-up and after a role died.
+pub fn cleanup_dead_nodes(bus: &BusConfig) -> Result<CleanupReport, CleanupError> {
+    let mut report = CleanupReport::default();
+    Node::<Ipc>::list(bus.config(), |state| {
+        match state {
+            NodeState::Alive(_) => report.alive += 1,
+            NodeState::Dead(view) => {
+                let pid = view.details().as_ref().map(|d| d.process_id().value());
+                match view.try_remove_stale_resources() {
+                    Ok(()) | Err(NodeCleanupFailure::ResourcesAlreadyCleanedUp) => {
+                        tracing::info!(prefix = bus.prefix(), ?pid, "removed dead node");
+                        report.cleaned += 1;
+                    }
+                    Err(e) => {
+                        tracing::warn!(prefix = bus.prefix(), ?pid, error = ?e, "dead node not removed");
+                        report.failed += 1;
+                    }
+                }
+            }
+            NodeState::Inaccessible(_) | NodeState::Undefined(_) => report.unknown += 1,
+        }
+        CallbackProgression::Continue
+    })
+    .map_err(|source| CleanupError::NodeList { prefix: bus.prefix().to_owned(), source })?;
+    Ok(report)
+}
+
+/// Nodes of the run that are alive now (no clean-up).
+pub fn alive_nodes(bus: &BusConfig) -> Result<usize, CleanupError> {
+    let mut alive = 0;
+    Node::<Ipc>::list(bus.config(), |state| {
+        if matches!(state, NodeState::Alive(_)) {
+            alive += 1;
+        }
+        CallbackProgression::Continue
+    })
+    .map_err(|source| CleanupError::NodeList { prefix: bus.prefix().to_owned(), source })?;
+    Ok(alive)
+}
+
+/// After every node of the run has exited: removes what iceoryx2 leaves behind even after a
+/// clean exit (`/dev/shm/<prefix>…global_mgmt`) plus anything of dead nodes. Refuses while a
+/// node of the run is alive. Returns the number of files removed.
+pub fn remove_run_files(bus: &BusConfig) -> Result<usize, CleanupError> {
+    // Look before touching anything: a live run is left exactly as it is.
+    let alive = alive_nodes(bus)?;
+    if alive > 0 {
+        return Err(CleanupError::RunStillAlive { prefix: bus.prefix().to_owned(), alive });
+    }
+    cleanup_dead_nodes(bus)?;
+    let root = bus.root().trim_end_matches('/');
+    let mut removed = 0;
+    for dir in [SHM_DIR.to_owned(), root.to_owned(), format!("{root}/services"), format!("{root}/nodes")] {
+        removed += remove_prefixed(bus.prefix(), std::path::Path::new(&dir))?;
+    }
+    // Per-node directories `<root>/nodes/<node id>/` of dead nodes hold prefixed tags.
+    if let Ok(entries) = std::fs::read_dir(format!("{root}/nodes")) {
+        for entry in entries.flatten() {
+            let path = entry.path();
+            if path.is_dir() {
+                let n = remove_prefixed(bus.prefix(), &path)?;
+                removed += n;
+                if n > 0 {
+                    // Only empty once every tag is gone; another run's tags keep it.
+                    let _ = std::fs::remove_dir(&path);
+                }
+            }
+        }
+    }
+    Ok(removed)
+}
+
+/// Finds runs under `root` that left nodes behind (a whole run `kill -9`'d, a CI job
+/// cancelled) and removes every such run whose nodes are all dead. Runs with a live node are
+/// left alone. Returns the run ids removed. Only runs that use this root are seen.
+pub fn sweep_dead_runs(root: &str) -> Result<Vec<String>, CleanupError> {
+    let nodes = format!("{}/nodes", root.trim_end_matches('/'));
+    let mut run_ids: Vec<String> = std::fs::read_dir(&nodes)
+        .into_iter()
+        .flatten()
+        .flatten()
+        .filter_map(|e| {
+            let name = e.file_name().into_string().ok()?;
+            let rest = name.strip_prefix("hil_")?;
+            name.ends_with(".node_monitor").then(|| rest.split('_').next().unwrap_or_default().to_owned())
+        })
+        .filter(|id| !id.is_empty())
+        .collect();
+    run_ids.sort();
+    run_ids.dedup();
+    let mut removed = Vec::new();
+    for id in run_ids {
+        let Ok(bus) = BusConfig::for_run_in(&id, root) else { continue };
+        match remove_run_files(&bus) {
+            Ok(_) => removed.push(id),
+            Err(CleanupError::RunStillAlive { .. }) => {}
+            Err(e) => return Err(e),
+        }
+    }
+    Ok(removed)
+}
+
+fn remove_prefixed(prefix: &str, dir: &std::path::Path) -> Result<usize, CleanupError> {
+    let Ok(entries) = std::fs::read_dir(dir) else {
+        return Ok(0);
+    };
+    let mut removed = 0;
+    for entry in entries.flatten() {
+        let name = entry.file_name();
+        let is_ours = name.to_str().is_some_and(|n| n.starts_with(prefix));
+        if !is_ours || entry.path().is_dir() {
+            continue;
+        }
+        match std::fs::remove_file(entry.path()) {
+            Ok(()) => removed += 1,
+            Err(e) if e.kind() == std::io::ErrorKind::NotFound => {}
+            Err(source) => {
+                return Err(CleanupError::Cleanup {
+                    prefix: prefix.to_owned(),
+                    path: entry.path().display().to_string(),
+                    source,
+                });
+            }
+        }
+    }
+    Ok(removed)
+}
+
+/// Makes every file of the run owner-only (0600). iceoryx2 0.10 creates its global management
+/// segment 0666 with a hard-coded `enable_global_access(true)`; call this once the first node
+/// exists. Returns the files changed.
+pub fn restrict_run_files(bus: &BusConfig) -> Result<usize, CleanupError> {
+    use std::os::unix::fs::PermissionsExt;
+    let mut changed = 0;
+    for path in run_files(bus) {
+        let Ok(meta) = std::fs::symlink_metadata(&path) else { continue };
+        if meta.is_file() && meta.permissions().mode() & 0o077 != 0 {
+            std::fs::set_permissions(&path, std::fs::Permissions::from_mode(0o600)).map_err(|source| {
+                CleanupError::Cleanup { prefix: bus.prefix().to_owned(), path: path.display().to_string(), source }
+            })?;
+            changed += 1;
+        }
+    }
+    Ok(changed)
+}
+
+/// Files of the run still present (tests assert this is empty after clean-up).
+pub fn run_files(bus: &BusConfig) -> Vec<std::path::PathBuf> {
+    let root = bus.root().trim_end_matches('/');
+    let mut found = Vec::new();
+    let mut scan = |dir: &std::path::Path| {
+        if let Ok(entries) = std::fs::read_dir(dir) {
+            for e in entries.flatten() {
+                if e.file_name().to_str().is_some_and(|n| n.starts_with(bus.prefix())) {
+                    found.push(e.path());
+                }
+            }
+        }
+    };
+    scan(std::path::Path::new(SHM_DIR));
+    scan(std::path::Path::new(root));
+    scan(&std::path::Path::new(root).join("services"));
+    scan(&std::path::Path::new(root).join("nodes"));
+    if let Ok(entries) = std::fs::read_dir(std::path::Path::new(root).join("nodes")) {
+        for e in entries.flatten() {
+            if e.path().is_dir() {
+                scan(&e.path());
+            }
+        }
+    }
+    found
+}
