@@ -128,6 +128,25 @@ pub fn wait_with_watchdog(mut child: Child, limit: Duration) -> Output {
     }
 }
 
+/// Every file of a run's iceoryx2 prefix, under /dev/shm and anywhere below the root path.
+pub fn run_files(run_id: &str) -> Vec<PathBuf> {
+    fn walk(dir: &Path, prefix: &str, out: &mut Vec<PathBuf>) {
+        for e in std::fs::read_dir(dir).into_iter().flatten().flatten() {
+            let p = e.path();
+            if p.is_dir() && !p.is_symlink() {
+                walk(&p, prefix, out);
+            } else if e.file_name().to_string_lossy().starts_with(prefix) {
+                out.push(p);
+            }
+        }
+    }
+    let prefix = format!("hil_{run_id}_");
+    let mut out = Vec::new();
+    walk(Path::new("/dev/shm"), &prefix, &mut out);
+    walk(Path::new("/tmp/hil"), &prefix, &mut out);
+    out
+}
+
 /// Files of a run's iceoryx2 prefix left in /dev/shm and under the root path.
 pub fn leftovers(run_id: &str) -> Vec<PathBuf> {
     let prefix = format!("hil_{run_id}_");

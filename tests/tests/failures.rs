@@ -6,6 +6,7 @@ use std::path::Path;
 use std::process::{Child, Command, Stdio};
 use std::time::{Duration, Instant};
 
+use bench_rig::run::record::read;
 use hil_tests::{
     TempDir, bench_exe, bench_with_watchdog, edited_scenario, leftovers, role_pid, run_id, scenario, wait_with_watchdog,
 };
@@ -132,7 +133,7 @@ fn the_roles_die_with_a_killed_orchestrator() {
     let id = run_id("k9o");
     let child = start(&id, tmp.path(), "--realtime", "30");
     let pids: Vec<u32> = ROLES.iter().map(|r| role_pid(&id, r, REGISTERED)).collect();
-    std::thread::sleep(Duration::from_millis(1500));
+    std::thread::sleep(Duration::from_millis(2500));
     signal("-9", child.id());
     let _ = wait_with_watchdog(child, LIMIT);
     // PR_SET_PDEATHSIG: SIGTERM to every role as the orchestrator dies; each stops at once.
@@ -141,6 +142,17 @@ fn the_roles_die_with_a_killed_orchestrator() {
         "orphans: {:?}",
         pids.iter().filter(|&&p| alive(p)).collect::<Vec<_>>()
     );
+    // The recording lost its summary with its writer; `bench recover` rebuilds it from the
+    // chunks flushed every 0.5 s. About 2 s were flown: at most about 1 s may be lost.
+    let mcap = tmp.path().join("run.mcap");
+    assert!(read(&mcap).is_err(), "a killed recorder cannot have written its summary");
+    let out = bench_with_watchdog(&["recover", tmp.path().to_str().expect("utf8")], LIMIT);
+    assert!(out.status.success() && text(&out.stdout).contains("recovered"), "{}", text(&out.stderr));
+    let plant = read(&mcap).expect("recovered file reads").into_iter().filter(|m| m.topic == "/plant").count();
+    assert!(plant >= 1000, "only {plant} plant samples recovered");
+    assert!(tmp.path().join("run.mcap.truncated").exists());
+    let again = bench_with_watchdog(&["recover", tmp.path().to_str().expect("utf8")], LIMIT);
+    assert!(text(&again.stdout).contains("complete"), "{}", text(&again.stdout));
 }
 
 #[test]
@@ -163,4 +175,43 @@ fn a_run_longer_than_the_limit_is_refused_at_load() {
         assert_eq!(out.status.code(), Some(2), "{args:?}: {err}");
         assert!(err.contains("1000000000000 s at 1000 Hz") && err.contains("limit of 100000000"), "{args:?}: {err}");
     }
+}
+
+/// Every file of a running bench, in /dev/shm and under the root path, is owner-only:
+/// iceoryx2 creates its management segment 0666, and the orchestrator narrows it.
+#[test]
+fn a_running_bench_shares_memory_with_its_owner_only() {
+    use std::os::unix::fs::PermissionsExt;
+    let tmp = TempDir::new("perm");
+    let id = run_id("prm");
+    let child = start(&id, tmp.path(), "--realtime", "30");
+    let _ = role_pid(&id, "monitor", REGISTERED);
+    std::thread::sleep(Duration::from_millis(500));
+    let files = hil_tests::run_files(&id);
+    let open: Vec<_> = files
+        .iter()
+        .filter(|f| std::fs::symlink_metadata(f).is_ok_and(|m| m.is_file() && m.permissions().mode() & 0o077 != 0))
+        .collect();
+    signal("-TERM", child.id());
+    let _ = wait_with_watchdog(child, LIMIT);
+    assert!(files.len() > 10, "the run's files were not found: {files:?}");
+    assert!(open.is_empty(), "files readable by others: {open:?}");
+}
+
+/// A file planted with a run's prefix (another user pre-creating it) is refused, not adopted.
+#[test]
+fn a_pre_created_file_with_the_runs_prefix_is_refused() {
+    let tmp = TempDir::new("planted");
+    let id = run_id("pln");
+    let planted = std::path::PathBuf::from(format!("/dev/shm/hil_{id}_planted"));
+    std::fs::write(&planted, b"x").expect("plant");
+    let f = scenario("hexa-rotor2-fail.toml");
+    let out = bench_with_watchdog(
+        &["run", f.to_str().expect("utf8"), "--run-id", &id, "--out", tmp.path().to_str().expect("utf8")],
+        LIMIT,
+    );
+    let _ = std::fs::remove_file(&planted);
+    let err = text(&out.stderr);
+    assert_eq!(out.status.code(), Some(1), "{err}");
+    assert!(err.contains("refusing to join files this run did not create") && err.contains("planted"), "{err}");
 }

@@ -35,6 +35,9 @@ pub enum Command {
     Budgets(budgets::BudgetsArgs),
     /// Draw a run's figures (states, measures and mode; rotor thrusts; latency) and export CSV.
     Report(crate::run::report::ReportArgs),
+    /// Rewrite a run's `run.mcap` that a crash left without its summary (the original is kept
+    /// as `run.mcap.truncated`).
+    Recover(RecoverArgs),
     /// DroneCAN tools: `bench can decode` turns candump logs into JSON lines.
     Can(crate::can::decode::CanArgs),
     /// Role: the plant simulator and flight controller (started by `bench run`).
@@ -52,6 +55,26 @@ pub enum Command {
     CanBridge(crate::can::bridge::CanBridgeArgs),
     /// Virtual DroneCAN ESCs on a CAN interface (started by `bench run` for `[can.esc_sim]`).
     EscSim(crate::can::esc_sim::EscSimArgs),
+}
+
+#[derive(Debug, clap::Args)]
+pub struct RecoverArgs {
+    /// A run folder (holding run.mcap) or an .mcap file.
+    pub run_dir: std::path::PathBuf,
+}
+
+fn recover(args: &RecoverArgs) -> Result<ExitCode, CliError> {
+    let path = if args.run_dir.is_dir() { args.run_dir.join("run.mcap") } else { args.run_dir.clone() };
+    if !path.exists() {
+        return Err(CliError::usage(anyhow::anyhow!("{}: no such recording", path.display())));
+    }
+    let r = crate::run::record::recover(&path)?;
+    if r.was_truncated {
+        println!("{}: recovered {} messages; the original is {}.truncated", path.display(), r.messages, path.display());
+    } else {
+        println!("{}: complete ({} messages), left as it is", path.display(), r.messages);
+    }
+    Ok(ExitCode::SUCCESS)
 }
 
 /// An error with the exit code it deserves: 2 for bad input (arguments, files), 1 otherwise.
@@ -107,6 +130,7 @@ pub fn run(cli: Cli) -> Result<ExitCode, CliError> {
         Command::Inject(args) => inject::inject(&args),
         Command::List => inject::list(),
         Command::Report(args) => crate::run::report::run(&args),
+        Command::Recover(args) => recover(&args),
         Command::Budgets(args) => budgets::run(&args),
         Command::Can(args) => crate::can::decode::run(&args),
         Command::Plant(args) => Ok(crate::roles::plant(&args)?),

@@ -50,7 +50,12 @@ pub struct Recorder {
     channels: [u16; 6],
     sequence: u32,
     messages: u64,
+    last_flush: std::time::Instant,
 }
+
+/// A closed chunk reaches the file at least this often, so a recorder killed mid-run loses
+/// at most this much (`bench recover` restores the rest).
+pub const FLUSH_EVERY: std::time::Duration = std::time::Duration::from_millis(500);
 
 impl std::fmt::Debug for Recorder {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
@@ -84,7 +89,14 @@ impl Recorder {
             add::<EscCommand>(&mut writer, TOPICS[4])?,
             add::<EscTelemetry>(&mut writer, TOPICS[5])?,
         ];
-        Ok(Recorder { path: path.to_path_buf(), writer, channels, sequence: 0, messages: 0 })
+        Ok(Recorder {
+            path: path.to_path_buf(),
+            writer,
+            channels,
+            sequence: 0,
+            messages: 0,
+            last_flush: std::time::Instant::now(),
+        })
     }
 
     fn write<T: Topic + Serialize>(&mut self, chan: Chan, sample: &T) -> anyhow::Result<()> {
@@ -103,6 +115,10 @@ impl Recorder {
             &data,
         )?;
         self.messages += 1;
+        if self.messages.is_multiple_of(256) && self.last_flush.elapsed() >= FLUSH_EVERY {
+            self.writer.flush().with_context(|| format!("writing {}", self.path.display()))?;
+            self.last_flush = std::time::Instant::now();
+        }
         Ok(())
     }
 
@@ -155,4 +171,42 @@ pub fn read(path: &Path) -> anyhow::Result<Vec<Recorded>> {
         });
     }
     Ok(out)
+}
+
+/// What [`recover`] did.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct Recovery {
+    pub messages: u64,
+    /// The file had no summary section (its writer died) and was rewritten.
+    pub was_truncated: bool,
+}
+
+/// Rewrites a recording whose writer died (no summary, a half-written last chunk) as a
+/// complete MCAP file with every message that reached the disk. The original is kept beside
+/// it as `<name>.truncated`. A complete file is left as it is.
+pub fn recover(path: &Path) -> anyhow::Result<Recovery> {
+    let bytes = std::fs::read(path).with_context(|| format!("cannot read recording {}", path.display()))?;
+    if let Ok(all) = read(path) {
+        return Ok(Recovery { messages: all.len() as u64, was_truncated: false });
+    }
+    let stream = mcap::MessageStream::new_with_options(&bytes, mcap::read::Options::IgnoreEndMagic.into())
+        .with_context(|| format!("{} is not an MCAP file", path.display()))?;
+    let tmp = path.with_extension("mcap.recovering");
+    let mut w = mcap::WriteOptions::new()
+        .profile("")
+        .library("hil-bench (recovered)")
+        .compression(Some(mcap::Compression::Lz4))
+        .create(BufWriter::new(File::create(&tmp).with_context(|| format!("cannot create {}", tmp.display()))?))?;
+    let mut messages = 0;
+    // Stops at the first record that did not reach the disk whole.
+    for m in stream.map_while(Result::ok) {
+        w.write(&m)?;
+        messages += 1;
+    }
+    w.finish()?;
+    drop(w);
+    let kept = path.with_extension("mcap.truncated");
+    std::fs::rename(path, &kept).with_context(|| format!("cannot keep the original as {}", kept.display()))?;
+    std::fs::rename(&tmp, path).with_context(|| format!("cannot write {}", path.display()))?;
+    Ok(Recovery { messages, was_truncated: true })
 }

@@ -804,6 +804,19 @@ mode = "M2"
         assert!(e.contains("test.toml:") && e.contains("propeller"), "{e}");
         let e = parse(&OK.replace("rotor = 2", "rotor = 7")).expect_err("rotor").to_string();
         assert!(e.contains("fault[0].rotor") && e.contains("rotor 7"), "{e}");
+        // Live and scripted faults share the bounds: a 1e30-kg payload is refused.
+        let e = validate_fault(&FaultKind::Payload { mass_kg: 1e30, offset_m: [0.0; 3], attach: true }, 6)
+            .expect_err("mass");
+        assert_eq!(e.0, "mass_kg");
+        let d = FaultKind::Disturbance { force_n: [1e300, 0.0, 0.0], torque_nm: [0.0; 3] };
+        assert_eq!(validate_fault(&d, 6).expect_err("force").0, "force_n");
+        let e = parse(&OK.replace(
+            "kind = \"rotor\"\nrotor = 2\nefficiency = 0.0",
+            "kind = \"esc_noise\"\nrotor = 2\nrpm_sigma = 100.0",
+        ))
+        .expect_err("esc_noise without [can]")
+        .to_string();
+        assert!(e.contains("fault[0].kind") && e.contains("[can]"), "{e}");
         // An unknown mode fails at load, at its line and column (its [[expect]] table).
         let e = parse(&OK.replace("mode = \"M2\"", "mode = \"M5\"")).expect_err("mode").to_string();
         assert!(e.contains("test.toml:9:1") && e.contains("unknown mode `M5`"), "{e}");
