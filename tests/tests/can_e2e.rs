@@ -126,36 +126,75 @@ fn rotor_2_esc_fails_monitor_switches_to_m2_bridge_zeroes_and_a_rerun_is_identic
     }
 }
 
+/// HIL safety on every failure path: a crashed observer, a hung plant and a killed
+/// orchestrator each end with zero throttle on the bus, held, soon after the failure; no
+/// process and no shared memory is left, and the recording reads (or recovers).
 #[test]
-fn a_dead_role_makes_the_bridge_zero_the_motors() {
+fn every_failure_path_ends_at_zero_throttle() {
     if !vcan() {
         return;
     }
-    let tmp = TempDir::new("candead");
-    let id = run_id("cand");
-    let f = scenario("hexa-rotor2-fail-can.toml");
-    let child = Command::new(bench_exe())
-        .args(["run", f.to_str().expect("utf8"), "--out", tmp.path().to_str().expect("utf8"), "--run-id", &id])
-        .stdout(Stdio::piped())
-        .stderr(Stdio::piped())
-        .spawn()
-        .expect("bench run starts");
-    let obs = role_pid(&id, "observer", Duration::from_secs(60));
-    // Let it arm and fly: wait until the capture shows non-zero commands.
-    let start = Instant::now();
-    while !bridge_commands_exist(tmp.path()) {
-        assert!(start.elapsed() < Duration::from_secs(120), "the run never commanded the motors");
-        std::thread::sleep(Duration::from_millis(200));
+    for (target, sig) in [("observer", "-9"), ("plant", "-STOP"), ("orchestrator", "-9")] {
+        let tmp = TempDir::new(&format!("canfail{target}"));
+        let id = run_id(&format!("cf{}", &target[..2]));
+        let f = scenario("hexa-rotor2-fail-can.toml");
+        let child = Command::new(bench_exe())
+            .args(["run", f.to_str().expect("utf8"), "--out", tmp.path().to_str().expect("utf8"), "--run-id", &id])
+            .stdout(Stdio::piped())
+            .stderr(Stdio::piped())
+            .spawn()
+            .expect("bench run starts");
+        let roles: Vec<u32> = ["plant", "observer", "monitor", "fault-injector", "can-bridge", "esc-sim"]
+            .iter()
+            .map(|r| role_pid(&id, r, Duration::from_secs(60)))
+            .collect();
+        // Let it arm and fly: wait until the capture shows commands.
+        let start = Instant::now();
+        while !bridge_commands_exist(tmp.path()) {
+            assert!(start.elapsed() < Duration::from_secs(120), "{target}: the run never commanded the motors");
+            std::thread::sleep(Duration::from_millis(200));
+        }
+        std::thread::sleep(Duration::from_millis(500));
+        let pid = if target == "orchestrator" { child.id() } else { role_pid(&id, target, Duration::from_secs(1)) };
+        let at = bench_rig::can::io::wall_now_ns();
+        let ok = Command::new("kill").args([sig, &pid.to_string()]).status().expect("kill");
+        assert!(ok.success());
+        let out = wait_with_watchdog(child, LIMIT);
+        if sig == "-STOP" {
+            let _ = Command::new("kill").args(["-CONT", &pid.to_string()]).status();
+        }
+        // Every role gone (the bridge after its zero hold), by PID.
+        let t = Instant::now();
+        while roles.iter().any(|p| Path::new(&format!("/proc/{p}/stat")).exists()) {
+            assert!(t.elapsed() < Duration::from_secs(10), "{target}: roles left");
+            std::thread::sleep(Duration::from_millis(20));
+        }
+        if target != "orchestrator" {
+            assert!(!out.status.success());
+            let err = text(&out.stderr);
+            let named = if sig == "-9" { format!("role {target} died") } else { format!("role {target} hung") };
+            assert!(err.contains(&named), "{target}: {err}");
+        }
+        let raw = bridge_commands(tmp.path());
+        assert_zeroed_at_the_end(&raw, 0.5);
+        let last_nz = raw.iter().rposition(|(_, c)| c.iter().any(|v| *v != 0)).expect("non-zero commands");
+        let first_zero = raw[last_nz + 1].0;
+        let delay = first_zero.saturating_sub(at) as f64 * 1e-9;
+        println!("{target} {sig}: zero throttle {delay:.3} s after the signal");
+        // The plant's hang is a hang once the lockstep bound (1 s) has passed.
+        assert!(delay < 3.0, "{target}: zero throttle only {delay:.3} s after the failure");
+        let t = Instant::now();
+        while !leftovers(&id).is_empty() && t.elapsed() < Duration::from_secs(3) {
+            std::thread::sleep(Duration::from_millis(50));
+        }
+        assert!(leftovers(&id).is_empty(), "{target}: shm left: {:?}", leftovers(&id));
+        let mcap = tmp.path().join("run.mcap");
+        if target == "orchestrator" {
+            let r = bench_with_watchdog(&["recover", tmp.path().to_str().expect("utf8")], LIMIT);
+            assert!(r.status.success(), "{}", text(&r.stderr));
+        }
+        assert!(!bench_rig::run::record::read(&mcap).expect("recording reads").is_empty());
     }
-    std::thread::sleep(Duration::from_millis(500));
-    let ok = Command::new("kill").args(["-9", &obs.to_string()]).status().expect("kill");
-    assert!(ok.success());
-    let out = wait_with_watchdog(child, LIMIT);
-    assert!(!out.status.success());
-    let err = text(&out.stderr);
-    assert!(err.contains("role observer died"), "{err}");
-    assert_zeroed_at_the_end(&bridge_commands(tmp.path()), 0.5);
-    assert!(leftovers(&id).is_empty(), "shm left: {:?}", leftovers(&id));
 }
 
 fn bridge_commands_exist(dir: &Path) -> bool {

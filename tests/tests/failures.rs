@@ -142,6 +142,12 @@ fn the_roles_die_with_a_killed_orchestrator() {
         "orphans: {:?}",
         pids.iter().filter(|&&p| alive(p)).collect::<Vec<_>>()
     );
+    // The last role to leave removes the run's shared memory.
+    let t = Instant::now();
+    while !leftovers(&id).is_empty() && t.elapsed() < Duration::from_secs(2) {
+        std::thread::sleep(Duration::from_millis(20));
+    }
+    assert!(leftovers(&id).is_empty(), "shm left: {:?}", leftovers(&id));
     // The recording lost its summary with its writer; `bench recover` rebuilds it from the
     // chunks flushed every 0.5 s. About 2 s were flown: at most about 1 s may be lost.
     let mcap = tmp.path().join("run.mcap");

@@ -123,6 +123,22 @@ impl From<anyhow::Error> for CliError {
 }
 
 pub fn run(cli: Cli) -> Result<ExitCode, CliError> {
+    let run_id = match &cli.command {
+        Command::Plant(a) | Command::Observer(a) | Command::Monitor(a) | Command::FaultInjector(a) => {
+            Some(a.run.clone())
+        }
+        Command::CanBridge(a) => Some(a.role.run.clone()),
+        Command::EscSim(a) => a.run.clone(),
+        _ => None,
+    };
+    let r = dispatch(cli);
+    if let Some(id) = run_id {
+        crate::roles::clean_up_if_orphaned(&id);
+    }
+    r
+}
+
+fn dispatch(cli: Cli) -> Result<ExitCode, CliError> {
     match cli.command {
         Command::Acai(args) => acai::run(&args),
         Command::Sim(args) => sim::run(&args),

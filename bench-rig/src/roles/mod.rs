@@ -205,6 +205,20 @@ pub fn die_with_parent(role: Role) -> anyhow::Result<()> {
     Ok(())
 }
 
+/// After a role's node is gone: if its orchestrator died, the roles clean the run's files up
+/// themselves. Each sweeps after dropping its own node, so the last one to leave finds every
+/// node of the run dead and removes the run's files.
+pub fn clean_up_if_orphaned(run_id: &str) {
+    let parent = std::env::var(PARENT_PID_ENV).ok().and_then(|p| p.parse::<i32>().ok());
+    let ppid = rustix::process::getppid().map_or(0, |p| p.as_raw_nonzero().get());
+    if parent.is_some_and(|p| p != ppid)
+        && let Ok(b) = BusConfig::for_run(run_id)
+        && let Ok(n) = bus::remove_run_files(&b)
+    {
+        tracing::info!(run_id, files = n, "orchestrator gone: removed the run's shared memory");
+    }
+}
+
 /// Set by `bench run` for its roles: the pid they must die with.
 pub const PARENT_PID_ENV: &str = "HIL_PARENT_PID";
 
