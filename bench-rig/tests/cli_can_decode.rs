@@ -64,14 +64,18 @@ fn decodes_candump_l_and_bare_lines_from_a_file() {
 #[test]
 fn bad_lines_are_reported_with_their_numbers_from_stdin() {
     let input = format!("{RAW}\nnot a frame\n\n123#00\n{}\n10040A14#4C80C0B05CC7CF00\n", STATUS[1]);
+    // Any bad line fails the command; --lenient reports them and exits 0.
     let out = bench_stdin(&["can", "decode", "-"], &input);
-    assert!(out.status.success(), "without --strict bad lines are reported, not fatal");
+    assert_eq!(out.status.code(), Some(1), "bad lines fail the command");
     assert_eq!(text(&out.stdout).lines().count(), 1);
     let err = text(&out.stderr);
     assert!(err.contains("<stdin>:2:") && err.contains("no '#'"), "{err}");
     assert!(err.contains("<stdin>:4:") && err.contains("standard 11-bit"), "{err}");
     assert!(err.contains("<stdin>:5:") && err.contains("without start-of-transfer"), "{err}");
     assert!(err.contains("1 transfers") && err.contains("4 bad lines"), "{err}");
+    let lenient = bench_stdin(&["can", "decode", "--lenient"], &input);
+    assert!(lenient.status.success());
+    assert_eq!(text(&lenient.stdout), text(&out.stdout));
     let strict = bench_stdin(&["can", "decode", "--strict"], &input);
     assert_eq!(strict.status.code(), Some(1));
 }
@@ -94,4 +98,30 @@ fn a_missing_file_is_bad_input() {
         .expect("runs");
     assert_eq!(out.status.code(), Some(2));
     assert!(text(&out.stderr).contains("/nonexistent/bus.log"));
+}
+
+/// A huge line, raw binary and many lines stream through: the error quotes at most 80 bytes,
+/// escaped, and every bad line is counted.
+#[test]
+fn long_and_binary_lines_are_quoted_short_and_counted() {
+    let mut input = format!("{RAW}\n");
+    input.push_str(&"A".repeat(200_000));
+    input.push('\n');
+    input.push_str("\u{1}\u{2}binary\u{7f}#zz\n");
+    input.push_str(&format!("{}#00\n", "B".repeat(4000)));
+    for _ in 0..1000 {
+        input.push_str(&format!("{NODE_STATUS}\n"));
+    }
+    let out = bench_stdin(&["can", "decode"], &input);
+    assert_eq!(out.status.code(), Some(1));
+    let err = text(&out.stderr);
+    assert!(
+        err.contains("<stdin>:2: line of 200000 bytes, longer than 4096") && err.contains("… (200000 bytes)"),
+        "{}",
+        &err[..err.len().min(500)]
+    );
+    assert!(err.lines().all(|l| l.len() < 400), "an error line quotes too much");
+    assert!(err.contains("<stdin>:3:") && err.contains("\\u{1}"), "{err}");
+    assert!(err.contains("1004 lines") && err.contains("3 bad lines"), "{err}");
+    assert_eq!(text(&out.stdout).lines().count(), 1001);
 }

@@ -1,6 +1,6 @@
 //! `bench can decode`: candump logs → one JSON object per DroneCAN transfer.
 
-use std::io::{Read, Write};
+use std::io::{BufRead, Write};
 use std::path::PathBuf;
 use std::process::ExitCode;
 
@@ -8,7 +8,7 @@ use anyhow::Context;
 use clap::{Args, Subcommand};
 use serde::Serialize;
 
-use crate::can::dronecan::{self, DecodedLog, LoggedTransfer, Message};
+use crate::can::dronecan::{DecodedLog, LogDecoder, LoggedTransfer, Message};
 use crate::cli::CliError;
 
 #[derive(Debug, Args)]
@@ -27,8 +27,12 @@ pub enum CanCommand {
 pub struct DecodeArgs {
     /// The log file; `-` or nothing reads standard input.
     pub file: Option<PathBuf>,
-    /// Exit with status 1 when any line was bad (default: report bad lines, exit 0).
+    /// Exit 0 even when some lines were bad (they are still reported and counted). By
+    /// default any bad line makes the exit status 1.
     #[arg(long)]
+    pub lenient: bool,
+    /// The default since bad lines fail the command; kept so old scripts still run.
+    #[arg(long, hide = true, conflicts_with = "lenient")]
     pub strict: bool,
     /// Multi-frame transfer timeout, ms (timestamped logs only).
     #[arg(long, default_value_t = 2000)]
@@ -83,35 +87,64 @@ pub fn run(args: &CanArgs) -> Result<ExitCode, CliError> {
     }
 }
 
+/// Longest line kept; a longer one is a bad line (a candump line is under 60 bytes).
+const MAX_LINE: usize = 4096;
+/// How much of a bad line an error message quotes.
+const QUOTE: usize = 80;
+
 fn decode(args: &DecodeArgs) -> Result<ExitCode, CliError> {
-    let (name, text) = match args.file.as_deref() {
-        None => ("<stdin>".to_string(), read_stdin()?),
-        Some(p) if p.as_os_str() == "-" => ("<stdin>".to_string(), read_stdin()?),
+    let (name, input): (String, Box<dyn BufRead>) = match args.file.as_deref() {
+        None => ("<stdin>".into(), Box::new(std::io::stdin().lock())),
+        Some(p) if p.as_os_str() == "-" => ("<stdin>".into(), Box::new(std::io::stdin().lock())),
         Some(p) => {
-            let bytes = std::fs::read(p)
+            let f = std::fs::File::open(p)
                 .with_context(|| format!("cannot read candump log {}", p.display()))
                 .map_err(CliError::usage)?;
-            (p.display().to_string(), String::from_utf8_lossy(&bytes).into_owned())
+            (p.display().to_string(), Box::new(std::io::BufReader::new(f)))
         }
     };
-    let d = dronecan::decode_log(&text, args.timeout_ms.saturating_mul(1_000_000));
-    let out = json_lines(&d).map_err(anyhow::Error::from)?;
-    let mut stdout = std::io::stdout().lock();
-    // A closed pipe (`| head`) is not an error worth a message.
-    if stdout.write_all(out.as_bytes()).and_then(|()| stdout.flush()).is_err() {
+    decode_stream(&name, input, args)
+}
+
+/// Streams the log: each transfer is printed as its last frame is read, memory stays bounded
+/// by [`MAX_LINE`] whatever the log's length.
+fn decode_stream(name: &str, mut input: Box<dyn BufRead>, args: &DecodeArgs) -> Result<ExitCode, CliError> {
+    let mut d = LogDecoder::new(args.timeout_ms.saturating_mul(1_000_000));
+    let mut stdout = std::io::BufWriter::new(std::io::stdout().lock());
+    let mut stderr = std::io::stderr().lock();
+    let (mut buf, mut line_no, mut bad) = (Vec::with_capacity(MAX_LINE), 0usize, 0u64);
+    while let Some(len) = next_line(&mut input, &mut buf).with_context(|| format!("reading {name}"))? {
+        line_no += 1;
+        let result = if len > MAX_LINE {
+            Err(format!("line of {len} bytes, longer than {MAX_LINE}: {}", quote(&buf, len)))
+        } else {
+            d.line(line_no, &String::from_utf8_lossy(&buf))
+                .map_err(|e| format!("{}: {}", shorten(&e.to_string()), quote(&buf, len)))
+        };
+        match result {
+            Ok(Some(t)) => {
+                let json = serde_json::to_string(&TransferJson::from(&t)).map_err(anyhow::Error::from)?;
+                // A closed pipe (`| head`) is not an error worth a message.
+                if writeln!(stdout, "{json}").is_err() {
+                    return Ok(ExitCode::SUCCESS);
+                }
+            }
+            Ok(None) => {}
+            Err(e) => {
+                bad += 1;
+                let _ = writeln!(stderr, "{name}:{line_no}: {e}");
+            }
+        }
+    }
+    if stdout.flush().is_err() {
         return Ok(ExitCode::SUCCESS);
     }
-    let mut stderr = std::io::stderr().lock();
-    for (line, e) in &d.errors {
-        let _ = writeln!(stderr, "{name}:{line}: {e}");
-    }
-    let s = &d.stats;
+    let s = d.stats();
     let _ = writeln!(
         stderr,
-        "{name}: {} frames, {} transfers, {} bad lines ({} frame errors: {} bad CRC, {} toggle, {} transfer ID, {} missed start, {} timeout, {} unknown type)",
+        "{name}: {line_no} lines, {} frames, {} transfers, {bad} bad lines ({} frame errors: {} bad CRC, {} toggle, {} transfer ID, {} missed start, {} timeout, {} unknown type)",
         s.frames,
         s.transfers,
-        d.errors.len(),
         s.errors(),
         s.bad_crc,
         s.wrong_toggle,
@@ -120,11 +153,48 @@ fn decode(args: &DecodeArgs) -> Result<ExitCode, CliError> {
         s.timeout,
         s.unknown_data_type
     );
-    Ok(if args.strict && !d.errors.is_empty() { ExitCode::from(1) } else { ExitCode::SUCCESS })
+    Ok(if bad > 0 && !args.lenient { ExitCode::from(1) } else { ExitCode::SUCCESS })
 }
 
-fn read_stdin() -> Result<String, CliError> {
-    let mut bytes = Vec::new();
-    std::io::stdin().read_to_end(&mut bytes).context("cannot read standard input").map_err(CliError::usage)?;
-    Ok(String::from_utf8_lossy(&bytes).into_owned())
+/// Reads one line into `buf` (without its newline), keeping at most [`MAX_LINE`] + 1 bytes of
+/// it; returns the line's full length, or None at the end of the input.
+fn next_line(r: &mut dyn BufRead, buf: &mut Vec<u8>) -> std::io::Result<Option<usize>> {
+    buf.clear();
+    let mut len = 0;
+    loop {
+        let chunk = r.fill_buf()?;
+        if chunk.is_empty() {
+            return Ok((len > 0).then_some(len));
+        }
+        let (take, end) = match chunk.iter().position(|&b| b == b'\n') {
+            Some(i) => (i, true),
+            None => (chunk.len(), false),
+        };
+        let room = (MAX_LINE + 1).saturating_sub(buf.len());
+        buf.extend_from_slice(&chunk[..take.min(room)]);
+        len += take;
+        r.consume(take + usize::from(end));
+        if end {
+            if buf.last() == Some(&b'\r') {
+                buf.pop();
+                len -= 1;
+            }
+            return Ok(Some(len));
+        }
+    }
+}
+
+/// A parse error quotes the token it choked on, which can be most of a 4-KB line.
+fn shorten(msg: &str) -> String {
+    match msg.char_indices().nth(2 * QUOTE) {
+        Some((i, _)) => format!("{}…", &msg[..i]),
+        None => msg.to_owned(),
+    }
+}
+
+/// The start of a bad line of `len` bytes, printable: at most [`QUOTE`] bytes, control bytes
+/// escaped.
+fn quote(line: &[u8], len: usize) -> String {
+    let shown: String = String::from_utf8_lossy(&line[..line.len().min(QUOTE)]).escape_debug().collect();
+    if len > QUOTE { format!("\"{shown}\"… ({len} bytes)") } else { format!("\"{shown}\"") }
 }

@@ -174,44 +174,59 @@ impl DecodedLog {
     }
 }
 
-/// Decodes a candump log (either format, may be mixed). Blank lines are skipped. Lines
-/// without a timestamp take the last one seen (0 before any), so timeouts only act on
-/// timestamped logs.
+/// Decodes a candump log one line at a time (either format, may be mixed), so a log of any
+/// length takes bounded memory. Lines without a timestamp take the last one seen (0 before
+/// any), so timeouts only act on timestamped logs.
+#[derive(Debug)]
+pub struct LogDecoder {
+    rx: Receiver,
+    clock: u64,
+}
+
+impl LogDecoder {
+    pub fn new(timeout_ns: u64) -> Self {
+        LogDecoder { rx: Receiver::new(timeout_ns), clock: 0 }
+    }
+
+    /// One line (1-based `line_no`): a completed transfer, nothing yet, or what is wrong with
+    /// it. Blank lines give nothing.
+    pub fn line(&mut self, line_no: usize, line: &str) -> Result<Option<LoggedTransfer>, LogError> {
+        if line.trim().is_empty() {
+            return Ok(None);
+        }
+        let parsed = parse_candump_line(line)?;
+        if let Some(ts) = parsed.timestamp_ns {
+            self.clock = ts;
+        }
+        Ok(self.rx.push(&parsed.frame, self.clock)?.map(|t| LoggedTransfer {
+            line: line_no,
+            timestamp_ns: parsed.timestamp_ns,
+            type_name: t.message.kind().full_name(),
+            priority: t.id.priority,
+            source_node: t.id.source_node,
+            transfer_id: t.transfer_id,
+            fields: t.message,
+        }))
+    }
+
+    pub fn stats(&self) -> RxStats {
+        *self.rx.stats()
+    }
+}
+
+/// Decodes a whole candump log held in memory (captures the bench wrote itself).
 pub fn decode_log(text: &str, timeout_ns: u64) -> DecodedLog {
-    let mut rx = Receiver::new(timeout_ns);
+    let mut d = LogDecoder::new(timeout_ns);
     let mut transfers = Vec::new();
     let mut errors = Vec::new();
-    let mut clock = 0;
     for (i, line) in text.lines().enumerate() {
-        let line_no = i + 1;
-        if line.trim().is_empty() {
-            continue;
-        }
-        let parsed = match parse_candump_line(line) {
-            Ok(p) => p,
-            Err(e) => {
-                errors.push((line_no, e.into()));
-                continue;
-            }
-        };
-        if let Some(ts) = parsed.timestamp_ns {
-            clock = ts;
-        }
-        match rx.push(&parsed.frame, clock) {
-            Ok(Some(t)) => transfers.push(LoggedTransfer {
-                line: line_no,
-                timestamp_ns: parsed.timestamp_ns,
-                type_name: t.message.kind().full_name(),
-                priority: t.id.priority,
-                source_node: t.id.source_node,
-                transfer_id: t.transfer_id,
-                fields: t.message,
-            }),
+        match d.line(i + 1, line) {
+            Ok(Some(t)) => transfers.push(t),
             Ok(None) => {}
-            Err(e) => errors.push((line_no, e.into())),
+            Err(e) => errors.push((i + 1, e)),
         }
     }
-    DecodedLog { transfers, errors, stats: *rx.stats() }
+    DecodedLog { transfers, errors, stats: d.stats() }
 }
 
 #[cfg(test)]
