@@ -103,8 +103,9 @@ pub enum AirframeError {
     Read { path: PathBuf, source: std::io::Error },
     #[error("airframe {0}")]
     Toml(#[from] TomlError),
-    #[error("airframe {path}: field `rotor`: {count} rotors given, 1 to {MAX_ROTORS} supported")]
-    RotorCount { path: PathBuf, count: usize },
+    /// `at`: "path:line:column" of the first rotor too many (or of the file).
+    #[error("airframe {at}: field `rotor`: {count} rotors given, 1 to {MAX_ROTORS} supported")]
+    RotorCount { path: PathBuf, at: String, count: usize },
 }
 
 impl Airframe {
@@ -118,7 +119,8 @@ impl Airframe {
     pub fn from_toml(path: &Path, text: &str) -> Result<Self, AirframeError> {
         let raw: AirframeToml = from_toml_str(path, text)?;
         if raw.rotor.is_empty() || raw.rotor.len() > MAX_ROTORS {
-            return Err(AirframeError::RotorCount { path: path.to_path_buf(), count: raw.rotor.len() });
+            let at = crate::config::locate(path, text, &format!("rotor[{MAX_ROTORS}]"));
+            return Err(AirframeError::RotorCount { path: path.to_path_buf(), at, count: raw.rotor.len() });
         }
         Ok(Airframe {
             name: raw.name,
@@ -242,5 +244,14 @@ torque_ratio_m = 0.1
         let t = HEXA.replace("inertia_kgm2", "sigma_th = [0.4, 1.0, 0.4]\ninertia_kgm2");
         let e = parse(&t).expect_err("σ_th = 1").to_string();
         assert!(e.contains("[0, 1)"), "{e}");
+    }
+
+    #[test]
+    fn a_ninth_rotor_is_named_at_its_line() {
+        let rotor = &HEXA[HEXA.find("[[rotor]]").expect("rotor")..];
+        let nine = format!("{HEXA}{}", rotor.repeat(8));
+        let e = parse(&nine).expect_err("nine rotors").to_string();
+        // HEXA's rotor table starts on line 6 and has 6 lines: the ninth is at line 54.
+        assert!(e.contains("x.toml:54:1") && e.contains("9 rotors given"), "{e}");
     }
 }

@@ -59,6 +59,41 @@ pub fn from_toml_str<T: serde::de::DeserializeOwned>(path: &Path, text: &str) ->
 }
 
 /// A finite, strictly positive number. Checked while parsing, so the error carries the span.
+/// Where `field` (`fault[0].rotor`, `monitor.confirm_s`, `rotor[8]`) stands in a TOML text,
+/// as "path:line:column": the value's position, or that of the deepest table of the path
+/// that the text has (a key left at its default has no position of its own).
+pub fn locate(path: &Path, text: &str, field: &str) -> String {
+    use toml::de::{DeTable, DeValue};
+    let Ok(doc) = DeTable::parse(text) else { return path.display().to_string() };
+    let mut offset = None;
+    let mut table: &DeTable<'_> = doc.get_ref();
+    for part in field.split('.') {
+        let (key, index) = match part.split_once('[') {
+            Some((k, rest)) => (k, rest.trim_end_matches(']').parse::<usize>().ok()),
+            None => (part, None),
+        };
+        let Some((_, mut value)) = table.iter().find(|(k, _)| k.get_ref().as_ref() == key) else { break };
+        if let (Some(i), DeValue::Array(items)) = (index, value.get_ref()) {
+            match items.get(i).or(items.last()) {
+                Some(v) => value = v,
+                None => break,
+            }
+        }
+        offset = Some(value.span().start);
+        match value.get_ref() {
+            DeValue::Table(t) => table = t,
+            _ => break,
+        }
+    }
+    match offset {
+        Some(o) => {
+            let (line, column) = line_col(text, o);
+            format!("{}:{line}:{column}", path.display())
+        }
+        None => path.display().to_string(),
+    }
+}
+
 #[derive(Debug, Clone, Copy, PartialEq, PartialOrd, serde::Deserialize, serde::Serialize)]
 #[serde(try_from = "f64", into = "f64")]
 pub struct Positive(pub f64);

@@ -445,8 +445,21 @@ pub enum ScenarioError {
     Toml(#[from] TomlError),
     #[error("scenario {path}: field `airframe` ({airframe}): {source}")]
     Airframe { path: PathBuf, airframe: PathBuf, source: Box<AirframeError> },
-    #[error("scenario {path}: field `{field}`: {message}")]
-    Invalid { path: PathBuf, field: String, message: String },
+    /// `at` is "path:line:column" where the text has the field, else the path.
+    #[error("scenario {at}: field `{field}`: {message}")]
+    Invalid { path: PathBuf, at: String, field: String, message: String },
+}
+
+impl ScenarioError {
+    /// Points a semantic error at its field's line and column in `text`.
+    fn located(self, text: &str) -> Self {
+        match self {
+            ScenarioError::Invalid { path, field, message, .. } => {
+                ScenarioError::Invalid { at: crate::config::locate(&path, text, &field), path, field, message }
+            }
+            e => e,
+        }
+    }
 }
 
 impl Scenario {
@@ -467,10 +480,9 @@ impl Scenario {
             source: Box::new(e),
         })?;
         let can = match raw.can {
-            Some(c) => Some(c.resolve(&airframe).map_err(|(field, message)| ScenarioError::Invalid {
-                path: path.to_path_buf(),
-                field,
-                message,
+            Some(c) => Some(c.resolve(&airframe).map_err(|(field, message)| {
+                let field = format!("can.{}", field.trim_start_matches("can."));
+                ScenarioError::Invalid { path: path.to_path_buf(), at: String::new(), field, message }.located(text)
             })?),
             None => None,
         };
@@ -493,12 +505,17 @@ impl Scenario {
             expect: raw.expect,
             can,
         };
-        s.validate()?;
+        s.validate().map_err(|e| e.located(text))?;
         Ok(s)
     }
 
     fn invalid(&self, field: &str, message: impl Into<String>) -> ScenarioError {
-        ScenarioError::Invalid { path: self.path.clone(), field: field.into(), message: message.into() }
+        ScenarioError::Invalid {
+            path: self.path.clone(),
+            at: self.path.display().to_string(),
+            field: field.into(),
+            message: message.into(),
+        }
     }
 
     fn validate(&self) -> Result<(), ScenarioError> {
@@ -804,6 +821,8 @@ mode = "M2"
         assert!(e.contains("test.toml:") && e.contains("propeller"), "{e}");
         let e = parse(&OK.replace("rotor = 2", "rotor = 7")).expect_err("rotor").to_string();
         assert!(e.contains("fault[0].rotor") && e.contains("rotor 7"), "{e}");
+        // Semantic errors point at the value too.
+        assert!(e.contains("test.toml:7:9:"), "{e}");
         // Live and scripted faults share the bounds: a 1e30-kg payload is refused.
         let e = validate_fault(&FaultKind::Payload { mass_kg: 1e30, offset_m: [0.0; 3], attach: true }, 6)
             .expect_err("mass");
@@ -822,7 +841,7 @@ mode = "M2"
         assert!(e.contains("test.toml:9:1") && e.contains("unknown mode `M5`"), "{e}");
         let e =
             parse(&OK.replace("duration_s = 2.0", "duration_s = 2.0\nrate_hz = 100")).expect_err("rate").to_string();
-        assert!(e.contains("rate_hz"), "{e}");
+        assert!(e.contains("rate_hz") && e.contains("test.toml:4:11:"), "{e}");
         let e = parse(&format!("{OK}\n[can]\niface = \"vcan0\"\nbitrate = 1\n")).expect_err("key").to_string();
         assert!(e.contains("test.toml:") && e.contains("bitrate"), "{e}");
         let e = parse(&format!("{OK}\n[can]\niface = \"vcan0\"\nzero_hold_s = 9.0\n")).expect_err("hold").to_string();
