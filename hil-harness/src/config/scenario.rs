@@ -683,6 +683,11 @@ pub mod fault_limits {
     pub const RPM_SIGMA: f64 = 100_000.0;
 }
 
+/// A number as a person would write it: 1e30, not thirty-one digits.
+fn num(v: f64) -> String {
+    if v.abs() >= 1e6 { format!("{v:e}") } else { format!("{v}") }
+}
+
 pub fn validate_fault(kind: &FaultKind, n_rotors: usize) -> Result<(), (&'static str, String)> {
     use fault_limits as lim;
     let finite3 = |v: &[f64; 3]| v.iter().all(|x| x.is_finite());
@@ -691,12 +696,12 @@ pub fn validate_fault(kind: &FaultKind, n_rotors: usize) -> Result<(), (&'static
             return Err((field, "must be finite".into()));
         }
         match v.iter().find(|x| x.abs() > max) {
-            Some(x) => Err((field, format!("{x} beyond ±{max}"))),
+            Some(x) => Err((field, format!("{} beyond ±{max}", num(*x)))),
             None => Ok(()),
         }
     };
     let at_most = |field: &'static str, v: f64, max: f64| -> Result<(), (&'static str, String)> {
-        if v > max { Err((field, format!("{v} above the limit {max}"))) } else { Ok(()) }
+        if v > max { Err((field, format!("{} above the limit {max}", num(v)))) } else { Ok(()) }
     };
     match *kind {
         FaultKind::Rotor { rotor, efficiency } => {
