@@ -347,140 +347,250 @@ pub fn cycle_samples(s: &Scenario, r: &CycleRecord) -> (PlantSample, Disturbance
     (p, e, v)
 }
 
-/// Build the summary and check every expectation of the scenario on a trace.
-pub fn summarise(s: &Scenario, trace: &[TracePoint], contact: Contact, invalid: u64) -> Summary {
-    let mut switches = Vec::new();
-    for w in trace.windows(2) {
-        if w[1].mode != w[0].mode {
-            switches.push(ModeSwitch { t_s: w[1].t_s, from: w[0].mode, to: w[1].mode });
+/// Builds the summary and checks every expectation cycle by cycle, so its memory does not
+/// grow with the run (only the mode switches are kept, and the dwell time bounds them).
+/// `bench sim` and `bench run` summarise through it.
+#[derive(Debug, Clone)]
+pub struct Summariser {
+    expect: Vec<Expect>,
+    checks: Vec<Check>,
+    arm_after_s: f64,
+    cycles: u64,
+    last: Option<TracePoint>,
+    switches: Vec<ModeSwitch>,
+    min_s: [f64; 3],
+}
+
+/// What one expectation has seen so far.
+#[derive(Debug, Clone)]
+enum Check {
+    ModeAt(Option<(f64, Mode)>),
+    Extreme(f64),
+    SSign {
+        n: u64,
+        bad: Option<(f64, f64)>,
+        lo: f64,
+        hi: f64,
+    },
+    SFalls(FallMeans),
+    /// Decided from the switches or the contact at the end.
+    AtEnd,
+}
+
+/// The 1-s means of s over a window, as far as a steady fall needs them.
+#[derive(Debug, Clone)]
+struct FallMeans {
+    start: f64,
+    sum: f64,
+    n: usize,
+    first: Option<f64>,
+    last: Option<f64>,
+    worst_rise: f64,
+    count: usize,
+}
+
+impl Summariser {
+    pub fn new(s: &Scenario) -> Self {
+        let checks = s
+            .expect
+            .iter()
+            .map(|e| match e {
+                Expect::ModeAt { .. } => Check::ModeAt(None),
+                Expect::MinAltitudeM { .. } => Check::Extreme(f64::INFINITY),
+                Expect::MaxTiltDeg { .. } => Check::Extreme(0.0),
+                Expect::SSign { .. } => Check::SSign { n: 0, bad: None, lo: f64::INFINITY, hi: f64::NEG_INFINITY },
+                Expect::SFalls { from_s, .. } => Check::SFalls(FallMeans {
+                    start: *from_s,
+                    sum: 0.0,
+                    n: 0,
+                    first: None,
+                    last: None,
+                    worst_rise: f64::NEG_INFINITY,
+                    count: 0,
+                }),
+                _ => Check::AtEnd,
+            })
+            .collect();
+        Summariser {
+            expect: s.expect.clone(),
+            checks,
+            arm_after_s: s.monitor.arm_after_s,
+            cycles: 0,
+            last: None,
+            switches: Vec::new(),
+            min_s: [f64::INFINITY; 3],
         }
     }
-    let arm = s.monitor.arm_after_s;
-    let mut min_s = [f64::INFINITY; 3];
-    for p in trace.iter().filter(|p| p.valid && p.t_s >= arm) {
-        for i in 0..3 {
-            min_s[i] = min_s[i].min(p.s[i]);
-        }
+
+    /// Cycles summarised so far.
+    pub fn cycles(&self) -> u64 {
+        self.cycles
     }
-    let last = trace.last().copied();
-    let final_state = FinalState {
-        altitude_m: last.map_or(f64::NAN, |p| p.altitude_m),
-        tilt_deg: last.map_or(f64::NAN, |p| p.tilt_deg),
-    };
-    let crashed = contact == Contact::Crashed;
-    let expectations = s.expect.iter().map(|e| check(e, trace, &switches, crashed)).collect();
-    Summary {
-        scenario: s.name.clone(),
-        seed: s.seed,
-        cycles: trace.len() as u64,
-        duration_s: s.duration_s,
-        mode_switches: switches,
-        min_s,
-        final_state,
-        crashed,
-        landed: contact == Contact::Landed,
-        invalid_verdicts: invalid,
-        expectations,
+
+    pub fn push(&mut self, p: &TracePoint) {
+        self.cycles += 1;
+        if let Some(l) = self.last
+            && p.mode != l.mode
+        {
+            self.switches.push(ModeSwitch { t_s: p.t_s, from: l.mode, to: p.mode });
+        }
+        if p.valid && p.t_s >= self.arm_after_s {
+            for i in 0..3 {
+                self.min_s[i] = self.min_s[i].min(p.s[i]);
+            }
+        }
+        for (e, c) in self.expect.iter().zip(&mut self.checks) {
+            match (e, c) {
+                (Expect::ModeAt { t_s, .. }, Check::ModeAt(seen)) if seen.is_none() && p.t_s >= *t_s - 1e-9 => {
+                    *seen = Some((p.t_s, p.mode));
+                }
+                (Expect::MinAltitudeM { after_s, .. }, Check::Extreme(m)) if p.t_s >= *after_s => {
+                    *m = m.min(p.altitude_m);
+                }
+                (Expect::MaxTiltDeg { after_s, .. }, Check::Extreme(m)) if p.t_s >= *after_s => {
+                    *m = m.max(p.tilt_deg);
+                }
+                (Expect::SSign { model, sign, after_s, until_s }, Check::SSign { n, bad, lo, hi }) => {
+                    let i = model.index();
+                    if p.t_s >= *after_s && p.t_s <= until_s.unwrap_or(f64::INFINITY) {
+                        *n += 1;
+                        let wrong = !p.valid
+                            || match sign {
+                                Sign::Positive => p.s[i].is_nan() || p.s[i] <= 0.0,
+                                Sign::Negative => p.s[i].is_nan() || p.s[i] >= 0.0,
+                            };
+                        if wrong && bad.is_none() {
+                            *bad = Some((p.s[i], p.t_s));
+                        }
+                        *lo = lo.min(p.s[i]);
+                        *hi = hi.max(p.s[i]);
+                    }
+                }
+                (Expect::SFalls { model, from_s, .. }, Check::SFalls(f)) if p.t_s >= *from_s && p.valid => {
+                    if p.t_s >= f.start + 1.0 {
+                        if f.n > 0 {
+                            let mean = f.sum / f.n as f64;
+                            if let Some(prev) = f.last {
+                                f.worst_rise = f.worst_rise.max(mean - prev);
+                            }
+                            f.first.get_or_insert(mean);
+                            f.last = Some(mean);
+                            f.count += 1;
+                        }
+                        f.start += 1.0;
+                        f.sum = 0.0;
+                        f.n = 0;
+                    }
+                    f.sum += p.s[model.index()];
+                    f.n += 1;
+                }
+                _ => {}
+            }
+        }
+        self.last = Some(*p);
+    }
+
+    /// The summary, with every expectation checked.
+    pub fn finish(self, s: &Scenario, contact: Contact, invalid: u64) -> Summary {
+        let crashed = contact == Contact::Crashed;
+        let final_state = FinalState {
+            altitude_m: self.last.map_or(f64::NAN, |p| p.altitude_m),
+            tilt_deg: self.last.map_or(f64::NAN, |p| p.tilt_deg),
+        };
+        let switches = &self.switches;
+        let expectations = self
+            .expect
+            .iter()
+            .zip(&self.checks)
+            .map(|(e, c)| {
+                let (passed, detail) = match (e, c) {
+                    (Expect::ModeAt { t_s, mode }, Check::ModeAt(seen)) => match seen {
+                        Some((t, m)) => (m == mode, format!("mode at t={t:.3} s is {m}")),
+                        None => (false, format!("the run ended before t={t_s}")),
+                    },
+                    (Expect::SwitchWithin { mode, after_s, within_s }, _) => {
+                        match switches.iter().find(|w| w.t_s >= *after_s && w.to == *mode) {
+                            Some(w) => {
+                                let dt = w.t_s - after_s;
+                                (dt <= *within_s, format!("switched to {} {:.3} s after t={after_s}", w.to, dt))
+                            }
+                            None => (false, format!("no switch to {mode} after t={after_s}")),
+                        }
+                    }
+                    (Expect::NoSwitch {}, _) => (switches.is_empty(), format!("{} switches", switches.len())),
+                    (Expect::MinAltitudeM { value, .. }, Check::Extreme(m)) => {
+                        (*m >= *value, format!("minimum altitude {m:.3} m"))
+                    }
+                    (Expect::MaxTiltDeg { value, .. }, Check::Extreme(m)) => {
+                        (*m <= *value, format!("maximum tilt {m:.2}°"))
+                    }
+                    (Expect::SSign { model, .. }, Check::SSign { n, bad, lo, hi }) => {
+                        let i = model.index();
+                        match (n, bad) {
+                            (0, _) => (false, "no samples in the window".into()),
+                            (_, Some((v, t))) => (false, format!("s{} = {v:.4} at t={t:.3} s", i + 1)),
+                            (_, None) => (true, format!("s{} in [{lo:.4}, {hi:.4}]", i + 1)),
+                        }
+                    }
+                    (Expect::SFalls { model, by, tolerance, .. }, Check::SFalls(f)) => match (f.first, f.last) {
+                        (Some(first), Some(last)) if f.count >= 2 => {
+                            let fall = first - last;
+                            (
+                                fall >= *by && f.worst_rise <= *tolerance,
+                                format!(
+                                    "1-s means of s{} fall by {fall:.4} (largest rise {:.4})",
+                                    model.index() + 1,
+                                    f.worst_rise
+                                ),
+                            )
+                        }
+                        _ => (false, "window shorter than 2 s".into()),
+                    },
+                    (Expect::NoCrash {}, _) => (!crashed, if crashed { "crashed".into() } else { "no crash".into() }),
+                    (Expect::Crash {}, _) => (crashed, if crashed { "crashed".into() } else { "no crash".into() }),
+                    _ => (false, "internal: expectation without its check".into()),
+                };
+                ExpectationResult { name: e.name(), passed, detail }
+            })
+            .collect();
+        Summary {
+            scenario: s.name.clone(),
+            seed: s.seed,
+            cycles: self.cycles,
+            duration_s: s.duration_s,
+            mode_switches: self.switches,
+            min_s: self.min_s,
+            final_state,
+            crashed,
+            landed: contact == Contact::Landed,
+            invalid_verdicts: invalid,
+            expectations,
+        }
     }
 }
 
-fn check(e: &Expect, trace: &[TracePoint], switches: &[ModeSwitch], crashed: bool) -> ExpectationResult {
-    let (passed, detail) = match e {
-        Expect::ModeAt { t_s, mode } => {
-            let want = *mode;
-            match trace.iter().find(|p| p.t_s >= *t_s - 1e-9) {
-                Some(p) => (p.mode == want, format!("mode at t={:.3} s is {}", p.t_s, p.mode)),
-                None => (false, format!("the run ended before t={t_s}")),
-            }
-        }
-        Expect::SwitchWithin { mode, after_s, within_s } => {
-            let want = *mode;
-            match switches.iter().find(|w| w.t_s >= *after_s && w.to == want) {
-                Some(w) => {
-                    let dt = w.t_s - after_s;
-                    (dt <= *within_s, format!("switched to {} {:.3} s after t={after_s}", w.to, dt))
-                }
-                None => (false, format!("no switch to {mode} after t={after_s}")),
-            }
-        }
-        Expect::NoSwitch {} => (switches.is_empty(), format!("{} switches", switches.len())),
-        Expect::MinAltitudeM { value, after_s } => {
-            let m = trace.iter().filter(|p| p.t_s >= *after_s).map(|p| p.altitude_m).fold(f64::INFINITY, f64::min);
-            (m >= *value, format!("minimum altitude {m:.3} m"))
-        }
-        Expect::MaxTiltDeg { value, after_s } => {
-            let m = trace.iter().filter(|p| p.t_s >= *after_s).map(|p| p.tilt_deg).fold(0.0, f64::max);
-            (m <= *value, format!("maximum tilt {m:.2}°"))
-        }
-        Expect::SSign { model, sign, after_s, until_s } => {
-            let i = model.index();
-            let until = until_s.unwrap_or(f64::INFINITY);
-            let window: Vec<&TracePoint> = trace.iter().filter(|p| p.t_s >= *after_s && p.t_s <= until).collect();
-            let bad = window.iter().find(|p| {
-                !p.valid
-                    || match sign {
-                        Sign::Positive => p.s[i].is_nan() || p.s[i] <= 0.0,
-                        Sign::Negative => p.s[i].is_nan() || p.s[i] >= 0.0,
-                    }
-            });
-            let (lo, hi) =
-                window.iter().fold((f64::INFINITY, f64::NEG_INFINITY), |(lo, hi), p| (lo.min(p.s[i]), hi.max(p.s[i])));
-            match (window.is_empty(), bad) {
-                (true, _) => (false, "no samples in the window".into()),
-                (false, Some(p)) => (false, format!("s{} = {:.4} at t={:.3} s", i + 1, p.s[i], p.t_s)),
-                (false, None) => (true, format!("s{} in [{lo:.4}, {hi:.4}]", i + 1)),
-            }
-        }
-        Expect::SFalls { model, from_s, by, tolerance } => {
-            let i = model.index();
-            // 1-s means of s over the window: a steady fall never rises by more than `tolerance`.
-            let pts: Vec<&TracePoint> = trace.iter().filter(|p| p.t_s >= *from_s && p.valid).collect();
-            let mut means = Vec::new();
-            let mut start = *from_s;
-            let (mut sum, mut n) = (0.0, 0usize);
-            for p in &pts {
-                if p.t_s >= start + 1.0 {
-                    if n > 0 {
-                        means.push(sum / n as f64);
-                    }
-                    start += 1.0;
-                    sum = 0.0;
-                    n = 0;
-                }
-                sum += p.s[i];
-                n += 1;
-            }
-            if means.len() < 2 {
-                (false, "window shorter than 2 s".into())
-            } else {
-                let fall = means[0] - means[means.len() - 1];
-                let worst_rise = means.windows(2).map(|w| w[1] - w[0]).fold(f64::NEG_INFINITY, f64::max);
-                (
-                    fall >= *by && worst_rise <= *tolerance,
-                    format!("1-s means of s{} fall by {fall:.4} (largest rise {worst_rise:.4})", i + 1),
-                )
-            }
-        }
-        Expect::NoCrash {} => (!crashed, if crashed { "crashed".into() } else { "no crash".into() }),
-        Expect::Crash {} => (crashed, if crashed { "crashed".into() } else { "no crash".into() }),
-    };
-    ExpectationResult { name: e.name(), passed, detail }
+/// The summary of a whole trace (tests and tools that hold one).
+pub fn summarise(s: &Scenario, trace: &[TracePoint], contact: Contact, invalid: u64) -> Summary {
+    let mut sum = Summariser::new(s);
+    for p in trace {
+        sum.push(p);
+    }
+    sum.finish(s, contact, invalid)
 }
 
 /// Run a scenario to the end, calling `each` on every cycle.
 pub fn run_scenario(s: &Scenario, mut each: impl FnMut(&CycleRecord)) -> Result<Summary, SimError> {
     let mut sim = ClosedLoop::new(s)?;
     let n = s.cycles();
-    // Grown as it fills: nothing is reserved from a user-given duration.
-    let mut trace = Vec::new();
+    let mut summary = Summariser::new(s);
     let (mut contact, mut invalid) = (Contact::Airborne, 0);
     for _ in 0..n {
         let r = sim.step();
         each(&r);
         let (p, _, v) = cycle_samples(s, &r);
-        trace.push(TracePoint::of(&p, &v));
+        summary.push(&TracePoint::of(&p, &v));
         contact = contact_of(&p);
         invalid += u64::from(v.reason != verdict_reason::OK);
     }
-    Ok(summarise(s, &trace, contact, invalid))
+    Ok(summary.finish(s, contact, invalid))
 }

@@ -179,7 +179,7 @@ fn a_run_longer_than_the_limit_is_refused_at_load() {
         let out = bench_with_watchdog(&args, LIMIT);
         let err = text(&out.stderr);
         assert_eq!(out.status.code(), Some(2), "{args:?}: {err}");
-        assert!(err.contains("1000000000000 s at 1000 Hz") && err.contains("limit of 100000000"), "{args:?}: {err}");
+        assert!(err.contains("1000000000000 s at 1000 Hz") && err.contains("limit of 1000000000 "), "{args:?}: {err}");
     }
 }
 
@@ -220,4 +220,49 @@ fn a_pre_created_file_with_the_runs_prefix_is_refused() {
     let err = text(&out.stderr);
     assert_eq!(out.status.code(), Some(1), "{err}");
     assert!(err.contains("refusing to join files this run did not create") && err.contains("planted"), "{err}");
+}
+
+fn rss_kb(pid: u32) -> Option<u64> {
+    let s = std::fs::read_to_string(format!("/proc/{pid}/status")).ok()?;
+    s.lines().find_map(|l| l.strip_prefix("VmRSS:")).and_then(|v| v.trim().trim_end_matches(" kB").trim().parse().ok())
+}
+
+/// 10⁶ lockstep cycles (1000 s of flight): every cycle recorded, none lost (a gap fails the
+/// lockstep run itself), and the orchestrator's memory flat. About a minute: `--ignored`.
+#[test]
+#[ignore = "soak: 10^6 cycles, about a minute; run with --ignored"]
+fn a_million_lockstep_cycles_keep_memory_flat_and_lose_nothing() {
+    let tmp = TempDir::new("soak");
+    let id = run_id("sok");
+    let child = start(&id, tmp.path(), "--lockstep", "1000");
+    let pid = child.id();
+    let _ = role_pid(&id, "plant", REGISTERED);
+    let t = Instant::now();
+    let mut samples = Vec::new();
+    while alive(pid) && t.elapsed() < Duration::from_secs(600) {
+        if let Some(kb) = rss_kb(pid) {
+            samples.push((t.elapsed().as_secs_f64(), kb));
+        }
+        std::thread::sleep(Duration::from_millis(500));
+    }
+    let out = wait_with_watchdog(child, LIMIT);
+    assert!(out.status.success(), "{}", text(&out.stderr));
+    let s = summary(tmp.path());
+    assert_eq!(s["cycles"], 1_000_000, "{s}");
+    let bytes = std::fs::read(tmp.path().join("run.mcap")).expect("recording");
+    let stats = mcap::Summary::read(&bytes).expect("summary").and_then(|m| m.stats).expect("statistics");
+    let plant_channel = mcap::Summary::read(&bytes)
+        .expect("summary")
+        .and_then(|m| m.channels.values().find(|c| c.topic == "/plant").map(|c| c.id))
+        .expect("/plant");
+    assert_eq!(stats.channel_message_counts[&plant_channel], 1_000_000);
+    // Flat: from a quarter of the run to its end the orchestrator grows by under 16 MB.
+    let n = samples.len();
+    assert!(n >= 8, "too few RSS samples: {samples:?}");
+    let (early, late) = (samples[n / 4].1, samples.iter().map(|s| s.1).max().unwrap_or(0));
+    println!(
+        "orchestrator RSS: {early} kB at a quarter, at most {late} kB; {n} samples over {:.0} s",
+        t.elapsed().as_secs_f64()
+    );
+    assert!(late < early + 16_384, "RSS grew from {early} kB to {late} kB: {samples:?}");
 }

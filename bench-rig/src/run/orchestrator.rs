@@ -16,7 +16,7 @@ use hil_harness::wire::{
     DisturbanceEstimate, EscCommand, EscTelemetry, FaultCommand, PlantSample, Role, SafetyVerdict, verdict_reason,
 };
 use serde::{Deserialize, Serialize};
-use sim_plant::closed_loop::{Summary, TracePoint, contact_of, summarise};
+use sim_plant::closed_loop::{Summariser, Summary, TracePoint, contact_of};
 use sim_plant::plant::Contact;
 
 use crate::cli::CliError;
@@ -467,11 +467,11 @@ fn orchestrate(
     if let Err(e) = bus::remove_run_files(&b) {
         tracing::warn!(error = %e, "shared memory of the run not fully removed");
     }
-    let ((trace, contact, invalid, latency, wall), ending) = result?;
+    let ((summariser, contact, invalid, latency, wall), ending) = result?;
     messages?;
-    let summary = summarise(s, &trace, contact, invalid);
+    let cycles = summariser.cycles() as f64;
+    let summary = summariser.finish(s, contact, invalid);
     let plant_timing = std::fs::read(out.join("plant-timing.json")).ok().and_then(|b| serde_json::from_slice(&b).ok());
-    let cycles = trace.len() as f64;
     let ended = ending.describe();
     let r = RunSummary {
         summary,
@@ -496,7 +496,7 @@ fn wait_arg(w: bus::WaitStrategy) -> String {
     }
 }
 
-type Outcome = (Vec<TracePoint>, Contact, u64, Latency, f64);
+type Outcome = (Summariser, Contact, u64, Latency, f64);
 
 /// The orchestrator's subscriptions: everything it records.
 struct Taps {
@@ -534,8 +534,8 @@ fn supervise(
 
     let mut pending: VecDeque<PlantSample> = VecDeque::new();
     let mut verdicts: VecDeque<SafetyVerdict> = VecDeque::new();
-    // Grown as it fills: nothing is reserved from a user-given duration.
-    let mut trace = Vec::new();
+    // Streamed: the orchestrator's memory does not grow with the run.
+    let mut trace = Summariser::new(s);
     let mut contact = Contact::Airborne;
     let mut invalid = 0u64;
     let mut hist = Histogram::<u64>::new_with_bounds(1, 60_000_000_000, 3)?;
@@ -593,7 +593,7 @@ fn supervise(
                     verdicts.pop_front();
                 }
                 std::cmp::Ordering::Equal => {
-                    trace.push(TracePoint::of(p, v));
+                    trace.push(&TracePoint::of(p, v));
                     contact = contact_of(p);
                     invalid += u64::from(v.reason != verdict_reason::OK);
                     hist.saturating_record(v.header.t_pub_ns.saturating_sub(p.header.t_pub_ns).max(1));
@@ -613,7 +613,7 @@ fn supervise(
             let _ = sub.try_wait(|_| {});
         }
         if bus::stop_requested() {
-            break Ending::Interrupted(format!("interrupted (SIGINT/SIGTERM) after {} cycles", trace.len()));
+            break Ending::Interrupted(format!("interrupted (SIGINT/SIGTERM) after {} cycles", trace.cycles()));
         }
         if let Some(e) = early_exit.take()
             && !final_seen

@@ -650,9 +650,10 @@ impl Scenario {
 }
 
 /// Check a fault's values; the error names the field.
-/// The longest run: the summary keeps one trace point (≈ 64 B) per cycle in memory, so this
-/// bounds it to ≈ 6.4 GB (27.7 h at 1 kHz) instead of letting an allocation abort the bench.
-pub const MAX_CYCLES: u64 = 100_000_000;
+/// The longest run, 11.6 days at 1 kHz. Memory does not grow with a run (the summary is
+/// streamed); the limit catches a mistyped duration (`1e12`) at load instead of a bench that
+/// never ends.
+pub const MAX_CYCLES: u64 = 1_000_000_000;
 
 /// `duration_s` at `rate_hz` is a positive, finite run of at most [`MAX_CYCLES`] cycles.
 pub fn check_length(duration_s: f64, rate_hz: u32) -> Result<(), String> {
