@@ -266,3 +266,40 @@ fn a_million_lockstep_cycles_keep_memory_flat_and_lose_nothing() {
     );
     assert!(late < early + 16_384, "RSS grew from {early} kB to {late} kB: {samples:?}");
 }
+
+/// Another user cannot see into or touch a root bench: `bench list` and `bench inject` say
+/// "permission denied" and whose it is, not "no bench is running".
+#[test]
+fn another_user_is_told_the_bench_is_not_theirs() {
+    let root = std::fs::read_to_string("/proc/self/status")
+        .ok()
+        .and_then(|s| s.lines().find_map(|l| l.strip_prefix("Uid:")).map(|u| u.split_whitespace().next() == Some("0")))
+        .unwrap_or(false);
+    assert!(root || std::env::var("CI").is_err(), "CI runs the tests as root: this one needs it");
+    if !root {
+        println!("skipped: needs root to act as another user (counted as a skip)");
+        return;
+    }
+    let tmp = TempDir::new("nobody");
+    let id = run_id("nbd");
+    let child = start(&id, tmp.path(), "--realtime", "30");
+    let _ = role_pid(&id, "monitor", REGISTERED);
+    let as_nobody = |args: &[&str]| {
+        Command::new("setpriv")
+            .args(["--reuid", "65534", "--regid", "65534", "--clear-groups"])
+            .arg(bench_exe())
+            .args(args)
+            .current_dir("/")
+            .output()
+            .expect("setpriv runs")
+    };
+    let list = as_nobody(&["list"]);
+    let inject = as_nobody(&["inject", "rotor", "1", "--efficiency", "0.5"]);
+    signal("-TERM", child.id());
+    let _ = wait_with_watchdog(child, LIMIT);
+    for out in [list, inject] {
+        let err = text(&out.stderr);
+        assert_eq!(out.status.code(), Some(2), "{err}");
+        assert!(err.contains("permission denied") && err.contains("is owned by root"), "{err}");
+    }
+}

@@ -1,12 +1,12 @@
 //! `bench inject` (an operator fails a propulsor on a running bench) and `bench list`.
 
-use std::path::PathBuf;
+use std::path::{Path, PathBuf};
 use std::process::ExitCode;
 use std::time::Duration;
 
 use anyhow::{Context, bail};
 use clap::{Args, Subcommand};
-use hil_harness::bus::{Backpressure, BusConfig, RecvError, RoleNode, SubscriberOptions, WaitStrategy};
+use hil_harness::bus::{self, Backpressure, BusConfig, RecvError, RoleNode, SubscriberOptions, WaitStrategy};
 use hil_harness::config::scenario::{FaultKind, SensorChannel, validate_fault};
 use hil_harness::wire::{FaultCommand, OperatorCommand, Role};
 
@@ -118,14 +118,30 @@ impl InjectFault {
 }
 
 /// Runs whose orchestrator is alive (stale registry entries are removed).
-pub fn running() -> Vec<RunEntry> {
+/// The benches running on this host, from the registry `bench run` keeps under the root
+/// path. Another user's benches are not readable: that is a clear error, not "none running".
+pub fn running() -> Result<Vec<RunEntry>, CliError> {
     let mut out = Vec::new();
-    let Ok(dir) = std::fs::read_dir(registry_dir()) else { return out };
+    let reg = registry_dir();
+    let dir = match std::fs::read_dir(&reg) {
+        Ok(d) => d,
+        Err(e) if e.kind() == std::io::ErrorKind::NotFound => return Ok(out),
+        Err(e) if e.kind() == std::io::ErrorKind::PermissionDenied => {
+            return Err(not_yours(&format!("the bench root {}", bus::DEFAULT_ROOT), Path::new(bus::DEFAULT_ROOT)));
+        }
+        Err(e) => return Err(anyhow::Error::from(e).context(format!("reading {}", reg.display())).into()),
+    };
     for e in dir.flatten() {
         let p: PathBuf = e.path();
-        let Some(entry) = std::fs::read(&p).ok().and_then(|b| serde_json::from_slice::<RunEntry>(&b).ok()) else {
-            continue;
+        let bytes = match std::fs::read(&p) {
+            Ok(b) => b,
+            Err(err) if err.kind() == std::io::ErrorKind::PermissionDenied => {
+                let id = p.file_stem().map_or_else(String::new, |s| s.to_string_lossy().into_owned());
+                return Err(not_yours(&format!("bench run {id}"), &p));
+            }
+            Err(_) => continue,
         };
+        let Ok(entry) = serde_json::from_slice::<RunEntry>(&bytes) else { continue };
         if PathBuf::from(format!("/proc/{}", entry.pid)).exists() {
             out.push(entry);
         } else {
@@ -133,11 +149,32 @@ pub fn running() -> Vec<RunEntry> {
         }
     }
     out.sort_by(|a, b| a.run_id.cmp(&b.run_id));
-    out
+    Ok(out)
+}
+
+/// "permission denied: bench run X is owned by root".
+fn not_yours(what: &str, path: &Path) -> CliError {
+    use std::os::unix::fs::MetadataExt;
+    let owner = std::fs::metadata(path).map_or_else(|_| "another user".into(), |m| user_name(m.uid()));
+    CliError::usage(anyhow::anyhow!("permission denied: {what} is owned by {owner}; run this as {owner}"))
+}
+
+/// The login name of `uid` from /etc/passwd, else `uid N`.
+fn user_name(uid: u32) -> String {
+    std::fs::read_to_string("/etc/passwd")
+        .ok()
+        .and_then(|p| {
+            p.lines().find_map(|l| {
+                let mut f = l.split(':');
+                let name = f.next()?;
+                (f.nth(1)?.parse::<u32>().ok()? == uid).then(|| name.to_owned())
+            })
+        })
+        .unwrap_or_else(|| format!("uid {uid}"))
 }
 
 pub fn inject(args: &InjectArgs) -> Result<ExitCode, CliError> {
-    let runs = running();
+    let runs = running()?;
     let entry = match &args.run {
         Some(id) => runs.iter().find(|r| &r.run_id == id).cloned().ok_or_else(|| {
             CliError::usage(anyhow::anyhow!("no running bench with run id `{id}` (see `bench list`)"))
@@ -197,7 +234,7 @@ fn send(run_id: &str, kind: &FaultKind) -> anyhow::Result<u64> {
 }
 
 pub fn list() -> Result<ExitCode, CliError> {
-    let runs = running();
+    let runs = running()?;
     if runs.is_empty() {
         println!("no bench is running");
     }

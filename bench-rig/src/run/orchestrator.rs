@@ -451,7 +451,15 @@ fn orchestrate(
     let reg = registry_dir();
     std::fs::create_dir_all(&reg).ok();
     let reg_file = reg.join(format!("{run_id}.json"));
-    std::fs::write(&reg_file, serde_json::to_vec_pretty(&entry)?).ok();
+    // Owner-only like the run's shared memory: another user learns nothing of the run.
+    {
+        use std::io::Write;
+        use std::os::unix::fs::OpenOptionsExt;
+        let f = std::fs::OpenOptions::new().write(true).create(true).truncate(true).mode(0o600).open(&reg_file);
+        if let Ok(mut f) = f {
+            f.write_all(&serde_json::to_vec_pretty(&entry)?).ok();
+        }
+    }
 
     let hang = Duration::from_millis(args.hang_ms.unwrap_or(match clock {
         Clock::Realtime => 100,
