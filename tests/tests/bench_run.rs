@@ -272,4 +272,14 @@ fn bench_inject_fails_a_rotor_on_a_running_bench() {
     assert!(!sw.is_empty() && sw[0]["to"] == "M2", "the injected failure must switch to M2: {v}");
     let applied = v["plant_timing"]["faults_applied"].as_array().expect("faults");
     assert!(applied.iter().any(|f| f[1].as_str().is_some_and(|s| s.contains("Rotor"))), "{applied:?}");
+    // The cycle the operator is told is the cycle the plant applied it at.
+    let told: u64 = text(&inj.stdout)
+        .rsplit("applies at plant cycle ")
+        .next()
+        .and_then(|c| c.trim().parse().ok())
+        .unwrap_or_else(|| panic!("no cycle in {}", text(&inj.stdout)));
+    assert!(
+        applied.iter().any(|f| f[0].as_u64() == Some(told) && f[1].as_str().is_some_and(|s| s.contains("Rotor"))),
+        "told cycle {told}, applied {applied:?}"
+    );
 }

@@ -8,7 +8,7 @@ use anyhow::bail;
 use hil_harness::bus::{Backpressure, RecvError, SubscriberOptions, WaitStrategy};
 use hil_harness::wire::{FaultCommand, HEADER_FINAL, OperatorCommand, PlantSample, Role};
 
-use super::{FAULT_SUBSCRIBERS, READY_TIMEOUT, RoleArgs, RoleContext};
+use super::{Clock, FAULT_SUBSCRIBERS, READY_TIMEOUT, RoleArgs, RoleContext};
 
 /// `bench fault-injector`: publishes the scenario's fault timeline, then turns operator
 /// commands (`bench inject`) into fault commands stamped with the plant's next cycle.
@@ -32,6 +32,12 @@ pub fn fault_injector(args: &RoleArgs) -> anyhow::Result<ExitCode> {
             ..Default::default()
         })?;
         let mut last_cycle = 0u64;
+        let lead = match args.clock {
+            // The injector polls every 2 ms; 10 ms covers that and a scheduler slice or two.
+            Clock::Realtime => (0.010 * f64::from(s.rate_hz)).ceil() as u64,
+            // The lockstep plant waits for nothing from us: one cycle is all it can promise.
+            Clock::Lockstep => 1,
+        };
         loop {
             // Keep up with the plant's cycle without waking on each of its samples.
             let mut finished = false;
@@ -51,7 +57,9 @@ pub fn fault_injector(args: &RoleArgs) -> anyhow::Result<ExitCode> {
                         tracing::warn!(error = %e, "operator command rejected");
                         continue;
                     }
-                    f.header.cycle = last_cycle + 1;
+                    // Stamped far enough ahead that it reaches the plant before its cycle, so the
+                    // cycle the operator is told is the cycle it applies at.
+                    f.header.cycle = last_cycle + lead;
                     if f.header.cycle >= s.cycles() {
                         tracing::warn!(cycle = f.header.cycle, "operator command rejected: the run ends before it");
                         continue;
