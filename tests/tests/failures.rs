@@ -86,45 +86,61 @@ fn fail_run(tag: &str, clock: &str, target: &str, sig: &str, dir: &Path) -> (Opt
         "processes left: {:?}",
         pids.iter().filter(|&&p| alive(p)).collect::<Vec<_>>()
     );
+    // After an orchestrator's kill -9 the last role to leave removes the run's files.
+    let t = Instant::now();
+    while !leftovers(&id).is_empty() && t.elapsed() < Duration::from_secs(2) {
+        std::thread::sleep(Duration::from_millis(20));
+    }
     assert!(leftovers(&id).is_empty(), "shm left: {:?}", leftovers(&id));
     (out.status.code(), text(&out.stderr), took, pids)
 }
 
+/// The whole matrix: every role × {kill -9, SIGSTOP, SIGTERM} and the orchestrator ×
+/// {kill -9, SIGTERM}, in real time and in lockstep, one case after another (in parallel a
+/// loaded 2-core machine would stall real-time roles past the hang bound).
 #[test]
-fn a_role_that_exits_early_on_sigterm_fails_the_run() {
-    for (clock, role) in [("--realtime", "observer"), ("--realtime", "monitor"), ("--lockstep", "plant")] {
-        let tmp = TempDir::new(&format!("term{role}"));
-        let (code, err, took, _) = fail_run("trm", clock, role, "-TERM", tmp.path());
-        assert_eq!(code, Some(1), "{clock} {role}: {err}");
-        assert!(err.contains(&format!("role {role} exited early (exit status 0)")), "{clock} {role}: {err}");
-        assert!(took < STOPPED_WITHIN, "{clock} {role}: stopped after {took:?}");
-        let s = summary(tmp.path());
-        assert!(s["ended"].as_str().expect("ended").contains(&format!("role {role} exited early")), "{s}");
+fn the_failure_matrix() {
+    let mut cases = Vec::new();
+    for clock in ["--realtime", "--lockstep"] {
+        for role in ROLES {
+            for sig in ["-9", "-STOP", "-TERM"] {
+                cases.push((clock, role, sig));
+            }
+        }
+        cases.push((clock, "orchestrator", "-9"));
+        cases.push((clock, "orchestrator", "-TERM"));
     }
-}
-
-#[test]
-fn a_stopped_role_is_a_hang_named_with_its_cycle() {
-    for (clock, role) in [("--realtime", "plant"), ("--realtime", "fault-injector"), ("--lockstep", "monitor")] {
-        let tmp = TempDir::new(&format!("stop{role}"));
-        let (code, err, took, _) = fail_run("stp", clock, role, "-STOP", tmp.path());
-        assert_eq!(code, Some(1), "{clock} {role}: {err}");
-        assert!(err.contains(&format!("role {role} hung at cycle")), "{clock} {role}: {err}");
-        assert!(took < STOPPED_WITHIN, "{clock} {role}: stopped after {took:?}");
-        let s = summary(tmp.path());
-        assert!(s["ended"].as_str().expect("ended").contains("hung at cycle"), "{s}");
-        assert!(s["cycles"].as_u64().expect("cycles") > 0, "{s}");
+    for (clock, target, sig) in cases {
+        let case = format!("{clock} {target} {sig}");
+        let tmp = TempDir::new("matrix");
+        let (code, err, took, _) = fail_run("mtx", clock, target, sig, tmp.path());
+        assert!(took < STOPPED_WITHIN, "{case}: stopped after {took:?}");
+        let mcap = tmp.path().join("run.mcap");
+        match (target, sig) {
+            ("orchestrator", "-9") => {
+                let r = bench_with_watchdog(&["recover", tmp.path().to_str().expect("utf8")], LIMIT);
+                assert!(r.status.success(), "{case}: {}", text(&r.stderr));
+            }
+            ("orchestrator", _) => {
+                assert_eq!(code, Some(130), "{case}: {err}");
+                assert!(err.contains("interrupted"), "{case}: {err}");
+                assert!(summary(tmp.path())["ended"].as_str().expect("ended").starts_with("interrupted"));
+            }
+            (role, sig) => {
+                let named = match sig {
+                    "-9" => format!("role {role} died (killed by signal 9)"),
+                    "-STOP" => format!("role {role} hung at cycle"),
+                    _ => format!("role {role} exited early (exit status 0)"),
+                };
+                assert_eq!(code, Some(1), "{case}: {err}");
+                assert!(err.contains(&named), "{case}: {err}");
+                let s = summary(tmp.path());
+                assert!(s["ended"].as_str().expect("ended").contains(&named), "{case}: {s}");
+            }
+        }
+        assert!(!read(&mcap).unwrap_or_else(|e| panic!("{case}: {e:#}")).is_empty(), "{case}: empty recording");
+        println!("{case}: {took:?}");
     }
-}
-
-#[test]
-fn sigterm_to_the_orchestrator_stops_everything_with_exit_130_and_a_summary() {
-    let tmp = TempDir::new("termorch");
-    let (code, err, took, _) = fail_run("tor", "--realtime", "orchestrator", "-TERM", tmp.path());
-    assert_eq!(code, Some(130), "{err}");
-    assert!(err.contains("interrupted"), "{err}");
-    assert!(took < STOPPED_WITHIN, "stopped after {took:?}");
-    assert!(summary(tmp.path())["ended"].as_str().expect("ended").starts_with("interrupted"));
 }
 
 #[test]

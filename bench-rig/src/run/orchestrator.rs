@@ -388,52 +388,31 @@ fn orchestrate(
     let mut procs = Vec::new();
     for &role in &roles {
         let mut c = Command::new(&exe);
-        if role == Role::EscSim {
-            c.arg(role.as_str())
-                .arg("--scenario")
-                .arg(&scenario_abs)
-                .arg("--run")
-                .arg(&run_id)
-                .arg("--clock")
-                .arg(clock_arg);
-            if let Some(cpu) = cpu {
-                c.arg("--cpu").arg(cpu.to_string());
-            }
-            if let Some(r) = args.rate_hz {
-                c.arg("--rate-hz").arg(r.to_string());
-            }
-            c.stdin(Stdio::null()).env(crate::roles::PARENT_PID_ENV, std::process::id().to_string());
-            let child = c.spawn().with_context(|| format!("starting role {role}"))?;
-            procs.push(RoleProc { role, child, status: None, stopped_since: None });
-            continue;
-        }
         c.arg(role.as_str())
             .arg("--scenario")
             .arg(&scenario_abs)
             .arg("--run")
             .arg(&run_id)
             .arg("--clock")
-            .arg(clock_arg)
-            .arg("--wait")
-            .arg(wait_arg(args.wait))
-            .arg("--out")
-            .arg(out)
-            .arg("--seed")
-            .arg(s.seed.to_string());
-        if let Some(a) = &args.allocation {
-            c.arg("--allocation").arg(a);
+            .arg(clock_arg);
+        // esc-sim takes only the clock, CPU and rate; every other role the whole set.
+        if role != Role::EscSim {
+            c.arg("--wait").arg(wait_arg(args.wait)).arg("--out").arg(out).arg("--seed").arg(s.seed.to_string());
+            if let Some(a) = &args.allocation {
+                c.arg("--allocation").arg(a);
+            }
+            if let Some(d) = args.duration_s {
+                c.arg("--duration-s").arg(d.to_string());
+            }
+            if let Some(p) = args.rt_priority.filter(|_| CHAIN.contains(&role)) {
+                c.arg("--rt-priority").arg(p.to_string());
+            }
         }
         if let Some(cpu) = cpu {
             c.arg("--cpu").arg(cpu.to_string());
         }
         if let Some(r) = args.rate_hz {
             c.arg("--rate-hz").arg(r.to_string());
-        }
-        if let Some(d) = args.duration_s {
-            c.arg("--duration-s").arg(d.to_string());
-        }
-        if let Some(p) = args.rt_priority.filter(|_| CHAIN.contains(&role)) {
-            c.arg("--rt-priority").arg(p.to_string());
         }
         c.stdin(Stdio::null()).env(crate::roles::PARENT_PID_ENV, std::process::id().to_string());
         let child = c.spawn().with_context(|| format!("starting role {role}"))?;
