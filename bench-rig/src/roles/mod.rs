@@ -193,25 +193,26 @@ impl RoleContext {
 /// like a Ctrl-C (the bridge zeroes its ESCs first). A parent that is already gone (reparented
 /// to init or a subreaper before the call) ends the role at once.
 pub fn die_with_parent(role: Role) -> anyhow::Result<()> {
-    let parent = std::env::var(PARENT_PID_ENV).ok().and_then(|p| p.parse::<i32>().ok());
     rustix::process::set_parent_process_death_signal(Some(rustix::process::Signal::TERM))
         .with_context(|| format!("{role}: PR_SET_PDEATHSIG"))?;
-    let ppid = rustix::process::getppid().map_or(0, |p| p.as_raw_nonzero().get());
-    if let Some(parent) = parent
-        && parent != ppid
-    {
+    if let Some(parent) = orphaned_from() {
         anyhow::bail!("{role}: the orchestrator (pid {parent}) is gone; exiting");
     }
     Ok(())
+}
+
+/// The orchestrator's pid (from [`PARENT_PID_ENV`]) when it is no longer this process's parent.
+fn orphaned_from() -> Option<i32> {
+    let parent = std::env::var(PARENT_PID_ENV).ok().and_then(|p| p.parse::<i32>().ok())?;
+    let ppid = rustix::process::getppid().map_or(0, |p| p.as_raw_nonzero().get());
+    (parent != ppid).then_some(parent)
 }
 
 /// After a role's node is gone: if its orchestrator died, the roles clean the run's files up
 /// themselves. Each sweeps after dropping its own node, so the last one to leave finds every
 /// node of the run dead and removes the run's files.
 pub fn clean_up_if_orphaned(run_id: &str) {
-    let parent = std::env::var(PARENT_PID_ENV).ok().and_then(|p| p.parse::<i32>().ok());
-    let ppid = rustix::process::getppid().map_or(0, |p| p.as_raw_nonzero().get());
-    if parent.is_some_and(|p| p != ppid)
+    if orphaned_from().is_some()
         && let Ok(b) = BusConfig::for_run(run_id)
         && let Ok(n) = bus::remove_run_files(&b)
     {

@@ -186,8 +186,9 @@ pub struct Recovery {
 /// it as `<name>.truncated`. A complete file is left as it is.
 pub fn recover(path: &Path) -> anyhow::Result<Recovery> {
     let bytes = std::fs::read(path).with_context(|| format!("cannot read recording {}", path.display()))?;
-    if let Ok(all) = read(path) {
-        return Ok(Recovery { messages: all.len() as u64, was_truncated: false });
+    // A file with its summary section is complete: its statistics count the messages.
+    if let Ok(Some(mcap::Summary { stats: Some(s), .. })) = mcap::Summary::read(&bytes) {
+        return Ok(Recovery { messages: s.message_count, was_truncated: false });
     }
     let stream = mcap::MessageStream::new_with_options(&bytes, mcap::read::Options::IgnoreEndMagic.into())
         .with_context(|| format!("{} is not an MCAP file", path.display()))?;
