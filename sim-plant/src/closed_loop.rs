@@ -365,7 +365,11 @@ pub struct Summariser {
 #[derive(Debug, Clone)]
 enum Check {
     ModeAt(Option<(f64, Mode)>),
-    Extreme(f64),
+    /// The extreme so far and the samples it saw (an empty window is a failure, not ±∞).
+    Extreme {
+        m: f64,
+        n: u64,
+    },
     SSign {
         n: u64,
         bad: Option<(f64, f64)>,
@@ -396,8 +400,8 @@ impl Summariser {
             .iter()
             .map(|e| match e {
                 Expect::ModeAt { .. } => Check::ModeAt(None),
-                Expect::MinAltitudeM { .. } => Check::Extreme(f64::INFINITY),
-                Expect::MaxTiltDeg { .. } => Check::Extreme(0.0),
+                Expect::MinAltitudeM { .. } => Check::Extreme { m: f64::INFINITY, n: 0 },
+                Expect::MaxTiltDeg { .. } => Check::Extreme { m: f64::NEG_INFINITY, n: 0 },
                 Expect::SSign { .. } => Check::SSign { n: 0, bad: None, lo: f64::INFINITY, hi: f64::NEG_INFINITY },
                 Expect::SFalls { from_s, .. } => Check::SFalls(FallMeans {
                     start: *from_s,
@@ -444,11 +448,13 @@ impl Summariser {
                 (Expect::ModeAt { t_s, .. }, Check::ModeAt(seen)) if seen.is_none() && p.t_s >= *t_s - 1e-9 => {
                     *seen = Some((p.t_s, p.mode));
                 }
-                (Expect::MinAltitudeM { after_s, .. }, Check::Extreme(m)) if p.t_s >= *after_s => {
+                (Expect::MinAltitudeM { after_s, .. }, Check::Extreme { m, n }) if p.t_s >= *after_s => {
                     *m = m.min(p.altitude_m);
+                    *n += 1;
                 }
-                (Expect::MaxTiltDeg { after_s, .. }, Check::Extreme(m)) if p.t_s >= *after_s => {
+                (Expect::MaxTiltDeg { after_s, .. }, Check::Extreme { m, n }) if p.t_s >= *after_s => {
                     *m = m.max(p.tilt_deg);
+                    *n += 1;
                 }
                 (Expect::SSign { model, sign, after_s, until_s }, Check::SSign { n, bad, lo, hi }) => {
                     let i = model.index();
@@ -509,19 +515,30 @@ impl Summariser {
                         None => (false, format!("the run ended before t={t_s}")),
                     },
                     (Expect::SwitchWithin { mode, after_s, within_s }, _) => {
-                        match switches.iter().find(|w| w.t_s >= *after_s && w.to == *mode) {
-                            Some(w) => {
+                        // The event at after_s causes the switch: an earlier switch to the same
+                        // mode, or another switch first, is a failure.
+                        let early = switches.iter().find(|w| w.t_s < *after_s && w.to == *mode);
+                        match (early, switches.iter().find(|w| w.t_s >= *after_s)) {
+                            (Some(w), _) => (false, format!("switched to {mode} early, at t={:.3} s", w.t_s)),
+                            (None, Some(w)) if w.to != *mode => {
+                                (false, format!("first switch after t={after_s} is to {}, at t={:.3} s", w.to, w.t_s))
+                            }
+                            (None, Some(w)) => {
                                 let dt = w.t_s - after_s;
                                 (dt <= *within_s, format!("switched to {} {:.3} s after t={after_s}", w.to, dt))
                             }
-                            None => (false, format!("no switch to {mode} after t={after_s}")),
+                            (None, None) => (false, format!("no switch to {mode} after t={after_s}")),
                         }
                     }
                     (Expect::NoSwitch {}, _) => (switches.is_empty(), format!("{} switches", switches.len())),
-                    (Expect::MinAltitudeM { value, .. }, Check::Extreme(m)) => {
+                    (
+                        Expect::MinAltitudeM { after_s, .. } | Expect::MaxTiltDeg { after_s, .. },
+                        Check::Extreme { n: 0, .. },
+                    ) => (false, format!("no samples after t={after_s}")),
+                    (Expect::MinAltitudeM { value, .. }, Check::Extreme { m, .. }) => {
                         (*m >= *value, format!("minimum altitude {m:.3} m"))
                     }
-                    (Expect::MaxTiltDeg { value, .. }, Check::Extreme(m)) => {
+                    (Expect::MaxTiltDeg { value, .. }, Check::Extreme { m, .. }) => {
                         (*m <= *value, format!("maximum tilt {m:.2}°"))
                     }
                     (Expect::SSign { model, .. }, Check::SSign { n, bad, lo, hi }) => {

@@ -2,12 +2,12 @@
 //! dead roles, stale shared memory, malformed input and live fault injection.
 
 use std::collections::BTreeMap;
-use std::process::{Command, Stdio};
+use std::process::Command;
 use std::time::{Duration, Instant};
 
 use bench_rig::run::record::read;
 use hil_tests::{
-    TempDir, bench_exe, bench_with_watchdog, leftovers, role_pid, run_id, scenario, streams, wait_with_watchdog,
+    TempDir, Watched, bench, bench_exe, bench_output, is_root, role_pid, run_files, run_id, scenario, skip, streams,
 };
 use serde_json::Value;
 
@@ -26,16 +26,13 @@ fn lockstep_run_passes_and_matches_sim_and_itself() {
     let f = f.to_str().expect("utf8");
     let (a, b, sim) = (tmp.path().join("a"), tmp.path().join("b"), tmp.path().join("sim"));
     for (dir, id) in [(&a, run_id("lsa")), (&b, run_id("lsb"))] {
-        let out = bench_with_watchdog(
-            &["run", f, "--lockstep", "--out", dir.to_str().expect("utf8"), "--run-id", &id],
-            LIMIT,
-        );
+        let out = bench_output(&["run", f, "--lockstep", "--out", dir.to_str().expect("utf8"), "--run-id", &id], LIMIT);
         assert!(out.status.success(), "stdout {}\nstderr {}", text(&out.stdout), text(&out.stderr));
         let stdout = text(&out.stdout);
         assert!(stdout.contains("M1 -> M2") && stdout.contains("monitor path"), "{stdout}");
-        assert!(leftovers(&id).is_empty(), "shm left: {:?}", leftovers(&id));
+        assert!(run_files(&id).is_empty(), "shm left: {:?}", run_files(&id));
     }
-    let out = bench_with_watchdog(&["sim", f, "--out", sim.to_str().expect("utf8")], LIMIT);
+    let out = bench_output(&["sim", f, "--out", sim.to_str().expect("utf8")], LIMIT);
     assert!(out.status.success());
 
     let (ra, rb, rs) = (streams(&a.join("run.mcap")), streams(&b.join("run.mcap")), streams(&sim.join("run.mcap")));
@@ -58,7 +55,7 @@ fn lockstep_run_passes_and_matches_sim_and_itself() {
     assert!(summary["cycles_per_s"].as_f64().expect("throughput") > 0.0);
 
     // The report draws the figures and exports the cycles from the recording.
-    let out = bench_with_watchdog(&["report", a.to_str().expect("utf8")], LIMIT);
+    let out = bench_output(&["report", a.to_str().expect("utf8")], LIMIT);
     assert!(out.status.success(), "{}", text(&out.stderr));
     for f in ["fig6-states-and-measures.svg", "fig7-rotor-thrusts.svg", "latency-histogram.svg", "cycles.csv"] {
         let body = std::fs::read_to_string(a.join(f)).expect(f);
@@ -67,19 +64,16 @@ fn lockstep_run_passes_and_matches_sim_and_itself() {
     let csv = std::fs::read_to_string(a.join("cycles.csv")).expect("csv");
     assert_eq!(csv.lines().count(), 12_001);
     assert!(std::fs::read_to_string(a.join("fig6-states-and-measures.svg")).expect("svg").contains("s2"));
-    let out = bench_with_watchdog(&["report", tmp.path().to_str().expect("utf8")], LIMIT);
+    let out = bench_output(&["report", tmp.path().to_str().expect("utf8")], LIMIT);
     assert_eq!(out.status.code(), Some(2), "a folder without run.mcap is bad input");
 }
 
 /// Start a real-time run that lasts long enough to be interfered with.
-fn start_realtime(id: &str, dir: &std::path::Path, seconds: &str) -> std::process::Child {
-    Command::new(bench_exe())
-        .args(["run", scenario("hexa-rotor2-fail.toml").to_str().expect("utf8"), "--realtime", "--duration-s", seconds])
-        .args(["--run-id", id, "--out", dir.to_str().expect("utf8")])
-        .stdout(Stdio::piped())
-        .stderr(Stdio::piped())
-        .spawn()
-        .expect("bench run starts")
+fn start_realtime(id: &str, dir: &std::path::Path, seconds: &str) -> Watched {
+    let f = scenario("hexa-rotor2-fail.toml");
+    let (f, dir) = (f.to_str().expect("utf8"), dir.to_str().expect("utf8"));
+    Watched::spawn(bench(["run", f, "--realtime", "--duration-s", seconds, "--run-id", id, "--out", dir]), LIMIT)
+        .run(id)
 }
 
 fn kill9(pid: u32) {
@@ -95,11 +89,11 @@ fn killing_the_observer_stops_the_run_cleanly() {
     let obs = role_pid(&id, "observer", REGISTERED);
     std::thread::sleep(Duration::from_millis(800));
     kill9(obs);
-    let out = wait_with_watchdog(child, LIMIT);
+    let out = child.wait();
     assert!(!out.status.success());
     let err = text(&out.stderr);
     assert!(err.contains("role observer died") && err.contains("signal 9"), "{err}");
-    assert!(leftovers(&id).is_empty(), "shm left: {:?}", leftovers(&id));
+    assert!(run_files(&id).is_empty(), "shm left: {:?}", run_files(&id));
     // The recording is finalised and readable.
     assert!(!read(&tmp.path().join("run.mcap")).expect("readable after a dead role").is_empty());
 }
@@ -112,23 +106,23 @@ fn a_run_starts_fine_after_a_kill_9_left_stale_shm() {
     let pids: Vec<u32> =
         ["plant", "observer", "monitor", "fault-injector"].iter().map(|r| role_pid(&id, r, REGISTERED)).collect();
     std::thread::sleep(Duration::from_millis(500));
-    kill9(child.id());
+    kill9(child.pid());
     // The roles die with the orchestrator (SIGTERM from PR_SET_PDEATHSIG); kill any that
     // are still there so that nothing cleans up after them.
     for p in pids {
         let _ = Command::new("kill").args(["-9", &p.to_string()]).status();
     }
-    let _ = wait_with_watchdog(child, LIMIT);
-    assert!(!leftovers(&id).is_empty(), "kill -9 should have left shared memory behind");
+    let _ = child.wait();
+    assert!(!run_files(&id).is_empty(), "kill -9 should have left shared memory behind");
     let id2 = run_id("st2");
     let f = scenario("hexa-rotor2-fail.toml");
-    let out = bench_with_watchdog(
+    let out = bench_output(
         &["run", f.to_str().expect("utf8"), "--run-id", &id2, "--out", tmp.path().join("ok").to_str().expect("utf8")],
         LIMIT,
     );
     assert!(out.status.success(), "{}", text(&out.stderr));
-    assert!(leftovers(&id).is_empty(), "the dead run's shm was not swept: {:?}", leftovers(&id));
-    assert!(leftovers(&id2).is_empty());
+    assert!(run_files(&id).is_empty(), "the dead run's shm was not swept: {:?}", run_files(&id));
+    assert!(run_files(&id2).is_empty());
 }
 
 #[test]
@@ -136,11 +130,11 @@ fn malformed_scenario_names_file_line_and_field() {
     let tmp = TempDir::new("bad");
     let f =
         hil_tests::edited_scenario(tmp.path(), "hexa-rotor2-fail.toml", "broken.toml", &[("rotor = 2", "rotr = 2")]);
-    let out = bench_with_watchdog(&["run", f.to_str().expect("utf8")], LIMIT);
+    let out = bench_output(&["run", f.to_str().expect("utf8")], LIMIT);
     assert_eq!(out.status.code(), Some(2));
     let err = text(&out.stderr);
     assert!(err.contains("broken.toml:") && err.contains("rotr"), "{err}");
-    let out = bench_with_watchdog(&["run", "no-such-scenario"], LIMIT);
+    let out = bench_output(&["run", "no-such-scenario"], LIMIT);
     assert_eq!(out.status.code(), Some(2));
     assert!(text(&out.stderr).contains("no-such-scenario"));
 }
@@ -152,14 +146,12 @@ fn a_can_scenario_on_a_missing_interface_is_refused_before_any_role_starts() {
     let f = hil_tests::edited_scenario(tmp.path(), "hexa-rotor2-fail-can.toml", "nocan.toml", &edit);
     let id = run_id("nocan");
     let out = tmp.path().join("run");
-    let res = bench_with_watchdog(
-        &["run", f.to_str().expect("utf8"), "--run-id", &id, "--out", out.to_str().expect("utf8")],
-        LIMIT,
-    );
+    let res =
+        bench_output(&["run", f.to_str().expect("utf8"), "--run-id", &id, "--out", out.to_str().expect("utf8")], LIMIT);
     assert_eq!(res.status.code(), Some(2), "{}", text(&res.stderr));
     let err = text(&res.stderr);
     assert!(err.contains("nocan.toml") && err.contains("nocan7"), "{err}");
-    assert!(leftovers(&id).is_empty(), "a role started: {:?}", leftovers(&id));
+    assert!(run_files(&id).is_empty(), "a role started: {:?}", run_files(&id));
     assert!(!out.join("run.mcap").exists(), "the recorder started");
 }
 
@@ -173,45 +165,35 @@ fn sched_of(pid: u32) -> Option<(u32, u32)> {
     Some((f.get(40 - 3)?.parse().ok()?, f.get(41 - 3)?.parse().ok()?)).map(|(prio, policy)| (policy, prio))
 }
 
-fn is_root() -> bool {
-    std::fs::read_to_string("/proc/self/status")
-        .is_ok_and(|s| s.lines().any(|l| l.starts_with("Uid:") && l.split_whitespace().nth(1) == Some("0")))
-}
-
 #[test]
 fn rt_priority_runs_the_chain_under_sched_fifo_and_says_why_when_it_cannot() {
-    let out = bench_with_watchdog(&["run", "--rt-priority", "50", "--wait", "spin"], LIMIT);
+    let out = bench_output(&["run", "--rt-priority", "50", "--wait", "spin"], LIMIT);
     assert_eq!(out.status.code(), Some(2));
     assert!(text(&out.stderr).contains("--wait block or yield"), "{}", text(&out.stderr));
-    let out = bench_with_watchdog(&["run", "--rt-priority", "0"], LIMIT);
+    let out = bench_output(&["run", "--rt-priority", "0"], LIMIT);
     assert_eq!(out.status.code(), Some(2), "priority 0 is not a SCHED_FIFO priority");
     if !is_root() {
         // Without the privilege, the refusal comes before any role starts.
-        let out = bench_with_watchdog(&["run", "--realtime", "--rt-priority", "50"], LIMIT);
+        let out = bench_output(&["run", "--realtime", "--rt-priority", "50"], LIMIT);
         assert!(!out.status.success());
         assert!(text(&out.stderr).contains("not permitted to use SCHED_FIFO"), "{}", text(&out.stderr));
+        skip("running under SCHED_FIFO needs root");
         return;
     }
     // As root: an unprivileged user (setpriv, util-linux) is refused with what to grant.
-    let np = Command::new("setpriv")
-        .args(["--reuid", "65534", "--regid", "65534", "--clear-groups"])
-        .arg(bench_exe())
-        .args(["run", "--realtime", "--rt-priority", "50", "--duration-s", "1"])
-        .current_dir("/")
-        .output()
-        .expect("setpriv runs");
+    let mut np = Command::new("setpriv");
+    np.args(["--reuid", "65534", "--regid", "65534", "--clear-groups"]).arg(bench_exe());
+    np.args(["run", "--realtime", "--rt-priority", "50", "--duration-s", "1"]).current_dir("/");
+    np.stdout(std::process::Stdio::piped()).stderr(std::process::Stdio::piped());
+    let np = Watched::spawn(np, LIMIT).wait();
     assert!(!np.status.success());
     assert!(text(&np.stderr).contains("not permitted to use SCHED_FIFO"), "{}", text(&np.stderr));
     // And root gets it: plant, observer and monitor under SCHED_FIFO 50, the injector not.
     let tmp = TempDir::new("fifo");
     let id = run_id("fifo");
-    let child = Command::new(bench_exe())
-        .args(["run", "--realtime", "--duration-s", "3", "--rt-priority", "50", "--run-id", &id])
-        .args(["--out", tmp.path().to_str().expect("utf8")])
-        .stdout(Stdio::piped())
-        .stderr(Stdio::piped())
-        .spawn()
-        .expect("bench run starts");
+    let dir = tmp.path().to_str().expect("utf8");
+    let args = ["run", "--realtime", "--duration-s", "3", "--rt-priority", "50", "--run-id", &id, "--out", dir];
+    let child = Watched::spawn(bench(args), LIMIT).run(&id);
     let start = Instant::now();
     let mut seen = BTreeMap::new();
     for role in ["plant", "observer", "monitor", "fault-injector"] {
@@ -225,7 +207,7 @@ fn rt_priority_runs_the_chain_under_sched_fifo_and_says_why_when_it_cannot() {
             std::thread::sleep(Duration::from_millis(20));
         }
     }
-    let out = wait_with_watchdog(child, LIMIT);
+    let out = child.wait();
     for role in ["plant", "observer", "monitor"] {
         assert_eq!(seen[role], Some((1, 50)), "{role} not under SCHED_FIFO 50: {seen:?}");
     }
@@ -244,28 +226,27 @@ fn bench_inject_fails_a_rotor_on_a_running_bench() {
     )
     .expect("write");
     let id = run_id("inj");
-    let child = Command::new(bench_exe())
-        .args(["run", f.to_str().expect("utf8"), "--realtime", "--json", "--run-id", &id])
-        .args(["--out", tmp.path().join("run").to_str().expect("utf8")])
-        .stdout(Stdio::piped())
-        .stderr(Stdio::piped())
-        .spawn()
-        .expect("start");
+    let out_dir = tmp.path().join("run");
+    let args = [
+        "run",
+        f.to_str().expect("utf8"),
+        "--realtime",
+        "--json",
+        "--run-id",
+        &id,
+        "--out",
+        out_dir.to_str().expect("utf8"),
+    ];
+    let child = Watched::spawn(bench(args), LIMIT).run(&id);
     role_pid(&id, "fault-injector", REGISTERED);
     std::thread::sleep(Duration::from_millis(1500));
-    let list = Command::new(bench_exe()).arg("list").output().expect("list");
+    let list = bench_output(&["list"], LIMIT);
     assert!(text(&list.stdout).contains(&id), "{}", text(&list.stdout));
-    let inj = Command::new(bench_exe())
-        .args(["inject", "--run", &id, "rotor", "2", "--efficiency", "0"])
-        .output()
-        .expect("inject");
+    let inj = bench_output(&["inject", "--run", &id, "rotor", "2", "--efficiency", "0"], LIMIT);
     assert!(inj.status.success(), "{}", text(&inj.stderr));
-    let bad = Command::new(bench_exe())
-        .args(["inject", "--run", &id, "rotor", "9", "--efficiency", "0"])
-        .output()
-        .expect("inject");
+    let bad = bench_output(&["inject", "--run", &id, "rotor", "9", "--efficiency", "0"], LIMIT);
     assert_eq!(bad.status.code(), Some(2));
-    let out = wait_with_watchdog(child, LIMIT);
+    let out = child.wait();
     assert!(out.status.success(), "{}", text(&out.stderr));
     let v: Value = serde_json::from_slice(&out.stdout).expect("json");
     let sw = v["mode_switches"].as_array().expect("switches");

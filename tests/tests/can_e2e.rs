@@ -1,22 +1,20 @@
 //! End to end over CAN: `bench run` with can-bridge and esc-sim on a real vcan0 (tools/test
-//! runs this binary under tools/vcan-run with HIL_VCAN=1; in a UML guest every process of the
-//! run is inside the guest). One test at a time: they share vcan0.
+//! runs every `vcan::` test under tools/vcan-run with HIL_VCAN=1; in a UML guest every
+//! process of the run is inside the guest). One test at a time: they share vcan0.
 
 use std::path::Path;
-use std::process::{Command, Stdio};
+use std::process::Command;
 use std::time::{Duration, Instant};
 
 use bench_rig::can::dronecan::Message;
-use bench_rig::can::io::{decode_capture, vcan_gate};
-use hil_tests::{
-    TempDir, bench_exe, bench_with_watchdog, leftovers, role_pid, run_id, scenario, streams, wait_with_watchdog,
-};
+use bench_rig::can::io::decode_capture;
+use hil_tests::{TempDir, Watched, bench, bench_output, role_pid, run_files, run_id, scenario, streams, vcan_gate};
 use serde_json::Value;
 
 const LIMIT: Duration = Duration::from_secs(900);
 
 fn vcan() -> bool {
-    vcan_gate("vcan0").unwrap_or_else(|e| panic!("{e}"))
+    vcan_gate("vcan0")
 }
 
 fn text(b: &[u8]) -> String {
@@ -49,154 +47,148 @@ fn assert_zeroed_at_the_end(raw: &[(u64, Vec<i16>)], hold_s: f64) {
 
 fn run_can_scenario(dir: &Path, id: &str) -> std::process::Output {
     let f = scenario("hexa-rotor2-fail-can.toml");
-    bench_with_watchdog(
-        &[
-            "run",
-            f.to_str().expect("utf8"),
-            "--lockstep",
-            "--json",
-            "--out",
-            dir.to_str().expect("utf8"),
-            "--run-id",
-            id,
-        ],
-        LIMIT,
-    )
-}
-
-#[test]
-fn rotor_2_esc_fails_monitor_switches_to_m2_bridge_zeroes_and_a_rerun_is_identical() {
-    if !vcan() {
-        return;
-    }
-    let tmp = TempDir::new("cane2e");
-    let id = run_id("can");
-    let out = run_can_scenario(tmp.path(), &id);
-    assert!(out.status.success(), "stdout {}\nstderr {}", text(&out.stdout), text(&out.stderr));
-    let v: Value = serde_json::from_slice(&out.stdout).expect("json summary");
-    let sw = v["mode_switches"].as_array().expect("switches");
-    assert!(!sw.is_empty() && sw[0]["to"] == "M2", "{v}");
-    assert!(v["min_s"][0].as_f64().expect("s1") < 0.0, "s1 < 0 after the ESC failed: {v}");
-    assert!(v["expectations"].as_array().expect("e").iter().all(|e| e["passed"] == true), "{v}");
-    assert_eq!(v["crashed"], false);
-    assert!(leftovers(&id).is_empty(), "shm left: {:?}", leftovers(&id));
-
-    // The recording has the ESC side too: every command and the telemetry that answered it.
-    let a = streams(&tmp.path().join("run.mcap"));
-    let count = |topic: &str| a.get(topic).map_or(0, Vec::len);
-    let (cmds, tels, plants) = (count("/esc/command"), count("/esc/telemetry"), count("/plant"));
-    assert!(plants == 12_000 && cmds >= plants && tels >= plants, "plant {plants}, commands {cmds}, telemetry {tels}");
-    // Rotor 2's ESC (bit 1) went silent at 5 s: online before, offline at the end; rotor 1 stays.
-    let online = |t_ns: u64| {
-        a["/esc/telemetry"]
-            .iter()
-            .filter(|(t, _)| *t <= t_ns)
-            .filter_map(|(_, body)| body["online"].as_u64())
-            .next_back()
-            .expect("telemetry")
-    };
-    assert_eq!(online(4_000_000_000) & 0b11, 0b11, "both ESCs online before the failure");
-    assert_eq!(online(12_000_000_000) & 0b11, 0b01, "rotor 2's ESC offline after it went silent");
-
-    let raw = bridge_commands(tmp.path());
-    assert!(raw.len() > 12_000, "one RawCommand per cycle and spin-up step: {}", raw.len());
-    assert_zeroed_at_the_end(&raw, 0.5);
-    // ESC 1 (rotor 2) went silent at t = 5 s: its Status stops, the others' carry on.
-    let d = decode_capture(&tmp.path().join("can-bus.log")).expect("capture");
-    assert!(d.errors.is_empty(), "{:?}", &d.errors[..d.errors.len().min(5)]);
-    let status_of = |esc: u8| {
-        d.transfers.iter().filter(|t| matches!(t.fields, Message::EscStatus(s) if s.esc_index == esc)).count()
-    };
-    let (s1, s0) = (status_of(1), status_of(0));
-    assert!(s1 > 5_000 && s0 > s1 + 5_000, "Status of ESC 1: {s1}, of ESC 0: {s0}");
-
-    // Lockstep over CAN repeats itself, the ESC going silent included: every stream of a
-    // second run, the ESC commands and telemetry too, equals the first message by message.
-    let tmp2 = TempDir::new("cane2e2");
-    let out2 = run_can_scenario(tmp2.path(), &run_id("canb"));
-    assert!(out2.status.success(), "second run: {}", text(&out2.stderr));
-    let b = streams(&tmp2.path().join("run.mcap"));
-    assert_eq!(a.keys().collect::<Vec<_>>(), b.keys().collect::<Vec<_>>());
-    for (topic, ma) in &a {
-        let mb = &b[topic];
-        assert_eq!(ma.len(), mb.len(), "{topic}: message counts differ");
-        if let Some(i) = ma.iter().zip(mb).position(|(x, y)| x != y) {
-            panic!("{topic}: message {i} differs:\n{:?}\n{:?}", ma[i], mb[i]);
-        }
-    }
-}
-
-/// HIL safety on every failure path: a crashed observer, a hung plant and a killed
-/// orchestrator each end with zero throttle on the bus, held, soon after the failure; no
-/// process and no shared memory is left, and the recording reads (or recovers).
-#[test]
-fn every_failure_path_ends_at_zero_throttle() {
-    if !vcan() {
-        return;
-    }
-    for (target, sig) in [("observer", "-9"), ("plant", "-STOP"), ("orchestrator", "-9")] {
-        let tmp = TempDir::new(&format!("canfail{target}"));
-        let id = run_id(&format!("cf{}", &target[..2]));
-        let f = scenario("hexa-rotor2-fail-can.toml");
-        let child = Command::new(bench_exe())
-            .args(["run", f.to_str().expect("utf8"), "--out", tmp.path().to_str().expect("utf8"), "--run-id", &id])
-            .stdout(Stdio::piped())
-            .stderr(Stdio::piped())
-            .spawn()
-            .expect("bench run starts");
-        let roles: Vec<u32> = ["plant", "observer", "monitor", "fault-injector", "can-bridge", "esc-sim"]
-            .iter()
-            .map(|r| role_pid(&id, r, Duration::from_secs(60)))
-            .collect();
-        // Let it arm and fly: wait until the capture shows commands.
-        let start = Instant::now();
-        while !bridge_commands_exist(tmp.path()) {
-            assert!(start.elapsed() < Duration::from_secs(120), "{target}: the run never commanded the motors");
-            std::thread::sleep(Duration::from_millis(200));
-        }
-        std::thread::sleep(Duration::from_millis(500));
-        let pid = if target == "orchestrator" { child.id() } else { role_pid(&id, target, Duration::from_secs(1)) };
-        let at = bench_rig::can::io::wall_now_ns();
-        let ok = Command::new("kill").args([sig, &pid.to_string()]).status().expect("kill");
-        assert!(ok.success());
-        let out = wait_with_watchdog(child, LIMIT);
-        if sig == "-STOP" {
-            let _ = Command::new("kill").args(["-CONT", &pid.to_string()]).status();
-        }
-        // Every role gone (the bridge after its zero hold), by PID.
-        let t = Instant::now();
-        while roles.iter().any(|p| Path::new(&format!("/proc/{p}/stat")).exists()) {
-            assert!(t.elapsed() < Duration::from_secs(10), "{target}: roles left");
-            std::thread::sleep(Duration::from_millis(20));
-        }
-        if target != "orchestrator" {
-            assert!(!out.status.success());
-            let err = text(&out.stderr);
-            let named = if sig == "-9" { format!("role {target} died") } else { format!("role {target} hung") };
-            assert!(err.contains(&named), "{target}: {err}");
-        }
-        let raw = bridge_commands(tmp.path());
-        assert_zeroed_at_the_end(&raw, 0.5);
-        let last_nz = raw.iter().rposition(|(_, c)| c.iter().any(|v| *v != 0)).expect("non-zero commands");
-        let first_zero = raw[last_nz + 1].0;
-        let delay = first_zero.saturating_sub(at) as f64 * 1e-9;
-        println!("{target} {sig}: zero throttle {delay:.3} s after the signal");
-        // The plant's hang is a hang once the lockstep bound (1 s) has passed.
-        assert!(delay < 3.0, "{target}: zero throttle only {delay:.3} s after the failure");
-        let t = Instant::now();
-        while !leftovers(&id).is_empty() && t.elapsed() < Duration::from_secs(3) {
-            std::thread::sleep(Duration::from_millis(50));
-        }
-        assert!(leftovers(&id).is_empty(), "{target}: shm left: {:?}", leftovers(&id));
-        let mcap = tmp.path().join("run.mcap");
-        if target == "orchestrator" {
-            let r = bench_with_watchdog(&["recover", tmp.path().to_str().expect("utf8")], LIMIT);
-            assert!(r.status.success(), "{}", text(&r.stderr));
-        }
-        assert!(!bench_rig::run::record::read(&mcap).expect("recording reads").is_empty());
-    }
+    let (f, dir) = (f.to_str().expect("utf8"), dir.to_str().expect("utf8"));
+    Watched::spawn(bench(["run", f, "--lockstep", "--json", "--out", dir, "--run-id", id]), LIMIT).run(id).wait()
 }
 
 fn bridge_commands_exist(dir: &Path) -> bool {
     std::fs::metadata(dir.join("can-bus.log")).is_ok_and(|m| m.len() > 200_000)
+}
+
+/// Every test here needs a CAN-capable kernel with vcan0 up.
+mod vcan {
+    use super::*;
+
+    #[test]
+    fn rotor_2_esc_fails_monitor_switches_to_m2_bridge_zeroes_and_a_rerun_is_identical() {
+        if !vcan() {
+            return;
+        }
+        let tmp = TempDir::new("cane2e");
+        let id = run_id("can");
+        let out = run_can_scenario(tmp.path(), &id);
+        assert!(out.status.success(), "stdout {}\nstderr {}", text(&out.stdout), text(&out.stderr));
+        let v: Value = serde_json::from_slice(&out.stdout).expect("json summary");
+        let sw = v["mode_switches"].as_array().expect("switches");
+        assert!(!sw.is_empty() && sw[0]["to"] == "M2", "{v}");
+        assert!(v["min_s"][0].as_f64().expect("s1") < 0.0, "s1 < 0 after the ESC failed: {v}");
+        assert!(v["expectations"].as_array().expect("e").iter().all(|e| e["passed"] == true), "{v}");
+        assert_eq!(v["crashed"], false);
+        assert!(run_files(&id).is_empty(), "shm left: {:?}", run_files(&id));
+
+        // The recording has the ESC side too: every command and the telemetry that answered it.
+        let a = streams(&tmp.path().join("run.mcap"));
+        let count = |topic: &str| a.get(topic).map_or(0, Vec::len);
+        let (cmds, tels, plants) = (count("/esc/command"), count("/esc/telemetry"), count("/plant"));
+        assert!(
+            plants == 12_000 && cmds >= plants && tels >= plants,
+            "plant {plants}, commands {cmds}, telemetry {tels}"
+        );
+        // Rotor 2's ESC (bit 1) went silent at 5 s: online before, offline at the end; rotor 1 stays.
+        let online = |t_ns: u64| {
+            a["/esc/telemetry"]
+                .iter()
+                .filter(|(t, _)| *t <= t_ns)
+                .filter_map(|(_, body)| body["online"].as_u64())
+                .next_back()
+                .expect("telemetry")
+        };
+        assert_eq!(online(4_000_000_000) & 0b11, 0b11, "both ESCs online before the failure");
+        assert_eq!(online(12_000_000_000) & 0b11, 0b01, "rotor 2's ESC offline after it went silent");
+
+        let raw = bridge_commands(tmp.path());
+        assert!(raw.len() > 12_000, "one RawCommand per cycle and spin-up step: {}", raw.len());
+        assert_zeroed_at_the_end(&raw, 0.5);
+        // ESC 1 (rotor 2) went silent at t = 5 s: its Status stops, the others' carry on.
+        let d = decode_capture(&tmp.path().join("can-bus.log")).expect("capture");
+        assert!(d.errors.is_empty(), "{:?}", &d.errors[..d.errors.len().min(5)]);
+        let status_of = |esc: u8| {
+            d.transfers.iter().filter(|t| matches!(t.fields, Message::EscStatus(s) if s.esc_index == esc)).count()
+        };
+        let (s1, s0) = (status_of(1), status_of(0));
+        assert!(s1 > 5_000 && s0 > s1 + 5_000, "Status of ESC 1: {s1}, of ESC 0: {s0}");
+
+        // Lockstep over CAN repeats itself, the ESC going silent included: every stream of a
+        // second run, the ESC commands and telemetry too, equals the first message by message.
+        let tmp2 = TempDir::new("cane2e2");
+        let out2 = run_can_scenario(tmp2.path(), &run_id("canb"));
+        assert!(out2.status.success(), "second run: {}", text(&out2.stderr));
+        let b = streams(&tmp2.path().join("run.mcap"));
+        assert_eq!(a.keys().collect::<Vec<_>>(), b.keys().collect::<Vec<_>>());
+        for (topic, ma) in &a {
+            let mb = &b[topic];
+            assert_eq!(ma.len(), mb.len(), "{topic}: message counts differ");
+            if let Some(i) = ma.iter().zip(mb).position(|(x, y)| x != y) {
+                panic!("{topic}: message {i} differs:\n{:?}\n{:?}", ma[i], mb[i]);
+            }
+        }
+    }
+
+    /// HIL safety on every failure path: a crashed observer, a hung plant and a killed
+    /// orchestrator each end with zero throttle on the bus, held, soon after the failure; no
+    /// process and no shared memory is left, and the recording reads (or recovers).
+    #[test]
+    fn every_failure_path_ends_at_zero_throttle() {
+        if !vcan() {
+            return;
+        }
+        for (target, sig) in [("observer", "-9"), ("plant", "-STOP"), ("orchestrator", "-9")] {
+            let tmp = TempDir::new(&format!("canfail{target}"));
+            let id = run_id(&format!("cf{}", &target[..2]));
+            let f = scenario("hexa-rotor2-fail-can.toml");
+            let args = ["run", f.to_str().expect("utf8"), "--out", tmp.path().to_str().expect("utf8"), "--run-id", &id];
+            let child = Watched::spawn(bench(args), LIMIT).run(&id);
+            let roles: Vec<u32> = ["plant", "observer", "monitor", "fault-injector", "can-bridge", "esc-sim"]
+                .iter()
+                .map(|r| role_pid(&id, r, Duration::from_secs(60)))
+                .collect();
+            // Let it arm and fly: wait until the capture shows commands.
+            let start = Instant::now();
+            while !bridge_commands_exist(tmp.path()) {
+                assert!(start.elapsed() < Duration::from_secs(120), "{target}: the run never commanded the motors");
+                std::thread::sleep(Duration::from_millis(200));
+            }
+            std::thread::sleep(Duration::from_millis(500));
+            let pid =
+                if target == "orchestrator" { child.pid() } else { role_pid(&id, target, Duration::from_secs(1)) };
+            let at = bench_rig::can::io::wall_now_ns();
+            let ok = Command::new("kill").args([sig, &pid.to_string()]).status().expect("kill");
+            assert!(ok.success());
+            let out = child.wait();
+            if sig == "-STOP" {
+                let _ = Command::new("kill").args(["-CONT", &pid.to_string()]).status();
+            }
+            // Every role gone (the bridge after its zero hold), by PID.
+            let t = Instant::now();
+            while roles.iter().any(|p| Path::new(&format!("/proc/{p}/stat")).exists()) {
+                assert!(t.elapsed() < Duration::from_secs(10), "{target}: roles left");
+                std::thread::sleep(Duration::from_millis(20));
+            }
+            if target != "orchestrator" {
+                assert!(!out.status.success());
+                let err = text(&out.stderr);
+                let named = if sig == "-9" { format!("role {target} died") } else { format!("role {target} hung") };
+                assert!(err.contains(&named), "{target}: {err}");
+            }
+            let raw = bridge_commands(tmp.path());
+            assert_zeroed_at_the_end(&raw, 0.5);
+            let last_nz = raw.iter().rposition(|(_, c)| c.iter().any(|v| *v != 0)).expect("non-zero commands");
+            let first_zero = raw[last_nz + 1].0;
+            let delay = first_zero.saturating_sub(at) as f64 * 1e-9;
+            println!("{target} {sig}: zero throttle {delay:.3} s after the signal");
+            // The plant's hang is a hang once the lockstep bound (1 s) has passed.
+            assert!(delay < 3.0, "{target}: zero throttle only {delay:.3} s after the failure");
+            let t = Instant::now();
+            while !run_files(&id).is_empty() && t.elapsed() < Duration::from_secs(3) {
+                std::thread::sleep(Duration::from_millis(50));
+            }
+            assert!(run_files(&id).is_empty(), "{target}: shm left: {:?}", run_files(&id));
+            let mcap = tmp.path().join("run.mcap");
+            if target == "orchestrator" {
+                let r = bench_output(&["recover", tmp.path().to_str().expect("utf8")], LIMIT);
+                assert!(r.status.success(), "{}", text(&r.stderr));
+            }
+            assert!(!bench_rig::run::record::read(&mcap).expect("recording reads").is_empty());
+        }
+    }
 }

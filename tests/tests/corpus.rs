@@ -4,7 +4,7 @@
 
 use std::time::Duration;
 
-use hil_tests::{bench_with_watchdog, repo};
+use hil_tests::{bench_output, repo};
 
 #[test]
 fn every_invalid_config_gives_its_error_once() {
@@ -19,7 +19,7 @@ fn every_invalid_config_gives_its_error_once() {
             .next()
             .and_then(|l| l.strip_prefix("# expect: "))
             .unwrap_or_else(|| panic!("{}: the first line must be `# expect: <error text>`", f.display()));
-        let out = bench_with_watchdog(&["sim", f.to_str().expect("utf8")], Duration::from_secs(60));
+        let out = bench_output(&["sim", f.to_str().expect("utf8")], Duration::from_secs(60));
         let err = String::from_utf8_lossy(&out.stderr);
         assert_eq!(out.status.code(), Some(2), "{}: {err}", f.display());
         assert!(!err.contains("panicked"), "{}: {err}", f.display());

@@ -3,12 +3,13 @@
 //! left (by PID) and no file left in /dev/shm or under the root path.
 
 use std::path::Path;
-use std::process::{Child, Command, Stdio};
+use std::process::Command;
 use std::time::{Duration, Instant};
 
 use bench_rig::run::record::read;
 use hil_tests::{
-    TempDir, bench_exe, bench_with_watchdog, edited_scenario, leftovers, role_pid, run_id, scenario, wait_with_watchdog,
+    TempDir, Watched, alive, bench, bench_exe, bench_output, edited_scenario, is_root, role_pid, run_files, run_id,
+    scenario, signal, skip,
 };
 use serde_json::Value;
 
@@ -23,39 +24,15 @@ fn text(b: &[u8]) -> String {
     String::from_utf8_lossy(b).into_owned()
 }
 
-fn start(id: &str, dir: &Path, clock: &str, seconds: &str) -> Child {
-    Command::new(bench_exe())
-        .args(["run", scenario("hexa-rotor2-fail.toml").to_str().expect("utf8"), clock, "--duration-s", seconds])
-        .args(["--run-id", id, "--out", dir.to_str().expect("utf8")])
-        .stdout(Stdio::piped())
-        .stderr(Stdio::piped())
-        .spawn()
-        .expect("bench run starts")
-}
-
-fn signal(sig: &str, pid: u32) {
-    let ok = Command::new("kill").args([sig, &pid.to_string()]).status().expect("kill");
-    assert!(ok.success(), "kill {sig} {pid}");
-}
-
-/// A live process: /proc has it and it is not a zombie.
-fn alive(pid: u32) -> bool {
-    std::fs::read_to_string(format!("/proc/{pid}/stat"))
-        .ok()
-        .and_then(|s| s.rsplit_once(')').map(|(_, rest)| !rest.trim_start().starts_with('Z')))
-        .unwrap_or(false)
+fn start(id: &str, dir: &Path, clock: &str, seconds: &str) -> Watched {
+    let f = scenario("hexa-rotor2-fail.toml");
+    let (f, dir) = (f.to_str().expect("utf8"), dir.to_str().expect("utf8"));
+    Watched::spawn(bench(["run", f, clock, "--duration-s", seconds, "--run-id", id, "--out", dir]), LIMIT).run(id)
 }
 
 /// Waits until none of `pids` is alive; false if one still is after `within`.
 fn all_gone(pids: &[u32], within: Duration) -> bool {
-    let t = Instant::now();
-    while pids.iter().any(|&p| alive(p)) {
-        if t.elapsed() > within {
-            return false;
-        }
-        std::thread::sleep(Duration::from_millis(10));
-    }
-    true
+    hil_tests::wait_until(within, || !pids.iter().any(|&p| alive(p)))
 }
 
 fn summary(dir: &Path) -> Value {
@@ -70,13 +47,13 @@ fn fail_run(tag: &str, clock: &str, target: &str, sig: &str, dir: &Path) -> (Opt
     // Long enough to be still flying when the signal comes: lockstep runs ≈ 45× real time.
     let child = start(&id, dir, clock, if clock == "--lockstep" { "600" } else { "30" });
     let mut pids: Vec<u32> = ROLES.iter().map(|r| role_pid(&id, r, REGISTERED)).collect();
-    pids.push(child.id());
+    pids.push(child.pid());
     // Well into the flight, past the start-up handshake.
     std::thread::sleep(Duration::from_millis(1500));
-    let pid = if target == "orchestrator" { child.id() } else { role_pid(&id, target, REGISTERED) };
+    let pid = if target == "orchestrator" { child.pid() } else { role_pid(&id, target, REGISTERED) };
     signal(sig, pid);
     let t = Instant::now();
-    let out = wait_with_watchdog(child, LIMIT);
+    let out = child.wait();
     let took = t.elapsed();
     if sig == "-STOP" {
         let _ = Command::new("kill").args(["-CONT", &pid.to_string()]).status();
@@ -88,10 +65,10 @@ fn fail_run(tag: &str, clock: &str, target: &str, sig: &str, dir: &Path) -> (Opt
     );
     // After an orchestrator's kill -9 the last role to leave removes the run's files.
     let t = Instant::now();
-    while !leftovers(&id).is_empty() && t.elapsed() < Duration::from_secs(2) {
+    while !run_files(&id).is_empty() && t.elapsed() < Duration::from_secs(2) {
         std::thread::sleep(Duration::from_millis(20));
     }
-    assert!(leftovers(&id).is_empty(), "shm left: {:?}", leftovers(&id));
+    assert!(run_files(&id).is_empty(), "shm left: {:?}", run_files(&id));
     (out.status.code(), text(&out.stderr), took, pids)
 }
 
@@ -118,7 +95,7 @@ fn the_failure_matrix() {
         let mcap = tmp.path().join("run.mcap");
         match (target, sig) {
             ("orchestrator", "-9") => {
-                let r = bench_with_watchdog(&["recover", tmp.path().to_str().expect("utf8")], LIMIT);
+                let r = bench_output(&["recover", tmp.path().to_str().expect("utf8")], LIMIT);
                 assert!(r.status.success(), "{case}: {}", text(&r.stderr));
             }
             ("orchestrator", _) => {
@@ -150,8 +127,8 @@ fn the_roles_die_with_a_killed_orchestrator() {
     let child = start(&id, tmp.path(), "--realtime", "30");
     let pids: Vec<u32> = ROLES.iter().map(|r| role_pid(&id, r, REGISTERED)).collect();
     std::thread::sleep(Duration::from_millis(2500));
-    signal("-9", child.id());
-    let _ = wait_with_watchdog(child, LIMIT);
+    signal("-9", child.pid());
+    let _ = child.wait();
     // PR_SET_PDEATHSIG: SIGTERM to every role as the orchestrator dies; each stops at once.
     assert!(
         all_gone(&pids, Duration::from_millis(1000)),
@@ -160,20 +137,20 @@ fn the_roles_die_with_a_killed_orchestrator() {
     );
     // The last role to leave removes the run's shared memory.
     let t = Instant::now();
-    while !leftovers(&id).is_empty() && t.elapsed() < Duration::from_secs(2) {
+    while !run_files(&id).is_empty() && t.elapsed() < Duration::from_secs(2) {
         std::thread::sleep(Duration::from_millis(20));
     }
-    assert!(leftovers(&id).is_empty(), "shm left: {:?}", leftovers(&id));
+    assert!(run_files(&id).is_empty(), "shm left: {:?}", run_files(&id));
     // The recording lost its summary with its writer; `bench recover` rebuilds it from the
     // chunks flushed every 0.5 s. About 2 s were flown: at most about 1 s may be lost.
     let mcap = tmp.path().join("run.mcap");
     assert!(read(&mcap).is_err(), "a killed recorder cannot have written its summary");
-    let out = bench_with_watchdog(&["recover", tmp.path().to_str().expect("utf8")], LIMIT);
+    let out = bench_output(&["recover", tmp.path().to_str().expect("utf8")], LIMIT);
     assert!(out.status.success() && text(&out.stdout).contains("recovered"), "{}", text(&out.stderr));
     let plant = read(&mcap).expect("recovered file reads").into_iter().filter(|m| m.topic == "/plant").count();
     assert!(plant >= 1000, "only {plant} plant samples recovered");
     assert!(tmp.path().join("run.mcap.truncated").exists());
-    let again = bench_with_watchdog(&["recover", tmp.path().to_str().expect("utf8")], LIMIT);
+    let again = bench_output(&["recover", tmp.path().to_str().expect("utf8")], LIMIT);
     assert!(text(&again.stdout).contains("complete"), "{}", text(&again.stdout));
 }
 
@@ -192,7 +169,7 @@ fn a_run_longer_than_the_limit_is_refused_at_load() {
         vec!["run", long.to_str().expect("utf8")],
         vec!["sim", long.to_str().expect("utf8")],
     ] {
-        let out = bench_with_watchdog(&args, LIMIT);
+        let out = bench_output(&args, LIMIT);
         let err = text(&out.stderr);
         assert_eq!(out.status.code(), Some(2), "{args:?}: {err}");
         assert!(err.contains("1000000000000 s at 1000 Hz") && err.contains("limit of 1000000000 "), "{args:?}: {err}");
@@ -209,13 +186,13 @@ fn a_running_bench_shares_memory_with_its_owner_only() {
     let child = start(&id, tmp.path(), "--realtime", "30");
     let _ = role_pid(&id, "monitor", REGISTERED);
     std::thread::sleep(Duration::from_millis(500));
-    let files = hil_tests::run_files(&id);
+    let files = run_files(&id);
     let open: Vec<_> = files
         .iter()
         .filter(|f| std::fs::symlink_metadata(f).is_ok_and(|m| m.is_file() && m.permissions().mode() & 0o077 != 0))
         .collect();
-    signal("-TERM", child.id());
-    let _ = wait_with_watchdog(child, LIMIT);
+    signal("-TERM", child.pid());
+    let _ = child.wait();
     assert!(files.len() > 10, "the run's files were not found: {files:?}");
     assert!(open.is_empty(), "files readable by others: {open:?}");
 }
@@ -228,7 +205,7 @@ fn a_pre_created_file_with_the_runs_prefix_is_refused() {
     let planted = std::path::PathBuf::from(format!("/dev/shm/hil_{id}_planted"));
     std::fs::write(&planted, b"x").expect("plant");
     let f = scenario("hexa-rotor2-fail.toml");
-    let out = bench_with_watchdog(
+    let out = bench_output(
         &["run", f.to_str().expect("utf8"), "--run-id", &id, "--out", tmp.path().to_str().expect("utf8")],
         LIMIT,
     );
@@ -251,7 +228,7 @@ fn a_million_lockstep_cycles_keep_memory_flat_and_lose_nothing() {
     let tmp = TempDir::new("soak");
     let id = run_id("sok");
     let child = start(&id, tmp.path(), "--lockstep", "1000");
-    let pid = child.id();
+    let pid = child.pid();
     let _ = role_pid(&id, "plant", REGISTERED);
     let t = Instant::now();
     let mut samples = Vec::new();
@@ -261,7 +238,7 @@ fn a_million_lockstep_cycles_keep_memory_flat_and_lose_nothing() {
         }
         std::thread::sleep(Duration::from_millis(500));
     }
-    let out = wait_with_watchdog(child, LIMIT);
+    let out = child.wait();
     assert!(out.status.success(), "{}", text(&out.stderr));
     let s = summary(tmp.path());
     assert_eq!(s["cycles"], 1_000_000, "{s}");
@@ -287,13 +264,8 @@ fn a_million_lockstep_cycles_keep_memory_flat_and_lose_nothing() {
 /// "permission denied" and whose it is, not "no bench is running".
 #[test]
 fn another_user_is_told_the_bench_is_not_theirs() {
-    let root = std::fs::read_to_string("/proc/self/status")
-        .ok()
-        .and_then(|s| s.lines().find_map(|l| l.strip_prefix("Uid:")).map(|u| u.split_whitespace().next() == Some("0")))
-        .unwrap_or(false);
-    assert!(root || std::env::var("CI").is_err(), "CI runs the tests as root: this one needs it");
-    if !root {
-        println!("skipped: needs root to act as another user (counted as a skip)");
+    if !is_root() {
+        skip("needs root to act as another user (setpriv)");
         return;
     }
     let tmp = TempDir::new("nobody");
@@ -301,18 +273,15 @@ fn another_user_is_told_the_bench_is_not_theirs() {
     let child = start(&id, tmp.path(), "--realtime", "30");
     let _ = role_pid(&id, "monitor", REGISTERED);
     let as_nobody = |args: &[&str]| {
-        Command::new("setpriv")
-            .args(["--reuid", "65534", "--regid", "65534", "--clear-groups"])
-            .arg(bench_exe())
-            .args(args)
-            .current_dir("/")
-            .output()
-            .expect("setpriv runs")
+        let mut c = Command::new("setpriv");
+        c.args(["--reuid", "65534", "--regid", "65534", "--clear-groups"]).arg(bench_exe()).args(args);
+        c.current_dir("/").stdout(std::process::Stdio::piped()).stderr(std::process::Stdio::piped());
+        Watched::spawn(c, LIMIT).wait()
     };
     let list = as_nobody(&["list"]);
     let inject = as_nobody(&["inject", "rotor", "1", "--efficiency", "0.5"]);
-    signal("-TERM", child.id());
-    let _ = wait_with_watchdog(child, LIMIT);
+    signal("-TERM", child.pid());
+    let _ = child.wait();
     for out in [list, inject] {
         let err = text(&out.stderr);
         assert_eq!(out.status.code(), Some(2), "{err}");

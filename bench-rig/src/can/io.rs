@@ -288,30 +288,6 @@ impl Drop for Capture {
     }
 }
 
-/// Whether the CAN tests may run here, for test binaries.
-///
-/// - `HIL_VCAN=1` (tools/test's vcan pass): `iface` must exist; an error otherwise.
-/// - `HIL_VCAN=defer` (tools/test's host pass): skip, the vcan pass runs them.
-/// - unset: run when `iface` is up; otherwise skip with a reason, except under `CI=true`,
-///   where a missing vcan is an error.
-pub fn vcan_gate(iface: &str) -> Result<bool, String> {
-    let mode = std::env::var("HIL_VCAN").unwrap_or_default();
-    let ci = std::env::var("CI").is_ok_and(|v| v == "true" || v == "1");
-    match (mode.as_str(), check_interface(iface)) {
-        ("defer", _) => {
-            eprintln!("CAN test skipped: HIL_VCAN=defer (tools/test runs it on vcan next)");
-            Ok(false)
-        }
-        (_, Ok(_)) => Ok(true),
-        ("1", Err(e)) => Err(format!("HIL_VCAN=1 but {e}")),
-        (_, Err(e)) if ci => Err(format!("CI=true and {e}. Run the CAN tests through tools/test")),
-        (_, Err(e)) => {
-            eprintln!("CAN test skipped (not CI): {e}. `./tools/test` runs it on vcan (UML if needed)");
-            Ok(false)
-        }
-    }
-}
-
 /// Decodes a captured log back into transfers (tests and `bench can decode` share it).
 pub fn decode_capture(path: &Path) -> std::io::Result<dronecan::DecodedLog> {
     let text = std::fs::read_to_string(path)?;

@@ -177,29 +177,21 @@ pub fn restrict_run_files(bus: &BusConfig) -> Result<usize, CleanupError> {
     Ok(changed)
 }
 
-/// Files of the run still present (tests assert this is empty after clean-up).
+/// Every file of the run still present: in /dev/shm and anywhere below the root path
+/// (tests assert this is empty after clean-up).
 pub fn run_files(bus: &BusConfig) -> Vec<std::path::PathBuf> {
-    let root = bus.root().trim_end_matches('/');
-    let mut found = Vec::new();
-    let mut scan = |dir: &std::path::Path| {
-        if let Ok(entries) = std::fs::read_dir(dir) {
-            for e in entries.flatten() {
-                if e.file_name().to_str().is_some_and(|n| n.starts_with(bus.prefix())) {
-                    found.push(e.path());
-                }
-            }
-        }
-    };
-    scan(std::path::Path::new(SHM_DIR));
-    scan(std::path::Path::new(root));
-    scan(&std::path::Path::new(root).join("services"));
-    scan(&std::path::Path::new(root).join("nodes"));
-    if let Ok(entries) = std::fs::read_dir(std::path::Path::new(root).join("nodes")) {
-        for e in entries.flatten() {
-            if e.path().is_dir() {
-                scan(&e.path());
+    fn walk(dir: &std::path::Path, prefix: &str, deep: bool, found: &mut Vec<std::path::PathBuf>) {
+        for e in std::fs::read_dir(dir).into_iter().flatten().flatten() {
+            let Ok(kind) = e.file_type() else { continue };
+            if e.file_name().to_str().is_some_and(|n| n.starts_with(prefix)) {
+                found.push(e.path());
+            } else if deep && kind.is_dir() {
+                walk(&e.path(), prefix, deep, found);
             }
         }
     }
+    let mut found = Vec::new();
+    walk(std::path::Path::new(SHM_DIR), bus.prefix(), false, &mut found);
+    walk(std::path::Path::new(bus.root()), bus.prefix(), true, &mut found);
     found
 }

@@ -353,11 +353,13 @@ pub enum Sign {
 pub enum Expect {
     /// The (filtered) mode at time `t_s` is `mode` (M1, M2, M3, LAND).
     ModeAt { t_s: f64, mode: Mode },
-    /// A switch to `mode` happens within `within_s` after `after_s`.
+    /// The first switch after `after_s` is to `mode`, within `within_s`, and no switch to
+    /// `mode` came before `after_s`.
     SwitchWithin { mode: Mode, after_s: f64, within_s: f64 },
     /// No mode switch at all.
     NoSwitch {},
-    /// Altitude never drops below `value` after `after_s` (default 0).
+    /// Altitude never drops below `value` after `after_s` (default 0); the run must reach
+    /// `after_s`.
     MinAltitudeM {
         value: f64,
         #[serde(default)]

@@ -2,7 +2,10 @@
 
 use std::io::{BufRead, BufReader};
 use std::path::PathBuf;
-use std::process::{Command, Output, Stdio};
+use std::process::Output;
+use std::time::Duration;
+
+const LIMIT: Duration = Duration::from_secs(120);
 
 use hil_harness::Airframe;
 
@@ -15,7 +18,7 @@ fn hexa() -> String {
 }
 
 fn bench(args: &[&str]) -> Output {
-    Command::new(env!("CARGO_BIN_EXE_bench")).args(args).output().expect("bench runs")
+    hil_tests::bench_output(args, LIMIT)
 }
 
 fn tmp(name: &str) -> PathBuf {
@@ -166,22 +169,29 @@ fn bad_arguments_exit_2_and_name_the_argument() {
 #[test]
 fn ctrl_c_prints_the_partial_table() {
     let f = hexa();
-    let mut child = Command::new(env!("CARGO_BIN_EXE_bench"))
-        .args(["threshold", "--airframe", &f, "--nd", "31", "--threads", "1", "--rate-hz", "1000", "--no-early-exit"])
-        .stdout(Stdio::piped())
-        .stderr(Stdio::piped())
-        .spawn()
-        .expect("spawn");
+    let cmd = hil_tests::bench([
+        "threshold",
+        "--airframe",
+        &f,
+        "--nd",
+        "31",
+        "--threads",
+        "1",
+        "--rate-hz",
+        "1000",
+        "--no-early-exit",
+    ]);
+    // Hours of work if Ctrl-C is not handled: the watchdog ends it.
+    let mut child = hil_tests::Watched::spawn(cmd, LIMIT);
     // The handler is installed before this line is printed.
-    let mut stderr = BufReader::new(child.stderr.take().expect("stderr"));
+    let mut stderr = BufReader::new(child.stderr());
     let mut line = String::new();
     while !line.contains("Ctrl-C") {
         line.clear();
         assert!(stderr.read_line(&mut line).expect("read") > 0, "bench ended early");
     }
-    let killed = Command::new("kill").args(["-INT", &child.id().to_string()]).status().expect("kill");
-    assert!(killed.success());
-    let out = child.wait_with_output().expect("wait");
+    child.signal("-INT");
+    let out = child.wait();
     let text = String::from_utf8_lossy(&out.stdout);
     assert_eq!(out.status.code(), Some(130), "{text}");
     assert!(text.contains("N_total") && text.contains("INTERRUPTED"), "{text}");

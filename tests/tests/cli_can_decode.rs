@@ -1,18 +1,24 @@
 //! `bench can decode` as a user runs it: files, stdin, bad lines with their numbers.
 
 use std::io::Write;
-use std::process::{Command, Output, Stdio};
+use std::process::{Output, Stdio};
+use std::time::Duration;
+
+use hil_tests::{Watched, bench, bench_output};
+
+const LIMIT: Duration = Duration::from_secs(60);
 
 fn bench_stdin(args: &[&str], input: &str) -> Output {
-    let mut child = Command::new(env!("CARGO_BIN_EXE_bench"))
-        .args(args)
-        .stdin(Stdio::piped())
-        .stdout(Stdio::piped())
-        .stderr(Stdio::piped())
-        .spawn()
-        .expect("bench runs");
-    child.stdin.take().expect("stdin").write_all(input.as_bytes()).expect("write stdin");
-    child.wait_with_output().expect("output")
+    let mut cmd = bench(args);
+    cmd.stdin(Stdio::piped());
+    let mut child = Watched::spawn(cmd, LIMIT);
+    let mut stdin = child.stdin();
+    // A writer thread: the child's output pipes drain only once wait() runs.
+    let input = input.to_owned();
+    let writer = std::thread::spawn(move || stdin.write_all(input.as_bytes()));
+    let out = child.wait();
+    writer.join().expect("writer").expect("write stdin");
+    out
 }
 
 fn text(b: &[u8]) -> String {
@@ -36,10 +42,7 @@ fn decodes_candump_l_and_bare_lines_from_a_file() {
         STATUS[0], STATUS[1], STATUS[2]
     );
     std::fs::write(&f, log).expect("write");
-    let out = Command::new(env!("CARGO_BIN_EXE_bench"))
-        .args(["can", "decode", f.to_str().expect("utf8"), "--strict"])
-        .output()
-        .expect("runs");
+    let out = bench_output(&["can", "decode", f.to_str().expect("utf8"), "--strict"], LIMIT);
     assert!(out.status.success(), "{}", text(&out.stderr));
     let lines: Vec<serde_json::Value> =
         text(&out.stdout).lines().map(|l| serde_json::from_str(l).expect("one JSON object per line")).collect();
@@ -92,10 +95,7 @@ fn a_corrupted_transfer_is_rejected_by_its_crc() {
 
 #[test]
 fn a_missing_file_is_bad_input() {
-    let out = Command::new(env!("CARGO_BIN_EXE_bench"))
-        .args(["can", "decode", "/nonexistent/bus.log"])
-        .output()
-        .expect("runs");
+    let out = bench_output(&["can", "decode", "/nonexistent/bus.log"], LIMIT);
     assert_eq!(out.status.code(), Some(2));
     assert!(text(&out.stderr).contains("/nonexistent/bus.log"));
 }

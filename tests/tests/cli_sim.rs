@@ -1,14 +1,17 @@
 //! `bench sim` as a user runs it.
 
 use std::path::PathBuf;
-use std::process::{Command, Output};
+use std::process::Output;
+use std::time::Duration;
+
+const LIMIT: Duration = Duration::from_secs(120);
 
 fn scenarios() -> PathBuf {
     PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../configs/scenarios")
 }
 
 fn bench(args: &[&str]) -> Output {
-    Command::new(env!("CARGO_BIN_EXE_bench")).args(args).output().expect("bench runs")
+    hil_tests::bench_output(args, LIMIT)
 }
 
 fn tmp(name: &str) -> PathBuf {
@@ -96,6 +99,7 @@ fn malformed_scenario_names_file_line_and_field() {
 fn qp_allocation_runs_the_failure_scenario() {
     let f = scenarios().join("hexa-rotor2-fail.toml");
     let out = bench(&["sim", f.to_str().expect("utf8"), "--allocation", "qp", "--json"]);
+    assert!(out.status.success(), "every expectation holds under QP too: {}", String::from_utf8_lossy(&out.stdout));
     let v: serde_json::Value = serde_json::from_slice(&out.stdout).expect("json");
     assert_eq!(v["crashed"], false, "{v}");
     assert_eq!(v["mode_switches"][0]["to"], "M2");

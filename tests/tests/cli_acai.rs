@@ -1,14 +1,17 @@
 //! `bench acai` as a user runs it.
 
 use std::path::PathBuf;
-use std::process::{Command, Output};
+use std::process::Output;
+use std::time::Duration;
+
+const LIMIT: Duration = Duration::from_secs(120);
 
 fn configs() -> PathBuf {
     PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../configs/airframes")
 }
 
 fn bench(args: &[&str]) -> Output {
-    Command::new(env!("CARGO_BIN_EXE_bench")).args(args).output().expect("bench runs")
+    hil_tests::bench_output(args, LIMIT)
 }
 
 fn json(args: &[&str]) -> serde_json::Value {

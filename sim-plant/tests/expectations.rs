@@ -1,0 +1,73 @@
+//! The expectation checker on hand-made traces: each expectation passes on the trace it
+//! describes and fails on the near miss (an empty window, a spurious switch).
+
+use std::path::Path;
+
+use hil_harness::Scenario;
+use hil_harness::wire::Mode;
+use sim_plant::closed_loop::{Summariser, TracePoint};
+use sim_plant::plant::Contact;
+
+/// The shipped failure scenario with `expect` as its only expectations.
+fn scenario(expect: &str) -> Scenario {
+    let dir = Path::new(env!("CARGO_MANIFEST_DIR")).join("../configs");
+    let af = dir.join("airframes/hexa-du2015-pnpnpn.toml");
+    let text = format!("airframe = {af:?}\nduration_s = 10.0\n{expect}");
+    let f = std::env::temp_dir().join(format!("expectations-{}-{}.toml", std::process::id(), text.len()));
+    std::fs::write(&f, text).expect("write");
+    let s = Scenario::load(&f).unwrap_or_else(|e| panic!("{e}"));
+    let _ = std::fs::remove_file(&f);
+    s
+}
+
+/// Runs the checker over `modes` (one (t, mode) per 0.1 s, altitude 1 m, level) up to `end_s`.
+fn check(expect: &str, switches: &[(f64, Mode)], end_s: f64) -> (bool, String) {
+    let s = scenario(expect);
+    let mut sum = Summariser::new(&s);
+    let mut t = 0.0;
+    while t <= end_s + 1e-9 {
+        let mode = switches.iter().rev().find(|(at, _)| *at <= t + 1e-9).map_or(Mode::M1, |(_, m)| *m);
+        sum.push(&TracePoint { t_s: t, altitude_m: 1.0, tilt_deg: 2.0, mode, s: [0.5; 3], valid: true });
+        t += 0.1;
+    }
+    let out = sum.finish(&s, Contact::Airborne, 0);
+    let e = &out.expectations[0];
+    (e.passed, e.detail.clone())
+}
+
+const SWITCH: &str = "[[expect]]\nkind = \"switch_within\"\nmode = \"M2\"\nafter_s = 5.0\nwithin_s = 0.5\n";
+
+#[test]
+fn switch_within_passes_on_the_switch_it_names() {
+    let (ok, detail) = check(SWITCH, &[(5.2, Mode::M2)], 8.0);
+    assert!(ok, "{detail}");
+}
+
+#[test]
+fn switch_within_fails_late_early_and_on_another_switch_first() {
+    for (switches, want) in [
+        (vec![(5.8, Mode::M2)], "0.800 s after"),
+        // A spurious switch to M2 before the event, back to M1, then the real one.
+        (vec![(1.0, Mode::M2), (2.0, Mode::M1), (5.2, Mode::M2)], "early, at t=1.000"),
+        // Straight to M3 first.
+        (vec![(5.1, Mode::M3), (5.3, Mode::M2)], "first switch after t=5 is to M3"),
+        (vec![], "no switch to M2"),
+    ] {
+        let (ok, detail) = check(SWITCH, &switches, 8.0);
+        assert!(!ok && detail.contains(want), "{switches:?}: {detail}");
+    }
+}
+
+#[test]
+fn extremes_over_an_empty_window_fail() {
+    for kind in ["min_altitude_m", "max_tilt_deg"] {
+        let e = format!("[[expect]]\nkind = \"{kind}\"\nvalue = 0.5\nafter_s = 9.0\n");
+        // The run ends at 8 s: nothing after 9 s was seen.
+        let (ok, detail) = check(&e, &[], 8.0);
+        assert!(!ok && detail.contains("no samples after t=9"), "{kind}: {detail}");
+    }
+    let (ok, detail) = check("[[expect]]\nkind = \"min_altitude_m\"\nvalue = 0.5\nafter_s = 1.0\n", &[], 8.0);
+    assert!(ok, "{detail}");
+    let (ok, detail) = check("[[expect]]\nkind = \"max_tilt_deg\"\nvalue = 1.5\n", &[], 8.0);
+    assert!(!ok && detail.contains("2.00"), "{detail}");
+}
