@@ -563,6 +563,10 @@ impl Summariser {
                         }
                         _ => (false, "window shorter than 2 s".into()),
                     },
+                    (Expect::Landed {}, _) => {
+                        let landed = contact == Contact::Landed;
+                        (landed, if landed { "landed".into() } else { format!("ended {contact:?}").to_lowercase() })
+                    }
                     (Expect::NoCrash {}, _) => (!crashed, if crashed { "crashed".into() } else { "no crash".into() }),
                     (Expect::Crash {}, _) => (crashed, if crashed { "crashed".into() } else { "no crash".into() }),
                     _ => (false, "internal: expectation without its check".into()),

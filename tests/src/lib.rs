@@ -230,7 +230,14 @@ impl Watched {
             && !self.files_may_stay
         {
             let gone = wait_until(GRACE, || run_files(id).is_empty());
-            assert!(gone, "run {id} left {:?}: {}", run_files(id), context());
+            let left = run_files(id);
+            assert!(
+                gone,
+                "run {id} left {} files, such as {:?}: {}",
+                left.len(),
+                &left[..left.len().min(4)],
+                context()
+            );
         }
         output
     }

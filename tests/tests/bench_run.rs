@@ -102,7 +102,7 @@ fn killing_the_observer_stops_the_run_cleanly() {
 fn a_run_starts_fine_after_a_kill_9_left_stale_shm() {
     let tmp = TempDir::new("stale");
     let id = run_id("stl");
-    let child = start_realtime(&id, &tmp.path().join("dead"), "30");
+    let child = start_realtime(&id, &tmp.path().join("dead"), "30").files_may_stay();
     let pids: Vec<u32> =
         ["plant", "observer", "monitor", "fault-injector"].iter().map(|r| role_pid(&id, r, REGISTERED)).collect();
     std::thread::sleep(Duration::from_millis(500));

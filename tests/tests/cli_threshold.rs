@@ -196,3 +196,17 @@ fn ctrl_c_prints_the_partial_table() {
     assert_eq!(out.status.code(), Some(130), "{text}");
     assert!(text.contains("N_total") && text.contains("INTERRUPTED"), "{text}");
 }
+
+/// The shipped thresholds of `hexa-du2015-pnpnpn.toml` that came from Algorithm 1 (its file
+/// says n_d = 21: σ1,th = 0.8 and σ3,th = 0.4) come out the same at n_d = 11. (σ2,th = 0.4 is
+/// the seed's eq. 16, not computed; PPNNPN's three are the seed's Table 2 and eq. 16.)
+#[test]
+fn the_shipped_computed_thresholds_are_reproduced_at_a_small_grid() {
+    let f = hexa();
+    let shipped = Airframe::load(std::path::Path::new(&f)).expect("airframe").sigma_th;
+    assert_eq!(shipped, [0.8, 0.4, 0.4]);
+    for (model, i) in [("m1", 0), ("m3", 2)] {
+        let v = json(&bench(&["threshold", "--airframe", &f, "--model", model, "--nd", "11", "--json"]));
+        assert_eq!(v["sigma_th"].as_f64(), Some(shipped[i]), "{model}: {v}");
+    }
+}

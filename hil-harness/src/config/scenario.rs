@@ -358,6 +358,8 @@ pub enum Expect {
     SwitchWithin { mode: Mode, after_s: f64, within_s: f64 },
     /// No mode switch at all.
     NoSwitch {},
+    /// The run ends on the ground after a gentle touchdown (motors stopped in LAND).
+    Landed {},
     /// Altitude never drops below `value` after `after_s` (default 0); the run must reach
     /// `after_s`.
     MinAltitudeM {
@@ -402,6 +404,7 @@ impl Expect {
                 format!("switch_within({mode}, {within_s} s after t={after_s})")
             }
             Expect::NoSwitch {} => "no_switch".into(),
+            Expect::Landed {} => "landed".into(),
             Expect::MinAltitudeM { value, after_s } => format!("min_altitude_m({value} after t={after_s})"),
             Expect::MaxTiltDeg { value, after_s } => format!("max_tilt_deg({value} after t={after_s})"),
             Expect::SSign { model, sign, after_s, until_s } => {
