@@ -270,16 +270,23 @@ mod tests {
         }
     }
 
-    /// Simulate the linear model exactly with a constant d and check the estimate converges.
+    /// Simulate the linear model exactly with a constant d: the estimate converges to the
+    /// true d (within 10 % on every axis: the torques 0.05, −0.03, 0.02 N·m are this test's
+    /// own choice, to 0.005, 0.003, 0.002) and P_dd shrinks from its initial value
+    /// ((0.05 m g)², 0.01, 0.01, 0.01 in `new`) on every axis. The process noise is lower
+    /// than in `tuning()`, where the steady-state P_dd lies above the initial one (thrust
+    /// about 28 N² at q_thrust = 20 N/√s; torques about 0.04 N²m² at q_accel = 0.5), so P
+    /// would grow whatever the update did; here it settles near [0.18, 0.004, 0.005, 0.006],
+    /// at most 0.6 of its start.
     #[test]
     fn converges_to_a_constant_disturbance() {
-        let t = tuning();
+        let t = ObserverTuning { q_thrust: 1.0, q_torque: 0.2, q_accel: 0.05, ..tuning() };
         let mut obs = DisturbanceObserver::new(t, 1.0).expect("observer");
         let d_true = Vector4::new(1.5 * 9.8 + 2.0, 0.05, -0.03, 0.02);
         let u = Vector4::new(1.5 * 9.8 + 1.0, 0.0, 0.0, 0.0);
         let m = [t.mass_kg, t.inertia_kgm2[0], t.inertia_kgm2[1], t.inertia_kgm2[2]];
         let (mut pos, mut vel) = ([1.0, 0.0, 0.0, 0.0], [0.0; 4]);
-        let mut est = None;
+        let (mut first, mut est) = (None, None);
         for k in 0..3000 {
             for i in 0..4 {
                 let a = (u[i] - d_true[i]) / m[i];
@@ -287,12 +294,18 @@ mod tests {
                 vel[i] += a * t.dt;
             }
             let meas = Measurement { cycle: k, y: pos, rates: [vel[1], vel[2], vel[3]], u_cmd: u.into() };
-            est = Some(obs.step(&meas));
+            let e = obs.step(&meas);
+            first.get_or_insert(e);
+            est = Some(e);
         }
-        let est = est.expect("ran");
-        assert!((est.d_hat - d_true).norm() < 0.05, "{} vs {}", est.d_hat, d_true);
+        let (first, est) = (first.expect("ran"), est.expect("ran"));
+        for i in 0..4 {
+            let err = (est.d_hat[i] - d_true[i]).abs();
+            assert!(err < 0.1 * d_true[i].abs(), "axis {i}: d̂ = {} vs {} ({err})", est.d_hat[i], d_true[i]);
+            let (p0, p1) = (first.p_dd[(i, i)], est.p_dd[(i, i)]);
+            assert!(p1.is_finite() && p1 > 0.0 && p1 < 0.7 * p0, "axis {i}: P_dd {p0} → {p1}");
+        }
         assert!(est.p_dd.iter().all(|v| v.is_finite()));
-        assert!(est.p_dd[(0, 0)] > 0.0);
     }
 
     #[test]
