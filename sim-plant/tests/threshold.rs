@@ -10,7 +10,7 @@ use nalgebra::Vector4;
 use sim_plant::PlantLoop;
 use sim_plant::algorithm1::{
     BinTally, Grid, Outcome, PlantModel, StabilityCriterion, ThresholdError, ThresholdRun, ThresholdSetup, algorithm1,
-    bin_of, bounding_box, default_base, disturbance_fault, run_threshold, threshold_from_bins,
+    bin_of, bounding_box, default_base, disturbance_fault, run_threshold, sigmas, threshold_from_bins,
 };
 
 fn airframe(name: &str) -> Airframe {
@@ -283,4 +283,44 @@ fn a_cancelled_run_returns_a_partial_table() {
     assert!(r.interrupted && r.simulated == 0 && r.to_simulate > 0);
     assert_eq!(r.bins.iter().map(|b| b.total).sum::<u64>(), 625);
     assert_eq!(r.sigma_th, None);
+}
+
+/// The binning against σ written here by hand, not `Authority`. The Qball-like quad
+/// (configs/airframes/qball-x4-like.toml) is a "+" quad: the rotors at 90° and 270° give
+/// τx = ∓r f, those at 0° and 180° τy = ±r f, so M3's Ω is the square [−rK, rK]² (r = 0.2 m,
+/// K = 4.676 N) and σ3 = 1 − max(|τx|, |τy|)/(rK). Its bounding box is that square, so grid
+/// point (i, j), i, j ∈ −4..=4 at n_d = 9, has σ = 1 − max(|i|, |j|)/4: the rings of the
+/// 9 × 9 grid give 1 point at σ = 1, 8 at 0.75, 16 at 0.5, 24 at 0.25 and 32 at 0. With
+/// Δσ = 0.1 and σ on an edge in the bin above it: [0.9, 1] 1, [0.7, 0.8) 8, [0.5, 0.6) 16,
+/// [0.2, 0.3) 24, [0, 0.1) 32.
+#[test]
+fn binning_matches_sigma_by_hand_on_a_plus_quad() {
+    let a = airframe("qball-x4-like.toml");
+    assert_eq!(a.rotors.iter().map(|r| r.angle_deg).collect::<Vec<_>>(), [0.0, 90.0, 180.0, 270.0]);
+    let rk = a.rotors[0].arm_m * a.rotors[0].max_thrust_n;
+    assert!(a.rotors.iter().all(|r| r.arm_m * r.max_thrust_n == rk));
+    let bbox = bounding_box(&a, Model::M3);
+    for &(lo, hi) in &bbox {
+        assert!((lo + rk).abs() < 1e-12 && (hi - rk).abs() < 1e-12, "{bbox:?}");
+    }
+    let nd = 9;
+    let grid = Grid::new(Model::M3, nd, bbox).expect("grid");
+    let by_hand = |index: usize| {
+        let (i, j) = ((index / nd) as f64 - 4.0, (index % nd) as f64 - 4.0);
+        1.0 - i.abs().max(j.abs()) / 4.0
+    };
+    let sigma = sigmas(&grid, &a).expect("σ");
+    for (index, s) in sigma.iter().enumerate() {
+        assert!((s - by_hand(index)).abs() < 1e-12, "point {index}: σ = {s}, by hand {}", by_hand(index));
+    }
+    let want = [1, 0, 8, 0, 16, 0, 0, 24, 0, 32];
+    let (bins, _) = algorithm1((0..grid.len()).map(|i| (by_hand(i), true)), 0.1);
+    assert_eq!(bins.iter().map(|b| b.total).collect::<Vec<_>>(), want, "σ by hand, binned");
+    let criterion = StabilityCriterion { horizon_s: 1.0, ..Default::default() };
+    let r = run(&a, Model::M3, nd, criterion);
+    assert_eq!(r.bins.iter().map(|b| b.total).collect::<Vec<_>>(), want, "the threshold run's table");
+    assert_eq!((r.bins[9].sigma_zero, r.simulated), (32, 49));
+    for (index, p) in r.points.iter().enumerate() {
+        assert_eq!(p.bin as usize, reference_bin(by_hand(index)), "point {index}");
+    }
 }
