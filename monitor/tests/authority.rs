@@ -155,6 +155,7 @@ fn sampled_rho(h: &DMatrix<f64>, k: &[f64], d: &DVector<f64>) -> f64 {
 ///   `sampled_rho`, which share no code with the library; the healthy M3 value is also the
 ///   closed form √3 r K of the regular hexagon Ω₃ (three pairs of opposite generators
 ///   r K (−sin φ, cos φ), so its inradius is r K (cos 30° + cos 30°) = √3 r K).
+///
 /// Exterior values are checked against clarabel's exact distance.
 #[test]
 fn du2015_hexacopters_at_hover() {
