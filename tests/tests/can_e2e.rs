@@ -59,6 +59,32 @@ fn bridge_commands_exist(dir: &Path) -> bool {
 mod vcan {
     use super::*;
 
+    /// The CAN scenario in real time, as on a rig: the switch to M2 after rotor 2's ESC goes
+    /// silent, every expectation, the zero hold at the end, and the plant's real-time metrics.
+    #[test]
+    fn the_can_scenario_flies_in_real_time() {
+        if !vcan() {
+            return;
+        }
+        let tmp = TempDir::new("canrt");
+        let id = run_id("canrt");
+        let f = scenario("hexa-rotor2-fail-can.toml");
+        let dir = tmp.path().to_str().expect("utf8");
+        // A UML guest has one CPU for six processes, and this machine's other load can stall
+        // it: 1 s of hang bound instead of 100 ms, or the supervision (rightly) stops the run.
+        let args = ["run", f.to_str().expect("utf8"), "--realtime", "--hang-ms", "1000", "--json", "--out", dir];
+        let args: Vec<&str> = args.into_iter().chain(["--run-id", &id]).collect();
+        let out = Watched::spawn(bench(args), LIMIT).run(&id).wait();
+        assert!(out.status.success(), "stdout {}\nstderr {}", text(&out.stdout), text(&out.stderr));
+        let v: Value = serde_json::from_slice(&out.stdout).expect("json summary");
+        assert_eq!(v["clock"], "Realtime");
+        assert_eq!(v["mode_switches"][0]["to"], "M2", "{v}");
+        assert!(v["expectations"].as_array().expect("e").iter().all(|e| e["passed"] == true), "{v}");
+        assert_eq!(v["plant_timing"]["cycles"], 12_000, "{v}");
+        assert!(v["wall_s"].as_f64().expect("wall") >= 12.0, "{v}");
+        assert_zeroed_at_the_end(&bridge_commands(tmp.path()), 0.5);
+    }
+
     #[test]
     fn rotor_2_esc_fails_monitor_switches_to_m2_bridge_zeroes_and_a_rerun_is_identical() {
         if !vcan() {

@@ -48,27 +48,32 @@ fn rotor_failure_outside_gives_exact_distance() {
     assert_eq!(row["sigma"].as_f64(), Some(0.0));
 }
 
+/// `bench acai --json` prints Du et al. (2015)'s ρ at hover for every single failure (the
+/// README table): PNPNPN 0 exactly; PPNNPN 0.7221 (rotor 1 or 4), 0.4510 (2 or 3) and
+/// −0.2133 (5 or 6, exact distance 0.2133).
 #[test]
 fn pnpnpn_loses_m1_on_every_failure_ppnnpn_keeps_four() {
-    for (name, expect) in [("hexa-du2015-pnpnpn.toml", 0), ("hexa-du2015-ppnnpn.toml", 4)] {
+    let ppnnpn = [0.7221, 0.4510, 0.4510, 0.7221, -0.2133, -0.2133];
+    for (name, want) in [("hexa-du2015-pnpnpn.toml", [0.0; 6]), ("hexa-du2015-ppnnpn.toml", ppnnpn)] {
         let f = configs().join(name);
-        let kept = (1..=6)
-            .filter(|i| {
-                let e = format!("{i}=0");
-                let v = json(&[
-                    "acai",
-                    "--airframe",
-                    f.to_str().expect("utf8"),
-                    "--model",
-                    "m1",
-                    "--efficiency",
-                    &e,
-                    "--json",
-                ]);
-                v[0]["rho"].as_f64().expect("ρ") > 0.0
-            })
-            .count();
-        assert_eq!(kept, expect, "{name}");
+        for (i, want) in (1..=6).zip(want) {
+            let e = format!("{i}=0");
+            let v =
+                json(&["acai", "--airframe", f.to_str().expect("utf8"), "--model", "m1", "--efficiency", &e, "--json"]);
+            let rho = v[0]["rho"].as_f64().expect("ρ");
+            if want == 0.0 {
+                assert_eq!(rho, 0.0, "{name} rotor {i}");
+                // On the boundary: clarabel's distance is zero to its tolerance.
+                let exact = v[0]["exact_distance"].as_f64().unwrap_or(0.0);
+                assert!(exact < 1e-6, "{name} rotor {i}: exact distance {exact} on ∂Ω");
+            } else {
+                assert!((rho - want).abs() < 1e-4, "{name} rotor {i}: ρ {rho}, Du 2015 {want}");
+            }
+            if want < 0.0 {
+                let exact = v[0]["exact_distance"].as_f64().expect("outside Ω: the clarabel distance");
+                assert!((exact - 0.2133).abs() < 1e-4, "{name} rotor {i}: exact distance {exact}");
+            }
+        }
     }
 }
 
