@@ -50,9 +50,14 @@ fn lockstep_run_passes_and_matches_sim_and_itself() {
     for k in ["mode_switches", "min_s", "final", "crashed", "expectations"] {
         assert_eq!(summary[k], sim_summary[k], "{k}");
     }
-    assert!(summary["latency"]["p50_us"].as_f64().expect("p50") > 0.0);
-    assert!(summary["latency"]["p999_us"].as_f64().is_some() && summary["latency"]["max_us"].as_f64().is_some());
-    assert!(summary["cycles_per_s"].as_f64().expect("throughput") > 0.0);
+    // Every cycle measured, percentiles ordered; lockstep throughput is cycles over wall time.
+    let lat = &summary["latency"];
+    assert_eq!(lat["samples"], 12_000, "{lat}");
+    let p = ["p50_us", "p99_us", "p999_us", "max_us"].map(|k| lat[k].as_f64().unwrap_or_else(|| panic!("{k}: {lat}")));
+    assert!(p[0] > 0.0 && p.windows(2).all(|w| w[0] <= w[1]), "{lat}");
+    let (rate, wall) =
+        (summary["cycles_per_s"].as_f64().expect("throughput"), summary["wall_s"].as_f64().expect("wall"));
+    assert!((rate - 12_000.0 / wall).abs() < 1.0, "cycles_per_s {rate} vs 12000 / {wall}");
 
     // The report draws the figures and exports the cycles from the recording.
     let out = bench_output(&["report", a.to_str().expect("utf8")], LIMIT);
