@@ -112,8 +112,15 @@ impl SafetyMonitor {
 
     /// Evaluate the estimate that arrived at plant cycle `now`.
     pub fn step(&mut self, now: u64, est: &Estimate) -> Verdict {
+        self.step_aged(now, 0, est)
+    }
+
+    /// As [`SafetyMonitor::step`], for an estimate whose plant sample of cycle `now` is
+    /// already `age_cycles` old when it arrives (real time: an observer catching up on a
+    /// backlog). The age counts towards staleness; the verdict is still for cycle `now`.
+    pub fn step_aged(&mut self, now: u64, age_cycles: u64, est: &Estimate) -> Verdict {
         let finite = est.d_hat.iter().chain(est.p_dd.iter()).all(|v| v.is_finite());
-        let stale = now.saturating_sub(est.cycle) > self.settings.stale_after_cycles;
+        let stale = (now + age_cycles).saturating_sub(est.cycle) > self.settings.stale_after_cycles;
         let validity = if !finite {
             Validity::NonFinite
         } else if stale {
@@ -222,5 +229,10 @@ mod tests {
         e.p_dd[(0, 3)] = f64::INFINITY;
         assert_eq!(m.step(21, &e).validity, Validity::NonFinite);
         assert_eq!(m.invalid_count(), 3);
+        // A fresh estimate whose plant sample arrived 6 cycles late (stale after 5): stale,
+        // and still the verdict of its own cycle.
+        let v = m.step_aged(30, 6, &est(30, Vector4::new(15.0, 0.0, 0.0, 0.0)));
+        assert_eq!((v.validity, v.cycle), (Validity::Stale, 30));
+        assert_eq!(m.step_aged(31, 5, &est(31, Vector4::new(15.0, 0.0, 0.0, 0.0))).validity, Validity::Valid);
     }
 }

@@ -29,6 +29,7 @@ pub fn estimate_sample(cycle: u64, e: &Estimate, t_sim_ns: u64) -> DisturbanceEs
         measured_cycle: e.cycle,
         valid: 1,
         _pad: 0,
+        input_pub_ns: 0,
     }
 }
 

@@ -10,6 +10,9 @@ use serde_json::Value;
 
 const LIMIT: Duration = Duration::from_secs(180);
 const REGISTERED: Duration = Duration::from_secs(20);
+/// One real-time run at a time: two at once on this 2-core machine would stall each other
+/// past the timing these tests check.
+static REALTIME: std::sync::Mutex<()> = std::sync::Mutex::new(());
 
 fn text(b: &[u8]) -> String {
     String::from_utf8_lossy(b).into_owned()
@@ -67,13 +70,23 @@ fn a_cleared_fault_upgrades_back_to_m1() {
 }
 
 /// The observer stalls for 300 ms (SIGSTOP, under a hang bound of 2 s) while the plant is in
-/// M2: no fresh verdict reaches the plant for 300 cycles, it flies on in M2 on the last one,
-/// and counts every cycle it did so as a late verdict.
+/// M2. The plant flies on in M2 without fresh verdicts (late verdicts, counted); then the
+/// observer catches up on its backlog, and the monitor judges those estimates stale by the
+/// age of their plant samples: explicit invalid verdicts, counted, that the plant ignores.
 #[test]
 fn stale_verdicts_keep_the_plant_in_its_mode_and_are_counted() {
+    let _one = REALTIME.lock().unwrap_or_else(|e| e.into_inner());
     let tmp = TempDir::new("stale-verdicts");
     let id = run_id("stv");
-    let f = scenario("hexa-rotor2-fail.toml");
+    // The shipped failure scenario without its s_sign expectations: an invalid verdict has no
+    // s, so those (rightly) fail over the stall.
+    let shipped = std::fs::read_to_string(scenario("hexa-rotor2-fail.toml")).expect("scenario");
+    let airframes = hil_tests::repo().join("configs/airframes/");
+    let flight = shipped[..shipped.find("[[expect]]").expect("expectations")]
+        .replace("\"../airframes/", &format!("\"{}", airframes.display()));
+    let f = tmp.path().join("stall.toml");
+    let expect = "[[expect]]\nkind = \"switch_within\"\nmode = \"M2\"\nafter_s = 5.0\nwithin_s = 0.5\n\n[[expect]]\nkind = \"no_crash\"\n";
+    std::fs::write(&f, flight + expect).expect("write");
     let dir = tmp.path().to_str().expect("utf8");
     let args = ["run", f.to_str().expect("utf8"), "--realtime", "--duration-s", "8", "--hang-ms", "2000"];
     let child =
@@ -90,9 +103,11 @@ fn stale_verdicts_keep_the_plant_in_its_mode_and_are_counted() {
     assert_eq!(switches(&v), ["M2"], "the stale verdicts moved the plant: {v}");
     let late = v["plant_timing"]["late_verdicts"].as_u64().expect("late_verdicts");
     assert!(late >= 250, "300 ms without a fresh verdict at 1 kHz, {late} late verdicts counted");
-    // The monitor judged every estimate it got: none was stale by its own measure.
-    assert_eq!(v["invalid_verdicts"], 0, "{v}");
+    let invalid = v["invalid_verdicts"].as_u64().expect("invalid_verdicts");
+    assert!(invalid >= 200, "a 300-ms backlog answered late, {invalid} invalid verdicts counted: {v}");
     let rec = streams(&tmp.path().join("run.mcap"));
+    let stale = rec["/verdict"].iter().filter(|(_, b)| b["reason"] == 1).count() as u64;
+    assert!(stale >= 200 && stale <= invalid, "{stale} stale verdicts recorded, {invalid} counted");
     // Every plant sample after the switch flies M2.
     let m2 = hil_harness::wire::Mode::M2.code();
     let after: Vec<u64> = rec["/plant"]
@@ -108,6 +123,7 @@ fn stale_verdicts_keep_the_plant_in_its_mode_and_are_counted() {
 /// says why. The run's real-time metrics are all present and consistent.
 #[test]
 fn every_inject_kind_applies_on_a_running_bench() {
+    let _one = REALTIME.lock().unwrap_or_else(|e| e.into_inner());
     let tmp = TempDir::new("inject-all");
     let af = hil_tests::repo().join("configs/airframes/hexa-du2015-pnpnpn.toml");
     let f = tmp.path().join("hover.toml");

@@ -26,6 +26,7 @@ pub fn observer(args: &RoleArgs) -> anyhow::Result<ExitCode> {
             let est = obs.step(&monitor::wire::measurement(&p));
             let mut e = monitor::wire::estimate_sample(p.header.cycle, &est, p.header.t_sim_ns);
             e.header.flags = p.header.flags & HEADER_FINAL;
+            e.input_pub_ns = p.header.t_pub_ns;
             out.publish(&mut e)?;
             if p.header.is_final() {
                 return Ok(());

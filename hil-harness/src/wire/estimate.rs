@@ -8,7 +8,7 @@ use super::{SampleHeader, Topic, finite};
 /// Published by the observer for every plant cycle.
 #[repr(C)]
 #[derive(Debug, Clone, Copy, Default, PartialEq, serde::Serialize)]
-#[cfg_attr(feature = "bus", derive(ZeroCopySend), type_name("hil/DisturbanceEstimate/v2"))]
+#[cfg_attr(feature = "bus", derive(ZeroCopySend), type_name("hil/DisturbanceEstimate/v3"))]
 pub struct DisturbanceEstimate {
     pub header: SampleHeader,
     /// `d̂ = [m g + d_u, −d_τ]` (N, N·m).
@@ -22,8 +22,14 @@ pub struct DisturbanceEstimate {
     pub valid: u32,
     #[serde(skip)]
     pub _pad: u32,
+    /// CLOCK_MONOTONIC at which the plant published the sample of `header.cycle` (0 outside
+    /// a bench run). In real time the monitor judges the estimate's age by it: an observer
+    /// catching up on a backlog answers old samples. Transport timing, like `t_pub_ns`: not
+    /// recorded.
+    #[serde(skip)]
+    pub input_pub_ns: u64,
 }
-const _: () = assert!(size_of::<DisturbanceEstimate>() == 208 && align_of::<DisturbanceEstimate>() == 8);
+const _: () = assert!(size_of::<DisturbanceEstimate>() == 216 && align_of::<DisturbanceEstimate>() == 8);
 
 impl Topic for DisturbanceEstimate {
     const SERVICE: &'static str = "hil/observer/estimate";
