@@ -4,7 +4,7 @@ mod common;
 
 use std::time::Duration;
 
-use common::{TestRun, child_entry, spawn_child, wait_child};
+use common::{TestRun, child_entry, spawn_child};
 use hil_harness::bus::{self, Backpressure, BusError, RoleNode, SubscriberOptions, WaitStrategy};
 use hil_harness::wire::{DisturbanceEstimate, PlantSample, Role, SampleHeader};
 use rustix::process::{Pid, Signal, kill_process};
@@ -91,11 +91,11 @@ impl Plant {
         Self { node, control, estimates, publisher }
     }
 
-    fn start(&self, test: &str, mode: &str) -> std::process::Child {
-        let mut child = spawn_child(test, mode, self.node.bus());
+    fn start(&self, test: &str, mode: &str) -> hil_harness::testkit::Watched {
+        let mut child = spawn_child(test, mode, self.node.bus(), WATCHDOG);
         self.control
-            .wait_for_ready(&[Role::Observer], TIMEOUT, || match child.try_wait() {
-                Ok(None) => Ok(()),
+            .wait_for_ready(&[Role::Observer], TIMEOUT, || match child.try_exit() {
+                None => Ok(()),
                 _ => Err(bus::HandshakeError::NotReady { missing: vec![Role::Observer], waited: Duration::ZERO }),
             })
             .expect("observer ready");
@@ -121,10 +121,10 @@ fn stale_resources_of_a_killed_role_are_removed() {
     let run = TestRun::new("kill");
     {
         let plant = Plant::new(&run);
-        let mut child = plant.start("stale_resources_of_a_killed_role_are_removed", "block");
+        let child = plant.start("stale_resources_of_a_killed_role_are_removed", "block");
         plant.cycles(0..100);
 
-        child.kill().expect("kill -9"); // SIGKILL: no destructor runs
+        child.signal("-9"); // SIGKILL: no destructor runs
         let _ = child.wait();
         assert_eq!(node_monitors(&run), 2, "dead node still on disk");
         assert_eq!(plant.publisher.subscriber_count(), 1, "dead subscriber still attached");
@@ -148,10 +148,10 @@ fn stale_resources_of_a_killed_role_are_removed() {
         assert_eq!(plant.publisher.publish(&mut PlantSample::default()).expect("no subscriber left"), 0);
 
         // A restarted observer gets the same services back.
-        let mut child = plant.start("stale_resources_of_a_killed_role_are_removed", "block");
+        let child = plant.start("stale_resources_of_a_killed_role_are_removed", "block");
         plant.cycles(100..200);
-        kill_process(Pid::from_child(&child), Signal::TERM).expect("SIGTERM");
-        assert!(wait_child(&mut child, WATCHDOG).success());
+        kill_process(Pid::from_raw(child.pid() as i32).expect("pid"), Signal::TERM).expect("SIGTERM");
+        assert!(child.wait().status.success());
     }
     bus::remove_run_files(&run.bus).expect("remove");
     assert!(bus::run_files(&run.bus).is_empty(), "{:?}", bus::run_files(&run.bus));
@@ -161,12 +161,12 @@ fn stop_by_signal(test: &str, mode: &str, signal: Signal) {
     let run = TestRun::new("sig");
     {
         let plant = Plant::new(&run);
-        let mut child = plant.start(test, mode);
+        let child = plant.start(test, mode);
         plant.cycles(0..10);
         // Child now waits for cycle 10 (blocked in the kernel or spinning).
         std::thread::sleep(Duration::from_millis(50));
-        kill_process(Pid::from_child(&child), signal).expect("signal");
-        let status = wait_child(&mut child, WATCHDOG);
+        kill_process(Pid::from_raw(child.pid() as i32).expect("pid"), signal).expect("signal");
+        let status = child.wait().status;
         assert!(status.success(), "{status}");
         let report = bus::cleanup_dead_nodes(&run.bus).expect("list");
         assert_eq!((report.alive, report.cleaned), (1, 0), "child exited cleanly: {report:?}");
@@ -192,7 +192,7 @@ fn sweep_removes_a_whole_killed_run_but_not_a_live_one() {
     child_entry(child_body);
     let dead = TestRun::new("swd");
     let live = TestRun::new("swl");
-    let mut child = spawn_child("sweep_removes_a_whole_killed_run_but_not_a_live_one", "block", &dead.bus);
+    let child = spawn_child("sweep_removes_a_whole_killed_run_but_not_a_live_one", "block", &dead.bus, WATCHDOG);
     // Wait until the child's node exists, then kill the whole "run".
     let t = std::time::Instant::now();
     while bus::alive_nodes(&dead.bus).expect("list") == 0 {
@@ -200,7 +200,7 @@ fn sweep_removes_a_whole_killed_run_but_not_a_live_one() {
         std::thread::sleep(Duration::from_millis(5));
     }
     let _live_node = RoleNode::create(&live.bus, Role::Monitor).expect("live node");
-    child.kill().expect("kill -9");
+    child.signal("-9");
     let _ = child.wait();
     assert!(!bus::run_files(&dead.bus).is_empty());
 

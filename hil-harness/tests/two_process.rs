@@ -4,7 +4,7 @@ mod common;
 
 use std::time::Duration;
 
-use common::{TestRun, child_entry, spawn_child, wait_child};
+use common::{TestRun, child_entry, spawn_child};
 use hil_harness::bus::{self, Backpressure, BusError, RoleNode, SubscriberOptions, WaitStrategy};
 use hil_harness::wire::{DisturbanceEstimate, HEADER_FINAL, PlantSample, Role, SampleHeader, control_kind};
 
@@ -45,10 +45,10 @@ fn run_lockstep(test_name: &str, wait: WaitStrategy, mode: &str) {
         let control = node.control().expect("control");
         let estimates = node.subscriber::<DisturbanceEstimate>(SubscriberOptions::default()).expect("sub");
         let plant = node.publisher::<PlantSample>(Backpressure::default()).expect("pub");
-        let mut child = spawn_child(test_name, mode, &run.bus);
+        let mut child = spawn_child(test_name, mode, &run.bus, WATCHDOG);
         control
-            .wait_for_ready(&[Role::Observer], TIMEOUT, || match child.try_wait() {
-                Ok(None) => Ok(()),
+            .wait_for_ready(&[Role::Observer], TIMEOUT, || match child.try_exit() {
+                None => Ok(()),
                 _ => Err(bus::HandshakeError::NotReady { missing: vec![Role::Observer], waited: Duration::ZERO }),
             })
             .expect("observer ready");
@@ -65,7 +65,7 @@ fn run_lockstep(test_name: &str, wait: WaitStrategy, mode: &str) {
         }
         assert!(estimates.try_recv().expect("try_recv").is_none(), "one estimate per cycle");
 
-        let status = wait_child(&mut child, WATCHDOG);
+        let status = child.wait().status;
         assert!(status.success(), "observer: {status}");
         let mut exit = None;
         while let Some(msg) = control.poll().expect("poll") {

@@ -39,7 +39,7 @@
 //! install and then chains a sticky, lock-free flag on top ([`stop_requested`]), so spinning
 //! loops can poll an atomic and blocking waits still return `EINTR`. Loop pattern:
 //!
-//! ```ignore
+//! ```text
 //! loop {
 //!     match est_sub.recv(wait, Duration::from_secs(2)) {
 //!         Ok(est) => { /* compute, publish */ if est.header.is_final() { break } }

@@ -3,10 +3,11 @@
 
 #![allow(dead_code)]
 
-use std::process::{Child, Command, ExitStatus};
-use std::time::{Duration, Instant};
+use std::process::Command;
+use std::time::Duration;
 
 use hil_harness::bus::{self, BusConfig, RUN_ID_ENV};
+use hil_harness::testkit::Watched;
 
 /// Env var that turns a test binary into a child role: value = child mode.
 pub const CHILD_ENV: &str = "HIL_TEST_CHILD";
@@ -40,29 +41,13 @@ pub fn child_entry(body: impl FnOnce(&str, BusConfig) -> i32) {
     }
 }
 
-/// Re-executes this test binary, running only `test_name`, in child `mode`.
-pub fn spawn_child(test_name: &str, mode: &str, bus: &BusConfig) -> Child {
+/// Re-executes this test binary, running only `test_name`, in child `mode`, under the
+/// watchdog every process-level test uses (its process group killed after `limit`).
+pub fn spawn_child(test_name: &str, mode: &str, bus: &BusConfig, limit: Duration) -> Watched {
     let exe = std::env::current_exe().expect("test binary path");
-    Command::new(exe)
-        .args(["--exact", test_name, "--nocapture", "--test-threads=1"])
+    let mut cmd = Command::new(exe);
+    cmd.args(["--exact", test_name, "--nocapture", "--test-threads=1"])
         .env(CHILD_ENV, mode)
-        .env(RUN_ID_ENV, bus.run_id())
-        .spawn()
-        .expect("spawn child")
-}
-
-/// Waits for the child; kills it after `watchdog` so a broken test fails instead of hanging.
-pub fn wait_child(child: &mut Child, watchdog: Duration) -> ExitStatus {
-    let start = Instant::now();
-    loop {
-        if let Some(status) = child.try_wait().expect("try_wait") {
-            return status;
-        }
-        if start.elapsed() > watchdog {
-            let _ = child.kill();
-            let status = child.wait().expect("wait");
-            panic!("child hung for {watchdog:?}, killed: {status}");
-        }
-        std::thread::sleep(Duration::from_millis(5));
-    }
+        .env(RUN_ID_ENV, bus.run_id());
+    Watched::spawn(cmd, limit)
 }
