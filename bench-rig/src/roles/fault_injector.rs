@@ -5,7 +5,7 @@ use std::process::ExitCode;
 use std::time::Duration;
 
 use anyhow::bail;
-use hil_harness::bus::{Backpressure, RecvError, SubscriberOptions, WaitStrategy};
+use hil_harness::bus::{self, Backpressure, RecvError, SubscriberOptions, WaitStrategy};
 use hil_harness::wire::{FaultCommand, HEADER_FINAL, OperatorCommand, PlantSample, Role};
 
 use super::{Clock, FAULT_SUBSCRIBERS, READY_TIMEOUT, RoleArgs, RoleContext};
@@ -31,7 +31,10 @@ pub fn fault_injector(args: &RoleArgs) -> anyhow::Result<ExitCode> {
             header: hil_harness::wire::SampleHeader { flags: HEADER_FINAL, ..Default::default() },
             ..Default::default()
         })?;
-        let mut last_cycle = 0u64;
+        // The plant's latest sample: its cycle and when it was published.
+        let (mut last_cycle, mut last_pub_ns) = (0u64, 0u64);
+        let mut finished = false;
+        let dt_ns = s.dt_ns();
         let lead = match args.clock {
             // The injector polls every 2 ms; 10 ms covers that and a scheduler slice or two.
             Clock::Realtime => (0.010 * f64::from(s.rate_hz)).ceil() as u64,
@@ -40,9 +43,8 @@ pub fn fault_injector(args: &RoleArgs) -> anyhow::Result<ExitCode> {
         };
         loop {
             // Keep up with the plant's cycle without waking on each of its samples.
-            let mut finished = false;
             while let Some(p) = plant.try_recv()? {
-                last_cycle = p.header.cycle;
+                (last_cycle, last_pub_ns) = (p.header.cycle, p.header.t_pub_ns);
                 finished |= p.header.is_final();
             }
             plant.drain_wakeups()?;
@@ -57,9 +59,19 @@ pub fn fault_injector(args: &RoleArgs) -> anyhow::Result<ExitCode> {
                         tracing::warn!(error = %e, "operator command rejected");
                         continue;
                     }
+                    // Where the plant is now: its latest sample, plus (in real time) the time
+                    // since it was published, since this process may have been descheduled.
+                    while let Some(p) = plant.try_recv()? {
+                        (last_cycle, last_pub_ns) = (p.header.cycle, p.header.t_pub_ns);
+                        finished |= p.header.is_final();
+                    }
+                    let since = match args.clock {
+                        Clock::Realtime if last_pub_ns > 0 => bus::monotonic_ns().saturating_sub(last_pub_ns) / dt_ns,
+                        _ => 0,
+                    };
                     // Stamped far enough ahead that it reaches the plant before its cycle, so the
                     // cycle the operator is told is the cycle it applies at.
-                    f.header.cycle = last_cycle + lead;
+                    f.header.cycle = last_cycle + since + lead;
                     if f.header.cycle >= s.cycles() {
                         tracing::warn!(cycle = f.header.cycle, "operator command rejected: the run ends before it");
                         continue;
