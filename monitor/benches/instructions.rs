@@ -1,12 +1,13 @@
 //! Instruction counts (gungraun under callgrind) for the monitor's per-cycle math: the
 //! deterministic regression signal, the same count on every run whatever the machine's
-//! load. Hard limits come from `configs/budgets.toml` (`[instructions]`).
+//! load. Each counts the work of the criterion bench of the same name; hard limits come from
+//! `configs/budgets.toml` (`[instructions]`).
 
 use std::hint::black_box;
 use std::path::Path;
 
 use gungraun::{Callgrind, EventKind, LibraryBenchmarkConfig, library_benchmark, library_benchmark_group, main};
-use hil_harness::config::budgets::Budgets;
+use hil_harness::config::budgets;
 use hil_harness::{Airframe, MAX_ROTORS, Scenario};
 use monitor::{
     Authority, DisturbanceObserver, Estimate, Measurement, ModelAuthority, MonitorSettings, ObserverTuning,
@@ -14,27 +15,23 @@ use monitor::{
 };
 use nalgebra::{Matrix4, Vector4};
 
-fn airframe() -> Airframe {
-    Airframe::load(&Path::new(env!("CARGO_MANIFEST_DIR")).join("../configs/airframes/hexa-du2015-pnpnpn.toml"))
-        .expect("airframe")
-}
-
 /// The hard instruction limit of `name` from configs/budgets.toml.
 fn limit(name: &str) -> LibraryBenchmarkConfig {
     let text = include_str!("../../configs/budgets.toml");
-    let n = Budgets::parse(Path::new("configs/budgets.toml"), text).and_then(|b| b.instruction_limit(name));
-    let n = n.unwrap_or_else(|e| panic!("{e}"));
+    let n = budgets::instruction_limit(text, name).unwrap_or_else(|e| panic!("{e}"));
     LibraryBenchmarkConfig::default().tool(Callgrind::default().hard_limits([(EventKind::Ir, n)])).clone()
 }
 
-fn setup_authority() -> (Authority, Vector4<f64>, [f64; 3]) {
-    let a = airframe();
+fn setup_authority(airframe: &str) -> (Authority, Vector4<f64>, [f64; 3]) {
+    let path = Path::new(env!("CARGO_MANIFEST_DIR")).join(format!("../configs/airframes/{airframe}.toml"));
+    let a = Airframe::load(&path).expect("airframe");
     let auth = Authority::new(&a, &[1.0; MAX_ROTORS]).expect("authority");
     (auth, Vector4::new(a.weight_n() * 1.1, 0.05, -0.03, 0.01), a.sigma_th)
 }
 
-#[library_benchmark(config = limit("authority"))]
-#[bench::hexa(setup_authority())]
+#[library_benchmark]
+#[bench::hexa(args = (setup_authority("hexa-du2015-pnpnpn")), config = limit("authority/hexa-du2015-pnpnpn"))]
+#[bench::octo(args = (setup_authority("octo-flat-1000")), config = limit("authority/octo-flat-1000"))]
 fn authority(input: (Authority, Vector4<f64>, [f64; 3])) -> [ModelAuthority; 3] {
     let (auth, d, th) = input;
     black_box(auth.evaluate_all(black_box(&d), black_box(&th)))

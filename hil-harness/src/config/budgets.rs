@@ -18,6 +18,15 @@ pub enum BudgetError {
     Incomplete { path: PathBuf, bench: String },
     #[error("{path}: [instructions] has no `{name}`")]
     NoInstructionLimit { path: PathBuf, name: String },
+    #[error("{at}: [instructions] limit `{name}` names no [[budget]] bench (they share names)")]
+    UnknownInstructionBench { at: String, name: String },
+}
+
+/// The `[instructions]` limit `name` from the text of `configs/budgets.toml`: the number a
+/// gungraun bench sets as its hard limit. The benches embed the file (`include_str!`), so the
+/// limit is the one the binary was built with; the path only names the file in errors.
+pub fn instruction_limit(text: &str, name: &str) -> Result<u64, BudgetError> {
+    Budgets::parse(Path::new("configs/budgets.toml"), text)?.instruction_limit(name)
 }
 
 /// One criterion budget.
@@ -41,7 +50,8 @@ pub struct Budget {
 #[serde(deny_unknown_fields)]
 pub struct Budgets {
     pub budget: Vec<Budget>,
-    /// Instructions per call (callgrind Ir), by gungraun bench name.
+    /// Instructions per call (callgrind Ir), by the name of the criterion bench (a
+    /// `[[budget]]`) whose work the gungraun bench counts.
     #[serde(default)]
     pub instructions: BTreeMap<String, u64>,
     #[serde(skip)]
@@ -66,6 +76,12 @@ impl Budgets {
                 return Err(BudgetError::Incomplete { path: b.path.clone(), bench: x.bench.clone() });
             }
         }
+        // An instruction limit mirrors a criterion bench and carries its name, so a misspelt
+        // key is an error here rather than a limit no bench ever reads.
+        if let Some(name) = b.instructions.keys().find(|n| !b.budget.iter().any(|x| &x.bench == *n)) {
+            let at = crate::config::locate(path, text, &format!("instructions.{name}"));
+            return Err(BudgetError::UnknownInstructionBench { at, name: name.clone() });
+        }
         Ok(b)
     }
 
@@ -85,9 +101,42 @@ mod tests {
     fn shipped_file_parses_and_names_what_is_missing() {
         let path = Path::new(env!("CARGO_MANIFEST_DIR")).join("../configs/budgets.toml");
         let b = Budgets::load(&path).expect("configs/budgets.toml");
-        assert!(b.instruction_limit("authority").is_ok());
+        // Every bench the gungraun benches read: one with a deterministic path per criterion
+        // bench, ipc_cycle (three processes) aside.
+        for name in [
+            "authority/hexa-du2015-pnpnpn",
+            "authority/octo-flat-1000",
+            "observer_step",
+            "monitor_step",
+            "plant_step/pinv",
+            "plant_step/qp",
+            "closed_loop_cycle",
+            "dronecan/raw_command_encode",
+            "dronecan/status_decode",
+        ] {
+            assert!(b.instruction_limit(name).is_ok_and(|n| n > 0), "{name}");
+        }
+        let text = std::fs::read_to_string(&path).expect("read");
+        assert_eq!(
+            instruction_limit(&text, "closed_loop_cycle").ok(),
+            b.instructions.get("closed_loop_cycle").copied()
+        );
         let e = b.instruction_limit("nope").expect_err("no such limit").to_string();
         assert!(e.contains("budgets.toml") && e.contains("`nope`"), "{e}");
+        let e = instruction_limit(&text, "ipc_cycle/bench").expect_err("not counted").to_string();
+        assert!(e.contains("configs/budgets.toml") && e.contains("`ipc_cycle/bench`"), "{e}");
+    }
+
+    #[test]
+    fn an_instruction_limit_must_name_a_budgeted_bench() {
+        let p = Path::new("b.toml");
+        let ok = "[[budget]]\nbench = \"plant_step/qp\"\nmedian_ns = 1\n[instructions]\n\"plant_step/qp\" = 10\n";
+        assert_eq!(instruction_limit(ok, "plant_step/qp").ok(), Some(10));
+        let typo = ok.replace("\"plant_step/qp\" = 10", "\"plant_step/pq\" = 10");
+        let e = Budgets::parse(p, &typo).expect_err("misspelt key").to_string();
+        assert!(e.contains("b.toml:5:") && e.contains("`plant_step/pq`"), "{e}");
+        let e = Budgets::parse(p, &ok.replace("= 10", "= \"10\"")).expect_err("not a number").to_string();
+        assert!(e.contains("b.toml:5"), "{e}");
     }
 
     #[test]
