@@ -31,9 +31,7 @@ pub fn fault_injector(args: &RoleArgs) -> anyhow::Result<ExitCode> {
             header: hil_harness::wire::SampleHeader { flags: HEADER_FINAL, ..Default::default() },
             ..Default::default()
         })?;
-        // The plant's latest sample: its cycle and when it was published.
-        let (mut last_cycle, mut last_pub_ns) = (0u64, 0u64);
-        let mut finished = false;
+        let mut latest = Latest::default();
         let dt_ns = s.dt_ns();
         let lead = match args.clock {
             // The injector polls every 2 ms; 10 ms covers that and a scheduler slice or two.
@@ -42,13 +40,9 @@ pub fn fault_injector(args: &RoleArgs) -> anyhow::Result<ExitCode> {
             Clock::Lockstep => 1,
         };
         loop {
-            // Keep up with the plant's cycle without waking on each of its samples.
-            while let Some(p) = plant.try_recv()? {
-                (last_cycle, last_pub_ns) = (p.header.cycle, p.header.t_pub_ns);
-                finished |= p.header.is_final();
-            }
+            latest.catch_up(&plant)?;
             plant.drain_wakeups()?;
-            if finished {
+            if latest.finished {
                 return Ok(());
             }
             match operator.recv(WaitStrategy::Block, Duration::from_millis(2)) {
@@ -61,17 +55,11 @@ pub fn fault_injector(args: &RoleArgs) -> anyhow::Result<ExitCode> {
                     }
                     // Where the plant is now: its latest sample, plus (in real time) the time
                     // since it was published, since this process may have been descheduled.
-                    while let Some(p) = plant.try_recv()? {
-                        (last_cycle, last_pub_ns) = (p.header.cycle, p.header.t_pub_ns);
-                        finished |= p.header.is_final();
-                    }
-                    let since = match args.clock {
-                        Clock::Realtime if last_pub_ns > 0 => bus::monotonic_ns().saturating_sub(last_pub_ns) / dt_ns,
-                        _ => 0,
-                    };
+                    latest.catch_up(&plant)?;
+                    let since = args.clock.cycles_since(latest.pub_ns, dt_ns);
                     // Stamped far enough ahead that it reaches the plant before its cycle, so the
                     // cycle the operator is told is the cycle it applies at.
-                    f.header.cycle = last_cycle + since + lead;
+                    f.header.cycle = latest.cycle + since + lead;
                     if f.header.cycle >= s.cycles() {
                         tracing::warn!(cycle = f.header.cycle, "operator command rejected: the run ends before it");
                         continue;
@@ -89,4 +77,23 @@ pub fn fault_injector(args: &RoleArgs) -> anyhow::Result<ExitCode> {
         }
     })();
     ctx.finish(r)
+}
+
+/// The plant's latest sample: its cycle, when it was published, and whether it was the last.
+#[derive(Debug, Default)]
+struct Latest {
+    cycle: u64,
+    pub_ns: u64,
+    finished: bool,
+}
+
+impl Latest {
+    /// Keeps up with the plant's cycle without waking on each of its samples.
+    fn catch_up(&mut self, plant: &bus::TopicSubscriber<PlantSample>) -> Result<(), RecvError> {
+        while let Some(p) = plant.try_recv()? {
+            (self.cycle, self.pub_ns) = (p.header.cycle, p.header.t_pub_ns);
+            self.finished |= p.header.is_final();
+        }
+        Ok(())
+    }
 }

@@ -32,6 +32,18 @@ pub enum Clock {
     Realtime,
 }
 
+impl Clock {
+    /// Whole cycles since a plant sample was published at `pub_ns` (its `t_pub_ns`, on the
+    /// shared monotonic clock). Real time: its age. Lockstep: 0, since the plant waits for
+    /// every role; also 0 for an unstamped sample.
+    pub fn cycles_since(self, pub_ns: u64, dt_ns: u64) -> u64 {
+        match self {
+            Clock::Realtime if pub_ns != 0 => bus::monotonic_ns().saturating_sub(pub_ns) / dt_ns.max(1),
+            _ => 0,
+        }
+    }
+}
+
 /// What every role is told by the orchestrator.
 #[derive(Debug, Clone, Args)]
 pub struct RoleArgs {
