@@ -6,15 +6,12 @@
 
 use std::hint::black_box;
 
-use bench_rig::can::dronecan::{
-    CanFrame, DEFAULT_TRANSFER_TIMEOUT_NS, EscStatus, Message, OutgoingTransfer, RawCommand, Receiver, Transmitter,
-};
+use bench_rig::can::dronecan::{CanFrame, DEFAULT_TRANSFER_TIMEOUT_NS, Message, RawCommand, Receiver, Transmitter};
 use criterion::measurement::WallTime;
 use criterion::{BenchmarkGroup, Criterion, criterion_group, criterion_main};
 
-const BRIDGE_NODE: u8 = 100;
-const ESC_NODE: u8 = 11;
-const PRIORITY: u8 = 8;
+mod common;
+use common::{BRIDGE_NODE, PRIORITY, esc_status_frames};
 
 fn raw_command_encode(g: &mut BenchmarkGroup<'_, WallTime>) {
     let mut tx = Transmitter::new();
@@ -39,21 +36,7 @@ fn raw_command_encode(g: &mut BenchmarkGroup<'_, WallTime>) {
 
 fn status_decode(g: &mut BenchmarkGroup<'_, WallTime>) {
     // All 32 transfer IDs, so the receiver sees a real sequence rather than one repeated transfer.
-    let transfers: Vec<Vec<CanFrame>> = (0..32u8)
-        .map(|tid| {
-            let s = EscStatus {
-                error_count: u32::from(tid),
-                voltage: 15.8,
-                current: 4.2,
-                temperature: 310.0,
-                rpm: 6000 + i32::from(tid),
-                power_rating_pct: 40,
-                esc_index: 1,
-            };
-            let t = OutgoingTransfer::new(&Message::EscStatus(s), 16, ESC_NODE, tid).expect("encodes");
-            t.frames().collect()
-        })
-        .collect();
+    let transfers: Vec<Vec<CanFrame>> = (0..32u8).map(esc_status_frames).collect();
     // 14 payload bytes + 2 CRC bytes at 7 per frame.
     assert!(transfers.iter().all(|f| f.len() == 3), "ESC Status must be a three-frame transfer");
     let mut rx = Receiver::new(DEFAULT_TRANSFER_TIMEOUT_NS);

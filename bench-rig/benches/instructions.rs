@@ -7,15 +7,13 @@
 use std::hint::black_box;
 
 use bench_rig::can::dronecan::{
-    CanFrame, DEFAULT_TRANSFER_TIMEOUT_NS, EscStatus, Message, OutgoingTransfer, RawCommand, ReceivedTransfer,
-    Receiver, Transmitter,
+    CanFrame, DEFAULT_TRANSFER_TIMEOUT_NS, Message, RawCommand, ReceivedTransfer, Receiver, Transmitter,
 };
 use gungraun::{Callgrind, EventKind, LibraryBenchmarkConfig, library_benchmark, library_benchmark_group, main};
 use hil_harness::config::budgets;
 
-const BRIDGE_NODE: u8 = 100;
-const ESC_NODE: u8 = 11;
-const PRIORITY: u8 = 8;
+mod common;
+use common::{BRIDGE_NODE, PRIORITY, esc_status_frames};
 
 /// The hard instruction limit of `name` from configs/budgets.toml.
 fn limit(name: &str) -> LibraryBenchmarkConfig {
@@ -47,20 +45,6 @@ fn raw_command_encode(tx: &'static mut Transmitter) -> usize {
         n += black_box(f).data().len();
     }
     n
-}
-
-fn esc_status_frames(tid: u8) -> Vec<CanFrame> {
-    let s = EscStatus {
-        error_count: u32::from(tid),
-        voltage: 15.8,
-        current: 4.2,
-        temperature: 310.0,
-        rpm: 6000 + i32::from(tid),
-        power_rating_pct: 40,
-        esc_index: 1,
-    };
-    let t = OutgoingTransfer::new(&Message::EscStatus(s), 16, ESC_NODE, tid).expect("encodes");
-    t.frames().collect()
 }
 
 /// A receiver that has reassembled transfer 0 (its session exists), and the frames of
