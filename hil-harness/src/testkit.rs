@@ -27,13 +27,28 @@ pub struct Watched {
     what: String,
     run: Option<String>,
     files_may_stay: bool,
+    grace: Duration,
 }
 
 impl Watched {
     pub fn spawn(mut cmd: Command, limit: Duration) -> Self {
         let what = format!("{:?}", cmd);
         let child = cmd.process_group(0).spawn().unwrap_or_else(|e| panic!("{what} does not start: {e}"));
-        Watched { child: Some(child), limit, started: Instant::now(), what, run: None, files_may_stay: false }
+        Watched {
+            child: Some(child),
+            limit,
+            started: Instant::now(),
+            what,
+            run: None,
+            files_may_stay: false,
+            grace: GRACE,
+        }
+    }
+
+    /// How long the group and the run's files may outlive the leader (default 3 s).
+    pub fn grace(mut self, grace: Duration) -> Self {
+        self.grace = grace;
+        self
     }
 
     /// Checks run `id`'s files after the wait.
@@ -111,7 +126,7 @@ impl Watched {
                 String::from_utf8_lossy(&output.stderr)
             )
         };
-        let left = wait_until(GRACE, || group_members(pgid).is_empty());
+        let left = wait_until(self.grace, || group_members(pgid).is_empty());
         if !left {
             let pids = group_members(pgid);
             kill_group(pgid);
@@ -120,7 +135,7 @@ impl Watched {
         if let Some(id) = &self.run
             && !self.files_may_stay
         {
-            let gone = wait_until(GRACE, || run_files(id).is_empty());
+            let gone = wait_until(self.grace, || run_files(id).is_empty());
             let left = run_files(id);
             assert!(
                 gone,
@@ -183,18 +198,23 @@ fn kill_group(pgid: u32) {
 
 /// Live (not zombie) processes of process group `pgid`, from /proc.
 pub fn group_members(pgid: u32) -> Vec<u32> {
-    let mut out = Vec::new();
-    for e in std::fs::read_dir("/proc").into_iter().flatten().flatten() {
-        let Some(pid) = e.file_name().to_str().and_then(|n| n.parse::<u32>().ok()) else { continue };
-        let Ok(stat) = std::fs::read_to_string(format!("/proc/{pid}/stat")) else { continue };
-        let Some((_, rest)) = stat.rsplit_once(')') else { continue };
-        // Fields after the command: state, ppid, pgrp.
-        let f: Vec<&str> = rest.split_whitespace().take(3).collect();
-        if f.len() == 3 && f[0] != "Z" && f[2].parse() == Ok(pgid) {
-            out.push(pid);
-        }
-    }
-    out
+    std::fs::read_dir("/proc")
+        .into_iter()
+        .flatten()
+        .flatten()
+        .filter_map(|e| e.file_name().to_str().and_then(|n| n.parse::<u32>().ok()))
+        .filter(|&pid| live_pgrp(pid) == Some(pgid))
+        .collect()
+}
+
+/// The process group of `pid` if it is alive (in /proc and not a zombie).
+fn live_pgrp(pid: u32) -> Option<u32> {
+    let stat = std::fs::read_to_string(format!("/proc/{pid}/stat")).ok()?;
+    // Fields after the command: state, ppid, pgrp.
+    let mut f = stat.rsplit_once(')')?.1.split_whitespace();
+    let state = f.next()?;
+    let pgrp = f.nth(1)?.parse().ok()?;
+    (state != "Z").then_some(pgrp)
 }
 
 /// Every file of run `id` in /dev/shm and anywhere below the default root path.
@@ -205,10 +225,7 @@ pub fn run_files(id: &str) -> Vec<PathBuf> {
 
 /// A live process: /proc has it and it is not a zombie.
 pub fn alive(pid: u32) -> bool {
-    std::fs::read_to_string(format!("/proc/{pid}/stat"))
-        .ok()
-        .and_then(|s| s.rsplit_once(')').map(|(_, rest)| !rest.trim_start().starts_with('Z')))
-        .unwrap_or(false)
+    live_pgrp(pid).is_some()
 }
 
 /// Whether `CI=true` (or `CI=1`): nothing may skip.

@@ -13,11 +13,7 @@ fn scenario(expect: &str) -> Scenario {
     let dir = Path::new(env!("CARGO_MANIFEST_DIR")).join("../configs");
     let af = dir.join("airframes/hexa-du2015-pnpnpn.toml");
     let text = format!("airframe = {af:?}\nduration_s = 10.0\n{expect}");
-    let f = std::env::temp_dir().join(format!("expectations-{}-{}.toml", std::process::id(), text.len()));
-    std::fs::write(&f, text).expect("write");
-    let s = Scenario::load(&f).unwrap_or_else(|e| panic!("{e}"));
-    let _ = std::fs::remove_file(&f);
-    s
+    Scenario::from_toml(Path::new("expectations.toml"), &text).unwrap_or_else(|e| panic!("{e}"))
 }
 
 /// Runs the checker over `modes` (one (t, mode) per 0.1 s, altitude 1 m, level) up to `end_s`.

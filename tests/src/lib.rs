@@ -27,14 +27,20 @@ pub fn scenario(name: &str) -> PathBuf {
     repo().join("configs/scenarios").join(name)
 }
 
+/// The text of shipped scenario `name` with its airframe path made absolute, so it loads
+/// from any folder.
+pub fn scenario_text(name: &str) -> String {
+    let airframes = repo().join("configs/airframes/");
+    std::fs::read_to_string(scenario(name))
+        .expect("shipped scenario")
+        .replace("\"../airframes/", &format!("\"{}", airframes.to_str().expect("utf8")))
+}
+
 /// Shipped scenario `name` written to `dir/file` with its airframe path made absolute and
 /// each (from, to) edit applied; an edit that matches nothing panics, so a test cannot pass
 /// on a scenario it no longer changes.
 pub fn edited_scenario(dir: &std::path::Path, name: &str, file: &str, edits: &[(&str, &str)]) -> PathBuf {
-    let airframes = repo().join("configs/airframes/");
-    let mut text = std::fs::read_to_string(scenario(name))
-        .expect("shipped scenario")
-        .replace("\"../airframes/", &format!("\"{}", airframes.to_str().expect("utf8")));
+    let mut text = scenario_text(name);
     for (from, to) in edits {
         assert!(text.contains(from), "{name} has no `{from}` to edit");
         text = text.replace(from, to);
@@ -110,6 +116,26 @@ where
     let mut c = Command::new(bench_exe());
     c.args(args).stdin(Stdio::null()).stdout(Stdio::piped()).stderr(Stdio::piped());
     c
+}
+
+/// The cycle `bench inject` said its fault applies at ("… applies at plant cycle N").
+pub fn told_cycle(inject: &Output) -> u64 {
+    let out = String::from_utf8_lossy(&inject.stdout);
+    out.rsplit("applies at plant cycle ")
+        .next()
+        .and_then(|c| c.trim().parse().ok())
+        .unwrap_or_else(|| panic!("no cycle in {out}"))
+}
+
+/// A run summary's metrics are complete and consistent: `cycles` latency samples with
+/// ordered percentiles, and throughput = cycles / wall time.
+pub fn assert_metrics_consistent(v: &serde_json::Value, cycles: u64) {
+    let lat = &v["latency"];
+    assert_eq!(lat["samples"], cycles, "{lat}");
+    let p = ["p50_us", "p99_us", "p999_us", "max_us"].map(|k| lat[k].as_f64().unwrap_or_else(|| panic!("{k}: {lat}")));
+    assert!(p[0] > 0.0 && p.windows(2).all(|w| w[0] <= w[1]), "{lat}");
+    let (rate, wall) = (v["cycles_per_s"].as_f64().expect("cycles_per_s"), v["wall_s"].as_f64().expect("wall_s"));
+    assert!((rate - cycles as f64 / wall).abs() < 1.0, "cycles_per_s {rate} vs {cycles} / {wall}");
 }
 
 /// Runs `bench ARGS` to the end under a [`Watched`] with `limit`.

@@ -8,7 +8,7 @@ use std::time::{Duration, Instant};
 
 use bench_rig::can::dronecan::Message;
 use bench_rig::can::io::decode_capture;
-use hil_tests::{TempDir, Watched, bench, bench_output, role_pid, run_files, run_id, scenario, streams, vcan_gate};
+use hil_tests::{TempDir, Watched, bench, bench_output, role_pid, run_id, scenario, streams, vcan_gate};
 use serde_json::Value;
 
 const LIMIT: Duration = Duration::from_secs(900);
@@ -111,7 +111,6 @@ mod vcan {
         assert!(v["min_s"][0].as_f64().expect("s1") < 0.0, "s1 < 0 after the ESC failed: {v}");
         assert!(v["expectations"].as_array().expect("e").iter().all(|e| e["passed"] == true), "{v}");
         assert_eq!(v["crashed"], false);
-        assert!(run_files(&id).is_empty(), "shm left: {:?}", run_files(&id));
 
         // The recording has the ESC side too: every command and the telemetry that answered it.
         let a = streams(&tmp.path().join("run.mcap"));
@@ -175,10 +174,9 @@ mod vcan {
             let f = scenario("hexa-rotor2-fail-can.toml");
             let args = ["run", f.to_str().expect("utf8"), "--out", tmp.path().to_str().expect("utf8"), "--run-id", &id];
             let child = Watched::spawn(bench(args), LIMIT).run(&id);
-            let roles: Vec<u32> = ["plant", "observer", "monitor", "fault-injector", "can-bridge", "esc-sim"]
-                .iter()
-                .map(|r| role_pid(&id, r, Duration::from_secs(60)))
-                .collect();
+            for r in ["plant", "observer", "monitor", "fault-injector", "can-bridge", "esc-sim"] {
+                role_pid(&id, r, Duration::from_secs(60));
+            }
             // Let it arm and fly: wait until the capture shows commands.
             let start = Instant::now();
             while !bridge_commands_exist(tmp.path()) {
@@ -195,12 +193,8 @@ mod vcan {
             if sig == "-STOP" {
                 let _ = Command::new("kill").args(["-CONT", &pid.to_string()]).status();
             }
-            // Every role gone (the bridge after its zero hold), by PID.
-            let t = Instant::now();
-            while roles.iter().any(|p| Path::new(&format!("/proc/{p}/stat")).exists()) {
-                assert!(t.elapsed() < Duration::from_secs(10), "{target}: roles left");
-                std::thread::sleep(Duration::from_millis(20));
-            }
+            // The wait checked every process of the run gone (the bridge after its zero hold)
+            // and every file of it, within 3 s.
             if target != "orchestrator" {
                 assert!(!out.status.success());
                 let err = text(&out.stderr);
@@ -215,11 +209,6 @@ mod vcan {
             println!("{target} {sig}: zero throttle {delay:.3} s after the signal");
             // The plant's hang is a hang once the lockstep bound (1 s) has passed.
             assert!(delay < 3.0, "{target}: zero throttle only {delay:.3} s after the failure");
-            let t = Instant::now();
-            while !run_files(&id).is_empty() && t.elapsed() < Duration::from_secs(3) {
-                std::thread::sleep(Duration::from_millis(50));
-            }
-            assert!(run_files(&id).is_empty(), "{target}: shm left: {:?}", run_files(&id));
             let mcap = tmp.path().join("run.mcap");
             if target == "orchestrator" {
                 let r = bench_output(&["recover", tmp.path().to_str().expect("utf8")], LIMIT);

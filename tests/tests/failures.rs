@@ -24,10 +24,13 @@ fn text(b: &[u8]) -> String {
     String::from_utf8_lossy(b).into_owned()
 }
 
+/// A run whose processes and files must all be gone 2 s after the orchestrator's exit (after
+/// an orchestrator's kill -9 the last role to leave removes the files).
 fn start(id: &str, dir: &Path, clock: &str, seconds: &str) -> Watched {
     let f = scenario("hexa-rotor2-fail.toml");
     let (f, dir) = (f.to_str().expect("utf8"), dir.to_str().expect("utf8"));
-    Watched::spawn(bench(["run", f, clock, "--duration-s", seconds, "--run-id", id, "--out", dir]), LIMIT).run(id)
+    let cmd = bench(["run", f, clock, "--duration-s", seconds, "--run-id", id, "--out", dir]);
+    Watched::spawn(cmd, LIMIT).run(id).grace(Duration::from_secs(2))
 }
 
 /// Waits until none of `pids` is alive; false if one still is after `within`.
@@ -40,14 +43,15 @@ fn summary(dir: &Path) -> Value {
 }
 
 /// Starts a run, waits until it flies, sends `sig` to `target` (a role, or "orchestrator"),
-/// and returns the run's exit code, stderr, the time from the signal to its exit, and the
-/// pids of every process it had.
-fn fail_run(tag: &str, clock: &str, target: &str, sig: &str, dir: &Path) -> (Option<i32>, String, Duration, Vec<u32>) {
+/// and returns the run's exit code, stderr and the time from the signal to its exit. The
+/// wait checks that every process of the run and every file of it is gone within 2 s.
+fn fail_run(tag: &str, clock: &str, target: &str, sig: &str, dir: &Path) -> (Option<i32>, String, Duration) {
     let id = run_id(tag);
     // Long enough to be still flying when the signal comes: lockstep runs ≈ 45× real time.
     let child = start(&id, dir, clock, if clock == "--lockstep" { "600" } else { "30" });
-    let mut pids: Vec<u32> = ROLES.iter().map(|r| role_pid(&id, r, REGISTERED)).collect();
-    pids.push(child.pid());
+    for r in ROLES {
+        role_pid(&id, r, REGISTERED);
+    }
     // Well into the flight, past the start-up handshake.
     std::thread::sleep(Duration::from_millis(1500));
     let pid = if target == "orchestrator" { child.pid() } else { role_pid(&id, target, REGISTERED) };
@@ -58,18 +62,7 @@ fn fail_run(tag: &str, clock: &str, target: &str, sig: &str, dir: &Path) -> (Opt
     if sig == "-STOP" {
         let _ = Command::new("kill").args(["-CONT", &pid.to_string()]).status();
     }
-    assert!(
-        all_gone(&pids, Duration::from_secs(2)),
-        "processes left: {:?}",
-        pids.iter().filter(|&&p| alive(p)).collect::<Vec<_>>()
-    );
-    // After an orchestrator's kill -9 the last role to leave removes the run's files.
-    let t = Instant::now();
-    while !run_files(&id).is_empty() && t.elapsed() < Duration::from_secs(2) {
-        std::thread::sleep(Duration::from_millis(20));
-    }
-    assert!(run_files(&id).is_empty(), "shm left: {:?}", run_files(&id));
-    (out.status.code(), text(&out.stderr), took, pids)
+    (out.status.code(), text(&out.stderr), took)
 }
 
 /// The whole matrix: every role × {kill -9, SIGSTOP, SIGTERM} and the orchestrator ×
@@ -90,7 +83,7 @@ fn the_failure_matrix() {
     for (clock, target, sig) in cases {
         let case = format!("{clock} {target} {sig}");
         let tmp = TempDir::new("matrix");
-        let (code, err, took, _) = fail_run("mtx", clock, target, sig, tmp.path());
+        let (code, err, took) = fail_run("mtx", clock, target, sig, tmp.path());
         assert!(took < STOPPED_WITHIN, "{case}: stopped after {took:?}");
         let mcap = tmp.path().join("run.mcap");
         match (target, sig) {
@@ -128,19 +121,14 @@ fn the_roles_die_with_a_killed_orchestrator() {
     let pids: Vec<u32> = ROLES.iter().map(|r| role_pid(&id, r, REGISTERED)).collect();
     std::thread::sleep(Duration::from_millis(2500));
     signal("-9", child.pid());
-    let _ = child.wait();
     // PR_SET_PDEATHSIG: SIGTERM to every role as the orchestrator dies; each stops at once.
     assert!(
         all_gone(&pids, Duration::from_millis(1000)),
         "orphans: {:?}",
         pids.iter().filter(|&&p| alive(p)).collect::<Vec<_>>()
     );
-    // The last role to leave removes the run's shared memory.
-    let t = Instant::now();
-    while !run_files(&id).is_empty() && t.elapsed() < Duration::from_secs(2) {
-        std::thread::sleep(Duration::from_millis(20));
-    }
-    assert!(run_files(&id).is_empty(), "shm left: {:?}", run_files(&id));
+    // And the last role to leave removes the run's shared memory (the wait checks it).
+    let _ = child.wait();
     // The recording lost its summary with its writer; `bench recover` rebuilds it from the
     // chunks flushed every 0.5 s. About 2 s were flown: at most about 1 s may be lost.
     let mcap = tmp.path().join("run.mcap");

@@ -80,10 +80,8 @@ fn stale_verdicts_keep_the_plant_in_its_mode_and_are_counted() {
     let id = run_id("stv");
     // The shipped failure scenario without its s_sign expectations: an invalid verdict has no
     // s, so those (rightly) fail over the stall.
-    let shipped = std::fs::read_to_string(scenario("hexa-rotor2-fail.toml")).expect("scenario");
-    let airframes = hil_tests::repo().join("configs/airframes/");
-    let flight = shipped[..shipped.find("[[expect]]").expect("expectations")]
-        .replace("\"../airframes/", &format!("\"{}", airframes.display()));
+    let shipped = hil_tests::scenario_text("hexa-rotor2-fail.toml");
+    let flight = shipped[..shipped.find("[[expect]]").expect("expectations")].to_owned();
     let f = tmp.path().join("stall.toml");
     let expect = "[[expect]]\nkind = \"switch_within\"\nmode = \"M2\"\nafter_s = 5.0\nwithin_s = 0.5\n\n[[expect]]\nkind = \"no_crash\"\n";
     std::fs::write(&f, flight + expect).expect("write");
@@ -150,12 +148,7 @@ fn every_inject_kind_applies_on_a_running_bench() {
         args.extend_from_slice(a);
         let out = bench_output(&args, LIMIT);
         assert!(out.status.success(), "{a:?}: {}", text(&out.stderr));
-        let cycle: u64 = text(&out.stdout)
-            .rsplit("applies at plant cycle ")
-            .next()
-            .and_then(|c| c.trim().parse().ok())
-            .unwrap_or_else(|| panic!("{a:?}: no cycle in {}", text(&out.stdout)));
-        told.push((cycle, kind));
+        told.push((hil_tests::told_cycle(&out), kind));
         std::thread::sleep(Duration::from_millis(200));
     }
     let noise = bench_output(&["inject", "--run", &id, "esc-noise", "1", "--rpm-sigma", "100"], LIMIT);
@@ -176,10 +169,7 @@ fn every_inject_kind_applies_on_a_running_bench() {
     // Real-time metrics: every cycle ran and was measured, the percentiles are ordered.
     assert_eq!(v["clock"], "Realtime");
     assert_eq!(v["cycles"], 6000);
-    let lat = &v["latency"];
-    assert_eq!(lat["samples"], 6000, "{lat}");
-    let p = ["p50_us", "p99_us", "p999_us", "max_us"].map(|k| lat[k].as_f64().unwrap_or_else(|| panic!("{k}: {lat}")));
-    assert!(p[0] > 0.0 && p.windows(2).all(|w| w[0] <= w[1]), "{lat}");
+    hil_tests::assert_metrics_consistent(&v, 6000);
     let t = &v["plant_timing"];
     assert_eq!(t["cycles"], 6000);
     assert_eq!(t["rate_hz"], 1000);
@@ -190,6 +180,4 @@ fn every_inject_kind_applies_on_a_running_bench() {
     // Real time: the wall clock covers the flight (a run cannot finish early).
     let wall = v["wall_s"].as_f64().expect("wall_s");
     assert!(wall >= 6.0, "6 s of flight in {wall} s of wall time");
-    let rate = v["cycles_per_s"].as_f64().expect("cycles_per_s");
-    assert!((rate - 6000.0 / wall).abs() < 1.0, "cycles_per_s {rate} vs 6000 / {wall}");
 }
