@@ -63,7 +63,9 @@ mod vcan {
     /// silent, every expectation, the zero hold at the end, and the plant's real-time metrics.
     /// At 250 Hz: a UML guest has one CPU for six processes, and at 1 kHz it misses most
     /// deadlines (8,531 late verdicts of 12,000 in one run), so estimates turn stale. For the
-    /// same reason the hang bound is 1 s instead of 100 ms.
+    /// same reason the hang bound is 1 s instead of 100 ms, and an estimate counts as stale
+    /// after 250 ms instead of 50 ms: one CI run saw a 68-ms stall, and its one stale verdict
+    /// (no s, so s_sign fails on it) failed the run.
     #[test]
     fn the_can_scenario_flies_in_real_time() {
         if !vcan() {
@@ -75,7 +77,7 @@ mod vcan {
             tmp.path(),
             "hexa-rotor2-fail-can.toml",
             "can-250.toml",
-            &[("rate_hz = 1000", "rate_hz = 250")],
+            &[("rate_hz = 1000", "rate_hz = 250"), ("[observer]", "[monitor]\nstale_after_s = 0.25\n\n[observer]")],
         );
         let dir = tmp.path().join("run");
         let args = ["run", f.to_str().expect("utf8"), "--realtime", "--hang-ms", "1000", "--json", "--out"];
@@ -191,7 +193,8 @@ mod vcan {
             assert!(ok.success());
             let out = child.wait();
             if sig == "-STOP" {
-                let _ = Command::new("kill").args(["-CONT", &pid.to_string()]).status();
+                // Usually already gone (the run killed it): that is not an error.
+                let _ = Command::new("kill").args(["-CONT", &pid.to_string()]).stderr(std::process::Stdio::null()).status();
             }
             // The wait checked every process of the run gone (the bridge after its zero hold)
             // and every file of it, within 3 s.
