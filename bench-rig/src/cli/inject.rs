@@ -173,10 +173,11 @@ fn user_name(uid: u32) -> String {
         .unwrap_or_else(|| format!("uid {uid}"))
 }
 
-pub fn inject(args: &InjectArgs) -> Result<ExitCode, CliError> {
+/// The running bench `run` names, or the only one running.
+pub fn pick_run(run: Option<&str>) -> Result<RunEntry, CliError> {
     let runs = running()?;
-    let entry = match &args.run {
-        Some(id) => runs.iter().find(|r| &r.run_id == id).cloned().ok_or_else(|| {
+    Ok(match run {
+        Some(id) => runs.iter().find(|r| r.run_id == id).cloned().ok_or_else(|| {
             CliError::usage(anyhow::anyhow!("no running bench with run id `{id}` (see `bench list`)"))
         })?,
         None => match runs.as_slice() {
@@ -191,25 +192,33 @@ pub fn inject(args: &InjectArgs) -> Result<ExitCode, CliError> {
                 )));
             }
         },
-    };
+    })
+}
+
+pub fn inject(args: &InjectArgs) -> Result<ExitCode, CliError> {
+    let entry = pick_run(args.run.as_deref())?;
     let kind = args.fault.kind();
-    validate_fault(&kind, entry.n_rotors).map_err(|(field, msg)| {
-        CliError::usage(anyhow::anyhow!("{field}: {msg} (run {} has {} rotors)", entry.run_id, entry.n_rotors))
-    })?;
-    if matches!(kind, FaultKind::EscNoise { .. }) && !entry.can {
-        return Err(CliError::usage(anyhow::anyhow!(
-            "esc-noise: run {} has no [can] table, so no ESC to make noisy",
-            entry.run_id
-        )));
-    }
+    validate(&entry, &kind).map_err(CliError::usage)?;
     let cycle = send(&entry.run_id, &kind)?;
     println!("run {}: {kind:?} applies at plant cycle {cycle}", entry.run_id);
     Ok(ExitCode::SUCCESS)
 }
 
+/// The checks a scenario file's fault gets, against the running bench: the same for
+/// `bench inject`, the console's keys and a Foxglove client.
+pub fn validate(entry: &RunEntry, kind: &FaultKind) -> anyhow::Result<()> {
+    validate_fault(kind, entry.n_rotors)
+        .map_err(|(field, msg)| anyhow::anyhow!("{field}: {msg} (run {} has {} rotors)", entry.run_id, entry.n_rotors))?;
+    if matches!(kind, FaultKind::EscNoise { .. }) && !entry.can {
+        bail!("esc-noise: run {} has no [can] table, so no ESC to make noisy", entry.run_id);
+    }
+    Ok(())
+}
+
 /// Send the command and wait until the fault injector has stamped it with a cycle: the
 /// publisher must outlive the delivery, and the operator learns when the fault lands.
-fn send(run_id: &str, kind: &FaultKind) -> anyhow::Result<u64> {
+/// Validate `kind` against the run first ([`validate_fault`]).
+pub fn send(run_id: &str, kind: &FaultKind) -> anyhow::Result<u64> {
     let b = BusConfig::for_run(run_id)?;
     let node = RoleNode::create(&b, Role::Operator)?;
     let stamped = node.subscriber::<FaultCommand>(SubscriberOptions::default())?;

@@ -124,6 +124,9 @@ pub struct RunEntry {
     pub run_id: String,
     pub pid: u32,
     pub scenario: String,
+    /// The scenario file (absolute), so an onlooker knows the airframe and thresholds.
+    #[serde(default)]
+    pub scenario_path: PathBuf,
     pub out: PathBuf,
     pub n_rotors: usize,
     pub roles: Vec<(String, u32)>,
@@ -371,6 +374,7 @@ fn orchestrate(
         },
     };
     let mut recorder = Recorder::create(&out.join("run.mcap"))?;
+    let mut live = Live::create(&node)?;
 
     let exe = std::env::current_exe().context("cannot find the bench executable to start the roles")?;
     let scenario_abs = std::fs::canonicalize(path).with_context(|| format!("{}", path.display()))?;
@@ -422,6 +426,7 @@ fn orchestrate(
         run_id: run_id.clone(),
         pid: std::process::id(),
         scenario: s.name.clone(),
+        scenario_path: scenario_abs.clone(),
         out: out.to_path_buf(),
         n_rotors: s.airframe.n_rotors(),
         can: s.can.is_some(),
@@ -444,11 +449,11 @@ fn orchestrate(
         Clock::Realtime => 100,
         Clock::Lockstep => 1000,
     }));
-    let result = supervise(s, &roles, &control, &mut procs, &taps, &mut recorder, hang);
+    let result = supervise(s, &roles, &control, &mut procs, &taps, &mut recorder, &mut live, hang);
     terminate(&mut procs);
     let messages = recorder.finish();
     std::fs::remove_file(&reg_file).ok();
-    drop((taps, control));
+    drop((taps, control, live));
     drop(node);
     bus::cleanup_dead_nodes(&b).ok();
     if let Err(e) = bus::remove_run_files(&b) {
@@ -485,6 +490,29 @@ fn wait_arg(w: bus::WaitStrategy) -> String {
 
 type Outcome = (Summariser, Contact, u64, Latency, f64);
 
+/// Live copies of everything recorded, for onlookers ([`bus::LivePublisher`]).
+struct Live {
+    plant: bus::LivePublisher<PlantSample>,
+    estimate: bus::LivePublisher<DisturbanceEstimate>,
+    verdict: bus::LivePublisher<SafetyVerdict>,
+    fault: bus::LivePublisher<FaultCommand>,
+    esc_command: bus::LivePublisher<EscCommand>,
+    esc_telemetry: bus::LivePublisher<EscTelemetry>,
+}
+
+impl Live {
+    fn create(node: &RoleNode) -> Result<Self, bus::PortError> {
+        Ok(Live {
+            plant: bus::LivePublisher::create(node)?,
+            estimate: bus::LivePublisher::create(node)?,
+            verdict: bus::LivePublisher::create(node)?,
+            fault: bus::LivePublisher::create(node)?,
+            esc_command: bus::LivePublisher::create(node)?,
+            esc_telemetry: bus::LivePublisher::create(node)?,
+        })
+    }
+}
+
 /// The orchestrator's subscriptions: everything it records.
 struct Taps {
     plant: bus::TopicSubscriber<PlantSample>,
@@ -502,6 +530,7 @@ fn supervise(
     procs: &mut [RoleProc],
     taps: &Taps,
     rec: &mut Recorder,
+    live: &mut Live,
     hang: Duration,
 ) -> anyhow::Result<(Outcome, Ending)> {
     let check_children = |procs: &mut [RoleProc]| -> anyhow::Result<()> {
@@ -540,6 +569,7 @@ fn supervise(
         let mut got = false;
         while let Some(p) = taps.plant.try_recv()? {
             rec.plant(&p)?;
+            live.plant.publish(&p)?;
             plant_k = Some(p.header.cycle);
             final_seen |= p.header.is_final();
             pending.push_back(p);
@@ -547,25 +577,30 @@ fn supervise(
         }
         while let Some(e) = taps.estimate.try_recv()? {
             rec.estimate(&e)?;
+            live.estimate.publish(&e)?;
             estimate_k = Some(e.header.cycle);
             got = true;
         }
         while let Some(f) = taps.fault.try_recv()? {
             rec.fault(&f)?;
+            live.fault.publish(&f)?;
         }
         if let Some((cmd, tel)) = &taps.esc {
             while let Some(c) = cmd.try_recv()? {
                 rec.esc_command(&c)?;
+                live.esc_command.publish(&c)?;
                 final_seen |= c.header.is_final();
                 got = true;
             }
             while let Some(t) = tel.try_recv()? {
                 rec.esc_telemetry(&t)?;
+                live.esc_telemetry.publish(&t)?;
                 got = true;
             }
         }
         while let Some(v) = taps.verdict.try_recv()? {
             rec.verdict(&v)?;
+            live.verdict.publish(&v)?;
             verdict_k = Some(v.header.cycle);
             verdicts.push_back(v);
             got = true;

@@ -49,10 +49,14 @@ pub enum Role {
     Operator = 9,
     /// Benchmarks and tests.
     Tool = 10,
+    /// `bench watch`: the live console.
+    Watcher = 11,
+    /// The Foxglove WebSocket server of `bench run --foxglove`.
+    Foxglove = 12,
 }
 
 impl Role {
-    pub const ALL: [Role; 10] = [
+    pub const ALL: [Role; 12] = [
         Role::Orchestrator,
         Role::Plant,
         Role::Observer,
@@ -63,6 +67,8 @@ impl Role {
         Role::Recorder,
         Role::Operator,
         Role::Tool,
+        Role::Watcher,
+        Role::Foxglove,
     ];
 
     /// Name used for the iceoryx2 node and in logs.
@@ -78,6 +84,8 @@ impl Role {
             Role::Recorder => "recorder",
             Role::Operator => "operator",
             Role::Tool => "tool",
+            Role::Watcher => "watcher",
+            Role::Foxglove => "foxglove",
         }
     }
 
