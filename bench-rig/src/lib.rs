@@ -4,10 +4,12 @@
 //!   threshold, budgets, inject/list);
 //! - [`run`]: the orchestrator (`bench run`), the MCAP recorder and the report;
 //! - [`roles`]: one thin file per role over one [`roles::RoleContext`];
-//! - [`can`]: the DroneCAN codec, the bridge and its interlocks, esc-sim, SocketCAN io.
+//! - [`can`]: the DroneCAN codec, the bridge and its interlocks, esc-sim, SocketCAN io;
+//! - [`live`]: onlookers of a running bench (the Foxglove server).
 
 pub mod can;
 pub mod cli;
+pub mod live;
 pub mod roles;
 pub mod run;
 

@@ -10,6 +10,8 @@ use std::time::{Duration, Instant};
 
 pub use hil_harness::testkit::*;
 
+pub mod foxglove;
+
 /// The `bench` binary cargo built next to this test (`cargo test --workspace` builds it).
 pub fn bench_exe() -> PathBuf {
     let exe = std::env::current_exe().expect("test exe");

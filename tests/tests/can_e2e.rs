@@ -194,7 +194,8 @@ mod vcan {
             let out = child.wait();
             if sig == "-STOP" {
                 // Usually already gone (the run killed it): that is not an error.
-                let _ = Command::new("kill").args(["-CONT", &pid.to_string()]).stderr(std::process::Stdio::null()).status();
+                let _ =
+                    Command::new("kill").args(["-CONT", &pid.to_string()]).stderr(std::process::Stdio::null()).status();
             }
             // The wait checked every process of the run gone (the bridge after its zero hold)
             // and every file of it, within 3 s.

@@ -207,8 +207,9 @@ pub fn inject(args: &InjectArgs) -> Result<ExitCode, CliError> {
 /// The checks a scenario file's fault gets, against the running bench: the same for
 /// `bench inject`, the console's keys and a Foxglove client.
 pub fn validate(entry: &RunEntry, kind: &FaultKind) -> anyhow::Result<()> {
-    validate_fault(kind, entry.n_rotors)
-        .map_err(|(field, msg)| anyhow::anyhow!("{field}: {msg} (run {} has {} rotors)", entry.run_id, entry.n_rotors))?;
+    validate_fault(kind, entry.n_rotors).map_err(|(field, msg)| {
+        anyhow::anyhow!("{field}: {msg} (run {} has {} rotors)", entry.run_id, entry.n_rotors)
+    })?;
     if matches!(kind, FaultKind::EscNoise { .. }) && !entry.can {
         bail!("esc-noise: run {} has no [can] table, so no ESC to make noisy", entry.run_id);
     }

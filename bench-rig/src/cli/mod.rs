@@ -55,6 +55,9 @@ pub enum Command {
     CanBridge(crate::can::bridge::CanBridgeArgs),
     /// Virtual DroneCAN ESCs on a CAN interface (started by `bench run` for `[can.esc_sim]`).
     EscSim(crate::can::esc_sim::EscSimArgs),
+    /// Serve a running bench to the Foxglove app over WebSocket (live plots, 3D, fault
+    /// injection); `bench run --foxglove` starts it with the run.
+    Foxglove(crate::live::foxglove::FoxgloveArgs),
 }
 
 #[derive(Debug, clap::Args)]
@@ -156,6 +159,7 @@ fn dispatch(cli: Cli) -> Result<ExitCode, CliError> {
         Command::Threshold(args) => threshold::run(&args),
         Command::CanBridge(args) => Ok(crate::can::bridge::can_bridge(&args)?),
         Command::EscSim(args) => Ok(crate::can::esc_sim::esc_sim(&args)?),
+        Command::Foxglove(args) => crate::live::foxglove::run(&args),
     }
 }
 

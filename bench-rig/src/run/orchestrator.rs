@@ -67,6 +67,10 @@ pub struct RunArgs {
     /// or yield only, since a FIFO spinner would starve its peers on a shared core.
     #[arg(long, value_name = "PRIO", value_parser = clap::value_parser!(u8).range(1..=99))]
     pub rt_priority: Option<u8>,
+    /// Serve the run to the Foxglove app over WebSocket (`bench foxglove`) on ADDR
+    /// (default 127.0.0.1:8765, loopback only; 0.0.0.0:8765 opens it to the network).
+    #[arg(long, value_name = "ADDR", num_args = 0..=1, default_missing_value = crate::live::foxglove::DEFAULT_LISTEN)]
+    pub foxglove: Option<String>,
     /// A role that makes no progress this long is hung: the run stops and exits 1.
     /// Default: 100 ms in real time, 1000 ms in lockstep.
     #[arg(long, value_name = "MS", value_parser = clap::value_parser!(u64).range(1..=600_000))]
@@ -128,6 +132,9 @@ pub struct RunEntry {
     #[serde(default)]
     pub scenario_path: PathBuf,
     pub out: PathBuf,
+    /// When the run started, ns since the Unix epoch: live log time is this + simulated time.
+    #[serde(default)]
+    pub started_utc_ns: u64,
     pub n_rotors: usize,
     pub roles: Vec<(String, u32)>,
     /// The run has a `[can]` table (ESC faults apply).
@@ -166,6 +173,66 @@ struct RoleProc {
     status: Option<ExitStatus>,
     /// Since when /proc says the process is stopped (SIGSTOP, a debugger).
     stopped_since: Option<Instant>,
+}
+
+/// A process that only watches the run (the Foxglove server): it reads the live tap, so it
+/// cannot slow the run, and its death or stall does not stop the run either; it is named
+/// on stderr, and stopped with the run.
+struct Onlooker {
+    name: &'static str,
+    child: Child,
+    status: Option<ExitStatus>,
+    stopped_noted: bool,
+    last_check: Instant,
+}
+
+impl Onlooker {
+    /// Starts `c` as an onlooker: its stdout goes to our stderr, so `--json` stays JSON.
+    fn spawn(name: &'static str, mut c: Command) -> anyhow::Result<Self> {
+        use std::os::fd::AsFd;
+        let err = std::io::stderr().as_fd().try_clone_to_owned().context("duplicating stderr")?;
+        c.stdin(Stdio::null())
+            .stdout(Stdio::from(err))
+            .env(crate::roles::PARENT_PID_ENV, std::process::id().to_string());
+        let child = c.spawn().with_context(|| format!("starting {name}"))?;
+        Ok(Onlooker { name, child, status: None, stopped_noted: false, last_check: Instant::now() })
+    }
+
+    /// Notes once that it exited or is stopped; the run goes on either way.
+    fn check(&mut self) {
+        if self.status.is_some() || self.last_check.elapsed() < Duration::from_millis(100) {
+            return;
+        }
+        self.last_check = Instant::now();
+        if let Ok(Some(st)) = self.child.try_wait() {
+            eprintln!("{} (pid {}) exited ({}); the run goes on without it", self.name, self.child.id(), describe(&st));
+            self.status = Some(st);
+        } else if is_stopped(self.child.id()) && !self.stopped_noted {
+            eprintln!("{} (pid {}) is stopped (SIGSTOP); the run goes on without it", self.name, self.child.id());
+            self.stopped_noted = true;
+        }
+    }
+
+    /// SIGTERM (and SIGCONT, should it be stopped), then SIGKILL after a grace.
+    fn stop(&mut self) {
+        if self.status.is_some() {
+            return;
+        }
+        if let Some(pid) = rustix::process::Pid::from_raw(self.child.id() as i32) {
+            let _ = rustix::process::kill_process(pid, rustix::process::Signal::TERM);
+            let _ = rustix::process::kill_process(pid, rustix::process::Signal::CONT);
+        }
+        let start = Instant::now();
+        while start.elapsed() < Duration::from_secs(2) {
+            if let Ok(Some(st)) = self.child.try_wait() {
+                self.status = Some(st);
+                return;
+            }
+            std::thread::sleep(Duration::from_millis(5));
+        }
+        let _ = self.child.kill();
+        self.status = self.child.wait().ok();
+    }
 }
 
 /// True when /proc/PID/stat says the process is stopped (state T or t).
@@ -281,6 +348,13 @@ pub fn run(args: &RunArgs) -> Result<ExitCode, CliError> {
         // A missing or down interface is bad input: say so before any role starts.
         crate::can::io::check_interface(&can.iface)
             .map_err(|e| CliError::usage(anyhow::anyhow!("{}: [can] iface: {e}", path.display())))?;
+    }
+    if let Some(addr) = &args.foxglove {
+        let a = crate::live::foxglove::parse_listen(addr)
+            .map_err(|e| CliError::usage(anyhow::anyhow!("--foxglove {e}")))?;
+        // Taken ports fail here, before any role starts, not in the onlooker later.
+        std::net::TcpListener::bind(a)
+            .map_err(|e| CliError::usage(anyhow::anyhow!("--foxglove {addr}: cannot listen there: {e}")))?;
     }
     let cpu = match args.cpu.as_deref() {
         None => Some(std::thread::available_parallelism().map_or(1, |n| n.get()) - 1),
@@ -428,6 +502,9 @@ fn orchestrate(
         scenario: s.name.clone(),
         scenario_path: scenario_abs.clone(),
         out: out.to_path_buf(),
+        started_utc_ns: std::time::SystemTime::now()
+            .duration_since(std::time::UNIX_EPOCH)
+            .map_or(0, |d| d.as_nanos() as u64),
         n_rotors: s.airframe.n_rotors(),
         can: s.can.is_some(),
         roles: procs.iter().map(|p| (p.role.as_str().to_string(), p.child.id())).collect(),
@@ -435,22 +512,29 @@ fn orchestrate(
     let reg = registry_dir();
     std::fs::create_dir_all(&reg).ok();
     let reg_file = reg.join(format!("{run_id}.json"));
-    // Owner-only like the run's shared memory: another user learns nothing of the run.
-    {
-        use std::io::Write;
-        use std::os::unix::fs::OpenOptionsExt;
-        let f = std::fs::OpenOptions::new().write(true).create(true).truncate(true).mode(0o600).open(&reg_file);
-        if let Ok(mut f) = f {
-            f.write_all(&serde_json::to_vec_pretty(&entry)?).ok();
-        }
+    let mut entry = entry;
+    register(&reg_file, &entry)?;
+    // Onlookers find the run in the registry, then join its entry.
+    let mut onlookers = Vec::new();
+    if let Some(addr) = &args.foxglove {
+        let mut c = Command::new(&exe);
+        c.args(["foxglove", "--run", &run_id, "--listen", addr]);
+        onlookers.push(Onlooker::spawn("foxglove", c)?);
     }
-
+    if !onlookers.is_empty() {
+        entry.roles.extend(onlookers.iter().map(|o| (o.name.to_string(), o.child.id())));
+        register(&reg_file, &entry)?;
+    }
     let hang = Duration::from_millis(args.hang_ms.unwrap_or(match clock {
         Clock::Realtime => 100,
         Clock::Lockstep => 1000,
     }));
-    let result = supervise(s, &roles, &control, &mut procs, &taps, &mut recorder, &mut live, hang);
+    let mut capture = Capture { taps: &taps, rec: &mut recorder, live: &mut live };
+    let result = supervise(s, &roles, &control, &mut procs, &mut onlookers, &mut capture, hang);
     terminate(&mut procs);
+    for o in &mut onlookers {
+        o.stop();
+    }
     let messages = recorder.finish();
     std::fs::remove_file(&reg_file).ok();
     drop((taps, control, live));
@@ -477,6 +561,21 @@ fn orchestrate(
         ended,
     };
     Ok((r, ending))
+}
+
+/// Writes the run's registry entry, owner-only like the run's shared memory: another user
+/// learns nothing of the run. Renamed into place, so a reader never sees half of it.
+fn register(file: &Path, entry: &RunEntry) -> anyhow::Result<()> {
+    use std::io::Write;
+    use std::os::unix::fs::OpenOptionsExt;
+    let tmp = file.with_extension("json.new");
+    let f = std::fs::OpenOptions::new().write(true).create(true).truncate(true).mode(0o600).open(&tmp);
+    if let Ok(mut f) = f
+        && f.write_all(&serde_json::to_vec_pretty(entry)?).is_ok()
+    {
+        std::fs::rename(&tmp, file).ok();
+    }
+    Ok(())
 }
 
 fn wait_arg(w: bus::WaitStrategy) -> String {
@@ -513,6 +612,41 @@ impl Live {
     }
 }
 
+/// The orchestrator's taps, and where every tapped sample goes: the recording, then the
+/// live tap.
+struct Capture<'a> {
+    taps: &'a Taps,
+    rec: &'a mut Recorder,
+    live: &'a mut Live,
+}
+
+impl Capture<'_> {
+    fn plant(&mut self, s: &PlantSample) -> anyhow::Result<()> {
+        self.rec.plant(s)?;
+        Ok(self.live.plant.publish(s)?)
+    }
+    fn estimate(&mut self, s: &DisturbanceEstimate) -> anyhow::Result<()> {
+        self.rec.estimate(s)?;
+        Ok(self.live.estimate.publish(s)?)
+    }
+    fn verdict(&mut self, s: &SafetyVerdict) -> anyhow::Result<()> {
+        self.rec.verdict(s)?;
+        Ok(self.live.verdict.publish(s)?)
+    }
+    fn fault(&mut self, s: &FaultCommand) -> anyhow::Result<()> {
+        self.rec.fault(s)?;
+        Ok(self.live.fault.publish(s)?)
+    }
+    fn esc_command(&mut self, s: &EscCommand) -> anyhow::Result<()> {
+        self.rec.esc_command(s)?;
+        Ok(self.live.esc_command.publish(s)?)
+    }
+    fn esc_telemetry(&mut self, s: &EscTelemetry) -> anyhow::Result<()> {
+        self.rec.esc_telemetry(s)?;
+        Ok(self.live.esc_telemetry.publish(s)?)
+    }
+}
+
 /// The orchestrator's subscriptions: everything it records.
 struct Taps {
     plant: bus::TopicSubscriber<PlantSample>,
@@ -528,9 +662,8 @@ fn supervise(
     roles: &[Role],
     control: &bus::ControlChannel,
     procs: &mut [RoleProc],
-    taps: &Taps,
-    rec: &mut Recorder,
-    live: &mut Live,
+    onlookers: &mut [Onlooker],
+    cap: &mut Capture,
     hang: Duration,
 ) -> anyhow::Result<(Outcome, Ending)> {
     let check_children = |procs: &mut [RoleProc]| -> anyhow::Result<()> {
@@ -567,40 +700,34 @@ fn supervise(
     let mut early_exit: Option<String> = None;
     let ending = loop {
         let mut got = false;
-        while let Some(p) = taps.plant.try_recv()? {
-            rec.plant(&p)?;
-            live.plant.publish(&p)?;
+        while let Some(p) = cap.taps.plant.try_recv()? {
+            cap.plant(&p)?;
             plant_k = Some(p.header.cycle);
             final_seen |= p.header.is_final();
             pending.push_back(p);
             got = true;
         }
-        while let Some(e) = taps.estimate.try_recv()? {
-            rec.estimate(&e)?;
-            live.estimate.publish(&e)?;
+        while let Some(e) = cap.taps.estimate.try_recv()? {
+            cap.estimate(&e)?;
             estimate_k = Some(e.header.cycle);
             got = true;
         }
-        while let Some(f) = taps.fault.try_recv()? {
-            rec.fault(&f)?;
-            live.fault.publish(&f)?;
+        while let Some(f) = cap.taps.fault.try_recv()? {
+            cap.fault(&f)?;
         }
-        if let Some((cmd, tel)) = &taps.esc {
+        if let Some((cmd, tel)) = &cap.taps.esc {
             while let Some(c) = cmd.try_recv()? {
-                rec.esc_command(&c)?;
-                live.esc_command.publish(&c)?;
+                cap.esc_command(&c)?;
                 final_seen |= c.header.is_final();
                 got = true;
             }
             while let Some(t) = tel.try_recv()? {
-                rec.esc_telemetry(&t)?;
-                live.esc_telemetry.publish(&t)?;
+                cap.esc_telemetry(&t)?;
                 got = true;
             }
         }
-        while let Some(v) = taps.verdict.try_recv()? {
-            rec.verdict(&v)?;
-            live.verdict.publish(&v)?;
+        while let Some(v) = cap.taps.verdict.try_recv()? {
+            cap.verdict(&v)?;
             verdict_k = Some(v.header.cycle);
             verdicts.push_back(v);
             got = true;
@@ -628,9 +755,14 @@ fn supervise(
         if done {
             break Ending::Completed;
         }
-        for sub in [taps.plant.listener(), taps.estimate.listener(), taps.verdict.listener(), taps.fault.listener()]
-            .into_iter()
-            .chain(taps.esc.iter().flat_map(|(c, t)| [c.listener(), t.listener()]))
+        for sub in [
+            cap.taps.plant.listener(),
+            cap.taps.estimate.listener(),
+            cap.taps.verdict.listener(),
+            cap.taps.fault.listener(),
+        ]
+        .into_iter()
+        .chain(cap.taps.esc.iter().flat_map(|(c, t)| [c.listener(), t.listener()]))
         {
             let _ = sub.try_wait(|_| {});
         }
@@ -653,6 +785,9 @@ fn supervise(
         }
         if let Some(f) = failed {
             break Ending::Failed(f);
+        }
+        for o in onlookers.iter_mut() {
+            o.check();
         }
         let now = Instant::now();
         if got || early_exit.is_some() {

@@ -20,7 +20,7 @@ use serde_json::{Value, json};
 pub const TOPICS: [&str; 6] = ["/plant", "/estimate", "/verdict", "/fault", "/esc/command", "/esc/telemetry"];
 
 /// JSON Schema of a serialised sample, derived from its shape.
-fn schema_of(v: &Value) -> Value {
+pub(crate) fn schema_of(v: &Value) -> Value {
     match v {
         Value::Object(m) => {
             let props: serde_json::Map<String, Value> = m.iter().map(|(k, v)| (k.clone(), schema_of(v))).collect();

@@ -1,0 +1,175 @@
+//! `bench run --foxglove`: a real WebSocket client speaking the Foxglove protocol receives
+//! the run live at its rate, injects a fault that changes the outcome, and has malformed
+//! publishes refused while the run goes on; the server is an onlooker that may die or stall
+//! without touching the run, and dies with its orchestrator.
+
+use std::time::{Duration, Instant};
+
+use hil_tests::foxglove::{FoxgloveClient, free_port};
+use hil_tests::{TempDir, Watched, alive, bench, edited_scenario, role_pid, run_id, scenario, signal};
+use serde_json::Value;
+
+const LIMIT: Duration = Duration::from_secs(120);
+const REGISTERED: Duration = Duration::from_secs(20);
+/// One real-time run at a time (2 cores).
+static REALTIME: std::sync::Mutex<()> = std::sync::Mutex::new(());
+
+fn text(b: &[u8]) -> String {
+    String::from_utf8_lossy(b).into_owned()
+}
+
+#[test]
+fn a_foxglove_client_follows_the_run_and_its_fault_changes_the_outcome() {
+    let _one = REALTIME.lock().unwrap_or_else(|e| e.into_inner());
+    let tmp = TempDir::new("fox");
+    let id = run_id("fox");
+    // hexa-rotor2-fail with its failure made a no-op: only the client's fault can fail rotor 2.
+    let f = edited_scenario(
+        tmp.path(),
+        "hexa-rotor2-fail.toml",
+        "healthy.toml",
+        &[("efficiency = 0.0", "efficiency = 1.0")],
+    );
+    let addr = format!("127.0.0.1:{}", free_port());
+    let dir = tmp.path().join("run");
+    let (f, d) = (f.to_str().expect("utf8"), dir.to_str().expect("utf8"));
+    let args =
+        ["run", f, "--realtime", "--duration-s", "9", "--json", "--run-id", &id, "--out", d, "--foxglove", &addr];
+    let child = Watched::spawn(bench(args), LIMIT).run(&id);
+    let mut c = FoxgloveClient::connect(&addr, Duration::from_secs(20));
+    assert!(
+        c.server_info["capabilities"].as_array().expect("caps").iter().any(|x| x == "clientPublish"),
+        "{}",
+        c.server_info
+    );
+    c.subscribe("/verdict", Duration::from_secs(5));
+    c.subscribe("/plant", Duration::from_secs(5));
+
+    // At the run rate (1 kHz): count 2 s of verdicts, once the run flies.
+    let mut verdicts = 0u64;
+    let mut offsets = Vec::new();
+    let t0 = Instant::now();
+    c.until(Duration::from_secs(2), |_, r| {
+        if let Some(r) = r.filter(|r| r.topic == "/verdict") {
+            verdicts += 1;
+            let v: Value = serde_json::from_slice(&r.payload).expect("verdict JSON");
+            offsets.push(r.log_time_ns as i128 - v["header"]["t_sim_ns"].as_i64().expect("t_sim") as i128);
+        }
+        false
+    });
+    let rate = verdicts as f64 / t0.elapsed().as_secs_f64();
+    assert!(rate > 800.0, "{verdicts} verdicts in 2 s: {rate:.0}/s, the run is at 1000/s");
+    // Log time is the run's start (UTC) plus simulated time: one offset, near now.
+    offsets.dedup();
+    assert_eq!(offsets.len(), 1, "log time − sim time varies: {:?}", &offsets[..offsets.len().min(5)]);
+    let now = std::time::SystemTime::now().duration_since(std::time::UNIX_EPOCH).expect("clock").as_nanos() as i128;
+    assert!((now - offsets[0]).abs() < 60_000_000_000, "run start {} ns is not within a minute of now", offsets[0]);
+
+    // Malformed and invalid faults are refused with a status, and never applied.
+    c.advertise(1, "/inject", "json");
+    c.publish(1, b"not json");
+    c.publish(1, br#"{"kind":"rotor","rotor":9,"efficiency":0.0}"#);
+    c.publish(1, br#"{"kind":"rotor","rotor":2,"efficiency":0.0,"extra":1}"#);
+    let refused = |c: &FoxgloveClient| c.statuses.iter().filter(|(l, m)| *l == 2 && m.contains("refused")).count();
+    assert!(c.until(Duration::from_secs(10), |c, _| refused(c) >= 3), "statuses: {:?}", c.statuses);
+    assert!(c.statuses.iter().any(|(_, m)| m.contains("rotor") && m.contains("6 rotors")), "{:?}", c.statuses);
+
+    // A real fault: rotor 2 fails, and the client sees the monitor switch to M2 live.
+    c.publish(1, br#"{"kind":"rotor","rotor":2,"efficiency":0.0}"#);
+    let mut cycle = None;
+    let mut m2_at = None;
+    let seen = c.until(Duration::from_secs(5), |c, r| {
+        if cycle.is_none() {
+            cycle = c.statuses.iter().find_map(|(_, m)| {
+                m.split("applies at plant cycle ").nth(1).and_then(|n| n.trim().parse::<u64>().ok())
+            });
+        }
+        if let Some(r) = r.filter(|r| r.topic == "/plant") {
+            let p: Value = serde_json::from_slice(&r.payload).expect("plant JSON");
+            if p["mode"] == 2 {
+                m2_at.get_or_insert(p["header"]["cycle"].as_u64().expect("cycle"));
+            }
+        }
+        cycle.is_some() && m2_at.is_some()
+    });
+    assert!(seen, "applied at {cycle:?}, M2 seen at {m2_at:?}; statuses {:?}", c.statuses);
+    let (cycle, m2_at) = (cycle.expect("cycle"), m2_at.expect("m2"));
+    assert!(m2_at > cycle && m2_at < cycle + 500, "fault at cycle {cycle}, M2 at {m2_at}");
+
+    let out = child.wait();
+    assert!(matches!(out.status.code(), Some(0 | 1)), "{}", text(&out.stderr));
+    let v: Value = serde_json::from_slice(&out.stdout).expect("--json stays JSON with the server's output on stderr");
+    assert_eq!(v["ended"], "completed", "{v}");
+    assert_eq!(v["mode_switches"][0]["to"], "M2", "{v}");
+    let applied = v["plant_timing"]["faults_applied"].as_array().expect("faults");
+    assert!(applied.iter().any(|a| a[0] == cycle && a[1].as_str().is_some_and(|k| k.contains("rotor: 2"))), "{v}");
+    assert!(
+        !applied.iter().any(|a| a[1].as_str().is_some_and(|k| k.contains("rotor: 9"))),
+        "a refused fault was applied: {v}"
+    );
+    let err = text(&out.stderr);
+    assert!(err.contains("3 client faults refused"), "{err}");
+}
+
+/// The server may be killed, stopped or terminated mid-run: the run completes, passes, and
+/// names what happened; no process or file of the run is left (the wait checks that).
+#[test]
+fn the_foxglove_server_dying_or_stalling_leaves_the_run_flying() {
+    let _one = REALTIME.lock().unwrap_or_else(|e| e.into_inner());
+    for (sig, said) in
+        [("-9", "exited (killed by signal 9)"), ("-STOP", "is stopped (SIGSTOP)"), ("-TERM", "exited (exit status 0)")]
+    {
+        let tmp = TempDir::new("foxsig");
+        let id = run_id("foxsig");
+        let f = scenario("hexa-rotor2-fail.toml");
+        let addr = format!("127.0.0.1:{}", free_port());
+        let (f, d) = (f.to_str().expect("utf8"), tmp.path().to_str().expect("utf8"));
+        let args =
+            ["run", f, "--realtime", "--duration-s", "7", "--json", "--run-id", &id, "--out", d, "--foxglove", &addr];
+        let child = Watched::spawn(bench(args), LIMIT).run(&id);
+        let pid = role_pid(&id, "foxglove", REGISTERED);
+        let mut c = FoxgloveClient::connect(&addr, Duration::from_secs(20));
+        c.subscribe("/verdict", Duration::from_secs(5));
+        assert!(c.until(Duration::from_secs(5), |_, r| r.is_some()), "{sig}: no data before the signal");
+        signal(sig, pid);
+        let out = child.wait();
+        let err = text(&out.stderr);
+        assert!(out.status.success(), "{sig}: {err}");
+        let v: Value = serde_json::from_slice(&out.stdout).expect("json");
+        assert_eq!(v["ended"], "completed", "{sig}: {v}");
+        assert_eq!(v["plant_timing"]["cycles"], 7000, "{sig}: {v}");
+        assert!(err.contains(&format!("foxglove (pid {pid}) {said}; the run goes on")), "{sig}: {err}");
+        assert!(!alive(pid), "{sig}: the server outlived its run");
+    }
+}
+
+#[test]
+fn the_foxglove_server_dies_with_a_killed_orchestrator() {
+    let _one = REALTIME.lock().unwrap_or_else(|e| e.into_inner());
+    let tmp = TempDir::new("foxk9");
+    let id = run_id("foxk9");
+    let f = scenario("hexa-rotor2-fail.toml");
+    let addr = format!("127.0.0.1:{}", free_port());
+    let (f, d) = (f.to_str().expect("utf8"), tmp.path().to_str().expect("utf8"));
+    let args = ["run", f, "--realtime", "--duration-s", "30", "--run-id", &id, "--out", d, "--foxglove", &addr];
+    let child = Watched::spawn(bench(args), LIMIT).run(&id).grace(Duration::from_secs(2));
+    let pid = role_pid(&id, "foxglove", REGISTERED);
+    let _c = FoxgloveClient::connect(&addr, Duration::from_secs(20));
+    signal("-9", child.pid());
+    assert!(hil_tests::wait_until(Duration::from_secs(1), || !alive(pid)), "the server outlived its orchestrator");
+    // The wait checks that no process and no file of the run is left.
+    let _ = child.wait();
+}
+
+#[test]
+fn a_taken_or_bad_foxglove_address_is_refused_before_the_run_starts() {
+    let taken = std::net::TcpListener::bind("127.0.0.1:0").expect("bind");
+    let addr = taken.local_addr().expect("addr").to_string();
+    for (arg, said) in [(addr.as_str(), "cannot listen there"), ("localhost:80x", "is not HOST:PORT")] {
+        let id = run_id("foxbad");
+        let out = Watched::spawn(bench(["run", "--run-id", &id, "--foxglove", arg]), LIMIT).run(&id).wait();
+        assert_eq!(out.status.code(), Some(2), "{arg}: {}", text(&out.stderr));
+        let err = text(&out.stderr);
+        assert!(err.contains("--foxglove") && err.contains(said), "{arg}: {err}");
+    }
+}
