@@ -143,6 +143,35 @@ fn the_foxglove_server_dying_or_stalling_leaves_the_run_flying() {
     }
 }
 
+/// Lockstep waits for nothing it need not: a server stopped with a client attached, while
+/// the live tap's queues overflow, leaves the run at full speed to its last cycle (were the
+/// tap lossless, the chain would block on it and the hang bound would end the run).
+#[test]
+fn a_stopped_foxglove_server_never_holds_up_lockstep() {
+    let _one = REALTIME.lock().unwrap_or_else(|e| e.into_inner());
+    let tmp = TempDir::new("foxls");
+    let id = run_id("foxls");
+    let f = scenario("hexa-rotor2-fail.toml");
+    let addr = format!("127.0.0.1:{}", free_port());
+    let (f, d) = (f.to_str().expect("utf8"), tmp.path().to_str().expect("utf8"));
+    // 200,000 cycles: about 4 s at lockstep speed, so the stop lands mid-run.
+    let args =
+        ["run", f, "--lockstep", "--duration-s", "200", "--json", "--run-id", &id, "--out", d, "--foxglove", &addr];
+    let child = Watched::spawn(bench(args), LIMIT).run(&id);
+    let pid = role_pid(&id, "foxglove", REGISTERED);
+    let mut c = FoxgloveClient::connect(&addr, Duration::from_secs(20));
+    c.subscribe("/plant", Duration::from_secs(5));
+    assert!(c.until(Duration::from_secs(5), |_, r| r.is_some()), "no data before the stop");
+    signal("-STOP", pid);
+    let out = child.wait();
+    let err = text(&out.stderr);
+    let v: Value = serde_json::from_slice(&out.stdout).expect("json");
+    assert_eq!(v["ended"], "completed", "{v}\n{err}");
+    assert_eq!(v["plant_timing"]["cycles"], 200_000, "{v}");
+    assert!(err.contains("is stopped (SIGSTOP); the run goes on"), "{err}");
+    println!("lockstep with a stopped Foxglove server: {} cycles/s", v["cycles_per_s"]);
+}
+
 #[test]
 fn the_foxglove_server_dies_with_a_killed_orchestrator() {
     let _one = REALTIME.lock().unwrap_or_else(|e| e.into_inner());
