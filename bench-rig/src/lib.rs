@@ -4,11 +4,13 @@
 //!   threshold, budgets, inject/list);
 //! - [`run`]: the orchestrator (`bench run`), the MCAP recorder and the report;
 //! - [`roles`]: one thin file per role over one [`roles::RoleContext`];
-//! - [`can`]: the DroneCAN codec, the bridge and its interlocks, esc-sim, SocketCAN io.
+//! - [`can`]: the DroneCAN codec, the bridge and its interlocks, esc-sim, SocketCAN io;
+//! - [`watch`]: the live console (`bench watch`, `bench run --watch`).
 
 pub mod can;
 pub mod cli;
 pub mod roles;
 pub mod run;
+pub mod watch;
 
 pub use cli::{Cli, CliError, Command, init_tracing, run};

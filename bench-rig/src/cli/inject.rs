@@ -18,6 +18,10 @@ pub struct InjectArgs {
     /// Run id (see `bench list`); may be left out when exactly one bench is running.
     #[arg(long)]
     pub run: Option<String>,
+    /// Apply at this simulated time, s, instead of the next cycle (a time already past
+    /// applies at once).
+    #[arg(long, value_name = "T")]
+    pub at_s: Option<f64>,
     #[command(subcommand)]
     pub fault: InjectFault,
 }
@@ -199,7 +203,10 @@ pub fn inject(args: &InjectArgs) -> Result<ExitCode, CliError> {
     let entry = pick_run(args.run.as_deref())?;
     let kind = args.fault.kind();
     validate(&entry, &kind).map_err(CliError::usage)?;
-    let cycle = send(&entry.run_id, &kind)?;
+    if let Some(t) = args.at_s {
+        validate_at(&entry, t).map_err(CliError::usage)?;
+    }
+    let cycle = send_at(&entry.run_id, &kind, args.at_s)?;
     println!("run {}: {kind:?} applies at plant cycle {cycle}", entry.run_id);
     Ok(ExitCode::SUCCESS)
 }
@@ -207,10 +214,23 @@ pub fn inject(args: &InjectArgs) -> Result<ExitCode, CliError> {
 /// The checks a scenario file's fault gets, against the running bench: the same for
 /// `bench inject`, the console's keys and a Foxglove client.
 pub fn validate(entry: &RunEntry, kind: &FaultKind) -> anyhow::Result<()> {
-    validate_fault(kind, entry.n_rotors)
-        .map_err(|(field, msg)| anyhow::anyhow!("{field}: {msg} (run {} has {} rotors)", entry.run_id, entry.n_rotors))?;
+    validate_fault(kind, entry.n_rotors).map_err(|(field, msg)| {
+        anyhow::anyhow!("{field}: {msg} (run {} has {} rotors)", entry.run_id, entry.n_rotors)
+    })?;
     if matches!(kind, FaultKind::EscNoise { .. }) && !entry.can {
         bail!("esc-noise: run {} has no [can] table, so no ESC to make noisy", entry.run_id);
+    }
+    Ok(())
+}
+
+/// A requested application time: finite, not negative, and before the run's end.
+pub fn validate_at(entry: &RunEntry, t_s: f64) -> anyhow::Result<()> {
+    let end = entry.cycles as f64 / f64::from(entry.rate_hz.max(1));
+    if !(t_s.is_finite() && t_s >= 0.0) {
+        bail!("--at-s {t_s}: must be a finite time ≥ 0 s");
+    }
+    if entry.cycles > 0 && t_s >= end {
+        bail!("--at-s {t_s}: run {} ends at t = {end} s", entry.run_id);
     }
     Ok(())
 }
@@ -219,12 +239,21 @@ pub fn validate(entry: &RunEntry, kind: &FaultKind) -> anyhow::Result<()> {
 /// publisher must outlive the delivery, and the operator learns when the fault lands.
 /// Validate `kind` against the run first ([`validate_fault`]).
 pub fn send(run_id: &str, kind: &FaultKind) -> anyhow::Result<u64> {
+    send_at(run_id, kind, None)
+}
+
+/// [`send`], to apply at simulated time `at_s` (the cycle a scenario file's `at_s` would
+/// give) or, if that has passed or is `None`, at the next cycle. Check `at_s` with
+/// [`validate_at`] first.
+pub fn send_at(run_id: &str, kind: &FaultKind, at_s: Option<f64>) -> anyhow::Result<u64> {
     let b = BusConfig::for_run(run_id)?;
     let node = RoleNode::create(&b, Role::Operator)?;
     let stamped = node.subscriber::<FaultCommand>(SubscriberOptions::default())?;
     let publisher = node.publisher::<OperatorCommand>(Backpressure::default())?;
     publisher.wait_for_subscribers(1, Duration::from_secs(2)).context("the run's fault injector does not listen")?;
-    let cmd = FaultCommand::from_kind(0, kind);
+    let mut cmd = FaultCommand::from_kind(0, kind);
+    // The injector reads a requested time from t_sim_ns; 0 is "next cycle".
+    cmd.header.t_sim_ns = at_s.map_or(0, |t| (t * 1e9).round() as u64);
     let delivered = publisher.publish(&mut OperatorCommand { fault: cmd })?;
     if delivered == 0 {
         bail!("the fault injector of run {run_id} did not take the command");

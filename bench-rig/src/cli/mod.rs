@@ -31,6 +31,9 @@ pub enum Command {
     Inject(inject::InjectArgs),
     /// Show the running benches, their run ids and roles.
     List,
+    /// Live console of a running bench: safety measures, mode, flight, rotors, faults; keys
+    /// inject faults and stop the run. Needs a terminal.
+    Watch(crate::watch::WatchArgs),
     /// Check criterion results against configs/budgets.toml; non-zero exit on any excess.
     Budgets(budgets::BudgetsArgs),
     /// Draw a run's figures (states, measures and mode; rotor thrusts; latency) and export CSV.
@@ -129,6 +132,8 @@ pub fn run(cli: Cli) -> Result<ExitCode, CliError> {
         }
         Command::CanBridge(a) => Some(a.role.run.clone()),
         Command::EscSim(a) => a.run.clone(),
+        // Started by `bench run --watch`, the console too cleans up after a dead orchestrator.
+        Command::Watch(a) if std::env::var_os(crate::roles::PARENT_PID_ENV).is_some() => a.run.clone(),
         _ => None,
     };
     let r = dispatch(cli);
@@ -145,6 +150,7 @@ fn dispatch(cli: Cli) -> Result<ExitCode, CliError> {
         Command::Run(args) => crate::run::orchestrator::run(&args),
         Command::Inject(args) => inject::inject(&args),
         Command::List => inject::list(),
+        Command::Watch(args) => crate::watch::watch(&args),
         Command::Report(args) => crate::run::report::run(&args),
         Command::Recover(args) => recover(&args),
         Command::Budgets(args) => budgets::run(&args),

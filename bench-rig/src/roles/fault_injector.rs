@@ -58,8 +58,12 @@ pub fn fault_injector(args: &RoleArgs) -> anyhow::Result<ExitCode> {
                     latest.catch_up(&plant)?;
                     let since = args.clock.cycles_since(latest.pub_ns, dt_ns);
                     // Stamped far enough ahead that it reaches the plant before its cycle, so the
-                    // cycle the operator is told is the cycle it applies at.
-                    f.header.cycle = latest.cycle + since + lead;
+                    // cycle the operator is told is the cycle it applies at. A requested time
+                    // (t_sim_ns > 0: `bench inject --at-s`, the console) lands on the cycle a
+                    // scenario file's `at_s` would give, unless that has passed.
+                    let asked = if f.header.t_sim_ns > 0 { s.cycle_at(f.header.t_sim_ns as f64 * 1e-9) } else { 0 };
+                    f.header.cycle = asked.max(latest.cycle + since + lead);
+                    f.header.t_sim_ns = 0;
                     if f.header.cycle >= s.cycles() {
                         tracing::warn!(cycle = f.header.cycle, "operator command rejected: the run ends before it");
                         continue;
