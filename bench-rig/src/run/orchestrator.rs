@@ -21,6 +21,7 @@ use sim_plant::plant::Contact;
 
 use crate::cli::CliError;
 use crate::roles::{Clock, PlantTiming};
+use crate::run::console::Console;
 use crate::run::record::Recorder;
 
 /// The built-in default scenario (the README's main job).
@@ -71,6 +72,10 @@ pub struct RunArgs {
     /// Default: 100 ms in real time, 1000 ms in lockstep.
     #[arg(long, value_name = "MS", value_parser = clap::value_parser!(u64).range(1..=600_000))]
     pub hang_ms: Option<u64>,
+    /// Show the live console (`bench watch`) in this terminal once the roles are up; the
+    /// usual summary follows when it is closed. Needs a terminal.
+    #[arg(long)]
+    pub watch: bool,
 }
 
 /// Monitor-path latency t_pub(verdict k) − t_pub(plant k), µs.
@@ -133,6 +138,13 @@ pub struct RunEntry {
     /// The run has a `[can]` table (ESC faults apply).
     #[serde(default)]
     pub can: bool,
+    /// The run's clock, plant rate and length, overrides applied (0 and `None`: not known).
+    #[serde(default)]
+    pub clock: Option<Clock>,
+    #[serde(default)]
+    pub rate_hz: u32,
+    #[serde(default)]
+    pub cycles: u64,
 }
 
 pub fn registry_dir() -> PathBuf {
@@ -169,14 +181,14 @@ struct RoleProc {
 }
 
 /// True when /proc/PID/stat says the process is stopped (state T or t).
-fn is_stopped(pid: u32) -> bool {
+pub(crate) fn is_stopped(pid: u32) -> bool {
     std::fs::read_to_string(format!("/proc/{pid}/stat"))
         .ok()
         .and_then(|s| s.rsplit_once(')').map(|(_, rest)| rest.trim_start().starts_with(['T', 't'])))
         .unwrap_or(false)
 }
 
-fn describe(status: &ExitStatus) -> String {
+pub(crate) fn describe(status: &ExitStatus) -> String {
     use std::os::unix::process::ExitStatusExt;
     match (status.code(), status.signal()) {
         (Some(c), _) => format!("exit status {c}"),
@@ -249,6 +261,9 @@ fn timestamp() -> String {
 }
 
 pub fn run(args: &RunArgs) -> Result<ExitCode, CliError> {
+    if args.watch {
+        crate::watch::require_tty("bench run --watch")?;
+    }
     let path = resolve_scenario(args.scenario.as_deref()).map_err(CliError::usage)?;
     let mut scenario = Scenario::load(&path).map_err(|e| CliError::usage(e.into()))?;
     crate::cli::args::apply_overrides(&mut scenario, args.allocation.as_deref(), args.seed);
@@ -292,9 +307,16 @@ pub fn run(args: &RunArgs) -> Result<ExitCode, CliError> {
     let out =
         args.out.clone().unwrap_or_else(|| PathBuf::from("runs").join(format!("{}-{}", timestamp(), scenario.name)));
     std::fs::create_dir_all(&out).with_context(|| format!("cannot create run folder {}", out.display()))?;
-    let (r, ending) = orchestrate(args, &path, &scenario, clock, cpu, &out)?;
+    let mut console = Console::Off;
+    let (r, ending) = orchestrate(args, &path, &scenario, clock, cpu, &out, &mut console)?;
     std::fs::write(out.join("summary.json"), serde_json::to_vec_pretty(&r).map_err(anyhow::Error::from)?)
         .with_context(|| format!("writing {}", out.join("summary.json").display()))?;
+    // The console shows summary.json until the operator closes it; then ours follows.
+    console.finish();
+    let log = out.join("roles.log");
+    if std::fs::metadata(&log).is_ok_and(|m| m.len() > 0) {
+        eprintln!("the roles' messages while the console ran are in {}", log.display());
+    }
     if args.json {
         println!("{}", serde_json::to_string_pretty(&r).map_err(anyhow::Error::from)?);
     } else if ending == Ending::Completed {
@@ -339,6 +361,7 @@ fn orchestrate(
     clock: Clock,
     cpu: Option<usize>,
     out: &Path,
+    console: &mut Console,
 ) -> anyhow::Result<(RunSummary, Ending)> {
     // Runs killed with -9 leave their shm behind; each run has its own prefix, so they never
     // collide, and this removes what they left.
@@ -389,6 +412,14 @@ fn orchestrate(
         Clock::Lockstep => "lockstep",
         Clock::Realtime => "realtime",
     };
+    // The console draws on this terminal: the roles' messages go to a file meanwhile.
+    let role_log = match args.watch {
+        true => Some(std::fs::File::create(out.join("roles.log")).context("creating roles.log")?),
+        false => None,
+    };
+    if args.watch {
+        *console = Console::pending(&exe, &run_id);
+    }
     let mut procs = Vec::new();
     for &role in &roles {
         let mut c = Command::new(&exe);
@@ -419,6 +450,9 @@ fn orchestrate(
             c.arg("--rate-hz").arg(r.to_string());
         }
         c.stdin(Stdio::null()).env(crate::roles::PARENT_PID_ENV, std::process::id().to_string());
+        if let Some(f) = &role_log {
+            c.stderr(f.try_clone().context("roles.log")?);
+        }
         let child = c.spawn().with_context(|| format!("starting role {role}"))?;
         procs.push(RoleProc { role, child, status: None, stopped_since: None });
     }
@@ -430,6 +464,9 @@ fn orchestrate(
         out: out.to_path_buf(),
         n_rotors: s.airframe.n_rotors(),
         can: s.can.is_some(),
+        clock: Some(clock),
+        rate_hz: s.rate_hz,
+        cycles: s.cycles(),
         roles: procs.iter().map(|p| (p.role.as_str().to_string(), p.child.id())).collect(),
     };
     let reg = registry_dir();
@@ -449,14 +486,15 @@ fn orchestrate(
         Clock::Realtime => 100,
         Clock::Lockstep => 1000,
     }));
-    let result = supervise(s, &roles, &control, &mut procs, &taps, &mut recorder, &mut live, hang);
+    let result = supervise(s, &roles, &control, &mut procs, &taps, &mut recorder, &mut live, hang, console);
     terminate(&mut procs);
+    console.run_over();
     let messages = recorder.finish();
     std::fs::remove_file(&reg_file).ok();
     drop((taps, control, live));
     drop(node);
     bus::cleanup_dead_nodes(&b).ok();
-    if let Err(e) = bus::remove_run_files(&b) {
+    if let Err(e) = remove_run_files_once_alone(&b) {
         tracing::warn!(error = %e, "shared memory of the run not fully removed");
     }
     let ((summariser, contact, invalid, latency, wall), ending) = result?;
@@ -477,6 +515,20 @@ fn orchestrate(
         ended,
     };
     Ok((r, ending))
+}
+
+/// Onlookers (a console) leave the bus once they see the run end: give them a moment
+/// before removing the run's files, which is refused while any node is alive.
+fn remove_run_files_once_alone(b: &BusConfig) -> Result<usize, bus::CleanupError> {
+    let start = Instant::now();
+    loop {
+        match bus::remove_run_files(b) {
+            Err(bus::CleanupError::RunStillAlive { .. }) if start.elapsed() < Duration::from_secs(2) => {
+                std::thread::sleep(Duration::from_millis(20));
+            }
+            r => return r,
+        }
+    }
 }
 
 fn wait_arg(w: bus::WaitStrategy) -> String {
@@ -532,6 +584,7 @@ fn supervise(
     rec: &mut Recorder,
     live: &mut Live,
     hang: Duration,
+    console: &mut Console,
 ) -> anyhow::Result<(Outcome, Ending)> {
     let check_children = |procs: &mut [RoleProc]| -> anyhow::Result<()> {
         match reap_exited(procs)? {
@@ -544,6 +597,7 @@ fn supervise(
             check_children(procs).map_err(|e| bus::HandshakeError::Peer(format!("{e:#}")))
         })
         .context("starting the roles")?;
+    console.start();
     let n = s.cycles();
     control.broadcast_start(n)?;
     let start = Instant::now();
@@ -662,6 +716,7 @@ fn supervise(
         // A stopped process (SIGSTOP) is a hang whatever the chain does.
         if now - last_state_check >= Duration::from_millis(10) {
             last_state_check = now;
+            console.poll();
             for p in procs.iter_mut().filter(|p| p.status.is_none()) {
                 p.stopped_since = if is_stopped(p.child.id()) { p.stopped_since.or(Some(now)) } else { None };
             }
