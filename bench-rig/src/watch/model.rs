@@ -283,22 +283,22 @@ impl Model {
         while self.trace.front().is_some_and(|f| f.t_s < t_s - self.window_s) {
             self.trace.pop_front();
         }
+        // The mode flown, as the run summary counts switches (one cycle after the verdict).
+        if let Some(m) = Mode::from_code(p.mode) {
+            if let Some(from) = self.mode.filter(|&f| f != m) {
+                if self.switches.len() == MAX_SWITCHES {
+                    self.switches.pop_front();
+                }
+                self.switches.push_back((t_s, from, m));
+            }
+            self.mode = Some(m);
+        }
         self.plant = Some(*p);
     }
 
     pub fn on_verdict(&mut self, v: &SafetyVerdict) {
         self.timing.verdict(v.header.cycle, v.header.t_pub_ns);
         self.final_seen |= v.header.is_final();
-        // Mode code 0 is an invalid verdict: it neither starts nor ends a mode.
-        if let Some(m) = Mode::from_code(v.mode) {
-            if let Some(from) = self.mode.filter(|&f| f != m) {
-                if self.switches.len() == MAX_SWITCHES {
-                    self.switches.pop_front();
-                }
-                self.switches.push_back((v.header.t_sim_ns as f64 * 1e-9, from, m));
-            }
-            self.mode = Some(m);
-        }
         self.verdict = Some(*v);
     }
 
@@ -516,11 +516,13 @@ pub(crate) mod tests {
     }
 
     #[test]
-    fn mode_history_skips_invalid_verdicts() {
+    fn mode_history_is_the_mode_flown() {
         let mut m = Model::new(info(), &[], 10.0).expect("model");
-        m.on_verdict(&verdict(0, 1, Mode::M1));
-        m.on_verdict(&SafetyVerdict { mode: 0, ..verdict(1, 2, Mode::M1) });
-        m.on_verdict(&verdict(5136, 3, Mode::M2));
+        let flown = |k: u64, mode: u32| PlantSample { mode, ..plant(k, k) };
+        let now = Instant::now();
+        m.on_plant(&flown(0, Mode::M1.code()), now);
+        m.on_plant(&flown(1, 0), now);
+        m.on_plant(&flown(5136, Mode::M2.code()), now);
         assert_eq!(m.switches.iter().map(|s| (s.1, s.2)).collect::<Vec<_>>(), [(Mode::M1, Mode::M2)]);
         assert!((m.switches[0].0 - 5.137).abs() < 1e-9);
         assert_eq!(m.mode(), Some(Mode::M2));

@@ -15,7 +15,7 @@ use super::model::{Model, Origin, Phase, describe};
 
 pub fn draw(f: &mut Frame, m: &Model, ui: &Ui) {
     let [header, body, keys] =
-        Layout::vertical([Constraint::Length(4), Constraint::Fill(1), Constraint::Length(6)]).areas(f.area());
+        Layout::vertical([Constraint::Length(4), Constraint::Fill(1), Constraint::Length(7)]).areas(f.area());
     draw_header(f, header, m);
     match &m.phase {
         Phase::Ended { summary, why } => draw_summary(f, body, m, summary.as_ref(), why),
