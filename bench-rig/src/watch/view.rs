@@ -15,7 +15,7 @@ use super::model::{Model, Origin, Phase, describe};
 
 pub fn draw(f: &mut Frame, m: &Model, ui: &Ui) {
     let [header, body, keys] =
-        Layout::vertical([Constraint::Length(4), Constraint::Fill(1), Constraint::Length(7)]).areas(f.area());
+        Layout::vertical([Constraint::Length(5), Constraint::Fill(1), Constraint::Length(7)]).areas(f.area());
     draw_header(f, header, m);
     match &m.phase {
         Phase::Ended { summary, why } => draw_summary(f, body, m, summary.as_ref(), why),
@@ -90,14 +90,15 @@ fn draw_header(f: &mut Frame, area: Rect, m: &Model) {
         Some(crate::roles::Clock::Realtime) => format!("{}", m.timing.deadline_misses),
         _ => "n/a (lockstep)".into(),
     };
-    let line2 = Line::raw(format!(
-        "monitor path {lat}  late verdicts ≥ {}  deadline misses ≥ {misses}  lost by this console {} of {}",
+    let line2 = Line::raw(format!("monitor path (verdict k − plant k) {lat}"));
+    let line3 = Line::raw(format!(
+        "late verdicts ≥ {}  deadline misses ≥ {misses}  samples lost by this console {} of {}",
         m.timing.late_verdicts,
         m.lost,
         m.lost + m.received
     ));
     let title = format!(" bench watch · run {} · {} · {clock} · {} rotors ", i.run_id, i.scenario, i.n_rotors);
-    f.render_widget(Paragraph::new(vec![line1, line2]).block(Block::bordered().title(title)), area);
+    f.render_widget(Paragraph::new(vec![line1, line2, line3]).block(Block::bordered().title(title)), area);
 }
 
 /// A bar over σ ∈ [0, 1]: filled to σ, `│` at σ_th (s = 0) and `◆` at the lower bound.
@@ -330,9 +331,9 @@ fn draw_faults(f: &mut Frame, area: Rect, m: &Model) {
             };
             let applied = e.cycle <= now && m.plant.is_some();
             Line::from(vec![
-                Span::raw(format!("t {:7.3} s  cycle {:>6}  ", e.cycle as f64 / rate, e.cycle)),
-                Span::styled(format!("{:<30} ", describe(&e.kind)), Style::new().add_modifier(Modifier::BOLD)),
-                Span::raw(format!("{origin:<8} ")),
+                Span::raw(format!("{:7.3} s  cycle {:<6} ", e.cycle as f64 / rate, e.cycle)),
+                Span::styled(describe(&e.kind), Style::new().add_modifier(Modifier::BOLD)),
+                Span::raw(format!("  {origin}  ")),
                 if applied {
                     Span::styled("applied", Style::new().fg(Color::Red))
                 } else {
