@@ -79,8 +79,8 @@ fn sh_quote(p: &Path) -> String {
 
 /// A shell line that runs `bench ARGS`, its stderr to `dir/err.txt` and its exit code to
 /// `dir/rc`, then keeps the pane open for `capture-pane`.
-fn shell(dir: &Path, args: &[&str]) -> String {
-    let args: Vec<String> = args.iter().map(|a| sh_quote(Path::new(a))).collect();
+fn shell<S: AsRef<str>>(dir: &Path, args: &[S]) -> String {
+    let args: Vec<String> = args.iter().map(|a| sh_quote(Path::new(a.as_ref()))).collect();
     format!(
         "{} {} 2>{}; echo $? >{}; sleep 600",
         sh_quote(&bench_exe()),
@@ -88,6 +88,16 @@ fn shell(dir: &Path, args: &[&str]) -> String {
         sh_quote(&dir.join("err.txt")),
         sh_quote(&dir.join("rc"))
     )
+}
+
+/// `bench run SCENARIO --realtime [--watch] ...` into `run_dir`.
+fn realtime_run(scenario: &str, id: &str, run_dir: &Path, watch: bool) -> Vec<String> {
+    let mut a = vec!["run", scenario, "--realtime", "--hang-ms", HANG, "--run-id", id, "--out"];
+    a.push(run_dir.to_str().expect("utf8"));
+    if watch {
+        a.push("--watch");
+    }
+    a.into_iter().map(str::to_owned).collect()
 }
 
 /// The exit code the shell line wrote, once it has.
@@ -172,21 +182,7 @@ fn the_console_shows_the_switch_to_m2_as_it_happens() {
     let tmp = TempDir::new("watch-m2");
     let id = run_id("wm2");
     let run_dir = tmp.path().join("run");
-    let cmd = shell(
-        tmp.path(),
-        &[
-            "run",
-            "hexa-rotor2-fail",
-            "--realtime",
-            "--watch",
-            "--hang-ms",
-            HANG,
-            "--run-id",
-            &id,
-            "--out",
-            run_dir.to_str().expect("utf8"),
-        ],
-    );
+    let cmd = shell(tmp.path(), &realtime_run("hexa-rotor2-fail", &id, &run_dir, true));
     let Some(tmux) = Tmux::start("m2", &cmd) else { return };
     let live = tmux.wait_for("mode M1 at a running cycle", LIMIT, |s| s.contains("mode M1") && s.contains("running"));
     assert!(live.contains("s1 +") && live.contains("σ_th 0.80"), "{live}");
@@ -224,9 +220,8 @@ fn keys_fail_a_rotor_of_a_running_realtime_bench() {
     let id = run_id("wky");
     let run_dir = tmp.path().join("run");
     let f = hover(tmp.path(), 9.0);
-    let args =
-        ["run", f.to_str().expect("utf8"), "--realtime", "--run-id", &id, "--out", run_dir.to_str().expect("utf8")];
-    let bench_run = Watched::spawn(bench(args), LIMIT).run(&id);
+    let bench_run =
+        Watched::spawn(bench(realtime_run(f.to_str().expect("utf8"), &id, &run_dir, false)), LIMIT).run(&id);
     hil_tests::role_pid(&id, "fault-injector", Duration::from_secs(20));
     let Some(tmux) = Tmux::start("keys", &shell(tmp.path(), &["watch", "--run", &id])) else { return };
     tmux.wait_for("a running hover past 1.5 s", LIMIT, |s| {
@@ -285,18 +280,7 @@ fn the_run_goes_on_when_its_console_is_killed_or_stopped() {
         let id = run_id(&format!("wk{tag}"));
         let run_dir = tmp.path().join("run");
         let f = hover(tmp.path(), 4.0);
-        let args = [
-            "run",
-            f.to_str().expect("utf8"),
-            "--realtime",
-            "--watch",
-            "--hang-ms",
-            HANG,
-            "--run-id",
-            &id,
-            "--out",
-            run_dir.to_str().expect("utf8"),
-        ];
+        let args = realtime_run(f.to_str().expect("utf8"), &id, &run_dir, true);
         let Some(tmux) = Tmux::start(&tag, &shell(tmp.path(), &args)) else { return };
         let (orch, console) = orchestrator_and_console(&id);
         tmux.wait_for("the console", LIMIT, |s| s.contains("bench watch"));
