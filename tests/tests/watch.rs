@@ -298,6 +298,32 @@ fn the_run_goes_on_when_its_console_is_killed_or_stopped() {
     }
 }
 
+/// `s` then `y` stops the run the way Ctrl-C does (SIGINT to the orchestrator): the console
+/// shows the interrupted run's summary, and `bench run` exits 130 once it is closed.
+#[test]
+fn the_stop_key_ends_the_run_like_ctrl_c() {
+    let _one = REALTIME.lock().unwrap_or_else(|e| e.into_inner());
+    let tmp = TempDir::new("watch-stop");
+    let id = run_id("wst");
+    let run_dir = tmp.path().join("run");
+    let f = hover(tmp.path(), 60.0);
+    let Some(tmux) =
+        Tmux::start("stop", &shell(tmp.path(), &realtime_run(f.to_str().expect("utf8"), &id, &run_dir, true)))
+    else {
+        return;
+    };
+    tmux.wait_for("a running hover", LIMIT, |s| s.contains("running") && s.contains("mode M1"));
+    tmux.keys(&["s"]);
+    tmux.wait_for("the stop question", Duration::from_secs(10), |s| s.contains("stop the run (as Ctrl-C"));
+    tmux.keys(&["y"]);
+    let end = tmux.wait_for("the interrupted run's summary", LIMIT, |s| s.contains("ended: interrupted"));
+    assert!(end.contains("final summary"), "{end}");
+    tmux.keys(&["q"]);
+    assert_eq!(exit_code(tmp.path(), LIMIT), 130, "{}", tmux.screen());
+    assert!(summary(&run_dir)["ended"].as_str().is_some_and(|e| e.starts_with("interrupted")));
+    no_files_left(&id);
+}
+
 /// Without a terminal both refuse at once with a clear message and exit code 2.
 #[test]
 fn without_a_terminal_the_console_refuses() {

@@ -88,13 +88,14 @@ impl Console {
     }
 
     /// After the summary is written: waits until the operator closes the console (it shows
-    /// the summary), then hands the terminal back.
+    /// the summary), then hands the terminal back. A stop request does not cut this short:
+    /// the console's own `s` key ends the run with one, and its operator reads the summary.
     pub fn finish(&mut self) {
         let Console::On(w) = self else { return };
         let status = loop {
             match w.child.try_wait() {
                 Ok(Some(st)) => break Some(st),
-                Ok(None) if is_stopped(w.child.id()) || bus::stop_requested() => {
+                Ok(None) if is_stopped(w.child.id()) => {
                     w.kill();
                     break None;
                 }
