@@ -491,6 +491,19 @@ mod tests {
         {
             assert!(s.contains(want), "no `{want}` in\n{s}");
         }
+        // A CAN run adds the ESC columns and the bridge state.
+        m.info.can = true;
+        let mut tel = hil_harness::wire::EscTelemetry {
+            online: 0b111101,
+            bridge_state: bridge_state::ARMED,
+            ..Default::default()
+        };
+        tel.rpm[0] = 5230.0;
+        m.on_esc(&tel);
+        let s = screen(&m, &ui, 160, 50);
+        for want in ["rpm", "°C", "5230", "OFFLINE", "CAN bridge armed"] {
+            assert!(s.contains(want), "no `{want}` in\n{s}");
+        }
         m.end("completed");
         let s = screen(&m, &ui, 120, 40);
         assert!(s.contains("waiting for"), "{s}");
