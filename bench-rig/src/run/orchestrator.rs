@@ -575,6 +575,8 @@ struct Taps {
     esc: Option<(bus::TopicSubscriber<EscCommand>, bus::TopicSubscriber<EscTelemetry>)>,
 }
 
+// Each part is orchestrate's, which tears them down in order after the loop.
+#[allow(clippy::too_many_arguments)]
 fn supervise(
     s: &Scenario,
     roles: &[Role],
