@@ -20,6 +20,8 @@ static REALTIME: std::sync::Mutex<()> = std::sync::Mutex::new(());
 /// A tmux server of its own (`-L`), one session of `cmd` in a 160×50 window; killed on drop.
 struct Tmux {
     socket: String,
+    /// The server's socket file, which kill-server leaves behind.
+    path: Option<PathBuf>,
 }
 
 impl Tmux {
@@ -29,9 +31,11 @@ impl Tmux {
             skip("tmux is not installed (apt-get install tmux; .ci/run does)");
             return None;
         }
-        let t = Tmux { socket: format!("hilwatch-{tag}-{}", std::process::id()) };
+        let mut t = Tmux { socket: format!("hilwatch-{tag}-{}", std::process::id()), path: None };
         let ok = t.tmux(&["-f", "/dev/null", "new-session", "-d", "-x", "160", "-y", "50", cmd]);
         assert!(ok.status.success(), "tmux new-session: {}", String::from_utf8_lossy(&ok.stderr));
+        let path = t.tmux(&["display-message", "-p", "#{socket_path}"]).stdout;
+        t.path = Some(PathBuf::from(String::from_utf8_lossy(&path).trim()));
         Some(t)
     }
 
@@ -70,6 +74,9 @@ impl Tmux {
 impl Drop for Tmux {
     fn drop(&mut self) {
         let _ = self.tmux(&["kill-server"]);
+        if let Some(p) = self.path.take().filter(|p| p.file_name().is_some()) {
+            let _ = std::fs::remove_file(p);
+        }
     }
 }
 
