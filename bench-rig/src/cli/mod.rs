@@ -33,7 +33,7 @@ pub enum Command {
     List,
     /// Live console of a running bench: safety measures, mode, flight, rotors, faults; keys
     /// inject faults and stop the run. Needs a terminal.
-    Watch(crate::watch::WatchArgs),
+    Watch(crate::live::watch::WatchArgs),
     /// Check criterion results against configs/budgets.toml; non-zero exit on any excess.
     Budgets(budgets::BudgetsArgs),
     /// Draw a run's figures (states, measures and mode; rotor thrusts; latency) and export CSV.
@@ -153,7 +153,7 @@ fn dispatch(cli: Cli) -> Result<ExitCode, CliError> {
         Command::Run(args) => crate::run::orchestrator::run(&args),
         Command::Inject(args) => inject::inject(&args),
         Command::List => inject::list(),
-        Command::Watch(args) => crate::watch::watch(&args),
+        Command::Watch(args) => crate::live::watch::watch(&args),
         Command::Report(args) => crate::run::report::run(&args),
         Command::Recover(args) => recover(&args),
         Command::Budgets(args) => budgets::run(&args),

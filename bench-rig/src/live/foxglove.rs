@@ -159,6 +159,7 @@ pub fn run(args: &FoxgloveArgs) -> Result<ExitCode, CliError> {
         crate::roles::die_with_parent(Role::Foxglove)?;
     }
     let entry = pick_run(args.run.as_deref())?;
+    crate::live::keep_off_chain_cpu(&entry);
     let scenario = Scenario::load(&entry.scenario_path)
         .with_context(|| format!("run {}: reading its scenario", entry.run_id))
         .map_err(CliError::from)?;

@@ -1,6 +1,22 @@
 //! Onlookers of a running bench: they read the run's live tap and never slow it.
 
 pub mod foxglove;
+pub mod watch;
+
+use crate::run::orchestrator::RunEntry;
+
+/// An onlooker moves off the CPU the run's roles are pinned to, so its drawing or encoding
+/// never preempts the chain there. Call it first, before any thread starts (threads inherit
+/// it). One CPU, or no pinning: nothing to keep off.
+pub fn keep_off_chain_cpu(entry: &RunEntry) {
+    let n = std::thread::available_parallelism().map_or(1, |n| n.get());
+    if let Some(chain) = entry.chain_cpu.filter(|_| n > 1) {
+        let other = if chain == 0 { 1 } else { chain - 1 };
+        if let Err(e) = hil_harness::bus::pin_to_cpu(other) {
+            tracing::warn!(error = %e, "onlooker stays where the kernel puts it");
+        }
+    }
+}
 
 /// JSON Schema of `foxglove.Log` (the fields this bench sets).
 pub const LOG_SCHEMA: &str = r#"{"title":"foxglove.Log","type":"object","properties":{"timestamp":{"type":"object","properties":{"sec":{"type":"integer"},"nsec":{"type":"integer"}}},"level":{"type":"integer","description":"1 debug, 2 info, 3 warning, 4 error, 5 fatal"},"message":{"type":"string"},"name":{"type":"string"},"file":{"type":"string"},"line":{"type":"integer"}}}"#;

@@ -145,6 +145,9 @@ pub struct RunEntry {
     /// The run has a `[can]` table (ESC faults apply).
     #[serde(default)]
     pub can: bool,
+    /// The CPU the roles are pinned to (`--cpu`), which onlookers keep off.
+    #[serde(default)]
+    pub chain_cpu: Option<usize>,
     /// The run's clock, plant rate and length, overrides applied (0 and `None`: not known).
     #[serde(default)]
     pub clock: Option<Clock>,
@@ -329,7 +332,7 @@ fn timestamp() -> String {
 
 pub fn run(args: &RunArgs) -> Result<ExitCode, CliError> {
     if args.watch {
-        crate::watch::require_tty("bench run --watch")?;
+        crate::live::watch::require_tty("bench run --watch")?;
     }
     let path = resolve_scenario(args.scenario.as_deref()).map_err(CliError::usage)?;
     let mut scenario = Scenario::load(&path).map_err(|e| CliError::usage(e.into()))?;
@@ -541,6 +544,7 @@ fn orchestrate(
             .map_or(0, |d| d.as_nanos() as u64),
         n_rotors: s.airframe.n_rotors(),
         can: s.can.is_some(),
+        chain_cpu: cpu,
         clock: Some(clock),
         rate_hz: s.rate_hz,
         cycles: s.cycles(),

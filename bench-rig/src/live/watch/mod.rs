@@ -69,6 +69,7 @@ pub fn watch(args: &WatchArgs) -> Result<ExitCode, CliError> {
     }
     require_tty("bench watch")?;
     let entry = pick_run(args.run.as_deref())?;
+    crate::live::keep_off_chain_cpu(&entry);
     let scenario = Scenario::load(&entry.scenario_path)
         .with_context(|| format!("run {}: its scenario {}", entry.run_id, entry.scenario_path.display()))?;
     let info = run_info(&entry, &scenario);

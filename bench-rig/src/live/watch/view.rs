@@ -463,7 +463,7 @@ fn draw_summary(f: &mut Frame, area: Rect, m: &Model, summary: Option<&Value>, w
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::watch::model::tests::info;
+    use crate::live::watch::model::tests::info;
     use ratatui::Terminal;
     use ratatui::backend::TestBackend;
 

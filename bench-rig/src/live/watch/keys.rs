@@ -199,7 +199,7 @@ impl Ui {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::watch::model::tests::info;
+    use crate::live::watch::model::tests::info;
 
     fn key(c: KeyCode) -> KeyEvent {
         KeyEvent::new(c, KeyModifiers::NONE)
