@@ -14,7 +14,7 @@ use crate::cli::args::apply_overrides;
 use crate::run::orchestrator::resolve_scenario;
 use sim_plant::{CycleRecord, Summary, run_scenario};
 
-use crate::run::record::Recorder;
+use crate::run::record::{Recorder, RunInfo};
 
 use crate::cli::CliError;
 
@@ -142,7 +142,7 @@ pub fn run(args: &SimArgs) -> Result<ExitCode, CliError> {
     let mut recorder = match &args.out {
         Some(dir) => {
             std::fs::create_dir_all(dir).with_context(|| format!("cannot create run folder {}", dir.display()))?;
-            let mut rec = Recorder::create(&dir.join("run.mcap"))?;
+            let mut rec = Recorder::create(&dir.join("run.mcap"), &scenario, &RunInfo::now("sim", "sim", &scenario))?;
             // The fault timeline as the fault injector publishes it, end marker included.
             for (cycle, kind) in scenario.fault_schedule() {
                 let mut f = FaultCommand::from_kind(cycle, &kind);

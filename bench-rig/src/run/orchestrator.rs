@@ -21,7 +21,7 @@ use sim_plant::plant::Contact;
 
 use crate::cli::CliError;
 use crate::roles::{Clock, PlantTiming};
-use crate::run::record::Recorder;
+use crate::run::record::{Recorder, RunInfo};
 
 /// The built-in default scenario (the README's main job).
 pub const DEFAULT_SCENARIO: &str = "hexa-rotor2-fail";
@@ -232,9 +232,9 @@ fn terminate(procs: &mut [RoleProc]) {
     }
 }
 
-fn timestamp() -> String {
-    let secs = std::time::SystemTime::now().duration_since(std::time::UNIX_EPOCH).map_or(0, |d| d.as_secs());
-    // UTC calendar time without a date crate: days since epoch → civil date (Hinnant's algorithm).
+/// UTC calendar date and time of `secs` since the epoch, without a date crate: days since
+/// epoch → civil date (Hinnant's algorithm). (year, month, day, hour, minute, second)
+fn civil(secs: u64) -> (i64, i64, i64, u64, u64, u64) {
     let (days, rem) = ((secs / 86_400) as i64, secs % 86_400);
     let z = days + 719_468;
     let era = z.div_euclid(146_097);
@@ -245,7 +245,19 @@ fn timestamp() -> String {
     let d = doy - (153 * mp + 2) / 5 + 1;
     let m = if mp < 10 { mp + 3 } else { mp - 9 };
     let y = yoe + era * 400 + i64::from(m <= 2);
-    format!("{y:04}{m:02}{d:02}-{:02}{:02}{:02}", rem / 3600, rem % 3600 / 60, rem % 60)
+    (y, m, d, rem / 3600, rem % 3600 / 60, rem % 60)
+}
+
+/// The run folder's time stamp, `YYYYMMDD-HHMMSS` (UTC).
+fn timestamp() -> String {
+    let (y, m, d, hh, mm, ss) = civil(crate::run::channels::utc_now_ns() / 1_000_000_000);
+    format!("{y:04}{m:02}{d:02}-{hh:02}{mm:02}{ss:02}")
+}
+
+/// ISO 8601 UTC of `ns` since the epoch, to the millisecond: `2026-12-16T20:30:12.123Z`.
+pub fn utc_iso8601(ns: u64) -> String {
+    let (y, m, d, hh, mm, ss) = civil(ns / 1_000_000_000);
+    format!("{y:04}-{m:02}-{d:02}T{hh:02}:{mm:02}:{ss:02}.{:03}Z", ns % 1_000_000_000 / 1_000_000)
 }
 
 pub fn run(args: &RunArgs) -> Result<ExitCode, CliError> {
@@ -373,7 +385,12 @@ fn orchestrate(
             None => None,
         },
     };
-    let mut recorder = Recorder::create(&out.join("run.mcap"))?;
+    let clock_arg = match clock {
+        Clock::Lockstep => "lockstep",
+        Clock::Realtime => "realtime",
+    };
+    // The run starts here: the recording's log times count from now.
+    let mut recorder = Recorder::create(&out.join("run.mcap"), s, &RunInfo::now(&run_id, clock_arg, s))?;
     let mut live = Live::create(&node)?;
 
     let exe = std::env::current_exe().context("cannot find the bench executable to start the roles")?;
@@ -385,10 +402,6 @@ fn orchestrate(
         }
         roles.push(Role::CanBridge);
     }
-    let clock_arg = match clock {
-        Clock::Lockstep => "lockstep",
-        Clock::Realtime => "realtime",
-    };
     let mut procs = Vec::new();
     for &role in &roles {
         let mut c = Command::new(&exe);

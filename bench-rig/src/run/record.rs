@@ -1,7 +1,7 @@
-//! Run recording: one MCAP channel per sample type, JSON messages with a JSON Schema so
-//! Foxglove plots every field. Log time is the simulated time of the cycle (deterministic);
-//! publish time is CLOCK_MONOTONIC at publish. The message body carries `t_pub_ns = 0`, so
-//! two runs of one scenario record byte-identical bodies.
+//! Run recording: every channel of [`crate::run::channels`] in one MCAP file, with the
+//! scenario and airframe TOML attached and the run described in metadata `bench`. Log time is
+//! the run's start (UTC) plus simulated time, so lockstep runs differ only by that offset
+//! ([`run_start_ns`]); publish time is CLOCK_MONOTONIC at publish.
 
 use std::collections::BTreeMap;
 use std::fs::File;
@@ -9,45 +9,56 @@ use std::io::BufWriter;
 use std::path::{Path, PathBuf};
 
 use anyhow::Context;
-use hil_harness::wire::{
-    DisturbanceEstimate, EscCommand, EscTelemetry, FaultCommand, PlantSample, SafetyVerdict, Topic,
-};
-use serde::Serialize;
-use serde_json::{Value, json};
+use hil_harness::Scenario;
+use hil_harness::wire::{DisturbanceEstimate, EscCommand, EscTelemetry, FaultCommand, PlantSample, SafetyVerdict};
+use serde_json::Value;
 
-/// The channels of a run recording, by topic. The /esc ones carry messages only in runs
-/// with a `[can]` table (commands to the bridge and the telemetry it answers with).
-pub const TOPICS: [&str; 6] = ["/plant", "/estimate", "/verdict", "/fault", "/esc/command", "/esc/telemetry"];
+use crate::run::channels::{self, Message, RunClock, RunStream};
 
-/// JSON Schema of a serialised sample, derived from its shape.
-fn schema_of(v: &Value) -> Value {
-    match v {
-        Value::Object(m) => {
-            let props: serde_json::Map<String, Value> = m.iter().map(|(k, v)| (k.clone(), schema_of(v))).collect();
-            json!({"type": "object", "properties": props})
+/// Name of the MCAP metadata record that describes the run.
+pub const METADATA: &str = "bench";
+/// The bench's version as the recording names it.
+pub const VERSION: &str = env!("CARGO_PKG_VERSION");
+
+/// What a recording says about its run, besides the scenario.
+#[derive(Debug, Clone)]
+pub struct RunInfo {
+    pub run_id: String,
+    /// "lockstep", "realtime" (`bench run`) or "sim" (`bench sim --out`).
+    pub clock: String,
+    /// The command line that started the run.
+    pub command_line: String,
+    pub time: RunClock,
+}
+
+impl RunInfo {
+    /// This process's command line, its run starting now.
+    pub fn now(run_id: &str, clock: &str, s: &Scenario) -> Self {
+        RunInfo {
+            run_id: run_id.to_string(),
+            clock: clock.to_string(),
+            command_line: std::env::args().map(|a| shell_word(&a)).collect::<Vec<_>>().join(" "),
+            time: RunClock::starting_now(s.dt_ns()),
         }
-        Value::Array(a) => json!({"type": "array", "items": a.first().map_or(json!({}), schema_of)}),
-        Value::Number(_) => json!({"type": "number"}),
-        Value::Bool(_) => json!({"type": "boolean"}),
-        Value::String(_) => json!({"type": "string"}),
-        Value::Null => json!({}),
     }
 }
 
-#[derive(Debug, Clone, Copy)]
-enum Chan {
-    Plant = 0,
-    Estimate = 1,
-    Verdict = 2,
-    Fault = 3,
-    EscCommand = 4,
-    EscTelemetry = 5,
+/// `a` as a shell would need it typed (quoted when it has anything but plain characters).
+fn shell_word(a: &str) -> String {
+    if !a.is_empty() && a.bytes().all(|b| b.is_ascii_alphanumeric() || b"-_./=:,+@%".contains(&b)) {
+        a.to_string()
+    } else {
+        format!("'{}'", a.replace('\'', "'\\''"))
+    }
 }
 
 pub struct Recorder {
     path: PathBuf,
     writer: mcap::Writer<BufWriter<File>>,
-    channels: [u16; 6],
+    /// MCAP channel id per [`Channel`], in [`Channel::ALL`] order.
+    ids: [u16; 9],
+    stream: RunStream,
+    out: Vec<Message>,
     sequence: u32,
     messages: u64,
     last_flush: std::time::Instant,
@@ -63,59 +74,93 @@ impl std::fmt::Debug for Recorder {
     }
 }
 
-fn add<T: Topic + Serialize>(w: &mut mcap::Writer<BufWriter<File>>, topic: &str) -> anyhow::Result<u16> {
-    let name = std::any::type_name::<T>().rsplit("::").next().unwrap_or("sample");
-    let schema = serde_json::to_vec(&schema_of(&serde_json::to_value(T::default())?))?;
-    let sid = w.add_schema(&format!("hil.{name}"), "jsonschema", &schema)?;
-    let mut meta = BTreeMap::new();
-    meta.insert("service".to_string(), T::SERVICE.to_string());
-    Ok(w.add_channel(sid, topic, "json", &meta)?)
+/// The metadata `bench` of a run.
+fn metadata(s: &Scenario, info: &RunInfo) -> BTreeMap<String, String> {
+    let mut m = BTreeMap::new();
+    let mut put = |k: &str, v: String| {
+        m.insert(k.to_string(), v);
+    };
+    put("version", VERSION.to_string());
+    put("command_line", info.command_line.clone());
+    put("run_id", info.run_id.clone());
+    put("clock", info.clock.clone());
+    put("run_start_utc_ns", info.time.start_utc_ns.to_string());
+    put("run_start_utc", crate::run::orchestrator::utc_iso8601(info.time.start_utc_ns));
+    put("scenario", s.name.clone());
+    put("scenario_file", s.path.display().to_string());
+    put("airframe", s.airframe.name.clone());
+    put("airframe_file", s.airframe_path.display().to_string());
+    put("n_rotors", s.airframe.n_rotors().to_string());
+    put("rate_hz", s.rate_hz.to_string());
+    put("dt_ns", info.time.dt_ns.to_string());
+    put("duration_s", s.duration_s.to_string());
+    put("seed", s.seed.to_string());
+    put("can", s.can.is_some().to_string());
+    m
 }
 
 impl Recorder {
-    pub fn create(path: &Path) -> anyhow::Result<Self> {
+    /// Starts `path` with every channel announced, the scenario and airframe files attached
+    /// (as read now: the command line's overrides are in the metadata) and the metadata.
+    pub fn create(path: &Path, s: &Scenario, info: &RunInfo) -> anyhow::Result<Self> {
         let file = File::create(path).with_context(|| format!("cannot create recording {}", path.display()))?;
         let mut writer = mcap::WriteOptions::new()
             .profile("")
-            .library("hil-bench")
+            .library(&format!("hil-bench {VERSION}"))
             .compression(Some(mcap::Compression::Lz4))
             .create(BufWriter::new(file))
             .context("starting the MCAP recording")?;
-        let channels = [
-            add::<PlantSample>(&mut writer, TOPICS[0])?,
-            add::<DisturbanceEstimate>(&mut writer, TOPICS[1])?,
-            add::<SafetyVerdict>(&mut writer, TOPICS[2])?,
-            add::<FaultCommand>(&mut writer, TOPICS[3])?,
-            add::<EscCommand>(&mut writer, TOPICS[4])?,
-            add::<EscTelemetry>(&mut writer, TOPICS[5])?,
-        ];
+        let n = s.airframe.n_rotors();
+        let mut ids = [0u16; 9];
+        for (id, c) in ids.iter_mut().zip(channels::channels(n)) {
+            let sid = writer.add_schema(c.schema_name, c.schema_encoding, &c.schema)?;
+            let mut meta = BTreeMap::new();
+            if let Some(service) = c.channel.service() {
+                meta.insert("service".to_string(), service.to_string());
+            }
+            *id = writer.add_channel(sid, c.topic, c.message_encoding, &meta)?;
+        }
+        let t = info.time.start_utc_ns;
+        for (what, file) in [("scenario", &s.path), ("airframe", &s.airframe_path)] {
+            let data = std::fs::read(file).with_context(|| format!("attaching the {what} {}", file.display()))?;
+            let name = file.file_name().map_or_else(|| what.to_string(), |f| f.to_string_lossy().into_owned());
+            writer.attach(&mcap::Attachment {
+                log_time: t,
+                create_time: t,
+                name: format!("{what}/{name}"),
+                media_type: "application/toml".into(),
+                data: data.into(),
+            })?;
+        }
+        writer.write_metadata(&mcap::records::Metadata { name: METADATA.into(), metadata: metadata(s, info) })?;
         Ok(Recorder {
             path: path.to_path_buf(),
             writer,
-            channels,
+            ids,
+            stream: RunStream::new(&s.airframe, info.time),
+            out: Vec::new(),
             sequence: 0,
             messages: 0,
             last_flush: std::time::Instant::now(),
         })
     }
 
-    fn write<T: Topic + Serialize>(&mut self, chan: Chan, sample: &T) -> anyhow::Result<()> {
-        let mut body = *sample;
-        let publish_time = body.header().t_pub_ns;
-        body.header_mut().t_pub_ns = 0;
-        let data = serde_json::to_vec(&body)?;
-        self.sequence = self.sequence.wrapping_add(1);
-        self.writer.write_to_known_channel(
-            &mcap::records::MessageHeader {
-                channel_id: self.channels[chan as usize],
-                sequence: self.sequence,
-                log_time: body.header().t_sim_ns,
-                publish_time,
-            },
-            &data,
-        )?;
-        self.messages += 1;
-        if self.messages.is_multiple_of(256) && self.last_flush.elapsed() >= FLUSH_EVERY {
+    /// Writes what the stream made of the last sample.
+    fn write_out(&mut self) -> anyhow::Result<()> {
+        for m in self.out.drain(..) {
+            self.sequence = self.sequence.wrapping_add(1);
+            self.writer.write_to_known_channel(
+                &mcap::records::MessageHeader {
+                    channel_id: self.ids[m.channel as usize],
+                    sequence: self.sequence,
+                    log_time: m.log_time_ns,
+                    publish_time: m.publish_time_ns,
+                },
+                &m.data,
+            )?;
+            self.messages += 1;
+        }
+        if self.messages >= 256 && self.last_flush.elapsed() >= FLUSH_EVERY {
             self.writer.flush().with_context(|| format!("writing {}", self.path.display()))?;
             self.last_flush = std::time::Instant::now();
         }
@@ -123,22 +168,28 @@ impl Recorder {
     }
 
     pub fn plant(&mut self, s: &PlantSample) -> anyhow::Result<()> {
-        self.write(Chan::Plant, s)
+        self.stream.plant(s, &mut self.out);
+        self.write_out()
     }
     pub fn estimate(&mut self, s: &DisturbanceEstimate) -> anyhow::Result<()> {
-        self.write(Chan::Estimate, s)
+        self.stream.estimate(s, &mut self.out);
+        self.write_out()
     }
     pub fn verdict(&mut self, s: &SafetyVerdict) -> anyhow::Result<()> {
-        self.write(Chan::Verdict, s)
+        self.stream.verdict(s, &mut self.out);
+        self.write_out()
     }
     pub fn fault(&mut self, s: &FaultCommand) -> anyhow::Result<()> {
-        self.write(Chan::Fault, s)
+        self.stream.fault(s, &mut self.out);
+        self.write_out()
     }
     pub fn esc_command(&mut self, s: &EscCommand) -> anyhow::Result<()> {
-        self.write(Chan::EscCommand, s)
+        self.stream.esc_command(s, &mut self.out);
+        self.write_out()
     }
     pub fn esc_telemetry(&mut self, s: &EscTelemetry) -> anyhow::Result<()> {
-        self.write(Chan::EscTelemetry, s)
+        self.stream.esc_telemetry(s, &mut self.out);
+        self.write_out()
     }
 
     /// Write the summary section and close the file. Readable afterwards.
@@ -173,6 +224,63 @@ pub fn read(path: &Path) -> anyhow::Result<Vec<Recorded>> {
     Ok(out)
 }
 
+/// What a recording carries besides its messages: its metadata records by name and its
+/// attachments.
+#[derive(Debug, Clone, Default, PartialEq)]
+pub struct Embedded {
+    pub metadata: BTreeMap<String, BTreeMap<String, String>>,
+    pub attachments: Vec<Attachment>,
+}
+
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct Attachment {
+    pub name: String,
+    pub media_type: String,
+    pub log_time: u64,
+    pub data: Vec<u8>,
+}
+
+/// The metadata and attachments of a recording, complete or truncated.
+pub fn embedded(path: &Path) -> anyhow::Result<Embedded> {
+    let bytes = std::fs::read(path).with_context(|| format!("cannot read recording {}", path.display()))?;
+    embedded_of(&bytes).with_context(|| format!("{} is not an MCAP file", path.display()))
+}
+
+fn embedded_of(bytes: &[u8]) -> anyhow::Result<Embedded> {
+    let mut c = Embedded::default();
+    // Attachments and metadata are top-level records; a truncated tail ends the scan.
+    for r in mcap::read::LinearReader::new_with_options(bytes, mcap::read::Options::IgnoreEndMagic.into())?
+        .map_while(Result::ok)
+    {
+        match r {
+            mcap::records::Record::Metadata(m) => {
+                c.metadata.insert(m.name, m.metadata);
+            }
+            mcap::records::Record::Attachment { header, data, .. } => c.attachments.push(Attachment {
+                name: header.name,
+                media_type: header.media_type,
+                log_time: header.log_time,
+                data: data.into_owned(),
+            }),
+            _ => {}
+        }
+    }
+    Ok(c)
+}
+
+impl Embedded {
+    /// The run's start, UTC ns since the epoch: log time minus this is simulated time.
+    pub fn run_start_ns(&self) -> Option<u64> {
+        self.metadata.get(METADATA)?.get("run_start_utc_ns")?.parse().ok()
+    }
+}
+
+/// The run's start of a recording (UTC ns since the epoch), from its metadata `bench`;
+/// 0 for a recording without it (written before the bench recorded its start).
+pub fn run_start_ns(path: &Path) -> anyhow::Result<u64> {
+    Ok(embedded(path)?.run_start_ns().unwrap_or(0))
+}
+
 /// What [`recover`] did.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub struct Recovery {
@@ -182,22 +290,35 @@ pub struct Recovery {
 }
 
 /// Rewrites a recording whose writer died (no summary, a half-written last chunk) as a
-/// complete MCAP file with every message that reached the disk. The original is kept beside
-/// it as `<name>.truncated`. A complete file is left as it is.
+/// complete MCAP file with every message, attachment and metadata record that reached the
+/// disk. The original is kept beside it as `<name>.truncated`. A complete file is left as it is.
 pub fn recover(path: &Path) -> anyhow::Result<Recovery> {
     let bytes = std::fs::read(path).with_context(|| format!("cannot read recording {}", path.display()))?;
     // A file with its summary section is complete: its statistics count the messages.
     if let Ok(Some(mcap::Summary { stats: Some(s), .. })) = mcap::Summary::read(&bytes) {
         return Ok(Recovery { messages: s.message_count, was_truncated: false });
     }
+    let embedded = embedded_of(&bytes).with_context(|| format!("{} is not an MCAP file", path.display()))?;
     let stream = mcap::MessageStream::new_with_options(&bytes, mcap::read::Options::IgnoreEndMagic.into())
         .with_context(|| format!("{} is not an MCAP file", path.display()))?;
     let tmp = path.with_extension("mcap.recovering");
     let mut w = mcap::WriteOptions::new()
         .profile("")
-        .library("hil-bench (recovered)")
+        .library(&format!("hil-bench {VERSION} (recovered)"))
         .compression(Some(mcap::Compression::Lz4))
         .create(BufWriter::new(File::create(&tmp).with_context(|| format!("cannot create {}", tmp.display()))?))?;
+    for a in &embedded.attachments {
+        w.attach(&mcap::Attachment {
+            log_time: a.log_time,
+            create_time: a.log_time,
+            name: a.name.clone(),
+            media_type: a.media_type.clone(),
+            data: a.data.as_slice().into(),
+        })?;
+    }
+    for (name, metadata) in embedded.metadata {
+        w.write_metadata(&mcap::records::Metadata { name, metadata })?;
+    }
     let mut messages = 0;
     // Stops at the first record that did not reach the disk whole.
     for m in stream.map_while(Result::ok) {

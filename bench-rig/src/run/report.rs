@@ -10,6 +10,7 @@ use std::process::ExitCode;
 use anyhow::{Context, bail};
 use clap::Args;
 use plotters::prelude::*;
+use hil_harness::wire::Mode;
 use serde_json::Value;
 
 use crate::cli::CliError;
@@ -67,7 +68,7 @@ fn rows(dir: &Path) -> anyhow::Result<Vec<Row>> {
             altitude: -num(&p["position_ned"][2]),
             euler_deg: euler_deg(&p["attitude"]),
             s: [num(&v["s"][0]), num(&v["s"][1]), num(&v["s"][2])],
-            mode: num(&p["mode"]),
+            mode: p["mode"].as_str().and_then(|m| m.parse::<Mode>().ok()).map_or(f64::NAN, |m| f64::from(m.code())),
             thrust: (0..n).map(|i| num(&p["f_actual"][i])).collect(),
             // bench sim runs in one process and has no publish clock.
             latency_us: (tp > 0 && tv >= tp).then(|| (tv - tp) as f64 / 1000.0),

@@ -1,0 +1,810 @@
+//! The channels of a run, shared by the MCAP recording and the live Foxglove server so that
+//! both carry the same topics, schemas and message bodies.
+//!
+//! - Bodies are JSON with a JSON Schema per channel. Enumerations travel as names (`"M2"`,
+//!   `"STALE_ESTIMATE"`), units are in the schema's descriptions and in field names where a
+//!   plain name would be ambiguous (`temperature_k`), and per-rotor arrays hold exactly the
+//!   airframe's rotors.
+//! - The publish clock (CLOCK_MONOTONIC) is the message's publish time, never part of the body,
+//!   so two lockstep runs of one scenario give byte-identical bodies.
+//! - Log time is the run's start (UTC, ns since the epoch, taken once) plus the simulated time
+//!   of the sample; a fault's is its apply cycle's, so Foxglove shows it where it happened.
+
+use hil_harness::wire::{
+    DisturbanceEstimate, EscCommand, EscTelemetry, FaultCommand, HEADER_FINAL, HEADER_PREROLL, Mode, PLANT_CRASHED,
+    PLANT_ESC_IN_LOOP, PLANT_LANDED, PlantSample, Role, SafetyVerdict, SampleHeader, Topic, bridge_state, fault_kind,
+    verdict_model_valid, verdict_reason,
+};
+use hil_harness::{Airframe, MAX_ROTORS};
+use serde_json::{Map, Value, json};
+
+use crate::run::wellknown::{self, Every, LogLine, Narrator};
+
+/// Schema encoding of every channel.
+pub const SCHEMA_ENCODING: &str = "jsonschema";
+/// Message encoding of every channel.
+pub const MESSAGE_ENCODING: &str = "json";
+
+/// Every channel of a run. The /esc ones carry messages only in runs with a `[can]` table.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, PartialOrd, Ord)]
+pub enum Channel {
+    Plant,
+    Estimate,
+    Verdict,
+    Fault,
+    EscCommand,
+    EscTelemetry,
+    /// `foxglove.FrameTransform` world → body (ENU/FLU), from the plant pose.
+    Tf,
+    /// `foxglove.SceneUpdate`: the airframe, rotors sized and coloured by thrust.
+    Scene,
+    /// `foxglove.Log`: mode switches, faults, ESC and interlock events.
+    Log,
+}
+
+impl Channel {
+    pub const ALL: [Channel; 9] = [
+        Channel::Plant,
+        Channel::Estimate,
+        Channel::Verdict,
+        Channel::Fault,
+        Channel::EscCommand,
+        Channel::EscTelemetry,
+        Channel::Tf,
+        Channel::Scene,
+        Channel::Log,
+    ];
+
+    pub const fn topic(self) -> &'static str {
+        match self {
+            Channel::Plant => "/plant",
+            Channel::Estimate => "/estimate",
+            Channel::Verdict => "/verdict",
+            Channel::Fault => "/fault",
+            Channel::EscCommand => "/esc/command",
+            Channel::EscTelemetry => "/esc/telemetry",
+            Channel::Tf => "/tf",
+            Channel::Scene => "/scene",
+            Channel::Log => "/log",
+        }
+    }
+
+    pub const fn schema_name(self) -> &'static str {
+        match self {
+            Channel::Plant => "hil.PlantSample",
+            Channel::Estimate => "hil.DisturbanceEstimate",
+            Channel::Verdict => "hil.SafetyVerdict",
+            Channel::Fault => "hil.FaultCommand",
+            Channel::EscCommand => "hil.EscCommand",
+            Channel::EscTelemetry => "hil.EscTelemetry",
+            Channel::Tf => "foxglove.FrameTransform",
+            Channel::Scene => "foxglove.SceneUpdate",
+            Channel::Log => "foxglove.Log",
+        }
+    }
+
+    /// The iceoryx2 service the channel's samples come from (none for the derived channels).
+    pub const fn service(self) -> Option<&'static str> {
+        match self {
+            Channel::Plant => Some(PlantSample::SERVICE),
+            Channel::Estimate => Some(DisturbanceEstimate::SERVICE),
+            Channel::Verdict => Some(SafetyVerdict::SERVICE),
+            Channel::Fault => Some(FaultCommand::SERVICE),
+            Channel::EscCommand => Some(EscCommand::SERVICE),
+            Channel::EscTelemetry => Some(EscTelemetry::SERVICE),
+            Channel::Tf | Channel::Scene | Channel::Log => None,
+        }
+    }
+
+    /// The JSON Schema of the channel's messages for an airframe with `n_rotors` rotors.
+    pub fn schema(self, n_rotors: usize) -> Vec<u8> {
+        let n = rotors(n_rotors);
+        let s = match self {
+            Channel::Plant => plant_schema(n),
+            Channel::Estimate => estimate_schema(),
+            Channel::Verdict => verdict_schema(),
+            Channel::Fault => fault_schema(),
+            Channel::EscCommand => esc_command_schema(n),
+            Channel::EscTelemetry => esc_telemetry_schema(n),
+            Channel::Tf => return wellknown::FRAME_TRANSFORM_SCHEMA.as_bytes().to_vec(),
+            Channel::Scene => return wellknown::SCENE_UPDATE_SCHEMA.as_bytes().to_vec(),
+            Channel::Log => return wellknown::LOG_SCHEMA.as_bytes().to_vec(),
+        };
+        s.to_string().into_bytes()
+    }
+}
+
+/// What a recorder or server needs to announce one channel.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct ChannelInfo {
+    pub channel: Channel,
+    pub topic: &'static str,
+    pub schema_name: &'static str,
+    pub schema_encoding: &'static str,
+    pub schema: Vec<u8>,
+    pub message_encoding: &'static str,
+}
+
+/// Every channel of a run of an airframe with `n_rotors` rotors, in [`Channel::ALL`] order.
+pub fn channels(n_rotors: usize) -> Vec<ChannelInfo> {
+    Channel::ALL
+        .iter()
+        .map(|&c| ChannelInfo {
+            channel: c,
+            topic: c.topic(),
+            schema_name: c.schema_name(),
+            schema_encoding: SCHEMA_ENCODING,
+            schema: c.schema(n_rotors),
+            message_encoding: MESSAGE_ENCODING,
+        })
+        .collect()
+}
+
+/// The run's time base: log time = `start_utc_ns` + simulated time.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct RunClock {
+    /// UTC at the start of the run, ns since the Unix epoch (taken once).
+    pub start_utc_ns: u64,
+    /// One plant cycle, ns.
+    pub dt_ns: u64,
+}
+
+impl RunClock {
+    /// A clock starting now.
+    pub fn starting_now(dt_ns: u64) -> Self {
+        RunClock { start_utc_ns: utc_now_ns(), dt_ns }
+    }
+
+    /// Log time of simulated time `t_sim_ns`.
+    pub const fn at(&self, t_sim_ns: u64) -> u64 {
+        self.start_utc_ns.saturating_add(t_sim_ns)
+    }
+}
+
+/// UTC now, ns since the Unix epoch (0 if the clock is before it).
+pub fn utc_now_ns() -> u64 {
+    std::time::SystemTime::now().duration_since(std::time::UNIX_EPOCH).map_or(0, |d| d.as_nanos() as u64)
+}
+
+/// A sample that has a channel: its JSON body and its place on the run's time line.
+pub trait Recordable: Topic {
+    const CHANNEL: Channel;
+    /// The message body, per-rotor arrays trimmed to `n_rotors`.
+    fn body(&self, n_rotors: usize) -> Value;
+    /// Simulated time the sample belongs to, ns.
+    fn sim_time_ns(&self, _dt_ns: u64) -> u64 {
+        self.header().t_sim_ns
+    }
+}
+
+/// The JSON body of `sample` (no publish clock in it), per-rotor arrays trimmed to `n_rotors`.
+pub fn encode<T: Recordable>(sample: &T, n_rotors: usize) -> Vec<u8> {
+    sample.body(n_rotors).to_string().into_bytes()
+}
+
+/// Log time of `sample`: run start + its simulated time (a fault: its apply cycle × dt).
+pub fn log_time<T: Recordable>(sample: &T, clock: &RunClock) -> u64 {
+    clock.at(sample.sim_time_ns(clock.dt_ns))
+}
+
+/// Per-rotor arrays hold this many entries: the airframe's rotors, at most [`MAX_ROTORS`].
+fn rotors(n_rotors: usize) -> usize {
+    n_rotors.min(MAX_ROTORS)
+}
+
+/// Mode names on the wire: the mode, or `INVALID` (code 0, an undecided verdict).
+pub const MODE_NAMES: [&str; 6] = ["INVALID", "M1", "M2", "M3", "LAND", "UNKNOWN"];
+
+pub fn mode_name(code: u32) -> &'static str {
+    match Mode::from_code(code) {
+        Some(m) => m.name(),
+        None if code == 0 => "INVALID",
+        None => "UNKNOWN",
+    }
+}
+
+const REASON_NAMES: [&str; 7] =
+    ["OK", "STALE_ESTIMATE", "NAN_INPUT", "ESTIMATE_INVALID", "DWELL_HOLD", "NO_SAFE_MODEL", "UNKNOWN"];
+
+pub fn reason_name(code: u32) -> &'static str {
+    match code {
+        verdict_reason::OK => "OK",
+        verdict_reason::STALE_ESTIMATE => "STALE_ESTIMATE",
+        verdict_reason::NAN_INPUT => "NAN_INPUT",
+        verdict_reason::ESTIMATE_INVALID => "ESTIMATE_INVALID",
+        verdict_reason::DWELL_HOLD => "DWELL_HOLD",
+        verdict_reason::NO_SAFE_MODEL => "NO_SAFE_MODEL",
+        _ => "UNKNOWN",
+    }
+}
+
+/// Fault kind names; `NONE` is the end-of-timeline marker.
+const FAULT_NAMES: [&str; 9] =
+    ["NONE", "ROTOR", "PAYLOAD", "BATTERY", "WIND", "SENSOR", "DISTURBANCE", "ESC_NOISE", "UNKNOWN"];
+
+pub fn fault_name(code: u32) -> &'static str {
+    match code {
+        0 => "NONE",
+        fault_kind::ROTOR => "ROTOR",
+        fault_kind::PAYLOAD => "PAYLOAD",
+        fault_kind::BATTERY => "BATTERY",
+        fault_kind::WIND => "WIND",
+        fault_kind::SENSOR => "SENSOR",
+        fault_kind::DISTURBANCE => "DISTURBANCE",
+        fault_kind::ESC_NOISE => "ESC_NOISE",
+        _ => "UNKNOWN",
+    }
+}
+
+const BRIDGE_NAMES: [&str; 5] = ["DISARMED", "ARMED", "ZERO_HOLD", "STOPPED", "UNKNOWN"];
+
+pub fn bridge_state_name(code: u32) -> &'static str {
+    match code {
+        bridge_state::DISARMED => "DISARMED",
+        bridge_state::ARMED => "ARMED",
+        bridge_state::ZERO_HOLD => "ZERO_HOLD",
+        bridge_state::STOPPED => "STOPPED",
+        _ => "UNKNOWN",
+    }
+}
+
+fn role_name(code: u32) -> &'static str {
+    Role::try_from(code).map_or("unknown", Role::as_str)
+}
+
+/// A human line for a fault command, e.g. `rotor 2 efficiency 0`.
+pub fn describe_fault(f: &FaultCommand) -> String {
+    let v = &f.values;
+    match f.kind {
+        0 => "end of the fault timeline".into(),
+        fault_kind::ROTOR => format!("rotor {} efficiency {}", f.index, v[0]),
+        fault_kind::PAYLOAD if f.index != 0 => {
+            format!("payload {} kg attached at [{}, {}, {}] m", v[0], v[1], v[2], v[3])
+        }
+        fault_kind::PAYLOAD => format!("payload {} kg detached", v[0]),
+        fault_kind::BATTERY => format!("battery drain {}/s down to {}", v[0], v[1]),
+        fault_kind::WIND => format!("wind [{}, {}, {}] m/s NED, gusts {} m/s (τ {} s)", v[0], v[1], v[2], v[3], v[4]),
+        fault_kind::SENSOR => {
+            let ch = ["altitude", "roll", "pitch", "yaw"].get(f.index as usize).copied().unwrap_or("unknown");
+            format!("sensor {ch} bias {} noise ×{}", v[0], v[1])
+        }
+        fault_kind::DISTURBANCE => {
+            format!("disturbance force [{}, {}, {}] N, torque [{}, {}, {}] N·m", v[0], v[1], v[2], v[3], v[4], v[5])
+        }
+        fault_kind::ESC_NOISE => format!("rotor {} ESC RPM noise σ {} rpm", f.index, v[0]),
+        k => format!("unknown fault kind {k}"),
+    }
+}
+
+fn header(h: &SampleHeader) -> Value {
+    json!({
+        "cycle": h.cycle,
+        "t_sim_ns": h.t_sim_ns,
+        "source": role_name(h.source),
+        "final": h.flags & HEADER_FINAL != 0,
+        "preroll": h.flags & HEADER_PREROLL != 0,
+    })
+}
+
+fn bits(mask: u32, n: usize) -> Vec<bool> {
+    (0..n).map(|i| mask & (1 << i) != 0).collect()
+}
+
+impl Recordable for PlantSample {
+    const CHANNEL: Channel = Channel::Plant;
+    fn body(&self, n_rotors: usize) -> Value {
+        let n = rotors(n_rotors);
+        json!({
+            "header": header(&self.header),
+            "position_ned": self.position_ned,
+            "velocity_ned": self.velocity_ned,
+            "attitude": self.attitude,
+            "body_rates": self.body_rates,
+            "y_meas": self.y_meas,
+            "rates_meas": self.rates_meas,
+            "u_cmd": self.u_cmd,
+            "f_cmd": &self.f_cmd[..n],
+            "f_actual": &self.f_actual[..n],
+            "n_rotors": self.n_rotors,
+            "mode": mode_name(self.mode),
+            "status": {
+                "crashed": self.status & PLANT_CRASHED != 0,
+                "landed": self.status & PLANT_LANDED != 0,
+                "esc_in_loop": self.status & PLANT_ESC_IN_LOOP != 0,
+            },
+        })
+    }
+}
+
+impl Recordable for DisturbanceEstimate {
+    const CHANNEL: Channel = Channel::Estimate;
+    fn body(&self, _: usize) -> Value {
+        json!({
+            "header": header(&self.header),
+            "d_hat": self.d_hat,
+            "p_dd": self.p_dd,
+            "measured_cycle": self.measured_cycle,
+            "valid": self.valid != 0,
+        })
+    }
+}
+
+impl Recordable for SafetyVerdict {
+    const CHANNEL: Channel = Channel::Verdict;
+    fn body(&self, _: usize) -> Value {
+        json!({
+            "header": header(&self.header),
+            "rho": self.rho,
+            "rho_max": self.rho_max,
+            "sigma": self.sigma,
+            "s": self.s,
+            "s_lower": self.s_lower,
+            "mode": mode_name(self.mode),
+            "model_valid": (0..3).map(|i| self.valid & verdict_model_valid(i) != 0).collect::<Vec<_>>(),
+            "reason": reason_name(self.reason),
+        })
+    }
+}
+
+impl Recordable for FaultCommand {
+    const CHANNEL: Channel = Channel::Fault;
+    fn body(&self, _: usize) -> Value {
+        json!({
+            "header": header(&self.header),
+            "kind": fault_name(self.kind),
+            "index": self.index,
+            "values": self.values,
+            "text": describe_fault(self),
+        })
+    }
+    /// A fault belongs to the cycle it applies at; its `t_sim_ns` is not stamped.
+    fn sim_time_ns(&self, dt_ns: u64) -> u64 {
+        self.header.cycle.saturating_mul(dt_ns)
+    }
+}
+
+impl Recordable for EscCommand {
+    const CHANNEL: Channel = Channel::EscCommand;
+    fn body(&self, n_rotors: usize) -> Value {
+        let n = rotors(n_rotors);
+        json!({
+            "header": header(&self.header),
+            "throttle": &self.throttle[..n],
+            "thrust_n": &self.thrust_n[..n],
+            "seq": self.seq,
+            "armed": self.armed != 0,
+            "n_rotors": self.n_rotors,
+        })
+    }
+}
+
+impl Recordable for EscTelemetry {
+    const CHANNEL: Channel = Channel::EscTelemetry;
+    fn body(&self, n_rotors: usize) -> Value {
+        let n = rotors(n_rotors);
+        json!({
+            "header": header(&self.header),
+            "rpm": &self.rpm[..n],
+            "voltage_v": &self.voltage[..n],
+            "current_a": &self.current[..n],
+            "temperature_k": &self.temperature[..n],
+            "error_count": &self.error_count[..n],
+            "command_seq": self.command_seq,
+            "online": bits(self.online, n),
+            "fresh": bits(self.fresh, n),
+            "bridge_state": bridge_state_name(self.bridge_state),
+            "n_rotors": self.n_rotors,
+        })
+    }
+}
+
+/// One message of a channel, ready to write to MCAP or send to a Foxglove client.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct Message {
+    pub channel: Channel,
+    pub log_time_ns: u64,
+    /// CLOCK_MONOTONIC at publish of the sample it comes from, ns (0 outside a bench run).
+    pub publish_time_ns: u64,
+    pub data: Vec<u8>,
+}
+
+/// Turns the run's samples into the messages of every channel: the sample's own, and the
+/// well-known ones drawn from it (/tf at 100 Hz and /scene at ~30 Hz of simulated time from
+/// each plant sample, /log lines from the [`Narrator`]). The recorder and the live server
+/// each feed one, so both carry the same messages.
+#[derive(Debug, Clone)]
+pub struct RunStream {
+    clock: RunClock,
+    airframe: Airframe,
+    narrator: Narrator,
+    tf: Every,
+    scene: Every,
+    lines: Vec<LogLine>,
+}
+
+impl RunStream {
+    pub fn new(airframe: &Airframe, clock: RunClock) -> Self {
+        RunStream {
+            clock,
+            airframe: airframe.clone(),
+            narrator: Narrator::new(airframe.n_rotors(), clock.dt_ns),
+            tf: Every::new(wellknown::TF_PERIOD_NS),
+            scene: Every::new(wellknown::SCENE_PERIOD_NS),
+            lines: Vec::new(),
+        }
+    }
+
+    pub fn clock(&self) -> RunClock {
+        self.clock
+    }
+
+    pub fn n_rotors(&self) -> usize {
+        self.airframe.n_rotors()
+    }
+
+    /// The sample's own message.
+    fn own<T: Recordable>(&self, s: &T, out: &mut Vec<Message>) -> (u64, u64) {
+        let (log_time_ns, publish_time_ns) = (log_time(s, &self.clock), s.header().t_pub_ns);
+        out.push(Message { channel: T::CHANNEL, log_time_ns, publish_time_ns, data: encode(s, self.n_rotors()) });
+        (log_time_ns, publish_time_ns)
+    }
+
+    fn derived(&self, channel: Channel, log_time_ns: u64, publish_time_ns: u64, v: &Value) -> Message {
+        Message { channel, log_time_ns, publish_time_ns, data: v.to_string().into_bytes() }
+    }
+
+    fn flush_lines(&mut self, publish_time_ns: u64, out: &mut Vec<Message>) {
+        for l in std::mem::take(&mut self.lines) {
+            let t = self.clock.at(l.t_sim_ns);
+            out.push(self.derived(Channel::Log, t, publish_time_ns, &wellknown::log(t, l.level, l.name, &l.message)));
+        }
+    }
+
+    pub fn plant(&mut self, p: &PlantSample, out: &mut Vec<Message>) {
+        let (t, pub_ns) = self.own(p, out);
+        if self.tf.due(p.header.t_sim_ns) {
+            out.push(self.derived(Channel::Tf, t, pub_ns, &wellknown::frame_transform(p, t)));
+        }
+        self.narrator.plant(p, &mut self.lines);
+        if self.scene.due(p.header.t_sim_ns) {
+            let v = wellknown::scene_update(p, &self.airframe, t, self.narrator.efficiency());
+            out.push(self.derived(Channel::Scene, t, pub_ns, &v));
+        }
+        self.flush_lines(pub_ns, out);
+    }
+
+    pub fn estimate(&mut self, e: &DisturbanceEstimate, out: &mut Vec<Message>) {
+        self.own(e, out);
+    }
+
+    pub fn verdict(&mut self, v: &SafetyVerdict, out: &mut Vec<Message>) {
+        self.own(v, out);
+    }
+
+    /// A fault as published; its /log line follows when the plant reaches its cycle.
+    pub fn fault(&mut self, f: &FaultCommand, out: &mut Vec<Message>) {
+        self.own(f, out);
+        self.narrator.fault(f);
+    }
+
+    pub fn esc_command(&mut self, c: &EscCommand, out: &mut Vec<Message>) {
+        self.own(c, out);
+    }
+
+    pub fn esc_telemetry(&mut self, t: &EscTelemetry, out: &mut Vec<Message>) {
+        let (_, pub_ns) = self.own(t, out);
+        self.narrator.esc_telemetry(t, &mut self.lines);
+        self.flush_lines(pub_ns, out);
+    }
+}
+
+// ---- schemas -------------------------------------------------------------------------------
+
+fn integer(desc: &str) -> Value {
+    json!({"type": "integer", "minimum": 0, "description": desc})
+}
+
+fn boolean(desc: &str) -> Value {
+    json!({"type": "boolean", "description": desc})
+}
+
+fn names(desc: &str, names: &[&str]) -> Value {
+    json!({"type": "string", "enum": names, "description": desc})
+}
+
+fn array(items: Value, n: usize, desc: &str) -> Value {
+    json!({"type": "array", "items": items, "minItems": n, "maxItems": n, "description": desc})
+}
+
+/// `n` floats; NaN and ±∞ are carried as `null` (JSON has no such numbers).
+fn numbers(n: usize, desc: &str) -> Value {
+    array(json!({"type": ["number", "null"]}), n, desc)
+}
+
+/// An object whose every property is required and no other allowed.
+fn object(title: &str, desc: &str, props: &[(&str, Value)]) -> Value {
+    let mut p = Map::new();
+    for (k, v) in props {
+        p.insert((*k).to_string(), v.clone());
+    }
+    let required: Vec<&str> = props.iter().map(|(k, _)| *k).collect();
+    json!({
+        "title": title,
+        "description": desc,
+        "type": "object",
+        "properties": p,
+        "required": required,
+        "additionalProperties": false,
+    })
+}
+
+fn header_schema(what: &str) -> Value {
+    let roles: Vec<&str> = Role::ALL.iter().map(|r| r.as_str()).chain(["unknown"]).collect();
+    object(
+        "hil.SampleHeader",
+        "Common header; the publish clock (CLOCK_MONOTONIC, ns) is the message's publish time",
+        &[
+            ("cycle", integer(what)),
+            ("t_sim_ns", integer("Simulated time of the cycle, ns since the run started")),
+            ("source", names("Role that published the sample", &roles)),
+            ("final", boolean("Last sample of the run on this topic")),
+            ("preroll", boolean("HIL spin-up before cycle 0: the airframe is held while the motors come up")),
+        ],
+    )
+}
+
+const PLANT_CYCLE: &str = "Plant cycle index";
+const MODEL_ARRAYS: &str = "index 0 = M1 (4-DoF), 1 = M2 (yaw given up), 2 = M3 (level only)";
+
+fn plant_schema(n: usize) -> Value {
+    object(
+        "hil.PlantSample",
+        "The plant's true state, measurements and commands of one cycle",
+        &[
+            ("header", header_schema(PLANT_CYCLE)),
+            ("position_ned", numbers(3, "True position [north, east, down], m")),
+            ("velocity_ned", numbers(3, "True velocity [north, east, down], m/s")),
+            ("attitude", numbers(4, "True attitude, unit quaternion body (FRD) → NED, [w, x, y, z]")),
+            ("body_rates", numbers(3, "True body rates [p, q, r], rad/s")),
+            ("y_meas", numbers(4, "Measured outputs [h (m), roll φ (rad), pitch θ (rad), yaw ψ (rad)]")),
+            ("rates_meas", numbers(3, "Measured body rates [p, q, r], rad/s")),
+            ("u_cmd", numbers(4, "Commanded [thrust (N), τx (N·m), τy (N·m), τz (N·m)]")),
+            ("f_cmd", numbers(n, "Commanded thrust per rotor (rotor 1 first), N")),
+            ("f_actual", numbers(n, "Actual thrust per rotor after motor lag and faults, N")),
+            ("n_rotors", integer("Rotors of the airframe")),
+            ("mode", names("Control mode the controller flew this cycle (seed Table 1)", &MODE_NAMES)),
+            (
+                "status",
+                object(
+                    "hil.PlantStatus",
+                    "Plant status flags",
+                    &[
+                        ("crashed", boolean("Hit the ground or left the envelope")),
+                        ("landed", boolean("On the ground after a gentle touchdown")),
+                        ("esc_in_loop", boolean("Rotor thrust came from real ESC telemetry (HIL)")),
+                    ],
+                ),
+            ),
+        ],
+    )
+}
+
+fn estimate_schema() -> Value {
+    object(
+        "hil.DisturbanceEstimate",
+        "The observer's disturbance estimate d̂ and its covariance",
+        &[
+            ("header", header_schema(PLANT_CYCLE)),
+            ("d_hat", numbers(4, "d̂ = [m g + d_u (N), −d_τx (N·m), −d_τy (N·m), −d_τz (N·m)]")),
+            ("p_dd", numbers(16, "Covariance P_dd of d̂, 4×4 row-major, units of d̂ squared")),
+            ("measured_cycle", integer("Plant cycle of the measurement the estimate used")),
+            ("valid", boolean("The filter has converged and its inputs were fresh")),
+        ],
+    )
+}
+
+fn verdict_schema() -> Value {
+    let per_model = |what: &str| numbers(3, &format!("{what}; {MODEL_ARRAYS}"));
+    object(
+        "hil.SafetyVerdict",
+        "The monitor's safety verdict of one plant cycle",
+        &[
+            ("header", header_schema(PLANT_CYCLE)),
+            ("rho", per_model("ACAI ρ(d̂, ∂Ω), distance of d̂ to the attainable set's boundary, N or N·m")),
+            ("rho_max", per_model("ρ(u_c), the largest ρ of each model, N or N·m")),
+            ("sigma", per_model("Degree of controllability σ ∈ [0, 1], dimensionless")),
+            ("s", per_model("Safety measure s = σ − σ_th; safe when s ≥ 0, dimensionless")),
+            ("s_lower", per_model("Confidence lower bound of s from ρ(d̂) − k·√λmax(P_dd)")),
+            ("mode", names("Mode the monitor decided; INVALID when the verdict itself is invalid", &MODE_NAMES)),
+            ("model_valid", array(json!({"type": "boolean"}), 3, &format!("Model judged valid; {MODEL_ARRAYS}"))),
+            (
+                "reason",
+                names(
+                    "OK, or why the verdict is not plain: a stale, NaN or invalid estimate, a switch held by \
+                     the dwell time, or no safe model",
+                    &REASON_NAMES,
+                ),
+            ),
+        ],
+    )
+}
+
+fn fault_schema() -> Value {
+    object(
+        "hil.FaultCommand",
+        "A fault applied at the start of plant cycle header.cycle (log time = that cycle's time)",
+        &[
+            ("header", header_schema("Plant cycle the fault applies at")),
+            ("kind", names("Fault kind; NONE marks the end of the scenario's timeline", &FAULT_NAMES)),
+            (
+                "index",
+                integer(
+                    "ROTOR, ESC_NOISE: rotor (1-based); SENSOR: channel 0 h, 1 φ, 2 θ, 3 ψ; PAYLOAD: 1 attach, 0 detach",
+                ),
+            ),
+            (
+                "values",
+                numbers(
+                    6,
+                    "ROTOR [efficiency 0–1]; PAYLOAD [mass kg, offset x, y, z m]; BATTERY [drain 1/s, min scale]; \
+                     WIND [vn, ve, vd m/s, gust σ m/s, gust τ s]; SENSOR [bias m or rad, noise scale]; \
+                     DISTURBANCE [fx, fy, fz N, τx, τy, τz N·m]; ESC_NOISE [RPM σ, rpm]; unused entries 0",
+                ),
+            ),
+            ("text", json!({"type": "string", "description": "The fault in words"})),
+        ],
+    )
+}
+
+fn esc_command_schema(n: usize) -> Value {
+    object(
+        "hil.EscCommand",
+        "Plant (controller) → can-bridge: the rotor commands of one cycle",
+        &[
+            ("header", header_schema(PLANT_CYCLE)),
+            ("throttle", numbers(n, "Thrust per rotor as a fraction of its maximum, 0–1")),
+            ("thrust_n", numbers(n, "Commanded thrust per rotor, N")),
+            ("seq", integer("Counts every command of the run, spin-up included")),
+            ("armed", boolean("The controller asks for armed ESCs (the bridge owns the interlock)")),
+            ("n_rotors", integer("Rotors of the airframe")),
+        ],
+    )
+}
+
+fn esc_telemetry_schema(n: usize) -> Value {
+    let per_esc = |what: &str| numbers(n, &format!("{what}, per rotor (rotor 1 first)"));
+    object(
+        "hil.EscTelemetry",
+        "can-bridge → plant: DroneCAN ESC Status of every rotor",
+        &[
+            ("header", header_schema("Plant cycle of the command this telemetry answers")),
+            ("rpm", per_esc("Motor speed, rpm")),
+            ("voltage_v", per_esc("Supply voltage, V")),
+            ("current_a", per_esc("Current, A")),
+            ("temperature_k", per_esc("ESC temperature, K (as DroneCAN carries it)")),
+            ("error_count", array(json!({"type": "integer", "minimum": 0}), n, "DroneCAN error count per ESC")),
+            ("command_seq", integer("EscCommand seq of the last command sent before this telemetry was complete")),
+            ("online", array(json!({"type": "boolean"}), n, "The ESC node is alive and its Status within the timeout")),
+            ("fresh", array(json!({"type": "boolean"}), n, "The ESC's Status arrived after command command_seq")),
+            ("bridge_state", names("The bridge's interlock", &BRIDGE_NAMES)),
+            ("n_rotors", integer("Rotors of the airframe")),
+        ],
+    )
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// Checks `v` against the subset of JSON Schema the channels use (type, enum, required,
+    /// additionalProperties, items with min/maxItems); returns the first mismatch.
+    fn check(schema: &Value, v: &Value, at: &str) -> Result<(), String> {
+        if let Some(t) = schema.get("type") {
+            let ok = |t: &str| match t {
+                "object" => v.is_object(),
+                "array" => v.is_array(),
+                "number" => v.is_number(),
+                "integer" => v.is_u64() || v.is_i64(),
+                "boolean" => v.is_boolean(),
+                "string" => v.is_string(),
+                "null" => v.is_null(),
+                _ => false,
+            };
+            let fits = match t {
+                Value::String(s) => ok(s),
+                Value::Array(a) => a.iter().filter_map(Value::as_str).any(ok),
+                _ => false,
+            };
+            if !fits {
+                return Err(format!("{at}: {v} is not {t}"));
+            }
+        }
+        if let Some(e) = schema.get("enum").and_then(Value::as_array)
+            && !e.contains(v)
+        {
+            return Err(format!("{at}: {v} not in {e:?}"));
+        }
+        if let Some(props) = schema.get("properties").and_then(Value::as_object) {
+            let obj = v.as_object().ok_or(format!("{at}: not an object"))?;
+            for r in schema["required"].as_array().into_iter().flatten().filter_map(Value::as_str) {
+                if !obj.contains_key(r) {
+                    return Err(format!("{at}: `{r}` missing"));
+                }
+            }
+            for (k, x) in obj {
+                match props.get(k) {
+                    Some(s) => check(s, x, &format!("{at}.{k}"))?,
+                    None if schema["additionalProperties"] == false => return Err(format!("{at}: `{k}` unexpected")),
+                    None => {}
+                }
+            }
+        }
+        if let Some(items) = schema.get("items") {
+            let a = v.as_array().ok_or(format!("{at}: not an array"))?;
+            let len = a.len() as u64;
+            if schema.get("minItems").and_then(Value::as_u64).is_some_and(|m| len < m)
+                || schema.get("maxItems").and_then(Value::as_u64).is_some_and(|m| len > m)
+            {
+                return Err(format!("{at}: {len} items"));
+            }
+            for (i, x) in a.iter().enumerate() {
+                check(items, x, &format!("{at}[{i}]"))?;
+            }
+        }
+        Ok(())
+    }
+
+    fn conforms<T: Recordable>(s: &T, n: usize) {
+        let schema: Value = serde_json::from_slice(&T::CHANNEL.schema(n)).expect("schema is JSON");
+        let body: Value = serde_json::from_slice(&encode(s, n)).expect("body is JSON");
+        check(&schema, &body, T::CHANNEL.topic()).unwrap_or_else(|e| panic!("{e}\n{body}"));
+    }
+
+    #[test]
+    fn every_body_matches_its_schema() {
+        let mut p = PlantSample { n_rotors: 6, mode: Mode::M2.code(), status: PLANT_LANDED, ..Default::default() };
+        p.f_actual[7] = f64::NAN; // past the airframe's rotors: trimmed away
+        p.y_meas[0] = f64::NAN; // carried as null
+        conforms(&p, 6);
+        let body: Value = serde_json::from_slice(&encode(&p, 6)).expect("json");
+        assert_eq!(body["mode"], "M2");
+        assert_eq!(body["status"]["landed"], true);
+        assert_eq!(body["f_actual"].as_array().map(Vec::len), Some(6));
+        conforms(&DisturbanceEstimate::default(), 6);
+        let v = SafetyVerdict { reason: verdict_reason::STALE_ESTIMATE, valid: 0b101, ..Default::default() };
+        conforms(&v, 6);
+        let body: Value = serde_json::from_slice(&encode(&v, 6)).expect("json");
+        assert_eq!((body["mode"].as_str(), body["reason"].as_str()), (Some("INVALID"), Some("STALE_ESTIMATE")));
+        assert_eq!(body["model_valid"], json!([true, false, true]));
+        let f = FaultCommand::from_kind(
+            5000,
+            &hil_harness::config::scenario::FaultKind::Rotor { rotor: 2, efficiency: 0.0 },
+        );
+        conforms(&f, 6);
+        conforms(&FaultCommand { kind: 99, ..Default::default() }, 6);
+        conforms(&EscCommand::default(), 4);
+        conforms(&EscTelemetry { online: 0b1101, bridge_state: 7, ..Default::default() }, 4);
+        // A bad rotor count never indexes past the arrays.
+        conforms(&EscTelemetry::default(), 8);
+        let _ = encode(&EscTelemetry::default(), 99);
+    }
+
+    #[test]
+    fn log_time_is_run_start_plus_sim_time_and_a_fault_its_apply_cycle() {
+        let clock = RunClock { start_utc_ns: 1_700_000_000_000_000_000, dt_ns: 1_000_000 };
+        let p = PlantSample { header: SampleHeader::new(42, 42_000_000), ..Default::default() };
+        assert_eq!(log_time(&p, &clock), clock.start_utc_ns + 42_000_000);
+        let f = FaultCommand { header: SampleHeader::new(5000, 0), ..Default::default() };
+        assert_eq!(log_time(&f, &clock), clock.start_utc_ns + 5_000_000_000);
+    }
+
+    #[test]
+    fn every_channel_has_a_json_schema_named_as_announced() {
+        let all = channels(6);
+        assert_eq!(all.len(), Channel::ALL.len());
+        for c in all {
+            let s: Value = serde_json::from_slice(&c.schema).unwrap_or_else(|e| panic!("{}: {e}", c.topic));
+            assert_eq!(s["title"], c.schema_name, "{}", c.topic);
+        }
+    }
+}
