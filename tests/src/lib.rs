@@ -50,14 +50,18 @@ pub fn edited_scenario(dir: &std::path::Path, name: &str, file: &str, edits: &[(
     path
 }
 
-/// A recording's messages per topic as (log time, body); the body leaves out the publish
-/// clock, so two runs of one scenario compare message by message.
+/// A recording's messages per topic as (simulated time, body): log time less the run's start
+/// (from the metadata), and bodies without the publish clock, so two runs of one scenario
+/// compare message by message.
 pub fn streams(path: &Path) -> BTreeMap<String, Vec<(u64, serde_json::Value)>> {
+    let start = bench_rig::run::record::run_start_ns(path).expect("recording");
+    assert!(start > 0, "{}: no run start in the metadata", path.display());
     let mut m: BTreeMap<String, Vec<(u64, serde_json::Value)>> = BTreeMap::new();
     for bench_rig::run::record::Recorded { topic, log_time, body, .. } in
         bench_rig::run::record::read(path).expect("recording")
     {
-        m.entry(topic).or_default().push((log_time, body));
+        let t = log_time.checked_sub(start).unwrap_or_else(|| panic!("{topic}: log time {log_time} before the run start"));
+        m.entry(topic).or_default().push((t, body));
     }
     m
 }

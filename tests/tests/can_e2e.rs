@@ -127,7 +127,10 @@ mod vcan {
             a["/esc/telemetry"]
                 .iter()
                 .filter(|(t, _)| *t <= t_ns)
-                .filter_map(|(_, body)| body["online"].as_u64())
+                .filter_map(|(_, body)| {
+                    let online = body["online"].as_array()?;
+                    Some(online.iter().enumerate().map(|(i, b)| u64::from(*b == true) << i).sum::<u64>())
+                })
                 .next_back()
                 .expect("telemetry")
         };

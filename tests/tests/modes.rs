@@ -4,7 +4,6 @@
 
 use std::time::Duration;
 
-use hil_harness::wire::PLANT_LANDED;
 use hil_tests::{TempDir, Watched, bench, bench_output, role_pid, run_id, scenario, signal, streams};
 use serde_json::Value;
 
@@ -46,7 +45,7 @@ fn a_double_failure_goes_through_m3_to_land_and_disarms() {
     let plant = &streams(&tmp.path().join("run.mcap"))["/plant"];
     let landed_at = plant
         .iter()
-        .position(|(_, p)| p["status"].as_u64().expect("status") as u32 & PLANT_LANDED != 0)
+        .position(|(_, p)| p["status"]["landed"] == true)
         .expect("a plant sample says landed");
     assert!(landed_at < plant.len() - 1000, "landed only at sample {landed_at} of {}", plant.len());
     let rotors = |p: &Value, k: &str| -> Vec<f64> {
@@ -104,16 +103,15 @@ fn stale_verdicts_keep_the_plant_in_its_mode_and_are_counted() {
     let invalid = v["invalid_verdicts"].as_u64().expect("invalid_verdicts");
     assert!(invalid >= 200, "a 300-ms backlog answered late, {invalid} invalid verdicts counted: {v}");
     let rec = streams(&tmp.path().join("run.mcap"));
-    let stale = rec["/verdict"].iter().filter(|(_, b)| b["reason"] == 1).count() as u64;
+    let stale = rec["/verdict"].iter().filter(|(_, b)| b["reason"] == "STALE_ESTIMATE").count() as u64;
     assert!(stale >= 200 && stale <= invalid, "{stale} stale verdicts recorded, {invalid} counted");
     // Every plant sample after the switch flies M2.
-    let m2 = hil_harness::wire::Mode::M2.code();
-    let after: Vec<u64> = rec["/plant"]
+    let after: Vec<&str> = rec["/plant"]
         .iter()
         .filter(|(t, _)| *t > 5_500_000_000)
-        .map(|(_, p)| p["mode"].as_u64().expect("mode"))
+        .map(|(_, p)| p["mode"].as_str().expect("mode"))
         .collect();
-    assert!(!after.is_empty() && after.iter().all(|&m| m == u64::from(m2)), "a plant sample left M2");
+    assert!(!after.is_empty() && after.iter().all(|&m| m == "M2"), "a plant sample left M2");
 }
 
 /// Every kind `bench inject` knows, on one running bench: each is accepted, told its cycle,

@@ -142,7 +142,8 @@ impl Bridge<'_> {
                     self.tel.rpm[i] = f64::from(s.rpm);
                     self.tel.voltage[i] = f64::from(s.voltage);
                     self.tel.current[i] = f64::from(s.current);
-                    self.tel.temperature[i] = f64::from(s.temperature) - 273.15;
+                    // Kelvin, as DroneCAN carries it: one unit from the bus to the recording.
+                    self.tel.temperature[i] = f64::from(s.temperature);
                     self.tel.error_count[i] = s.error_count;
                     got |= 1 << i;
                 }

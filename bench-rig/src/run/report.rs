@@ -1,6 +1,7 @@
-//! `bench report RUN_DIR`: figures like the seed's Fig. 6 (altitude and attitude; s1–s3 and
-//! the mode) and Fig. 7 (rotor thrusts), a latency histogram, and a per-cycle CSV, all read
-//! back from the run's MCAP recording.
+//! `bench report RUN_DIR`: figures like the seed's Fig. 6 (altitude and attitude; s1–s3 over
+//! the mode bands, a marker at every fault) and Fig. 7 (rotor thrusts), a log-scale latency
+//! histogram, an ESC figure for CAN runs, and a per-cycle CSV, all read back from the run's
+//! MCAP recording. Every SVG gets a PNG beside it.
 
 use std::collections::BTreeMap;
 use std::io::Write;
@@ -9,12 +10,12 @@ use std::process::ExitCode;
 
 use anyhow::{Context, bail};
 use clap::Args;
+use plotters::coord::Shift;
 use plotters::prelude::*;
-use hil_harness::wire::Mode;
 use serde_json::Value;
 
 use crate::cli::CliError;
-use crate::run::record::read;
+use crate::run::record::{Recorded, embedded, read};
 
 #[derive(Debug, Args)]
 pub struct ReportArgs {
@@ -27,15 +28,44 @@ pub struct ReportArgs {
 struct Row {
     t: f64,
     altitude: f64,
+    /// Roll, pitch and yaw, deg; yaw unwrapped (continuous through ±180°).
     euler_deg: [f64; 3],
     s: [f64; 3],
-    mode: f64,
+    mode: String,
     thrust: Vec<f64>,
+    thrust_cmd: Vec<f64>,
     latency_us: Option<f64>,
+}
+
+/// A fault at its apply time, with its description.
+#[derive(Debug, Clone)]
+struct Mark {
+    t: f64,
+    label: String,
+}
+
+/// One ESC telemetry message: rpm, current (A), temperature (K) per ESC.
+#[derive(Debug, Clone)]
+struct EscRow {
+    t: f64,
+    rpm: Vec<f64>,
+    current: Vec<f64>,
+    temperature: Vec<f64>,
+}
+
+#[derive(Debug, Default)]
+struct RunData {
+    rows: Vec<Row>,
+    faults: Vec<Mark>,
+    esc: Vec<EscRow>,
 }
 
 fn num(v: &Value) -> f64 {
     v.as_f64().unwrap_or(f64::NAN)
+}
+
+fn nums(v: &Value) -> Vec<f64> {
+    v.as_array().map_or_else(Vec::new, |a| a.iter().map(num).collect())
 }
 
 fn euler_deg(q: &Value) -> [f64; 3] {
@@ -46,8 +76,23 @@ fn euler_deg(q: &Value) -> [f64; 3] {
     [roll.to_degrees(), pitch.to_degrees(), yaw.to_degrees()]
 }
 
-fn rows(dir: &Path) -> anyhow::Result<Vec<Row>> {
-    let msgs = read(&dir.join("run.mcap"))?;
+/// Makes an angle sequence (deg) continuous: each step is taken as the shortest turn.
+fn unwrap_deg(angles: &mut [f64]) {
+    let mut offset = 0.0;
+    let mut prev: Option<f64> = None;
+    for a in angles.iter_mut().filter(|a| a.is_finite()) {
+        if let Some(p) = prev {
+            let step = *a + offset - p;
+            offset -= 360.0 * (step / 360.0).round();
+        }
+        *a += offset;
+        prev = Some(*a);
+    }
+}
+
+fn run_data(msgs: Vec<Recorded>, start_ns: u64) -> RunData {
+    let secs = |log_time: u64| log_time.saturating_sub(start_ns) as f64 * 1e-9;
+    let mut data = RunData::default();
     // cycle → (plant sample, verdict), each with its publish time.
     type Timed = Option<(Value, u64)>;
     let mut by_cycle: BTreeMap<u64, (Timed, Timed)> = BTreeMap::new();
@@ -56,42 +101,134 @@ fn rows(dir: &Path) -> anyhow::Result<Vec<Row>> {
         match m.topic.as_str() {
             "/plant" => by_cycle.entry(cycle).or_default().0 = Some((m.body, m.publish_time)),
             "/verdict" => by_cycle.entry(cycle).or_default().1 = Some((m.body, m.publish_time)),
+            "/fault" if m.body["kind"] != "NONE" => {
+                let label = m.body["text"].as_str().unwrap_or("fault").to_string();
+                data.faults.push(Mark { t: secs(m.log_time), label });
+            }
+            "/esc/telemetry" => data.esc.push(EscRow {
+                t: secs(m.log_time),
+                rpm: nums(&m.body["rpm"]),
+                current: nums(&m.body["current_a"]),
+                temperature: nums(&m.body["temperature_k"]),
+            }),
             _ => {}
         }
     }
-    let mut out = Vec::with_capacity(by_cycle.len());
     for (_, (p, v)) in by_cycle {
         let (Some((p, tp)), Some((v, tv))) = (p, v) else { continue };
-        let n = p["n_rotors"].as_u64().unwrap_or(0) as usize;
-        out.push(Row {
+        data.rows.push(Row {
             t: num(&p["header"]["t_sim_ns"]) * 1e-9,
             altitude: -num(&p["position_ned"][2]),
             euler_deg: euler_deg(&p["attitude"]),
             s: [num(&v["s"][0]), num(&v["s"][1]), num(&v["s"][2])],
-            mode: p["mode"].as_str().and_then(|m| m.parse::<Mode>().ok()).map_or(f64::NAN, |m| f64::from(m.code())),
-            thrust: (0..n).map(|i| num(&p["f_actual"][i])).collect(),
+            mode: p["mode"].as_str().unwrap_or("UNKNOWN").to_string(),
+            thrust: nums(&p["f_actual"]),
+            thrust_cmd: nums(&p["f_cmd"]),
             // bench sim runs in one process and has no publish clock.
             latency_us: (tp > 0 && tv >= tp).then(|| (tv - tp) as f64 / 1000.0),
         });
     }
-    if out.is_empty() {
-        bail!("{} holds no cycles", dir.join("run.mcap").display());
+    let mut yaw: Vec<f64> = data.rows.iter().map(|r| r.euler_deg[2]).collect();
+    unwrap_deg(&mut yaw);
+    for (r, y) in data.rows.iter_mut().zip(yaw) {
+        r.euler_deg[2] = y;
     }
-    Ok(out)
+    data.faults.sort_by(|a, b| a.t.total_cmp(&b.t));
+    data
 }
 
-type Series<'a> = (&'a str, RGBColor, Vec<(f64, f64)>);
+type Area<'a> = DrawingArea<SVGBackend<'a>, Shift>;
 
+/// How a legend entry is drawn.
+#[derive(Debug, Clone, Copy)]
+enum Key {
+    Line(RGBColor),
+    Band(RGBColor),
+    Marker,
+}
+
+/// A trace of a panel.
+struct Series {
+    name: String,
+    color: RGBColor,
+    pts: Vec<(f64, f64)>,
+}
+
+fn series(name: &str, color: RGBColor, pts: Vec<(f64, f64)>) -> Series {
+    Series { name: name.to_string(), color, pts }
+}
+
+/// One contiguous stretch of a mode, [t0, t1).
+#[derive(Debug, Clone, PartialEq)]
+struct Band {
+    t0: f64,
+    t1: f64,
+    mode: String,
+}
+
+fn bands(rows: &[Row]) -> Vec<Band> {
+    let mut out: Vec<Band> = Vec::new();
+    for r in rows {
+        match out.last_mut() {
+            Some(b) if b.mode == r.mode => b.t1 = r.t,
+            _ => out.push(Band { t0: r.t, t1: r.t, mode: r.mode.clone() }),
+        }
+    }
+    // Each band reaches to where the next begins.
+    for i in 1..out.len() {
+        out[i - 1].t1 = out[i].t0;
+    }
+    out
+}
+
+fn band_color(mode: &str) -> RGBColor {
+    match mode {
+        "M1" => RGBColor(223, 240, 216),
+        "M2" => RGBColor(252, 240, 200),
+        "M3" => RGBColor(253, 220, 190),
+        "LAND" => RGBColor(245, 200, 200),
+        _ => RGBColor(225, 225, 225),
+    }
+}
+
+const MARKER: RGBColor = RGBColor(200, 0, 0);
+/// Width of the legend strip right of every panel, px.
+const LEGEND_W: u32 = 150;
+const FONT: &str = "sans-serif";
+
+/// A legend strip: one entry per key, top down.
+fn legend(area: &Area, entries: &[(String, Key)]) -> anyhow::Result<()> {
+    for (i, (name, key)) in entries.iter().enumerate() {
+        let y = 40 + 20 * i as i32;
+        match *key {
+            Key::Line(c) => area.draw(&PathElement::new(vec![(6, y), (28, y)], c.stroke_width(2)))?,
+            Key::Band(c) => area.draw(&Rectangle::new([(6, y - 6), (28, y + 6)], c.filled()))?,
+            Key::Marker => area.draw(&PathElement::new(vec![(17, y - 8), (17, y + 8)], MARKER.stroke_width(2)))?,
+        }
+        area.draw(&Text::new(name.clone(), (34, y - 7), (FONT, 14)))?;
+    }
+    Ok(())
+}
+
+/// A time panel with its legend strip on the right: the mode bands behind (if given), the
+/// traces, a dashed marker at every fault (labelled when `label_faults`), and s = 0 if asked.
+#[allow(clippy::too_many_arguments)]
 fn panel(
-    area: &DrawingArea<SVGBackend, plotters::coord::Shift>,
+    area: &Area,
     title: &str,
     y: &str,
-    series: &[Series],
+    traces: &[Series],
+    mode_bands: &[Band],
+    faults: &[Mark],
+    label_faults: bool,
+    zero_line: bool,
 ) -> anyhow::Result<()> {
+    let (w, _) = area.dim_in_pixel();
+    let (plot, strip) = area.split_horizontally(w.saturating_sub(LEGEND_W));
     let (mut lo, mut hi) = (f64::INFINITY, f64::NEG_INFINITY);
     let mut t_end: f64 = 0.0;
-    for (_, _, pts) in series {
-        for &(t, v) in pts {
+    for s in traces {
+        for &(t, v) in &s.pts {
             if v.is_finite() {
                 lo = lo.min(v);
                 hi = hi.max(v);
@@ -102,23 +239,58 @@ fn panel(
     if !lo.is_finite() {
         (lo, hi) = (0.0, 1.0);
     }
+    if zero_line {
+        (lo, hi) = (lo.min(0.0), hi.max(0.0));
+    }
     let pad = ((hi - lo) * 0.08).max(1e-3);
-    let mut chart = ChartBuilder::on(area)
-        .caption(title, ("sans-serif", 18))
+    let (y0, y1) = (lo - pad, hi + pad);
+    let t_end = t_end.max(1e-3);
+    let mut chart = ChartBuilder::on(&plot)
+        .caption(title, (FONT, 18))
         .margin(8)
         .x_label_area_size(30)
-        .y_label_area_size(50)
-        .build_cartesian_2d(0.0..t_end.max(1e-3), (lo - pad)..(hi + pad))?;
-    chart.configure_mesh().x_desc("t / s").y_desc(y).draw()?;
-    for (name, color, pts) in series {
-        let c = *color;
-        chart
-            .draw_series(LineSeries::new(pts.iter().copied().filter(|p| p.1.is_finite()), c))?
-            .label(*name)
-            .legend(move |(x, y)| PathElement::new(vec![(x, y), (x + 16, y)], c));
+        .y_label_area_size(55)
+        .build_cartesian_2d(0.0..t_end, y0..y1)?;
+    chart.configure_mesh().x_desc("t / s").y_desc(y).light_line_style(WHITE.mix(0.0)).draw()?;
+    chart.draw_series(
+        mode_bands.iter().map(|b| Rectangle::new([(b.t0, y0), (b.t1.max(b.t0), y1)], band_color(&b.mode).filled())),
+    )?;
+    if zero_line {
+        chart.draw_series(LineSeries::new([(0.0, 0.0), (t_end, 0.0)], BLACK.mix(0.6)))?;
     }
-    chart.configure_series_labels().border_style(BLACK).background_style(WHITE.mix(0.8)).draw()?;
-    Ok(())
+    for (i, f) in faults.iter().enumerate() {
+        chart.draw_series(DashedLineSeries::new([(f.t, y0), (f.t, y1)], 6, 4, MARKER.stroke_width(2)))?;
+        if label_faults {
+            // Staggered, so faults close together stay readable.
+            let at = y1 - (y1 - y0) * (0.08 + 0.09 * (i % 4) as f64);
+            chart.draw_series([Text::new(
+                format!(" {}", f.label),
+                (f.t, at),
+                (FONT, 13).into_font().color(&MARKER),
+            )])?;
+        }
+    }
+    // Earlier traces wider, so one that a later one covers still shows at its edges.
+    for (i, s) in traces.iter().enumerate() {
+        let width =
+            1 + 2 * (traces.len() - 1 - i) as u32 / traces.len().max(1) as u32 + u32::from(i == traces.len() - 1);
+        chart.draw_series(LineSeries::new(
+            s.pts.iter().copied().filter(|p| p.1.is_finite()),
+            s.color.stroke_width(width),
+        ))?;
+    }
+    let mut keys: Vec<(String, Key)> = traces.iter().map(|s| (s.name.clone(), Key::Line(s.color))).collect();
+    let mut seen: Vec<&str> = Vec::new();
+    for b in mode_bands {
+        if !seen.contains(&b.mode.as_str()) {
+            seen.push(&b.mode);
+            keys.push((format!("mode {}", b.mode), Key::Band(band_color(&b.mode))));
+        }
+    }
+    if !faults.is_empty() {
+        keys.push(("fault".into(), Key::Marker));
+    }
+    legend(&strip, &keys)
 }
 
 const COLORS: [RGBColor; 8] = [
@@ -132,94 +304,177 @@ const COLORS: [RGBColor; 8] = [
     RGBColor(127, 127, 127),
 ];
 
-fn figures(dir: &Path, rows: &[Row]) -> anyhow::Result<Vec<PathBuf>> {
+/// True when two traces are equal at every cycle (NaN where the other is NaN).
+fn coincide(a: &[(f64, f64)], b: &[(f64, f64)]) -> bool {
+    a.len() == b.len()
+        && a.iter()
+            .zip(b)
+            .all(|(x, y)| (x.1 - y.1).abs() <= 1e-9 * x.1.abs().max(1.0) || (x.1.is_nan() && y.1.is_nan()))
+}
+
+fn fig6(path: &Path, d: &RunData) -> anyhow::Result<()> {
+    let rows = &d.rows;
     let step = (rows.len() / 4000).max(1);
     let pts = |f: &dyn Fn(&Row) -> f64| rows.iter().step_by(step).map(|r| (r.t, f(r))).collect::<Vec<_>>();
-    let mut written = Vec::new();
+    let root = SVGBackend::new(path, (1100, 1250)).into_drawing_area();
+    root.fill(&WHITE)?;
+    let areas = root.split_evenly((4, 1));
+    let modes = bands(rows);
+    panel(
+        &areas[0],
+        "Altitude",
+        "h / m",
+        &[series("h", COLORS[0], pts(&|r| r.altitude))],
+        &modes,
+        &d.faults,
+        true,
+        false,
+    )?;
+    let tilt =
+        [series("roll", COLORS[0], pts(&|r| r.euler_deg[0])), series("pitch", COLORS[1], pts(&|r| r.euler_deg[1]))];
+    panel(&areas[1], "Roll and pitch", "angle / deg", &tilt, &modes, &d.faults, false, false)?;
+    // Its own panel: in M2 yaw is given up and the airframe spins, thousands of degrees.
+    let yaw = [series("yaw", COLORS[2], pts(&|r| r.euler_deg[2]))];
+    panel(
+        &areas[2],
+        "Yaw, unwrapped (continuous through ±180°)",
+        "angle / deg",
+        &yaw,
+        &modes,
+        &d.faults,
+        false,
+        false,
+    )?;
+    let (s1, s2, s3) = (pts(&|r| r.s[0]), pts(&|r| r.s[1]), pts(&|r| r.s[2]));
+    // Over the whole run s2 and s3 can be one trace (their models agree): say so, not hide it.
+    let measures = if coincide(&s2, &s3) {
+        vec![series("s1", COLORS[0], s1), series("s2 = s3", COLORS[1], s2)]
+    } else {
+        vec![series("s1", COLORS[0], s1), series("s2", COLORS[1], s2), series("s3", COLORS[2], s3)]
+    };
+    panel(
+        &areas[3],
+        "Safety measures s (safe when s ≥ 0) over the mode flown",
+        "s",
+        &measures,
+        &modes,
+        &d.faults,
+        true,
+        true,
+    )?;
+    root.present()?;
+    Ok(())
+}
 
-    let f6 = dir.join("fig6-states-and-measures.svg");
-    {
-        let root = SVGBackend::new(&f6, (1000, 1000)).into_drawing_area();
-        root.fill(&WHITE)?;
-        let areas = root.split_evenly((3, 1));
-        panel(&areas[0], "Altitude", "h / m", &[("h", COLORS[0], pts(&|r| r.altitude))])?;
-        panel(
-            &areas[1],
-            "Attitude",
-            "angle / deg",
-            &[
-                ("roll", COLORS[0], pts(&|r| r.euler_deg[0])),
-                ("pitch", COLORS[1], pts(&|r| r.euler_deg[1])),
-                ("yaw", COLORS[2], pts(&|r| r.euler_deg[2])),
-            ],
-        )?;
-        panel(
-            &areas[2],
-            "Safety measures and mode (1 = M1, 2 = M2, 3 = M3, 4 = land)",
-            "s",
-            &[
-                ("s1", COLORS[0], pts(&|r| r.s[0])),
-                ("s2", COLORS[1], pts(&|r| r.s[1])),
-                ("s3", COLORS[2], pts(&|r| r.s[2])),
-                ("mode / 4", COLORS[3], pts(&|r| r.mode / 4.0)),
-            ],
-        )?;
-        root.present()?;
+fn fig7(path: &Path, d: &RunData) -> anyhow::Result<()> {
+    let rows = &d.rows;
+    let n = rows[0].thrust.len().max(1);
+    let step = (rows.len() / 4000).max(1);
+    let root = SVGBackend::new(path, (1100, 240 * n.div_ceil(2) as u32)).into_drawing_area();
+    root.fill(&WHITE)?;
+    let areas = root.split_evenly((n.div_ceil(2), 2));
+    for i in 0..rows[0].thrust.len() {
+        let pick = |f: &dyn Fn(&Row) -> Option<f64>| {
+            rows.iter().step_by(step).map(|r| (r.t, f(r).unwrap_or(f64::NAN))).collect::<Vec<_>>()
+        };
+        let traces = [
+            series("commanded", COLORS[7], pick(&|r| r.thrust_cmd.get(i).copied())),
+            series("actual", COLORS[i % 8], pick(&|r| r.thrust.get(i).copied())),
+        ];
+        panel(&areas[i], &format!("Rotor {}", i + 1), "f / N", &traces, &[], &d.faults, false, false)?;
     }
-    written.push(f6);
+    root.present()?;
+    Ok(())
+}
 
-    let f7 = dir.join("fig7-rotor-thrusts.svg");
-    {
-        let n = rows[0].thrust.len().max(1);
-        let root = SVGBackend::new(&f7, (1000, 250 * n.div_ceil(2) as u32)).into_drawing_area();
-        root.fill(&WHITE)?;
-        let areas = root.split_evenly((n.div_ceil(2), 2));
-        for i in 0..rows[0].thrust.len() {
-            let name = format!("f{}", i + 1);
-            panel(&areas[i], &format!("Rotor {}", i + 1), "f / N", &[(&name, COLORS[i % 8], pts(&|r| r.thrust[i]))])?;
-        }
-        root.present()?;
+/// The value at quantile `q` of sorted `v`.
+fn quantile(v: &[f64], q: f64) -> f64 {
+    v[((v.len() as f64 * q) as usize).min(v.len() - 1)]
+}
+
+/// Log-spaced bins on a log-log plot, so the tail's few cycles show as well as the bulk;
+/// p50, p99, p99.9 and the maximum marked.
+fn latency(path: &Path, lat: &[f64]) -> anyhow::Result<()> {
+    let mut sorted: Vec<f64> = lat.iter().copied().filter(|v| v.is_finite()).collect();
+    if sorted.is_empty() {
+        bail!("no finite latency");
     }
-    written.push(f7);
-
-    let lat: Vec<f64> = rows.iter().filter_map(|r| r.latency_us).collect();
-    if !lat.is_empty() {
-        let f = dir.join("latency-histogram.svg");
-        let mut sorted = lat.clone();
-        sorted.sort_by(f64::total_cmp);
-        let hi = sorted[((sorted.len() as f64 * 0.999) as usize).min(sorted.len() - 1)].max(1.0);
-        let bins = 60usize;
-        let w = hi / bins as f64;
-        let mut counts = vec![0u32; bins + 1];
-        for v in &lat {
-            counts[((v / w) as usize).min(bins)] += 1;
-        }
-        {
-            let root = SVGBackend::new(&f, (900, 500)).into_drawing_area();
-            root.fill(&WHITE)?;
-            let top = counts.iter().copied().max().unwrap_or(1);
-            let mut chart = ChartBuilder::on(&root)
-                .caption(
-                    "Monitor path latency t_pub(verdict k) − t_pub(plant k); last bin: above p99.9",
-                    ("sans-serif", 18),
-                )
-                .margin(10)
-                .x_label_area_size(35)
-                .y_label_area_size(60)
-                .build_cartesian_2d(0.0..(hi + w), 0u32..top + top / 10 + 1)?;
-            chart.configure_mesh().x_desc("latency / µs").y_desc("cycles").draw()?;
-            chart.draw_series(counts.iter().enumerate().map(|(i, &c)| {
-                let x0 = i as f64 * w;
-                Rectangle::new([(x0, 0), (x0 + w, c)], COLORS[0].filled())
-            }))?;
-            root.present()?;
-        }
-        written.push(f);
+    sorted.sort_by(f64::total_cmp);
+    let lo = sorted[0].max(0.1) * 0.9;
+    let hi = sorted[sorted.len() - 1].max(lo * 2.0) * 1.1;
+    let bins = 80usize;
+    let ratio = (hi / lo).ln() / bins as f64;
+    let mut counts = vec![0u64; bins];
+    for v in &sorted {
+        let i = ((v.max(lo) / lo).ln() / ratio) as usize;
+        counts[i.min(bins - 1)] += 1;
     }
+    let top = counts.iter().copied().max().unwrap_or(1) as f64;
+    let root = SVGBackend::new(path, (1100, 520)).into_drawing_area();
+    root.fill(&WHITE)?;
+    let (plot, strip) = root.split_horizontally(1100 - LEGEND_W - 20);
+    let mut chart = ChartBuilder::on(&plot)
+        .caption(format!("Monitor path latency t_pub(verdict k) − t_pub(plant k), {} cycles", sorted.len()), (FONT, 18))
+        .margin(12)
+        .x_label_area_size(40)
+        .y_label_area_size(60)
+        .build_cartesian_2d((lo..hi).log_scale(), (0.5..top * 3.0).log_scale())?;
+    chart
+        .configure_mesh()
+        .x_desc("latency / µs (log)")
+        .y_desc("cycles per bin (log)")
+        .light_line_style(WHITE.mix(0.0))
+        .draw()?;
+    chart.draw_series(counts.iter().enumerate().filter(|(_, c)| **c > 0).map(|(i, &c)| {
+        let x0 = lo * (ratio * i as f64).exp();
+        let x1 = lo * (ratio * (i + 1) as f64).exp();
+        Rectangle::new([(x0, 0.5), (x1, c as f64)], COLORS[0].filled())
+    }))?;
+    let marks = [
+        ("p50", quantile(&sorted, 0.5)),
+        ("p99", quantile(&sorted, 0.99)),
+        ("p99.9", quantile(&sorted, 0.999)),
+        ("max", sorted[sorted.len() - 1]),
+    ];
+    let mut keys = vec![("cycles".to_string(), Key::Band(COLORS[0]))];
+    for (i, (name, v)) in marks.iter().enumerate() {
+        let c = [COLORS[2], COLORS[1], COLORS[3], BLACK][i];
+        chart.draw_series(DashedLineSeries::new([(*v, 0.5), (*v, top * 3.0)], 6, 4, c.stroke_width(2)))?;
+        keys.push((format!("{name} {v:.1} µs"), Key::Line(c)));
+    }
+    legend(&strip, &keys)?;
+    root.present()?;
+    Ok(())
+}
 
-    let csv = dir.join("cycles.csv");
+/// RPM, current and temperature of every ESC over time (CAN runs).
+fn esc(path: &Path, d: &RunData) -> anyhow::Result<()> {
+    let n = d.esc.iter().map(|e| e.rpm.len()).max().unwrap_or(0);
+    let step = (d.esc.len() / 4000).max(1);
+    let root = SVGBackend::new(path, (1100, 900)).into_drawing_area();
+    root.fill(&WHITE)?;
+    let areas = root.split_evenly((3, 1));
+    let quantities: [(&str, &str, fn(&EscRow) -> &Vec<f64>); 3] = [
+        ("ESC speed", "rpm", |e| &e.rpm),
+        ("ESC current", "I / A", |e| &e.current),
+        ("ESC temperature", "T / K", |e| &e.temperature),
+    ];
+    for (area, (title, y, get)) in areas.iter().zip(quantities) {
+        let traces: Vec<Series> = (0..n)
+            .map(|i| {
+                let pts = d.esc.iter().step_by(step).map(|e| (e.t, get(e).get(i).copied().unwrap_or(f64::NAN)));
+                series(&format!("rotor {}", i + 1), COLORS[i % 8], pts.collect())
+            })
+            .collect();
+        panel(area, title, y, &traces, &[], &d.faults, false, false)?;
+    }
+    root.present()?;
+    Ok(())
+}
+
+fn cycles_csv(path: &Path, rows: &[Row]) -> anyhow::Result<()> {
     let mut out =
-        std::io::BufWriter::new(std::fs::File::create(&csv).with_context(|| format!("creating {}", csv.display()))?);
+        std::io::BufWriter::new(std::fs::File::create(path).with_context(|| format!("creating {}", path.display()))?);
     let n = rows[0].thrust.len();
     let thrust_cols: Vec<String> = (1..=n).map(|i| format!("f{i}_n")).collect();
     writeln!(out, "t_s,altitude_m,roll_deg,pitch_deg,yaw_deg,s1,s2,s3,mode,{},latency_us", thrust_cols.join(","))?;
@@ -242,20 +497,97 @@ fn figures(dir: &Path, rows: &[Row]) -> anyhow::Result<Vec<PathBuf>> {
         )?;
     }
     out.flush()?;
+    Ok(())
+}
+
+/// The font every PNG is drawn with, vendored so that figures have text on any machine
+/// (DejaVu Sans; licence in assets/DejaVuSans.LICENSE).
+const FONT_TTF: &[u8] = include_bytes!("../../assets/DejaVuSans.ttf");
+
+/// Renders an SVG file to a PNG file beside it (same name, `.png`).
+pub fn svg_to_png(svg: &Path) -> anyhow::Result<PathBuf> {
+    use resvg::{tiny_skia, usvg};
+    let text = std::fs::read_to_string(svg).with_context(|| format!("reading {}", svg.display()))?;
+    let mut opt = usvg::Options { font_family: "DejaVu Sans".into(), ..Default::default() };
+    let db = opt.fontdb_mut();
+    db.load_font_data(FONT_TTF.to_vec());
+    db.set_sans_serif_family("DejaVu Sans");
+    let tree = usvg::Tree::from_str(&text, &opt).with_context(|| format!("parsing {}", svg.display()))?;
+    let size = tree.size().to_int_size();
+    let mut pixmap = tiny_skia::Pixmap::new(size.width(), size.height())
+        .with_context(|| format!("{}: empty image {}×{}", svg.display(), size.width(), size.height()))?;
+    pixmap.fill(tiny_skia::Color::WHITE);
+    resvg::render(&tree, tiny_skia::Transform::identity(), &mut pixmap.as_mut());
+    let png = svg.with_extension("png");
+    pixmap.save_png(&png).with_context(|| format!("writing {}", png.display()))?;
+    Ok(png)
+}
+
+fn figures(dir: &Path, d: &RunData) -> anyhow::Result<Vec<PathBuf>> {
+    let mut svgs = Vec::new();
+    let f6 = dir.join("fig6-states-and-measures.svg");
+    fig6(&f6, d)?;
+    svgs.push(f6);
+    let f7 = dir.join("fig7-rotor-thrusts.svg");
+    fig7(&f7, d)?;
+    svgs.push(f7);
+    let lat: Vec<f64> = d.rows.iter().filter_map(|r| r.latency_us).collect();
+    if !lat.is_empty() {
+        let f = dir.join("latency-histogram.svg");
+        latency(&f, &lat)?;
+        svgs.push(f);
+    }
+    if !d.esc.is_empty() {
+        let f = dir.join("esc-telemetry.svg");
+        esc(&f, d)?;
+        svgs.push(f);
+    }
+    let mut written = Vec::new();
+    for svg in svgs {
+        let png = svg_to_png(&svg)?;
+        written.extend([svg, png]);
+    }
+    let csv = dir.join("cycles.csv");
+    cycles_csv(&csv, &d.rows)?;
     written.push(csv);
     Ok(written)
 }
 
 pub fn run(args: &ReportArgs) -> Result<ExitCode, CliError> {
-    if !args.run_dir.join("run.mcap").exists() {
+    let mcap = args.run_dir.join("run.mcap");
+    if !mcap.exists() {
         return Err(CliError::usage(anyhow::anyhow!(
             "{} is not a run folder: it has no run.mcap (write one with `bench run --out` or `bench sim --out`)",
             args.run_dir.display()
         )));
     }
-    let rows = rows(&args.run_dir)?;
-    for f in figures(&args.run_dir, &rows)? {
+    let start = embedded(&mcap)?.run_start_ns().unwrap_or(0);
+    let d = run_data(read(&mcap)?, start);
+    if d.rows.is_empty() {
+        return Err(anyhow::anyhow!("{} holds no cycles", mcap.display()).into());
+    }
+    for f in figures(&args.run_dir, &d)? {
         println!("wrote {}", f.display());
     }
     Ok(ExitCode::SUCCESS)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn yaw_unwraps_through_180() {
+        let mut a = vec![170.0, 179.0, -179.0, -170.0, 179.0, f64::NAN, -178.0];
+        unwrap_deg(&mut a);
+        assert_eq!(&a[..5], &[170.0, 179.0, 181.0, 190.0, 179.0]);
+        assert_eq!(a[6], 182.0);
+    }
+
+    #[test]
+    fn mode_bands_are_contiguous() {
+        let row = |t: f64, m: &str| Row { t, mode: m.into(), ..Default::default() };
+        let b = bands(&[row(0.0, "M1"), row(1.0, "M1"), row(2.0, "M2"), row(3.0, "M2")]);
+        assert_eq!(b, [Band { t0: 0.0, t1: 2.0, mode: "M1".into() }, Band { t0: 2.0, t1: 3.0, mode: "M2".into() }]);
+    }
 }

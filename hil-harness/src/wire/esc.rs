@@ -46,13 +46,13 @@ pub mod bridge_state {
 /// can-bridge → plant: ESC Status of every rotor (index = rotor), as of `header.t_pub_ns`.
 #[repr(C)]
 #[derive(Debug, Clone, Copy, Default, PartialEq, serde::Serialize)]
-#[cfg_attr(feature = "bus", derive(ZeroCopySend), type_name("hil/EscTelemetry/v2"))]
+#[cfg_attr(feature = "bus", derive(ZeroCopySend), type_name("hil/EscTelemetry/v3"))]
 pub struct EscTelemetry {
     pub header: SampleHeader,
     pub rpm: [f64; MAX_ROTORS],
     pub voltage: [f64; MAX_ROTORS],
     pub current: [f64; MAX_ROTORS],
-    /// °C.
+    /// K, as DroneCAN's ESC Status carries it (v3; v2 carried °C).
     pub temperature: [f64; MAX_ROTORS],
     /// DroneCAN error counts per ESC.
     pub error_count: [u32; MAX_ROTORS],
