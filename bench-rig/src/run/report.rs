@@ -272,8 +272,7 @@ fn panel(
     }
     // Earlier traces wider, so one that a later one covers still shows at its edges.
     for (i, s) in traces.iter().enumerate() {
-        let width =
-            1 + 2 * (traces.len() - 1 - i) as u32 / traces.len().max(1) as u32 + u32::from(i == traces.len() - 1);
+        let width = 2 + (traces.len() - 1 - i) as u32;
         chart.draw_series(LineSeries::new(
             s.pts.iter().copied().filter(|p| p.1.is_finite()),
             s.color.stroke_width(width),
