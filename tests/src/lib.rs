@@ -51,19 +51,46 @@ pub fn edited_scenario(dir: &std::path::Path, name: &str, file: &str, edits: &[(
 }
 
 /// A recording's messages per topic as (simulated time, body): log time less the run's start
-/// (from the metadata), and bodies without the publish clock, so two runs of one scenario
-/// compare message by message.
+/// (from the metadata), the Foxglove `timestamp`s in the bodies likewise, and bodies without
+/// the publish clock, so two runs of one scenario compare message by message.
 pub fn streams(path: &Path) -> BTreeMap<String, Vec<(u64, serde_json::Value)>> {
     let start = bench_rig::run::record::run_start_ns(path).expect("recording");
     assert!(start > 0, "{}: no run start in the metadata", path.display());
     let mut m: BTreeMap<String, Vec<(u64, serde_json::Value)>> = BTreeMap::new();
-    for bench_rig::run::record::Recorded { topic, log_time, body, .. } in
+    for bench_rig::run::record::Recorded { topic, log_time, mut body, .. } in
         bench_rig::run::record::read(path).expect("recording")
     {
-        let t = log_time.checked_sub(start).unwrap_or_else(|| panic!("{topic}: log time {log_time} before the run start"));
+        since_start(&mut body, start);
+        let t =
+            log_time.checked_sub(start).unwrap_or_else(|| panic!("{topic}: log time {log_time} before the run start"));
         m.entry(topic).or_default().push((t, body));
     }
     m
+}
+
+/// Every Foxglove `timestamp: {sec, nsec}` in `v` made relative to `start_ns`.
+fn since_start(v: &mut serde_json::Value, start_ns: u64) {
+    match v {
+        serde_json::Value::Object(o) => {
+            if let Some(t) = o.get_mut("timestamp")
+                && let (Some(sec), Some(nsec)) = (t["sec"].as_u64(), t["nsec"].as_u64())
+            {
+                let rel = (sec * 1_000_000_000 + nsec).saturating_sub(start_ns);
+                *t = serde_json::json!({"sec": rel / 1_000_000_000, "nsec": rel % 1_000_000_000});
+            }
+            o.values_mut().for_each(|x| since_start(x, start_ns));
+        }
+        serde_json::Value::Array(a) => a.iter_mut().for_each(|x| since_start(x, start_ns)),
+        _ => {}
+    }
+}
+
+/// A PNG that decodes, has a size, and is drawn on: more than 1 % of its pixels not white.
+pub fn assert_png_drawn(path: &Path) {
+    let png = resvg::tiny_skia::Pixmap::load_png(path).unwrap_or_else(|e| panic!("{}: {e}", path.display()));
+    assert!(png.width() > 0 && png.height() > 0, "{}: empty", path.display());
+    let drawn = png.pixels().iter().filter(|p| (p.red(), p.green(), p.blue()) != (255, 255, 255)).count();
+    assert!(drawn * 100 > png.pixels().len(), "{}: only {drawn} pixels not white", path.display());
 }
 
 /// The pid of `role` in run `id`, from the registry `bench list` reads; panics if the run

@@ -36,7 +36,7 @@ fn lockstep_run_passes_and_matches_sim_and_itself() {
     assert!(out.status.success());
 
     let (ra, rb, rs) = (streams(&a.join("run.mcap")), streams(&b.join("run.mcap")), streams(&sim.join("run.mcap")));
-    for topic in ["/plant", "/estimate", "/verdict", "/fault"] {
+    for topic in ["/plant", "/estimate", "/verdict", "/fault", "/tf", "/scene", "/log"] {
         assert_eq!(ra[topic].len(), rs[topic].len(), "{topic} count");
         assert!(ra[topic] == rb[topic], "{topic}: two runs differ");
         assert!(ra[topic] == rs[topic], "{topic}: bench run differs from bench sim");
@@ -52,18 +52,112 @@ fn lockstep_run_passes_and_matches_sim_and_itself() {
     }
     hil_tests::assert_metrics_consistent(&summary, 12_000);
 
-    // The report draws the figures and exports the cycles from the recording.
+    recording_replays_in_foxglove(&a.join("run.mcap"), &f);
+
+    // The report draws the figures, each as SVG and PNG, and exports the cycles.
     let out = bench_output(&["report", a.to_str().expect("utf8")], LIMIT);
     assert!(out.status.success(), "{}", text(&out.stderr));
     for f in ["fig6-states-and-measures.svg", "fig7-rotor-thrusts.svg", "latency-histogram.svg", "cycles.csv"] {
         let body = std::fs::read_to_string(a.join(f)).expect(f);
         assert!(body.len() > 1000, "{f} is nearly empty");
     }
+    for f in ["fig6-states-and-measures.png", "fig7-rotor-thrusts.png", "latency-histogram.png"] {
+        hil_tests::assert_png_drawn(&a.join(f));
+    }
+    let fig6 = std::fs::read_to_string(a.join("fig6-states-and-measures.svg")).expect("svg");
+    for label in ["mode M1", "mode M2", "rotor 2 efficiency 0", "yaw"] {
+        assert!(fig6.contains(label), "Fig. 6 has no `{label}`");
+    }
+    assert!(!a.join("esc-telemetry.svg").exists(), "no ESC figure without ESC telemetry");
     let csv = std::fs::read_to_string(a.join("cycles.csv")).expect("csv");
     assert_eq!(csv.lines().count(), 12_001);
     assert!(std::fs::read_to_string(a.join("fig6-states-and-measures.svg")).expect("svg").contains("s2"));
     let out = bench_output(&["report", tmp.path().to_str().expect("utf8")], LIMIT);
     assert_eq!(out.status.code(), Some(2), "a folder without run.mcap is bad input");
+}
+
+/// What Foxglove needs to replay `mcap` (hexa-rotor2-fail, lockstep, read with the `mcap`
+/// crate itself): the well-known channels, the fault at its apply time, the scenario and
+/// airframe attached, the run described, and schemas that name their enums.
+fn recording_replays_in_foxglove(mcap: &std::path::Path, scenario_file: &str) {
+    let bytes = std::fs::read(mcap).expect("run.mcap");
+    let summary = mcap::Summary::read(&bytes).expect("summary").expect("a complete file");
+    let channel = |topic: &str| {
+        summary.channels.values().find(|c| c.topic == topic).unwrap_or_else(|| panic!("no channel {topic}")).clone()
+    };
+    for (topic, schema) in
+        [("/tf", "foxglove.FrameTransform"), ("/scene", "foxglove.SceneUpdate"), ("/log", "foxglove.Log")]
+    {
+        let c = channel(topic);
+        let s = c.schema.as_ref().expect("schema");
+        assert_eq!((s.name.as_str(), s.encoding.as_str(), c.message_encoding.as_str()), (schema, "jsonschema", "json"));
+    }
+    let verdict: Value =
+        serde_json::from_slice(&channel("/verdict").schema.as_ref().expect("schema").data).expect("json");
+    let mode = &verdict["properties"]["mode"];
+    assert_eq!(mode["enum"], serde_json::json!(["INVALID", "M1", "M2", "M3", "LAND", "UNKNOWN"]), "{mode}");
+    assert!(mode["description"].as_str().is_some_and(|d| !d.is_empty()), "{mode}");
+    assert!(verdict["required"].as_array().is_some_and(|r| r.iter().any(|f| f == "reason")), "{verdict}");
+
+    let meta: Vec<_> = summary
+        .metadata_indexes
+        .iter()
+        .map(|i| mcap::read::metadata(&bytes, i).expect("metadata"))
+        .filter(|m| m.name == "bench")
+        .collect();
+    assert_eq!(meta.len(), 1, "one metadata `bench`");
+    let m = &meta[0].metadata;
+    for k in ["version", "command_line", "run_id", "run_start_utc", "scenario_file", "airframe_file"] {
+        assert!(m.get(k).is_some_and(|v| !v.is_empty()), "metadata `{k}` missing: {m:?}");
+    }
+    assert_eq!(m["clock"], "lockstep");
+    assert!(m["command_line"].contains("--lockstep"), "{m:?}");
+    let start: u64 = m["run_start_utc_ns"].parse().expect("run start");
+    // A UTC time of this century, not 1970.
+    assert!(start > 1_600_000_000_000_000_000, "run start {start}");
+
+    let names: Vec<String> = summary
+        .attachment_indexes
+        .iter()
+        .map(|i| {
+            let a = mcap::read::attachment(&bytes, i).expect("attachment");
+            if a.name.starts_with("scenario/") {
+                assert_eq!(
+                    &*a.data,
+                    std::fs::read(scenario_file).expect("scenario").as_slice(),
+                    "scenario attached as is"
+                );
+            }
+            a.name
+        })
+        .collect();
+    assert!(names.contains(&"scenario/hexa-rotor2-fail.toml".to_string()), "{names:?}");
+    assert!(names.iter().any(|n| n.starts_with("airframe/") && n.ends_with(".toml")), "{names:?}");
+
+    let mut faults = Vec::new();
+    let (mut tf, mut scene, mut log) = (0, 0, Vec::new());
+    for msg in mcap::MessageStream::new(&bytes).expect("messages") {
+        let msg = msg.expect("message");
+        assert!(msg.log_time >= start, "{}: log time before the run started", msg.channel.topic);
+        let body = || serde_json::from_slice::<Value>(&msg.data).expect("json");
+        match msg.channel.topic.as_str() {
+            "/fault" if body()["kind"] == "ROTOR" => faults.push((msg.log_time - start, body())),
+            "/tf" => tf += 1,
+            "/scene" => scene += 1,
+            "/log" => log.push(body()["message"].as_str().expect("message").to_string()),
+            _ => {}
+        }
+    }
+    // Cycle 5000 at 1 kHz: the failure is at 5.000 s on the timeline, not at 0.
+    assert_eq!(faults.len(), 1, "{faults:?}");
+    assert_eq!(faults[0].0, 5_000_000_000, "{:?}", faults[0].1);
+    assert_eq!(faults[0].1["text"], "rotor 2 efficiency 0");
+    // 12 s: /tf at 100 Hz and /scene at 30 Hz of simulated time (plant samples run from
+    // t = 1 ms to 12.000 s: the first one, then one per 10 ms).
+    assert_eq!(tf, 1201);
+    assert!((355..=365).contains(&scene), "{scene} scene updates");
+    assert!(log.iter().any(|l| l.contains("rotor 2 efficiency 0")), "{log:?}");
+    assert!(log.iter().any(|l| l.contains("M1 → M2")), "{log:?}");
 }
 
 /// Start a real-time run that lasts long enough to be interfered with.

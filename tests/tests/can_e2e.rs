@@ -136,6 +136,17 @@ mod vcan {
         };
         assert_eq!(online(4_000_000_000) & 0b11, 0b11, "both ESCs online before the failure");
         assert_eq!(online(12_000_000_000) & 0b11, 0b01, "rotor 2's ESC offline after it went silent");
+        assert!(
+            a["/log"].iter().any(|(_, l)| l["message"] == "ESC of rotor 2 OFFLINE"),
+            "the log tells the ESC went offline"
+        );
+        // Kelvin from the bus to the recording: an ESC near room temperature, not near 0.
+        let t = &a["/esc/telemetry"].last().expect("telemetry").1["temperature_k"][0];
+        assert!(t.as_f64().is_some_and(|k| (250.0..400.0).contains(&k)), "temperature_k {t}");
+        // A CAN run's report has the ESC figure.
+        let rep = bench_output(&["report", tmp.path().to_str().expect("utf8")], LIMIT);
+        assert!(rep.status.success(), "{}", text(&rep.stderr));
+        hil_tests::assert_png_drawn(&tmp.path().join("esc-telemetry.png"));
 
         let raw = bridge_commands(tmp.path());
         assert!(raw.len() > 12_000, "one RawCommand per cycle and spin-up step: {}", raw.len());

@@ -137,6 +137,11 @@ fn the_roles_die_with_a_killed_orchestrator() {
     assert!(out.status.success() && text(&out.stdout).contains("recovered"), "{}", text(&out.stderr));
     let plant = read(&mcap).expect("recovered file reads").into_iter().filter(|m| m.topic == "/plant").count();
     assert!(plant >= 1000, "only {plant} plant samples recovered");
+    // The run's context survives too: its start (so log times still mean something) and the
+    // scenario attached.
+    let kept = bench_rig::run::record::embedded(&mcap).expect("recovered file reads");
+    assert!(kept.run_start_ns().is_some_and(|t| t > 0), "{:?}", kept.metadata);
+    assert!(kept.attachments.iter().any(|a| a.name.starts_with("scenario/")), "no scenario attached after recovery");
     assert!(tmp.path().join("run.mcap.truncated").exists());
     let again = bench_output(&["recover", tmp.path().to_str().expect("utf8")], LIMIT);
     assert!(text(&again.stdout).contains("complete"), "{}", text(&again.stdout));

@@ -43,10 +43,7 @@ fn a_double_failure_goes_through_m3_to_land_and_disarms() {
     assert_eq!(v["landed"], true, "{v}");
     assert_eq!(v["crashed"], false, "{v}");
     let plant = &streams(&tmp.path().join("run.mcap"))["/plant"];
-    let landed_at = plant
-        .iter()
-        .position(|(_, p)| p["status"]["landed"] == true)
-        .expect("a plant sample says landed");
+    let landed_at = plant.iter().position(|(_, p)| p["status"]["landed"] == true).expect("a plant sample says landed");
     assert!(landed_at < plant.len() - 1000, "landed only at sample {landed_at} of {}", plant.len());
     let rotors = |p: &Value, k: &str| -> Vec<f64> {
         p[k].as_array().unwrap_or_else(|| panic!("{k}")).iter().map(|x| x.as_f64().expect("f")).collect()

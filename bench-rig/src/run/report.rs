@@ -575,6 +575,21 @@ pub fn run(args: &ReportArgs) -> Result<ExitCode, CliError> {
 mod tests {
     use super::*;
 
+    /// The vendored font draws text: a PNG of a lone label is not blank.
+    #[test]
+    fn png_text_renders() {
+        let dir = std::env::temp_dir().join(format!("hil-png-text-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).expect("dir");
+        let svg = dir.join("t.svg");
+        let text = r#"<svg xmlns="http://www.w3.org/2000/svg" width="120" height="40"><text x="5" y="28" font-family="sans-serif" font-size="20">s2 = s3 µs</text></svg>"#;
+        std::fs::write(&svg, text).expect("svg");
+        let png = svg_to_png(&svg).expect("png");
+        let img = resvg::tiny_skia::Pixmap::load_png(&png).expect("decodes");
+        let dark = img.pixels().iter().filter(|p| p.red() < 128).count();
+        std::fs::remove_dir_all(&dir).ok();
+        assert!(dark > 50, "{dark} dark pixels: the text was not drawn");
+    }
+
     #[test]
     fn yaw_unwraps_through_180() {
         let mut a = vec![170.0, 179.0, -179.0, -170.0, 179.0, f64::NAN, -178.0];

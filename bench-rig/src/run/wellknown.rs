@@ -260,7 +260,32 @@ impl Narrator {
     }
 
     pub fn plant(&mut self, p: &PlantSample, out: &mut Vec<LogLine>) {
-        let k = p.header.cycle;
+        // Most cycles apply nothing: no allocation then.
+        if self.pending.iter().any(|f| f.header.cycle <= p.header.cycle) {
+            self.apply_due(p.header.cycle, out);
+        }
+        if self.mode != Some(p.mode) {
+            let level = match mode_name(p.mode) {
+                "M1" => Level::Info,
+                "M2" | "M3" => Level::Warning,
+                _ => Level::Error,
+            };
+            let message = match self.mode {
+                None => format!("mode {}", mode_name(p.mode)),
+                Some(m) => format!(
+                    "mode switch {} → {} at t = {:.3} s",
+                    mode_name(m),
+                    mode_name(p.mode),
+                    p.header.t_sim_ns as f64 * 1e-9
+                ),
+            };
+            out.push(LogLine { t_sim_ns: p.header.t_sim_ns, level, name: "monitor", message });
+            self.mode = Some(p.mode);
+        }
+    }
+
+    /// The pending faults due at cycle `k`, in cycle order: efficiencies updated, lines told.
+    fn apply_due(&mut self, k: u64, out: &mut Vec<LogLine>) {
         let mut due: Vec<FaultCommand> = Vec::new();
         self.pending.retain(|f| {
             let now = f.header.cycle <= k;
@@ -288,24 +313,6 @@ impl Narrator {
                     describe_fault(&f)
                 ),
             });
-        }
-        if self.mode != Some(p.mode) {
-            let level = match mode_name(p.mode) {
-                "M1" => Level::Info,
-                "M2" | "M3" => Level::Warning,
-                _ => Level::Error,
-            };
-            let message = match self.mode {
-                None => format!("mode {}", mode_name(p.mode)),
-                Some(m) => format!(
-                    "mode switch {} → {} at t = {:.3} s",
-                    mode_name(m),
-                    mode_name(p.mode),
-                    p.header.t_sim_ns as f64 * 1e-9
-                ),
-            };
-            out.push(LogLine { t_sim_ns: p.header.t_sim_ns, level, name: "monitor", message });
-            self.mode = Some(p.mode);
         }
     }
 
@@ -403,6 +410,70 @@ mod tests {
         assert!(q.coords.iter().all(|c| c.is_finite()));
         let p = PlantSample::default(); // all-zero quaternion
         assert!(enu_flu_pose(&p).1.coords.iter().all(|c| c.is_finite()));
+    }
+
+    fn hexa() -> Airframe {
+        let p = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../configs/airframes/hexa-du2015-pnpnpn.toml");
+        Airframe::load(&p).expect("shipped airframe")
+    }
+
+    #[test]
+    fn the_narrator_tells_a_fault_when_it_applies_and_the_switch_after_it() {
+        let fault = FaultCommand::from_kind(
+            5000,
+            &hil_harness::config::scenario::FaultKind::Rotor { rotor: 2, efficiency: 0.0 },
+        );
+        let mut n = Narrator::new(6, 1_000_000);
+        n.fault(&fault);
+        n.fault(&FaultCommand::default()); // the end marker: nothing to tell
+        let plant = |k: u64, mode: hil_harness::wire::Mode| PlantSample {
+            header: hil_harness::wire::SampleHeader::new(k, (k + 1) * 1_000_000),
+            mode: mode.code(),
+            ..Default::default()
+        };
+        let mut lines = Vec::new();
+        n.plant(&plant(4999, hil_harness::wire::Mode::M1), &mut lines);
+        assert_eq!(lines.len(), 1, "{lines:?}"); // the mode at the start
+        assert_eq!(n.efficiency()[1], 1.0);
+        n.plant(&plant(5000, hil_harness::wire::Mode::M1), &mut lines);
+        assert_eq!(lines[1].t_sim_ns, 5_000_000_000);
+        assert!(lines[1].message.contains("rotor 2 efficiency 0"), "{:?}", lines[1]);
+        assert_eq!(n.efficiency()[1], 0.0);
+        n.plant(&plant(5140, hil_harness::wire::Mode::M2), &mut lines);
+        assert!(lines[2].message.contains("M1 → M2") && lines[2].level == Level::Warning, "{:?}", lines[2]);
+        let mut t =
+            EscTelemetry { online: 0b11, bridge_state: hil_harness::wire::bridge_state::ARMED, ..Default::default() };
+        let mut esc = Vec::new();
+        n.esc_telemetry(&t, &mut esc);
+        t.online = 0b01;
+        n.esc_telemetry(&t, &mut esc);
+        assert_eq!(esc.last().map(|l| l.message.as_str()), Some("ESC of rotor 2 OFFLINE"));
+    }
+
+    #[test]
+    fn a_failed_rotor_is_drawn_red_and_the_others_by_thrust() {
+        let af = hexa();
+        let hover = af.weight_n() / 6.0;
+        let mut p = PlantSample { n_rotors: 6, ..Default::default() };
+        for i in 0..6 {
+            (p.f_cmd[i], p.f_actual[i]) = (hover, hover);
+        }
+        p.f_actual[1] = 0.0; // commanded, gives nothing
+        let v = scene_update(&p, &af, 7, &[]);
+        let discs = v["entities"][0]["cylinders"].as_array().expect("discs");
+        assert_eq!(discs.len(), 6);
+        assert_eq!(v["entities"][0]["lines"][0]["points"].as_array().map(Vec::len), Some(12));
+        let rgb = |i: usize| (discs[i]["color"]["r"].as_f64(), discs[i]["color"]["g"].as_f64());
+        assert_eq!(rgb(1), (Some(0.9), Some(0.1)), "rotor 2 red");
+        assert_eq!(rgb(0), (Some(0.2), Some(0.75)), "rotor 1 at hover green");
+        // Failed by efficiency even before its thrust has decayed.
+        p.f_actual[1] = hover;
+        let v = scene_update(&p, &af, 7, &[1.0, 0.0]);
+        assert_eq!(v["entities"][0]["cylinders"][1]["color"]["r"].as_f64(), Some(0.9));
+        let schema: Value = serde_json::from_str(SCENE_UPDATE_SCHEMA).expect("schema");
+        for k in schema["properties"]["entities"]["items"]["required"].as_array().expect("required") {
+            assert!(v["entities"][0].get(k.as_str().expect("key")).is_some(), "entity lacks {k}");
+        }
     }
 
     #[test]
