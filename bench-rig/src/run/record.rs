@@ -106,7 +106,7 @@ impl Recorder {
         let file = File::create(path).with_context(|| format!("cannot create recording {}", path.display()))?;
         let mut writer = mcap::WriteOptions::new()
             .profile("")
-            .library(&format!("hil-bench {VERSION}"))
+            .library(format!("hil-bench {VERSION}"))
             .compression(Some(mcap::Compression::Lz4))
             .create(BufWriter::new(file))
             .context("starting the MCAP recording")?;
@@ -304,7 +304,7 @@ pub fn recover(path: &Path) -> anyhow::Result<Recovery> {
     let tmp = path.with_extension("mcap.recovering");
     let mut w = mcap::WriteOptions::new()
         .profile("")
-        .library(&format!("hil-bench {VERSION} (recovered)"))
+        .library(format!("hil-bench {VERSION} (recovered)"))
         .compression(Some(mcap::Compression::Lz4))
         .create(BufWriter::new(File::create(&tmp).with_context(|| format!("cannot create {}", tmp.display()))?))?;
     for a in &embedded.attachments {

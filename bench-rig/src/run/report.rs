@@ -446,6 +446,9 @@ fn latency(path: &Path, lat: &[f64]) -> anyhow::Result<()> {
     Ok(())
 }
 
+/// A panel of the ESC figure: title, y label, and the per-ESC values of a message.
+type Quantity = (&'static str, &'static str, fn(&EscRow) -> &Vec<f64>);
+
 /// RPM, current and temperature of every ESC over time (CAN runs).
 fn esc(path: &Path, d: &RunData) -> anyhow::Result<()> {
     let n = d.esc.iter().map(|e| e.rpm.len()).max().unwrap_or(0);
@@ -453,7 +456,7 @@ fn esc(path: &Path, d: &RunData) -> anyhow::Result<()> {
     let root = SVGBackend::new(path, (1100, 900)).into_drawing_area();
     root.fill(&WHITE)?;
     let areas = root.split_evenly((3, 1));
-    let quantities: [(&str, &str, fn(&EscRow) -> &Vec<f64>); 3] = [
+    let quantities: [Quantity; 3] = [
         ("ESC speed", "rpm", |e| &e.rpm),
         ("ESC current", "I / A", |e| &e.current),
         ("ESC temperature", "T / K", |e| &e.temperature),
