@@ -52,7 +52,7 @@ fn lockstep_run_passes_and_matches_sim_and_itself() {
     }
     hil_tests::assert_metrics_consistent(&summary, 12_000);
 
-    recording_replays_in_foxglove(&a.join("run.mcap"), &f);
+    recording_replays_in_foxglove(&a.join("run.mcap"), f);
 
     // The report draws the figures, each as SVG and PNG, and exports the cycles.
     let out = bench_output(&["report", a.to_str().expect("utf8")], LIMIT);
