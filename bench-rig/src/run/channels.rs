@@ -798,6 +798,26 @@ mod tests {
         assert_eq!(log_time(&f, &clock), clock.start_utc_ns + 5_000_000_000);
     }
 
+    /// Each schema's enum lists exactly the names its function gives (over every code).
+    #[test]
+    fn enum_names_and_their_schemas_agree() {
+        type Names = (&'static [&'static str], fn(u32) -> &'static str);
+        let cases: [Names; 4] = [
+            (&MODE_NAMES, mode_name),
+            (&REASON_NAMES, reason_name),
+            (&FAULT_NAMES, fault_name),
+            (&BRIDGE_NAMES, bridge_state_name),
+        ];
+        for (names, f) in cases {
+            let mut given: Vec<&str> = (0..64).map(f).collect();
+            given.sort_unstable();
+            given.dedup();
+            let mut listed = names.to_vec();
+            listed.sort_unstable();
+            assert_eq!(given, listed);
+        }
+    }
+
     #[test]
     fn every_channel_has_a_json_schema_named_as_announced() {
         let all = channels(6);
