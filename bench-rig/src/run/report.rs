@@ -377,7 +377,8 @@ fn fig7(path: &Path, d: &RunData) -> anyhow::Result<()> {
             rows.iter().step_by(step).map(|r| (r.t, f(r).unwrap_or(f64::NAN))).collect::<Vec<_>>()
         };
         let traces = [
-            series("commanded", COLORS[7], pick(&|r| r.thrust_cmd.get(i).copied())),
+            // Light: the command carries the sensor noise, the actual thrust is what flies.
+            series("commanded", RGBColor(200, 200, 200), pick(&|r| r.thrust_cmd.get(i).copied())),
             series("actual", COLORS[i % 8], pick(&|r| r.thrust.get(i).copied())),
         ];
         panel(&areas[i], &format!("Rotor {}", i + 1), "f / N", &traces, &[], &d.faults, false, false)?;
