@@ -6,11 +6,13 @@
 //! - [`roles`]: one thin file per role over one [`roles::RoleContext`];
 //! - [`can`]: the DroneCAN codec, the bridge and its interlocks, esc-sim, SocketCAN io;
 //! - [`live`]: onlookers of a running bench (the Foxglove server).
+//! - [`watch`]: the live console (`bench watch`, `bench run --watch`).
 
 pub mod can;
 pub mod cli;
 pub mod live;
 pub mod roles;
 pub mod run;
+pub mod watch;
 
 pub use cli::{Cli, CliError, Command, init_tracing, run};

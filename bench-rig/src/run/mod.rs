@@ -1,7 +1,8 @@
 //! `bench run`: the orchestrator, the MCAP recorder and the report drawn from a run folder;
-//! the channels they share with the live view.
+//! the channels they share with the live view. `console` runs `bench watch` for `bench run --watch`.
 
 pub mod channels;
+pub mod console;
 pub mod orchestrator;
 pub mod record;
 pub mod report;
