@@ -86,7 +86,7 @@ fn a_foxglove_client_follows_the_run_and_its_fault_changes_the_outcome() {
         }
         if let Some(r) = r.filter(|r| r.topic == "/plant") {
             let p: Value = serde_json::from_slice(&r.payload).expect("plant JSON");
-            if p["mode"] == 2 {
+            if p["mode"] == "M2" {
                 m2_at.get_or_insert(p["header"]["cycle"].as_u64().expect("cycle"));
             }
         }

@@ -22,10 +22,10 @@ use hil_harness::config::scenario::FaultKind;
 use hil_harness::wire::{
     DisturbanceEstimate, EscCommand, EscTelemetry, FaultCommand, PlantSample, Role, SafetyVerdict, Topic,
 };
-use serde::Serialize;
 
 use crate::cli::CliError;
 use crate::cli::inject::{pick_run, send, validate};
+use crate::run::channels::{self, Recordable, RunClock};
 use crate::run::orchestrator::RunEntry;
 
 /// Foxglove's usual port, on loopback: opening the bench to a network is explicit.
@@ -51,34 +51,39 @@ pub fn parse_listen(s: &str) -> Result<SocketAddr, String> {
     s.parse::<SocketAddr>().map_err(|_| format!("`{s}` is not HOST:PORT with an IP address (e.g. {DEFAULT_LISTEN})"))
 }
 
-/// One recorded topic, forwarded as JSON.
+/// One recorded topic, forwarded as the recording writes it ([`crate::run::channels`]).
 struct Forward<T: Topic> {
     live: LiveSubscriber<T>,
     channel: Arc<RawChannel>,
 }
 
-impl<T: Topic + Serialize> Forward<T> {
-    fn new(node: &RoleNode, ctx: &Arc<Context>, topic: &str) -> anyhow::Result<Self> {
-        let name = std::any::type_name::<T>().rsplit("::").next().unwrap_or("sample");
-        let schema = crate::run::record::schema_of(&serde_json::to_value(T::default())?);
-        let channel = ChannelBuilder::new(topic)
-            .message_encoding("json")
-            .schema(Schema::new(format!("hil.{name}"), "jsonschema", serde_json::to_vec(&schema)?))
+impl<T: Recordable> Forward<T> {
+    fn new(node: &RoleNode, ctx: &Arc<Context>, n_rotors: usize) -> anyhow::Result<Self> {
+        let c = T::CHANNEL;
+        let channel = ChannelBuilder::new(c.topic())
+            .message_encoding(channels::MESSAGE_ENCODING)
+            .schema(Schema::new(c.schema_name(), channels::SCHEMA_ENCODING, c.schema(n_rotors)))
             .context(ctx)
             .build_raw()?;
         Ok(Forward { live: LiveSubscriber::create(node)?, channel })
     }
 
     /// Forwards what is queued; `per_cycle` topics count their gaps as lost.
-    fn pump(&mut self, start_utc_ns: u64, per_cycle: bool, mut each: impl FnMut(&T)) -> anyhow::Result<usize> {
+    fn pump(
+        &mut self,
+        clock: &RunClock,
+        n_rotors: usize,
+        per_cycle: bool,
+        mut each: impl FnMut(&T),
+    ) -> anyhow::Result<usize> {
         let mut n = 0;
         loop {
             let s = if per_cycle { self.live.try_recv_cycle()? } else { self.live.try_recv()? };
             let Some(s) = s else { return Ok(n) };
             n += 1;
             self.channel.log_with_meta(
-                &serde_json::to_vec(&s)?,
-                PartialMetadata { log_time: Some(start_utc_ns + s.header().t_sim_ns) },
+                &channels::encode(&s, n_rotors),
+                PartialMetadata { log_time: Some(channels::log_time(&s, clock)) },
             );
             each(&s);
         }
@@ -170,18 +175,17 @@ pub fn run(args: &FoxgloveArgs) -> Result<ExitCode, CliError> {
     Ok(ExitCode::SUCCESS)
 }
 
-fn serve(entry: &RunEntry, _scenario: &Scenario, addr: SocketAddr) -> anyhow::Result<()> {
+fn serve(entry: &RunEntry, scenario: &Scenario, addr: SocketAddr) -> anyhow::Result<()> {
     let node = RoleNode::create(&BusConfig::for_run(&entry.run_id)?, Role::Foxglove)?;
     let ctx = Context::new();
-    let mut plant = Forward::<PlantSample>::new(&node, &ctx, "/plant")?;
-    let mut estimate = Forward::<DisturbanceEstimate>::new(&node, &ctx, "/estimate")?;
-    let mut verdict = Forward::<SafetyVerdict>::new(&node, &ctx, "/verdict")?;
-    let mut fault = Forward::<FaultCommand>::new(&node, &ctx, "/fault")?;
+    let n = entry.n_rotors;
+    let clock = RunClock { start_utc_ns: entry.started_utc_ns, dt_ns: scenario.dt_ns() };
+    let mut plant = Forward::<PlantSample>::new(&node, &ctx, n)?;
+    let mut estimate = Forward::<DisturbanceEstimate>::new(&node, &ctx, n)?;
+    let mut verdict = Forward::<SafetyVerdict>::new(&node, &ctx, n)?;
+    let mut fault = Forward::<FaultCommand>::new(&node, &ctx, n)?;
     let mut esc = if entry.can {
-        Some((
-            Forward::<EscCommand>::new(&node, &ctx, "/esc/command")?,
-            Forward::<EscTelemetry>::new(&node, &ctx, "/esc/telemetry")?,
-        ))
+        Some((Forward::<EscCommand>::new(&node, &ctx, n)?, Forward::<EscTelemetry>::new(&node, &ctx, n)?))
     } else {
         None
     };
@@ -215,11 +219,10 @@ fn serve(entry: &RunEntry, _scenario: &Scenario, addr: SocketAddr) -> anyhow::Re
         entry.run_id
     );
 
-    let start_utc_ns = entry.started_utc_ns;
     let mut last_mode = None;
     let mut ended = None::<Instant>;
     loop {
-        let mut got = plant.pump(start_utc_ns, true, |p| {
+        let mut got = plant.pump(&clock, n, true, |p| {
             if last_mode != Some(p.mode) {
                 if last_mode.is_some() {
                     let m = format!(
@@ -230,7 +233,7 @@ fn serve(entry: &RunEntry, _scenario: &Scenario, addr: SocketAddr) -> anyhow::Re
                     );
                     log.log_with_meta(
                         &log_line(2, &m),
-                        PartialMetadata { log_time: Some(start_utc_ns + p.header.t_sim_ns) },
+                        PartialMetadata { log_time: Some(clock.at(p.header.t_sim_ns)) },
                     );
                 }
                 last_mode = Some(p.mode);
@@ -239,12 +242,12 @@ fn serve(entry: &RunEntry, _scenario: &Scenario, addr: SocketAddr) -> anyhow::Re
                 ended.get_or_insert_with(Instant::now);
             }
         })?;
-        got += estimate.pump(start_utc_ns, true, |_| {})?;
-        got += verdict.pump(start_utc_ns, true, |_| {})?;
-        got += fault.pump(start_utc_ns, false, |_| {})?;
+        got += estimate.pump(&clock, n, true, |_| {})?;
+        got += verdict.pump(&clock, n, true, |_| {})?;
+        got += fault.pump(&clock, n, false, |_| {})?;
         if let Some((c, t)) = &mut esc {
-            got += c.pump(start_utc_ns, true, |_| {})?;
-            got += t.pump(start_utc_ns, false, |_| {})?;
+            got += c.pump(&clock, n, true, |_| {})?;
+            got += t.pump(&clock, n, false, |_| {})?;
         }
         if bus::stop_requested() {
             break;

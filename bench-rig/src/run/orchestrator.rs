@@ -22,7 +22,7 @@ use sim_plant::plant::Contact;
 use crate::cli::CliError;
 use crate::roles::{Clock, PlantTiming};
 use crate::run::console::Console;
-use crate::run::record::Recorder;
+use crate::run::record::{Recorder, RunInfo};
 
 /// The built-in default scenario (the README's main job).
 pub const DEFAULT_SCENARIO: &str = "hexa-rotor2-fail";
@@ -314,9 +314,9 @@ fn terminate(procs: &mut [RoleProc]) {
     }
 }
 
-fn timestamp() -> String {
-    let secs = std::time::SystemTime::now().duration_since(std::time::UNIX_EPOCH).map_or(0, |d| d.as_secs());
-    // UTC calendar time without a date crate: days since epoch → civil date (Hinnant's algorithm).
+/// UTC calendar date and time of `secs` since the epoch, without a date crate: days since
+/// epoch → civil date (Hinnant's algorithm). (year, month, day, hour, minute, second)
+fn civil(secs: u64) -> (i64, i64, i64, u64, u64, u64) {
     let (days, rem) = ((secs / 86_400) as i64, secs % 86_400);
     let z = days + 719_468;
     let era = z.div_euclid(146_097);
@@ -327,7 +327,19 @@ fn timestamp() -> String {
     let d = doy - (153 * mp + 2) / 5 + 1;
     let m = if mp < 10 { mp + 3 } else { mp - 9 };
     let y = yoe + era * 400 + i64::from(m <= 2);
-    format!("{y:04}{m:02}{d:02}-{:02}{:02}{:02}", rem / 3600, rem % 3600 / 60, rem % 60)
+    (y, m, d, rem / 3600, rem % 3600 / 60, rem % 60)
+}
+
+/// The run folder's time stamp, `YYYYMMDD-HHMMSS` (UTC).
+fn timestamp() -> String {
+    let (y, m, d, hh, mm, ss) = civil(crate::run::channels::utc_now_ns() / 1_000_000_000);
+    format!("{y:04}{m:02}{d:02}-{hh:02}{mm:02}{ss:02}")
+}
+
+/// ISO 8601 UTC of `ns` since the epoch, to the millisecond: `2026-12-16T20:30:12.123Z`.
+pub fn utc_iso8601(ns: u64) -> String {
+    let (y, m, d, hh, mm, ss) = civil(ns / 1_000_000_000);
+    format!("{y:04}-{m:02}-{d:02}T{hh:02}:{mm:02}:{ss:02}.{:03}Z", ns % 1_000_000_000 / 1_000_000)
 }
 
 pub fn run(args: &RunArgs) -> Result<ExitCode, CliError> {
@@ -473,7 +485,13 @@ fn orchestrate(
             None => None,
         },
     };
-    let mut recorder = Recorder::create(&out.join("run.mcap"))?;
+    let clock_arg = match clock {
+        Clock::Lockstep => "lockstep",
+        Clock::Realtime => "realtime",
+    };
+    // The run starts here: the recording's log times count from now.
+    let info = RunInfo::now(&run_id, clock_arg, s);
+    let mut recorder = Recorder::create(&out.join("run.mcap"), s, &info)?;
     let mut live = Live::create(&node)?;
 
     let exe = std::env::current_exe().context("cannot find the bench executable to start the roles")?;
@@ -485,10 +503,6 @@ fn orchestrate(
         }
         roles.push(Role::CanBridge);
     }
-    let clock_arg = match clock {
-        Clock::Lockstep => "lockstep",
-        Clock::Realtime => "realtime",
-    };
     // The console draws on this terminal: the roles' messages go to a file meanwhile.
     let role_log = match args.watch {
         true => Some(std::fs::File::create(out.join("roles.log")).context("creating roles.log")?),
@@ -539,9 +553,8 @@ fn orchestrate(
         scenario: s.name.clone(),
         scenario_path: scenario_abs.clone(),
         out: out.to_path_buf(),
-        started_utc_ns: std::time::SystemTime::now()
-            .duration_since(std::time::UNIX_EPOCH)
-            .map_or(0, |d| d.as_nanos() as u64),
+        // The recording's start: live and recorded log times agree.
+        started_utc_ns: info.time.start_utc_ns,
         n_rotors: s.airframe.n_rotors(),
         can: s.can.is_some(),
         chain_cpu: cpu,

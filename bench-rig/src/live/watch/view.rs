@@ -257,7 +257,7 @@ fn draw_rotors(f: &mut Frame, area: Rect, m: &Model, ui: &Ui) {
     let esc = m.esc.filter(|_| m.info.can);
     let mut header = vec!["rotor", "cmd N", "act N", "actual/K", "η"];
     if esc.is_some() {
-        header.extend(["rpm", "A", "°C", "esc"]);
+        header.extend(["rpm", "A", "K", "esc"]);
     }
     let rows = (0..m.info.n_rotors.min(hil_harness::MAX_ROTORS)).map(|r| {
         let (cmd, act) = m.plant.map_or((0.0, 0.0), |p| (p.f_cmd[r], p.f_actual[r]));
@@ -501,7 +501,7 @@ mod tests {
         tel.rpm[0] = 5230.0;
         m.on_esc(&tel);
         let s = screen(&m, &ui, 160, 50);
-        for want in ["rpm", "°C", "5230", "OFFLINE", "CAN bridge armed"] {
+        for want in ["rpm", "A", " K ", "5230", "OFFLINE", "CAN bridge armed"] {
             assert!(s.contains(want), "no `{want}` in\n{s}");
         }
         m.end("completed");
