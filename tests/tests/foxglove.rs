@@ -42,23 +42,43 @@ fn a_foxglove_client_follows_the_run_and_its_fault_changes_the_outcome() {
         "{}",
         c.server_info
     );
-    c.subscribe("/verdict", Duration::from_secs(5));
-    c.subscribe("/plant", Duration::from_secs(5));
+    for t in ["/verdict", "/plant", "/tf", "/scene", "/log"] {
+        c.subscribe(t, Duration::from_secs(5));
+    }
+    let schema =
+        |c: &FoxgloveClient, t: &str| c.channels.values().find(|ch| ch.topic == t).map(|ch| ch.schema_name.clone());
+    assert_eq!(schema(&c, "/tf").as_deref(), Some("foxglove.FrameTransform"));
+    assert_eq!(schema(&c, "/scene").as_deref(), Some("foxglove.SceneUpdate"));
+    assert_eq!(schema(&c, "/log").as_deref(), Some("foxglove.Log"));
 
-    // At the run rate (1 kHz): count 2 s of verdicts, once the run flies.
-    let mut verdicts = 0u64;
+    // At the run rate (1 kHz; /tf at 100 Hz, /scene at 30 Hz): count 2 s once the run flies.
+    let (mut verdicts, mut tf, mut scene) = (0u64, 0u64, 0u64);
     let mut offsets = Vec::new();
     let t0 = Instant::now();
     c.until(Duration::from_secs(2), |_, r| {
-        if let Some(r) = r.filter(|r| r.topic == "/verdict") {
-            verdicts += 1;
-            let v: Value = serde_json::from_slice(&r.payload).expect("verdict JSON");
-            offsets.push(r.log_time_ns as i128 - v["header"]["t_sim_ns"].as_i64().expect("t_sim") as i128);
+        match r {
+            Some(r) if r.topic == "/verdict" => {
+                verdicts += 1;
+                let v: Value = serde_json::from_slice(&r.payload).expect("verdict JSON");
+                offsets.push(r.log_time_ns as i128 - v["header"]["t_sim_ns"].as_i64().expect("t_sim") as i128);
+            }
+            Some(r) if r.topic == "/tf" => {
+                let v: Value = serde_json::from_slice(&r.payload).expect("tf JSON");
+                assert_eq!(
+                    (v["parent_frame_id"].as_str(), v["child_frame_id"].as_str()),
+                    (Some("world"), Some("body"))
+                );
+                tf += 1;
+            }
+            Some(r) if r.topic == "/scene" => scene += 1,
+            _ => {}
         }
         false
     });
-    let rate = verdicts as f64 / t0.elapsed().as_secs_f64();
+    let secs = t0.elapsed().as_secs_f64();
+    let rate = verdicts as f64 / secs;
     assert!(rate > 800.0, "{verdicts} verdicts in 2 s: {rate:.0}/s, the run is at 1000/s");
+    assert!(tf as f64 / secs > 80.0 && scene as f64 / secs > 24.0, "/tf {tf}, /scene {scene} in {secs:.1} s");
     // Log time is the run's start (UTC) plus simulated time: one offset, near now.
     offsets.dedup();
     assert_eq!(offsets.len(), 1, "log time − sim time varies: {:?}", &offsets[..offsets.len().min(5)]);
@@ -78,7 +98,12 @@ fn a_foxglove_client_follows_the_run_and_its_fault_changes_the_outcome() {
     c.publish(1, br#"{"kind":"rotor","rotor":2,"efficiency":0.0}"#);
     let mut cycle = None;
     let mut m2_at = None;
+    let mut logged = Vec::new();
     let seen = c.until(Duration::from_secs(5), |c, r| {
+        if let Some(r) = r.as_ref().filter(|r| r.topic == "/log") {
+            let l: Value = serde_json::from_slice(&r.payload).expect("log JSON");
+            logged.push(l["message"].as_str().unwrap_or("").to_owned());
+        }
         if cycle.is_none() {
             cycle = c.statuses.iter().find_map(|(_, m)| {
                 m.split("applies at plant cycle ").nth(1).and_then(|n| n.trim().parse::<u64>().ok())
@@ -90,9 +115,9 @@ fn a_foxglove_client_follows_the_run_and_its_fault_changes_the_outcome() {
                 m2_at.get_or_insert(p["header"]["cycle"].as_u64().expect("cycle"));
             }
         }
-        cycle.is_some() && m2_at.is_some()
+        cycle.is_some() && m2_at.is_some() && logged.iter().any(|m| m.contains("M2"))
     });
-    assert!(seen, "applied at {cycle:?}, M2 seen at {m2_at:?}; statuses {:?}", c.statuses);
+    assert!(seen, "applied at {cycle:?}, M2 seen at {m2_at:?}; statuses {:?}; /log {logged:?}", c.statuses);
     let (cycle, m2_at) = (cycle.expect("cycle"), m2_at.expect("m2"));
     assert!(m2_at > cycle && m2_at < cycle + 500, "fault at cycle {cycle}, M2 at {m2_at}");
 

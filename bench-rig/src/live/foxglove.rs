@@ -5,6 +5,7 @@
 //! Clients may publish faults on `/inject` (JSON, the fields of a scenario `[[fault]]` table
 //! without `at_s`); they get the same checks as `bench inject` and apply at once.
 
+use std::collections::BTreeMap;
 use std::net::SocketAddr;
 use std::process::ExitCode;
 use std::sync::Arc;
@@ -20,19 +21,20 @@ use hil_harness::Scenario;
 use hil_harness::bus::{self, BusConfig, LiveSubscriber, RoleNode};
 use hil_harness::config::scenario::FaultKind;
 use hil_harness::wire::{
-    DisturbanceEstimate, EscCommand, EscTelemetry, FaultCommand, PlantSample, Role, SafetyVerdict, Topic,
+    DisturbanceEstimate, EscCommand, EscTelemetry, FaultCommand, PlantSample, Role, SafetyVerdict,
 };
 
 use crate::cli::CliError;
 use crate::cli::inject::{pick_run, send, validate};
-use crate::run::channels::{self, Recordable, RunClock};
+use crate::run::channels::{self, Channel, RunClock, RunStream};
 use crate::run::orchestrator::RunEntry;
+use crate::run::wellknown::{self, Level};
 
 /// Foxglove's usual port, on loopback: opening the bench to a network is explicit.
 pub const DEFAULT_LISTEN: &str = "127.0.0.1:8765";
 /// The topic clients publish faults on.
 pub const INJECT_TOPIC: &str = "/inject";
-/// Messages queued per client before the SDK drops the oldest (about 1 s at 1 kHz).
+/// Messages queued per client before the SDK drops the oldest (about 2 s at 1 kHz).
 const CLIENT_BACKLOG: usize = 8192;
 
 #[derive(Debug, Args)]
@@ -51,42 +53,62 @@ pub fn parse_listen(s: &str) -> Result<SocketAddr, String> {
     s.parse::<SocketAddr>().map_err(|_| format!("`{s}` is not HOST:PORT with an IP address (e.g. {DEFAULT_LISTEN})"))
 }
 
-/// One recorded topic, forwarded as the recording writes it ([`crate::run::channels`]).
-struct Forward<T: Topic> {
-    live: LiveSubscriber<T>,
-    channel: Arc<RawChannel>,
+/// The run's live tap, one subscriber per recorded topic.
+struct Tap {
+    plant: LiveSubscriber<PlantSample>,
+    estimate: LiveSubscriber<DisturbanceEstimate>,
+    verdict: LiveSubscriber<SafetyVerdict>,
+    fault: LiveSubscriber<FaultCommand>,
+    esc_command: LiveSubscriber<EscCommand>,
+    esc_telemetry: LiveSubscriber<EscTelemetry>,
 }
 
-impl<T: Recordable> Forward<T> {
-    fn new(node: &RoleNode, ctx: &Arc<Context>, n_rotors: usize) -> anyhow::Result<Self> {
-        let c = T::CHANNEL;
-        let channel = ChannelBuilder::new(c.topic())
-            .message_encoding(channels::MESSAGE_ENCODING)
-            .schema(Schema::new(c.schema_name(), channels::SCHEMA_ENCODING, c.schema(n_rotors)))
-            .context(ctx)
-            .build_raw()?;
-        Ok(Forward { live: LiveSubscriber::create(node)?, channel })
+impl Tap {
+    fn attach(node: &RoleNode) -> anyhow::Result<Self> {
+        Ok(Tap {
+            plant: LiveSubscriber::create(node)?,
+            estimate: LiveSubscriber::create(node)?,
+            verdict: LiveSubscriber::create(node)?,
+            fault: LiveSubscriber::create(node)?,
+            esc_command: LiveSubscriber::create(node)?,
+            esc_telemetry: LiveSubscriber::create(node)?,
+        })
     }
 
-    /// Forwards what is queued; `per_cycle` topics count their gaps as lost.
-    fn pump(
-        &mut self,
-        clock: &RunClock,
-        n_rotors: usize,
-        per_cycle: bool,
-        mut each: impl FnMut(&T),
-    ) -> anyhow::Result<usize> {
-        let mut n = 0;
-        loop {
-            let s = if per_cycle { self.live.try_recv_cycle()? } else { self.live.try_recv()? };
-            let Some(s) = s else { return Ok(n) };
+    /// Turns what is queued into the recording's messages; the per-cycle topics count their
+    /// gaps as lost. Returns the samples read and whether the plant's last one was among them.
+    fn drain(&mut self, stream: &mut RunStream, out: &mut Vec<channels::Message>) -> anyhow::Result<(usize, bool)> {
+        let (mut n, mut last) = (0, false);
+        while let Some(p) = self.plant.try_recv_cycle()? {
+            stream.plant(&p, out);
+            last |= p.header.is_final();
             n += 1;
-            self.channel.log_with_meta(
-                &channels::encode(&s, n_rotors),
-                PartialMetadata { log_time: Some(channels::log_time(&s, clock)) },
-            );
-            each(&s);
         }
+        while let Some(e) = self.estimate.try_recv_cycle()? {
+            stream.estimate(&e, out);
+            n += 1;
+        }
+        while let Some(v) = self.verdict.try_recv_cycle()? {
+            stream.verdict(&v, out);
+            n += 1;
+        }
+        while let Some(f) = self.fault.try_recv()? {
+            stream.fault(&f, out);
+            n += 1;
+        }
+        while let Some(c) = self.esc_command.try_recv_cycle()? {
+            stream.esc_command(&c, out);
+            n += 1;
+        }
+        while let Some(t) = self.esc_telemetry.try_recv()? {
+            stream.esc_telemetry(&t, out);
+            n += 1;
+        }
+        Ok((n, last))
+    }
+
+    fn lost(&self) -> u64 {
+        self.plant.lost() + self.estimate.lost() + self.verdict.lost() + self.esc_command.lost()
     }
 }
 
@@ -120,6 +142,10 @@ pub fn parse_fault(payload: &[u8]) -> anyhow::Result<FaultKind> {
 
 /// Turns client publishes into faults, one at a time (each waits for the injector's stamp).
 fn injector(entry: RunEntry, rx: mpsc::Receiver<(Client, Vec<u8>)>, log: Arc<RawChannel>, refused: Arc<AtomicU64>) {
+    let line = |level, m: &str| {
+        let now = channels::utc_now_ns();
+        (wellknown::log(now, level, "foxglove", m).to_string().into_bytes(), now)
+    };
     for (client, payload) in rx {
         let outcome = parse_fault(&payload).and_then(|kind| {
             validate(&entry, &kind)?;
@@ -130,32 +156,18 @@ fn injector(entry: RunEntry, rx: mpsc::Receiver<(Client, Vec<u8>)>, log: Arc<Raw
             Ok((kind, cycle)) => {
                 let m =
                     format!("fault from Foxglove client {:?}: {kind:?} applies at plant cycle {cycle}", client.id());
-                (Status::info(m.clone()), log_line(2, &m))
+                (Status::info(m.clone()), line(Level::Info, &m))
             }
             Err(e) => {
                 refused.fetch_add(1, Ordering::Relaxed);
                 let m = format!("refused a fault from Foxglove client {:?}: {e:#}", client.id());
                 tracing::warn!("{m}");
-                (Status::error(m.clone()), log_line(4, &m))
+                (Status::error(m.clone()), line(Level::Error, &m))
             }
         };
         client.send_status(status);
-        log.log(&line);
+        log.log_with_meta(&line.0, PartialMetadata { log_time: Some(line.1) });
     }
-}
-
-/// A `foxglove.Log` message (levels: 2 info, 3 warning, 4 error), stamped now.
-fn log_line(level: u8, message: &str) -> Vec<u8> {
-    let now = std::time::SystemTime::now().duration_since(std::time::UNIX_EPOCH).unwrap_or_default();
-    serde_json::to_vec(&serde_json::json!({
-        "timestamp": {"sec": now.as_secs(), "nsec": now.subsec_nanos()},
-        "level": level,
-        "message": message,
-        "name": "bench",
-        "file": "",
-        "line": 0,
-    }))
-    .unwrap_or_default()
 }
 
 pub fn run(args: &FoxgloveArgs) -> Result<ExitCode, CliError> {
@@ -178,22 +190,23 @@ pub fn run(args: &FoxgloveArgs) -> Result<ExitCode, CliError> {
 fn serve(entry: &RunEntry, scenario: &Scenario, addr: SocketAddr) -> anyhow::Result<()> {
     let node = RoleNode::create(&BusConfig::for_run(&entry.run_id)?, Role::Foxglove)?;
     let ctx = Context::new();
-    let n = entry.n_rotors;
+    // The recording's channels, schemas, bodies and log times: one RunStream makes both.
     let clock = RunClock { start_utc_ns: entry.started_utc_ns, dt_ns: scenario.dt_ns() };
-    let mut plant = Forward::<PlantSample>::new(&node, &ctx, n)?;
-    let mut estimate = Forward::<DisturbanceEstimate>::new(&node, &ctx, n)?;
-    let mut verdict = Forward::<SafetyVerdict>::new(&node, &ctx, n)?;
-    let mut fault = Forward::<FaultCommand>::new(&node, &ctx, n)?;
-    let mut esc = if entry.can {
-        Some((Forward::<EscCommand>::new(&node, &ctx, n)?, Forward::<EscTelemetry>::new(&node, &ctx, n)?))
-    } else {
-        None
-    };
-    let log = ChannelBuilder::new("/log")
-        .message_encoding("json")
-        .schema(Schema::new("foxglove.Log", "jsonschema", crate::live::LOG_SCHEMA.as_bytes()))
-        .context(&ctx)
-        .build_raw()?;
+    let mut stream = RunStream::new(&scenario.airframe, clock);
+    let mut chans = BTreeMap::new();
+    for c in channels::channels(entry.n_rotors) {
+        if matches!(c.channel, Channel::EscCommand | Channel::EscTelemetry) && !entry.can {
+            continue;
+        }
+        let raw = ChannelBuilder::new(c.topic)
+            .message_encoding(c.message_encoding)
+            .schema(Schema::new(c.schema_name, c.schema_encoding, c.schema))
+            .context(&ctx)
+            .build_raw()?;
+        chans.insert(c.channel, raw);
+    }
+    let log = chans.get(&Channel::Log).cloned().context("no /log channel")?;
+    let mut tap = Tap::attach(&node)?;
 
     let (tx, rx) = mpsc::channel();
     let refused = Arc::new(AtomicU64::new(0));
@@ -219,35 +232,20 @@ fn serve(entry: &RunEntry, scenario: &Scenario, addr: SocketAddr) -> anyhow::Res
         entry.run_id
     );
 
-    let mut last_mode = None;
+    let mut out = Vec::new();
     let mut ended = None::<Instant>;
+    let mut read = 0u64;
     loop {
-        let mut got = plant.pump(&clock, n, true, |p| {
-            if last_mode != Some(p.mode) {
-                if last_mode.is_some() {
-                    let m = format!(
-                        "mode {} at t = {:.3} s",
-                        hil_harness::wire::Mode::from_code(p.mode)
-                            .map_or_else(|| p.mode.to_string(), |m| m.to_string()),
-                        p.header.t_sim_ns as f64 * 1e-9
-                    );
-                    log.log_with_meta(
-                        &log_line(2, &m),
-                        PartialMetadata { log_time: Some(clock.at(p.header.t_sim_ns)) },
-                    );
-                }
-                last_mode = Some(p.mode);
+        out.clear();
+        let (n, last) = tap.drain(&mut stream, &mut out)?;
+        read += n as u64;
+        for m in &out {
+            if let Some(c) = chans.get(&m.channel) {
+                c.log_with_meta(&m.data, PartialMetadata { log_time: Some(m.log_time_ns) });
             }
-            if p.header.is_final() {
-                ended.get_or_insert_with(Instant::now);
-            }
-        })?;
-        got += estimate.pump(&clock, n, true, |_| {})?;
-        got += verdict.pump(&clock, n, true, |_| {})?;
-        got += fault.pump(&clock, n, false, |_| {})?;
-        if let Some((c, t)) = &mut esc {
-            got += c.pump(&clock, n, true, |_| {})?;
-            got += t.pump(&clock, n, false, |_| {})?;
+        }
+        if last {
+            ended.get_or_insert_with(Instant::now);
         }
         if bus::stop_requested() {
             break;
@@ -257,15 +255,14 @@ fn serve(entry: &RunEntry, scenario: &Scenario, addr: SocketAddr) -> anyhow::Res
         if orchestrator_gone || ended.is_some_and(|t| t.elapsed() > Duration::from_secs(1)) {
             break;
         }
-        if got == 0 {
+        if n == 0 {
             std::thread::sleep(Duration::from_millis(1));
         }
     }
-    let lost = plant.live.lost() + estimate.live.lost() + verdict.live.lost();
     println!(
-        "Foxglove server of run {}: {} plant samples forwarded, {lost} lost to a slow server, {} client faults refused",
+        "Foxglove server of run {}: {read} samples read, {} lost to a slow server, {} client faults refused",
         entry.run_id,
-        plant.live.received(),
+        tap.lost(),
         refused.load(Ordering::Relaxed)
     );
     server.stop().detach_all();

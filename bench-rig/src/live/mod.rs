@@ -17,6 +17,3 @@ pub fn keep_off_chain_cpu(entry: &RunEntry) {
         }
     }
 }
-
-/// JSON Schema of `foxglove.Log`: the Foxglove SDK's, as the recording has it.
-pub use crate::run::wellknown::LOG_SCHEMA;
