@@ -3,7 +3,8 @@
 //! tmux session, each run's monitor-path latency and late verdicts, and the medians.
 //!
 //! `cargo build --release -p bench-rig && cargo run --release -p hil-tests --example onlooker_cost -- [PAIRS] [SECONDS]`
-//! (defaults 3 pairs of 20-s runs). Measure on a quiet machine: no build running.
+//! (defaults 3 pairs of 20-s runs). Measure on a quiet machine: no build running. The client
+//! and tmux stand in for other machines and run on CPU 0, off the chain's (the last) CPU.
 
 use std::process::{Command, Stdio};
 use std::sync::Arc;
@@ -46,11 +47,13 @@ fn run(seconds: &str, watched: bool) -> (Figures, u64) {
     let client = watched.then(|| {
         let (received, done, addr) = (received.clone(), done.clone(), addr.clone());
         std::thread::spawn(move || {
+            // The client stands in for another machine: keep it off the chain's CPU.
+            let _ = hil_harness::bus::pin_to_cpu(0);
             let mut c = FoxgloveClient::connect(&addr, Duration::from_secs(20));
             for t in ["/plant", "/estimate", "/verdict", "/fault", "/log"] {
                 c.subscribe(t, Duration::from_secs(5));
             }
-            while !done.load(Ordering::Relaxed) {
+            while !done.load(Ordering::Relaxed) && !c.closed {
                 if c.poll().is_some() {
                     received.fetch_add(1, Ordering::Relaxed);
                 }
@@ -59,7 +62,10 @@ fn run(seconds: &str, watched: bool) -> (Figures, u64) {
     });
     if watched {
         let watch = format!("{} watch --run {id}", hil_tests::bench_exe().display());
-        let _ = Command::new("tmux").args(["-L", &tmux, "new-session", "-d", "-x", "160", "-y", "50", &watch]).status();
+        // tmux and its terminal stand in for the operator's screen: CPU 0, like the client.
+        let _ = Command::new("taskset")
+            .args(["-c", "0", "tmux", "-L", &tmux, "new-session", "-d", "-x", "160", "-y", "50", &watch])
+            .status();
     }
     let out = child.wait_with_output().expect("bench run");
     done.store(true, Ordering::Relaxed);
@@ -67,7 +73,7 @@ fn run(seconds: &str, watched: bool) -> (Figures, u64) {
         let _ = c.join();
     }
     if watched {
-        let _ = Command::new("tmux").args(["-L", &tmux, "kill-server"]).status();
+        let _ = Command::new("tmux").args(["-L", &tmux, "kill-server"]).stderr(Stdio::null()).status();
     }
     let _ = std::fs::remove_dir_all(&out_dir);
     let v: Value = serde_json::from_slice(&out.stdout).expect("summary JSON");

@@ -37,6 +37,8 @@ pub struct FoxgloveClient {
     subscriptions: BTreeMap<u32, String>,
     /// `status` messages the server sent (level, message).
     pub statuses: Vec<(u64, String)>,
+    /// The server closed the connection (its run ended).
+    pub closed: bool,
     next_sub: u32,
 }
 
@@ -69,6 +71,7 @@ impl FoxgloveClient {
             channels: BTreeMap::new(),
             subscriptions: BTreeMap::new(),
             statuses: Vec::new(),
+            closed: false,
             next_sub: 1,
         };
         let deadline = Instant::now() + within;
@@ -86,6 +89,11 @@ impl FoxgloveClient {
             Err(tungstenite::Error::Io(e))
                 if matches!(e.kind(), std::io::ErrorKind::WouldBlock | std::io::ErrorKind::TimedOut) =>
             {
+                return None;
+            }
+            Err(tungstenite::Error::ConnectionClosed | tungstenite::Error::AlreadyClosed) => {
+                self.closed = true;
+                std::thread::sleep(Duration::from_millis(10));
                 return None;
             }
             Err(e) => panic!("websocket: {e}"),

@@ -7,13 +7,19 @@ use crate::run::orchestrator::RunEntry;
 
 /// An onlooker moves off the CPU the run's roles are pinned to, so its drawing or encoding
 /// never preempts the chain there. Call it first, before any thread starts (threads inherit
-/// it). One CPU, or no pinning: nothing to keep off.
+/// it).
 pub fn keep_off_chain_cpu(entry: &RunEntry) {
+    keep_off_cpu(entry.chain_cpu);
+}
+
+/// Pins the calling thread to a CPU other than `chain` (one CPU, or no pinning: nothing to
+/// keep off).
+pub fn keep_off_cpu(chain: Option<usize>) {
     let n = std::thread::available_parallelism().map_or(1, |n| n.get());
-    if let Some(chain) = entry.chain_cpu.filter(|_| n > 1) {
+    if let Some(chain) = chain.filter(|_| n > 1) {
         let other = if chain == 0 { 1 } else { chain - 1 };
         if let Err(e) = hil_harness::bus::pin_to_cpu(other) {
-            tracing::warn!(error = %e, "onlooker stays where the kernel puts it");
+            tracing::warn!(error = %e, "staying where the kernel puts this process");
         }
     }
 }

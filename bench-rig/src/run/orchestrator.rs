@@ -452,6 +452,8 @@ fn orchestrate(
     out: &Path,
     console: &mut Console,
 ) -> anyhow::Result<(RunSummary, Ending)> {
+    // The recorder's bursts (and onlookers' extra work beside it) stay off the chain's CPU.
+    crate::live::keep_off_cpu(cpu);
     // Runs killed with -9 leave their shm behind; each run has its own prefix, so they never
     // collide, and this removes what they left.
     for gone in bus::sweep_dead_runs(bus::DEFAULT_ROOT).unwrap_or_default() {
