@@ -96,9 +96,22 @@ fn median(mut v: Vec<f64>) -> f64 {
 }
 
 fn main() {
-    let args: Vec<String> = std::env::args().collect();
-    let pairs: usize = args.get(1).and_then(|a| a.parse().ok()).unwrap_or(3);
-    let seconds = args.get(2).cloned().unwrap_or_else(|| "20".into());
+    let args: Vec<String> = std::env::args().skip(1).collect();
+    let usage = || -> ! {
+        eprintln!("usage: onlooker_cost [PAIRS (1-50)] [SECONDS (1-600)]; got {args:?}");
+        std::process::exit(2)
+    };
+    let pairs: usize = match args.first() {
+        None => 3,
+        Some(a) => a.parse().ok().filter(|n| (1..=50).contains(n)).unwrap_or_else(|| usage()),
+    };
+    let seconds = match args.get(1) {
+        None => "20".to_owned(),
+        Some(a) => a.parse::<u32>().ok().filter(|s| (1..=600).contains(s)).map_or_else(|| usage(), |s| s.to_string()),
+    };
+    if args.len() > 2 {
+        usage();
+    }
     let mut bare = Vec::new();
     let mut watched = Vec::new();
     println!("run      onlookers  p50 µs  p99 µs  p99.9 µs  late  misses  client msgs");
