@@ -54,7 +54,8 @@ pub fn edited_scenario(dir: &std::path::Path, name: &str, file: &str, edits: &[(
 
 /// A recording's messages per topic as (simulated time, body): log time less the run's start
 /// (from the metadata), the Foxglove `timestamp`s in the bodies likewise, and bodies without
-/// the publish clock, so two runs of one scenario compare message by message.
+/// the publish clock, so two runs of one scenario compare message by message (`/log` in
+/// time order).
 pub fn streams(path: &Path) -> BTreeMap<String, Vec<(u64, serde_json::Value)>> {
     let start = bench_rig::run::record::run_start_ns(path).expect("recording");
     assert!(start > 0, "{}: no run start in the metadata", path.display());
@@ -66,6 +67,11 @@ pub fn streams(path: &Path) -> BTreeMap<String, Vec<(u64, serde_json::Value)>> {
         let t =
             log_time.checked_sub(start).unwrap_or_else(|| panic!("{topic}: log time {log_time} before the run start"));
         m.entry(topic).or_default().push((t, body));
+    }
+    // /log merges lines drawn from several streams (the plant's, the ESCs' telemetry) in the
+    // order the recorder happened to drain them; what repeats is the set of timed lines.
+    if let Some(log) = m.get_mut("/log") {
+        log.sort_by_cached_key(|(t, b)| (*t, b.to_string()));
     }
     m
 }
