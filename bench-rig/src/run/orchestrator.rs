@@ -233,10 +233,7 @@ impl Onlooker {
         if self.status.is_some() {
             return;
         }
-        if let Some(pid) = rustix::process::Pid::from_raw(self.child.id() as i32) {
-            let _ = rustix::process::kill_process(pid, rustix::process::Signal::TERM);
-            let _ = rustix::process::kill_process(pid, rustix::process::Signal::CONT);
-        }
+        ask_to_stop(self.child.id());
         let start = Instant::now();
         while start.elapsed() < Duration::from_secs(2) {
             if let Ok(Some(st)) = self.child.try_wait() {
@@ -297,14 +294,17 @@ fn wait_all_exit(procs: &mut [RoleProc], within: Duration) -> std::io::Result<Op
     Ok(failed)
 }
 
+/// SIGTERM, then SIGCONT: a stopped (hung) process acts on SIGTERM only once it runs again.
+fn ask_to_stop(pid: u32) {
+    if let Some(pid) = rustix::process::Pid::from_raw(pid as i32) {
+        let _ = rustix::process::kill_process(pid, rustix::process::Signal::TERM);
+        let _ = rustix::process::kill_process(pid, rustix::process::Signal::CONT);
+    }
+}
+
 fn terminate(procs: &mut [RoleProc]) {
     for p in procs.iter_mut().filter(|p| p.status.is_none()) {
-        let pid = rustix::process::Pid::from_raw(p.child.id() as i32);
-        if let Some(pid) = pid {
-            let _ = rustix::process::kill_process(pid, rustix::process::Signal::TERM);
-            // A stopped (hung) role acts on SIGTERM only once it runs again.
-            let _ = rustix::process::kill_process(pid, rustix::process::Signal::CONT);
-        }
+        ask_to_stop(p.child.id());
     }
     // Roles honour SIGTERM at once; the grace covers the bridge's zero-throttle hold.
     let _ = wait_all_exit(procs, Duration::from_secs(5));
