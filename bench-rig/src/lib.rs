@@ -6,8 +6,10 @@
 //! - [`roles`]: one thin file per role over one [`roles::RoleContext`];
 //! - [`can`]: the DroneCAN codec, the bridge and its interlocks, esc-sim, SocketCAN io;
 //! - [`live`]: onlookers of a running bench: the console (`bench watch`) and the Foxglove
-//!   server (`bench foxglove`).
+//!   server (`bench foxglove`);
+//! - [`campaign`]: `bench campaign`, sweeps of cases judged against the ground truth.
 
+pub mod campaign;
 pub mod can;
 pub mod cli;
 pub mod live;

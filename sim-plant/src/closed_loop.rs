@@ -1,7 +1,7 @@
 //! The closed loop in one process: plant + controller, observer and monitor, stepped through
 //! exactly the functions the separate roles call. Also the run summary and expectations.
 
-use hil_harness::config::scenario::{Expect, FaultKind, Sign};
+use hil_harness::config::scenario::{Assess, Expect, FaultKind, Sign};
 use hil_harness::wire::{
     DisturbanceEstimate, PLANT_CRASHED, PLANT_LANDED, PlantSample, Role, SafetyVerdict, SampleHeader, verdict_reason,
 };
@@ -10,7 +10,7 @@ use monitor::{
     AuthorityError, DisturbanceObserver, Estimate, Measurement, Mode, SafetyMonitor, Verdict, observer::ObserverError,
 };
 use nalgebra::UnitQuaternion;
-use serde::Serialize;
+use serde::{Deserialize, Deserializer, Serialize};
 
 use crate::allocation::{AllocationError, Thrusts};
 use crate::controller::{Command, FlightController, Sensed};
@@ -107,7 +107,10 @@ impl PlantLoop {
     pub fn new(s: &Scenario) -> Result<Self, SimError> {
         let yaw = s.initial.yaw_deg.to_radians();
         let altitude_ref = s.controller.altitude_ref_m.unwrap_or(s.initial.altitude_m);
-        let controller = FlightController::new(&s.airframe, s.controller, s.dt(), altitude_ref, yaw)?;
+        let mut controller = FlightController::new(&s.airframe, s.controller, s.dt(), altitude_ref, yaw)?;
+        if s.controller.initial_mode != Mode::M1 {
+            controller.set_mode(s.controller.initial_mode, yaw);
+        }
         let hover = controller.hover_command();
         let plant = Plant::new(s, &hover.f_cmd);
         let sensed =
@@ -253,28 +256,62 @@ impl ClosedLoop {
     }
 }
 
-#[derive(Debug, Clone, Serialize, PartialEq)]
+#[derive(Debug, Clone, Serialize, Deserialize, PartialEq)]
 pub struct ModeSwitch {
     pub t_s: f64,
     pub from: Mode,
     pub to: Mode,
 }
 
-#[derive(Debug, Clone, Serialize, PartialEq)]
+#[derive(Debug, Clone, Serialize, Deserialize, PartialEq)]
 pub struct FinalState {
+    #[serde(deserialize_with = "f64_or_nan")]
     pub altitude_m: f64,
+    #[serde(deserialize_with = "f64_or_nan")]
     pub tilt_deg: f64,
 }
 
-#[derive(Debug, Clone, Serialize, PartialEq)]
+/// JSON has no NaN or ∞ (serde_json writes null): null reads back as NaN.
+fn f64_or_nan<'de, D: Deserializer<'de>>(d: D) -> Result<f64, D::Error> {
+    Option::<f64>::deserialize(d).map(|v| v.unwrap_or(f64::NAN))
+}
+
+fn f64s_or_nan<'de, D: Deserializer<'de>>(d: D) -> Result<[f64; 3], D::Error> {
+    <[Option<f64>; 3]>::deserialize(d).map(|a| a.map(|v| v.unwrap_or(f64::NAN)))
+}
+
+#[derive(Debug, Clone, Serialize, Deserialize, PartialEq)]
 pub struct ExpectationResult {
     pub name: String,
     pub passed: bool,
     pub detail: String,
 }
 
+/// The flight from the scenario's `[assess] from_s` on (campaigns).
+#[derive(Debug, Clone, Serialize, Deserialize, PartialEq)]
+pub struct Assessment {
+    pub from_s: f64,
+    /// Altitude of the first sample at or after `from_s`, m.
+    pub altitude_at_from_m: Option<f64>,
+    /// Lowest altitude from `from_s` on while flying M1 or M2 (M3 and LAND descend on
+    /// purpose), m.
+    pub min_altitude_m: Option<f64>,
+    /// Largest tilt from `from_s` on, any mode, deg.
+    pub max_tilt_deg: Option<f64>,
+    /// The first mode switch at or after `from_s`.
+    pub first_switch: Option<ModeSwitch>,
+    /// Minimum s per model over valid verdicts from `from_s` on.
+    pub min_s: [Option<f64>; 3],
+    /// Mean s per model over the valid verdicts of the assessment window.
+    pub mean_s: [Option<f64>; 3],
+    /// Valid verdicts in the window.
+    pub window_samples: u64,
+    /// The mode flown at the end.
+    pub final_mode: Option<Mode>,
+}
+
 /// The run summary (`--json`).
-#[derive(Debug, Clone, Serialize, PartialEq)]
+#[derive(Debug, Clone, Serialize, Deserialize, PartialEq)]
 pub struct Summary {
     pub scenario: String,
     pub seed: u64,
@@ -282,6 +319,7 @@ pub struct Summary {
     pub duration_s: f64,
     pub mode_switches: Vec<ModeSwitch>,
     /// Minimum s per model over valid verdicts after the monitor armed.
+    #[serde(deserialize_with = "f64s_or_nan")]
     pub min_s: [f64; 3],
     #[serde(rename = "final")]
     pub final_state: FinalState,
@@ -289,6 +327,9 @@ pub struct Summary {
     pub landed: bool,
     pub invalid_verdicts: u64,
     pub expectations: Vec<ExpectationResult>,
+    /// With an `[assess]` table only.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub assessment: Option<Assessment>,
 }
 
 impl Summary {
@@ -359,6 +400,22 @@ pub struct Summariser {
     last: Option<TracePoint>,
     switches: Vec<ModeSwitch>,
     min_s: [f64; 3],
+    assess: Option<(Assess, Assessing)>,
+}
+
+/// What the assessment has seen so far.
+#[derive(Debug, Clone, Default)]
+struct Assessing {
+    altitude_at_from: Option<f64>,
+    min_altitude: Option<f64>,
+    max_tilt: Option<f64>,
+    min_s: [Option<f64>; 3],
+    sum_s: [f64; 3],
+    window_n: u64,
+}
+
+fn lower(a: Option<f64>, b: f64) -> Option<f64> {
+    Some(a.map_or(b, |a| a.min(b)))
 }
 
 /// What one expectation has seen so far.
@@ -423,6 +480,7 @@ impl Summariser {
             last: None,
             switches: Vec::new(),
             min_s: [f64::INFINITY; 3],
+            assess: s.assess.map(|a| (a, Assessing::default())),
         }
     }
 
@@ -441,6 +499,27 @@ impl Summariser {
         if p.valid && p.t_s >= self.arm_after_s {
             for i in 0..3 {
                 self.min_s[i] = self.min_s[i].min(p.s[i]);
+            }
+        }
+        if let Some((a, acc)) = &mut self.assess
+            && p.t_s >= a.from_s - 1e-9
+        {
+            acc.altitude_at_from.get_or_insert(p.altitude_m);
+            if matches!(p.mode, Mode::M1 | Mode::M2) {
+                acc.min_altitude = lower(acc.min_altitude, p.altitude_m);
+            }
+            acc.max_tilt = Some(acc.max_tilt.map_or(p.tilt_deg, |m: f64| m.max(p.tilt_deg)));
+            if p.valid {
+                for i in 0..3 {
+                    acc.min_s[i] = lower(acc.min_s[i], p.s[i]);
+                }
+                let w0 = a.from_s + a.delay_s;
+                if p.t_s >= w0 - 1e-9 && p.t_s < w0 + a.window_s - 1e-9 {
+                    for i in 0..3 {
+                        acc.sum_s[i] += p.s[i];
+                    }
+                    acc.window_n += 1;
+                }
             }
         }
         for (e, c) in self.expect.iter().zip(&mut self.checks) {
@@ -574,6 +653,17 @@ impl Summariser {
                 ExpectationResult { name: e.name(), passed, detail }
             })
             .collect();
+        let assessment = self.assess.map(|(a, acc)| Assessment {
+            from_s: a.from_s,
+            altitude_at_from_m: acc.altitude_at_from,
+            min_altitude_m: acc.min_altitude,
+            max_tilt_deg: acc.max_tilt,
+            first_switch: self.switches.iter().find(|w| w.t_s >= a.from_s - 1e-9).cloned(),
+            min_s: acc.min_s,
+            mean_s: acc.sum_s.map(|v| (acc.window_n > 0).then(|| v / acc.window_n as f64)),
+            window_samples: acc.window_n,
+            final_mode: self.last.map(|p| p.mode),
+        });
         Summary {
             scenario: s.name.clone(),
             seed: s.seed,
@@ -586,6 +676,7 @@ impl Summariser {
             landed: contact == Contact::Landed,
             invalid_verdicts: invalid,
             expectations,
+            assessment,
         }
     }
 }

@@ -51,6 +51,10 @@ pub enum Command {
     Monitor(crate::roles::RoleArgs),
     /// Role: the fault injector (started by `bench run`).
     FaultInjector(crate::roles::RoleArgs),
+    /// Fly a campaign: a base scenario over a sweep of failures, payloads, wind, sensor errors
+    /// and thresholds; each case judged against the ground truth; JUnit, failure matrix,
+    /// confusion matrices, baseline comparison, shards (`bench campaign merge`).
+    Campaign(crate::campaign::CampaignArgs),
     /// Find σ_th by the seed's Algorithm 1: closed loop over a disturbance grid, binned by σ.
     Threshold(threshold::ThresholdArgs),
     /// Role: the DroneCAN bridge to the ESCs, with the safety interlocks (started by
@@ -163,6 +167,7 @@ fn dispatch(cli: Cli) -> Result<ExitCode, CliError> {
         Command::Monitor(args) => Ok(crate::roles::monitor(&args)?),
         Command::FaultInjector(args) => Ok(crate::roles::fault_injector(&args)?),
         Command::Threshold(args) => threshold::run(&args),
+        Command::Campaign(args) => crate::campaign::run(&args),
         Command::CanBridge(args) => Ok(crate::can::bridge::can_bridge(&args)?),
         Command::EscSim(args) => Ok(crate::can::esc_sim::esc_sim(&args)?),
         Command::Foxglove(args) => crate::live::foxglove::run(&args),

@@ -343,6 +343,10 @@ pub fn utc_iso8601(ns: u64) -> String {
 }
 
 pub fn run(args: &RunArgs) -> Result<ExitCode, CliError> {
+    // Started by `bench campaign --engine run`: dies with it (SIGTERM stops the run).
+    if std::env::var_os(crate::roles::PARENT_PID_ENV).is_some() {
+        crate::roles::die_with_parent(Role::Orchestrator)?;
+    }
     if args.watch {
         crate::live::watch::require_tty("bench run --watch")?;
     }

@@ -35,6 +35,8 @@ struct ScenarioToml {
     fault: Vec<Fault>,
     #[serde(default)]
     expect: Vec<Expect>,
+    #[serde(default)]
+    assess: Option<Assess>,
     /// HIL over DroneCAN (see [`crate::config::can`]); absent: a pure simulation.
     #[serde(default)]
     can: Option<crate::config::can::CanToml>,
@@ -161,6 +163,9 @@ pub struct ControllerParams {
     pub altitude_ref_m: Option<f64>,
     /// Whether the monitor's verdict switches the controller's mode.
     pub switching: bool,
+    /// The controller's mode at the start. With `switching = false` it flies this mode
+    /// throughout, whatever the monitor says (as Algorithm 1 forces a model).
+    pub initial_mode: Mode,
 }
 
 impl Default for ControllerParams {
@@ -183,6 +188,7 @@ impl Default for ControllerParams {
             descent_rate_mps: 0.5,
             altitude_ref_m: None,
             switching: true,
+            initial_mode: Mode::M1,
         }
     }
 }
@@ -253,7 +259,7 @@ impl Default for MonitorParams {
 }
 
 /// A channel of the measured outputs.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Deserialize)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Deserialize, serde::Serialize)]
 #[serde(rename_all = "lowercase")]
 pub enum SensorChannel {
     Altitude,
@@ -440,6 +446,25 @@ pub struct Scenario {
     pub expect: Vec<Expect>,
     /// `[can]`: rotor thrust comes from ESC telemetry over DroneCAN (HIL mode).
     pub can: Option<crate::config::can::CanConfig>,
+    /// `[assess]`: what happened after an event, for campaigns (the summary's `assessment`).
+    pub assess: Option<Assess>,
+}
+
+/// `[assess]`: the summary measures the flight from `from_s` on (altitude, tilt, switches),
+/// and the monitor's mean s over [from_s + delay_s, from_s + delay_s + window_s]: what it
+/// said about the event before its outcome.
+#[derive(Debug, Clone, Copy, PartialEq, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Assess {
+    pub from_s: f64,
+    #[serde(default = "default_assess_delay")]
+    pub delay_s: f64,
+    #[serde(default = "one")]
+    pub window_s: f64,
+}
+
+fn default_assess_delay() -> f64 {
+    0.5
 }
 
 #[derive(Debug, thiserror::Error)]
@@ -509,6 +534,7 @@ impl Scenario {
             faults: raw.fault,
             expect: raw.expect,
             can,
+            assess: raw.assess,
         };
         s.validate().map_err(|e| e.located(text))?;
         Ok(s)
@@ -610,6 +636,14 @@ impl Scenario {
         pos("monitor.stale_after_s", m.stale_after_s)?;
         nonneg("monitor.arm_after_s", m.arm_after_s)?;
         nonneg("monitor.upgrade_margin", m.upgrade_margin)?;
+        if self.controller.initial_mode == Mode::Land {
+            return Err(self.invalid("controller.initial_mode", "LAND is not a mode to start in: use M1, M2 or M3"));
+        }
+        if let Some(a) = &self.assess {
+            nonneg("assess.from_s", a.from_s)?;
+            nonneg("assess.delay_s", a.delay_s)?;
+            pos("assess.window_s", a.window_s)?;
+        }
         for (i, f) in self.faults.iter().enumerate() {
             let field = format!("fault[{i}]");
             if f.at_s.0 < 0.0 {

@@ -68,6 +68,7 @@ pub fn default_base(airframe: Airframe, airframe_path: std::path::PathBuf, rate_
         faults: Vec::new(),
         expect: Vec::new(),
         can: None,
+        assess: None,
     }
 }
 

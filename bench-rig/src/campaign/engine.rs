@@ -1,0 +1,182 @@
+//! The two engines. `sim` flies each case in this process (rayon); `run` flies each as a real
+//! multi-process lockstep `bench run`, N at a time, so the IPC path is in the regression too.
+//! Both hand every finished case to `done` as it finishes.
+
+use std::path::Path;
+use std::process::{Command, Stdio};
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::{Arc, Mutex};
+
+use anyhow::Context;
+use rayon::prelude::*;
+use serde::Deserialize;
+use sim_plant::Summary;
+
+use crate::campaign::results::CaseResult;
+use crate::campaign::spec::{Campaign, Case};
+
+/// The case's scenario file, for a rerun by hand (`bench sim` or `bench run` it).
+pub fn write_case(c: &Campaign, case: &Case, dir: &Path) -> anyhow::Result<std::path::PathBuf> {
+    let p = Campaign::case_path(dir, case);
+    let parent = p.parent().context("case path")?;
+    std::fs::create_dir_all(parent).with_context(|| format!("cannot create {}", parent.display()))?;
+    std::fs::write(&p, c.scenario_text(case)?).with_context(|| format!("cannot write {}", p.display()))?;
+    Ok(p)
+}
+
+/// One case in this process, through the same summariser as `bench sim`.
+pub fn sim_case(c: &Campaign, case: &Case, dir: &Path) -> anyhow::Result<CaseResult> {
+    let s = c.scenario(case, dir)?;
+    let summary = sim_plant::run_scenario(&s, |_| {})?;
+    let r = CaseResult::judge(c, case, &summary, None);
+    if !r.failed.is_empty() {
+        write_case(c, case, dir)?;
+    }
+    Ok(r)
+}
+
+pub fn run_sim(
+    c: &Campaign,
+    todo: &[&Case],
+    dir: &Path,
+    cancel: &AtomicBool,
+    done: &(dyn Fn(CaseResult) -> anyhow::Result<()> + Sync),
+) -> anyhow::Result<()> {
+    todo.par_iter().try_for_each(|case| {
+        if cancel.load(Ordering::Relaxed) {
+            return Ok(());
+        }
+        done(sim_case(c, case, dir)?)
+    })
+}
+
+/// What the run engine reads of `bench run`'s summary.json.
+#[derive(Debug, Deserialize)]
+struct RunSummaryIn {
+    #[serde(flatten)]
+    summary: Summary,
+    latency: LatencyIn,
+    ended: String,
+}
+
+#[derive(Debug, Deserialize)]
+struct LatencyIn {
+    p50_us: Option<f64>,
+    p99_us: Option<f64>,
+}
+
+/// The child processes in flight, to pass a Ctrl-C on.
+#[derive(Debug, Default)]
+pub struct Children(Mutex<Vec<u32>>);
+
+impl Children {
+    /// SIGINT to every bench run in flight: each stops its roles and exits 130.
+    pub fn interrupt(&self) {
+        for &pid in self.0.lock().unwrap_or_else(|e| e.into_inner()).iter() {
+            if let Some(p) = rustix::process::Pid::from_raw(pid as i32) {
+                let _ = rustix::process::kill_process(p, rustix::process::Signal::INT);
+            }
+        }
+    }
+}
+
+/// One case as a real `bench run --lockstep`, its roles on `cpu`.
+fn run_case(
+    c: &Campaign,
+    case: &Case,
+    dir: &Path,
+    cpu: usize,
+    children: &Children,
+) -> anyhow::Result<Option<CaseResult>> {
+    let scenario = write_case(c, case, dir)?;
+    let case_dir = scenario.parent().context("case dir")?.to_path_buf();
+    let log = std::fs::File::create(case_dir.join("bench.log")).context("bench.log")?;
+    let exe = std::env::current_exe().context("the bench executable")?;
+    let mut cmd = Command::new(exe);
+    cmd.arg("run")
+        .arg(&scenario)
+        .args(["--lockstep", "--json", "--cpu", &cpu.to_string(), "--out"])
+        .arg(&case_dir)
+        .stdin(Stdio::null())
+        .stdout(Stdio::null())
+        .stderr(log);
+    // Its own process group: a Ctrl-C in the terminal reaches the campaign, which passes it
+    // on, and never a run twice. The run dies with the campaign (PR_SET_PDEATHSIG, SIGTERM:
+    // it stops its roles), as roles die with their orchestrator.
+    use std::os::unix::process::CommandExt;
+    cmd.process_group(0).env(crate::roles::PARENT_PID_ENV, std::process::id().to_string());
+    let mut child = cmd.spawn().context("cannot start bench run")?;
+    let pid = child.id();
+    children.0.lock().unwrap_or_else(|e| e.into_inner()).push(pid);
+    let status = child.wait();
+    children.0.lock().unwrap_or_else(|e| e.into_inner()).retain(|&p| p != pid);
+    let status = status.context("waiting for bench run")?;
+    if status.code() == Some(130) {
+        return Ok(None);
+    }
+    let path = case_dir.join("summary.json");
+    let text = match std::fs::read_to_string(&path) {
+        Ok(t) => t,
+        Err(e) => {
+            let why = format!(
+                "bench run exited with {status} and wrote no summary ({e}); see {}/bench.log",
+                case_dir.display()
+            );
+            return Ok(Some(CaseResult::error(c, case, why)));
+        }
+    };
+    let r: RunSummaryIn = serde_json::from_str(&text).with_context(|| format!("reading {}", path.display()))?;
+    if r.ended != "completed" {
+        return Ok(Some(CaseResult::error(c, case, format!("the run ended early: {}", r.ended))));
+    }
+    Ok(Some(CaseResult::judge(
+        c,
+        case,
+        &r.summary,
+        Some((r.latency.p50_us.unwrap_or(f64::NAN), r.latency.p99_us.unwrap_or(f64::NAN))),
+    )))
+}
+
+pub fn run_run(
+    c: &Campaign,
+    todo: &[&Case],
+    dir: &Path,
+    jobs: usize,
+    cancel: &AtomicBool,
+    children: &Arc<Children>,
+    done: &(dyn Fn(CaseResult) -> anyhow::Result<()> + Sync),
+) -> anyhow::Result<()> {
+    let next = std::sync::atomic::AtomicUsize::new(0);
+    let cpus = std::thread::available_parallelism().map_or(1, |n| n.get());
+    std::thread::scope(|s| {
+        let workers: Vec<_> = (0..jobs)
+            .map(|j| {
+                let next = &next;
+                s.spawn(move || -> anyhow::Result<()> {
+                    // Job j's chains on CPU j (mod the CPUs): one lockstep chain a core.
+                    let cpu = (cpus - 1 - j % cpus) % cpus;
+                    loop {
+                        if cancel.load(Ordering::Relaxed) {
+                            return Ok(());
+                        }
+                        let i = next.fetch_add(1, Ordering::Relaxed);
+                        let Some(case) = todo.get(i) else { return Ok(()) };
+                        match run_case(c, case, dir, cpu, children)? {
+                            Some(r) => done(r)?,
+                            None => return Ok(()),
+                        }
+                    }
+                })
+            })
+            .collect();
+        let mut first_err = None;
+        for w in workers {
+            let r = w.join().unwrap_or_else(|_| Err(anyhow::anyhow!("a campaign worker panicked")));
+            if let Err(e) = r {
+                cancel.store(true, Ordering::SeqCst);
+                first_err.get_or_insert(e);
+            }
+        }
+        first_err.map_or(Ok(()), Err)
+    })
+}

@@ -1,0 +1,406 @@
+//! `bench campaign`: a base scenario flown over a sweep of failures, payloads, wind, sensor
+//! errors, observer tunings, seeds and thresholds; each case judged against the ground truth,
+//! with JUnit, a failure matrix, confusion matrices, a baseline comparison, shards and merge.
+
+pub mod engine;
+pub mod output;
+pub mod results;
+pub mod spec;
+
+use std::collections::BTreeMap;
+use std::io::{BufRead, Write};
+use std::path::{Path, PathBuf};
+use std::process::ExitCode;
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::{Arc, Mutex};
+use std::time::Instant;
+
+use anyhow::Context;
+use clap::{Args, Subcommand};
+use indicatif::{ProgressBar, ProgressStyle};
+
+use crate::campaign::output::{CampaignSummary, Meta};
+use crate::campaign::results::{CaseResult, compare};
+use crate::campaign::spec::Campaign;
+use crate::cli::CliError;
+
+#[derive(Debug, Args)]
+#[command(args_conflicts_with_subcommands = true, subcommand_negates_reqs = true)]
+pub struct CampaignArgs {
+    #[command(subcommand)]
+    pub cmd: Option<CampaignCmd>,
+    #[command(flatten)]
+    pub run: RunCampaign,
+}
+
+#[derive(Debug, Subcommand)]
+pub enum CampaignCmd {
+    /// Join shard folders (`--shard K/N`) into the outputs of one run.
+    Merge(MergeArgs),
+}
+
+#[derive(Debug, Args)]
+pub struct RunCampaign {
+    /// Campaign TOML (see configs/campaigns/).
+    #[arg(required = true)]
+    pub campaign: Option<PathBuf>,
+    /// Cases at a time (default: one per CPU).
+    #[arg(long)]
+    pub jobs: Option<usize>,
+    /// Output folder; default runs/campaign-<timestamp>-<name>/.
+    #[arg(long, value_name = "DIR", conflicts_with = "resume")]
+    pub out: Option<PathBuf>,
+    /// Also write the JUnit XML here (the folder always gets junit.xml).
+    #[arg(long, value_name = "FILE")]
+    pub junit: Option<PathBuf>,
+    /// Print summary.json instead of the table.
+    #[arg(long)]
+    pub json: bool,
+    /// sim: each case in this process (fast); run: each a real lockstep `bench run`.
+    #[arg(long, default_value = "sim", value_parser = ["sim", "run"])]
+    pub engine: String,
+    /// Compare with an earlier summary.json: list changed cases, exit 1 on any change of
+    /// outcome.
+    #[arg(long, value_name = "SUMMARY")]
+    pub baseline: Option<PathBuf>,
+    /// Finish an interrupted campaign in its folder, skipping the cases it has.
+    #[arg(long, value_name = "DIR")]
+    pub resume: Option<PathBuf>,
+    /// Fly only shard K of N (cases with index ≡ K−1 mod N); join with `bench campaign merge`.
+    #[arg(long, value_name = "K/N", value_parser = parse_shard)]
+    pub shard: Option<(usize, usize)>,
+}
+
+#[derive(Debug, Args)]
+pub struct MergeArgs {
+    /// Shard folders of one campaign.
+    #[arg(required = true)]
+    pub dirs: Vec<PathBuf>,
+    #[arg(long, value_name = "DIR")]
+    pub out: PathBuf,
+    #[arg(long, value_name = "FILE")]
+    pub junit: Option<PathBuf>,
+    #[arg(long)]
+    pub json: bool,
+    #[arg(long, value_name = "SUMMARY")]
+    pub baseline: Option<PathBuf>,
+}
+
+pub fn parse_shard(s: &str) -> Result<(usize, usize), String> {
+    let (k, n) = s.split_once('/').ok_or_else(|| format!("expected K/N such as 2/3, got `{s}`"))?;
+    let k: usize = k.trim().parse().map_err(|_| format!("K `{k}` is not a whole number"))?;
+    let n: usize = n.trim().parse().map_err(|_| format!("N `{n}` is not a whole number"))?;
+    if n == 0 || k == 0 || k > n {
+        return Err(format!("{k}/{n}: need 1 ≤ K ≤ N"));
+    }
+    Ok((k, n))
+}
+
+/// The folder's record of what it holds: `campaign.json` (meta and shard) and `cases.jsonl`
+/// (one result a line, appended as each case finishes, so a crash or Ctrl-C loses none).
+const META_FILE: &str = "campaign.json";
+const CASES_FILE: &str = "cases.jsonl";
+
+#[derive(Debug, serde::Serialize, serde::Deserialize)]
+struct FolderMeta {
+    #[serde(flatten)]
+    meta: Meta,
+    shard: Option<(usize, usize)>,
+}
+
+fn read_folder(dir: &Path) -> anyhow::Result<(FolderMeta, Vec<CaseResult>)> {
+    let mp = dir.join(META_FILE);
+    let text = std::fs::read_to_string(&mp)
+        .with_context(|| format!("{} is not a campaign folder: cannot read {}", dir.display(), mp.display()))?;
+    let meta: FolderMeta = serde_json::from_str(&text).with_context(|| format!("reading {}", mp.display()))?;
+    let cp = dir.join(CASES_FILE);
+    let mut results = Vec::new();
+    if cp.exists() {
+        let f = std::fs::File::open(&cp).with_context(|| format!("cannot read {}", cp.display()))?;
+        for (i, line) in std::io::BufReader::new(f).lines().enumerate() {
+            let line = line.with_context(|| format!("reading {}", cp.display()))?;
+            if line.trim().is_empty() {
+                continue;
+            }
+            match serde_json::from_str::<CaseResult>(&line) {
+                Ok(r) => results.push(r),
+                // A crash can cut the last line short; that case is flown again.
+                Err(e) => eprintln!("{}:{}: skipping a partial line ({e})", cp.display(), i + 1),
+            }
+        }
+    }
+    Ok((meta, results))
+}
+
+/// Results in case order, one per case (a later line wins).
+fn ordered(results: Vec<CaseResult>) -> Vec<CaseResult> {
+    let mut by: BTreeMap<usize, CaseResult> = BTreeMap::new();
+    for r in results {
+        by.insert(r.index, r);
+    }
+    by.into_values().collect()
+}
+
+fn timestamp() -> String {
+    let ns = crate::run::channels::utc_now_ns();
+    crate::run::orchestrator::utc_iso8601(ns).replace([':', '-'], "").replace('.', "-")
+}
+
+/// The outputs, the report, the baseline; the exit code.
+fn finish(
+    dir: &Path,
+    meta: &Meta,
+    results: &[CaseResult],
+    junit: Option<&Path>,
+    json: bool,
+    baseline: Option<&Path>,
+    seconds: f64,
+    interrupted: bool,
+) -> Result<ExitCode, CliError> {
+    let (summary, files) = output::write_all(dir, meta, results, junit)?;
+    if json {
+        println!("{}", serde_json::to_string_pretty(&summary).map_err(anyhow::Error::from)?);
+    } else {
+        output::print(&summary, seconds);
+        println!();
+        for f in &files {
+            println!("wrote {}", f.display());
+        }
+    }
+    let mut changed = false;
+    if let Some(b) = baseline {
+        let text = std::fs::read_to_string(b).with_context(|| format!("cannot read baseline {}", b.display()))?;
+        let old: CampaignSummary = serde_json::from_str(&text)
+            .with_context(|| format!("baseline {}: not a campaign summary.json", b.display()))?;
+        let changes = compare(&summary.cases, &old.cases, summary.complete);
+        let failing = changes.iter().filter(|c| c.fails).count();
+        // To stderr under --json, so that stdout stays one JSON document.
+        let mut out: Box<dyn Write> = if json { Box::new(std::io::stderr()) } else { Box::new(std::io::stdout()) };
+        writeln!(out, "\nbaseline {}: {} changes, {failing} of outcome", b.display(), changes.len()).ok();
+        for c in &changes {
+            writeln!(out, "  {} {}: {}", if c.fails { "CHANGED" } else { "moved  " }, c.key, c.what).ok();
+        }
+        changed = failing > 0;
+    }
+    if interrupted {
+        return Ok(ExitCode::from(130));
+    }
+    let failed = summary.counts.expectations_failed > 0;
+    Ok(if failed || changed { ExitCode::from(1) } else { ExitCode::SUCCESS })
+}
+
+pub fn run(args: &CampaignArgs) -> Result<ExitCode, CliError> {
+    if let Some(CampaignCmd::Merge(m)) = &args.cmd {
+        return merge(m);
+    }
+    let a = &args.run;
+    let path = a.campaign.as_ref().context("a campaign file is required").map_err(CliError::usage)?;
+    let mut campaign = Campaign::load(path).map_err(CliError::usage)?;
+    if a.jobs == Some(0) {
+        return Err(CliError::usage(anyhow::anyhow!("--jobs: must be at least 1")));
+    }
+    let jobs = a.jobs.unwrap_or_else(|| std::thread::available_parallelism().map_or(1, |n| n.get()));
+    let meta = Meta {
+        campaign: campaign.name.clone(),
+        base: campaign.base_as_written.clone(),
+        description: campaign.description.clone(),
+        engine: a.engine.clone(),
+        fingerprint: campaign.fingerprint.clone(),
+        cases_total: campaign.cases.len(),
+        variants: campaign.variants.clone(),
+        ground_truth: campaign.ground_truth,
+        expect: campaign.expect,
+    };
+    let (dir, mut have) = match &a.resume {
+        Some(dir) => {
+            let (fm, results) = read_folder(dir).map_err(CliError::usage)?;
+            if fm.meta.fingerprint != meta.fingerprint || fm.meta.engine != meta.engine {
+                return Err(CliError::usage(anyhow::anyhow!(
+                    "--resume {}: that folder holds campaign `{}` ({} engine, fingerprint {}), not this one ({} engine, fingerprint {}); the campaign, its base scenario or airframe changed",
+                    dir.display(),
+                    fm.meta.campaign,
+                    fm.meta.engine,
+                    fm.meta.fingerprint,
+                    meta.engine,
+                    meta.fingerprint
+                )));
+            }
+            if fm.shard != a.shard {
+                return Err(CliError::usage(anyhow::anyhow!(
+                    "--resume {}: that folder is shard {:?}, this is {:?}",
+                    dir.display(),
+                    fm.shard,
+                    a.shard
+                )));
+            }
+            (dir.clone(), results)
+        }
+        None => {
+            let dir = a
+                .out
+                .clone()
+                .unwrap_or_else(|| PathBuf::from("runs").join(format!("campaign-{}-{}", timestamp(), campaign.name)));
+            if dir.join(CASES_FILE).exists() {
+                return Err(CliError::usage(anyhow::anyhow!(
+                    "--out {}: it already holds a campaign; use --resume {0} to finish it, or another folder",
+                    dir.display()
+                )));
+            }
+            (dir, Vec::new())
+        }
+    };
+    std::fs::create_dir_all(&dir).with_context(|| format!("cannot create {}", dir.display()))?;
+    campaign.prepare(&dir).map_err(CliError::usage)?;
+    let fm = FolderMeta { meta: meta.clone(), shard: a.shard };
+    std::fs::write(dir.join(META_FILE), serde_json::to_vec_pretty(&fm).map_err(anyhow::Error::from)?)
+        .with_context(|| format!("cannot write {}", dir.join(META_FILE).display()))?;
+    // Results of another campaign's cases cannot be in a folder with our fingerprint; a key
+    // that does not match its index would mean a changed expansion.
+    have.retain(|r| campaign.cases.get(r.index).is_some_and(|c| c.key == r.key));
+    let done_ix: std::collections::BTreeSet<usize> = have.iter().map(|r| r.index).collect();
+    let todo: Vec<&spec::Case> = campaign
+        .cases
+        .iter()
+        .filter(|c| a.shard.is_none_or(|(k, n)| c.index % n == k - 1))
+        .filter(|c| !done_ix.contains(&c.index))
+        .collect();
+    let in_shard = campaign.cases.iter().filter(|c| a.shard.is_none_or(|(k, n)| c.index % n == k - 1)).count();
+    eprintln!(
+        "campaign {}: {} cases{}, {} to fly ({} engine, {jobs} at a time) into {}; Ctrl-C writes what is done",
+        campaign.name,
+        campaign.cases.len(),
+        a.shard.map_or(String::new(), |(k, n)| format!(", shard {k}/{n} has {in_shard}")),
+        todo.len(),
+        a.engine,
+        dir.display()
+    );
+
+    let cancel = Arc::new(AtomicBool::new(false));
+    let children = Arc::new(engine::Children::default());
+    {
+        let (cancel, children) = (cancel.clone(), children.clone());
+        let handler = move || {
+            if cancel.swap(true, Ordering::SeqCst) {
+                std::process::exit(130);
+            }
+            children.interrupt();
+        };
+        if let Err(e) = ctrlc::set_handler(handler) {
+            tracing::warn!("cannot install the Ctrl-C handler: {e}");
+        }
+    }
+    let cases_path = dir.join(CASES_FILE);
+    let log = std::fs::OpenOptions::new()
+        .create(true)
+        .append(true)
+        .open(&cases_path)
+        .with_context(|| format!("cannot open {}", cases_path.display()))?;
+    let sink = Mutex::new((std::io::BufWriter::new(log), Vec::<CaseResult>::new()));
+    let bar = ProgressBar::new(todo.len() as u64);
+    bar.set_style(
+        ProgressStyle::with_template("{elapsed_precise} [{bar:40}] {pos}/{len} cases, {per_sec}, ETA {eta}")
+            .unwrap_or_else(|_| ProgressStyle::default_bar())
+            .progress_chars("=> "),
+    );
+    let done = |r: CaseResult| -> anyhow::Result<()> {
+        let line = serde_json::to_string(&r)?;
+        let mut g = sink.lock().unwrap_or_else(|e| e.into_inner());
+        writeln!(g.0, "{line}")
+            .and_then(|_| g.0.flush())
+            .with_context(|| format!("writing {}", cases_path.display()))?;
+        g.1.push(r);
+        bar.inc(1);
+        Ok(())
+    };
+    let start = Instant::now();
+    let flown = match a.engine.as_str() {
+        "run" => engine::run_run(&campaign, &todo, &dir, jobs, &cancel, &children, &done),
+        _ => {
+            let pool = rayon::ThreadPoolBuilder::new().num_threads(jobs).build().context("thread pool")?;
+            pool.install(|| engine::run_sim(&campaign, &todo, &dir, &cancel, &done))
+        }
+    };
+    bar.finish_and_clear();
+    let seconds = start.elapsed().as_secs_f64();
+    let (_, new) = sink.into_inner().unwrap_or_else(|e| e.into_inner());
+    let n_new = new.len();
+    have.extend(new);
+    let results = ordered(have);
+    // Write what is done even when a case failed to run.
+    let interrupted = cancel.load(Ordering::SeqCst);
+    if let Err(e) = flown {
+        output::write_all(&dir, &meta, &results, a.junit.as_deref()).ok();
+        return Err(e.context(format!("campaign stopped; {} cases are in {}", results.len(), dir.display())).into());
+    }
+    let rate = if n_new > 0 { seconds } else { 0.0 };
+    let code = finish(&dir, &meta, &results, a.junit.as_deref(), a.json, a.baseline.as_deref(), rate, interrupted)?;
+    if interrupted {
+        eprintln!(
+            "interrupted: {} of {} cases written; finish with `bench campaign {} --resume {}`",
+            results.len(),
+            meta.cases_total,
+            path.display(),
+            dir.display()
+        );
+    }
+    Ok(code)
+}
+
+fn merge(m: &MergeArgs) -> Result<ExitCode, CliError> {
+    let mut meta: Option<Meta> = None;
+    let mut all = Vec::new();
+    let mut shards = Vec::new();
+    for d in &m.dirs {
+        let (fm, results) = read_folder(d).map_err(CliError::usage)?;
+        match &meta {
+            None => meta = Some(fm.meta.clone()),
+            Some(first) if first != &fm.meta => {
+                return Err(CliError::usage(anyhow::anyhow!(
+                    "{} holds campaign `{}` (fingerprint {}, {} engine), not `{}` (fingerprint {}, {} engine) like {}",
+                    d.display(),
+                    fm.meta.campaign,
+                    fm.meta.fingerprint,
+                    fm.meta.engine,
+                    first.campaign,
+                    first.fingerprint,
+                    first.engine,
+                    m.dirs[0].display()
+                )));
+            }
+            Some(_) => {}
+        }
+        shards.push(fm.shard);
+        all.extend(results);
+    }
+    let meta = meta.context("no folders")?;
+    let mut seen = std::collections::BTreeSet::new();
+    for r in &all {
+        if !seen.insert(r.index) {
+            return Err(CliError::usage(anyhow::anyhow!(
+                "case {} ({}) is in more than one folder: merge each shard once",
+                r.index,
+                r.key
+            )));
+        }
+    }
+    let results = ordered(all);
+    if results.len() < meta.cases_total {
+        eprintln!(
+            "merge: {} of {} cases (shards {:?}); the merged outputs are incomplete",
+            results.len(),
+            meta.cases_total,
+            shards
+        );
+    }
+    std::fs::create_dir_all(&m.out).with_context(|| format!("cannot create {}", m.out.display()))?;
+    let fm = FolderMeta { meta: meta.clone(), shard: None };
+    std::fs::write(m.out.join(META_FILE), serde_json::to_vec_pretty(&fm).map_err(anyhow::Error::from)?)
+        .context("campaign.json")?;
+    let mut text = String::new();
+    for r in &results {
+        text.push_str(&serde_json::to_string(r).map_err(anyhow::Error::from)?);
+        text.push('\n');
+    }
+    std::fs::write(m.out.join(CASES_FILE), text).context("cases.jsonl")?;
+    finish(&m.out, &meta, &results, m.junit.as_deref(), m.json, m.baseline.as_deref(), 0.0, false)
+}

@@ -1,0 +1,410 @@
+//! A campaign's outputs, all from its meta and the results in case order, so a merge of
+//! shards writes the same bytes as one run: `campaign.csv`, `summary.json`, JUnit XML and
+//! the failure matrix figure.
+
+use std::collections::BTreeSet;
+use std::io::Write;
+use std::path::{Path, PathBuf};
+
+use anyhow::Context;
+use plotters::prelude::*;
+use serde::{Deserialize, Serialize};
+
+use crate::campaign::results::{CaseResult, Confusion, ThresholdScan, Verdict, confusion, threshold_scan};
+use crate::campaign::spec::{CaseExpect, GroundTruth, Variant};
+
+/// What the outputs say about the campaign itself (`campaign.json` in every folder).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct Meta {
+    pub campaign: String,
+    pub base: String,
+    pub description: String,
+    pub engine: String,
+    pub fingerprint: String,
+    pub cases_total: usize,
+    pub variants: Vec<Variant>,
+    pub ground_truth: GroundTruth,
+    pub expect: CaseExpect,
+}
+
+#[derive(Debug, Clone, Serialize, Deserialize)]
+pub struct Counts {
+    pub safe: u64,
+    pub lost: u64,
+    pub crashed: u64,
+    pub expectations_failed: u64,
+    pub errors: u64,
+}
+
+#[derive(Debug, Clone, Serialize, Deserialize)]
+pub struct CampaignSummary {
+    #[serde(flatten)]
+    pub meta: Meta,
+    pub cases_done: usize,
+    pub complete: bool,
+    pub counts: Counts,
+    pub confusion: Vec<Confusion>,
+    pub thresholds: Vec<ThresholdScan>,
+    pub cases: Vec<CaseResult>,
+}
+
+pub fn summarise(meta: &Meta, results: &[CaseResult]) -> CampaignSummary {
+    let count = |f: &dyn Fn(&CaseResult) -> bool| results.iter().filter(|r| f(r)).count() as u64;
+    CampaignSummary {
+        meta: meta.clone(),
+        cases_done: results.len(),
+        complete: results.len() == meta.cases_total,
+        counts: Counts {
+            safe: count(&|r| !r.lost),
+            lost: count(&|r| r.lost),
+            crashed: count(&|r| r.crashed),
+            expectations_failed: count(&|r| !r.failed.is_empty()),
+            errors: count(&|r| r.outcome.starts_with("error")),
+        },
+        confusion: confusion(results),
+        thresholds: threshold_scan(results),
+        cases: results.to_vec(),
+    }
+}
+
+fn opt(v: Option<f64>) -> String {
+    v.map_or(String::new(), |x| x.to_string())
+}
+
+fn csv_field(s: &str) -> String {
+    if s.contains([',', '"', '\n']) { format!("\"{}\"", s.replace('"', "\"\"")) } else { s.to_string() }
+}
+
+pub const CSV_HEADER: &str = "case,key,variant,fly,rotors,efficiency,at_s,payload_kg,payload_offset_m,wind_mps,sensor,sensor_delay_cycles,observer,seed,outcome,lost,lost_because,crashed,said_safe,verdict,final_mode,switch_after_s,switch_to,altitude_loss_m,max_tilt_deg,min_s1,min_s2,min_s3,mean_s1,mean_s2,mean_s3,sigma1,sigma2,sigma3,sigma1_th,sigma2_th,sigma3_th,expectations_failed,latency_p50_us,latency_p99_us";
+
+pub fn write_csv(path: &Path, results: &[CaseResult]) -> anyhow::Result<()> {
+    let mut w = std::io::BufWriter::new(
+        std::fs::File::create(path).with_context(|| format!("cannot create {}", path.display()))?,
+    );
+    writeln!(w, "{CSV_HEADER}")?;
+    let v3 = |v: &[f64; 3]| format!("{} {} {}", v[0], v[1], v[2]);
+    for r in results {
+        let rotors: Vec<String> = r.rotors.iter().map(|x| x.to_string()).collect();
+        let row = [
+            r.index.to_string(),
+            csv_field(&r.key),
+            csv_field(&r.variant),
+            r.fly.clone(),
+            rotors.join("+"),
+            r.efficiency.to_string(),
+            r.at_s.to_string(),
+            r.payload_kg.to_string(),
+            v3(&r.payload_offset_m),
+            v3(&r.wind_mps),
+            csv_field(r.sensor.as_deref().unwrap_or("")),
+            r.sensor_delay_cycles.map_or(String::new(), |d| d.to_string()),
+            r.observer.map_or(String::new(), |d| d.to_string()),
+            r.seed.to_string(),
+            csv_field(&r.outcome),
+            r.lost.to_string(),
+            csv_field(r.lost_because.as_deref().unwrap_or("")),
+            r.crashed.to_string(),
+            r.said_safe.to_string(),
+            r.verdict.name().into(),
+            r.final_mode.clone().unwrap_or_default(),
+            opt(r.switch_after_s),
+            r.switch_to.clone().unwrap_or_default(),
+            opt(r.altitude_loss_m),
+            opt(r.max_tilt_deg),
+            opt(r.min_s[0]),
+            opt(r.min_s[1]),
+            opt(r.min_s[2]),
+            opt(r.mean_s[0]),
+            opt(r.mean_s[1]),
+            opt(r.mean_s[2]),
+            opt(r.sigma[0]),
+            opt(r.sigma[1]),
+            opt(r.sigma[2]),
+            r.sigma_th[0].to_string(),
+            r.sigma_th[1].to_string(),
+            r.sigma_th[2].to_string(),
+            csv_field(&r.failed.join("; ")),
+            opt(r.latency_p50_us),
+            opt(r.latency_p99_us),
+        ];
+        writeln!(w, "{}", row.join(","))?;
+    }
+    w.flush().with_context(|| format!("writing {}", path.display()))?;
+    Ok(())
+}
+
+fn xml(s: &str) -> String {
+    s.replace('&', "&amp;").replace('<', "&lt;").replace('>', "&gt;").replace('"', "&quot;").replace('\'', "&apos;")
+}
+
+/// One testsuite per (variant, fly), one testcase per case; a failure names every failed
+/// expectation with its values. No times: the file is the same for the same results.
+pub fn write_junit(path: &Path, summary: &CampaignSummary) -> anyhow::Result<()> {
+    let mut out = String::from("<?xml version=\"1.0\" encoding=\"UTF-8\"?>\n");
+    let failures = summary.cases.iter().filter(|r| !r.failed.is_empty()).count();
+    out.push_str(&format!(
+        "<testsuites name=\"{}\" tests=\"{}\" failures=\"{failures}\">\n",
+        xml(&summary.meta.campaign),
+        summary.cases.len()
+    ));
+    for m in &summary.confusion {
+        let cases: Vec<&CaseResult> =
+            summary.cases.iter().filter(|r| r.variant == m.variant && r.fly == m.fly).collect();
+        let failed = cases.iter().filter(|r| !r.failed.is_empty()).count();
+        let suite = format!("{}.{}.{}", summary.meta.campaign, m.variant, m.fly);
+        out.push_str(&format!(
+            "  <testsuite name=\"{}\" tests=\"{}\" failures=\"{failed}\" errors=\"0\">\n",
+            xml(&suite),
+            cases.len()
+        ));
+        for r in cases {
+            out.push_str(&format!("    <testcase classname=\"{}\" name=\"{}\"", xml(&suite), xml(&r.key)));
+            if r.failed.is_empty() {
+                out.push_str("/>\n");
+            } else {
+                let msg = r.failed.join("; ");
+                out.push_str(&format!(
+                    ">\n      <failure message=\"{}\" type=\"expectation\">{}\n{}</failure>\n    </testcase>\n",
+                    xml(&msg),
+                    xml(&msg),
+                    xml(&format!(
+                        "outcome: {}; verdict: {}; switch after: {}; rerun: bench sim cases/{:06}/scenario.toml in the campaign folder",
+                        r.outcome,
+                        r.verdict.name(),
+                        r.switch_after_s.map_or("none".into(), |t| format!("{t:.3} s")),
+                        r.index
+                    ))
+                ));
+            }
+        }
+        out.push_str("  </testsuite>\n");
+    }
+    out.push_str("</testsuites>\n");
+    std::fs::write(path, out).with_context(|| format!("cannot write {}", path.display()))
+}
+
+fn colour(v: Verdict) -> RGBColor {
+    match v {
+        Verdict::Safe => RGBColor(76, 175, 80),
+        Verdict::FalseAlarm => RGBColor(100, 149, 237),
+        Verdict::LostAlarmed => RGBColor(255, 152, 0),
+        Verdict::MissedAlarm => RGBColor(211, 47, 47),
+    }
+}
+
+/// The failure matrix: rotor set × η, one panel per failure time, each cell coloured by the
+/// worst verdict of its cases (missed alarm > lost with alarm > false alarm > safe) and
+/// labelled with the mode flown at the end. One figure per variant, monitor flights (or the
+/// first kind flown). Returns the PNGs written.
+pub fn write_figures(dir: &Path, summary: &CampaignSummary) -> anyhow::Result<Vec<PathBuf>> {
+    let mut written = Vec::new();
+    let variants: Vec<String> = summary.meta.variants.iter().map(|v| v.name.clone()).collect();
+    for v in &variants {
+        let cases: Vec<&CaseResult> = summary.cases.iter().filter(|r| &r.variant == v).collect();
+        let fly = if cases.iter().any(|r| r.fly == "monitor") {
+            "monitor".to_string()
+        } else {
+            match cases.first() {
+                Some(r) => r.fly.clone(),
+                None => continue,
+            }
+        };
+        let cases: Vec<&CaseResult> = cases.into_iter().filter(|r| r.fly == fly).collect();
+        let label = |r: &CaseResult| {
+            if r.rotors.is_empty() {
+                "none".to_string()
+            } else {
+                r.rotors.iter().map(|x| x.to_string()).collect::<Vec<_>>().join("+")
+            }
+        };
+        let mut sets: Vec<(Vec<usize>, String)> = Vec::new();
+        for r in &cases {
+            if !sets.iter().any(|(s, _)| *s == r.rotors) {
+                sets.push((r.rotors.clone(), label(r)));
+            }
+        }
+        let mut etas: Vec<f64> = Vec::new();
+        let mut times: Vec<f64> = Vec::new();
+        for r in &cases {
+            if !etas.contains(&r.efficiency) {
+                etas.push(r.efficiency);
+            }
+            if !times.contains(&r.at_s) {
+                times.push(r.at_s);
+            }
+        }
+        etas.sort_by(f64::total_cmp);
+        times.sort_by(f64::total_cmp);
+        let cell_w = (760 / sets.len().max(1)).clamp(18, 90) as u32;
+        let cell_h = 36u32;
+        let pw = 80 + cell_w * sets.len() as u32 + 20;
+        let ph = 60 + cell_h * etas.len() as u32 + 50;
+        let svg = dir.join(format!("failure-matrix-{v}.svg"));
+        {
+            let legend_h = 40;
+            let root = SVGBackend::new(&svg, (pw * times.len() as u32, ph + legend_h)).into_drawing_area();
+            root.fill(&WHITE)?;
+            let (panels, legend) = root.split_vertically(ph);
+            let areas = panels.split_evenly((1, times.len().max(1)));
+            let font = ("sans-serif", 13).into_font();
+            for (area, t) in areas.iter().zip(&times) {
+                area.draw(&Text::new(
+                    format!("{} · {v} · {fly} · failure at t = {t} s", summary.meta.campaign),
+                    (10, 10),
+                    ("sans-serif", 14).into_font(),
+                ))?;
+                for (yi, eta) in etas.iter().enumerate() {
+                    let y0 = 40 + (etas.len() - 1 - yi) as i32 * cell_h as i32;
+                    area.draw(&Text::new(format!("η {eta}"), (10, y0 + 12), font.clone()))?;
+                    for (xi, (set, _)) in sets.iter().enumerate() {
+                        let x0 = 80 + xi as i32 * cell_w as i32;
+                        let here: Vec<&&CaseResult> =
+                            cases.iter().filter(|r| r.rotors == *set && r.efficiency == *eta && r.at_s == *t).collect();
+                        let Some(worst) = here.iter().map(|r| r.verdict).max() else { continue };
+                        area.draw(&Rectangle::new(
+                            [(x0, y0), (x0 + cell_w as i32 - 2, y0 + cell_h as i32 - 2)],
+                            colour(worst).filled(),
+                        ))?;
+                        let modes: BTreeSet<&str> = here.iter().filter_map(|r| r.final_mode.as_deref()).collect();
+                        let text: Vec<&str> = modes.into_iter().collect();
+                        area.draw(&Text::new(text.join("/"), (x0 + 3, y0 + 11), ("sans-serif", 11).into_font()))?;
+                    }
+                }
+                let yl = 40 + etas.len() as i32 * cell_h as i32 + 4;
+                for (xi, (_, l)) in sets.iter().enumerate() {
+                    let x0 = 80 + xi as i32 * cell_w as i32;
+                    area.draw(&Text::new(l.clone(), (x0 + 3, yl), font.clone()))?;
+                }
+                area.draw(&Text::new("failed rotor(s)", (80, yl + 18), font.clone()))?;
+            }
+            let mut x = 10;
+            for (vv, name) in [
+                (Verdict::Safe, "safe (said safe)"),
+                (Verdict::FalseAlarm, "false alarm (said unsafe, was safe)"),
+                (Verdict::LostAlarmed, "lost, alarm raised"),
+                (Verdict::MissedAlarm, "missed alarm (said safe, was lost)"),
+            ] {
+                legend.draw(&Rectangle::new([(x, 10), (x + 16, 26)], colour(vv).filled()))?;
+                legend.draw(&Text::new(name, (x + 22, 12), font.clone()))?;
+                x += 60 + 7 * name.len() as i32;
+            }
+            root.present()?;
+        }
+        written.push(svg.clone());
+        written.push(crate::run::report::svg_to_png(&svg)?);
+    }
+    Ok(written)
+}
+
+/// Everything in `dir`: CSV, summary, JUnit (and `junit` too when given), figures.
+pub fn write_all(
+    dir: &Path,
+    meta: &Meta,
+    results: &[CaseResult],
+    junit: Option<&Path>,
+) -> anyhow::Result<(CampaignSummary, Vec<PathBuf>)> {
+    let summary = summarise(meta, results);
+    let mut files = Vec::new();
+    let csv = dir.join("campaign.csv");
+    write_csv(&csv, &summary.cases)?;
+    files.push(csv);
+    let json = dir.join("summary.json");
+    let mut text = serde_json::to_string_pretty(&summary).context("summary.json")?;
+    text.push('\n');
+    std::fs::write(&json, text).with_context(|| format!("cannot write {}", json.display()))?;
+    files.push(json);
+    let xml = dir.join("junit.xml");
+    write_junit(&xml, &summary)?;
+    files.push(xml);
+    if let Some(j) = junit {
+        write_junit(j, &summary)?;
+        files.push(j.to_path_buf());
+    }
+    files.extend(write_figures(dir, &summary)?);
+    Ok((summary, files))
+}
+
+/// The human report on stdout.
+pub fn print(summary: &CampaignSummary, seconds: f64) {
+    let m = &summary.meta;
+    let c = &summary.counts;
+    println!(
+        "campaign {} ({} engine): {} of {} cases{}",
+        m.campaign,
+        m.engine,
+        summary.cases_done,
+        m.cases_total,
+        if summary.complete { "" } else { " (INCOMPLETE)" }
+    );
+    println!(
+        "outcomes: {} safe, {} lost ({} crashed), {} with failed expectations{}",
+        c.safe,
+        c.lost,
+        c.crashed,
+        c.expectations_failed,
+        if c.errors > 0 { format!(", {} errors", c.errors) } else { String::new() }
+    );
+    println!();
+    println!(
+        "{:<16} {:<8} {:>6} {:>6} {:>13} {:>12} {:>13}",
+        "variant", "fly", "cases", "safe", "lost, alarmed", "false alarm", "missed alarm"
+    );
+    for k in &summary.confusion {
+        println!(
+            "{:<16} {:<8} {:>6} {:>6} {:>13} {:>12} {:>13}",
+            k.variant, k.fly, k.cases, k.safe, k.lost_alarmed, k.false_alarms, k.missed_alarms
+        );
+    }
+    for k in summary.confusion.iter().filter(|k| !k.missed.is_empty()) {
+        let shown: Vec<&str> = k.missed.iter().take(8).map(String::as_str).collect();
+        let more = k.missed.len().saturating_sub(shown.len());
+        println!(
+            "  missed alarms {}/{}: {}{}",
+            k.variant,
+            k.fly,
+            shown.join(", "),
+            if more > 0 { format!(" … and {more} more") } else { String::new() }
+        );
+    }
+    if !summary.thresholds.is_empty() {
+        println!();
+        println!("forced flights: the lowest σ_th with no missed alarm (τ = 0, 0.05, … 0.95)");
+        for t in &summary.thresholds {
+            let at = |x: f64| t.rows.iter().find(|r| (r.sigma_th - x).abs() < 1e-9);
+            let shipped = at((t.shipped * 20.0).round() / 20.0);
+            println!(
+                "  {:<16} {}: {} lost of {}; lowest τ {}{}",
+                t.variant,
+                t.model,
+                t.lost,
+                t.cases,
+                t.lowest_without_missed_alarm.map_or("none".into(), |x| format!("{x:.2}")),
+                match (t.lowest_without_missed_alarm.and_then(at), shipped) {
+                    (Some(r), Some(s)) => format!(
+                        " ({} false alarms); at σ_th {}: {} missed, {} false",
+                        r.false_alarms, t.shipped, s.missed_alarms, s.false_alarms
+                    ),
+                    _ => String::new(),
+                }
+            );
+        }
+    }
+    let failed: Vec<&CaseResult> = summary.cases.iter().filter(|r| !r.failed.is_empty()).collect();
+    if !failed.is_empty() {
+        println!();
+        for r in failed.iter().take(10) {
+            println!("  FAIL {}: {}", r.key, r.failed.join("; "));
+        }
+        if failed.len() > 10 {
+            println!("  … and {} more (campaign.csv, junit.xml)", failed.len() - 10);
+        }
+    }
+    if seconds > 0.0 {
+        println!();
+        println!(
+            "{} cases in {seconds:.1} s ({:.0} cases per minute)",
+            summary.cases_done,
+            summary.cases_done as f64 / seconds * 60.0
+        );
+    }
+}
