@@ -80,6 +80,12 @@ impl Children {
     }
 }
 
+/// The run id of a case's `bench run`: the campaign's pid and the case index, so that two
+/// campaigns never share one and a test can find every run's files.
+pub fn run_id(case: &Case) -> String {
+    format!("c{}x{}", std::process::id(), case.index)
+}
+
 /// One case as a real `bench run --lockstep`, its roles on `cpu`.
 fn run_case(
     c: &Campaign,
@@ -95,7 +101,7 @@ fn run_case(
     let mut cmd = Command::new(exe);
     cmd.arg("run")
         .arg(&scenario)
-        .args(["--lockstep", "--json", "--cpu", &cpu.to_string(), "--out"])
+        .args(["--lockstep", "--json", "--cpu", &cpu.to_string(), "--run-id", &run_id(case), "--out"])
         .arg(&case_dir)
         .stdin(Stdio::null())
         .stdout(Stdio::null())

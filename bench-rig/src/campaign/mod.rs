@@ -63,6 +63,10 @@ pub struct RunCampaign {
     /// outcome.
     #[arg(long, value_name = "SUMMARY")]
     pub baseline: Option<PathBuf>,
+    /// After listing the changes, write this run's summary.json over the baseline (an
+    /// intended change; a baseline that does not exist yet is created).
+    #[arg(long, requires = "baseline")]
+    pub update_baseline: bool,
     /// Finish an interrupted campaign in its folder, skipping the cases it has.
     #[arg(long, value_name = "DIR")]
     pub resume: Option<PathBuf>,
@@ -154,6 +158,7 @@ fn finish(
     junit: Option<&Path>,
     json: bool,
     baseline: Option<&Path>,
+    update: bool,
     seconds: f64,
     interrupted: bool,
 ) -> Result<ExitCode, CliError> {
@@ -168,6 +173,16 @@ fn finish(
         }
     }
     let mut changed = false;
+    if let (Some(b), true) = (baseline, update) {
+        if !summary.complete {
+            return Err(anyhow::anyhow!("--update-baseline: the run is incomplete; {} not written", b.display()).into());
+        }
+        if !b.exists() {
+            std::fs::copy(dir.join("summary.json"), b).with_context(|| format!("cannot write {}", b.display()))?;
+            println!("baseline {} written", b.display());
+            return Ok(if summary.counts.expectations_failed > 0 { ExitCode::from(1) } else { ExitCode::SUCCESS });
+        }
+    }
     if let Some(b) = baseline {
         let text = std::fs::read_to_string(b).with_context(|| format!("cannot read baseline {}", b.display()))?;
         let old: CampaignSummary = serde_json::from_str(&text)
@@ -181,6 +196,11 @@ fn finish(
             writeln!(out, "  {} {}: {}", if c.fails { "CHANGED" } else { "moved  " }, c.key, c.what).ok();
         }
         changed = failing > 0;
+        if update {
+            std::fs::copy(dir.join("summary.json"), b).with_context(|| format!("cannot write {}", b.display()))?;
+            writeln!(out, "baseline {} updated", b.display()).ok();
+            changed = false;
+        }
     }
     if interrupted {
         return Ok(ExitCode::from(130));
@@ -333,7 +353,17 @@ pub fn run(args: &CampaignArgs) -> Result<ExitCode, CliError> {
         return Err(e.context(format!("campaign stopped; {} cases are in {}", results.len(), dir.display())).into());
     }
     let rate = if n_new > 0 { seconds } else { 0.0 };
-    let code = finish(&dir, &meta, &results, a.junit.as_deref(), a.json, a.baseline.as_deref(), rate, interrupted)?;
+    let code = finish(
+        &dir,
+        &meta,
+        &results,
+        a.junit.as_deref(),
+        a.json,
+        a.baseline.as_deref(),
+        a.update_baseline,
+        rate,
+        interrupted,
+    )?;
     if interrupted {
         eprintln!(
             "interrupted: {} of {} cases written; finish with `bench campaign {} --resume {}`",
@@ -402,5 +432,5 @@ fn merge(m: &MergeArgs) -> Result<ExitCode, CliError> {
         text.push('\n');
     }
     std::fs::write(m.out.join(CASES_FILE), text).context("cases.jsonl")?;
-    finish(&m.out, &meta, &results, m.junit.as_deref(), m.json, m.baseline.as_deref(), 0.0, false)
+    finish(&m.out, &meta, &results, m.junit.as_deref(), m.json, m.baseline.as_deref(), false, 0.0, false)
 }

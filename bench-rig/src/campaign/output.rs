@@ -242,9 +242,12 @@ pub fn write_figures(dir: &Path, summary: &CampaignSummary) -> anyhow::Result<Ve
         let svg = dir.join(format!("failure-matrix-{v}.svg"));
         {
             let legend_h = 40;
-            let root = SVGBackend::new(&svg, (pw * times.len() as u32, ph + legend_h)).into_drawing_area();
+            // Wide enough for the legend's one line.
+            let width = (pw * times.len() as u32).max(1000);
+            let root = SVGBackend::new(&svg, (width, ph + legend_h)).into_drawing_area();
             root.fill(&WHITE)?;
             let (panels, legend) = root.split_vertically(ph);
+            let (panels, _) = panels.split_horizontally(pw * times.len() as u32);
             let areas = panels.split_evenly((1, times.len().max(1)));
             let font = ("sans-serif", 13).into_font();
             for (area, t) in areas.iter().zip(&times) {
@@ -368,24 +371,22 @@ pub fn print(summary: &CampaignSummary, seconds: f64) {
     }
     if !summary.thresholds.is_empty() {
         println!();
-        println!("forced flights: the lowest σ_th with no missed alarm (τ = 0, 0.05, … 0.95)");
+        println!("forced flights, every τ = 0, 0.05, … 0.95 judged as σ_th (said safe: σ ≥ τ in the window):");
         for t in &summary.thresholds {
             let at = |x: f64| t.rows.iter().find(|r| (r.sigma_th - x).abs() < 1e-9);
             let shipped = at((t.shipped * 20.0).round() / 20.0);
+            let best = t.best_without_missed_alarm.and_then(at);
             println!(
-                "  {:<16} {}: {} lost of {}; lowest τ {}{}",
+                "  {:<16} {}: {} lost of {}; no missed alarm from τ {}; fewest false alarms at τ {}{}; the flown σ_th {}: {}",
                 t.variant,
                 t.model,
                 t.lost,
                 t.cases,
-                t.lowest_without_missed_alarm.map_or("none".into(), |x| format!("{x:.2}")),
-                match (t.lowest_without_missed_alarm.and_then(at), shipped) {
-                    (Some(r), Some(s)) => format!(
-                        " ({} false alarms); at σ_th {}: {} missed, {} false",
-                        r.false_alarms, t.shipped, s.missed_alarms, s.false_alarms
-                    ),
-                    _ => String::new(),
-                }
+                t.lowest_without_missed_alarm.map_or("-".into(), |x| format!("{x:.2}")),
+                t.best_without_missed_alarm.map_or("-".into(), |x| format!("{x:.2}")),
+                best.map_or(String::new(), |r| format!(" ({} false)", r.false_alarms)),
+                t.shipped,
+                shipped.map_or("-".into(), |s| format!("{} missed, {} false", s.missed_alarms, s.false_alarms)),
             );
         }
     }

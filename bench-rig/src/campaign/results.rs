@@ -297,6 +297,9 @@ pub struct ThresholdScan {
     pub shipped: f64,
     /// The lowest τ on the grid with no missed alarm, and its false alarms.
     pub lowest_without_missed_alarm: Option<f64>,
+    /// Of the τ with no missed alarm, the one with the fewest false alarms (the highest of
+    /// equals: the most margin).
+    pub best_without_missed_alarm: Option<f64>,
     pub rows: Vec<ThresholdRow>,
 }
 
@@ -317,6 +320,7 @@ pub fn threshold_scan(results: &[CaseResult]) -> Vec<ThresholdScan> {
                     lost: 0,
                     shipped: r.sigma_th[i],
                     lowest_without_missed_alarm: None,
+                    best_without_missed_alarm: None,
                     rows: (0..20)
                         .map(|k| ThresholdRow { sigma_th: f64::from(k) * 0.05, missed_alarms: 0, false_alarms: 0 })
                         .collect(),
@@ -338,6 +342,12 @@ pub fn threshold_scan(results: &[CaseResult]) -> Vec<ThresholdScan> {
     }
     for t in &mut out {
         t.lowest_without_missed_alarm = t.rows.iter().find(|r| r.missed_alarms == 0).map(|r| r.sigma_th);
+        t.best_without_missed_alarm = t
+            .rows
+            .iter()
+            .filter(|r| r.missed_alarms == 0)
+            .min_by(|a, b| a.false_alarms.cmp(&b.false_alarms).then(b.sigma_th.total_cmp(&a.sigma_th)))
+            .map(|r| r.sigma_th);
     }
     out
 }

@@ -1,0 +1,286 @@
+//! `bench campaign` as CI and a lab engineer run it: both engines, shards and merge, the
+//! baseline, Ctrl-C and resume, JUnit read by a JUnit reader, bad input.
+
+use std::path::{Path, PathBuf};
+use std::time::Duration;
+
+use hil_harness::testkit::{Watched, run_files, wait_until};
+use hil_tests::{TempDir, bench, bench_output, repo};
+
+const LIMIT: Duration = Duration::from_secs(300);
+
+fn campaigns() -> PathBuf {
+    repo().join("configs/campaigns")
+}
+
+fn s(p: &Path) -> &str {
+    p.to_str().expect("utf8 path")
+}
+
+/// A campaign file in `dir` whose base is the shipped PNPNPN rotor-failure scenario.
+fn campaign(dir: &Path, name: &str, body: &str) -> PathBuf {
+    let base = repo().join("configs/scenarios/hexa-rotor2-fail.toml");
+    let p = dir.join(format!("{name}.toml"));
+    std::fs::write(&p, format!("base = {:?}\n{body}", s(&base))).expect("campaign file");
+    p
+}
+
+fn summary(dir: &Path) -> serde_json::Value {
+    let text = std::fs::read_to_string(dir.join("summary.json")).expect("summary.json");
+    serde_json::from_str(&text).expect("json")
+}
+
+/// The cases with the run engine's latency left out, which the sim engine has not.
+fn cases_without_latency(v: &serde_json::Value) -> Vec<serde_json::Value> {
+    let mut cases = v["cases"].as_array().expect("cases").clone();
+    for c in &mut cases {
+        let o = c.as_object_mut().expect("case");
+        o.remove("latency_p50_us");
+        o.remove("latency_p99_us");
+    }
+    cases
+}
+
+/// Processes whose command line mentions `needle` (the roles of a run engine's cases name
+/// their scenario file, which is under the campaign folder).
+fn processes_mentioning(needle: &str) -> Vec<u32> {
+    let mut v = Vec::new();
+    for e in std::fs::read_dir("/proc").expect("/proc").flatten() {
+        let Ok(pid) = e.file_name().to_string_lossy().parse::<u32>() else { continue };
+        if let Ok(cmd) = std::fs::read(e.path().join("cmdline"))
+            && String::from_utf8_lossy(&cmd).contains(needle)
+        {
+            v.push(pid);
+        }
+    }
+    v
+}
+
+#[test]
+fn sim_and_run_engines_give_the_same_case_results() {
+    let d = TempDir::new("camp-engines");
+    let c = campaign(
+        d.path(),
+        "pair",
+        "after_s = 2.5\n[sweep]\nrotors = [[2], [3]]\nefficiency = [0.0, 0.75]\nat_s = [2.0]\n",
+    );
+    let (sim, run) = (d.path().join("sim"), d.path().join("run"));
+    let out = bench_output(&["campaign", s(&c), "--out", s(&sim)], LIMIT);
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    let w = Watched::spawn(bench(["campaign", s(&c), "--engine", "run", "--jobs", "2", "--out", s(&run)]), LIMIT);
+    let campaign_pid = w.pid();
+    let out = w.wait();
+    assert!(out.status.success(), "{}\n{}", String::from_utf8_lossy(&out.stdout), String::from_utf8_lossy(&out.stderr));
+    let (a, b) = (summary(&sim), summary(&run));
+    assert_eq!(a["cases_done"], 4);
+    assert_eq!(b["engine"], "run");
+    assert_eq!(cases_without_latency(&a), cases_without_latency(&b), "the engines disagree");
+    // The run engine measured the monitor path of every case; the sim engine has none.
+    for c in b["cases"].as_array().expect("cases") {
+        assert!(c["latency_p50_us"].as_f64().is_some_and(|l| l > 0.0), "{c}");
+        assert!(c["latency_p99_us"].as_f64() >= c["latency_p50_us"].as_f64(), "{c}");
+    }
+    assert!(a["cases"][0]["latency_p50_us"].is_null());
+    // Rotor 2 at η 0: the monitor switches to M2 (the seed's scenario); at η 0.75 it stays in M1.
+    let by_key = |k: &str| a["cases"].as_array().expect("cases").iter().find(|c| c["key"] == k).cloned();
+    let full = by_key("shipped/monitor/r2/eta0/t2").expect("r2 eta0");
+    assert_eq!((full["switch_to"].as_str(), full["outcome"].as_str()), (Some("M2"), Some("safe in M2")), "{full}");
+    let half = by_key("shipped/monitor/r2/eta0.75/t2").expect("r2 eta0.75");
+    assert_eq!(half["outcome"], "safe in M1", "{half}");
+    // Nothing of the four runs is left: no process, no shared memory.
+    let dir = d.path().display().to_string();
+    assert!(processes_mentioning(&dir).is_empty(), "left running: {:?}", processes_mentioning(&dir));
+    for i in 0..4 {
+        let id = format!("c{campaign_pid}x{i}");
+        assert!(run_files(&id).is_empty(), "run {id} left {:?}", run_files(&id));
+    }
+}
+
+#[test]
+fn three_shards_merge_into_the_outputs_of_one_run_byte_for_byte() {
+    let d = TempDir::new("camp-shards");
+    let c = campaigns().join("ci-regression.toml");
+    let whole = d.path().join("whole");
+    let out = bench_output(&["campaign", s(&c), "--out", s(&whole)], LIMIT);
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    let mut dirs = Vec::new();
+    for k in 1..=3 {
+        let dir = d.path().join(format!("shard{k}"));
+        let out = bench_output(&["campaign", s(&c), "--shard", &format!("{k}/3"), "--out", s(&dir)], LIMIT);
+        assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+        let v = summary(&dir);
+        assert_eq!(v["cases_done"], 8, "shard {k}");
+        assert_eq!(v["complete"], false);
+        dirs.push(dir);
+    }
+    let merged = d.path().join("merged");
+    let mut args = vec!["campaign".to_string(), "merge".into()];
+    args.extend(dirs.iter().map(|p| s(p).to_string()));
+    args.extend(["--out".into(), s(&merged).into()]);
+    let args: Vec<&str> = args.iter().map(String::as_str).collect();
+    let out = bench_output(&args, LIMIT);
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    for f in ["summary.json", "campaign.csv", "junit.xml", "failure-matrix-shipped.svg", "failure-matrix-shipped.png"] {
+        let (x, y) = (std::fs::read(whole.join(f)).expect(f), std::fs::read(merged.join(f)).expect(f));
+        assert!(x == y, "{f}: the merge differs from the unsharded run");
+    }
+    // A shard given twice is refused, not counted twice.
+    let out = bench_output(&["campaign", "merge", s(&dirs[0]), s(&dirs[0]), "--out", s(&d.path().join("m2"))], LIMIT);
+    assert_eq!(out.status.code(), Some(2));
+    assert!(String::from_utf8_lossy(&out.stderr).contains("more than one folder"));
+}
+
+#[test]
+fn the_baseline_fails_on_a_changed_threshold_and_passes_unchanged() {
+    let d = TempDir::new("camp-baseline");
+    let baseline = campaigns().join("ci-regression.baseline.json");
+    let text = std::fs::read_to_string(campaigns().join("ci-regression.toml")).expect("ci-regression");
+    let body: String = text.lines().filter(|l| !l.starts_with("base =")).collect::<Vec<_>>().join("\n");
+    // The committed baseline is this campaign's: an unchanged run passes.
+    let same = campaign(d.path(), "ci-regression", &body);
+    let out = bench_output(&["campaign", s(&same), "--out", s(&d.path().join("a")), "--baseline", s(&baseline)], LIMIT);
+    let stdout = String::from_utf8_lossy(&out.stdout);
+    assert!(out.status.success(), "{stdout}\n{}", String::from_utf8_lossy(&out.stderr));
+    assert!(stdout.contains("0 changes, 0 of outcome"), "{stdout}");
+    // σ2,th 0.4 → 0.7: after a full rotor failure σ2 ≈ 0.62 is below it, so the monitor
+    // flies M3 instead of M2 (the seed's Algorithm 1 question).
+    let changed = d.path().join("changed");
+    std::fs::create_dir_all(&changed).expect("dir");
+    let c = campaign(
+        &changed,
+        "ci-regression",
+        &format!("{body}\n[[variant]]\nname = \"shipped\"\nsigma_th = [0.8, 0.7, 0.4]\n"),
+    );
+    let out = bench_output(&["campaign", s(&c), "--out", s(&d.path().join("b")), "--baseline", s(&baseline)], LIMIT);
+    let stdout = String::from_utf8_lossy(&out.stdout);
+    assert_eq!(out.status.code(), Some(1), "{stdout}");
+    assert!(
+        stdout.contains("CHANGED shipped/monitor/r2/eta0/t4: outcome safe in M2 (safe, 0 failed) → safe in M3"),
+        "{stdout}"
+    );
+}
+
+#[test]
+fn ctrl_c_writes_the_partial_results_and_resume_finishes_them() {
+    let d = TempDir::new("camp-ctrlc");
+    let c = campaign(
+        d.path(),
+        "bigger",
+        "after_s = 3.0\n[sweep]\nrotors = \"singles\"\nefficiency = [0.0, 0.25, 0.5, 0.75]\nat_s = [2.0, 3.0, 4.0]\nfly = [\"monitor\", \"m2\"]\n",
+    );
+    let part = d.path().join("part");
+    let mut w = Watched::spawn(bench(["campaign", s(&c), "--jobs", "1", "--out", s(&part)]), LIMIT);
+    let lines = || std::fs::read_to_string(part.join("cases.jsonl")).map_or(0, |t| t.lines().count());
+    assert!(wait_until(Duration::from_secs(60), || lines() >= 5), "no progress");
+    w.signal("-INT");
+    let out = w.wait();
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert_eq!(out.status.code(), Some(130), "{stderr}");
+    assert!(stderr.contains("--resume"), "{stderr}");
+    let v = summary(&part);
+    let done = v["cases_done"].as_u64().expect("done");
+    assert!(v["complete"] == false && done >= 5 && done < 144, "{done} of 144");
+    // Resume flies only the rest, and ends with the outputs of an uninterrupted run.
+    let out = bench_output(&["campaign", s(&c), "--resume", s(&part)], LIMIT);
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert!(out.status.success(), "{stderr}");
+    assert!(stderr.contains(&format!("{} to fly", 144 - done)), "{stderr}");
+    let whole = d.path().join("whole");
+    let out = bench_output(&["campaign", s(&c), "--out", s(&whole)], LIMIT);
+    assert!(out.status.success());
+    for f in ["summary.json", "campaign.csv", "junit.xml"] {
+        assert!(std::fs::read(part.join(f)).expect(f) == std::fs::read(whole.join(f)).expect(f), "{f} differs");
+    }
+    // A resumed folder must be of the same campaign.
+    let other = campaign(d.path(), "other", "after_s = 3.0\n[sweep]\nrotors = [[1]]\nat_s = [2.0]\n");
+    let out = bench_output(&["campaign", s(&other), "--resume", s(&part)], LIMIT);
+    assert_eq!(out.status.code(), Some(2));
+    assert!(String::from_utf8_lossy(&out.stderr).contains("not this one"));
+}
+
+#[test]
+fn junit_is_read_by_a_junit_reader_with_the_failed_values() {
+    let d = TempDir::new("camp-junit");
+    // Opposite rotors 1 and 4 both lost: the vehicle sinks over 0.5 m while the monitor
+    // says M1 is safe (a missed alarm); rotors 1 and 2: a crash.
+    let c = campaign(
+        d.path(),
+        "pairs",
+        "after_s = 4.0\n[sweep]\nrotors = [[1, 4], [1, 2], [2]]\nat_s = [3.0]\n[expect]\nno_crash = true\nno_missed_alarm = true\n",
+    );
+    let out_dir = d.path().join("out");
+    let junit = d.path().join("report.xml");
+    let out = bench_output(&["campaign", s(&c), "--out", s(&out_dir), "--junit", s(&junit)], LIMIT);
+    assert_eq!(out.status.code(), Some(1), "{}", String::from_utf8_lossy(&out.stdout));
+    // Python's own XML parser, as CI reporters read JUnit: 3 testcases, 2 failures.
+    let script = r#"
+import sys, xml.etree.ElementTree as ET
+root = ET.parse(sys.argv[1]).getroot()
+cases = root.findall('.//testcase')
+print(root.get('tests'), root.get('failures'), len(cases))
+for c in cases:
+    f = c.find('failure')
+    print(c.get('name'), '|', f.get('message') if f is not None else 'ok')
+"#;
+    let py = std::process::Command::new("python3").args(["-c", script, s(&junit)]).output().expect("python3");
+    assert!(py.status.success(), "{}", String::from_utf8_lossy(&py.stderr));
+    let text = String::from_utf8_lossy(&py.stdout);
+    let mut lines = text.lines();
+    assert_eq!(lines.next(), Some("3 2 3"), "{text}");
+    let rest: Vec<&str> = lines.collect();
+    assert!(rest.contains(&"shipped/monitor/r2/eta0/t3 | ok"), "{text}");
+    let crash = rest.iter().find(|l| l.starts_with("shipped/monitor/r1+2/")).expect("r1+2");
+    assert!(crash.contains("no_crash: the vehicle crashed"), "{crash}");
+    let missed = rest.iter().find(|l| l.starts_with("shipped/monitor/r1+4/")).expect("r1+4");
+    assert!(missed.contains("no_missed_alarm: s ≥ 0 in the window") && missed.contains("altitude loss"), "{missed}");
+    // The same file in the folder, and the failing case's scenario to rerun by hand.
+    assert_eq!(std::fs::read(&junit).expect("junit"), std::fs::read(out_dir.join("junit.xml")).expect("junit.xml"));
+    let rerun = out_dir.join("cases/000000/scenario.toml");
+    let out = bench_output(&["sim", s(&rerun), "--json"], LIMIT);
+    let v: serde_json::Value = serde_json::from_slice(&out.stdout).expect("sim json");
+    assert!(v["assessment"]["min_altitude_m"].as_f64().is_some_and(|h| h < 0.5), "{v}");
+}
+
+#[test]
+fn bad_campaigns_and_arguments_are_refused_with_their_place() {
+    let d = TempDir::new("camp-bad");
+    let cases: &[(&str, &str, &str)] = &[
+        ("unknown", "[sweep]\nrotor = \"singles\"\n", ":3:1"),
+        ("rotor9", "[sweep]\nrotors = [[2], [9]]\n", "field `sweep.rotors`: rotor 9 outside 1..=6"),
+        ("empty", "[sweep]\nefficiency = []\n", "field `sweep.efficiency`: is empty"),
+        ("eta", "[sweep]\nrotors = \"singles\"\nefficiency = [0.5, 1.5]\n", "1.5 outside [0, 1]"),
+        ("range", "[sweep]\nrotors = \"singles\"\nat_s = { from = 3.0, to = 1.0, step = 1.0 }\n", "to ≥ from"),
+        ("variant", "[[variant]]\nname = \"a b\"\n", "field `variant[0].name`"),
+        ("th", "[[variant]]\nname = \"x\"\nsigma_th = [0.8, 1.0, 0.4]\n", "1 outside [0, 1)"),
+        ("payload", "[sweep]\npayload_kg = [500.0]\n", "mass_kg"),
+    ];
+    for (name, body, want) in cases {
+        let c = campaign(d.path(), name, body);
+        let out = bench_output(&["campaign", s(&c), "--out", s(&d.path().join(format!("o-{name}")))], LIMIT);
+        let err = String::from_utf8_lossy(&out.stderr);
+        assert_eq!(out.status.code(), Some(2), "{name}: {err}");
+        assert!(err.contains(want), "{name}: wanted `{want}` in: {err}");
+        assert!(err.contains(s(&c)) || err.contains(&format!("{name}.toml")), "{name}: names the file: {err}");
+        assert!(!err.contains("panicked"), "{err}");
+    }
+    let c = campaigns().join("ci-regression.toml");
+    for (args, want) in [
+        (vec!["--shard", "4/3"], "1 ≤ K ≤ N"),
+        (vec!["--shard", "x"], "expected K/N"),
+        (vec!["--jobs", "0"], "at least 1"),
+        (vec!["--engine", "fast"], "possible values"),
+    ] {
+        let mut a = vec!["campaign", s(&c), "--out", "/nonexistent/never"];
+        a.extend(args);
+        let out = bench_output(&a, LIMIT);
+        let err = String::from_utf8_lossy(&out.stderr);
+        assert_eq!(out.status.code(), Some(2), "{err}");
+        assert!(err.contains(want), "wanted `{want}` in {err}");
+    }
+    // A folder that already holds a campaign is not overwritten.
+    let o = d.path().join("twice");
+    assert!(bench_output(&["campaign", s(&c), "--out", s(&o)], LIMIT).status.success());
+    let out = bench_output(&["campaign", s(&c), "--out", s(&o)], LIMIT);
+    assert_eq!(out.status.code(), Some(2));
+    assert!(String::from_utf8_lossy(&out.stderr).contains("--resume"));
+}
