@@ -67,3 +67,30 @@ fn extremes_over_an_empty_window_fail() {
     let (ok, detail) = check("[[expect]]\nkind = \"max_tilt_deg\"\nvalue = 1.5\n", &[], 8.0);
     assert!(!ok && detail.contains("2.00"), "{detail}");
 }
+
+/// `[assess]` over a hand-made trace: the window mean, the minimum altitude only while
+/// flying M1/M2 (M3 descends on purpose), the first switch at or after the event.
+#[test]
+fn the_assessment_reads_the_flight_after_the_event() {
+    let s = scenario("[assess]\nfrom_s = 5.0\ndelay_s = 0.5\nwindow_s = 1.0\n");
+    let mut sum = Summariser::new(&s);
+    for k in 0..=100 {
+        let t = k as f64 * 0.1;
+        let (mode, h, sv) = match t {
+            t if t < 5.05 => (Mode::M1, 1.0, 0.5),
+            t if t < 7.0 => (Mode::M2, 0.8, -0.2),
+            _ => (Mode::M3, 0.1, 0.3),
+        };
+        sum.push(&TracePoint { t_s: t, altitude_m: h, tilt_deg: t, mode, s: [sv; 3], valid: true });
+    }
+    let a = sum.finish(&s, Contact::Airborne, 0).assessment.expect("assessment");
+    assert_eq!(a.altitude_at_from_m, Some(1.0));
+    assert_eq!(a.min_altitude_m, Some(0.8), "M3's descent is not altitude loss");
+    assert_eq!(a.max_tilt_deg, Some(10.0));
+    let w = a.first_switch.expect("switch");
+    assert_eq!((w.to, (w.t_s - 5.1).abs() < 1e-9), (Mode::M2, true));
+    // Window [5.5, 6.5): ten samples at s = −0.2.
+    assert_eq!(a.window_samples, 10);
+    assert!((a.mean_s[1].expect("mean") + 0.2).abs() < 1e-12);
+    assert_eq!(a.final_mode, Some(Mode::M3));
+}

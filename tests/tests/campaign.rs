@@ -169,7 +169,7 @@ fn ctrl_c_writes_the_partial_results_and_resume_finishes_them() {
         "after_s = 3.0\n[sweep]\nrotors = \"singles\"\nefficiency = [0.0, 0.25, 0.5, 0.75]\nat_s = [2.0, 3.0, 4.0]\nfly = [\"monitor\", \"m2\"]\n",
     );
     let part = d.path().join("part");
-    let mut w = Watched::spawn(bench(["campaign", s(&c), "--jobs", "1", "--out", s(&part)]), LIMIT);
+    let w = Watched::spawn(bench(["campaign", s(&c), "--jobs", "1", "--out", s(&part)]), LIMIT);
     let lines = || std::fs::read_to_string(part.join("cases.jsonl")).map_or(0, |t| t.lines().count());
     assert!(wait_until(Duration::from_secs(60), || lines() >= 5), "no progress");
     w.signal("-INT");
@@ -179,7 +179,7 @@ fn ctrl_c_writes_the_partial_results_and_resume_finishes_them() {
     assert!(stderr.contains("--resume"), "{stderr}");
     let v = summary(&part);
     let done = v["cases_done"].as_u64().expect("done");
-    assert!(v["complete"] == false && done >= 5 && done < 144, "{done} of 144");
+    assert!(v["complete"] == false && (5..144).contains(&done), "{done} of 144");
     // Resume flies only the rest, and ends with the outputs of an uninterrupted run.
     let out = bench_output(&["campaign", s(&c), "--resume", s(&part)], LIMIT);
     let stderr = String::from_utf8_lossy(&out.stderr);

@@ -104,3 +104,44 @@ fn qp_allocation_runs_the_failure_scenario() {
     assert_eq!(v["crashed"], false, "{v}");
     assert_eq!(v["mode_switches"][0]["to"], "M2");
 }
+
+/// `[controller] switching = false` with `initial_mode`: the model is flown from the start
+/// whatever the monitor says (a campaign's forced flight), and `[assess]` reads it.
+#[test]
+fn a_forced_model_flies_throughout_and_the_assessment_reads_it() {
+    let d = tmp("forced");
+    let f = hil_tests::edited_scenario(
+        &d,
+        "hexa-rotor2-fail.toml",
+        "forced.toml",
+        &[(
+            "[observer]",
+            "[controller]\nswitching = false\ninitial_mode = \"M2\"\n\n[assess]\nfrom_s = 5.0\n\n[observer]",
+        )],
+    );
+    let out = bench(&["sim", f.to_str().expect("utf8"), "--json"]);
+    let v: serde_json::Value = serde_json::from_slice(&out.stdout).expect("json");
+    assert_eq!(v["mode_switches"].as_array().expect("switches").len(), 0, "{v}");
+    let a = &v["assessment"];
+    assert_eq!(a["final_mode"], "M2", "{a}");
+    assert!(a["first_switch"].is_null());
+    // After the rotor-2 failure: s1 < 0, s2 > 0 in the window, and M2 holds the altitude.
+    assert!(a["mean_s"][0].as_f64().expect("s1") < 0.0 && a["mean_s"][1].as_f64().expect("s2") > 0.0, "{a}");
+    assert!(a["min_altitude_m"].as_f64().expect("h") > 0.5, "{a}");
+    assert_eq!(a["window_samples"], 1000);
+    // LAND is not a mode to start in.
+    let bad = hil_tests::edited_scenario(
+        &d,
+        "hexa-rotor2-fail.toml",
+        "land.toml",
+        &[("[observer]", "[controller]\ninitial_mode = \"LAND\"\n\n[observer]")],
+    );
+    let out = bench(&["sim", bad.to_str().expect("utf8")]);
+    assert_eq!(out.status.code(), Some(2));
+    assert!(
+        String::from_utf8_lossy(&out.stderr).contains("controller.initial_mode"),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    std::fs::remove_dir_all(&d).ok();
+}

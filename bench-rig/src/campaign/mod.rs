@@ -150,18 +150,25 @@ fn timestamp() -> String {
     crate::run::orchestrator::utc_iso8601(ns).replace([':', '-'], "").replace('.', "-")
 }
 
+/// Where and how a campaign's results are reported.
+#[derive(Clone, Copy)]
+struct Report<'a> {
+    junit: Option<&'a Path>,
+    json: bool,
+    baseline: Option<&'a Path>,
+    update_baseline: bool,
+}
+
 /// The outputs, the report, the baseline; the exit code.
 fn finish(
     dir: &Path,
     meta: &Meta,
     results: &[CaseResult],
-    junit: Option<&Path>,
-    json: bool,
-    baseline: Option<&Path>,
-    update: bool,
+    report: &Report,
     seconds: f64,
     interrupted: bool,
 ) -> Result<ExitCode, CliError> {
+    let Report { junit, json, baseline, update_baseline: update } = *report;
     let (summary, files) = output::write_all(dir, meta, results, junit)?;
     if json {
         println!("{}", serde_json::to_string_pretty(&summary).map_err(anyhow::Error::from)?);
@@ -353,17 +360,13 @@ pub fn run(args: &CampaignArgs) -> Result<ExitCode, CliError> {
         return Err(e.context(format!("campaign stopped; {} cases are in {}", results.len(), dir.display())).into());
     }
     let rate = if n_new > 0 { seconds } else { 0.0 };
-    let code = finish(
-        &dir,
-        &meta,
-        &results,
-        a.junit.as_deref(),
-        a.json,
-        a.baseline.as_deref(),
-        a.update_baseline,
-        rate,
-        interrupted,
-    )?;
+    let report = Report {
+        junit: a.junit.as_deref(),
+        json: a.json,
+        baseline: a.baseline.as_deref(),
+        update_baseline: a.update_baseline,
+    };
+    let code = finish(&dir, &meta, &results, &report, rate, interrupted)?;
     if interrupted {
         eprintln!(
             "interrupted: {} of {} cases written; finish with `bench campaign {} --resume {}`",
@@ -432,5 +435,7 @@ fn merge(m: &MergeArgs) -> Result<ExitCode, CliError> {
         text.push('\n');
     }
     std::fs::write(m.out.join(CASES_FILE), text).context("cases.jsonl")?;
-    finish(&m.out, &meta, &results, m.junit.as_deref(), m.json, m.baseline.as_deref(), false, 0.0, false)
+    let report =
+        Report { junit: m.junit.as_deref(), json: m.json, baseline: m.baseline.as_deref(), update_baseline: false };
+    finish(&m.out, &meta, &results, &report, 0.0, false)
 }

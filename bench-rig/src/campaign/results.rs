@@ -429,3 +429,99 @@ pub fn compare(now: &[CaseResult], old: &[CaseResult], complete: bool) -> Vec<Ch
     }
     out
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn case(key: &str, fly: &str, sigma2: Option<f64>, lost: bool) -> CaseResult {
+        let said_safe = sigma2.is_some_and(|s| s >= 0.4);
+        CaseResult {
+            index: 0,
+            key: key.into(),
+            variant: "v".into(),
+            fly: fly.into(),
+            rotors: vec![2],
+            efficiency: 0.0,
+            at_s: 4.0,
+            payload_kg: 0.0,
+            payload_offset_m: [0.0; 3],
+            wind_mps: [0.0; 3],
+            sensor: None,
+            sensor_delay_cycles: None,
+            observer: None,
+            seed: 1,
+            outcome: format!("{} in M2", if lost { "lost" } else { "safe" }),
+            crashed: false,
+            lost,
+            lost_because: None,
+            said_safe,
+            verdict: Verdict::of(said_safe, lost),
+            final_mode: Some("M2".into()),
+            switch_after_s: Some(0.137),
+            switch_to: Some("M2".into()),
+            altitude_loss_m: None,
+            max_tilt_deg: None,
+            min_s: [Some(-3.0), Some(0.32), Some(0.32)],
+            mean_s: [None; 3],
+            sigma: [None, sigma2, None],
+            sigma_th: [0.8, 0.4, 0.4],
+            failed: Vec::new(),
+            latency_p50_us: None,
+            latency_p99_us: None,
+        }
+    }
+
+    #[test]
+    fn verdicts_cover_the_four_cells() {
+        assert_eq!(Verdict::of(true, false), Verdict::Safe);
+        assert_eq!(Verdict::of(false, false), Verdict::FalseAlarm);
+        assert_eq!(Verdict::of(false, true), Verdict::LostAlarmed);
+        assert_eq!(Verdict::of(true, true), Verdict::MissedAlarm);
+        // The figure colours a cell by its worst case.
+        assert!(Verdict::MissedAlarm > Verdict::LostAlarmed && Verdict::LostAlarmed > Verdict::FalseAlarm);
+    }
+
+    #[test]
+    fn the_threshold_scan_judges_every_tau_from_the_same_flights() {
+        // Lost at σ2 = 0.3 and 0.5; safe at 0.62 and 0.9. Every τ ≤ 0.5 misses one or two,
+        // τ in (0.5, 0.62] is exact, above it the 0.62 flight is a false alarm.
+        let r = [
+            case("a", "m2", Some(0.3), true),
+            case("b", "m2", Some(0.5), true),
+            case("c", "m2", Some(0.62), false),
+            case("d", "m2", Some(0.9), false),
+            case("e", "monitor", Some(0.1), true),
+        ];
+        let scan = threshold_scan(&r);
+        assert_eq!(scan.len(), 1, "monitor flights are not scanned");
+        let t = &scan[0];
+        assert_eq!((t.cases, t.lost, t.shipped), (4, 2, 0.4));
+        let row = |x: f64| t.rows.iter().find(|r| (r.sigma_th - x).abs() < 1e-9).expect("row");
+        assert_eq!((row(0.5).missed_alarms, row(0.5).false_alarms), (1, 0));
+        assert_eq!((row(0.55).missed_alarms, row(0.55).false_alarms), (0, 0));
+        assert_eq!((row(0.65).missed_alarms, row(0.65).false_alarms), (0, 1));
+        assert_eq!(t.lowest_without_missed_alarm, Some(0.55));
+        // Equal false alarms: the higher τ, the one with more margin.
+        assert!((t.best_without_missed_alarm.expect("best") - 0.6).abs() < 1e-9);
+    }
+
+    #[test]
+    fn compare_fails_on_outcomes_and_lists_moves() {
+        let old = [case("a", "m2", Some(0.62), false), case("b", "m2", Some(0.62), false)];
+        let mut now = old.clone();
+        now[0].switch_after_s = Some(0.137 + SWITCH_TOLERANCE_S / 2.0);
+        assert!(compare(&now, &old, true).is_empty(), "within tolerance");
+        now[0].switch_after_s = Some(0.2);
+        now[1].min_s[1] = Some(0.5);
+        let c = compare(&now, &old, true);
+        assert_eq!(c.len(), 2);
+        assert!(c.iter().all(|c| !c.fails), "{c:?}");
+        now[1] = case("b", "m2", Some(0.62), true);
+        let c = compare(&now, &old, true);
+        assert!(c.iter().any(|c| c.fails && c.key == "b" && c.what.contains("safe in M2")), "{c:?}");
+        // A case the run did not fly: a change only when the run is complete.
+        assert!(compare(&now[..1], &old, true).iter().any(|c| c.fails && c.what.contains("not flown")));
+        assert!(!compare(&now[..1], &old, false).iter().any(|c| c.what.contains("not flown")));
+    }
+}
