@@ -75,7 +75,7 @@ fn csv_field(s: &str) -> String {
     if s.contains([',', '"', '\n']) { format!("\"{}\"", s.replace('"', "\"\"")) } else { s.to_string() }
 }
 
-pub const CSV_HEADER: &str = "case,key,variant,fly,rotors,efficiency,at_s,payload_kg,payload_offset_m,wind_mps,sensor,sensor_delay_cycles,observer,seed,outcome,lost,lost_because,crashed,said_safe,verdict,final_mode,switch_after_s,switch_to,altitude_loss_m,max_tilt_deg,min_s1,min_s2,min_s3,mean_s1,mean_s2,mean_s3,sigma1,sigma2,sigma3,sigma1_th,sigma2_th,sigma3_th,expectations_failed,latency_p50_us,latency_p99_us";
+pub const CSV_HEADER: &str = "case,key,variant,fly,rotors,efficiency,at_s,payload_kg,payload_offset_m,wind_mps,sensor,sensor_delay_cycles,observer,seed,outcome,lost,lost_because,crashed,said_safe,verdict,final_mode,switch_after_s,switch_to,min_altitude_m,altitude_loss_m,max_tilt_deg,min_s1,min_s2,min_s3,mean_s1,mean_s2,mean_s3,sigma1,sigma2,sigma3,sigma1_th,sigma2_th,sigma3_th,expectations_failed,latency_p50_us,latency_p99_us";
 
 pub fn write_csv(path: &Path, results: &[CaseResult]) -> anyhow::Result<()> {
     let mut w = std::io::BufWriter::new(
@@ -109,6 +109,7 @@ pub fn write_csv(path: &Path, results: &[CaseResult]) -> anyhow::Result<()> {
             r.final_mode.clone().unwrap_or_default(),
             opt(r.switch_after_s),
             r.switch_to.clone().unwrap_or_default(),
+            opt(r.min_altitude_m),
             opt(r.altitude_loss_m),
             opt(r.max_tilt_deg),
             opt(r.min_s[0]),

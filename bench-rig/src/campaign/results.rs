@@ -73,6 +73,9 @@ pub struct CaseResult {
     /// From the event to the first mode switch, s, and the mode switched to.
     pub switch_after_s: Option<f64>,
     pub switch_to: Option<String>,
+    /// Lowest altitude after the event while flying M1 or M2, and the loss from the altitude
+    /// at the event, m.
+    pub min_altitude_m: Option<f64>,
     pub altitude_loss_m: Option<f64>,
     pub max_tilt_deg: Option<f64>,
     /// Minimum s per model from the event on.
@@ -123,6 +126,7 @@ impl CaseResult {
             final_mode: None,
             switch_after_s: None,
             switch_to: None,
+            min_altitude_m: None,
             altitude_loss_m: None,
             max_tilt_deg: None,
             min_s: [None; 3],
@@ -164,6 +168,7 @@ impl CaseResult {
             r.switch_after_s = finite(w.t_s - a.from_s);
             r.switch_to = Some(w.to.to_string());
         }
+        r.min_altitude_m = a.min_altitude_m.and_then(finite);
         r.altitude_loss_m = match (a.altitude_at_from_m, a.min_altitude_m) {
             (Some(h0), Some(h)) => finite((h0 - h).max(0.0)),
             _ => None,
@@ -460,6 +465,7 @@ mod tests {
             final_mode: Some("M2".into()),
             switch_after_s: Some(0.137),
             switch_to: Some("M2".into()),
+            min_altitude_m: None,
             altitude_loss_m: None,
             max_tilt_deg: None,
             min_s: [Some(-3.0), Some(0.32), Some(0.32)],
