@@ -284,3 +284,58 @@ fn bad_campaigns_and_arguments_are_refused_with_their_place() {
     assert_eq!(out.status.code(), Some(2));
     assert!(String::from_utf8_lossy(&out.stderr).contains("--resume"));
 }
+
+/// The run engine's campaign is a supervisor: kill -9 takes its runs with it (their roles and
+/// shared memory too), SIGTERM stops like Ctrl-C, SIGSTOP only pauses it.
+#[test]
+fn the_run_engine_survives_the_failure_matrix() {
+    let d = TempDir::new("camp-matrix");
+    let c = campaign(d.path(), "six", "after_s = 2.0\n[sweep]\nrotors = \"singles\"\nat_s = [2.0]\n");
+    let dir = d.path().display().to_string();
+    let started = |out: PathBuf| move || out.join("cases/000000/bench.log").exists();
+    let gone = |pid: u32| {
+        wait_until(Duration::from_secs(10), || {
+            processes_mentioning(&dir).is_empty() && (0..6).all(|i| run_files(&format!("c{pid}x{i}")).is_empty())
+        })
+    };
+
+    // kill -9: nothing of its runs outlives it; what was done is kept for --resume.
+    let k9 = d.path().join("k9");
+    let w = Watched::spawn(bench(["campaign", s(&c), "--engine", "run", "--jobs", "1", "--out", s(&k9)]), LIMIT);
+    let pid = w.pid();
+    assert!(wait_until(Duration::from_secs(60), started(k9.clone())), "no case started");
+    w.signal("-9");
+    let out = w.wait();
+    assert_eq!(out.status.code(), None, "killed");
+    assert!(
+        gone(pid),
+        "left: {:?} {:?}",
+        processes_mentioning(&dir),
+        (0..6).map(|i| run_files(&format!("c{pid}x{i}"))).collect::<Vec<_>>()
+    );
+    let out = bench_output(&["campaign", s(&c), "--engine", "run", "--resume", s(&k9)], LIMIT);
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    assert_eq!(summary(&k9)["cases_done"], 6);
+
+    // SIGTERM: as Ctrl-C, the run in flight stopped, the outputs written, exit 130.
+    let term = d.path().join("term");
+    let w = Watched::spawn(bench(["campaign", s(&c), "--engine", "run", "--jobs", "1", "--out", s(&term)]), LIMIT);
+    let pid = w.pid();
+    assert!(wait_until(Duration::from_secs(60), started(term.clone())), "no case started");
+    w.signal("-TERM");
+    let out = w.wait();
+    assert_eq!(out.status.code(), Some(130), "{}", String::from_utf8_lossy(&out.stderr));
+    assert_eq!(summary(&term)["complete"], false);
+    assert!(gone(pid), "left: {:?}", processes_mentioning(&dir));
+
+    // SIGSTOP then SIGCONT: a pause, and the campaign ends as usual.
+    let stop = d.path().join("stop");
+    let w = Watched::spawn(bench(["campaign", s(&c), "--engine", "run", "--jobs", "1", "--out", s(&stop)]), LIMIT);
+    assert!(wait_until(Duration::from_secs(60), started(stop.clone())), "no case started");
+    w.signal("-STOP");
+    std::thread::sleep(Duration::from_millis(1500));
+    w.signal("-CONT");
+    let out = w.wait();
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    assert_eq!(summary(&stop)["cases_done"], 6);
+}
