@@ -9,8 +9,9 @@ use monitor::{Authority, Mode, Model};
 use nalgebra::Vector4;
 use sim_plant::PlantLoop;
 use sim_plant::algorithm1::{
-    BinTally, Grid, Outcome, PlantModel, StabilityCriterion, ThresholdError, ThresholdRun, ThresholdSetup, algorithm1,
-    bin_of, bounding_box, default_base, disturbance_fault, run_threshold, sigmas, threshold_from_bins,
+    BinTally, DECIDE_BLOCK, Grid, Outcome, PlantModel, StabilityCriterion, ThresholdError, ThresholdRun,
+    ThresholdSetup, Walk, algorithm1, bin_of, bounding_box, default_base, disturbance_fault, run_algorithm1,
+    run_threshold, sigmas, threshold_from_bins,
 };
 
 fn airframe(name: &str) -> Airframe {
@@ -323,4 +324,51 @@ fn binning_matches_sigma_by_hand_on_a_plus_quad() {
     for (index, p) in r.points.iter().enumerate() {
         assert_eq!(p.bin as usize, reference_bin(by_hand(index)), "point {index}");
     }
+}
+
+/// Deciding σ_th (the walk stops in the first bin with an unstable point) gives the full
+/// table's σ_th on every shipped airframe and model, simulates only bins down to it, and
+/// those bins' verdicts are the table's.
+#[test]
+fn deciding_gives_the_tables_threshold_on_every_shipped_airframe() {
+    let dir = Path::new(env!("CARGO_MANIFEST_DIR")).join("../configs/airframes");
+    let mut names: Vec<String> = std::fs::read_dir(&dir)
+        .expect("airframes")
+        .map(|e| e.expect("entry").file_name().to_string_lossy().into_owned())
+        .filter(|n| n.ends_with(".toml"))
+        .collect();
+    names.sort();
+    assert!(names.len() >= 5, "{names:?}");
+    let mut fewer = 0;
+    for name in &names {
+        let a = airframe(name);
+        for model in [Model::M1, Model::M2, Model::M3] {
+            let s = setup(&a, model, PlantModel::Nonlinear, StabilityCriterion::default());
+            let grid = Grid::new(model, 9, bounding_box(&a, model)).expect("grid");
+            let go = |walk| run_algorithm1(&s, &grid, 0.1, walk, &|_| {}, &AtomicBool::new(false)).expect("run");
+            let (table, decide) = (go(Walk::Table), go(Walk::Decide));
+            assert_eq!(decide.sigma_th, table.sigma_th, "{name} {model:?}");
+            assert!(!decide.interrupted && decide.simulated <= table.simulated, "{name} {model:?}");
+            fewer += u64::from(decide.simulated < table.simulated);
+            // Every point the decision ran has the table's verdict.
+            for (d, t) in decide.points.iter().zip(&table.points) {
+                if d.outcome != Outcome::Skipped {
+                    assert_eq!(d.outcome, t.outcome, "{name} {model:?}");
+                }
+            }
+            // Bins above the deciding one are whole; it holds at most one block past its
+            // first unstable point.
+            let k = decide.bins.iter().position(|b| b.stable < b.decided);
+            for b in &decide.bins[..k.unwrap_or(decide.bins.len())] {
+                assert_eq!(b.decided, b.total, "{name} {model:?}");
+            }
+            if let Some(k) = k {
+                assert!(
+                    decide.bins[k].decided <= decide.bins[k].total.min(DECIDE_BLOCK as u64 * 2),
+                    "{name} {model:?}"
+                );
+            }
+        }
+    }
+    assert!(fewer >= 10, "deciding saved work in only {fewer} of {} runs", names.len() * 3);
 }

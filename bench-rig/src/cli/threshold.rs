@@ -15,7 +15,7 @@ use monitor::Model;
 use serde::Serialize;
 use sim_plant::algorithm1::{
     BinTally, Grid, Outcome, PlantModel, Progress, StabilityCriterion, ThresholdError, ThresholdRun, ThresholdSetup,
-    axis_names, bounding_box, default_base, exact_sensors, run_threshold,
+    Walk, axis_names, bounding_box, default_base, exact_sensors, run_algorithm1,
 };
 
 use crate::cli::CliError;
@@ -88,6 +88,10 @@ pub struct ThresholdArgs {
     /// Simulate every point to the end of the horizon (checks the early exit).
     #[arg(long)]
     pub no_early_exit: bool,
+    /// The whole of Table 2: every point with σ > 0. Without it, the bins are walked from the
+    /// top and the walk stops in the first bin with an unstable point, which decides σ_th.
+    #[arg(long)]
+    pub table: bool,
     /// Write every grid point (disturbance, σ, bin, verdict, cycles) to this CSV file.
     #[arg(long, value_name = "FILE")]
     pub csv: Option<PathBuf>,
@@ -119,6 +123,8 @@ struct JsonReport<'a> {
     bounds: &'a [(f64, f64)],
     plant: &'a str,
     rate_hz: u32,
+    /// "table" (every point) or "decide" (down to the bin that decides σ_th).
+    walk: &'a str,
     criterion: StabilityCriterion,
     bins: Vec<JsonBin>,
     sigma_th: Option<f64>,
@@ -242,13 +248,19 @@ fn print_table(args: &ThresholdArgs, setup: &ThresholdSetup, run: &ThresholdRun,
     );
     println!();
     println!("{:<14} {:>9} {:>9} {:>11}", format!("σ{n}"), "N_total", "N_stable", "Percentage");
-    for (k, b) in run.bins.iter().enumerate() {
+    // Deciding σ_th walks down to its bin; the bins below it were not needed.
+    let walked = if args.table { run.bins.len() } else { deciding_bin(run).map_or(run.bins.len(), |k| k + 1) };
+    for (k, b) in run.bins.iter().enumerate().take(walked) {
         let partial =
             if b.decided < b.total { format!("  ({} of {} decided)", b.decided, b.total) } else { String::new() };
         println!("{:<14} {:>9} {:>9} {:>11}{partial}", bin_label(k, b), b.total, b.stable, percentage(b));
     }
+    if walked < run.bins.len() {
+        let rest: u64 = run.bins[walked..].iter().map(|b| b.total).sum();
+        println!("{:<14} {rest:>9}  not simulated: σ_th is decided above (--table for every bin)", "below");
+    }
     let zero: u64 = run.bins.iter().map(|b| b.sigma_zero).sum();
-    if let Some((k, b)) = run.bins.iter().enumerate().find(|(_, b)| b.sigma_zero > 0) {
+    if let Some((k, b)) = run.bins.iter().enumerate().take(walked).find(|(_, b)| b.sigma_zero > 0) {
         println!(
             "  {zero} points with σ = 0 (outside Ω: uncontrollable by Theorem 1) are counted unstable in {} without simulation",
             bin_label(k, b)
@@ -276,6 +288,11 @@ fn print_table(args: &ThresholdArgs, setup: &ThresholdSetup, run: &ThresholdRun,
             String::new()
         }
     );
+}
+
+/// The bin whose unstable point decided σ_th (the first from the top with one).
+fn deciding_bin(run: &ThresholdRun) -> Option<usize> {
+    run.bins.iter().position(|b| b.stable < b.decided)
 }
 
 /// One row per grid point, in grid order.
@@ -383,7 +400,8 @@ pub fn run(args: &ThresholdArgs) -> Result<ExitCode, CliError> {
         Progress::Done(n) => bar.inc(n),
     };
     let start = Instant::now();
-    let work = || run_threshold(&setup, &grid, args.dsigma, &progress, &cancel);
+    let walk = if args.table { Walk::Table } else { Walk::Decide };
+    let work = || run_algorithm1(&setup, &grid, args.dsigma, walk, &progress, &cancel);
     let result = match &pool {
         Some(p) => p.install(work),
         None => work(),
@@ -438,6 +456,7 @@ pub fn run(args: &ThresholdArgs) -> Result<ExitCode, CliError> {
             bounds: &grid.bounds,
             plant: &args.plant,
             rate_hz: setup.base.rate_hz,
+            walk: if args.table { "table" } else { "decide" },
             criterion: setup.criterion,
             bins,
             sigma_th: run.sigma_th,

@@ -21,6 +21,6 @@ pub use binning::{
 };
 pub use error::ThresholdError;
 pub use grid::{Grid, MAX_POINTS, axis_names, bounding_box, disturbance_fault};
-pub use runner::{PointResult, Progress, ThresholdRun, run_threshold, sigmas};
+pub use runner::{DECIDE_BLOCK, PointResult, Progress, ThresholdRun, Walk, run_algorithm1, run_threshold, sigmas};
 pub use setup::{PlantModel, ThresholdSetup, default_base, exact_sensors};
 pub use stability::{Outcome, StabilityCriterion, Unstable};

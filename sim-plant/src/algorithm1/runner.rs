@@ -81,13 +81,42 @@ pub fn sigmas(grid: &Grid, airframe: &Airframe) -> Result<Vec<f64>, ThresholdErr
         .collect())
 }
 
-/// The whole of Algorithm 1 over a grid, on the current rayon pool. `progress` hears the
-/// number of points to simulate, then each one as it finishes; `cancel` is checked before
-/// each point, and a cancelled run returns its partial table.
+/// How far Algorithm 1 is walked.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Walk {
+    /// Every point with σ > 0: the whole of Table 2.
+    Table,
+    /// The bins from the top until the first with an unstable point, which decides σ_th
+    /// (steps 4–14 need no more). Within a bin the lowest σ first, the likeliest to fail, in
+    /// blocks of [`DECIDE_BLOCK`]: a bin stops at the end of the block that found one, so
+    /// which points ran does not depend on the thread count.
+    Decide,
+}
+
+/// Points simulated per parallel block when deciding σ_th: small, so that a bin stops soon
+/// after its first unstable point; large enough to keep every core busy.
+pub const DECIDE_BLOCK: usize = 64;
+
+/// The whole of Algorithm 1 over a grid (the full table), on the current rayon pool.
 pub fn run_threshold(
     setup: &ThresholdSetup,
     grid: &Grid,
     dsigma: f64,
+    progress: &(dyn Fn(Progress) + Sync),
+    cancel: &AtomicBool,
+) -> Result<ThresholdRun, ThresholdError> {
+    run_algorithm1(setup, grid, dsigma, Walk::Table, progress, cancel)
+}
+
+/// Algorithm 1 over a grid, on the current rayon pool, walked as `walk` says. `progress`
+/// hears the number of points to simulate (again, growing, as `Decide` enters each bin), then
+/// each one as it finishes; `cancel` is checked before each point, and a cancelled run
+/// returns its partial table.
+pub fn run_algorithm1(
+    setup: &ThresholdSetup,
+    grid: &Grid,
+    dsigma: f64,
+    walk: Walk,
     progress: &(dyn Fn(Progress) + Sync),
     cancel: &AtomicBool,
 ) -> Result<ThresholdRun, ThresholdError> {
@@ -113,13 +142,47 @@ pub fn run_threshold(
     // parallel): an interrupted run has every block before the last one done, so its upper
     // bins are whole. A block is large enough that the wait at its end costs little.
     let mut order: Vec<usize> = (0..points.len()).filter(|&i| points[i].sigma > 0.0).collect();
-    order.sort_by_key(|&i| (points[i].bin, i));
-    progress(Progress::Planned(order.len() as u64));
+    match walk {
+        Walk::Table => order.sort_by_key(|&i| (points[i].bin, i)),
+        Walk::Decide => order.sort_by(|&a, &b| {
+            (points[a].bin, points[a].sigma, a).partial_cmp(&(points[b].bin, points[b].sigma, b)).expect("σ > 0")
+        }),
+    }
+    // Bins that hold a σ = 0 point are unstable without a simulation.
+    let mut has_zero = vec![false; empty_bins(dsigma).len()];
+    for p in points.iter().filter(|p| p.sigma.is_nan() || p.sigma <= 0.0) {
+        has_zero[p.bin as usize] = true;
+    }
+    let mut planned = 0u64;
+    if walk == Walk::Table {
+        planned = order.len() as u64;
+        progress(Progress::Planned(planned));
+    }
     let mut simulated = 0;
-    for block in order.chunks(BLOCK) {
+    let mut cancelled = false;
+    let mut start = 0;
+    while start < order.len() {
         if cancel.load(Ordering::Relaxed) {
+            cancelled = true;
             break;
         }
+        let bin = points[order[start]].bin;
+        let end = match walk {
+            Walk::Table => (start + BLOCK).min(order.len()),
+            Walk::Decide => {
+                let bin_end =
+                    order[start..].iter().position(|&i| points[i].bin != bin).map_or(order.len(), |n| start + n);
+                if start == 0 || points[order[start - 1]].bin != bin {
+                    if has_zero[bin as usize] {
+                        break;
+                    }
+                    planned += (bin_end - start) as u64;
+                    progress(Progress::Planned(planned));
+                }
+                (start + DECIDE_BLOCK).min(bin_end)
+            }
+        };
+        let block = &order[start..end];
         let results: Vec<Result<Option<(Outcome, u32)>, SimError>> = block
             .par_iter()
             .map(|&i| {
@@ -131,13 +194,22 @@ pub fn run_threshold(
                 Ok(Some(r))
             })
             .collect();
+        let mut unstable = false;
         for (&i, r) in block.iter().zip(results) {
-            if let Some((outcome, cycles)) = r? {
-                points[i].outcome = outcome;
-                points[i].cycles = cycles;
-                simulated += 1;
+            match r? {
+                Some((outcome, cycles)) => {
+                    points[i].outcome = outcome;
+                    points[i].cycles = cycles;
+                    simulated += 1;
+                    unstable |= matches!(outcome, Outcome::Unstable(_));
+                }
+                None => cancelled = true,
             }
         }
+        if walk == Walk::Decide && unstable {
+            break;
+        }
+        start = end;
     }
     let mut bins = empty_bins(dsigma);
     for p in &points {
@@ -155,7 +227,11 @@ pub fn run_threshold(
             Outcome::Skipped => {}
         }
     }
-    let to_simulate = order.len() as u64;
+    let to_simulate = match walk {
+        Walk::Table => order.len() as u64,
+        Walk::Decide if cancelled => planned.max(simulated + 1),
+        Walk::Decide => simulated,
+    };
     Ok(ThresholdRun {
         grid: grid.clone(),
         dsigma,
