@@ -35,7 +35,8 @@ fn json(out: &Output) -> serde_json::Value {
 #[test]
 fn json_has_the_documented_fields_and_consistent_counts() {
     let f = hexa();
-    let v = json(&bench(&["threshold", "--airframe", &f, "--nd", "5", "--horizon-s", "3", "--json"]));
+    let v = json(&bench(&["threshold", "--airframe", &f, "--nd", "5", "--horizon-s", "3", "--table", "--json"]));
+    assert_eq!(v["walk"], "table");
     let bins = v["bins"].as_array().expect("bins");
     assert_eq!(bins.len(), 10);
     assert_eq!(bins[0]["lo"], 0.9);
@@ -82,12 +83,31 @@ fn output_is_the_same_for_any_thread_count() {
 #[test]
 fn table_names_the_sigma_zero_points_and_the_threshold() {
     let f = hexa();
-    let out = bench(&["threshold", "--airframe", &f, "--nd", "5", "--horizon-s", "3"]);
+    let out = bench(&["threshold", "--airframe", &f, "--nd", "5", "--horizon-s", "3", "--table"]);
     assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
     let text = String::from_utf8_lossy(&out.stdout);
     for want in ["N_total", "N_stable", "Percentage", "[0.4, 0.5)", "[0, 0.1)", "σ1,th = ", "without simulation"] {
         assert!(text.contains(want), "{want} in\n{text}");
     }
+}
+
+/// The default walk stops in the bin that decides σ_th: the same σ_th as `--table`, far
+/// fewer points, and the table says which bins it did not need.
+#[test]
+fn deciding_stops_at_the_bin_that_decides() {
+    let f = hexa();
+    let args = ["threshold", "--airframe", &f, "--nd", "11", "--json"];
+    let decide = json(&bench(&args));
+    let table = json(&bench(&[&args[..], &["--table"]].concat()));
+    assert_eq!(decide["walk"], "decide");
+    assert_eq!(decide["sigma_th"], table["sigma_th"]);
+    assert_eq!(decide["sigma_th"], 0.8, "the shipped σ1,th of the PNPNPN hexacopter");
+    let (d, t) = (decide["simulated"].as_u64().expect("d"), table["simulated"].as_u64().expect("t"));
+    assert!(d * 4 < t, "decide simulated {d} of the table's {t}");
+    let out = bench(&["threshold", "--airframe", &f, "--nd", "11"]);
+    let text = String::from_utf8_lossy(&out.stdout);
+    assert!(text.contains("not simulated: σ_th is decided above (--table for every bin)"), "{text}");
+    assert!(!text.contains("[0, 0.1)"), "{text}");
 }
 
 #[test]
