@@ -80,12 +80,16 @@ pub struct MergeArgs {
     /// Shard folders of one campaign.
     #[arg(required = true)]
     pub dirs: Vec<PathBuf>,
+    /// Output folder for the joined outputs.
     #[arg(long, value_name = "DIR")]
     pub out: PathBuf,
+    /// Also write the JUnit XML here.
     #[arg(long, value_name = "FILE")]
     pub junit: Option<PathBuf>,
+    /// Print summary.json instead of the table.
     #[arg(long)]
     pub json: bool,
+    /// Compare with an earlier summary.json, as for a campaign run.
     #[arg(long, value_name = "SUMMARY")]
     pub baseline: Option<PathBuf>,
 }
