@@ -169,7 +169,11 @@ impl Plant {
                 self.sensor_noise_scale[channel.index()] = noise_scale;
             }
             // The virtual ESCs' business (HIL); the simulated motors report no RPM.
-            FaultKind::EscNoise { .. } => {}
+            FaultKind::EscNoise { .. }
+            | FaultKind::EscThermal { .. }
+            | FaultKind::EscStall { .. }
+            | FaultKind::EscWrong { .. }
+            | FaultKind::EscStuck { .. } => {}
             FaultKind::Disturbance { force_n, torque_nm } => {
                 self.extra_force = Vector3::from(force_n);
                 self.extra_torque = Vector3::from(torque_nm);

@@ -1,7 +1,9 @@
 //! `bench esc-sim`: N virtual DroneCAN ESCs on a CAN interface. Each is its own node: NodeStatus
-//! at 1 Hz, RawCommand drives a first-order motor model, ESC Status reports it. Faults: stop
-//! responding, a capped maximum RPM (degraded motor), noisy RPM; set at start-up with
-//! `--fault` and live through the run's fault commands (rotor and esc_noise faults), so the
+//! at 1 Hz, RawCommand drives a first-order motor model, ESC Status reports its RPM, current
+//! (I = I0 + k·(rpm/max)³), the voltage of the pack all ESCs share (V = V0 − R·ΣI) and a
+//! first-order ESC temperature. Faults: stop responding, a capped maximum RPM (degraded
+//! motor), noisy RPM, thermal runaway, stall, wrong and stuck telemetry; set at start-up with
+//! `--fault` and live through the run's fault commands (rotor and esc_* faults), so the
 //! fault injector fails a motor on the far side of the real CAN path.
 
 use std::path::PathBuf;
@@ -12,7 +14,7 @@ use anyhow::{Context, bail};
 use clap::Args;
 use hil_harness::Scenario;
 use hil_harness::bus::{self, BusConfig, RoleNode, SubscriberOptions};
-use hil_harness::config::can::{CanConfig, Curve};
+use hil_harness::config::can::{CanConfig, Curve, EscSimParams};
 use hil_harness::config::scenario::FaultKind;
 use hil_harness::wire::{EscCommand, FaultCommand, HEADER_FINAL, HEADER_PREROLL, Role, control_kind};
 use rand::SeedableRng;
@@ -23,6 +25,19 @@ use crate::can::dronecan::{self, EscStatus, Message, NodeStatus, Receiver, Trans
 use crate::can::io::{BusFrame, CanBus};
 use crate::roles::Clock;
 
+/// Telemetry that lies: reported = true · scale + bias.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct WrongTelemetry {
+    pub rpm_scale: f64,
+    pub rpm_bias: f64,
+    pub current_scale: f64,
+    pub current_bias: f64,
+}
+
+impl WrongTelemetry {
+    pub const TRUE: WrongTelemetry = WrongTelemetry { rpm_scale: 1.0, rpm_bias: 0.0, current_scale: 1.0, current_bias: 0.0 };
+}
+
 /// A fault of one virtual ESC.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub enum EscFault {
@@ -32,11 +47,26 @@ pub enum EscFault {
     MaxRpm(f64),
     /// 1σ noise added to the reported RPM.
     Noise(f64),
-    /// Back to normal.
+    /// Ends `Silent` and `MaxRpm` (a rotor back at η = 1); the others end with their own
+    /// off value.
     Healthy,
+    /// Thermal runaway: this many W of extra heat in the ESC (0 ends it).
+    Thermal(f64),
+    /// The motor stops though commanded and draws stall current (`false` frees it).
+    Stall(bool),
+    /// Scaled/biased RPM and current in the Status (`WrongTelemetry::TRUE` ends it).
+    Wrong(WrongTelemetry),
+    /// The Status freezes at the last one sent (`false` thaws it).
+    Stuck(bool),
 }
 
-/// `I=silent`, `I=max-rpm:R`, `I=noise:SIGMA`, `I=healthy` with I the ESC index.
+/// Extra heat of `thermal-runaway` without a value, W: 3 K/s with the default 20 J/K.
+pub const RUNAWAY_HEAT_W: f64 = 60.0;
+
+/// `I=FAULT` with I the ESC index and FAULT one of `silent`, `healthy`, `max-rpm:RPM`,
+/// `noise:SIGMA`, `thermal-runaway[:W]`, `stall`, `stuck`,
+/// `wrong:rpm_scale=S,rpm_bias=B,current_scale=S,current_bias=A` (any of the four keys; the
+/// others keep the true value).
 pub fn parse_fault(s: &str) -> Result<(u8, EscFault), String> {
     let (i, f) = s.split_once('=').ok_or_else(|| format!("expected ESC=FAULT such as 2=silent, got `{s}`"))?;
     let i: u8 = i.trim().parse().map_err(|_| format!("ESC index `{i}` is not a number 0..=19"))?;
@@ -52,11 +82,42 @@ pub fn parse_fault(s: &str) -> Result<(u8, EscFault), String> {
     let fault = match f.trim().split_once(':') {
         None if f.trim() == "silent" => EscFault::Silent,
         None if f.trim() == "healthy" => EscFault::Healthy,
+        None if f.trim() == "thermal-runaway" => EscFault::Thermal(RUNAWAY_HEAT_W),
+        None if f.trim() == "stall" => EscFault::Stall(true),
+        None if f.trim() == "stuck" => EscFault::Stuck(true),
         Some(("max-rpm", v)) => EscFault::MaxRpm(num(v, "max-rpm")?),
         Some(("noise", v)) => EscFault::Noise(num(v, "noise")?),
-        _ => return Err(format!("fault `{f}`: use silent, healthy, max-rpm:RPM or noise:SIGMA")),
+        Some(("thermal-runaway", v)) => EscFault::Thermal(num(v, "thermal-runaway heat W")?),
+        Some(("wrong", v)) => EscFault::Wrong(parse_wrong(v)?),
+        _ => {
+            return Err(format!(
+                "fault `{f}`: use silent, healthy, max-rpm:RPM, noise:SIGMA, thermal-runaway[:W], stall, stuck \
+                 or wrong:rpm_scale=S,rpm_bias=B,current_scale=S,current_bias=A"
+            ));
+        }
     };
     Ok((i, fault))
+}
+
+fn parse_wrong(v: &str) -> Result<WrongTelemetry, String> {
+    let mut w = WrongTelemetry::TRUE;
+    for kv in v.split(',') {
+        let (k, x) = kv.split_once('=').ok_or_else(|| format!("wrong: `{kv}` is not KEY=VALUE"))?;
+        let x: f64 = x
+            .trim()
+            .parse()
+            .ok()
+            .filter(|x: &f64| x.is_finite())
+            .ok_or_else(|| format!("wrong: {k} `{x}` is not a finite number"))?;
+        match k.trim() {
+            "rpm_scale" => w.rpm_scale = x,
+            "rpm_bias" => w.rpm_bias = x,
+            "current_scale" => w.current_scale = x,
+            "current_bias" => w.current_bias = x,
+            k => return Err(format!("wrong: unknown key `{k}` (rpm_scale, rpm_bias, current_scale, current_bias)")),
+        }
+    }
+    Ok(w)
 }
 
 #[derive(Debug, Clone, Args)]
@@ -84,7 +145,21 @@ pub struct EscSimArgs {
     pub rpm_noise: Option<f64>,
     #[arg(long)]
     pub seed: Option<u64>,
-    /// Start-up faults, ESC=FAULT: silent, healthy, max-rpm:RPM, noise:SIGMA. Repeatable.
+    /// Open-circuit pack voltage, V (default `[can.esc_sim] pack_voltage_v`, 16).
+    #[arg(long)]
+    pub pack_voltage_v: Option<f64>,
+    /// Pack internal resistance, Ω (sag V = pack − R·ΣI).
+    #[arg(long)]
+    pub pack_resistance_ohm: Option<f64>,
+    /// Current above idle at max RPM, A.
+    #[arg(long)]
+    pub full_current_a: Option<f64>,
+    /// Ambient and start temperature, K.
+    #[arg(long)]
+    pub ambient_k: Option<f64>,
+    /// Start-up faults, ESC=FAULT: silent, healthy, max-rpm:RPM, noise:SIGMA,
+    /// thermal-runaway[:W], stall, stuck, wrong:rpm_scale=S,rpm_bias=B,current_scale=S,current_bias=A.
+    /// Repeatable.
     #[arg(long = "fault", value_parser = parse_fault)]
     pub faults: Vec<(u8, EscFault)>,
     /// Scenario whose `[can]` table configures the ESCs.
@@ -105,7 +180,8 @@ pub struct EscSimArgs {
     pub cpu: Option<usize>,
 }
 
-/// One virtual ESC's motor: first-order lag from command to RPM.
+/// One virtual ESC and its motor: first-order lag from command to RPM, current from RPM,
+/// first-order ESC temperature.
 #[derive(Debug, Clone)]
 pub struct Motor {
     pub esc_index: u8,
@@ -117,11 +193,22 @@ pub struct Motor {
     pub cap_rpm: Option<f64>,
     pub silent: bool,
     pub noise: f64,
+    /// Drawn from the pack, A.
+    pub current_a: f64,
+    /// ESC temperature, K.
+    pub temperature_k: f64,
+    /// Thermal-runaway heat, W.
+    pub extra_heat_w: f64,
+    pub stalled: bool,
+    pub wrong: WrongTelemetry,
+    pub stuck: bool,
+    /// The last Status sent: what a stuck ESC keeps sending.
+    last: Option<EscStatus>,
     rng: Pcg64Mcg,
 }
 
 impl Motor {
-    pub fn new(esc_index: u8, node_id: u8, max_rpm: f64, noise: f64, seed: u64) -> Self {
+    pub fn new(esc_index: u8, node_id: u8, max_rpm: f64, p: &EscSimParams) -> Self {
         Motor {
             esc_index,
             node_id,
@@ -130,8 +217,15 @@ impl Motor {
             max_rpm,
             cap_rpm: None,
             silent: false,
-            noise,
-            rng: Pcg64Mcg::seed_from_u64(seed ^ (u64::from(esc_index) << 32)),
+            noise: p.rpm_noise,
+            current_a: 0.0,
+            temperature_k: p.ambient_k,
+            extra_heat_w: 0.0,
+            stalled: false,
+            wrong: WrongTelemetry::TRUE,
+            stuck: false,
+            last: None,
+            rng: Pcg64Mcg::seed_from_u64(p.seed ^ (u64::from(esc_index) << 32)),
         }
     }
 
@@ -144,40 +238,72 @@ impl Motor {
                 self.silent = false;
                 self.cap_rpm = None;
             }
+            EscFault::Thermal(w) => self.extra_heat_w = w,
+            EscFault::Stall(on) => self.stalled = on,
+            EscFault::Wrong(w) => self.wrong = w,
+            EscFault::Stuck(on) => self.stuck = on,
         }
     }
 
-    /// Advances the motor by `dt_s`. A silent ESC is dead: its motor winds down.
-    pub fn step(&mut self, dt_s: f64, time_constant_s: f64) {
-        let target = if self.silent {
+    /// Advances the motor, its current and its temperature by `dt_s`. A silent ESC is dead:
+    /// its motor winds down and draws nothing.
+    pub fn step(&mut self, dt_s: f64, p: &EscSimParams) {
+        let dt_s = dt_s.max(0.0);
+        let cmd = self.command.clamp(0.0, 1.0);
+        let target = if self.silent || self.stalled {
             0.0
         } else {
-            let t = self.command.clamp(0.0, 1.0) * self.max_rpm;
+            let t = cmd * self.max_rpm;
             self.cap_rpm.map_or(t, |c| t.min(c))
         };
-        let alpha = 1.0 - (-dt_s.max(0.0) / time_constant_s).exp();
+        let alpha = 1.0 - (-dt_s / p.time_constant_s).exp();
         self.rpm += alpha * (target - self.rpm);
+        self.current_a = if self.silent {
+            0.0
+        } else if self.stalled {
+            p.idle_current_a + p.stall_current_a * cmd
+        } else {
+            p.idle_current_a + p.full_current_a * (self.rpm / self.max_rpm).clamp(0.0, 1.0).powi(3)
+        };
+        // Exact for a loss held over the step, so stable at any dt (lockstep or a late wake-up).
+        let loss = p.loss_resistance_ohm * self.current_a * self.current_a + self.extra_heat_w;
+        let t_inf = p.ambient_k + loss * p.thermal_resistance_k_per_w;
+        let decay = (-dt_s / (p.thermal_resistance_k_per_w * p.thermal_capacitance_j_per_k)).exp();
+        self.temperature_k = t_inf + (self.temperature_k - t_inf) * decay;
     }
 
-    /// The ESC Status it reports now.
-    pub fn status(&mut self) -> EscStatus {
+    /// The ESC Status it reports now, at pack voltage `voltage`: the truth, noisy, then as
+    /// a wrong or stuck ESC tells it.
+    pub fn status(&mut self, voltage: f64) -> EscStatus {
+        if self.stuck
+            && let Some(s) = self.last
+        {
+            return s;
+        }
         let noise = if self.noise > 0.0 {
             let n: f64 = StandardNormal.sample(&mut self.rng);
             self.noise * n
         } else {
             0.0
         };
-        let load = (self.rpm / self.max_rpm).clamp(0.0, 1.0);
-        EscStatus {
+        let w = self.wrong;
+        let s = EscStatus {
             error_count: 0,
-            voltage: (16.0 - 0.8 * load) as f32,
-            current: (25.0 * load.powi(3)) as f32,
-            temperature: (300.0 + 20.0 * load) as f32,
-            rpm: (self.rpm + noise).round().clamp(0.0, 131_071.0) as i32,
+            voltage: voltage as f32,
+            current: (self.current_a * w.current_scale + w.current_bias) as f32,
+            temperature: self.temperature_k as f32,
+            rpm: ((self.rpm + noise) * w.rpm_scale + w.rpm_bias).round().clamp(0.0, 131_071.0) as i32,
             power_rating_pct: (self.command.clamp(0.0, 1.0) * 100.0).round() as u8,
             esc_index: self.esc_index,
-        }
+        };
+        self.last = Some(s);
+        s
     }
+}
+
+/// The pack's terminal voltage when its ESCs draw `currents`, A.
+pub fn pack_voltage(p: &EscSimParams, currents: impl Iterator<Item = f64>) -> f64 {
+    (p.pack_voltage_v - p.pack_resistance_ohm * currents.sum::<f64>()).max(0.0)
 }
 
 /// A rotor fault of the scenario timeline or `bench inject`, as an ESC fault: η = 0 stops
@@ -212,8 +338,8 @@ pub fn esc_sim(args: &EscSimArgs) -> anyhow::Result<ExitCode> {
 #[derive(Debug, Clone, Copy)]
 struct Params {
     max_rpm: f64,
-    /// Motor lag, s.
-    tau: f64,
+    /// `[can.esc_sim]` with the flags applied.
+    model: EscSimParams,
     status_hz: f64,
     clock: Clock,
     /// Lockstep step length, s.
@@ -231,22 +357,26 @@ fn set_up(args: &EscSimArgs) -> anyhow::Result<Escs> {
         None => None,
     };
     let can = scenario.as_ref().and_then(|s| s.can.clone());
-    let sim = can.as_ref().and_then(|c| c.esc_sim).unwrap_or_default();
+    let mut sim = can.as_ref().and_then(|c| c.esc_sim).unwrap_or_default();
     let iface = args.iface.clone().or_else(|| can.as_ref().map(|c| c.iface.clone())).unwrap_or_else(|| "vcan0".into());
     let max_rpm = args.max_rpm.or(can.as_ref().map(|c| c.max_rpm)).unwrap_or(10_000.0);
-    let tau = args.time_constant_s.unwrap_or(sim.time_constant_s);
-    let status_hz = args.status_hz.unwrap_or(sim.status_rate_hz);
-    let noise = args.rpm_noise.unwrap_or(sim.rpm_noise);
-    let seed = args.seed.unwrap_or(sim.seed);
+    sim.time_constant_s = args.time_constant_s.unwrap_or(sim.time_constant_s);
+    sim.status_rate_hz = args.status_hz.unwrap_or(sim.status_rate_hz);
+    sim.rpm_noise = args.rpm_noise.unwrap_or(sim.rpm_noise);
+    sim.seed = args.seed.unwrap_or(sim.seed);
+    sim.pack_voltage_v = args.pack_voltage_v.unwrap_or(sim.pack_voltage_v);
+    sim.pack_resistance_ohm = args.pack_resistance_ohm.unwrap_or(sim.pack_resistance_ohm);
+    sim.full_current_a = args.full_current_a.unwrap_or(sim.full_current_a);
+    sim.ambient_k = args.ambient_k.unwrap_or(sim.ambient_k);
+    let status_hz = sim.status_rate_hz;
     let clock = args.clock.unwrap_or(Clock::Realtime);
     let rate_hz = args.rate_hz.or(scenario.as_ref().map(|s| s.rate_hz)).unwrap_or(1000);
     let dt_s = 1.0 / f64::from(rate_hz);
-    for (what, v) in [("--max-rpm", max_rpm), ("--time-constant-s", tau), ("--status-hz", status_hz)] {
-        if !(v.is_finite() && v > 0.0) {
-            bail!("esc-sim: {what} must be > 0, got {v}");
-        }
+    if !(max_rpm.is_finite() && max_rpm > 0.0) {
+        bail!("esc-sim: --max-rpm must be > 0, got {max_rpm}");
     }
-    let motors = build_motors(args, can.as_ref(), max_rpm, noise, seed)?;
+    sim.validate().map_err(|(f, m)| anyhow::anyhow!("esc-sim: {f} (flag or [can.esc_sim]): {m}"))?;
+    let motors = build_motors(args, can.as_ref(), max_rpm, &sim)?;
     let bus_can = CanBus::open(&iface, false).with_context(|| "esc-sim".to_string())?;
 
     let link = match &args.run {
@@ -263,7 +393,7 @@ fn set_up(args: &EscSimArgs) -> anyhow::Result<Escs> {
         None => None,
     };
     tracing::info!(iface, escs = motors.len(), ?clock, "esc-sim up");
-    Ok(Escs::new(scenario, bus_can, link, motors, Params { max_rpm, tau, status_hz, clock, dt_s }))
+    Ok(Escs::new(scenario, bus_can, link, motors, Params { max_rpm, model: sim, status_hz, clock, dt_s }))
 }
 
 /// One motor per rotor of the scenario's `[can]` table, else `--escs` of them (default 4)
@@ -272,17 +402,16 @@ fn build_motors(
     args: &EscSimArgs,
     can: Option<&CanConfig>,
     max_rpm: f64,
-    noise: f64,
-    seed: u64,
+    sim: &EscSimParams,
 ) -> anyhow::Result<Vec<Motor>> {
     let mut motors: Vec<Motor> = match (can, args.escs) {
-        (Some(c), None) => c.motors.iter().map(|m| Motor::new(m.esc_index, m.node_id, max_rpm, noise, seed)).collect(),
+        (Some(c), None) => c.motors.iter().map(|m| Motor::new(m.esc_index, m.node_id, max_rpm, sim)).collect(),
         (_, n) => {
             let n = n.unwrap_or(4);
             if n == 0 || n > 20 {
                 bail!("esc-sim: --escs {n} outside 1..=20");
             }
-            (0..n as u8).map(|i| Motor::new(i, args.node_id_base.saturating_add(i), max_rpm, noise, seed)).collect()
+            (0..n as u8).map(|i| Motor::new(i, args.node_id_base.saturating_add(i), max_rpm, sim)).collect()
         }
     };
     if let Some(m) = motors.iter().find(|m| !(1..=127).contains(&m.node_id)) {
@@ -446,12 +575,16 @@ impl Escs {
         Ok(())
     }
 
-    /// Steps every motor by `dt_s`; each ESC that is not silent sends its Status.
+    /// Steps every motor by `dt_s`; each ESC that is not silent sends its Status, at the
+    /// voltage of the pack they all draw from.
     fn step_and_report(&mut self, dt_s: f64) -> anyhow::Result<()> {
         for m in &mut self.motors {
-            m.step(dt_s, self.p.tau);
+            m.step(dt_s, &self.p.model);
+        }
+        let v = pack_voltage(&self.p.model, self.motors.iter().map(|m| m.current_a));
+        for m in &mut self.motors {
             if !m.silent {
-                let s = Message::EscStatus(m.status());
+                let s = Message::EscStatus(m.status(v));
                 send(&self.bus, &mut self.tx, &s, 16, m.node_id)?;
             }
         }
@@ -515,6 +648,12 @@ fn apply_due(
                 None => return false,
             },
             FaultKind::EscNoise { rotor, rpm_sigma } => (rotor, EscFault::Noise(rpm_sigma)),
+            FaultKind::EscThermal { rotor, heat_w } => (rotor, EscFault::Thermal(heat_w)),
+            FaultKind::EscStall { rotor, stalled } => (rotor, EscFault::Stall(stalled)),
+            FaultKind::EscWrong { rotor, rpm_scale, rpm_bias, current_scale, current_bias } => {
+                (rotor, EscFault::Wrong(WrongTelemetry { rpm_scale, rpm_bias, current_scale, current_bias }))
+            }
+            FaultKind::EscStuck { rotor, stuck } => (rotor, EscFault::Stuck(stuck)),
             _ => return false,
         };
         if let Some(m) = can.motors.get(rotor.wrapping_sub(1))
@@ -542,26 +681,148 @@ mod tests {
         assert!(parse_fault("1=explode").is_err());
     }
 
+    fn params(tau: f64) -> EscSimParams {
+        EscSimParams { time_constant_s: tau, ..Default::default() }
+    }
+
+    #[test]
+    fn new_faults_parse() {
+        assert_eq!(parse_fault("1=thermal-runaway"), Ok((1, EscFault::Thermal(RUNAWAY_HEAT_W))));
+        assert_eq!(parse_fault("1=thermal-runaway:120"), Ok((1, EscFault::Thermal(120.0))));
+        assert_eq!(parse_fault("0=stall"), Ok((0, EscFault::Stall(true))));
+        assert_eq!(parse_fault("3=stuck"), Ok((3, EscFault::Stuck(true))));
+        let w = WrongTelemetry { rpm_scale: 0.8, rpm_bias: -50.0, ..WrongTelemetry::TRUE };
+        assert_eq!(parse_fault("2=wrong:rpm_scale=0.8,rpm_bias=-50"), Ok((2, EscFault::Wrong(w))));
+        let e = parse_fault("2=wrong:rpm_scale=x").expect_err("number");
+        assert!(e.contains("rpm_scale"), "{e}");
+        assert!(parse_fault("2=wrong:speed=2").expect_err("key").contains("speed"));
+        assert!(parse_fault("2=wrong:rpm_scale").is_err());
+        assert!(parse_fault("2=thermal-runaway:-1").is_err());
+    }
+
     #[test]
     fn motor_follows_its_command_with_lag_and_caps() {
-        let mut m = Motor::new(0, 20, 10_000.0, 0.0, 1);
+        let p = params(0.02);
+        let mut m = Motor::new(0, 20, 10_000.0, &p);
         m.command = 0.5;
-        m.step(0.02, 0.02);
+        m.step(0.02, &p);
         assert!((m.rpm - 5000.0 * (1.0 - (-1.0f64).exp())).abs() < 1e-6);
         for _ in 0..100 {
-            m.step(0.01, 0.02);
+            m.step(0.01, &p);
         }
         assert!((m.rpm - 5000.0).abs() < 1.0);
         m.apply(EscFault::MaxRpm(3000.0));
         for _ in 0..100 {
-            m.step(0.01, 0.02);
+            m.step(0.01, &p);
         }
-        assert!((m.status().rpm - 3000).abs() <= 1);
+        assert!((m.status(16.0).rpm - 3000).abs() <= 1);
         m.apply(EscFault::Silent);
         for _ in 0..100 {
-            m.step(0.01, 0.02);
+            m.step(0.01, &p);
         }
         assert!(m.rpm < 1.0, "a dead ESC's motor stops");
+        assert_eq!(m.current_a, 0.0, "and draws nothing");
+    }
+
+    #[test]
+    fn current_is_cubic_in_rpm_and_the_pack_sags() {
+        let p = params(0.02);
+        let mut m = Motor::new(0, 20, 10_000.0, &p);
+        m.command = 0.5;
+        for _ in 0..200 {
+            m.step(0.01, &p);
+        }
+        let want = p.idle_current_a + p.full_current_a * 0.125;
+        assert!((m.current_a - want).abs() < 0.01, "{} vs {want}", m.current_a);
+        // Four ESCs at 10 A from a 20 mΩ pack: 0.8 V of sag.
+        let v = pack_voltage(&p, [10.0; 4].into_iter());
+        assert!((v - (p.pack_voltage_v - 0.8)).abs() < 1e-9);
+        assert_eq!(m.status(v).voltage, v as f32);
+    }
+
+    #[test]
+    fn temperature_settles_at_ambient_plus_loss_times_r_th() {
+        let p = params(0.02);
+        let mut m = Motor::new(0, 20, 10_000.0, &p);
+        m.command = 1.0;
+        let i = p.idle_current_a + p.full_current_a;
+        // Five thermal time constants (R·C = 40 s), in steps of 10 ms.
+        for _ in 0..20_000 {
+            m.step(0.01, &p);
+        }
+        let want = p.ambient_k + p.loss_resistance_ohm * i * i * p.thermal_resistance_k_per_w;
+        assert!((m.temperature_k - want).abs() < 0.1, "{} vs {want}", m.temperature_k);
+        // The exact step does not blow up at a step much longer than R·C.
+        let mut big = Motor::new(0, 20, 10_000.0, &p);
+        big.command = 1.0;
+        big.step(1000.0, &p);
+        big.step(1000.0, &p);
+        assert!((big.temperature_k - want).abs() < 0.1);
+    }
+
+    #[test]
+    fn thermal_runaway_climbs_several_kelvin_per_second() {
+        let p = params(0.02);
+        let mut m = Motor::new(0, 20, 10_000.0, &p);
+        m.apply(EscFault::Thermal(RUNAWAY_HEAT_W));
+        for _ in 0..100 {
+            m.step(0.01, &p);
+        }
+        let rise = m.temperature_k - p.ambient_k;
+        assert!((2.5..3.1).contains(&rise), "{rise} K in 1 s");
+        m.apply(EscFault::Thermal(0.0));
+        let hot = m.temperature_k;
+        m.step(1.0, &p);
+        assert!(m.temperature_k < hot, "it cools once the heat is gone");
+    }
+
+    #[test]
+    fn a_stalled_motor_stops_and_draws_stall_current() {
+        let p = params(0.02);
+        let mut m = Motor::new(0, 20, 10_000.0, &p);
+        m.command = 0.5;
+        for _ in 0..100 {
+            m.step(0.01, &p);
+        }
+        let spinning = m.current_a;
+        m.apply(EscFault::Stall(true));
+        for _ in 0..50 {
+            m.step(0.01, &p);
+        }
+        assert!(m.status(16.0).rpm == 0, "rpm {}", m.rpm);
+        assert!((m.current_a - (p.idle_current_a + 0.5 * p.stall_current_a)).abs() < 1e-9);
+        assert!(m.current_a > 3.0 * spinning);
+        m.apply(EscFault::Stall(false));
+        for _ in 0..100 {
+            m.step(0.01, &p);
+        }
+        assert!((m.rpm - 5000.0).abs() < 1.0);
+    }
+
+    #[test]
+    fn wrong_telemetry_scales_and_stuck_freezes() {
+        let p = params(0.02);
+        let mut m = Motor::new(0, 20, 10_000.0, &p);
+        m.command = 0.5;
+        for _ in 0..200 {
+            m.step(0.01, &p);
+        }
+        let truth = m.status(16.0);
+        m.apply(EscFault::Wrong(WrongTelemetry { rpm_scale: 0.8, rpm_bias: 100.0, current_scale: 2.0, current_bias: 1.0 }));
+        let w = m.status(16.0);
+        assert_eq!(w.rpm, (f64::from(truth.rpm) * 0.8 + 100.0).round() as i32);
+        assert!((w.current - (truth.current * 2.0 + 1.0)).abs() < 1e-4);
+        m.apply(EscFault::Wrong(WrongTelemetry::TRUE));
+        m.apply(EscFault::Stuck(true));
+        let frozen = m.status(16.0);
+        m.command = 1.0;
+        for _ in 0..100 {
+            m.step(0.01, &p);
+        }
+        assert_eq!(m.status(15.0), frozen, "frozen at the last Status");
+        assert!(m.rpm > 9000.0, "while the motor goes on");
+        m.apply(EscFault::Stuck(false));
+        assert!(m.status(15.0).rpm > 9000);
     }
 
     #[test]
@@ -575,12 +836,13 @@ mod tests {
 
     #[test]
     fn noise_is_seeded() {
-        let mut a = Motor::new(1, 21, 10_000.0, 50.0, 7);
-        let mut b = Motor::new(1, 21, 10_000.0, 50.0, 7);
+        let p = EscSimParams { rpm_noise: 50.0, seed: 7, ..Default::default() };
+        let mut a = Motor::new(1, 21, 10_000.0, &p);
+        let mut b = Motor::new(1, 21, 10_000.0, &p);
         a.rpm = 5000.0;
         b.rpm = 5000.0;
-        let sa: Vec<i32> = (0..5).map(|_| a.status().rpm).collect();
-        let sb: Vec<i32> = (0..5).map(|_| b.status().rpm).collect();
+        let sa: Vec<i32> = (0..5).map(|_| a.status(16.0).rpm).collect();
+        let sb: Vec<i32> = (0..5).map(|_| b.status(16.0).rpm).collect();
         assert_eq!(sa, sb);
         assert!(sa.iter().any(|r| *r != 5000));
     }

@@ -86,6 +86,36 @@ pub enum InjectFault {
         #[arg(long)]
         rpm_sigma: f64,
     },
+    /// HIL: thermal runaway in the virtual ESC of ROTOR: HEAT_W watts of extra heat (0 ends it).
+    EscThermal {
+        rotor: usize,
+        #[arg(long, default_value_t = 60.0)]
+        heat_w: f64,
+    },
+    /// HIL: the virtual motor of ROTOR stalls (`--off` frees it).
+    EscStall {
+        rotor: usize,
+        #[arg(long)]
+        off: bool,
+    },
+    /// HIL: the virtual ESC of ROTOR reports RPM·scale+bias and current·scale+bias (defaults: true values).
+    EscWrong {
+        rotor: usize,
+        #[arg(long, default_value_t = 1.0, allow_hyphen_values = true)]
+        rpm_scale: f64,
+        #[arg(long, default_value_t = 0.0, allow_hyphen_values = true)]
+        rpm_bias: f64,
+        #[arg(long, default_value_t = 1.0, allow_hyphen_values = true)]
+        current_scale: f64,
+        #[arg(long, default_value_t = 0.0, allow_hyphen_values = true)]
+        current_bias: f64,
+    },
+    /// HIL: the virtual ESC of ROTOR freezes its telemetry at the last Status (`--off` thaws it).
+    EscStuck {
+        rotor: usize,
+        #[arg(long)]
+        off: bool,
+    },
     /// Constant external wrench in body axes.
     Disturbance {
         #[arg(long, value_parser = vec3, default_value = "0,0,0", allow_hyphen_values = true)]
@@ -117,6 +147,12 @@ impl InjectFault {
             }
             InjectFault::Disturbance { force_n, torque_nm } => FaultKind::Disturbance { force_n, torque_nm },
             InjectFault::EscNoise { rotor, rpm_sigma } => FaultKind::EscNoise { rotor, rpm_sigma },
+            InjectFault::EscThermal { rotor, heat_w } => FaultKind::EscThermal { rotor, heat_w },
+            InjectFault::EscStall { rotor, off } => FaultKind::EscStall { rotor, stalled: !off },
+            InjectFault::EscWrong { rotor, rpm_scale, rpm_bias, current_scale, current_bias } => {
+                FaultKind::EscWrong { rotor, rpm_scale, rpm_bias, current_scale, current_bias }
+            }
+            InjectFault::EscStuck { rotor, off } => FaultKind::EscStuck { rotor, stuck: !off },
         }
     }
 }
@@ -217,8 +253,8 @@ pub fn validate(entry: &RunEntry, kind: &FaultKind) -> anyhow::Result<()> {
     validate_fault(kind, entry.n_rotors).map_err(|(field, msg)| {
         anyhow::anyhow!("{field}: {msg} (run {} has {} rotors)", entry.run_id, entry.n_rotors)
     })?;
-    if matches!(kind, FaultKind::EscNoise { .. }) && !entry.can {
-        bail!("esc-noise: run {} has no [can] table, so no ESC to make noisy", entry.run_id);
+    if kind.acts_on_escs() && !entry.can {
+        bail!("{kind:?}: run {} has no [can] table, so no virtual ESC to act on", entry.run_id);
     }
     Ok(())
 }

@@ -68,8 +68,8 @@ pub fn fault_injector(args: &RoleArgs) -> anyhow::Result<ExitCode> {
                         tracing::warn!(cycle = f.header.cycle, "operator command rejected: the run ends before it");
                         continue;
                     }
-                    if f.kind == hil_harness::wire::fault_kind::ESC_NOISE && s.can.is_none() {
-                        tracing::warn!("operator command rejected: esc-noise on a run without [can]");
+                    if hil_harness::wire::fault_kind::acts_on_escs(f.kind) && s.can.is_none() {
+                        tracing::warn!("operator command rejected: an ESC fault on a run without [can]");
                         continue;
                     }
                     tracing::info!(cycle = f.header.cycle, kind = f.kind, "operator fault");

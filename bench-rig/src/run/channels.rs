@@ -219,8 +219,21 @@ pub fn reason_name(code: u32) -> &'static str {
 }
 
 /// Fault kind names; `NONE` is the end-of-timeline marker.
-const FAULT_NAMES: [&str; 9] =
-    ["NONE", "ROTOR", "PAYLOAD", "BATTERY", "WIND", "SENSOR", "DISTURBANCE", "ESC_NOISE", "UNKNOWN"];
+const FAULT_NAMES: [&str; 13] = [
+    "NONE",
+    "ROTOR",
+    "PAYLOAD",
+    "BATTERY",
+    "WIND",
+    "SENSOR",
+    "DISTURBANCE",
+    "ESC_NOISE",
+    "ESC_THERMAL",
+    "ESC_STALL",
+    "ESC_WRONG",
+    "ESC_STUCK",
+    "UNKNOWN",
+];
 
 pub fn fault_name(code: u32) -> &'static str {
     match code {
@@ -232,6 +245,10 @@ pub fn fault_name(code: u32) -> &'static str {
         fault_kind::SENSOR => "SENSOR",
         fault_kind::DISTURBANCE => "DISTURBANCE",
         fault_kind::ESC_NOISE => "ESC_NOISE",
+        fault_kind::ESC_THERMAL => "ESC_THERMAL",
+        fault_kind::ESC_STALL => "ESC_STALL",
+        fault_kind::ESC_WRONG => "ESC_WRONG",
+        fault_kind::ESC_STUCK => "ESC_STUCK",
         _ => "UNKNOWN",
     }
 }
@@ -272,6 +289,12 @@ pub fn describe_fault(f: &FaultCommand) -> String {
             format!("disturbance force [{}, {}, {}] N, torque [{}, {}, {}] N·m", v[0], v[1], v[2], v[3], v[4], v[5])
         }
         fault_kind::ESC_NOISE => format!("rotor {} ESC RPM noise σ {} rpm", f.index, v[0]),
+        fault_kind::ESC_THERMAL => format!("rotor {} ESC thermal runaway, {} W extra heat", f.index, v[0]),
+        fault_kind::ESC_STALL => format!("rotor {} motor stall {}", f.index, if v[0] != 0.0 { "on" } else { "off" }),
+        fault_kind::ESC_WRONG => {
+            format!("rotor {} ESC telemetry wrong: RPM ×{} {:+}, current ×{} {:+} A", f.index, v[0], v[1], v[2], v[3])
+        }
+        fault_kind::ESC_STUCK => format!("rotor {} ESC telemetry {}", f.index, if v[0] != 0.0 { "stuck" } else { "live" }),
         k => format!("unknown fault kind {k}"),
     }
 }
@@ -639,7 +662,7 @@ fn fault_schema() -> Value {
             (
                 "index",
                 integer(
-                    "ROTOR, ESC_NOISE: rotor (1-based); SENSOR: channel 0 h, 1 φ, 2 θ, 3 ψ; PAYLOAD: 1 attach, 0 detach",
+                    "ROTOR, ESC_*: rotor (1-based); SENSOR: channel 0 h, 1 φ, 2 θ, 3 ψ; PAYLOAD: 1 attach, 0 detach",
                 ),
             ),
             (
@@ -648,7 +671,8 @@ fn fault_schema() -> Value {
                     6,
                     "ROTOR [efficiency 0–1]; PAYLOAD [mass kg, offset x, y, z m]; BATTERY [drain 1/s, min scale]; \
                      WIND [vn, ve, vd m/s, gust σ m/s, gust τ s]; SENSOR [bias m or rad, noise scale]; \
-                     DISTURBANCE [fx, fy, fz N, τx, τy, τz N·m]; ESC_NOISE [RPM σ, rpm]; unused entries 0",
+                     DISTURBANCE [fx, fy, fz N, τx, τy, τz N·m]; ESC_NOISE [RPM σ, rpm]; ESC_THERMAL [extra heat W]; ESC_STALL, ESC_STUCK [1 on, 0 off]; \
+                     ESC_WRONG [RPM scale, RPM bias, current scale, current bias A]; unused entries 0",
                 ),
             ),
             ("text", json!({"type": "string", "description": "The fault in words"})),

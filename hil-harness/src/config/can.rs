@@ -118,7 +118,8 @@ fn d_ready_timeout() -> f64 {
     10.0
 }
 
-/// `[can.esc_sim]`: the virtual ESCs' motor model.
+/// `[can.esc_sim]`: the virtual ESCs' motor, electrical and thermal model. The defaults are a
+/// 10" prop on a ~920 KV motor and a 4S pack: about 18 A per motor at full RPM.
 #[derive(Debug, Clone, Copy, PartialEq, Deserialize)]
 #[serde(deny_unknown_fields, default)]
 pub struct EscSimParams {
@@ -130,11 +131,74 @@ pub struct EscSimParams {
     pub rpm_noise: f64,
     /// Seed of the noise.
     pub seed: u64,
+    /// Current of a spinning-free ESC and motor, A.
+    pub idle_current_a: f64,
+    /// Current above idle at max RPM, A: I = idle + full · (rpm / max_rpm)³ (prop power ∝ n³).
+    pub full_current_a: f64,
+    /// Current of a stalled motor at full command, A (∝ the command).
+    pub stall_current_a: f64,
+    /// Open-circuit pack voltage, V; every ESC of one esc-sim shares the pack.
+    pub pack_voltage_v: f64,
+    /// Pack internal resistance, Ω: V = pack_voltage − R · ΣI.
+    pub pack_resistance_ohm: f64,
+    /// ESC + winding loss resistance, Ω: P_loss = R · I².
+    pub loss_resistance_ohm: f64,
+    /// Thermal resistance to ambient, K/W.
+    pub thermal_resistance_k_per_w: f64,
+    /// Thermal capacitance, J/K: dT/dt = (P_loss − (T − T_amb)/R_th) / C_th.
+    pub thermal_capacitance_j_per_k: f64,
+    /// Ambient (and start) temperature, K.
+    pub ambient_k: f64,
 }
 
 impl Default for EscSimParams {
     fn default() -> Self {
-        EscSimParams { time_constant_s: 0.02, status_rate_hz: 200.0, rpm_noise: 0.0, seed: 1 }
+        EscSimParams {
+            time_constant_s: 0.02,
+            status_rate_hz: 200.0,
+            rpm_noise: 0.0,
+            seed: 1,
+            idle_current_a: 0.5,
+            full_current_a: 18.0,
+            stall_current_a: 30.0,
+            pack_voltage_v: 16.0,
+            pack_resistance_ohm: 0.02,
+            loss_resistance_ohm: 0.03,
+            thermal_resistance_k_per_w: 2.0,
+            thermal_capacitance_j_per_k: 20.0,
+            ambient_k: 298.15,
+        }
+    }
+}
+
+impl EscSimParams {
+    /// The checks of a `[can.esc_sim]` table: the first bad field and why.
+    pub fn validate(&self) -> Result<(), (&'static str, String)> {
+        for (f, v) in [
+            ("time_constant_s", self.time_constant_s),
+            ("status_rate_hz", self.status_rate_hz),
+            ("pack_voltage_v", self.pack_voltage_v),
+            ("thermal_resistance_k_per_w", self.thermal_resistance_k_per_w),
+            ("thermal_capacitance_j_per_k", self.thermal_capacitance_j_per_k),
+            ("ambient_k", self.ambient_k),
+        ] {
+            if !(v.is_finite() && v > 0.0) {
+                return Err((f, format!("must be finite and > 0, got {v}")));
+            }
+        }
+        for (f, v) in [
+            ("rpm_noise", self.rpm_noise),
+            ("idle_current_a", self.idle_current_a),
+            ("full_current_a", self.full_current_a),
+            ("stall_current_a", self.stall_current_a),
+            ("pack_resistance_ohm", self.pack_resistance_ohm),
+            ("loss_resistance_ohm", self.loss_resistance_ohm),
+        ] {
+            if !(v.is_finite() && v >= 0.0) {
+                return Err((f, format!("must be finite and ≥ 0, got {v}")));
+            }
+        }
+        Ok(())
     }
 }
 
@@ -262,15 +326,7 @@ impl CanToml {
             return e("max_command", format!("{} outside (0, 1]", self.max_command));
         }
         if let Some(p) = &self.esc_sim {
-            for (f, v) in [("esc_sim.time_constant_s", p.time_constant_s), ("esc_sim.status_rate_hz", p.status_rate_hz)]
-            {
-                if !(v.is_finite() && v > 0.0) {
-                    return e(f, format!("must be finite and > 0, got {v}"));
-                }
-            }
-            if !(p.rpm_noise.is_finite() && p.rpm_noise >= 0.0) {
-                return e("esc_sim.rpm_noise", format!("must be finite and ≥ 0, got {}", p.rpm_noise));
-            }
+            p.validate().map_err(|(f, m)| (format!("can.esc_sim.{f}"), m))?;
         }
         let n = airframe.n_rotors();
         if !self.motor.is_empty() && self.motor.len() != n {
@@ -360,6 +416,17 @@ impl CanConfig {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn esc_sim_params_name_the_bad_field() {
+        assert_eq!(EscSimParams::default().validate(), Ok(()));
+        let p = EscSimParams { thermal_capacitance_j_per_k: 0.0, ..Default::default() };
+        assert_eq!(p.validate().expect_err("C_th").0, "thermal_capacitance_j_per_k");
+        let p = EscSimParams { pack_resistance_ohm: -0.1, ..Default::default() };
+        assert_eq!(p.validate().expect_err("R").0, "pack_resistance_ohm");
+        let e = toml::from_str::<EscSimParams>("pack_voltage = 16").expect_err("unknown field");
+        assert!(e.to_string().contains("pack_voltage"), "{e}");
+    }
 
     #[test]
     fn curves_interpolate_invert_and_clamp() {

@@ -309,6 +309,44 @@ pub enum FaultKind {
     /// (0 ends it). Only virtual ESCs (`bench esc-sim`) act on it; a pure simulation ignores it.
     #[serde(rename = "esc_noise")]
     EscNoise { rotor: usize, rpm_sigma: f64 },
+    /// HIL: a heat source of `heat_w` W inside the ESC of `rotor` (thermal runaway: with the
+    /// default 20 J/K, 60 W climbs 3 K/s); 0 ends it. esc-sim only, like `esc_noise`.
+    #[serde(rename = "esc_thermal")]
+    EscThermal {
+        rotor: usize,
+        #[serde(default = "default_runaway_heat")]
+        heat_w: f64,
+    },
+    /// HIL: the motor of `rotor` stalls (stops though commanded, the current jumps);
+    /// `stalled = false` frees it. esc-sim only.
+    #[serde(rename = "esc_stall")]
+    EscStall {
+        rotor: usize,
+        #[serde(default = "yes")]
+        stalled: bool,
+    },
+    /// HIL: the ESC of `rotor` stays online but reports RPM · rpm_scale + rpm_bias and
+    /// current · current_scale + current_bias (1, 0, 1, 0 ends it). esc-sim only.
+    #[serde(rename = "esc_wrong")]
+    EscWrong {
+        rotor: usize,
+        #[serde(default = "one")]
+        rpm_scale: f64,
+        #[serde(default)]
+        rpm_bias: f64,
+        #[serde(default = "one")]
+        current_scale: f64,
+        #[serde(default)]
+        current_bias: f64,
+    },
+    /// HIL: the telemetry of `rotor`'s ESC freezes at its last Status (`stuck = false`
+    /// thaws it). esc-sim only.
+    #[serde(rename = "esc_stuck")]
+    EscStuck {
+        rotor: usize,
+        #[serde(default = "yes")]
+        stuck: bool,
+    },
     /// A constant external wrench: force (body frame, N) and torque (body, N·m).
     Disturbance {
         #[serde(default)]
@@ -329,6 +367,24 @@ fn default_min_scale() -> f64 {
 }
 fn default_gust_tau() -> f64 {
     1.0
+}
+fn default_runaway_heat() -> f64 {
+    60.0
+}
+
+impl FaultKind {
+    /// Faults only virtual ESCs (`bench esc-sim`) act on: they need a `[can]` table, and a
+    /// pure simulation (`bench sim`) ignores them.
+    pub fn acts_on_escs(&self) -> bool {
+        matches!(
+            self,
+            FaultKind::EscNoise { .. }
+                | FaultKind::EscThermal { .. }
+                | FaultKind::EscStall { .. }
+                | FaultKind::EscWrong { .. }
+                | FaultKind::EscStuck { .. }
+        )
+    }
 }
 
 /// A timed fault.
@@ -617,9 +673,9 @@ impl Scenario {
             }
             validate_fault(&f.kind, self.airframe.n_rotors())
                 .map_err(|(k, msg)| self.invalid(&format!("{field}.{k}"), msg))?;
-            if matches!(f.kind, FaultKind::EscNoise { .. }) && self.can.is_none() {
+            if f.kind.acts_on_escs() && self.can.is_none() {
                 return Err(
-                    self.invalid(&format!("{field}.kind"), "esc_noise acts on the ESCs: it needs a [can] table")
+                    self.invalid(&format!("{field}.kind"), "esc_* faults act on the ESCs: they need a [can] table")
                 );
             }
         }
@@ -687,6 +743,13 @@ pub mod fault_limits {
     pub const NOISE_SCALE: f64 = 1_000.0;
     pub const DRAIN_PER_S: f64 = 1.0;
     pub const RPM_SIGMA: f64 = 100_000.0;
+    /// Extra heat in an ESC, W.
+    pub const HEAT_W: f64 = 10_000.0;
+    /// |scale| of wrong telemetry.
+    pub const TELEMETRY_SCALE: f64 = 100.0;
+    /// |bias| of wrong RPM, rpm, and of wrong current, A.
+    pub const RPM_BIAS: f64 = 131_071.0;
+    pub const CURRENT_BIAS_A: f64 = 1000.0;
 }
 
 /// A number as a person would write it: 1e30, not thirty-one digits.
@@ -708,6 +771,12 @@ pub fn validate_fault(kind: &FaultKind, n_rotors: usize) -> Result<(), (&'static
     };
     let at_most = |field: &'static str, v: f64, max: f64| -> Result<(), (&'static str, String)> {
         if v > max { Err((field, format!("{} above the limit {max}", num(v)))) } else { Ok(()) }
+    };
+    let esc_rotor = |rotor: usize| -> Result<(), (&'static str, String)> {
+        if rotor == 0 || rotor > n_rotors {
+            return Err(("rotor", format!("rotor {rotor} outside 1..={n_rotors}")));
+        }
+        Ok(())
     };
     match *kind {
         FaultKind::Rotor { rotor, efficiency } => {
@@ -762,6 +831,28 @@ pub fn validate_fault(kind: &FaultKind, n_rotors: usize) -> Result<(), (&'static
                 return Err(("rpm_sigma", format!("must be finite and ≥ 0, got {rpm_sigma}")));
             }
             at_most("rpm_sigma", rpm_sigma, lim::RPM_SIGMA)?;
+        }
+        FaultKind::EscThermal { rotor, heat_w } => {
+            esc_rotor(rotor)?;
+            if !(heat_w.is_finite() && heat_w >= 0.0) {
+                return Err(("heat_w", format!("must be finite and ≥ 0, got {heat_w}")));
+            }
+            at_most("heat_w", heat_w, lim::HEAT_W)?;
+        }
+        FaultKind::EscStall { rotor, .. } | FaultKind::EscStuck { rotor, .. } => esc_rotor(rotor)?,
+        FaultKind::EscWrong { rotor, rpm_scale, rpm_bias, current_scale, current_bias } => {
+            esc_rotor(rotor)?;
+            for (f, v, max) in [
+                ("rpm_scale", rpm_scale, lim::TELEMETRY_SCALE),
+                ("rpm_bias", rpm_bias, lim::RPM_BIAS),
+                ("current_scale", current_scale, lim::TELEMETRY_SCALE),
+                ("current_bias", current_bias, lim::CURRENT_BIAS_A),
+            ] {
+                if !v.is_finite() {
+                    return Err((f, format!("must be finite, got {v}")));
+                }
+                at_most(f, v.abs(), max)?;
+            }
         }
         FaultKind::Disturbance { force_n, torque_nm } => {
             within3("force_n", &force_n, lim::FORCE_N)?;

@@ -16,6 +16,15 @@ pub mod fault_kind {
     pub const SENSOR: u32 = 5;
     pub const DISTURBANCE: u32 = 6;
     pub const ESC_NOISE: u32 = 7;
+    pub const ESC_THERMAL: u32 = 8;
+    pub const ESC_STALL: u32 = 9;
+    pub const ESC_WRONG: u32 = 10;
+    pub const ESC_STUCK: u32 = 11;
+
+    /// Kinds only virtual ESCs act on (they need a `[can]` table).
+    pub fn acts_on_escs(code: u32) -> bool {
+        (ESC_NOISE..=ESC_STUCK).contains(&code)
+    }
 }
 
 /// A fault to apply at `header.cycle` (the plant applies it at the start of that cycle).
@@ -70,6 +79,26 @@ impl FaultCommand {
                 c.index = rotor as u32;
                 c.values[0] = rpm_sigma;
             }
+            FaultKind::EscThermal { rotor, heat_w } => {
+                c.kind = fault_kind::ESC_THERMAL;
+                c.index = rotor as u32;
+                c.values[0] = heat_w;
+            }
+            FaultKind::EscStall { rotor, stalled } => {
+                c.kind = fault_kind::ESC_STALL;
+                c.index = rotor as u32;
+                c.values[0] = f64::from(u8::from(stalled));
+            }
+            FaultKind::EscWrong { rotor, rpm_scale, rpm_bias, current_scale, current_bias } => {
+                c.kind = fault_kind::ESC_WRONG;
+                c.index = rotor as u32;
+                c.values[..4].copy_from_slice(&[rpm_scale, rpm_bias, current_scale, current_bias]);
+            }
+            FaultKind::EscStuck { rotor, stuck } => {
+                c.kind = fault_kind::ESC_STUCK;
+                c.index = rotor as u32;
+                c.values[0] = f64::from(u8::from(stuck));
+            }
             FaultKind::Disturbance { force_n, torque_nm } => {
                 c.kind = fault_kind::DISTURBANCE;
                 c.values[..3].copy_from_slice(&force_n);
@@ -87,6 +116,11 @@ impl FaultCommand {
         }
         let v = &self.values;
         let v3 = |i: usize| [v[i], v[i + 1], v[i + 2]];
+        let flag = |x: f64| match x {
+            0.0 => Ok(false),
+            1.0 => Ok(true),
+            _ => Err(format!("fault command for cycle {}: flag {x} is neither 0 nor 1", self.header.cycle)),
+        };
         let kind = match self.kind {
             fault_kind::ROTOR => FaultKind::Rotor { rotor: self.index as usize, efficiency: v[0] },
             fault_kind::PAYLOAD => FaultKind::Payload { mass_kg: v[0], offset_m: v3(1), attach: self.index != 0 },
@@ -104,6 +138,16 @@ impl FaultCommand {
             }
             fault_kind::DISTURBANCE => FaultKind::Disturbance { force_n: v3(0), torque_nm: v3(3) },
             fault_kind::ESC_NOISE => FaultKind::EscNoise { rotor: self.index as usize, rpm_sigma: v[0] },
+            fault_kind::ESC_THERMAL => FaultKind::EscThermal { rotor: self.index as usize, heat_w: v[0] },
+            fault_kind::ESC_STALL => FaultKind::EscStall { rotor: self.index as usize, stalled: flag(v[0])? },
+            fault_kind::ESC_WRONG => FaultKind::EscWrong {
+                rotor: self.index as usize,
+                rpm_scale: v[0],
+                rpm_bias: v[1],
+                current_scale: v[2],
+                current_bias: v[3],
+            },
+            fault_kind::ESC_STUCK => FaultKind::EscStuck { rotor: self.index as usize, stuck: flag(v[0])? },
             k => return Err(format!("fault command: unknown kind code {k}")),
         };
         validate_fault(&kind, n_rotors).map_err(|(field, msg)| format!("fault command: {field}: {msg}"))?;

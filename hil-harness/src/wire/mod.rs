@@ -231,6 +231,11 @@ mod tests {
             FaultKind::Sensor { channel: SensorChannel::Pitch, bias: 0.01, noise_scale: 2.0 },
             FaultKind::Disturbance { force_n: [0.0, 0.0, -1.0], torque_nm: [0.1, 0.0, 0.0] },
             FaultKind::EscNoise { rotor: 4, rpm_sigma: 250.0 },
+            FaultKind::EscThermal { rotor: 2, heat_w: 60.0 },
+            FaultKind::EscStall { rotor: 1, stalled: true },
+            FaultKind::EscStall { rotor: 1, stalled: false },
+            FaultKind::EscWrong { rotor: 6, rpm_scale: 0.8, rpm_bias: -100.0, current_scale: 1.5, current_bias: 2.0 },
+            FaultKind::EscStuck { rotor: 3, stuck: true },
         ];
         for k in kinds {
             assert_eq!(FaultCommand::from_kind(7, &k).to_kind(6), Ok(k));
@@ -240,6 +245,9 @@ mod tests {
         assert!(bad.to_kind(6).expect_err("rotor 9").contains("rotor"));
         bad.values[0] = f64::NAN;
         assert!(bad.to_kind(6).is_err());
+        let mut flag = FaultCommand::from_kind(7, &FaultKind::EscStuck { rotor: 3, stuck: true });
+        flag.values[0] = 0.5;
+        assert!(flag.to_kind(6).expect_err("flag").contains("neither 0 nor 1"));
         bad.kind = 99;
         bad.values[0] = 0.0;
         assert!(bad.to_kind(6).expect_err("kind").contains("99"));
