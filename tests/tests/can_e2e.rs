@@ -235,4 +235,56 @@ mod vcan {
             assert!(!bench_rig::run::record::read(&mcap).expect("recording reads").is_empty());
         }
     }
+
+    /// `bench inject` of the new ESC faults on a running CAN bench reaches esc-sim: rotor 1's
+    /// ESC heats up (thermal runaway) and rotor 4's telemetry freezes (stuck), in run.mcap.
+    #[test]
+    fn bench_inject_thermal_runaway_and_stuck_telemetry_reach_esc_sim() {
+        if !vcan() {
+            return;
+        }
+        let tmp = TempDir::new("caninj");
+        let af = hil_tests::repo().join("configs/airframes/hexa-du2015-pnpnpn.toml");
+        let f = tmp.path().join("inj.toml");
+        let text = format!(
+            "airframe = {af:?}\nduration_s = 4.0\nrate_hz = 250\n[initial]\naltitude_m = 1.0\n[observer]\nq_torque = 1.0\n\
+             [can]\niface = \"vcan0\"\nstatus_timeout_s = 0.3\ntelemetry_timeout_s = 1.0\ncommand_timeout_s = 2.0\n\
+             zero_hold_s = 0.5\nspinup_s = 0.5\n[can.esc_sim]\n"
+        );
+        std::fs::write(&f, text).expect("write scenario");
+        let id = run_id("caninj");
+        let dir = tmp.path().join("run");
+        let args = ["run", f.to_str().expect("utf8"), "--realtime", "--hang-ms", "1000", "--json", "--out"];
+        let args: Vec<&str> = args.into_iter().chain([dir.to_str().expect("utf8"), "--run-id", &id]).collect();
+        let child = Watched::spawn(bench(args), LIMIT).run(&id);
+        role_pid(&id, "fault-injector", Duration::from_secs(30));
+        std::thread::sleep(Duration::from_millis(1000));
+        for inj in [&["esc-thermal", "1", "--heat-w", "1000"][..], &["esc-stuck", "4"][..]] {
+            let args: Vec<&str> = ["inject", "--run", &id].into_iter().chain(inj.iter().copied()).collect();
+            let out = bench_output(&args, LIMIT);
+            assert!(out.status.success(), "{inj:?}: {}", text(&out.stderr));
+        }
+        let out = child.wait();
+        assert!(out.status.success(), "stdout {}\nstderr {}", text(&out.stdout), text(&out.stderr));
+        let a = streams(&dir.join("run.mcap"));
+        let tel = &a["/esc/telemetry"];
+        let col = |row: &Value, key: &str, i: usize| row[key][i].as_f64().expect("number");
+        let first = &tel.first().expect("telemetry").1;
+        let last = &tel.last().expect("telemetry").1;
+        // 1 kW into 20 J/K is 50 K/s; the others barely warm.
+        let rise = |i| col(last, "temperature_k", i) - col(first, "temperature_k", i);
+        assert!(rise(0) > 30.0, "rotor 1 +{} K", rise(0));
+        assert!(rise(1) < 10.0, "rotor 2 +{} K", rise(1));
+        // The last second: rotor 4's RPM frozen while rotor 1's, flying, moves.
+        let tail: Vec<&Value> = tel.iter().filter(|(t, _)| *t > 3_000_000_000).map(|(_, v)| v).collect();
+        assert!(tail.len() > 10, "{} rows", tail.len());
+        let distinct = |i| {
+            let mut v: Vec<i64> = tail.iter().map(|r| col(r, "rpm", i) as i64).collect();
+            v.sort_unstable();
+            v.dedup();
+            v.len()
+        };
+        assert_eq!(distinct(3), 1, "rotor 4 stuck");
+        assert!(distinct(0) > 3, "rotor 1 live");
+    }
 }

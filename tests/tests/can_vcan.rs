@@ -8,7 +8,7 @@
 use std::path::{Path, PathBuf};
 use std::time::{Duration, Instant};
 
-use bench_rig::can::dronecan::{DEFAULT_TRANSFER_TIMEOUT_NS, Message, RawCommand, Receiver, Transmitter};
+use bench_rig::can::dronecan::{DEFAULT_TRANSFER_TIMEOUT_NS, EscStatus, Message, RawCommand, Receiver, Transmitter};
 use bench_rig::can::io::{BusFrame, CanBus, CanIoError};
 use hil_harness::bus::{self, Backpressure, BusConfig, RoleNode, SubscriberOptions, WaitStrategy};
 use hil_harness::config::scenario::FaultKind;
@@ -60,10 +60,17 @@ struct Rig {
     seq: u64,
     /// RawCommands the bridge (node 100) sent, with their receive times.
     raw: Vec<(u64, Vec<i16>)>,
+    /// ESC Status frames on the bus, in order.
+    status: Vec<EscStatus>,
 }
 
 impl Rig {
     fn start(tag: &str, extra: &str) -> Rig {
+        Rig::start_with(tag, extra, &[])
+    }
+
+    /// With more esc-sim flags (start-up faults).
+    fn start_with(tag: &str, extra: &str, esc_args: &[&str]) -> Rig {
         let dir = std::env::temp_dir().join(format!("can-vcan-{tag}-{}", std::process::id()));
         let _ = std::fs::remove_dir_all(&dir);
         std::fs::create_dir_all(&dir).expect("dir");
@@ -79,7 +86,8 @@ impl Rig {
         let sniff = CanBus::open(IFACE, false).expect("sniffer");
         while sniff.recv().expect("drain").is_some() {}
         let sc_s = sc.to_str().expect("utf8");
-        let esc = Watched::spawn(bench(["esc-sim", "--scenario", sc_s, "--run", &id, "--clock", "lockstep"]), LIMIT);
+        let esc_args = ["esc-sim", "--scenario", sc_s, "--run", &id, "--clock", "lockstep"].iter().chain(esc_args);
+        let esc = Watched::spawn(bench(esc_args), LIMIT);
         let dir_s = dir.to_str().expect("utf8");
         let bridge = Watched::spawn(
             bench(["can-bridge", "--scenario", sc_s, "--run", &id, "--clock", "lockstep", "--out", dir_s]),
@@ -105,6 +113,7 @@ impl Rig {
             rx: Receiver::new(DEFAULT_TRANSFER_TIMEOUT_NS),
             seq: 0,
             raw: Vec::new(),
+            status: Vec::new(),
         }
     }
 
@@ -139,10 +148,12 @@ impl Rig {
         while let Some(r) = self.sniff.recv().expect("sniff") {
             if let BusFrame::Extended(f) = r.frame
                 && let Ok(Some(t)) = self.rx.push(&f, r.wall_ns)
-                && t.id.source_node == 100
-                && let Message::RawCommand(c) = t.message
             {
-                self.raw.push((r.wall_ns, c.cmd().to_vec()));
+                match t.message {
+                    Message::RawCommand(c) if t.id.source_node == 100 => self.raw.push((r.wall_ns, c.cmd().to_vec())),
+                    Message::EscStatus(s) => self.status.push(s),
+                    _ => {}
+                }
             }
         }
     }
@@ -415,5 +426,124 @@ mod vcan {
         }
         assert!(rig.raw.last().expect("raw").1.iter().all(|v| *v == 0), "disarmed commands stay zero");
         rig.finish();
+    }
+
+    /// The last `n` Status frames of ESC `esc` on the bus.
+    fn last_status(rig: &Rig, esc: u8, n: usize) -> Vec<EscStatus> {
+        let v: Vec<EscStatus> = rig.status.iter().filter(|s| s.esc_index == esc).copied().collect();
+        v[v.len().saturating_sub(n)..].to_vec()
+    }
+
+    /// esc-sim's model and its start-up faults, as the bus carries them: current, the shared
+    /// pack's sag, a wrong RPM (scaled by 0.5) and a stalled motor.
+    #[test]
+    fn esc_sim_reports_current_sag_and_start_up_telemetry_faults() {
+        if !vcan() {
+            return;
+        }
+        let mut rig = Rig::start_with("escmodel", "", &["--fault", "0=wrong:rpm_scale=0.5", "--fault", "1=stall"]);
+        fly(&mut rig, 0, 300, 3.0);
+        let [wrong, stalled, healthy] = [0, 1, 2].map(|e| *last_status(&rig, e, 1).last().expect("status"));
+        assert!(healthy.rpm > 1000, "{healthy:?}");
+        assert!((wrong.rpm - healthy.rpm / 2).abs() <= 2, "wrong ×0.5: {} vs {}", wrong.rpm, healthy.rpm);
+        assert_eq!(stalled.rpm, 0, "a stalled motor stops though commanded");
+        assert!(stalled.current > 2.0 * healthy.current, "stall current {} vs {}", stalled.current, healthy.current);
+        assert!(healthy.current > 0.5, "current above idle: {}", healthy.current);
+        // One pack for all: the same sagged voltage from every ESC.
+        assert!(healthy.voltage < 16.0 && healthy.voltage > 14.0, "{}", healthy.voltage);
+        assert_eq!(wrong.voltage, healthy.voltage);
+        rig.finish();
+    }
+
+    /// The new fault kinds through the run's fault commands (what the injector publishes for a
+    /// scenario `[[fault]]` or `bench inject`), each on its own rotor from cycle 101.
+    #[test]
+    fn live_thermal_runaway_stall_wrong_and_stuck_reach_esc_sim() {
+        if !vcan() {
+            return;
+        }
+        let mut rig = Rig::start("esclive", "");
+        fly(&mut rig, 0, 100, 3.0);
+        for kind in [
+            FaultKind::EscThermal { rotor: 1, heat_w: 2000.0 },
+            FaultKind::EscStall { rotor: 2, stalled: true },
+            FaultKind::EscWrong { rotor: 3, rpm_scale: 2.0, rpm_bias: 0.0, current_scale: 1.0, current_bias: 0.0 },
+            FaultKind::EscStuck { rotor: 4, stuck: true },
+        ] {
+            rig.faults.publish(&mut FaultCommand::from_kind(101, &kind)).expect("fault");
+        }
+        let before = [0, 1, 2, 3].map(|e| *last_status(&rig, e, 1).last().expect("status"));
+        // A new thrust, so that a stuck RPM shows.
+        fly(&mut rig, 100, 300, 4.0);
+        let after = [0, 1, 2, 3].map(|e| *last_status(&rig, e, 1).last().expect("status"));
+        // 2 kW into 20 J/K: 100 K/s for 0.3 s of lockstep time.
+        assert!(after[0].temperature > before[0].temperature + 15.0, "{} → {}", before[0].temperature, after[0].temperature);
+        assert!(after[0].rpm > before[0].rpm, "rotor 1 still follows the new command");
+        assert_eq!(after[1].rpm, 0, "rotor 2 stalled");
+        assert!((after[2].rpm - 2 * after[0].rpm).abs() <= 4, "rotor 3 reports ×2: {} vs {}", after[2].rpm, after[0].rpm);
+        let stuck = last_status(&rig, 3, 150);
+        assert!(stuck.iter().all(|s| *s == stuck[0]), "rotor 4 frozen: {:?} … {:?}", stuck[0], stuck[stuck.len() - 1]);
+        assert!(stuck[0].rpm < after[0].rpm - 100, "frozen near the old RPM: {} vs {}", stuck[0].rpm, after[0].rpm);
+        rig.finish();
+    }
+
+    /// `bench load-cell-sim` over a real pty pair: thrust = 6 · (rpm / 10000)² and torque
+    /// 0.016 · thrust from the RPM an esc-sim reports on the bus.
+    #[test]
+    fn load_cell_sim_prints_thrust_from_the_esc_rpm_over_a_pty() {
+        use bench_rig::can::loadcell::{LineParser, LoadCellConfig};
+        use serialport::SerialPort;
+        use std::io::Read;
+        if !vcan() {
+            return;
+        }
+        let (mut master, slave) = serialport::TTYPort::pair().expect("openpty");
+        let path = slave.name().expect("pty path");
+        let sniff = CanBus::open(IFACE, false).expect("sniffer");
+        while sniff.recv().expect("drain").is_some() {}
+        let esc = Watched::spawn(bench(["esc-sim", "--iface", IFACE, "--escs", "1", "--status-hz", "100"]), LIMIT);
+        let cell = Watched::spawn(bench(["load-cell-sim", "--iface", IFACE, "--port", &path, "--esc", "0"]), LIMIT);
+        let tx = CanBus::open(IFACE, false).expect("tx");
+        let mut t = Transmitter::new();
+        let mut rx = Receiver::new(DEFAULT_TRANSFER_TIMEOUT_NS);
+        let mut parser = LineParser::new(LoadCellConfig::new(path.clone()));
+        let mut buf = [0u8; 4096];
+        let mut rpm = 0;
+        let start = Instant::now();
+        // Half scale for 2 s from node 10, as a bridge would at 100 Hz.
+        while start.elapsed() < Duration::from_secs(2) {
+            let cmd = Message::RawCommand(RawCommand::new(&[4096]).expect("cmd"));
+            for f in t.encode(&cmd, 0, 10).expect("encode").frames() {
+                tx.send(&f).expect("send");
+            }
+            std::thread::sleep(Duration::from_millis(10));
+            while let Some(r) = sniff.recv().expect("sniff") {
+                if let BusFrame::Extended(f) = r.frame
+                    && let Ok(Some(m)) = rx.push(&f, r.wall_ns)
+                    && let Message::EscStatus(s) = m.message
+                {
+                    rpm = s.rpm;
+                }
+            }
+            let n = master.bytes_to_read().expect("pty") as usize;
+            if n > 0 {
+                let n = master.read(&mut buf[..n.min(buf.len())]).expect("read pty");
+                parser.push(&buf[..n], 0);
+            }
+        }
+        let s = parser.latest().expect("load-cell lines on the pty");
+        assert!(rpm > 4000, "esc-sim spins: {rpm}");
+        let want = 6.0 * (f64::from(rpm) / 10_000.0).powi(2);
+        assert!((s.thrust_n - want).abs() < 0.05 * want, "thrust {} for {rpm} rpm, want {want}", s.thrust_n);
+        let q = s.torque_nm.expect("torque column");
+        assert!((q - 0.016 * s.thrust_n).abs() < 1e-3, "torque {q}");
+        // Far fewer than 80 a second would be no load cell to speak of (no tight timing claim).
+        assert!(parser.good_lines() > 40, "{} lines in 2 s", parser.good_lines());
+        assert_eq!(parser.bad_lines(), 0, "{:?}", parser.first_error());
+        for w in [cell, esc] {
+            w.signal("-TERM");
+            w.wait();
+        }
+        drop(slave);
     }
 }

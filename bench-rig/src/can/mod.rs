@@ -1,5 +1,6 @@
 //! The bench's CAN side: the DroneCAN codec, SocketCAN I/O, the `can-bridge` role with its
-//! safety interlocks, the virtual ESCs of `esc-sim`, and `bench can decode`.
+//! safety interlocks, the virtual ESCs of `esc-sim`, and `bench can decode`; the thrust stand's load cell
+//! (`loadcell`) and its simulator `bench load-cell-sim`.
 
 pub mod bridge;
 pub mod decode;
@@ -7,3 +8,5 @@ pub mod dronecan;
 pub mod esc_sim;
 pub mod interlock;
 pub mod io;
+pub mod loadcell;
+pub mod loadcell_sim;

@@ -58,6 +58,9 @@ pub enum Command {
     CanBridge(crate::can::bridge::CanBridgeArgs),
     /// Virtual DroneCAN ESCs on a CAN interface (started by `bench run` for `[can.esc_sim]`).
     EscSim(crate::can::esc_sim::EscSimArgs),
+    /// A thrust stand's load cell for a virtual ESC: thrust and torque from the ESC's RPM on
+    /// the bus, printed as `t_ms,thrust_n,torque_nm` lines to a serial port (or pty).
+    LoadCellSim(crate::can::loadcell_sim::LoadCellSimArgs),
     /// Serve a running bench to the Foxglove app over WebSocket (live plots, 3D, fault
     /// injection); `bench run --foxglove` starts it with the run.
     Foxglove(crate::live::foxglove::FoxgloveArgs),
@@ -165,6 +168,7 @@ fn dispatch(cli: Cli) -> Result<ExitCode, CliError> {
         Command::Threshold(args) => threshold::run(&args),
         Command::CanBridge(args) => Ok(crate::can::bridge::can_bridge(&args)?),
         Command::EscSim(args) => Ok(crate::can::esc_sim::esc_sim(&args)?),
+        Command::LoadCellSim(args) => Ok(crate::can::loadcell_sim::load_cell_sim(&args)?),
         Command::Foxglove(args) => crate::live::foxglove::run(&args),
     }
 }

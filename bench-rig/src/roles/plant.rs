@@ -97,7 +97,11 @@ impl EscPorts {
         self.seq += 1;
         let mut f = sim_plant::allocation::Thrusts::zeros();
         for i in 0..n {
-            // An offline ESC gives no thrust: the bench assumes the worst.
+            // An offline ESC gives no thrust: the bench assumes the worst. An online one is
+            // believed: the airframe flies on the reported RPM, so a wrong ESC (esc_wrong) flies
+            // its scaled thrust (bounded by [0, K]), a stuck one a frozen thrust, a stalled one
+            // none. No cross-check here: catching lying telemetry is the monitor's and the
+            // esc-test cut-offs' job, and these faults exist to show what they do.
             if last.online & (1 << i) != 0 {
                 f[i] = can.thrust_from_rpm(i, last.rpm[i], s.airframe.rotors[i].max_thrust_n);
             }
