@@ -746,8 +746,8 @@ mod tests {
         let mut m = Motor::new(0, 20, 10_000.0, &p);
         m.command = 1.0;
         let i = p.idle_current_a + p.full_current_a;
-        // Five thermal time constants (R·C = 40 s), in steps of 10 ms.
-        for _ in 0..20_000 {
+        // Ten thermal time constants (R·C = 40 s), in steps of 10 ms.
+        for _ in 0..40_000 {
             m.step(0.01, &p);
         }
         let want = p.ambient_k + p.loss_resistance_ohm * i * i * p.thermal_resistance_k_per_w;

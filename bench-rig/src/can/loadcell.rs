@@ -271,6 +271,12 @@ pub struct LoadCell {
     buf: Vec<u8>,
 }
 
+impl std::fmt::Debug for LoadCell {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("LoadCell").field("port", &self.parser.cfg.port).field("parser", &self.parser).finish()
+    }
+}
+
 impl LoadCell {
     /// Opens `cfg.port` at `cfg.baud`, 8N1, after checking the table.
     pub fn open(cfg: &LoadCellConfig) -> Result<LoadCell, LoadCellError> {
