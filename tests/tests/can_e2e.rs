@@ -246,12 +246,12 @@ mod vcan {
         let tmp = TempDir::new("caninj");
         let af = hil_tests::repo().join("configs/airframes/hexa-du2015-pnpnpn.toml");
         let f = tmp.path().join("inj.toml");
-        let text = format!(
+        let toml = format!(
             "airframe = {af:?}\nduration_s = 4.0\nrate_hz = 250\n[initial]\naltitude_m = 1.0\n[observer]\nq_torque = 1.0\n\
              [can]\niface = \"vcan0\"\nstatus_timeout_s = 0.3\ntelemetry_timeout_s = 1.0\ncommand_timeout_s = 2.0\n\
              zero_hold_s = 0.5\nspinup_s = 0.5\n[can.esc_sim]\n"
         );
-        std::fs::write(&f, text).expect("write scenario");
+        std::fs::write(&f, toml).expect("write scenario");
         let id = run_id("caninj");
         let dir = tmp.path().join("run");
         let args = ["run", f.to_str().expect("utf8"), "--realtime", "--hang-ms", "1000", "--json", "--out"];

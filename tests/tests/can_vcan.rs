@@ -86,7 +86,7 @@ impl Rig {
         let sniff = CanBus::open(IFACE, false).expect("sniffer");
         while sniff.recv().expect("drain").is_some() {}
         let sc_s = sc.to_str().expect("utf8");
-        let esc_args = ["esc-sim", "--scenario", sc_s, "--run", &id, "--clock", "lockstep"].iter().chain(esc_args);
+        let esc_args = ["esc-sim", "--scenario", sc_s, "--run", &id, "--clock", "lockstep"].into_iter().chain(esc_args.iter().copied());
         let esc = Watched::spawn(bench(esc_args), LIMIT);
         let dir_s = dir.to_str().expect("utf8");
         let bridge = Watched::spawn(
@@ -527,7 +527,7 @@ mod vcan {
             }
             let n = master.bytes_to_read().expect("pty") as usize;
             if n > 0 {
-                let n = master.read(&mut buf[..n.min(buf.len())]).expect("read pty");
+                let n = master.read(&mut buf[..n.min(4096)]).expect("read pty");
                 parser.push(&buf[..n], 0);
             }
         }
