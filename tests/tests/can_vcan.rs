@@ -86,7 +86,9 @@ impl Rig {
         let sniff = CanBus::open(IFACE, false).expect("sniffer");
         while sniff.recv().expect("drain").is_some() {}
         let sc_s = sc.to_str().expect("utf8");
-        let esc_args = ["esc-sim", "--scenario", sc_s, "--run", &id, "--clock", "lockstep"].into_iter().chain(esc_args.iter().copied());
+        let esc_args = ["esc-sim", "--scenario", sc_s, "--run", &id, "--clock", "lockstep"]
+            .into_iter()
+            .chain(esc_args.iter().copied());
         let esc = Watched::spawn(bench(esc_args), LIMIT);
         let dir_s = dir.to_str().expect("utf8");
         let bridge = Watched::spawn(
@@ -477,10 +479,20 @@ mod vcan {
         fly(&mut rig, 100, 300, 4.0);
         let after = [0, 1, 2, 3].map(|e| *last_status(&rig, e, 1).last().expect("status"));
         // 2 kW into 20 J/K: 100 K/s for 0.3 s of lockstep time.
-        assert!(after[0].temperature > before[0].temperature + 15.0, "{} → {}", before[0].temperature, after[0].temperature);
+        assert!(
+            after[0].temperature > before[0].temperature + 15.0,
+            "{} → {}",
+            before[0].temperature,
+            after[0].temperature
+        );
         assert!(after[0].rpm > before[0].rpm, "rotor 1 still follows the new command");
         assert_eq!(after[1].rpm, 0, "rotor 2 stalled");
-        assert!((after[2].rpm - 2 * after[0].rpm).abs() <= 4, "rotor 3 reports ×2: {} vs {}", after[2].rpm, after[0].rpm);
+        assert!(
+            (after[2].rpm - 2 * after[0].rpm).abs() <= 4,
+            "rotor 3 reports ×2: {} vs {}",
+            after[2].rpm,
+            after[0].rpm
+        );
         let stuck = last_status(&rig, 3, 150);
         assert!(stuck.iter().all(|s| *s == stuck[0]), "rotor 4 frozen: {:?} … {:?}", stuck[0], stuck[stuck.len() - 1]);
         assert!(stuck[0].rpm < after[0].rpm - 100, "frozen near the old RPM: {} vs {}", stuck[0].rpm, after[0].rpm);

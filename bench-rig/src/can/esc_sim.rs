@@ -35,7 +35,8 @@ pub struct WrongTelemetry {
 }
 
 impl WrongTelemetry {
-    pub const TRUE: WrongTelemetry = WrongTelemetry { rpm_scale: 1.0, rpm_bias: 0.0, current_scale: 1.0, current_bias: 0.0 };
+    pub const TRUE: WrongTelemetry =
+        WrongTelemetry { rpm_scale: 1.0, rpm_bias: 0.0, current_scale: 1.0, current_bias: 0.0 };
 }
 
 /// A fault of one virtual ESC.
@@ -808,7 +809,12 @@ mod tests {
             m.step(0.01, &p);
         }
         let truth = m.status(16.0);
-        m.apply(EscFault::Wrong(WrongTelemetry { rpm_scale: 0.8, rpm_bias: 100.0, current_scale: 2.0, current_bias: 1.0 }));
+        m.apply(EscFault::Wrong(WrongTelemetry {
+            rpm_scale: 0.8,
+            rpm_bias: 100.0,
+            current_scale: 2.0,
+            current_bias: 1.0,
+        }));
         let w = m.status(16.0);
         assert_eq!(w.rpm, (f64::from(truth.rpm) * 0.8 + 100.0).round() as i32);
         assert!((w.current - (truth.current * 2.0 + 1.0)).abs() < 1e-4);

@@ -236,7 +236,8 @@ impl LineParser {
     pub fn parse(&self, text: &str) -> Result<(Option<f64>, f64, Option<f64>), String> {
         let fields: Vec<&str> = text.split(self.cfg.separator).map(str::trim).collect();
         let get = |col: usize, what: &str| -> Result<f64, String> {
-            let f = fields.get(col).ok_or_else(|| format!("no column {col} ({what}); the line has {}", fields.len()))?;
+            let f =
+                fields.get(col).ok_or_else(|| format!("no column {col} ({what}); the line has {}", fields.len()))?;
             f.parse::<f64>()
                 .ok()
                 .filter(|v| v.is_finite())
@@ -245,7 +246,8 @@ impl LineParser {
         let c = &self.cfg;
         let t = c.time_column.map(|col| get(col, "time")).transpose()?.map(|v| v * c.time_unit_s);
         let thrust = get(c.thrust_column, "thrust")? * c.thrust_scale + c.thrust_offset;
-        let torque = c.torque_column.map(|col| get(col, "torque")).transpose()?.map(|v| v * c.torque_scale + c.torque_offset);
+        let torque =
+            c.torque_column.map(|col| get(col, "torque")).transpose()?.map(|v| v * c.torque_scale + c.torque_offset);
         Ok((t, thrust, torque))
     }
 
@@ -281,9 +283,10 @@ impl LoadCell {
     /// Opens `cfg.port` at `cfg.baud`, 8N1, after checking the table.
     pub fn open(cfg: &LoadCellConfig) -> Result<LoadCell, LoadCellError> {
         cfg.validate().map_err(|(f, m)| LoadCellError::Config(f, m))?;
-        let port = serialport::new(&cfg.port, cfg.baud).timeout(Duration::ZERO).open().map_err(|source| {
-            LoadCellError::Open { port: cfg.port.clone(), baud: cfg.baud, source }
-        })?;
+        let port = serialport::new(&cfg.port, cfg.baud)
+            .timeout(Duration::ZERO)
+            .open()
+            .map_err(|source| LoadCellError::Open { port: cfg.port.clone(), baud: cfg.baud, source })?;
         Ok(LoadCell { port, parser: LineParser::new(cfg.clone()), buf: vec![0; 4096] })
     }
 

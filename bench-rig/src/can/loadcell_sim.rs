@@ -146,7 +146,10 @@ mod tests {
 
     #[test]
     fn lines_follow_the_curve_and_read_back() {
-        let m = StandModel { rpm_to_thrust: Curve::sampled(10_000.0, 21, |r| 6.0 * (r / 1e4).powi(2)), torque_per_thrust_m: 0.016 };
+        let m = StandModel {
+            rpm_to_thrust: Curve::sampled(10_000.0, 21, |r| 6.0 * (r / 1e4).powi(2)),
+            torque_per_thrust_m: 0.016,
+        };
         let (t, q) = m.at(5000.0);
         assert!((t - 1.5).abs() < 0.02 && (q - 0.016 * t).abs() < 1e-12, "{t} {q}");
         let mut p = LineParser::new(LoadCellConfig::new("x"));

@@ -294,7 +294,9 @@ pub fn describe_fault(f: &FaultCommand) -> String {
         fault_kind::ESC_WRONG => {
             format!("rotor {} ESC telemetry wrong: RPM ×{} {:+}, current ×{} {:+} A", f.index, v[0], v[1], v[2], v[3])
         }
-        fault_kind::ESC_STUCK => format!("rotor {} ESC telemetry {}", f.index, if v[0] != 0.0 { "stuck" } else { "live" }),
+        fault_kind::ESC_STUCK => {
+            format!("rotor {} ESC telemetry {}", f.index, if v[0] != 0.0 { "stuck" } else { "live" })
+        }
         k => format!("unknown fault kind {k}"),
     }
 }

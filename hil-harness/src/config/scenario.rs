@@ -310,7 +310,8 @@ pub enum FaultKind {
     #[serde(rename = "esc_noise")]
     EscNoise { rotor: usize, rpm_sigma: f64 },
     /// HIL: a heat source of `heat_w` W inside the ESC of `rotor` (thermal runaway: with the
-    /// default 20 J/K, 60 W climbs 3 K/s); 0 ends it. esc-sim only, like `esc_noise`.
+    /// default 20 J/K, 60 W climbs 3 K/s); 0 ends it. Like every `esc_*` fault, only virtual
+    /// ESCs (`bench esc-sim`) act on it; a pure simulation (`bench sim`) ignores it.
     #[serde(rename = "esc_thermal")]
     EscThermal {
         rotor: usize,
@@ -318,7 +319,7 @@ pub enum FaultKind {
         heat_w: f64,
     },
     /// HIL: the motor of `rotor` stalls (stops though commanded, the current jumps);
-    /// `stalled = false` frees it. esc-sim only.
+    /// `stalled = false` frees it. esc-sim only; `bench sim` ignores it.
     #[serde(rename = "esc_stall")]
     EscStall {
         rotor: usize,
@@ -326,7 +327,8 @@ pub enum FaultKind {
         stalled: bool,
     },
     /// HIL: the ESC of `rotor` stays online but reports RPM · rpm_scale + rpm_bias and
-    /// current · current_scale + current_bias (1, 0, 1, 0 ends it). esc-sim only.
+    /// current · current_scale + current_bias (1, 0, 1, 0 ends it). esc-sim only; `bench sim`
+    /// ignores it.
     #[serde(rename = "esc_wrong")]
     EscWrong {
         rotor: usize,
@@ -340,7 +342,7 @@ pub enum FaultKind {
         current_bias: f64,
     },
     /// HIL: the telemetry of `rotor`'s ESC freezes at its last Status (`stuck = false`
-    /// thaws it). esc-sim only.
+    /// thaws it). esc-sim only; `bench sim` ignores it.
     #[serde(rename = "esc_stuck")]
     EscStuck {
         rotor: usize,
@@ -896,6 +898,35 @@ mode = "M2"
         assert_eq!(s.cycle_at(1.0), 1000);
         assert_eq!(s.faults[0].kind, FaultKind::Rotor { rotor: 2, efficiency: 0.0 });
         assert_eq!(s.initial.altitude_m, 1.0);
+    }
+
+    #[test]
+    fn esc_faults_parse_with_defaults_and_need_a_can_table() {
+        let faults = "[[fault]]\nat_s = 1.0\nkind = \"esc_wrong\"\nrotor = 3\nrpm_scale = 0.8\n\
+                      [[fault]]\nat_s = 1.0\nkind = \"esc_thermal\"\nrotor = 1\n\
+                      [[fault]]\nat_s = 1.0\nkind = \"esc_stuck\"\nrotor = 2\nstuck = false\n";
+        let s = parse(&format!("{OK}\n{faults}[can]\niface = \"vcan0\"\n[can.esc_sim]\npack_voltage_v = 25.2\n"))
+            .expect("valid");
+        let kinds: Vec<FaultKind> = s.faults.iter().map(|f| f.kind).collect();
+        assert!(kinds.contains(&FaultKind::EscWrong {
+            rotor: 3,
+            rpm_scale: 0.8,
+            rpm_bias: 0.0,
+            current_scale: 1.0,
+            current_bias: 0.0
+        }));
+        assert!(kinds.contains(&FaultKind::EscThermal { rotor: 1, heat_w: 60.0 }));
+        assert!(kinds.contains(&FaultKind::EscStuck { rotor: 2, stuck: false }));
+        assert_eq!(s.can.and_then(|c| c.esc_sim).map(|p| p.pack_voltage_v), Some(25.2));
+        let e = parse(&format!("{OK}\n{faults}")).expect_err("no [can]").to_string();
+        assert!(e.contains("fault[1].kind") && e.contains("[can]"), "{e}");
+        let bad = faults.replace("rpm_scale = 0.8", "rpm_scale = 1e9");
+        let e = parse(&format!("{OK}\n{bad}[can]\niface = \"vcan0\"\n")).expect_err("huge").to_string();
+        assert!(e.contains("rpm_scale"), "{e}");
+        let e = parse(&format!("{OK}\n[can]\niface = \"vcan0\"\n[can.esc_sim]\nambient_k = -3\n"))
+            .expect_err("ambient")
+            .to_string();
+        assert!(e.contains("can.esc_sim.ambient_k"), "{e}");
     }
 
     #[test]

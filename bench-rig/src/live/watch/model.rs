@@ -442,11 +442,15 @@ pub fn describe(kind: &FaultKind) -> String {
         }
         FaultKind::EscNoise { rotor, rpm_sigma } => format!("esc {rotor} rpm noise σ {rpm_sigma}"),
         FaultKind::EscThermal { rotor, heat_w } => format!("esc {rotor} thermal runaway +{heat_w} W"),
-        FaultKind::EscStall { rotor, stalled } => format!("esc {rotor} {}", if stalled { "stalled" } else { "unstalled" }),
+        FaultKind::EscStall { rotor, stalled } => {
+            format!("esc {rotor} {}", if stalled { "stalled" } else { "unstalled" })
+        }
         FaultKind::EscWrong { rotor, rpm_scale, rpm_bias, current_scale, current_bias } => {
             format!("esc {rotor} wrong rpm ×{rpm_scale}{rpm_bias:+} current ×{current_scale}{current_bias:+}")
         }
-        FaultKind::EscStuck { rotor, stuck } => format!("esc {rotor} telemetry {}", if stuck { "stuck" } else { "live" }),
+        FaultKind::EscStuck { rotor, stuck } => {
+            format!("esc {rotor} telemetry {}", if stuck { "stuck" } else { "live" })
+        }
         FaultKind::Disturbance { force_n, torque_nm } => {
             format!("wrench F {} N τ {} N·m", v3(&force_n), v3(&torque_nm))
         }
