@@ -116,7 +116,7 @@ impl LoadCellConfig {
                 return e(f, format!("must be finite, got {v}"));
             }
         }
-        if !(self.time_unit_s > 0.0) {
+        if self.time_unit_s <= 0.0 {
             return e("time_unit_s", format!("must be > 0, got {}", self.time_unit_s));
         }
         let cols = [Some(self.thrust_column), self.time_column, self.torque_column];
