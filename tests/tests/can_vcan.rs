@@ -552,9 +552,11 @@ mod vcan {
         // Far fewer than 80 a second would be no load cell to speak of (no tight timing claim).
         assert!(parser.good_lines() > 40, "{} lines in 2 s", parser.good_lines());
         assert_eq!(parser.bad_lines(), 0, "{:?}", parser.first_error());
+        // SIGTERM ends both cleanly (exit 0), and Watched checks their groups are gone.
         for w in [cell, esc] {
             w.signal("-TERM");
-            w.wait();
+            let out = w.wait();
+            assert!(out.status.success(), "{:?}: {}", out.status, String::from_utf8_lossy(&out.stderr));
         }
         drop(slave);
     }

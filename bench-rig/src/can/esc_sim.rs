@@ -391,7 +391,11 @@ fn set_up(args: &EscSimArgs) -> anyhow::Result<Escs> {
             control.announce_ready()?;
             Some(RunLink { faults, commands, control, _node: node })
         }
-        None => None,
+        None => {
+            // Stand-alone (a bench test): SIGTERM/SIGINT end the loop, exit 0.
+            bus::stop_on_signals().context("esc-sim: signal handlers")?;
+            None
+        }
     };
     tracing::info!(iface, escs = motors.len(), ?clock, "esc-sim up");
     Ok(Escs::new(scenario, bus_can, link, motors, Params { max_rpm, model: sim, status_hz, clock, dt_s }))

@@ -98,10 +98,11 @@ pub fn format_line(t_ms: u64, thrust_n: f64, torque_nm: f64) -> String {
 }
 
 pub fn load_cell_sim(a: &LoadCellSimArgs) -> anyhow::Result<ExitCode> {
-    // Supervised like a role: its parent's death ends it. It holds no shared memory, so
-    // SIGTERM's default end leaves nothing behind.
+    // Supervised like a role: its parent's death sends SIGTERM, which (like SIGINT) ends the
+    // loop with exit 0. It holds no shared memory.
     rustix::process::set_parent_process_death_signal(Some(rustix::process::Signal::TERM))
         .context("load-cell-sim: PR_SET_PDEATHSIG")?;
+    bus::stop_on_signals().context("load-cell-sim: signal handlers")?;
     if !(a.rate_hz.is_finite() && a.rate_hz > 0.0 && a.rate_hz <= 10_000.0) {
         bail!("load-cell-sim: --rate-hz must be in (0, 10000], got {}", a.rate_hz);
     }
@@ -118,7 +119,7 @@ pub fn load_cell_sim(a: &LoadCellSimArgs) -> anyhow::Result<ExitCode> {
     let mut rpm = 0.0;
     port.write_all(b"t_ms,thrust_n,torque_nm\n").context("load-cell-sim: write")?;
     tracing::info!(iface = a.iface, port = a.port, esc = a.esc, "load-cell-sim up");
-    loop {
+    while !bus::stop_requested() {
         while let Some(r) = can.recv()? {
             if let BusFrame::Extended(f) = r.frame
                 && let Ok(Some(t)) = rx.push(&f, r.wall_ns)
@@ -137,6 +138,8 @@ pub fn load_cell_sim(a: &LoadCellSimArgs) -> anyhow::Result<ExitCode> {
         }
         can.wait_readable(Duration::from_nanos(next.saturating_sub(bus::monotonic_ns())))?;
     }
+    tracing::info!("load-cell-sim stopped");
+    Ok(ExitCode::SUCCESS)
 }
 
 #[cfg(test)]

@@ -40,19 +40,26 @@ pub fn request_stop() {
 }
 
 pub(super) fn install_stop_handler(role: Role, node: &Node<Ipc>) -> Result<(), NodeError> {
-    static INSTALLED: OnceLock<Result<(), std::io::ErrorKind>> = OnceLock::new();
     // iceoryx2 installs its handler on the first termination check and would then replace
     // ours, so make that happen first; ours chains to it.
     if let Err(NodeWaitFailure::TerminationRequest) = node.wait(Duration::ZERO) {
         request_stop();
     }
+    stop_on_signals().map_err(|source| NodeError::Signal { role, source })
+}
+
+/// SIGINT and SIGTERM set [`stop_requested`] instead of ending the process: for a process
+/// with no node (`bench load-cell-sim`, a stand-alone esc-sim) that still ends cleanly.
+/// Installed once per process.
+pub fn stop_on_signals() -> std::io::Result<()> {
+    static INSTALLED: OnceLock<Result<(), std::io::ErrorKind>> = OnceLock::new();
     let result = INSTALLED.get_or_init(|| {
         for sig in [signal_hook::consts::SIGINT, signal_hook::consts::SIGTERM] {
             signal_hook::flag::register(sig, Arc::clone(&STOP)).map_err(|e| e.kind())?;
         }
         Ok(())
     });
-    result.map_err(|kind| NodeError::Signal { role, source: kind.into() })
+    result.map_err(std::io::Error::from)
 }
 
 /// Ready/start/stop messages of a run; every role and the orchestrator hold one.

@@ -62,7 +62,7 @@ pub use cleanup::{
     run_files, sweep_dead_runs,
 };
 pub use config::{BusConfig, ConfigError, DEFAULT_ROOT, MAX_ROOT_PLUS_PREFIX, MAX_RUN_ID_LEN, RUN_ID_ENV};
-pub use control::{ControlChannel, HandshakeError, request_stop, stop_requested};
+pub use control::{ControlChannel, HandshakeError, request_stop, stop_on_signals, stop_requested};
 pub use live::{LIVE_BUFFER, LIVE_MAX_SUBSCRIBERS, LivePublisher, LiveSubscriber};
 pub use ports::{
     Backpressure, NodeError, PortError, PublishError, RecvError, RoleNode, SERVICE_MAX_BUFFER, SERVICE_MAX_NODES,
