@@ -384,14 +384,19 @@ impl FaultKind {
     /// Faults only virtual ESCs (`bench esc-sim`) act on: they need a `[can]` table, and a
     /// pure simulation (`bench sim`) ignores them.
     pub fn acts_on_escs(&self) -> bool {
-        matches!(
-            self,
-            FaultKind::EscNoise { .. }
-                | FaultKind::EscThermal { .. }
-                | FaultKind::EscStall { .. }
-                | FaultKind::EscWrong { .. }
-                | FaultKind::EscStuck { .. }
-        )
+        self.esc_kind().is_some()
+    }
+
+    /// The scenario `kind` of an ESC fault, as the file spells it.
+    pub fn esc_kind(&self) -> Option<&'static str> {
+        match self {
+            FaultKind::EscNoise { .. } => Some("esc_noise"),
+            FaultKind::EscThermal { .. } => Some("esc_thermal"),
+            FaultKind::EscStall { .. } => Some("esc_stall"),
+            FaultKind::EscWrong { .. } => Some("esc_wrong"),
+            FaultKind::EscStuck { .. } => Some("esc_stuck"),
+            _ => None,
+        }
     }
 }
 
@@ -709,9 +714,9 @@ impl Scenario {
             }
             validate_fault(&f.kind, self.airframe.n_rotors())
                 .map_err(|(k, msg)| self.invalid(&format!("{field}.{k}"), msg))?;
-            if f.kind.acts_on_escs() && self.can.is_none() {
+            if let (Some(kind), None) = (f.kind.esc_kind(), &self.can) {
                 return Err(
-                    self.invalid(&format!("{field}.kind"), "esc_* faults act on the ESCs: they need a [can] table")
+                    self.invalid(&format!("{field}.kind"), format!("{kind} acts on the ESCs: it needs a [can] table"))
                 );
             }
         }
