@@ -326,8 +326,9 @@ fn the_run_engine_survives_the_failure_matrix() {
     let out = w.wait();
     assert_eq!(out.status.code(), Some(130), "{}", String::from_utf8_lossy(&out.stderr));
     assert_eq!(summary(&term)["complete"], false);
+    let ok = gone(pid);
     let files: Vec<_> = (0..6).flat_map(|i| run_files(&format!("c{pid}x{i}"))).collect();
-    assert!(gone(pid), "left: {:?} {files:?}", processes_mentioning(&dir));
+    assert!(ok, "left: {:?} {files:?}", processes_mentioning(&dir));
 
     // SIGSTOP then SIGCONT: a pause, and the campaign ends as usual.
     let stop = d.path().join("stop");
