@@ -124,6 +124,11 @@ fn three_shards_merge_into_the_outputs_of_one_run_byte_for_byte() {
         let (x, y) = (std::fs::read(whole.join(f)).expect(f), std::fs::read(merged.join(f)).expect(f));
         assert!(x == y, "{f}: the merge differs from the unsharded run");
     }
+    // A lost shard fails the merge (a CI job must not pass on two of three).
+    let part = d.path().join("part");
+    let out = bench_output(&["campaign", "merge", s(&dirs[0]), s(&dirs[1]), "--out", s(&part)], LIMIT);
+    assert_eq!(out.status.code(), Some(1));
+    assert!(String::from_utf8_lossy(&out.stderr).contains("16 of 24 cases (shards 1/3, 2/3)"));
     // A shard given twice is refused, not counted twice.
     let out = bench_output(&["campaign", "merge", s(&dirs[0]), s(&dirs[0]), "--out", s(&d.path().join("m2"))], LIMIT);
     assert_eq!(out.status.code(), Some(2));
@@ -313,9 +318,11 @@ fn the_run_engine_survives_the_failure_matrix() {
         processes_mentioning(&dir),
         (0..6).map(|i| run_files(&format!("c{pid}x{i}"))).collect::<Vec<_>>()
     );
-    let out = bench_output(&["campaign", s(&c), "--engine", "run", "--resume", s(&k9)], LIMIT);
-    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    // The engine comes from the folder.
+    let out = bench_output(&["campaign", s(&c), "--jobs", "1", "--resume", s(&k9)], LIMIT);
+    assert!(out.status.success(), "{}\n{}", String::from_utf8_lossy(&out.stdout), String::from_utf8_lossy(&out.stderr));
     assert_eq!(summary(&k9)["cases_done"], 6);
+    assert_eq!(summary(&k9)["engine"], "run");
 
     // SIGTERM: as Ctrl-C, the run in flight stopped, the outputs written, exit 130.
     let term = d.path().join("term");

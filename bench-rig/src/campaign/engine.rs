@@ -5,7 +5,6 @@
 use std::path::Path;
 use std::process::{Command, Stdio};
 use std::sync::atomic::{AtomicBool, Ordering};
-use std::sync::{Arc, Mutex};
 
 use anyhow::Context;
 use rayon::prelude::*;
@@ -65,34 +64,20 @@ struct LatencyIn {
     p99_us: Option<f64>,
 }
 
-/// The child processes in flight, to pass a Ctrl-C on.
-#[derive(Debug, Default)]
-pub struct Children(Mutex<Vec<u32>>);
-
-impl Children {
-    /// SIGINT to every bench run in flight: each stops its roles and exits 130.
-    pub fn interrupt(&self) {
-        for &pid in self.0.lock().unwrap_or_else(|e| e.into_inner()).iter() {
-            if let Some(p) = rustix::process::Pid::from_raw(pid as i32) {
-                let _ = rustix::process::kill_process(p, rustix::process::Signal::INT);
-            }
-        }
-    }
-}
-
 /// The run id of a case's `bench run`: the campaign's pid and the case index, so that two
 /// campaigns never share one and a test can find every run's files.
 pub fn run_id(case: &Case) -> String {
     format!("c{}x{}", std::process::id(), case.index)
 }
 
-/// One case as a real `bench run --lockstep`, its roles on `cpu`.
+/// One case as a real `bench run --lockstep`, its roles on `cpu`. `None`: the case was cut
+/// short by a stop, and `--resume` flies it again.
 fn run_case(
     c: &Campaign,
     case: &Case,
     dir: &Path,
     cpu: usize,
-    children: &Children,
+    cancel: &AtomicBool,
 ) -> anyhow::Result<Option<CaseResult>> {
     let scenario = write_case(c, case, dir)?;
     let case_dir = scenario.parent().context("case dir")?.to_path_buf();
@@ -106,23 +91,21 @@ fn run_case(
         .stdin(Stdio::null())
         .stdout(Stdio::null())
         .stderr(log);
-    // Its own process group: a Ctrl-C in the terminal reaches the campaign, which passes it
-    // on, and never a run twice. The run dies with the campaign (PR_SET_PDEATHSIG, SIGTERM:
-    // it stops its roles), as roles die with their orchestrator.
+    // Its own process group: a Ctrl-C in the terminal reaches only the campaign, which starts
+    // no new case and lets the ones in flight finish (a lockstep case takes about a second).
+    // The run dies with the campaign (PR_SET_PDEATHSIG, SIGTERM: it stops its roles), as
+    // roles die with their orchestrator.
     use std::os::unix::process::CommandExt;
     cmd.process_group(0).env(crate::roles::PARENT_PID_ENV, std::process::id().to_string());
-    let mut child = cmd.spawn().context("cannot start bench run")?;
-    let pid = child.id();
-    children.0.lock().unwrap_or_else(|e| e.into_inner()).push(pid);
-    let status = child.wait();
-    children.0.lock().unwrap_or_else(|e| e.into_inner()).retain(|&p| p != pid);
-    let status = status.context("waiting for bench run")?;
+    let status = cmd.spawn().context("cannot start bench run")?.wait().context("waiting for bench run")?;
+    let stopped = || cancel.load(Ordering::SeqCst);
     if status.code() == Some(130) {
         return Ok(None);
     }
     let path = case_dir.join("summary.json");
     let text = match std::fs::read_to_string(&path) {
         Ok(t) => t,
+        Err(_) if stopped() => return Ok(None),
         Err(e) => {
             let why = format!(
                 "bench run exited with {status} and wrote no summary ({e}); see {}/bench.log",
@@ -133,14 +116,19 @@ fn run_case(
     };
     let r: RunSummaryIn = serde_json::from_str(&text).with_context(|| format!("reading {}", path.display()))?;
     if r.ended != "completed" {
+        if stopped() {
+            return Ok(None);
+        }
         return Ok(Some(CaseResult::error(c, case, format!("the run ended early: {}", r.ended))));
     }
-    Ok(Some(CaseResult::judge(
-        c,
-        case,
-        &r.summary,
-        Some((r.latency.p50_us.unwrap_or(f64::NAN), r.latency.p99_us.unwrap_or(f64::NAN))),
-    )))
+    // Every cycle summarised, or the result is not the case's.
+    let want = c.scenario(case, dir)?.cycles();
+    if r.summary.cycles != want {
+        let why = format!("the run summarised {} of its {want} cycles; see {}", r.summary.cycles, case_dir.display());
+        return Ok(Some(CaseResult::error(c, case, why)));
+    }
+    let latency = (r.latency.p50_us.unwrap_or(f64::NAN), r.latency.p99_us.unwrap_or(f64::NAN));
+    Ok(Some(CaseResult::judge(c, case, &r.summary, Some(latency))))
 }
 
 pub fn run_run(
@@ -149,7 +137,6 @@ pub fn run_run(
     dir: &Path,
     jobs: usize,
     cancel: &AtomicBool,
-    children: &Arc<Children>,
     done: &(dyn Fn(CaseResult) -> anyhow::Result<()> + Sync),
 ) -> anyhow::Result<()> {
     let next = std::sync::atomic::AtomicUsize::new(0);
@@ -167,7 +154,7 @@ pub fn run_run(
                         }
                         let i = next.fetch_add(1, Ordering::Relaxed);
                         let Some(case) = todo.get(i) else { return Ok(()) };
-                        match run_case(c, case, dir, cpu, children)? {
+                        match run_case(c, case, dir, cpu, cancel)? {
                             Some(r) => done(r)?,
                             None => return Ok(()),
                         }

@@ -56,9 +56,10 @@ pub struct RunCampaign {
     /// Print summary.json instead of the table.
     #[arg(long)]
     pub json: bool,
-    /// sim: each case in this process (fast); run: each a real lockstep `bench run`.
-    #[arg(long, default_value = "sim", value_parser = ["sim", "run"])]
-    pub engine: String,
+    /// sim: each case in this process (fast, the default); run: each a real lockstep `bench
+    /// run`. With --resume, the folder's engine unless given.
+    #[arg(long, value_parser = ["sim", "run"])]
+    pub engine: Option<String>,
     /// Compare with an earlier summary.json: list changed cases, exit 1 on any change of
     /// outcome.
     #[arg(long, value_name = "SUMMARY")]
@@ -170,6 +171,7 @@ fn finish(
     results: &[CaseResult],
     report: &Report,
     seconds: f64,
+    flown: usize,
     interrupted: bool,
 ) -> Result<ExitCode, CliError> {
     let Report { junit, json, baseline, update_baseline: update } = *report;
@@ -177,7 +179,7 @@ fn finish(
     if json {
         println!("{}", serde_json::to_string_pretty(&summary).map_err(anyhow::Error::from)?);
     } else {
-        output::print(&summary, seconds);
+        output::print(&summary, seconds, flown);
         println!();
         for f in &files {
             println!("wrote {}", f.display());
@@ -225,26 +227,48 @@ pub fn run(args: &CampaignArgs) -> Result<ExitCode, CliError> {
         return merge(m);
     }
     let a = &args.run;
+    // First Ctrl-C (or SIGTERM): no new case; the ones in flight finish and everything done
+    // is written. Second: quit at once (cases.jsonl has every finished case).
+    let cancel = Arc::new(AtomicBool::new(false));
+    {
+        let cancel = cancel.clone();
+        let handler = move || {
+            if cancel.swap(true, Ordering::SeqCst) {
+                std::process::exit(130);
+            }
+        };
+        if let Err(e) = ctrlc::set_handler(handler) {
+            tracing::warn!("cannot install the Ctrl-C handler: {e}");
+        }
+    }
     let path = a.campaign.as_ref().context("a campaign file is required").map_err(CliError::usage)?;
     let mut campaign = Campaign::load(path).map_err(CliError::usage)?;
     if a.jobs == Some(0) {
         return Err(CliError::usage(anyhow::anyhow!("--jobs: must be at least 1")));
     }
     let jobs = a.jobs.unwrap_or_else(|| std::thread::available_parallelism().map_or(1, |n| n.get()));
+    let resumed = match &a.resume {
+        Some(dir) => Some(read_folder(dir).map_err(CliError::usage)?),
+        None => None,
+    };
+    let engine = a
+        .engine
+        .clone()
+        .or_else(|| resumed.as_ref().map(|(fm, _)| fm.meta.engine.clone()))
+        .unwrap_or_else(|| "sim".into());
     let meta = Meta {
         campaign: campaign.name.clone(),
         base: campaign.base_as_written.clone(),
         description: campaign.description.clone(),
-        engine: a.engine.clone(),
+        engine: engine.clone(),
         fingerprint: campaign.fingerprint.clone(),
         cases_total: campaign.cases.len(),
         variants: campaign.variants.clone(),
         ground_truth: campaign.ground_truth,
         expect: campaign.expect,
     };
-    let (dir, mut have) = match &a.resume {
-        Some(dir) => {
-            let (fm, results) = read_folder(dir).map_err(CliError::usage)?;
+    let (dir, mut have) = match (&a.resume, resumed) {
+        (Some(dir), Some((fm, results))) => {
             if fm.meta.fingerprint != meta.fingerprint || fm.meta.engine != meta.engine {
                 return Err(CliError::usage(anyhow::anyhow!(
                     "--resume {}: that folder holds campaign `{}` ({} engine, fingerprint {}), not this one ({} engine, fingerprint {}); the campaign, its base scenario or airframe changed",
@@ -266,7 +290,7 @@ pub fn run(args: &CampaignArgs) -> Result<ExitCode, CliError> {
             }
             (dir.clone(), results)
         }
-        None => {
+        _ => {
             let dir = a
                 .out
                 .clone()
@@ -281,7 +305,11 @@ pub fn run(args: &CampaignArgs) -> Result<ExitCode, CliError> {
         }
     };
     std::fs::create_dir_all(&dir).with_context(|| format!("cannot create {}", dir.display()))?;
-    campaign.prepare(&dir).map_err(CliError::usage)?;
+    campaign.prepare(&dir, &cancel).map_err(CliError::usage)?;
+    if cancel.load(Ordering::SeqCst) {
+        eprintln!("interrupted while checking the cases; nothing flown");
+        return Ok(ExitCode::from(130));
+    }
     let fm = FolderMeta { meta: meta.clone(), shard: a.shard };
     std::fs::write(dir.join(META_FILE), serde_json::to_vec_pretty(&fm).map_err(anyhow::Error::from)?)
         .with_context(|| format!("cannot write {}", dir.join(META_FILE).display()))?;
@@ -302,24 +330,10 @@ pub fn run(args: &CampaignArgs) -> Result<ExitCode, CliError> {
         campaign.cases.len(),
         a.shard.map_or(String::new(), |(k, n)| format!(", shard {k}/{n} has {in_shard}")),
         todo.len(),
-        a.engine,
+        engine,
         dir.display()
     );
 
-    let cancel = Arc::new(AtomicBool::new(false));
-    let children = Arc::new(engine::Children::default());
-    {
-        let (cancel, children) = (cancel.clone(), children.clone());
-        let handler = move || {
-            if cancel.swap(true, Ordering::SeqCst) {
-                std::process::exit(130);
-            }
-            children.interrupt();
-        };
-        if let Err(e) = ctrlc::set_handler(handler) {
-            tracing::warn!("cannot install the Ctrl-C handler: {e}");
-        }
-    }
     let cases_path = dir.join(CASES_FILE);
     let log = std::fs::OpenOptions::new()
         .create(true)
@@ -344,8 +358,8 @@ pub fn run(args: &CampaignArgs) -> Result<ExitCode, CliError> {
         Ok(())
     };
     let start = Instant::now();
-    let flown = match a.engine.as_str() {
-        "run" => engine::run_run(&campaign, &todo, &dir, jobs, &cancel, &children, &done),
+    let flown = match engine.as_str() {
+        "run" => engine::run_run(&campaign, &todo, &dir, jobs, &cancel, &done),
         _ => {
             let pool = rayon::ThreadPoolBuilder::new().num_threads(jobs).build().context("thread pool")?;
             pool.install(|| engine::run_sim(&campaign, &todo, &dir, &cancel, &done))
@@ -370,13 +384,14 @@ pub fn run(args: &CampaignArgs) -> Result<ExitCode, CliError> {
         baseline: a.baseline.as_deref(),
         update_baseline: a.update_baseline,
     };
-    let code = finish(&dir, &meta, &results, &report, rate, interrupted)?;
+    let code = finish(&dir, &meta, &results, &report, rate, n_new, interrupted)?;
     if interrupted {
         eprintln!(
-            "interrupted: {} of {} cases written; finish with `bench campaign {} --resume {}`",
+            "interrupted: {} of {} cases written; finish with `bench campaign {}{} --resume {}`",
             results.len(),
             meta.cases_total,
             path.display(),
+            if engine == "run" { " --engine run" } else { "" },
             dir.display()
         );
     }
@@ -421,12 +436,18 @@ fn merge(m: &MergeArgs) -> Result<ExitCode, CliError> {
         }
     }
     let results = ordered(all);
-    if results.len() < meta.cases_total {
+    let out_abs = std::fs::canonicalize(&m.out).ok();
+    if out_abs.is_some() && m.dirs.iter().any(|d| std::fs::canonicalize(d).ok() == out_abs) {
+        return Err(CliError::usage(anyhow::anyhow!("--out {} is one of the folders to merge", m.out.display())));
+    }
+    let shards: Vec<String> = shards.iter().map(|s| s.map_or("whole".into(), |(k, n)| format!("{k}/{n}"))).collect();
+    let incomplete = results.len() < meta.cases_total;
+    if incomplete {
         eprintln!(
-            "merge: {} of {} cases (shards {:?}); the merged outputs are incomplete",
+            "merge: {} of {} cases (shards {}): a shard is missing or unfinished; the merged outputs are incomplete (exit 1)",
             results.len(),
             meta.cases_total,
-            shards
+            shards.join(", ")
         );
     }
     std::fs::create_dir_all(&m.out).with_context(|| format!("cannot create {}", m.out.display()))?;
@@ -441,5 +462,6 @@ fn merge(m: &MergeArgs) -> Result<ExitCode, CliError> {
     std::fs::write(m.out.join(CASES_FILE), text).context("cases.jsonl")?;
     let report =
         Report { junit: m.junit.as_deref(), json: m.json, baseline: m.baseline.as_deref(), update_baseline: false };
-    finish(&m.out, &meta, &results, &report, 0.0, false)
+    let code = finish(&m.out, &meta, &results, &report, 0.0, 0, false)?;
+    Ok(if incomplete { ExitCode::from(1) } else { code })
 }

@@ -55,11 +55,11 @@ pub fn summarise(meta: &Meta, results: &[CaseResult]) -> CampaignSummary {
         cases_done: results.len(),
         complete: results.len() == meta.cases_total,
         counts: Counts {
-            safe: count(&|r| !r.lost),
+            safe: count(&|r| !r.lost && r.verdict != Verdict::Error),
             lost: count(&|r| r.lost),
             crashed: count(&|r| r.crashed),
             expectations_failed: count(&|r| !r.failed.is_empty()),
-            errors: count(&|r| r.outcome.starts_with("error")),
+            errors: count(&|r| r.verdict == Verdict::Error),
         },
         confusion: confusion(results),
         thresholds: threshold_scan(results),
@@ -190,12 +190,14 @@ fn colour(v: Verdict) -> RGBColor {
         Verdict::FalseAlarm => RGBColor(100, 149, 237),
         Verdict::LostAlarmed => RGBColor(255, 152, 0),
         Verdict::MissedAlarm => RGBColor(211, 47, 47),
+        Verdict::Error => RGBColor(150, 150, 150),
     }
 }
 
-/// The failure matrix: rotor set × η, one panel per failure time, each cell coloured by the
+/// The failure matrix: rotor set (or payload) × η (or payload offset), one panel per failure
+/// time, each cell coloured by the
 /// worst verdict of its cases (missed alarm > lost with alarm > false alarm > safe) and
-/// labelled with the mode flown at the end. One figure per variant, monitor flights (or the
+/// labelled with the mode flown at the end, panels stacked. One figure per variant, monitor flights (or the
 /// first kind flown). Returns the PNGs written.
 pub fn write_figures(dir: &Path, summary: &CampaignSummary) -> anyhow::Result<Vec<PathBuf>> {
     let mut written = Vec::new();
@@ -211,59 +213,79 @@ pub fn write_figures(dir: &Path, summary: &CampaignSummary) -> anyhow::Result<Ve
             }
         };
         let cases: Vec<&CaseResult> = cases.into_iter().filter(|r| r.fly == fly).collect();
-        let label = |r: &CaseResult| {
+        // Columns: the rotor sets, or for a campaign without failures the payload, else the
+        // wind; rows: η, or the payload offset. Each in sweep order.
+        let distinct = |f: &dyn Fn(&CaseResult) -> String| {
+            let mut v: Vec<String> = Vec::new();
+            for r in &cases {
+                let k = f(r);
+                if !v.contains(&k) {
+                    v.push(k);
+                }
+            }
+            v
+        };
+        let rotors = |r: &CaseResult| {
             if r.rotors.is_empty() {
                 "none".to_string()
             } else {
                 r.rotors.iter().map(|x| x.to_string()).collect::<Vec<_>>().join("+")
             }
         };
-        let mut sets: Vec<(Vec<usize>, String)> = Vec::new();
-        for r in &cases {
-            if !sets.iter().any(|(s, _)| *s == r.rotors) {
-                sets.push((r.rotors.clone(), label(r)));
-            }
-        }
-        let mut etas: Vec<f64> = Vec::new();
+        let v3 = |v: &[f64; 3]| format!("{},{},{}", v[0], v[1], v[2]);
+        let payload = |r: &CaseResult| format!("{} kg", r.payload_kg);
+        let wind = |r: &CaseResult| v3(&r.wind_mps);
+        let eta = |r: &CaseResult| format!("η {}", r.efficiency);
+        let offset = |r: &CaseResult| format!("off {}", v3(&r.payload_offset_m));
+        let (x_of, x_name): (&dyn Fn(&CaseResult) -> String, &str) = if distinct(&rotors).len() > 1 {
+            (&rotors, "failed rotor(s)")
+        } else if distinct(&payload).len() > 1 {
+            (&payload, "payload")
+        } else if distinct(&wind).len() > 1 {
+            (&wind, "wind (m/s, NED)")
+        } else {
+            (&rotors, "failed rotor(s)")
+        };
+        let y_of: &dyn Fn(&CaseResult) -> String =
+            if distinct(&eta).len() > 1 || distinct(&offset).len() <= 1 { &eta } else { &offset };
+        let sets = distinct(x_of);
+        let rows = distinct(y_of);
         let mut times: Vec<f64> = Vec::new();
         for r in &cases {
-            if !etas.contains(&r.efficiency) {
-                etas.push(r.efficiency);
-            }
             if !times.contains(&r.at_s) {
                 times.push(r.at_s);
             }
         }
-        etas.sort_by(f64::total_cmp);
         times.sort_by(f64::total_cmp);
-        let cell_w = (760 / sets.len().max(1)).clamp(18, 90) as u32;
-        let cell_h = 36u32;
-        let pw = 80 + cell_w * sets.len() as u32 + 20;
-        let ph = 60 + cell_h * etas.len() as u32 + 50;
+        let label_w = 8 * rows.iter().map(|r| r.chars().count()).max().unwrap_or(4) as u32 + 16;
+        let cell_w = (900 / sets.len().max(1)).clamp(48, 120) as u32;
+        let cell_h = 44u32;
+        let pw = label_w + cell_w * sets.len() as u32 + 20;
+        let ph = 60 + cell_h * rows.len() as u32 + 56;
         let svg = dir.join(format!("failure-matrix-{v}.svg"));
         {
             let legend_h = 40;
             // Wide enough for the legend's one line.
-            let width = (pw * times.len() as u32).max(1000);
-            let root = SVGBackend::new(&svg, (width, ph + legend_h)).into_drawing_area();
+            let width = pw.max(1000);
+            let n = times.len().max(1) as u32;
+            let root = SVGBackend::new(&svg, (width, ph * n + legend_h)).into_drawing_area();
             root.fill(&WHITE)?;
-            let (panels, legend) = root.split_vertically(ph);
-            let (panels, _) = panels.split_horizontally(pw * times.len() as u32);
-            let areas = panels.split_evenly((1, times.len().max(1)));
-            let font = ("sans-serif", 13).into_font();
+            let (panels, legend) = root.split_vertically(ph * n);
+            let areas = panels.split_evenly((times.len().max(1), 1));
+            let font = ("sans-serif", 15).into_font();
             for (area, t) in areas.iter().zip(&times) {
                 area.draw(&Text::new(
                     format!("{} · {v} · {fly} · failure at t = {t} s", summary.meta.campaign),
                     (10, 10),
-                    ("sans-serif", 14).into_font(),
+                    ("sans-serif", 17).into_font(),
                 ))?;
-                for (yi, eta) in etas.iter().enumerate() {
-                    let y0 = 40 + (etas.len() - 1 - yi) as i32 * cell_h as i32;
-                    area.draw(&Text::new(format!("η {eta}"), (10, y0 + 12), font.clone()))?;
-                    for (xi, (set, _)) in sets.iter().enumerate() {
-                        let x0 = 80 + xi as i32 * cell_w as i32;
+                for (yi, row) in rows.iter().enumerate() {
+                    let y0 = 44 + (rows.len() - 1 - yi) as i32 * cell_h as i32;
+                    area.draw(&Text::new(row.clone(), (10, y0 + 14), font.clone()))?;
+                    for (xi, col) in sets.iter().enumerate() {
+                        let x0 = label_w as i32 + xi as i32 * cell_w as i32;
                         let here: Vec<&&CaseResult> =
-                            cases.iter().filter(|r| r.rotors == *set && r.efficiency == *eta && r.at_s == *t).collect();
+                            cases.iter().filter(|r| x_of(r) == *col && y_of(r) == *row && r.at_s == *t).collect();
                         let Some(worst) = here.iter().map(|r| r.verdict).max() else { continue };
                         area.draw(&Rectangle::new(
                             [(x0, y0), (x0 + cell_w as i32 - 2, y0 + cell_h as i32 - 2)],
@@ -271,15 +293,15 @@ pub fn write_figures(dir: &Path, summary: &CampaignSummary) -> anyhow::Result<Ve
                         ))?;
                         let modes: BTreeSet<&str> = here.iter().filter_map(|r| r.final_mode.as_deref()).collect();
                         let text: Vec<&str> = modes.into_iter().collect();
-                        area.draw(&Text::new(text.join("/"), (x0 + 3, y0 + 11), ("sans-serif", 11).into_font()))?;
+                        area.draw(&Text::new(text.join("/"), (x0 + 4, y0 + 14), font.clone()))?;
                     }
                 }
-                let yl = 40 + etas.len() as i32 * cell_h as i32 + 4;
-                for (xi, (_, l)) in sets.iter().enumerate() {
-                    let x0 = 80 + xi as i32 * cell_w as i32;
-                    area.draw(&Text::new(l.clone(), (x0 + 3, yl), font.clone()))?;
+                let yl = 44 + rows.len() as i32 * cell_h as i32 + 6;
+                for (xi, l) in sets.iter().enumerate() {
+                    let x0 = label_w as i32 + xi as i32 * cell_w as i32;
+                    area.draw(&Text::new(l.clone(), (x0 + 4, yl), font.clone()))?;
                 }
-                area.draw(&Text::new("failed rotor(s)", (80, yl + 18), font.clone()))?;
+                area.draw(&Text::new(x_name, (label_w as i32, yl + 22), font.clone()))?;
             }
             let mut x = 10;
             for (vv, name) in [
@@ -329,7 +351,7 @@ pub fn write_all(
 }
 
 /// The human report on stdout.
-pub fn print(summary: &CampaignSummary, seconds: f64) {
+pub fn print(summary: &CampaignSummary, seconds: f64, flown: usize) {
     let m = &summary.meta;
     let c = &summary.counts;
     println!(
@@ -378,14 +400,18 @@ pub fn print(summary: &CampaignSummary, seconds: f64) {
             let shipped = at((t.shipped * 20.0).round() / 20.0);
             let best = t.best_without_missed_alarm.and_then(at);
             println!(
-                "  {:<16} {}: {} lost of {}; no missed alarm from τ {}; fewest false alarms at τ {}{}; the flown σ_th {}: {}",
+                "  {:<16} {}: {} lost of {}; {}; the flown σ_th {}: {}",
                 t.variant,
                 t.model,
                 t.lost,
                 t.cases,
-                t.lowest_without_missed_alarm.map_or("-".into(), |x| format!("{x:.2}")),
-                t.best_without_missed_alarm.map_or("-".into(), |x| format!("{x:.2}")),
-                best.map_or(String::new(), |r| format!(" ({} false)", r.false_alarms)),
+                match (t.lowest_without_missed_alarm, t.best_without_missed_alarm, best) {
+                    (Some(lo), Some(b), Some(r)) => format!(
+                        "no missed alarm from τ {lo:.2}, fewest false alarms at τ {b:.2} ({} false)",
+                        r.false_alarms
+                    ),
+                    _ => "every τ up to 0.95 misses a loss".into(),
+                },
                 t.shipped,
                 shipped.map_or("-".into(), |s| format!("{} missed, {} false", s.missed_alarms, s.false_alarms)),
             );
@@ -403,10 +429,6 @@ pub fn print(summary: &CampaignSummary, seconds: f64) {
     }
     if seconds > 0.0 {
         println!();
-        println!(
-            "{} cases in {seconds:.1} s ({:.0} cases per minute)",
-            summary.cases_done,
-            summary.cases_done as f64 / seconds * 60.0
-        );
+        println!("{flown} cases flown in {seconds:.1} s ({:.0} cases per minute)", flown as f64 / seconds * 60.0);
     }
 }

@@ -20,6 +20,8 @@ pub enum Verdict {
     LostAlarmed,
     /// Said safe, was lost.
     MissedAlarm,
+    /// Not flown to its end (a role failed in the run engine): no verdict, and a failure.
+    Error,
 }
 
 impl Verdict {
@@ -38,6 +40,7 @@ impl Verdict {
             Verdict::FalseAlarm => "false_alarm",
             Verdict::LostAlarmed => "lost_alarmed",
             Verdict::MissedAlarm => "missed_alarm",
+            Verdict::Error => "error",
         }
     }
 }
@@ -139,13 +142,12 @@ impl CaseResult {
         }
     }
 
-    /// A case that could not be flown (a role failed in the run engine): lost, and failed.
+    /// A case that could not be flown (a role failed in the run engine): no verdict, and a
+    /// failed expectation, so that it fails the campaign without counting as lost or safe.
     pub fn error(c: &Campaign, case: &Case, why: String) -> Self {
         let mut r = Self::blank(c, case);
         r.outcome = format!("error: {why}");
-        r.lost = true;
-        r.lost_because = Some("error".into());
-        r.verdict = Verdict::MissedAlarm;
+        r.verdict = Verdict::Error;
         r.failed.push(format!("the case did not run: {why}"));
         r
     }
@@ -249,6 +251,8 @@ pub struct Confusion {
     pub lost_alarmed: u64,
     pub false_alarms: u64,
     pub missed_alarms: u64,
+    /// Cases not flown to their end: in no cell.
+    pub errors: u64,
     pub missed: Vec<String>,
     pub false_alarm_cases: Vec<String>,
 }
@@ -279,6 +283,7 @@ pub fn confusion(results: &[CaseResult]) -> Vec<Confusion> {
                 m.missed_alarms += 1;
                 m.missed.push(r.key.clone());
             }
+            Verdict::Error => m.errors += 1,
         }
     }
     order.into_iter().filter_map(|k| by.remove(&k)).collect()
@@ -314,6 +319,9 @@ pub fn threshold_scan(results: &[CaseResult]) -> Vec<ThresholdScan> {
     let mut out: Vec<ThresholdScan> = Vec::new();
     for r in results {
         let Some(i) = ["m1", "m2", "m3"].iter().position(|m| *m == r.fly) else { continue };
+        if r.verdict == Verdict::Error {
+            continue;
+        }
         let pos = out.iter().position(|t| t.variant == r.variant && t.model == r.fly);
         let t = match pos {
             Some(p) => &mut out[p],

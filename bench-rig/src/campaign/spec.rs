@@ -12,8 +12,9 @@ use hil_harness::{Airframe, Scenario};
 use serde::de::{self, Deserializer, MapAccess, SeqAccess, Visitor};
 use serde::{Deserialize, Serialize};
 
-/// More cases than this is a mistyped range, not a campaign (5 days at 1,000 cases a minute).
-pub const MAX_CASES: usize = 10_000_000;
+/// More cases than this is a mistyped range, not a campaign (about 2 h at 7,000 cases a
+/// minute; each case is about 200 bytes in memory before it flies).
+pub const MAX_CASES: usize = 1_000_000;
 
 #[derive(Debug, Deserialize)]
 #[serde(deny_unknown_fields)]
@@ -97,8 +98,9 @@ impl<'de> Deserialize<'de> for Axis {
                 if n > MAX_CASES as f64 {
                     return Err(de::Error::custom(format!("range has {n:e} values, more than {MAX_CASES}")));
                 }
-                // Multiplied, not accumulated: 0.1 + 0.1 + 0.1 drifts, 3 × 0.1 is as written.
-                Ok(Axis((0..n as usize).map(|i| from + i as f64 * step).collect()))
+                // Multiplied, not accumulated, and rounded to 12 decimals: the doubles nearest
+                // the decimal values (0.075, not 0.07500000000000001), as bench threshold's edges.
+                Ok(Axis((0..n as usize).map(|i| ((from + i as f64 * step) * 1e12).round() / 1e12).collect()))
             }
         }
         d.deserialize_any(V)
@@ -275,6 +277,9 @@ pub struct Campaign {
     pub ground_truth: GroundTruth,
     pub expect: CaseExpect,
     pub cases: Vec<Case>,
+    /// The cases that cover every value of every axis (`prepare` loads these).
+    check: Vec<usize>,
+    text: String,
     /// Where each variant's airframe is written (`prepare`).
     airframes: Vec<PathBuf>,
     airframe_texts: Vec<String>,
@@ -451,18 +456,25 @@ impl Campaign {
         // The key names every axis that varies, so that a case reads the same in every output.
         let many = |l: usize| l > 1;
         let mut cases = Vec::with_capacity(total);
-        for (vi, v) in variants.iter().enumerate() {
-            for &fly in &flies {
-                for rs in &rotor_sets {
-                    for &eta in &efficiency {
-                        for &t in &at_s {
-                            for &p in &payload {
-                                for off in &offsets {
-                                    for w in &winds {
-                                        for sen in &sensors {
-                                            for &dl in &delays {
-                                                for &ob in &observer_ix {
-                                                    for &seed in &seeds {
+        // Each value of each axis is checked once, with every other axis at its first value:
+        // a scenario field depends on one axis alone, so that covers every case.
+        let mut check = Vec::new();
+        for (i0, (vi, v)) in variants.iter().enumerate().enumerate() {
+            for (i1, &fly) in flies.iter().enumerate() {
+                for (i2, rs) in rotor_sets.iter().enumerate() {
+                    for (i3, &eta) in efficiency.iter().enumerate() {
+                        for (i4, &t) in at_s.iter().enumerate() {
+                            for (i5, &p) in payload.iter().enumerate() {
+                                for (i6, off) in offsets.iter().enumerate() {
+                                    for (i7, w) in winds.iter().enumerate() {
+                                        for (i8, sen) in sensors.iter().enumerate() {
+                                            for (i9, &dl) in delays.iter().enumerate() {
+                                                for (i10, &ob) in observer_ix.iter().enumerate() {
+                                                    for (i11, &seed) in seeds.iter().enumerate() {
+                                                        let ix = [i0, i1, i2, i3, i4, i5, i6, i7, i8, i9, i10, i11];
+                                                        if ix.iter().filter(|&&i| i > 0).count() <= 1 {
+                                                            check.push(cases.len());
+                                                        }
                                                         let mut key = vec![v.name.clone(), fly.name().to_string()];
                                                         if rs.is_empty() {
                                                             key.push("healthy".into());
@@ -557,6 +569,8 @@ impl Campaign {
             ground_truth: g,
             expect: raw.expect,
             cases,
+            check,
+            text,
             airframes: Vec::new(),
             airframe_texts,
             sigma_th,
@@ -565,9 +579,10 @@ impl Campaign {
         Ok(c)
     }
 
-    /// Write each variant's airframe under `dir/airframes/` and check that every case loads
-    /// as a scenario: a bad combination is refused before anything flies.
-    pub fn prepare(&mut self, dir: &Path) -> anyhow::Result<()> {
+    /// Write each variant's airframe under `dir/airframes/` and check that the cases load as
+    /// scenarios: a bad value is refused before anything flies, at its axis in the campaign
+    /// file. Returns early (Ok) once `cancel` is set.
+    pub fn prepare(&mut self, dir: &Path, cancel: &std::sync::atomic::AtomicBool) -> anyhow::Result<()> {
         let adir = dir.join("airframes");
         std::fs::create_dir_all(&adir).with_context(|| format!("cannot create {}", adir.display()))?;
         let adir = std::fs::canonicalize(&adir).with_context(|| adir.display().to_string())?;
@@ -577,10 +592,22 @@ impl Campaign {
             std::fs::write(&p, text).with_context(|| format!("cannot write {}", p.display()))?;
             self.airframes.push(p);
         }
-        for c in &self.cases {
-            self.scenario(c, dir).map_err(|e| {
-                anyhow::anyhow!("campaign {}: case {} ({}): {e:#}", self.path.display(), c.index, c.key)
-            })?;
+        for &i in &self.check {
+            if cancel.load(std::sync::atomic::Ordering::Relaxed) {
+                return Ok(());
+            }
+            let c = &self.cases[i];
+            let text = self.scenario_text(c)?;
+            if let Err(e) = Scenario::from_toml(&Self::case_path(dir, c), &text) {
+                let (field, msg) = match &e {
+                    hil_harness::config::scenario::ScenarioError::Invalid { field, message, .. } => (
+                        axis_of(field, c),
+                        format!("case {} ({}): scenario field `{field}`: {message}", c.index, c.key),
+                    ),
+                    other => ("sweep", format!("case {} ({}): {other}", c.index, c.key)),
+                };
+                return Err(invalid(&self.path, &self.text, field, msg));
+            }
         }
         Ok(())
     }
@@ -708,4 +735,44 @@ fn with_sigma_th(path: &Path, text: &str, th: [f64; 3]) -> anyhow::Result<String
     let out = doc.to_string();
     Airframe::from_toml(path, &out).context("the airframe with the variant's sigma_th does not load")?;
     Ok(out)
+}
+
+/// The campaign field behind a field of a case's scenario.
+fn axis_of(field: &str, c: &Case) -> &'static str {
+    let fault_kind = |i: usize| {
+        let mut k = 0;
+        if c.sensor.is_some() {
+            if i == k {
+                return "sweep.sensor";
+            }
+            k += 1;
+        }
+        if i < k + c.rotors.len() {
+            return "sweep.efficiency";
+        }
+        k += c.rotors.len();
+        if c.payload_kg != 0.0 {
+            if i == k {
+                return "sweep.payload_kg";
+            }
+            k += 1;
+        }
+        let _ = k;
+        "sweep.wind_mps"
+    };
+    match field {
+        f if f.starts_with("fault[") => {
+            let i = f[6..].split(']').next().and_then(|n| n.parse().ok()).unwrap_or(0);
+            match fault_kind(i) {
+                "sweep.payload_kg" if f.ends_with("offset_m") => "sweep.payload_offset_m",
+                a => a,
+            }
+        }
+        f if f.starts_with("sensors.") => "sweep.sensor_delay_cycles",
+        f if f.starts_with("observer.") => "sweep.observer",
+        f if f.starts_with("controller.") => "variant",
+        f if f.starts_with("assess.") => "ground_truth",
+        f if f.starts_with("duration_s") => "after_s",
+        _ => "sweep",
+    }
 }

@@ -343,9 +343,6 @@ pub fn utc_iso8601(ns: u64) -> String {
 }
 
 pub fn run(args: &RunArgs) -> Result<ExitCode, CliError> {
-    // From the first line a SIGINT/SIGTERM only asks for a stop, which start-up and the run
-    // loop honour; a signal before the node existed would otherwise leave its files behind.
-    bus::stop_on_signals().context("cannot install the SIGINT/SIGTERM handler")?;
     // Started by `bench campaign --engine run`: dies with it (SIGTERM stops the run).
     if std::env::var_os(crate::roles::PARENT_PID_ENV).is_some() {
         crate::roles::die_with_parent(Role::Orchestrator)?;
