@@ -18,6 +18,8 @@ pub enum StopReason {
     TelemetryTimeout,
     /// The controller cleared `armed`.
     Disarm,
+    /// A `bench esc-test` cut-off (over-current, telemetry loss, ...) or its dead-man.
+    CutOff,
 }
 
 impl StopReason {

@@ -1,9 +1,10 @@
 //! The bench's CAN side: the DroneCAN codec, SocketCAN I/O, the `can-bridge` role with its
-//! safety interlocks, the virtual ESCs of `esc-sim`, and `bench can decode`.
+//! safety interlocks, the virtual ESCs of `esc-sim`, `bench esc-test` and `bench can decode`.
 
 pub mod bridge;
 pub mod decode;
 pub mod dronecan;
 pub mod esc_sim;
+pub mod esc_test;
 pub mod interlock;
 pub mod io;

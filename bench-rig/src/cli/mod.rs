@@ -58,6 +58,9 @@ pub enum Command {
     CanBridge(crate::can::bridge::CanBridgeArgs),
     /// Virtual DroneCAN ESCs on a CAN interface (started by `bench run` for `[can.esc_sim]`).
     EscSim(crate::can::esc_sim::EscSimArgs),
+    /// Bench-test ESCs and motors on their own: a profile's commands through the bridge's
+    /// interlocks, cut-offs, CSV, figures and fitted `[[can.motor]]` curves.
+    EscTest(crate::can::esc_test::EscTestArgs),
     /// Serve a running bench to the Foxglove app over WebSocket (live plots, 3D, fault
     /// injection); `bench run --foxglove` starts it with the run.
     Foxglove(crate::live::foxglove::FoxgloveArgs),
@@ -165,6 +168,7 @@ fn dispatch(cli: Cli) -> Result<ExitCode, CliError> {
         Command::Threshold(args) => threshold::run(&args),
         Command::CanBridge(args) => Ok(crate::can::bridge::can_bridge(&args)?),
         Command::EscSim(args) => Ok(crate::can::esc_sim::esc_sim(&args)?),
+        Command::EscTest(args) => crate::can::esc_test::run(&args),
         Command::Foxglove(args) => crate::live::foxglove::run(&args),
     }
 }

@@ -331,7 +331,7 @@ fn civil(secs: u64) -> (i64, i64, i64, u64, u64, u64) {
 }
 
 /// The run folder's time stamp, `YYYYMMDD-HHMMSS` (UTC).
-fn timestamp() -> String {
+pub(crate) fn timestamp() -> String {
     let (y, m, d, hh, mm, ss) = civil(crate::run::channels::utc_now_ns() / 1_000_000_000);
     format!("{y:04}{m:02}{d:02}-{hh:02}{mm:02}{ss:02}")
 }

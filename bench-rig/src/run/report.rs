@@ -39,9 +39,9 @@ struct Row {
 
 /// A fault at its apply time, with its description.
 #[derive(Debug, Clone)]
-struct Mark {
-    t: f64,
-    label: String,
+pub(crate) struct Mark {
+    pub(crate) t: f64,
+    pub(crate) label: String,
 }
 
 /// One ESC telemetry message: rpm, current (A), temperature (K) per ESC.
@@ -137,30 +137,30 @@ fn run_data(msgs: Vec<Recorded>, start_ns: u64) -> RunData {
     data
 }
 
-type Area<'a> = DrawingArea<SVGBackend<'a>, Shift>;
+pub(crate) type Area<'a> = DrawingArea<SVGBackend<'a>, Shift>;
 
 /// How a legend entry is drawn.
 #[derive(Debug, Clone, Copy)]
-enum Key {
+pub(crate) enum Key {
     Line(RGBColor),
     Band(RGBColor),
     Marker,
 }
 
 /// A trace of a panel.
-struct Series {
-    name: String,
-    color: RGBColor,
-    pts: Vec<(f64, f64)>,
+pub(crate) struct Series {
+    pub(crate) name: String,
+    pub(crate) color: RGBColor,
+    pub(crate) pts: Vec<(f64, f64)>,
 }
 
-fn series(name: &str, color: RGBColor, pts: Vec<(f64, f64)>) -> Series {
+pub(crate) fn series(name: &str, color: RGBColor, pts: Vec<(f64, f64)>) -> Series {
     Series { name: name.to_string(), color, pts }
 }
 
 /// One contiguous stretch of a mode, [t0, t1).
 #[derive(Debug, Clone, PartialEq)]
-struct Band {
+pub(crate) struct Band {
     t0: f64,
     t1: f64,
     mode: String,
@@ -193,11 +193,11 @@ fn band_color(mode: &str) -> RGBColor {
 
 const MARKER: RGBColor = RGBColor(200, 0, 0);
 /// Width of the legend strip right of every panel, px.
-const LEGEND_W: u32 = 150;
-const FONT: &str = "sans-serif";
+pub(crate) const LEGEND_W: u32 = 150;
+pub(crate) const FONT: &str = "sans-serif";
 
 /// A legend strip: one entry per key, top down.
-fn legend(area: &Area, entries: &[(String, Key)]) -> anyhow::Result<()> {
+pub(crate) fn legend(area: &Area, entries: &[(String, Key)]) -> anyhow::Result<()> {
     for (i, (name, key)) in entries.iter().enumerate() {
         let y = 40 + 20 * i as i32;
         match *key {
@@ -213,7 +213,7 @@ fn legend(area: &Area, entries: &[(String, Key)]) -> anyhow::Result<()> {
 /// A time panel with its legend strip on the right: the mode bands behind (if given), the
 /// traces, a dashed marker at every fault (labelled when `label_faults`), and s = 0 if asked.
 #[allow(clippy::too_many_arguments)]
-fn panel(
+pub(crate) fn panel(
     area: &Area,
     title: &str,
     y: &str,
@@ -292,7 +292,7 @@ fn panel(
     legend(&strip, &keys)
 }
 
-const COLORS: [RGBColor; 8] = [
+pub(crate) const COLORS: [RGBColor; 8] = [
     RGBColor(31, 119, 180),
     RGBColor(255, 127, 14),
     RGBColor(44, 160, 44),

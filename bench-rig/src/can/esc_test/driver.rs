@@ -1,0 +1,462 @@
+//! The test loop on the bus: the plan's command through the bridge's interlock (arming, clamp,
+//! ramp limit, zero hold) to RawCommand at the command rate, every ESC Status checked against
+//! the cut-offs the moment it arrives, and a candump capture of the bus.
+
+use std::sync::Arc;
+use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
+use std::time::Duration;
+
+use anyhow::{Context, bail};
+use hil_harness::MAX_ROTORS;
+use hil_harness::bus::monotonic_ns;
+use hil_harness::config::can::{CanConfig, CanMotor};
+
+use crate::can::bridge::{CAPTURE_FILE, interlock_config};
+use crate::can::dronecan::{self, Message, NodeStatus, RawCommand, Receiver, Transmitter};
+use crate::can::esc_test::outputs::Outputs;
+use crate::can::esc_test::profile::{CutOffs, Plan};
+use crate::can::interlock::{EscTracker, Interlock, State, StopReason, raw_command};
+use crate::can::io::{BusFrame, CanBus, Capture};
+
+const PRIO_COMMAND: u8 = 8;
+const PRIO_HEARTBEAT: u8 = 24;
+
+/// One ESC Status of a tested ESC, as the test saw it.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Sample {
+    /// s since the test started.
+    pub t: f64,
+    /// Index among the tested ESCs.
+    pub j: usize,
+    pub esc: u8,
+    /// The command in effect (after the interlock), fraction of full scale.
+    pub command: f64,
+    pub rpm: f64,
+    pub voltage: f64,
+    pub current: f64,
+    pub temperature_k: f64,
+    /// Kernel receive time of the frame that completed the Status, ns since the epoch.
+    pub wall_ns: u64,
+}
+
+/// A cut-off that fired: what, where, the value against its limit.
+#[derive(Debug, Clone, PartialEq, serde::Serialize)]
+pub struct CutOff {
+    pub name: &'static str,
+    pub esc: Option<u8>,
+    pub value: f64,
+    pub limit: f64,
+    pub unit: &'static str,
+    pub t_s: f64,
+    /// The Status frame that fired it (kernel receive time, ns since the epoch); none for the
+    /// timeouts.
+    pub trigger_wall_ns: Option<u64>,
+}
+
+impl std::fmt::Display for CutOff {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        let esc = self.esc.map_or(String::new(), |e| format!("ESC {e}: "));
+        write!(f, "cut-off {}: {esc}{:.3} {} against the limit {} {} at t = {:.3} s", self.name, self.value, self.unit, self.limit, self.unit, self.t_s)
+    }
+}
+
+/// How the test ended.
+#[derive(Debug, Clone, PartialEq)]
+pub enum Ending {
+    Completed,
+    CutOff(CutOff),
+    /// SIGINT or SIGTERM.
+    Signal,
+}
+
+/// Per tested ESC: what the cut-offs remember between Status messages.
+#[derive(Debug, Clone, Copy, Default)]
+struct Watch {
+    last_status_ns: u64,
+    /// Since when |RPM − expected| has been beyond the band, s.
+    out_of_band_since: Option<f64>,
+}
+
+/// The RPM a command should give: through the rotor's curves (command → thrust → RPM).
+pub fn expected_rpm(m: &CanMotor, command: f64) -> f64 {
+    m.rpm_to_thrust.inverse(m.thrust_to_command.inverse(command))
+}
+
+fn check(c: &CutOffs, m: &CanMotor, max_rpm: f64, s: &Sample, w: &mut Watch) -> Option<CutOff> {
+    let fire = |name, value, limit, unit| {
+        Some(CutOff { name, esc: Some(s.esc), value, limit, unit, t_s: s.t, trigger_wall_ns: Some(s.wall_ns) })
+    };
+    let temp_c = s.temperature_k - 273.15;
+    if !(s.current <= c.max_current_a) {
+        return fire("over-current", s.current, c.max_current_a, "A");
+    }
+    if !(temp_c <= c.max_temperature_c) {
+        return fire("over-temperature", temp_c, c.max_temperature_c, "°C");
+    }
+    if !(s.voltage >= c.min_voltage_v) {
+        return fire("under-voltage", s.voltage, c.min_voltage_v, "V");
+    }
+    let err = (s.rpm - expected_rpm(m, s.command)).abs();
+    if !(err <= c.rpm_band * max_rpm) {
+        let since = *w.out_of_band_since.get_or_insert(s.t);
+        if s.t - since > c.rpm_band_s {
+            return fire("rpm-not-following", err, c.rpm_band * max_rpm, "rpm off the expected");
+        }
+    } else {
+        w.out_of_band_since = None;
+    }
+    None
+}
+
+/// Flags the loop polls: a signal, and the dead-man's last line.
+#[derive(Debug, Clone)]
+pub struct Controls {
+    pub stop: Arc<AtomicBool>,
+    /// CLOCK_MONOTONIC of the dead-man's last line; `None`: no dead-man.
+    pub deadman: Option<Arc<AtomicU64>>,
+}
+
+pub const DEADMAN_TIMEOUT_NS: u64 = 1_000_000_000;
+
+#[derive(Debug)]
+pub struct Driver<'a> {
+    can: &'a CanConfig,
+    /// The tested ESCs' motors, in `--esc` order.
+    motors: Vec<CanMotor>,
+    bus: CanBus,
+    capture: Capture,
+    tx: Transmitter,
+    rx: Receiver,
+    il: Interlock,
+    tracker: EscTracker,
+    raw_len: usize,
+    watch: Vec<Watch>,
+    start_ns: u64,
+    heartbeat_ns: u64,
+    pub tx_dropped: u64,
+    /// A RawCommand other than zero went out and the interlock has not yet stopped.
+    live: bool,
+}
+
+impl<'a> Driver<'a> {
+    pub fn open(can: &'a CanConfig, escs: &[u8], out: &std::path::Path) -> anyhow::Result<Self> {
+        let bus = CanBus::open(&can.iface, true)?;
+        let p = out.join(CAPTURE_FILE);
+        let capture = Capture::create(&p, &can.iface).with_context(|| format!("creating {}", p.display()))?;
+        let motors: Vec<CanMotor> =
+            escs.iter().filter_map(|e| can.rotor_of_esc(*e).map(|i| can.motors[i].clone())).collect();
+        let n = motors.len();
+        let now = monotonic_ns();
+        Ok(Driver {
+            can,
+            bus,
+            capture,
+            tx: Transmitter::new(),
+            rx: Receiver::new(dronecan::DEFAULT_TRANSFER_TIMEOUT_NS),
+            il: Interlock::new(interlock_config(can), n),
+            tracker: EscTracker::new(n, (can.node_timeout_s * 1e9) as u64, (can.status_timeout_s * 1e9) as u64),
+            raw_len: can.motors.iter().map(|m| usize::from(m.esc_index) + 1).max().unwrap_or(0),
+            watch: vec![Watch { last_status_ns: now, out_of_band_since: None }; n],
+            motors,
+            start_ns: now,
+            heartbeat_ns: now,
+            tx_dropped: 0,
+            live: false,
+        })
+    }
+
+    pub fn motors(&self) -> &[CanMotor] {
+        &self.motors
+    }
+
+    /// Zero for every ESC of the table, the tested ones at the interlock's output.
+    fn send_raw(&mut self, now: u64) {
+        let mut cmd = [0i16; RawCommand::MAX_LEN];
+        for (j, m) in self.motors.iter().enumerate() {
+            cmd[usize::from(m.esc_index)] = raw_command(self.il.output().get(j).copied().unwrap_or(0.0));
+        }
+        self.live = cmd.iter().any(|c| *c != 0);
+        let Ok(raw) = RawCommand::new(&cmd[..self.raw_len]) else { return };
+        let Ok(t) = self.tx.encode(&Message::RawCommand(raw), PRIO_COMMAND, self.can.bridge_node_id) else { return };
+        for f in t.frames() {
+            if self.bus.send(&f).is_err() {
+                self.tx_dropped += 1;
+            }
+        }
+        self.il.sent(now);
+    }
+
+    fn heartbeat_if_due(&mut self, now: u64) {
+        if now < self.heartbeat_ns {
+            return;
+        }
+        self.heartbeat_ns += 1_000_000_000;
+        let ns = NodeStatus {
+            uptime_sec: ((now - self.start_ns) / 1_000_000_000) as u32,
+            health: NodeStatus::HEALTH_OK,
+            mode: NodeStatus::MODE_OPERATIONAL,
+            sub_mode: 0,
+            vendor_specific_status_code: self.il.state_code() as u16,
+        };
+        if let Ok(t) = self.tx.encode(&Message::NodeStatus(ns), PRIO_HEARTBEAT, self.can.bridge_node_id) {
+            for f in t.frames() {
+                if self.bus.send(&f).is_err() {
+                    self.tx_dropped += 1;
+                }
+            }
+        }
+    }
+
+    /// Drains the socket into the capture; calls `on_status` for each tested ESC's Status.
+    fn receive(&mut self, now: u64, mut on_status: impl FnMut(&mut Self, usize, dronecan::EscStatus, u64)) -> anyhow::Result<()> {
+        while let Some(r) = self.bus.recv()? {
+            self.capture.write(&r).context("writing the bus capture")?;
+            let BusFrame::Extended(f) = r.frame else { continue };
+            if f.id() & 0x7F == u32::from(self.can.bridge_node_id) {
+                continue;
+            }
+            let Ok(Some(t)) = self.rx.push(&f, r.wall_ns) else { continue };
+            let node = t.id.source_node;
+            match t.message {
+                Message::NodeStatus(_) => {
+                    for j in 0..self.motors.len() {
+                        if self.motors[j].node_id == node {
+                            self.tracker.node_status(j, now);
+                        }
+                    }
+                }
+                Message::EscStatus(s) => {
+                    if let Some(j) = self.motors.iter().position(|m| m.esc_index == s.esc_index && m.node_id == node) {
+                        self.tracker.status(j, now);
+                        self.il.answered();
+                        self.watch[j].last_status_ns = now;
+                        on_status(self, j, s, r.wall_ns);
+                    }
+                }
+                Message::RawCommand(_) => {
+                    bail!("another node ({node}) sends RawCommand on {}: two masters on one bus", self.bus.iface())
+                }
+            }
+        }
+        Ok(())
+    }
+
+    /// Until every tested ESC's node has sent NodeStatus (false: a stop came first).
+    pub fn wait_for_escs(&mut self, controls: &Controls) -> anyhow::Result<bool> {
+        let deadline = self.start_ns + (self.can.ready_timeout_s * 1e9) as u64;
+        loop {
+            let now = monotonic_ns();
+            self.receive(now, |_, _, _, _| {})?;
+            if self.tracker.all_nodes_alive(now) {
+                return Ok(true);
+            }
+            if controls.stop.load(Ordering::Relaxed) {
+                return Ok(false);
+            }
+            self.heartbeat_if_due(now);
+            if now > deadline {
+                let alive = self.tracker.nodes_alive(now);
+                let missing: Vec<String> = self
+                    .motors
+                    .iter()
+                    .enumerate()
+                    .filter(|(j, _)| alive & (1 << j) == 0)
+                    .map(|(_, m)| format!("ESC {} (node {})", m.esc_index, m.node_id))
+                    .collect();
+                bail!(
+                    "no NodeStatus on {} within {} s from {} (check wiring, power, bitrate and node IDs)",
+                    self.can.iface,
+                    self.can.ready_timeout_s,
+                    missing.join(", ")
+                );
+            }
+            self.bus.wait_readable(Duration::from_millis(20))?;
+        }
+    }
+
+    /// Runs the plan to its end, a cut-off or a signal; every ending goes through the zero
+    /// hold. Each Status goes to `out` as it arrives.
+    pub fn run(
+        &mut self,
+        plan: &Plan,
+        cut: &CutOffs,
+        rate_hz: f64,
+        controls: &Controls,
+        out: &mut Outputs,
+    ) -> anyhow::Result<Ending> {
+        let r = self.run_inner(plan, cut, rate_hz, controls, out);
+        if r.is_err() {
+            self.emergency_zero();
+        }
+        r
+    }
+
+    fn run_inner(
+        &mut self,
+        plan: &Plan,
+        cut: &CutOffs,
+        rate_hz: f64,
+        controls: &Controls,
+        out: &mut Outputs,
+    ) -> anyhow::Result<Ending> {
+        let period = (1e9 / rate_hz) as u64;
+        let n = self.motors.len();
+        self.start_ns = monotonic_ns();
+        out.start(self.start_ns);
+        for w in &mut self.watch {
+            *w = Watch { last_status_ns: self.start_ns, out_of_band_since: None };
+        }
+        let mut next_tick = self.start_ns;
+        let mut last_tick: Option<u64> = None;
+        let mut ending: Option<Ending> = None;
+        let max_rpm = self.can.max_rpm;
+        loop {
+            let now = monotonic_ns();
+            let t = now.saturating_sub(self.start_ns) as f64 * 1e-9;
+            if ending.is_none() && controls.stop.load(Ordering::Relaxed) {
+                self.il.trip(now, StopReason::Signal);
+                ending = Some(Ending::Signal);
+            }
+            let mut fired: Option<CutOff> = None;
+            let checking = ending.is_none();
+            let start = self.start_ns;
+            self.receive(now, |d, j, s, wall_ns| {
+                let sample = Sample {
+                    t: monotonic_ns().saturating_sub(start) as f64 * 1e-9,
+                    j,
+                    esc: s.esc_index,
+                    command: d.il.output().get(j).copied().unwrap_or(0.0),
+                    rpm: f64::from(s.rpm),
+                    voltage: f64::from(s.voltage),
+                    current: f64::from(s.current),
+                    temperature_k: f64::from(s.temperature),
+                    wall_ns,
+                };
+                if checking && fired.is_none() {
+                    fired = check(cut, &d.motors[j], max_rpm, &sample, &mut d.watch[j]);
+                    if fired.is_some() {
+                        // Zero at once, not at the next tick.
+                        let now = monotonic_ns();
+                        d.il.trip(now, StopReason::CutOff);
+                        d.send_raw(now);
+                    }
+                }
+                out.sample(&sample);
+            })?;
+            out.check()?;
+            if let Some(c) = fired {
+                ending = Some(Ending::CutOff(c));
+            }
+            if now >= next_tick {
+                if ending.is_none() {
+                    ending = self.timeouts(now, t, cut, controls);
+                }
+                let mut demand = [0.0; MAX_ROTORS];
+                if ending.is_none() {
+                    match plan.command_at(t) {
+                        Some(c) => demand[..n].fill(c),
+                        None => {
+                            self.il.trip(now, StopReason::EndOfRun);
+                            ending = Some(Ending::Completed);
+                        }
+                    }
+                }
+                let dt = last_tick.map_or(0.0, |l| now.saturating_sub(l) as f64 * 1e-9);
+                last_tick = Some(now);
+                let alive = self.tracker.all_nodes_alive(now);
+                self.il.command(now, &demand[..n], ending.is_none(), alive, dt);
+                // The interlock's own telemetry timeout (no tested ESC answers at all).
+                if ending.is_none()
+                    && let State::ZeroHold { reason: StopReason::TelemetryTimeout, .. } = self.il.state()
+                {
+                    ending = Some(Ending::CutOff(CutOff {
+                        name: "telemetry-loss",
+                        esc: None,
+                        value: self.can.telemetry_timeout_s,
+                        limit: self.can.telemetry_timeout_s,
+                        unit: "s without any Status (interlock)",
+                        t_s: t,
+                        trigger_wall_ns: None,
+                    }));
+                }
+                if let State::Stopped(_) = self.il.state() {
+                    break;
+                }
+                self.send_raw(now);
+                out.command(t, self.il.output())?;
+                next_tick = next_tick.saturating_add(period).max(now);
+            }
+            self.heartbeat_if_due(now);
+            let wait = next_tick.saturating_sub(monotonic_ns()).min(20_000_000);
+            self.bus.wait_readable(Duration::from_nanos(wait))?;
+        }
+        // Our last frames come back through the socket: capture them too.
+        let until = monotonic_ns() + 20_000_000;
+        while monotonic_ns() < until && self.bus.wait_readable(Duration::from_millis(5))? {
+            self.receive(monotonic_ns(), |_, _, _, _| {})?;
+        }
+        self.capture.flush().context("writing the bus capture")?;
+        Ok(ending.unwrap_or(Ending::Completed))
+    }
+
+    /// The cut-offs that are timeouts: telemetry loss per ESC, the dead-man.
+    fn timeouts(&mut self, now: u64, t: f64, cut: &CutOffs, controls: &Controls) -> Option<Ending> {
+        let loss_ns = (cut.telemetry_loss_s * 1e9) as u64;
+        for (j, w) in self.watch.iter().enumerate() {
+            let silent = now.saturating_sub(w.last_status_ns);
+            if silent > loss_ns {
+                let c = CutOff {
+                    name: "telemetry-loss",
+                    esc: Some(self.motors[j].esc_index),
+                    value: silent as f64 * 1e-9,
+                    limit: cut.telemetry_loss_s,
+                    unit: "s without Status",
+                    t_s: t,
+                    trigger_wall_ns: None,
+                };
+                self.il.trip(now, StopReason::CutOff);
+                return Some(Ending::CutOff(c));
+            }
+        }
+        if let Some(d) = &controls.deadman {
+            let since = now.saturating_sub(d.load(Ordering::Relaxed));
+            if since > DEADMAN_TIMEOUT_NS {
+                self.il.trip(now, StopReason::CutOff);
+                return Some(Ending::CutOff(CutOff {
+                    name: "deadman",
+                    esc: None,
+                    value: since as f64 * 1e-9,
+                    limit: DEADMAN_TIMEOUT_NS as f64 * 1e-9,
+                    unit: "s without a dead-man line",
+                    t_s: t,
+                    trigger_wall_ns: None,
+                }));
+            }
+        }
+        None
+    }
+
+    /// After an error: zeros for the zero hold, whatever else fails.
+    fn emergency_zero(&mut self) {
+        let now = monotonic_ns();
+        self.il.trip(now, StopReason::CutOff);
+        let until = now + (self.can.zero_hold_s * 1e9) as u64;
+        let period = Duration::from_nanos((1e9 / self.can.command_rate_hz) as u64);
+        while monotonic_ns() < until {
+            self.send_raw(monotonic_ns());
+            std::thread::sleep(period);
+        }
+        self.live = false;
+        let _ = self.capture.flush();
+    }
+}
+
+impl Drop for Driver<'_> {
+    /// A panic or an early return while commands were live: one last zero.
+    fn drop(&mut self) {
+        if self.live {
+            self.il.trip(monotonic_ns(), StopReason::CutOff);
+            self.send_raw(monotonic_ns());
+        }
+    }
+}
