@@ -262,7 +262,8 @@ mod vcan {
         let (out, s) = complete("ramp", "ramp.toml", &[], &[]);
         assert_eq!(s["steps"].as_array().expect("steps").len(), 2, "the pause up and the pause down");
         let peak = bus(&out).raw.iter().map(|r| r.1).max().expect("commands");
-        assert!((i32::from(peak) - 4915).abs() <= 2, "ramp peak {peak}, 0.6 of 8191 is 4915");
+        // The ticks sample the ramp's top: at most rate · period = 0.012 below 0.6.
+        assert!((4915 - 99..=4915).contains(&i32::from(peak)), "ramp peak {peak}, 0.6 of 8191 is 4915");
 
         let (out, s) = complete("sweep", "sweep.toml", &[], &[]);
         let b = bus(&out);
@@ -441,11 +442,13 @@ mod vcan {
         cmd.stdin(Stdio::piped());
         let mut t = Watched::spawn(cmd, LIMIT);
         let mut stdin = t.stdin();
+        let mut released = 0;
         for _ in 0..10 {
-            writeln!(stdin, "alive").expect("dead-man line");
             std::thread::sleep(Duration::from_millis(200));
+            // Taken before the write: the line cannot count from earlier than this.
+            released = bench_rig::can::io::wall_now_ns();
+            writeln!(stdin, "alive").expect("dead-man line");
         }
-        let released = bench_rig::can::io::wall_now_ns();
         // Released: the pipe stays open, no more lines.
         let r = t.wait();
         drop(stdin);

@@ -236,8 +236,11 @@ impl Outputs {
                 self.hold[s.j].1.push((s.t, s.rpm));
             }
         }
-        self.temperature[s.j].add(s.t, temp_c);
-        self.current[s.j].add(s.t, s.current);
+        // The trend of the held level only: not the spin-up, not the zero hold.
+        if self.windows.iter().any(|w| s.t >= w.w0 && s.t < w.t1) {
+            self.temperature[s.j].add(s.t, temp_c);
+            self.current[s.j].add(s.t, s.current);
+        }
         if let Some(rec) = self.rec.as_mut() {
             let i = self.rotors[s.j];
             let t = &mut self.tel;
