@@ -16,7 +16,11 @@ fn every_shipped_profile_loads_and_plans() {
         if p.kind() != "replay" {
             let can = p.scenario.can.as_ref().expect("can");
             let plan = p.plan(&can.motors[0].thrust_to_command).expect("plan");
-            assert!(plan.duration() > 0.0 && plan.duration() < 10.0, "{}: keep shipped profiles short", e.path().display());
+            assert!(
+                plan.duration() > 0.0 && plan.duration() < 10.0,
+                "{}: keep shipped profiles short",
+                e.path().display()
+            );
             assert!(plan.peak() <= can.max_command);
         }
     }
@@ -31,14 +35,46 @@ fn bad_profiles_are_refused_with_file_line_column() {
     let sc = repo().join("configs/scenarios/hexa-rotor2-fail-can.toml");
     let head = format!("scenario = {:?}\n", sc.to_str().expect("utf8"));
     let cases: [(&str, String, &str); 8] = [
-        ("unknown-field", format!("{head}speed = 3\n[test]\nkind = \"endurance\"\nlevel = 0.5\nduration_s = 1.0\n"), ":2:1: unknown field `speed`"),
-        ("level-range", format!("{head}[test]\nkind = \"step\"\nlevels = [0.2, 1.5]\nsettle_s = 1.0\nsample_s = 1.0\n"), ":4:16: field `test.levels[1]`: 1.5 outside [0, 1]"),
+        (
+            "unknown-field",
+            format!("{head}speed = 3\n[test]\nkind = \"endurance\"\nlevel = 0.5\nduration_s = 1.0\n"),
+            ":2:1: unknown field `speed`",
+        ),
+        (
+            "level-range",
+            format!("{head}[test]\nkind = \"step\"\nlevels = [0.2, 1.5]\nsettle_s = 1.0\nsample_s = 1.0\n"),
+            ":4:16: field `test.levels[1]`: 1.5 outside [0, 1]",
+        ),
         ("no-kind", format!("{head}[test]\nlevel = 0.5\n"), ":2:1: missing field `kind`"),
-        ("bad-esc", format!("{head}escs = [9]\n[test]\nkind = \"endurance\"\nlevel = 0.5\nduration_s = 1.0\n"), ":2:9: field `escs[0]`: ESC 9 is not in"),
-        ("bad-cutoff", format!("{head}[test]\nkind = \"endurance\"\nlevel = 0.5\nduration_s = 1.0\n[cutoff]\nmax_current_a = -1.0\n"), ":7:17: field `cutoff.max_current_a`: -1 outside (0, 1000]"),
-        ("sweep-leaves-range", format!("{head}[test]\nkind = \"sweep\"\nshape = \"sine\"\noffset = 0.9\namplitude = 0.2\nf0_hz = 1.0\nduration_s = 1.0\n"), ":6:13: field `test.amplitude`: offset ± 0.2 leaves [0, 1]"),
-        ("ramp-down", format!("{head}[test]\nkind = \"ramp\"\nfrom = 0.5\nto = 0.2\nrate_per_s = 0.1\n"), ":5:6: field `test.to`: 0.2 must be above from = 0.5"),
-        ("too-long", format!("{head}[test]\nkind = \"endurance\"\nlevel = 0.5\nduration_s = 1e9\n"), ":5:14: field `test.duration_s`: 1000000000 outside (0, 86400]"),
+        (
+            "bad-esc",
+            format!("{head}escs = [9]\n[test]\nkind = \"endurance\"\nlevel = 0.5\nduration_s = 1.0\n"),
+            ":2:9: field `escs[0]`: ESC 9 is not in",
+        ),
+        (
+            "bad-cutoff",
+            format!(
+                "{head}[test]\nkind = \"endurance\"\nlevel = 0.5\nduration_s = 1.0\n[cutoff]\nmax_current_a = -1.0\n"
+            ),
+            ":7:17: field `cutoff.max_current_a`: -1 outside (0, 1000]",
+        ),
+        (
+            "sweep-leaves-range",
+            format!(
+                "{head}[test]\nkind = \"sweep\"\nshape = \"sine\"\noffset = 0.9\namplitude = 0.2\nf0_hz = 1.0\nduration_s = 1.0\n"
+            ),
+            ":6:13: field `test.amplitude`: offset ± 0.2 leaves [0, 1]",
+        ),
+        (
+            "ramp-down",
+            format!("{head}[test]\nkind = \"ramp\"\nfrom = 0.5\nto = 0.2\nrate_per_s = 0.1\n"),
+            ":5:6: field `test.to`: 0.2 must be above from = 0.5",
+        ),
+        (
+            "too-long",
+            format!("{head}[test]\nkind = \"endurance\"\nlevel = 0.5\nduration_s = 1e9\n"),
+            ":5:14: field `test.duration_s`: 1000000000 outside (0, 86400]",
+        ),
     ];
     for (name, text, want) in cases {
         let p = dir.join(format!("{name}.toml"));
@@ -53,7 +89,8 @@ fn bad_profiles_are_refused_with_file_line_column() {
     }
     // A replay whose recording is missing names it and the field.
     let p = dir.join("replay.toml");
-    std::fs::write(&p, format!("{head}[test]\nkind = \"replay\"\nrecording = \"nowhere.mcap\"\nrotor = 1\n")).expect("write");
+    std::fs::write(&p, format!("{head}[test]\nkind = \"replay\"\nrecording = \"nowhere.mcap\"\nrotor = 1\n"))
+        .expect("write");
     let out = bench_output(&["esc-test", p.to_str().expect("utf8"), "--yes", "--iface", "lo"], Duration::from_secs(30));
     let err = String::from_utf8_lossy(&out.stderr);
     assert_eq!(out.status.code(), Some(2), "{err}");

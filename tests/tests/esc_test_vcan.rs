@@ -99,7 +99,10 @@ fn bus(out: &Path) -> Bus {
         match t.fields {
             Message::RawCommand(c) if t.source_node == BRIDGE_NODE => b.raw.push((ts, c.cmd()[0])),
             Message::EscStatus(s) if t.source_node == ESC_NODE => {
-                b.status.push((ts, [f64::from(s.current), f64::from(s.temperature), f64::from(s.voltage), f64::from(s.rpm)]));
+                b.status.push((
+                    ts,
+                    [f64::from(s.current), f64::from(s.temperature), f64::from(s.voltage), f64::from(s.rpm)],
+                ));
             }
             _ => {}
         }
@@ -115,7 +118,12 @@ impl Bus {
         assert!(self.raw.iter().any(|(ts, c)| *ts < t && *c != 0), "no non-zero command before the cut-off");
         let k = self.raw.iter().position(|(ts, c)| *ts >= t && *c == 0).expect("a zero command after the cut-off");
         let delay = self.raw[k].0 - t;
-        assert!(delay <= PERIOD_NS, "zeroed {:.1} ms after the cut-off, one period is {} ms", delay as f64 * 1e-6, PERIOD_NS / 1_000_000);
+        assert!(
+            delay <= PERIOD_NS,
+            "zeroed {:.1} ms after the cut-off, one period is {} ms",
+            delay as f64 * 1e-6,
+            PERIOD_NS / 1_000_000
+        );
         assert!(self.raw[k..].iter().all(|(_, c)| *c == 0), "a non-zero command after the zero");
         assert!(self.raw.len() - k >= 3, "the zero hold sent {} commands", self.raw.len() - k);
         delay
@@ -148,7 +156,15 @@ fn complete(tag: &str, name: &str, edits: &[(&str, &str)], extra: &[&str]) -> (P
     let err = String::from_utf8_lossy(&r.stderr);
     assert_eq!(r.status.code(), Some(0), "{name}: {err}\n{}", String::from_utf8_lossy(&r.stdout));
     assert!(!err.contains("panicked"), "{err}");
-    for f in ["esc-test.csv", "run.mcap", "can-bus.log", "summary.json", "esc-test-timeseries.png", "esc-test-vs-command.png", "esc-test-thrust-vs-rpm.png"] {
+    for f in [
+        "esc-test.csv",
+        "run.mcap",
+        "can-bus.log",
+        "summary.json",
+        "esc-test-timeseries.png",
+        "esc-test-vs-command.png",
+        "esc-test-thrust-vs-rpm.png",
+    ] {
         assert!(out.join(f).is_file(), "{name}: no {f}");
     }
     let s = summary(&out);
@@ -156,7 +172,8 @@ fn complete(tag: &str, name: &str, edits: &[(&str, &str)], extra: &[&str]) -> (P
     assert!(s["cutoff"].is_null());
     bus(&out).ends_at_zero();
     // The recording carries what went out and what came back.
-    let topics: Vec<String> = bench_rig::run::record::read(&out.join("run.mcap")).expect("mcap").into_iter().map(|m| m.topic).collect();
+    let topics: Vec<String> =
+        bench_rig::run::record::read(&out.join("run.mcap")).expect("mcap").into_iter().map(|m| m.topic).collect();
     assert!(topics.iter().any(|t| t == "/esc/command") && topics.iter().any(|t| t == "/esc/telemetry"));
     (out, s)
 }
@@ -165,7 +182,11 @@ fn complete(tag: &str, name: &str, edits: &[(&str, &str)], extra: &[&str]) -> (P
 /// end by the cut-off `name`, exit 1, with its outputs written.
 fn cut_off(tag: &str, faults: &[&str], cutoff: &str, name: &str) -> (PathBuf, Value) {
     let d = dir(tag);
-    let p = profile(&d, "endurance.toml", &[("level = 0.5", "level = 0.9"), ("duration_s = 2.0", &format!("duration_s = 3.0\n\n[cutoff]\n{cutoff}"))]);
+    let p = profile(
+        &d,
+        "endurance.toml",
+        &[("level = 0.5", "level = 0.9"), ("duration_s = 2.0", &format!("duration_s = 3.0\n\n[cutoff]\n{cutoff}"))],
+    );
     let out = d.join("run");
     let esc = esc_sim(faults);
     let r = esc_test(&p, &out, &["--yes"]).wait();
@@ -236,7 +257,11 @@ mod vcan {
             let thrust = st["thrust_n"].as_f64().expect("thrust");
             let rpm = st["rpm"].as_f64().expect("rpm");
             let want_c = truth.thrust_to_command.eval(thrust);
-            assert!((m.thrust_to_command.eval(thrust) - want_c).abs() <= 0.005, "at {thrust} N: {} vs {want_c}", m.thrust_to_command.eval(thrust));
+            assert!(
+                (m.thrust_to_command.eval(thrust) - want_c).abs() <= 0.005,
+                "at {thrust} N: {} vs {want_c}",
+                m.thrust_to_command.eval(thrust)
+            );
             assert!((m.rpm_to_thrust.eval(rpm) - truth.rpm_to_thrust.eval(rpm)).abs() <= 0.005 * k);
             // esc-sim's own map: the step's command gives command · 10000 RPM.
             assert!((rpm - st["command"].as_f64().expect("command") * 10_000.0).abs() <= 30.0, "{st}");
@@ -251,6 +276,28 @@ mod vcan {
         assert!(rows.len() > 100, "{} rows", rows.len());
         assert!(rows.iter().all(|r| r[9] == "derived"), "no load cell: thrust derived");
         bus(&out).ends_at_zero();
+
+        // And fly it: hexa-rotor2-fail-can with the fitted motor map through the failure and
+        // the switch to M2 (7 s of its 12), its expectations met.
+        let id = hil_tests::run_id("escfit");
+        let fly = d.join("fly");
+        let args = [
+            "run",
+            target.to_str().expect("utf8"),
+            "--lockstep",
+            "--duration-s",
+            "7",
+            "--json",
+            "--out",
+            fly.to_str().expect("utf8"),
+            "--run-id",
+            &id,
+        ];
+        let r = Watched::spawn(bench(args), Duration::from_secs(180)).run(&id).wait();
+        assert!(r.status.success(), "{}", String::from_utf8_lossy(&r.stderr));
+        let v: Value = serde_json::from_slice(&r.stdout).expect("run summary");
+        assert_eq!(v["mode_switches"][0]["to"], "M2", "{v}");
+        assert!(v["expectations"].as_array().expect("expectations").iter().all(|e| e["passed"] == true), "{v}");
         let _ = std::fs::remove_dir_all(&d);
     }
 
@@ -296,10 +343,26 @@ mod vcan {
         }
         let d = dir("replay");
         let rec = d.join("source");
-        let sim = Watched::spawn(bench(["sim", hil_tests::scenario("hexa-rotor2-fail.toml").to_str().expect("utf8"), "--out", rec.to_str().expect("utf8")]), LIMIT).wait();
+        let sim = Watched::spawn(
+            bench([
+                "sim",
+                hil_tests::scenario("hexa-rotor2-fail.toml").to_str().expect("utf8"),
+                "--out",
+                rec.to_str().expect("utf8"),
+            ]),
+            LIMIT,
+        )
+        .wait();
         assert!(sim.status.success(), "{}", String::from_utf8_lossy(&sim.stderr));
         let mcap = rec.join("run.mcap");
-        let p = profile(&d, "replay.toml", &[("recording = \"../../runs/hexa-rotor2-fail/run.mcap\"", &format!("recording = {:?}", mcap.to_str().expect("utf8")))]);
+        let p = profile(
+            &d,
+            "replay.toml",
+            &[(
+                "recording = \"../../runs/hexa-rotor2-fail/run.mcap\"",
+                &format!("recording = {:?}", mcap.to_str().expect("utf8")),
+            )],
+        );
         let out = d.join("run");
         let esc = esc_sim(&[]);
         let r = esc_test(&p, &out, &["--yes"]).wait();
@@ -363,7 +426,12 @@ mod vcan {
         assert!((9000.0 - v[3]).abs() > 1000.0, "{v:?}");
         // Out of the band (capped at 3000, expected ≥ 4000 once the command passed 0.4) for
         // longer than rpm_band_s before it fired.
-        let window: Vec<f64> = b.status.iter().filter(|(ts, _)| *ts + 200_000_000 <= t + 1_000 && *ts + 250_000_000 >= t).map(|x| x.1[3]).collect();
+        let window: Vec<f64> = b
+            .status
+            .iter()
+            .filter(|(ts, _)| *ts + 200_000_000 <= t + 1_000 && *ts + 250_000_000 >= t)
+            .map(|x| x.1[3])
+            .collect();
         assert!(!window.is_empty() && window.iter().all(|r| *r <= 3001.0), "{window:?}");
         b.zeroed_within_a_period_after(t);
     }
@@ -438,7 +506,8 @@ mod vcan {
         let p = profile(&d, "endurance.toml", &[("duration_s = 2.0", "duration_s = 30.0")]);
         let out = d.join("run");
         let esc = esc_sim(&[]);
-        let mut cmd = bench(["esc-test", p.to_str().expect("utf8"), "--out", out.to_str().expect("utf8"), "--yes", "--deadman"]);
+        let mut cmd =
+            bench(["esc-test", p.to_str().expect("utf8"), "--out", out.to_str().expect("utf8"), "--yes", "--deadman"]);
         cmd.stdin(Stdio::piped());
         let mut t = Watched::spawn(cmd, LIMIT);
         let mut stdin = t.stdin();

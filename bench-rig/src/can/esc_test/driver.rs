@@ -56,7 +56,11 @@ pub struct CutOff {
 impl std::fmt::Display for CutOff {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
         let esc = self.esc.map_or(String::new(), |e| format!("ESC {e}: "));
-        write!(f, "cut-off {}: {esc}{:.3} {} against the limit {} {} at t = {:.3} s", self.name, self.value, self.unit, self.limit, self.unit, self.t_s)
+        write!(
+            f,
+            "cut-off {}: {esc}{:.3} {} against the limit {} {} at t = {:.3} s",
+            self.name, self.value, self.unit, self.limit, self.unit, self.t_s
+        )
     }
 }
 
@@ -82,22 +86,27 @@ pub fn expected_rpm(m: &CanMotor, command: f64) -> f64 {
     m.rpm_to_thrust.inverse(m.thrust_to_command.inverse(command))
 }
 
+/// `a > b`, and a NaN reading counts as beyond any limit.
+fn above(a: f64, b: f64) -> bool {
+    a.is_nan() || b.is_nan() || a > b
+}
+
 fn check(c: &CutOffs, m: &CanMotor, max_rpm: f64, s: &Sample, w: &mut Watch) -> Option<CutOff> {
     let fire = |name, value, limit, unit| {
         Some(CutOff { name, esc: Some(s.esc), value, limit, unit, t_s: s.t, trigger_wall_ns: Some(s.wall_ns) })
     };
     let temp_c = s.temperature_k - 273.15;
-    if !(s.current <= c.max_current_a) {
+    if above(s.current, c.max_current_a) {
         return fire("over-current", s.current, c.max_current_a, "A");
     }
-    if !(temp_c <= c.max_temperature_c) {
+    if above(temp_c, c.max_temperature_c) {
         return fire("over-temperature", temp_c, c.max_temperature_c, "°C");
     }
-    if !(s.voltage >= c.min_voltage_v) {
+    if above(c.min_voltage_v, s.voltage) {
         return fire("under-voltage", s.voltage, c.min_voltage_v, "V");
     }
     let err = (s.rpm - expected_rpm(m, s.command)).abs();
-    if !(err <= c.rpm_band * max_rpm) {
+    if above(err, c.rpm_band * max_rpm) {
         let since = *w.out_of_band_since.get_or_insert(s.t);
         if s.t - since > c.rpm_band_s {
             return fire("rpm-not-following", err, c.rpm_band * max_rpm, "rpm off the expected");
@@ -208,7 +217,11 @@ impl<'a> Driver<'a> {
     }
 
     /// Drains the socket into the capture; calls `on_status` for each tested ESC's Status.
-    fn receive(&mut self, now: u64, mut on_status: impl FnMut(&mut Self, usize, dronecan::EscStatus, u64)) -> anyhow::Result<()> {
+    fn receive(
+        &mut self,
+        now: u64,
+        mut on_status: impl FnMut(&mut Self, usize, dronecan::EscStatus, u64),
+    ) -> anyhow::Result<()> {
         while let Some(r) = self.bus.recv()? {
             self.capture.write(&r).context("writing the bus capture")?;
             let BusFrame::Extended(f) = r.frame else { continue };

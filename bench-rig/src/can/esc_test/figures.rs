@@ -50,12 +50,17 @@ fn read(path: &Path) -> anyhow::Result<Vec<Row>> {
     Ok(out)
 }
 
+/// One ESC's (name, sample points, steady-step points).
+type Scatter = (String, Vec<(f64, f64)>, Vec<(f64, f64)>);
+/// A time panel: title, y label, the value of a row.
+type Quantity = (&'static str, &'static str, fn(&Row) -> f64);
+
 /// y against x, one colour per ESC: the samples as dots, the steady steps as crosses.
 fn scatter(
     area: &crate::run::report::Area<'_>,
     title: &str,
     (xd, yd): (&str, &str),
-    traces: &[(String, Vec<(f64, f64)>, Vec<(f64, f64)>)],
+    traces: &[Scatter],
 ) -> anyhow::Result<()> {
     let all = || traces.iter().flat_map(|t| t.1.iter().chain(&t.2)).filter(|p| p.0.is_finite() && p.1.is_finite());
     let (x1, y1) = all().fold((1e-3f64, 1e-3f64), |m, p| (m.0.max(p.0), m.1.max(p.1)));
@@ -69,7 +74,11 @@ fn scatter(
     for (i, (name, pts, steps)) in traces.iter().enumerate() {
         let c = COLORS[i % COLORS.len()];
         chart
-            .draw_series(pts.iter().filter(|p| p.0.is_finite() && p.1.is_finite()).map(|p| Circle::new(*p, 2, c.mix(0.5).filled())))?
+            .draw_series(
+                pts.iter()
+                    .filter(|p| p.0.is_finite() && p.1.is_finite())
+                    .map(|p| Circle::new(*p, 2, c.mix(0.5).filled())),
+            )?
             .label(name.clone())
             .legend(move |(x, y)| Circle::new((x + 8, y), 4, c.filled()));
         chart.draw_series(steps.iter().map(|p| Cross::new(*p, 6, BLACK.stroke_width(2))))?;
@@ -91,7 +100,7 @@ pub fn draw(dir: &Path, steps: &[StepRow]) -> anyhow::Result<Vec<PathBuf>> {
         let root = SVGBackend::new(&ts, (1100, 1100)).into_drawing_area();
         root.fill(&WHITE)?;
         let areas = root.split_evenly((4, 1));
-        let q: [(&str, &str, fn(&Row) -> f64); 4] = [
+        let q: [Quantity; 4] = [
             ("Command", "fraction of full scale", |r| r.command),
             ("Speed", "rpm", |r| r.rpm),
             ("Current", "I / A", |r| r.current),
@@ -126,7 +135,12 @@ pub fn draw(dir: &Path, steps: &[StepRow]) -> anyhow::Result<Vec<PathBuf>> {
         let root = SVGBackend::new(&vc, (1100, 800)).into_drawing_area();
         root.fill(&WHITE)?;
         let areas = root.split_evenly((2, 1));
-        scatter(&areas[0], "RPM against command", ("command", "rpm"), &per_esc(|r| r.command, |r| r.rpm, |s| s.command, |s| s.rpm))?;
+        scatter(
+            &areas[0],
+            "RPM against command",
+            ("command", "rpm"),
+            &per_esc(|r| r.command, |r| r.rpm, |s| s.command, |s| s.rpm),
+        )?;
         scatter(
             &areas[1],
             "Current against command",
@@ -141,7 +155,12 @@ pub fn draw(dir: &Path, steps: &[StepRow]) -> anyhow::Result<Vec<PathBuf>> {
     {
         let root = SVGBackend::new(&tr, (1100, 500)).into_drawing_area();
         root.fill(&WHITE)?;
-        scatter(&root, "Thrust against RPM (derived from rpm_to_thrust)", ("rpm", "thrust / N"), &per_esc(|r| r.rpm, |r| r.thrust, |s| s.rpm, |s| s.thrust_n))?;
+        scatter(
+            &root,
+            "Thrust against RPM (derived from rpm_to_thrust)",
+            ("rpm", "thrust / N"),
+            &per_esc(|r| r.rpm, |r| r.thrust, |s| s.rpm, |s| s.thrust_n),
+        )?;
         root.present()?;
     }
     svgs.push(tr);

@@ -111,7 +111,8 @@ pub fn write(path: &Path, fits: &[MotorFit]) -> anyhow::Result<()> {
     let s = Scenario::from_toml(path, &text)?;
     let Some(can) = &s.can else { bail!("--write {}: the scenario has no [can] table", path.display()) };
     let n = s.airframe.n_rotors();
-    let mut doc: toml_edit::DocumentMut = text.parse().with_context(|| format!("{}: not valid TOML", path.display()))?;
+    let mut doc: toml_edit::DocumentMut =
+        text.parse().with_context(|| format!("{}: not valid TOML", path.display()))?;
     let can_t = doc
         .get_mut("can")
         .and_then(toml_edit::Item::as_table_mut)

@@ -170,13 +170,15 @@ pub fn run(args: &EscTestArgs) -> Result<ExitCode, CliError> {
     }
     let controls = Controls { stop, deadman: args.deadman.then(deadman_thread) };
     let stamp = crate::run::orchestrator::timestamp();
-    let out = args.out.clone().unwrap_or_else(|| PathBuf::from("runs").join(format!("{stamp}-esc-test-{}", profile.name)));
+    let out =
+        args.out.clone().unwrap_or_else(|| PathBuf::from("runs").join(format!("{stamp}-esc-test-{}", profile.name)));
     std::fs::create_dir_all(&out).with_context(|| format!("cannot create run folder {}", out.display()))?;
 
     let mut driver = Driver::open(&can, &profile.escs, &out).map_err(usage)?;
     let windows = profile.windows();
     let settling = matches!(profile.test, Test::Settling { .. });
-    let mut outputs = Outputs::create(&out, &profile.scenario, driver.motors(), windows, settling, &format!("esc-test-{stamp}"))?;
+    let mut outputs =
+        Outputs::create(&out, &profile.scenario, driver.motors(), windows, settling, &format!("esc-test-{stamp}"))?;
     if !driver.wait_for_escs(&controls)? {
         eprintln!("esc-test: interrupted before the ESCs were online; nothing spun");
         return Ok(ExitCode::from(130));

@@ -244,7 +244,10 @@ impl Outputs {
         if let Some(rec) = self.rec.as_mut() {
             let i = self.rotors[s.j];
             let t = &mut self.tel;
-            t.header = SampleHeader { t_pub_ns: hil_harness::bus::monotonic_ns(), ..SampleHeader::new(self.seq, (s.t * 1e9) as u64) };
+            t.header = SampleHeader {
+                t_pub_ns: hil_harness::bus::monotonic_ns(),
+                ..SampleHeader::new(self.seq, (s.t * 1e9) as u64)
+            };
             t.rpm[i] = s.rpm;
             t.voltage[i] = s.voltage;
             t.current[i] = s.current;
@@ -294,7 +297,10 @@ impl Outputs {
     pub fn command(&mut self, t: f64, out: &[f64]) -> anyhow::Result<()> {
         let Some(rec) = self.rec.as_mut() else { return Ok(()) };
         let mut c = EscCommand {
-            header: SampleHeader { t_pub_ns: hil_harness::bus::monotonic_ns(), ..SampleHeader::new(self.seq, (t * 1e9) as u64) },
+            header: SampleHeader {
+                t_pub_ns: hil_harness::bus::monotonic_ns(),
+                ..SampleHeader::new(self.seq, (t * 1e9) as u64)
+            },
             seq: self.seq,
             armed: u32::from(out.iter().any(|v| *v > 0.0)),
             n_rotors: self.tel.n_rotors,

@@ -145,7 +145,14 @@ pub struct Window {
 pub enum Plan {
     /// Piecewise linear through (t, command); two knots at one t make a step.
     Knots(Vec<(f64, f64)>),
-    Sweep { shape: Shape, offset: f64, amplitude: f64, f0: f64, f1: f64, duration: f64 },
+    Sweep {
+        shape: Shape,
+        offset: f64,
+        amplitude: f64,
+        f0: f64,
+        f1: f64,
+        duration: f64,
+    },
     /// Zero-order hold of (t, command) samples (a replay).
     Held(Vec<(f64, f64)>),
 }
@@ -308,7 +315,10 @@ impl Profile {
                 let src = replay_source(&path, *rotor, *stream, *from_s, *to_s)
                     .map_err(|m| self.invalid("test.recording", format!("{}: {m}", path.display())))?;
                 if src.len() < 2 {
-                    return Err(self.invalid("test.from_s", format!("fewer than 2 samples between from_s and to_s in {}", path.display())));
+                    return Err(self.invalid(
+                        "test.from_s",
+                        format!("fewer than 2 samples between from_s and to_s in {}", path.display()),
+                    ));
                 }
                 Plan::Held(src.into_iter().map(|(t, f)| (t, thrust_to_command.eval(f))).collect())
             }
@@ -457,7 +467,10 @@ fn check_test(t: &Test, bad: &dyn Fn(&str, String) -> ProfileError) -> Result<()
         }
         Test::Replay { rotor, from_s, to_s, .. } => {
             if !(1..=hil_harness::MAX_ROTORS).contains(rotor) {
-                return Err(bad("test.rotor", format!("{rotor} outside 1..={} (rotors count from 1)", hil_harness::MAX_ROTORS)));
+                return Err(bad(
+                    "test.rotor",
+                    format!("{rotor} outside 1..={} (rotors count from 1)", hil_harness::MAX_ROTORS),
+                ));
             }
             if !in_range(*from_s, 0.0, MAX_DURATION_S) {
                 return Err(bad("test.from_s", format!("{from_s} outside [0, {MAX_DURATION_S}]")));
@@ -493,7 +506,13 @@ fn check_cutoffs(c: &CutOffs, bad: &dyn Fn(&str, String) -> ProfileError) -> Res
 }
 
 /// (t from `from_s`, thrust N) of rotor `rotor` (from 1) in a recording's stream.
-fn replay_source(path: &Path, rotor: usize, stream: Stream, from_s: f64, to_s: Option<f64>) -> Result<Vec<(f64, f64)>, String> {
+fn replay_source(
+    path: &Path,
+    rotor: usize,
+    stream: Stream,
+    from_s: f64,
+    to_s: Option<f64>,
+) -> Result<Vec<(f64, f64)>, String> {
     let start = crate::run::record::run_start_ns(path).map_err(|e| format!("{e:#}"))?;
     let (topic, field) = match stream {
         Stream::EscCommand => ("/esc/command", "thrust_n"),
@@ -511,7 +530,8 @@ fn replay_source(path: &Path, rotor: usize, stream: Stream, from_s: f64, to_s: O
         if t < from_s || to_s.is_some_and(|to| t > to) {
             continue;
         }
-        let body: serde_json::Value = serde_json::from_slice(&m.data).map_err(|e| format!("bad JSON on {topic}: {e}"))?;
+        let body: serde_json::Value =
+            serde_json::from_slice(&m.data).map_err(|e| format!("bad JSON on {topic}: {e}"))?;
         if body["header"]["preroll"].as_bool() == Some(true) {
             continue;
         }
