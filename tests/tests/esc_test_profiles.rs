@@ -97,3 +97,24 @@ fn bad_profiles_are_refused_with_file_line_column() {
     assert!(err.contains("lo is not a CAN interface"), "the interface is checked before anything spins: {err}");
     let _ = std::fs::remove_dir_all(&dir);
 }
+
+#[test]
+fn bad_arguments_are_refused_before_anything_spins() {
+    let step = repo().join("configs/esc-tests/step.toml");
+    let step = step.to_str().expect("utf8");
+    let cases: [(&[&str], &str); 4] = [
+        (&["--esc", "9"], "--esc 9: no such ESC in"),
+        (&["--esc", "1", "--esc", "1"], "--esc 1 given twice"),
+        (&["--iface", "nosuch0"], "CAN interface nosuch0 does not exist"),
+        (&["--write", "x.toml"], "--fit"),
+    ];
+    for (extra, want) in cases {
+        let mut args = vec!["esc-test", step, "--yes"];
+        args.extend(extra);
+        let out = bench_output(&args, Duration::from_secs(30));
+        let err = String::from_utf8_lossy(&out.stderr);
+        assert_eq!(out.status.code(), Some(2), "{extra:?}: {err}");
+        assert!(!err.contains("panicked"), "{err}");
+        assert!(err.contains(want), "{extra:?}: expected `{want}` in {err}");
+    }
+}

@@ -220,7 +220,11 @@ pub fn run(args: &EscTestArgs) -> Result<ExitCode, CliError> {
         "steps": steps,
         "settling": settled,
         "endurance": if matches!(profile.test, Test::Endurance { .. }) { serde_json::to_value(outputs.trends()).unwrap_or_default() } else { serde_json::Value::Null },
-        "fit": fits.as_ref().map(|f| fit::as_toml(f)),
+        "fit": fits.as_ref().map(|f| f.iter().map(|m| json!({
+            "esc": m.esc,
+            "thrust_to_command": m.thrust_to_command.points(),
+            "rpm_to_thrust": m.rpm_to_thrust.points(),
+        })).collect::<Vec<_>>()),
         "tx_dropped": driver.tx_dropped,
     });
     drop(driver);
