@@ -126,6 +126,7 @@ impl Bus {
         );
         assert!(self.raw[k..].iter().all(|(_, c)| *c == 0), "a non-zero command after the zero");
         assert!(self.raw.len() - k >= 3, "the zero hold sent {} commands", self.raw.len() - k);
+        eprintln!("zeroed {:.2} ms after the cut-off", delay as f64 * 1e-6);
         delay
     }
 

@@ -13,7 +13,7 @@ use std::time::Duration;
 use anyhow::{Context, bail};
 use clap::Args;
 use hil_harness::bus::{self, Backpressure, RoleNode, SubscriberOptions};
-use hil_harness::config::can::CanConfig;
+use hil_harness::config::can::{CanConfig, CanMotor};
 use hil_harness::wire::{EscCommand, EscTelemetry, HEADER_FINAL, HEADER_PREROLL, Role, SampleHeader, control_kind};
 use hil_harness::{MAX_ROTORS, Scenario};
 
@@ -34,8 +34,8 @@ pub struct CanBridgeArgs {
 /// File name of the bus capture in the run folder.
 pub const CAPTURE_FILE: &str = "can-bus.log";
 /// Priorities: commands first, then Status, heartbeats last (DroneCAN convention).
-const PRIO_COMMAND: u8 = 8;
-const PRIO_HEARTBEAT: u8 = 24;
+pub const PRIO_COMMAND: u8 = 8;
+pub const PRIO_HEARTBEAT: u8 = 24;
 
 fn s_to_ns(s: f64) -> u64 {
     (s * 1e9) as u64
@@ -68,43 +68,50 @@ struct Bridge<'a> {
     foreign: u64,
 }
 
+/// Encodes `m` from `node` onto `bus`; how many of its frames the bus refused (the next
+/// command carries fresh values, so they are counted, not retried).
+pub fn send_message(bus: &CanBus, tx: &mut Transmitter, m: &Message, prio: u8, node: u8) -> u64 {
+    let Ok(t) = tx.encode(m, prio, node) else { return 1 };
+    t.frames().filter(|f| bus.send(f).is_err()).count() as u64
+}
+
+/// The RawCommand for the interlock's `output`: `motors[i]` at `output[i]`, every other index
+/// of the first `len` zero.
+pub fn raw_command_for(motors: &[CanMotor], output: &[f64], len: usize) -> Option<Message> {
+    let mut cmd = [0i16; RawCommand::MAX_LEN];
+    for (i, m) in motors.iter().enumerate() {
+        cmd[usize::from(m.esc_index)] = raw_command(output.get(i).copied().unwrap_or(0.0));
+    }
+    RawCommand::new(&cmd[..len.min(RawCommand::MAX_LEN)]).ok().map(Message::RawCommand)
+}
+
+/// The bridge's NodeStatus: HEALTH_ERROR after a latched stop other than the end or a signal.
+pub fn node_status(il: &Interlock, uptime_ns: u64) -> Message {
+    let health = match il.state() {
+        State::Stopped(r) if r.latches() && r != StopReason::EndOfRun && r != StopReason::Signal => {
+            NodeStatus::HEALTH_ERROR
+        }
+        _ => NodeStatus::HEALTH_OK,
+    };
+    Message::NodeStatus(NodeStatus {
+        uptime_sec: (uptime_ns / 1_000_000_000) as u32,
+        health,
+        mode: NodeStatus::MODE_OPERATIONAL,
+        sub_mode: 0,
+        vendor_specific_status_code: il.state_code() as u16,
+    })
+}
+
 impl Bridge<'_> {
     fn send_raw(&mut self, now: u64) {
-        let mut cmd = [0i16; RawCommand::MAX_LEN];
-        for (i, m) in self.can.motors.iter().enumerate() {
-            cmd[usize::from(m.esc_index)] = raw_command(self.il.output().get(i).copied().unwrap_or(0.0));
-        }
-        let Ok(raw) = RawCommand::new(&cmd[..self.raw_len]) else { return };
-        let Ok(t) = self.tx.encode(&Message::RawCommand(raw), PRIO_COMMAND, self.can.bridge_node_id) else { return };
-        for f in t.frames() {
-            if self.bus.send(&f).is_err() {
-                self.tx_dropped += 1;
-            }
-        }
+        let Some(m) = raw_command_for(&self.can.motors, self.il.output(), self.raw_len) else { return };
+        self.tx_dropped += send_message(&self.bus, &mut self.tx, &m, PRIO_COMMAND, self.can.bridge_node_id);
         self.il.sent(now);
     }
 
     fn heartbeat(&mut self, now: u64) {
-        let health = match self.il.state() {
-            State::Stopped(r) if r.latches() && r != StopReason::EndOfRun && r != StopReason::Signal => {
-                NodeStatus::HEALTH_ERROR
-            }
-            _ => NodeStatus::HEALTH_OK,
-        };
-        let ns = NodeStatus {
-            uptime_sec: ((now - self.start_ns) / 1_000_000_000) as u32,
-            health,
-            mode: NodeStatus::MODE_OPERATIONAL,
-            sub_mode: 0,
-            vendor_specific_status_code: self.il.state_code() as u16,
-        };
-        if let Ok(t) = self.tx.encode(&Message::NodeStatus(ns), PRIO_HEARTBEAT, self.can.bridge_node_id) {
-            for f in t.frames() {
-                if self.bus.send(&f).is_err() {
-                    self.tx_dropped += 1;
-                }
-            }
-        }
+        let m = node_status(&self.il, now - self.start_ns);
+        self.tx_dropped += send_message(&self.bus, &mut self.tx, &m, PRIO_HEARTBEAT, self.can.bridge_node_id);
     }
 
     /// Drains the socket; returns the rotors whose Status arrived.

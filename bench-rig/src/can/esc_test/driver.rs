@@ -11,15 +11,14 @@ use hil_harness::MAX_ROTORS;
 use hil_harness::bus::monotonic_ns;
 use hil_harness::config::can::{CanConfig, CanMotor};
 
-use crate::can::bridge::{CAPTURE_FILE, interlock_config};
-use crate::can::dronecan::{self, Message, NodeStatus, RawCommand, Receiver, Transmitter};
+use crate::can::bridge::{
+    CAPTURE_FILE, PRIO_COMMAND, PRIO_HEARTBEAT, interlock_config, node_status, raw_command_for, send_message,
+};
+use crate::can::dronecan::{self, Message, Receiver, Transmitter};
 use crate::can::esc_test::outputs::Outputs;
 use crate::can::esc_test::profile::{CutOffs, Plan};
 use crate::can::interlock::{EscTracker, Interlock, State, StopReason, raw_command};
 use crate::can::io::{BusFrame, CanBus, Capture};
-
-const PRIO_COMMAND: u8 = 8;
-const PRIO_HEARTBEAT: u8 = 24;
 
 /// One ESC Status of a tested ESC, as the test saw it.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -180,39 +179,17 @@ impl<'a> Driver<'a> {
 
     /// Zero for every ESC of the table, the tested ones at the interlock's output.
     fn send_raw(&mut self, now: u64) {
-        let mut cmd = [0i16; RawCommand::MAX_LEN];
-        for (j, m) in self.motors.iter().enumerate() {
-            cmd[usize::from(m.esc_index)] = raw_command(self.il.output().get(j).copied().unwrap_or(0.0));
-        }
-        self.live = cmd.iter().any(|c| *c != 0);
-        let Ok(raw) = RawCommand::new(&cmd[..self.raw_len]) else { return };
-        let Ok(t) = self.tx.encode(&Message::RawCommand(raw), PRIO_COMMAND, self.can.bridge_node_id) else { return };
-        for f in t.frames() {
-            if self.bus.send(&f).is_err() {
-                self.tx_dropped += 1;
-            }
-        }
+        self.live = self.il.output().iter().any(|c| raw_command(*c) != 0);
+        let Some(m) = raw_command_for(&self.motors, self.il.output(), self.raw_len) else { return };
+        self.tx_dropped += send_message(&self.bus, &mut self.tx, &m, PRIO_COMMAND, self.can.bridge_node_id);
         self.il.sent(now);
     }
 
     fn heartbeat_if_due(&mut self, now: u64) {
-        if now < self.heartbeat_ns {
-            return;
-        }
-        self.heartbeat_ns += 1_000_000_000;
-        let ns = NodeStatus {
-            uptime_sec: ((now - self.start_ns) / 1_000_000_000) as u32,
-            health: NodeStatus::HEALTH_OK,
-            mode: NodeStatus::MODE_OPERATIONAL,
-            sub_mode: 0,
-            vendor_specific_status_code: self.il.state_code() as u16,
-        };
-        if let Ok(t) = self.tx.encode(&Message::NodeStatus(ns), PRIO_HEARTBEAT, self.can.bridge_node_id) {
-            for f in t.frames() {
-                if self.bus.send(&f).is_err() {
-                    self.tx_dropped += 1;
-                }
-            }
+        if now >= self.heartbeat_ns {
+            self.heartbeat_ns += 1_000_000_000;
+            let m = node_status(&self.il, now - self.start_ns);
+            self.tx_dropped += send_message(&self.bus, &mut self.tx, &m, PRIO_HEARTBEAT, self.can.bridge_node_id);
         }
     }
 
@@ -360,10 +337,15 @@ impl<'a> Driver<'a> {
             if let Some(c) = fired {
                 ending = Some(Ending::CutOff(c));
             }
-            if now >= next_tick {
-                if ending.is_none() {
-                    ending = self.timeouts(now, t, cut, controls);
+            // The timeouts on every pass (the wait below ends at their deadlines), and zero
+            // at once when one fires.
+            if ending.is_none() {
+                ending = self.timeouts(now, t, cut, controls);
+                if ending.is_some() {
+                    self.send_raw(now);
                 }
+            }
+            if now >= next_tick {
                 let mut demand = [0.0; MAX_ROTORS];
                 if ending.is_none() {
                     match plan.command_at(t) {
@@ -400,7 +382,17 @@ impl<'a> Driver<'a> {
                 next_tick = next_tick.saturating_add(period).max(now);
             }
             self.heartbeat_if_due(now);
-            let wait = next_tick.saturating_sub(monotonic_ns()).min(20_000_000);
+            let mut deadline = next_tick;
+            if ending.is_none() {
+                let loss_ns = (cut.telemetry_loss_s * 1e9) as u64;
+                for w in &self.watch {
+                    deadline = deadline.min(w.last_status_ns + loss_ns + 1);
+                }
+                if let Some(d) = &controls.deadman {
+                    deadline = deadline.min(d.load(Ordering::Relaxed) + DEADMAN_TIMEOUT_NS + 1);
+                }
+            }
+            let wait = deadline.saturating_sub(monotonic_ns()).min(20_000_000);
             self.bus.wait_readable(Duration::from_nanos(wait))?;
         }
         // Our last frames come back through the socket: capture them too.

@@ -177,12 +177,12 @@ pub fn run(args: &EscTestArgs) -> Result<ExitCode, CliError> {
     let mut driver = Driver::open(&can, &profile.escs, &out).map_err(usage)?;
     let windows = profile.windows();
     let settling = matches!(profile.test, Test::Settling { .. });
-    let mut outputs =
-        Outputs::create(&out, &profile.scenario, driver.motors(), windows, settling, &format!("esc-test-{stamp}"))?;
     if !driver.wait_for_escs(&controls)? {
         eprintln!("esc-test: interrupted before the ESCs were online; nothing spun");
         return Ok(ExitCode::from(130));
     }
+    let mut outputs =
+        Outputs::create(&out, &profile.scenario, driver.motors(), windows, settling, &format!("esc-test-{stamp}"))?;
     let run_start_wall_ns = crate::can::io::wall_now_ns();
     let ending = driver.run(&plan, &profile.cutoff, profile.command_rate_hz, &controls, &mut outputs);
     // Everything recorded so far is written, whatever the ending.
