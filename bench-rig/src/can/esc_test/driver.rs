@@ -465,3 +465,55 @@ impl Drop for Driver<'_> {
         }
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use hil_harness::config::can::Curve;
+
+    fn motor() -> CanMotor {
+        let rpm_to_thrust = Curve::sampled(10_000.0, 21, |r| 6.0 * (r / 10_000.0).powi(2));
+        let thrust_to_command =
+            Curve::try_from(rpm_to_thrust.points().iter().map(|p| [p[1], p[0] / 10_000.0]).collect::<Vec<_>>())
+                .expect("curve");
+        CanMotor { esc_index: 0, node_id: 20, thrust_to_command, rpm_to_thrust }
+    }
+
+    fn sample(t: f64, command: f64, rpm: f64) -> Sample {
+        Sample { t, j: 0, esc: 0, command, rpm, voltage: 16.0, current: 5.0, temperature_k: 300.0, wall_ns: 7 }
+    }
+
+    #[test]
+    fn expected_rpm_goes_through_both_curves() {
+        assert!((expected_rpm(&motor(), 0.5) - 5000.0).abs() < 1.0);
+    }
+
+    #[test]
+    fn limits_fire_on_the_sample_and_nan_counts_as_beyond() {
+        let c = CutOffs::default();
+        let mut w = Watch::default();
+        assert_eq!(check(&c, &motor(), 10_000.0, &sample(1.0, 0.5, 5000.0), &mut w), None);
+        let hot = Sample { current: 41.0, ..sample(1.0, 0.5, 5000.0) };
+        let f = check(&c, &motor(), 10_000.0, &hot, &mut w).expect("fires");
+        assert_eq!((f.name, f.value, f.limit, f.trigger_wall_ns), ("over-current", 41.0, 40.0, Some(7)));
+        let nan = Sample { voltage: f64::NAN, ..sample(1.0, 0.5, 5000.0) };
+        assert_eq!(check(&c, &motor(), 10_000.0, &nan, &mut w).expect("fires").name, "under-voltage");
+        let t = Sample { temperature_k: 273.15 + 91.0, ..sample(1.0, 0.5, 5000.0) };
+        assert_eq!(check(&c, &motor(), 10_000.0, &t, &mut w).expect("fires").name, "over-temperature");
+    }
+
+    #[test]
+    fn rpm_must_stay_off_the_band_longer_than_its_time() {
+        let c = CutOffs { rpm_band: 0.1, rpm_band_s: 0.2, ..CutOffs::default() };
+        let mut w = Watch::default();
+        let m = motor();
+        // 3000 RPM off from 0.1 s on; back in the band at 0.25 s resets the clock.
+        assert_eq!(check(&c, &m, 10_000.0, &sample(0.1, 0.5, 2000.0), &mut w), None);
+        assert_eq!(check(&c, &m, 10_000.0, &sample(0.25, 0.5, 5000.0), &mut w), None);
+        assert_eq!(check(&c, &m, 10_000.0, &sample(0.3, 0.5, 2000.0), &mut w), None);
+        assert_eq!(check(&c, &m, 10_000.0, &sample(0.5, 0.5, 2000.0), &mut w), None);
+        let f = check(&c, &m, 10_000.0, &sample(0.51, 0.5, 2000.0), &mut w).expect("fires after 0.2 s");
+        assert_eq!(f.name, "rpm-not-following");
+        assert!((f.value - 3000.0).abs() < 1.0);
+    }
+}
