@@ -108,6 +108,11 @@ fn bad_arguments_are_refused_before_anything_spins() {
         (&["--iface", "nosuch0"], "CAN interface nosuch0 does not exist"),
         (&["--write", "x.toml"], "--fit"),
     ];
+    let endurance = repo().join("configs/esc-tests/endurance.toml");
+    let out = bench_output(&["esc-test", endurance.to_str().expect("utf8"), "--yes", "--fit"], Duration::from_secs(30));
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert_eq!(out.status.code(), Some(2), "{err}");
+    assert!(err.contains("--fit needs two steady steps above zero") && err.contains("is of kind endurance"), "{err}");
     for (extra, want) in cases {
         let mut args = vec!["esc-test", step, "--yes"];
         args.extend(extra);

@@ -53,6 +53,9 @@ pub struct EscTestArgs {
     /// Put the fitted curves into this scenario file (comments kept).
     #[arg(long, value_name = "SCENARIO", requires = "fit")]
     pub write: Option<PathBuf>,
+    /// A live line on stderr twice a second: t, command, RPM, current, temperature per ESC.
+    #[arg(long)]
+    pub watch: bool,
 }
 
 fn usage(e: impl Into<anyhow::Error>) -> CliError {
@@ -114,6 +117,13 @@ pub fn run(args: &EscTestArgs) -> Result<ExitCode, CliError> {
         }
         profile.escs.clone_from(&args.escs);
     }
+    if args.fit && profile.windows().iter().filter(|w| w.level > 0.0).count() < 2 {
+        return Err(usage(anyhow::anyhow!(
+            "--fit needs two steady steps above zero: a step, settling, or paused ramp profile ({} is of kind {})",
+            profile.path.display(),
+            profile.kind()
+        )));
+    }
     crate::can::io::check_interface(&can.iface).map_err(|e| usage(anyhow::anyhow!("--iface / [can] iface: {e}")))?;
     let first = can.rotor_of_esc(profile.escs[0]).map(|i| can.motors[i].clone()).context("ESC map")?;
     let plan = profile.plan(&first.thrust_to_command).map_err(usage)?;
@@ -125,9 +135,6 @@ pub fn run(args: &EscTestArgs) -> Result<ExitCode, CliError> {
             can.max_command,
             profile.scenario.path.display()
         )));
-    }
-    if args.write.is_some() && profile.windows().len() < 2 {
-        return Err(usage(anyhow::anyhow!("--fit needs steady steps: a step, settling, or paused ramp profile")));
     }
     let escs: Vec<String> = profile
         .escs
@@ -184,6 +191,7 @@ pub fn run(args: &EscTestArgs) -> Result<ExitCode, CliError> {
     let mut outputs =
         Outputs::create(&out, &profile.scenario, driver.motors(), windows, settling, &format!("esc-test-{stamp}"))?;
     let run_start_wall_ns = crate::can::io::wall_now_ns();
+    outputs.watch(args.watch);
     let ending = driver.run(&plan, &profile.cutoff, profile.command_rate_hz, &controls, &mut outputs);
     // Everything recorded so far is written, whatever the ending.
     let settled = outputs.finish();
@@ -191,8 +199,14 @@ pub fn run(args: &EscTestArgs) -> Result<ExitCode, CliError> {
     let settled = settled?;
     let steps = outputs.steps();
     let fits = match (&ending, args.fit) {
-        (Ending::Completed, true) => Some(fit::fit(&steps)?),
+        (Ending::Completed, true) => Some(fit::fit(&steps)),
         _ => None,
+    };
+    // A fit that fails still leaves the summary and figures behind; it fails the run after.
+    let (fits, fit_error) = match fits {
+        Some(Ok(f)) => (Some(f), None),
+        Some(Err(e)) => (None, Some(e)),
+        None => (None, None),
     };
     let summary = json!({
         "profile": profile.path.display().to_string(),
@@ -225,6 +239,7 @@ pub fn run(args: &EscTestArgs) -> Result<ExitCode, CliError> {
             "thrust_to_command": m.thrust_to_command.points(),
             "rpm_to_thrust": m.rpm_to_thrust.points(),
         })).collect::<Vec<_>>()),
+        "fit_error": fit_error.as_ref().map(|e| format!("{e:#}")),
         "tx_dropped": driver.tx_dropped,
     });
     drop(driver);
@@ -241,6 +256,8 @@ pub fn run(args: &EscTestArgs) -> Result<ExitCode, CliError> {
             fit::write(w, f)?;
             eprintln!("esc-test: wrote the fitted curves into {}", w.display());
         }
+    } else if let Some(e) = fit_error {
+        return Err(e.into());
     } else if args.fit {
         eprintln!("esc-test: no fit: the test did not complete");
     }

@@ -126,6 +126,8 @@ pub struct Outputs {
     seq: u64,
     start_ns: u64,
     error: Option<anyhow::Error>,
+    /// `--watch`: the next live line is due at this t, s.
+    watch_at: Option<f64>,
 }
 
 impl Outputs {
@@ -163,11 +165,17 @@ impl Outputs {
             seq: 0,
             start_ns: 0,
             error: None,
+            watch_at: None,
         })
     }
 
     pub fn start(&mut self, start_ns: u64) {
         self.start_ns = start_ns;
+    }
+
+    /// `--watch`: a live line on stderr every 0.5 s.
+    pub fn watch(&mut self, on: bool) {
+        self.watch_at = on.then_some(0.0);
     }
 
     pub fn rows(&self) -> u64 {
@@ -210,6 +218,18 @@ impl Outputs {
             eff.map_or(String::new(), |e| format!("{e:.3}"))
         )?;
         self.rows += 1;
+        if let Some(at) = self.watch_at
+            && s.t >= at
+        {
+            // Each ESC's next Status prints once the line is due; the last one moves it on.
+            if s.j + 1 == self.motors.len() {
+                self.watch_at = Some(at + 0.5);
+            }
+            eprintln!(
+                "t {:6.2} s  ESC {}  command {:5.3}  {:6.0} rpm  {:6.2} A  {:6.2} V  {:5.1} °C  {thrust:.3} N ({source})",
+                s.t, s.esc, s.command, s.rpm, s.current, s.voltage, temp_c
+            );
+        }
         for (k, w) in self.windows.iter().enumerate() {
             if s.t >= w.w0 && s.t < w.t1 {
                 let a = &mut self.steps[k][s.j];
