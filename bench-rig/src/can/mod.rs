@@ -1,5 +1,6 @@
 //! The bench's CAN side: the DroneCAN codec, SocketCAN I/O, the `can-bridge` role with its
-//! safety interlocks, the virtual ESCs of `esc-sim`, `bench esc-test` and `bench can decode`.
+//! safety interlocks, the virtual ESCs of `esc-sim`, `bench esc-test` and `bench can decode`; the
+//! thrust stand's load cell (`loadcell`) and its simulator `bench load-cell-sim`.
 
 pub mod bridge;
 pub mod decode;
@@ -8,3 +9,5 @@ pub mod esc_sim;
 pub mod esc_test;
 pub mod interlock;
 pub mod io;
+pub mod loadcell;
+pub mod loadcell_sim;
