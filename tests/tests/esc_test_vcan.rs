@@ -186,7 +186,7 @@ fn cut_off(tag: &str, faults: &[&str], cutoff: &str, name: &str) -> (PathBuf, Va
     let p = profile(
         &d,
         "endurance.toml",
-        &[("level = 0.5", "level = 0.9"), ("duration_s = 2.0", &format!("duration_s = 3.0\n\n[cutoff]\n{cutoff}"))],
+        &[("level = 0.5", "level = 0.9"), ("duration_s = 2.0", &format!("duration_s = 8.0\n\n[cutoff]\n{cutoff}"))],
     );
     let out = d.join("run");
     let esc = esc_sim(faults);
@@ -323,7 +323,8 @@ mod vcan {
         let (_, s) = complete("endurance", "endurance.toml", &[], &[]);
         let e = &s["endurance"][0];
         assert!(e["temperature_c_per_min"].is_number() && e["current_a_per_min"].is_number(), "{e}");
-        assert!((e["current_a_last"].as_f64().expect("current") - 25.0 * 0.125).abs() < 0.2, "{e}");
+        // esc-sim at 0.5: 0.5 + 18 · 0.5³ = 2.75 A.
+        assert!((e["current_a_last"].as_f64().expect("current") - 2.75).abs() < 0.2, "{e}");
 
         let (_, s) = complete("settling", "settling.toml", &[], &[]);
         let st = s["settling"].as_array().expect("settling");
@@ -412,21 +413,23 @@ mod vcan {
         if !vcan_gate(IFACE) {
             return;
         }
-        // esc-sim at full load: 25 A, 46.85 °C, 15.2 V; at 0.9: 18.2 A, 44.9 °C, 15.28 V.
+        // esc-sim (defaults) at 0.9: 0.5 + 18 · 0.9³ = 13.6 A from a 16 V pack of 0.02 Ω:
+        // 15.73 V; 25 °C ambient, and with thermal runaway about 3 K/s more from esc-sim's
+        // start (idle or not): 32 °C comes seconds into the test, not before it.
         let (out, s) = cut_off("current", &[], "max_current_a = 10.0", "over-current");
         check_status_cut_off(&out, &s, 0, |v, l| v > l, |v| v);
-        let (out, s) = cut_off("temperature", &[], "max_temperature_c = 40.0", "over-temperature");
+        let (out, s) = cut_off("temperature", &["0=thermal-runaway"], "max_temperature_c = 32.0", "over-temperature");
         check_status_cut_off(&out, &s, 1, |v, l| v > l, |k| k - 273.15);
-        let (out, s) = cut_off("voltage", &[], "min_voltage_v = 15.5", "under-voltage");
+        let (out, s) = cut_off("voltage", &[], "min_voltage_v = 15.8", "under-voltage");
         check_status_cut_off(&out, &s, 2, |v, l| v < l, |v| v);
-        // A capped motor: expected 9000 RPM at 0.9, it gives 3000.
-        let (out, s) = cut_off("rpm", &["0=max-rpm:3000"], "rpm_band = 0.1\nrpm_band_s = 0.2", "rpm-not-following");
+        // A stalled motor: expected 9000 RPM at 0.9, it gives none.
+        let (out, s) = cut_off("rpm", &["0=stall"], "rpm_band = 0.1\nrpm_band_s = 0.2", "rpm-not-following");
         let b = bus(&out);
         let t = s["cutoff"]["trigger_wall_ns"].as_u64().expect("trigger");
         let (_, v) = b.status.iter().find(|(ts, _)| ts.abs_diff(t) < 1_000).expect("the firing Status");
         assert!((9000.0 - v[3]).abs() > 1000.0, "{v:?}");
-        // Out of the band (capped at 3000, expected ≥ 4000 once the command passed 0.4) for
-        // longer than rpm_band_s before it fired.
+        // Out of the band (stalled, expected ≥ 4000 once the command passed 0.4) for longer
+        // than rpm_band_s before it fired.
         let window: Vec<f64> = b
             .status
             .iter()
@@ -547,6 +550,134 @@ mod vcan {
         assert_eq!(summary(&out)["ending"], "signal");
         bus(&out).ends_at_zero();
         assert!(!csv_rows(&out).is_empty());
+        let _ = std::fs::remove_dir_all(&d);
+    }
+
+    /// A thrust stand: `bench load-cell-sim` on one pty, the test as the cable to a second pty
+    /// that esc-test's `[load_cell]` reads. Thrust and torque reach the CSV measured, the step
+    /// table and the fit use them.
+    #[test]
+    fn load_cell_thrust_and_torque_reach_the_csv_and_the_fit() {
+        use serialport::SerialPort;
+        use std::io::Read;
+        use std::sync::Arc;
+        use std::sync::atomic::{AtomicBool, Ordering};
+        if !vcan_gate(IFACE) {
+            return;
+        }
+        let d = dir("loadcell");
+        let (mut stand, stand_slave) = serialport::TTYPort::pair().expect("openpty");
+        let (mut cable, test_slave) = serialport::TTYPort::pair().expect("openpty");
+        let stand_path = stand_slave.name().expect("pty path");
+        let test_path = test_slave.name().expect("pty path");
+        let p = profile(
+            &d,
+            "step.toml",
+            &[
+                ("levels = [0.1, 0.2, 0.3, 0.4, 0.5, 0.6, 0.7, 0.8, 0.9]", "levels = [0.3, 0.6, 0.9]"),
+                ("telemetry_loss_s = 0.25", &format!("telemetry_loss_s = 0.25\n\n[load_cell]\nport = {test_path:?}")),
+            ],
+        );
+        let sc = d.join("hexa-rotor2-fail-can.toml");
+        let done = Arc::new(AtomicBool::new(false));
+        let relay = {
+            let done = done.clone();
+            std::thread::spawn(move || {
+                let mut buf = [0u8; 4096];
+                while !done.load(Ordering::Relaxed) {
+                    let n = stand.bytes_to_read().unwrap_or(0) as usize;
+                    if n > 0
+                        && let Ok(n) = stand.read(&mut buf[..n.min(4096)])
+                    {
+                        let _ = cable.write_all(&buf[..n]);
+                    }
+                    std::thread::sleep(Duration::from_millis(2));
+                }
+            })
+        };
+        let esc = esc_sim(&[]);
+        let cell = Watched::spawn(
+            bench([
+                "load-cell-sim",
+                "--iface",
+                IFACE,
+                "--port",
+                &stand_path,
+                "--esc",
+                "0",
+                "--scenario",
+                sc.to_str().expect("utf8"),
+            ]),
+            LIMIT,
+        );
+        let out = d.join("run");
+        let r = esc_test(&p, &out, &["--yes", "--fit"]).wait();
+        done.store(true, Ordering::Relaxed);
+        relay.join().expect("relay");
+        for w in [cell, esc] {
+            stop(w);
+        }
+        drop((stand_slave, test_slave));
+        let stdout = String::from_utf8_lossy(&r.stdout);
+        assert_eq!(r.status.code(), Some(0), "{}\n{stdout}", String::from_utf8_lossy(&r.stderr));
+        assert!(stdout.contains("thrust from the load cell"), "{stdout}");
+        let s = summary(&out);
+        assert_eq!(s["thrust_source"], "load-cell");
+        assert_eq!(s["load_cell_lines"]["bad"], 0, "{}", s["load_cell_lines"]);
+        let scen = Scenario::load(&sc).expect("scenario");
+        let truth = &scen.can.as_ref().expect("can").motors[0].rpm_to_thrust;
+        let k_mu = scen.airframe.rotors[0].torque_ratio_m;
+        let rows = csv_rows(&out);
+        let measured: Vec<&Vec<String>> = rows.iter().filter(|r| r[9] == "load-cell").collect();
+        assert!(measured.len() * 10 >= rows.len() * 9, "{} of {} rows measured", measured.len(), rows.len());
+        for r in &measured {
+            let thrust: f64 = r[8].parse().expect("thrust");
+            let torque: f64 = r[10].parse().expect("torque measured");
+            assert!((torque - k_mu * thrust).abs() < 1e-3, "torque {torque} for {thrust} N");
+            assert!(r[11].parse::<f64>().is_ok(), "mechanical power with a torque: {r:?}");
+        }
+        let steps = s["steps"].as_array().expect("steps");
+        assert_eq!(steps.len(), 3);
+        for st in steps {
+            assert_eq!(st["thrust_source"], "load-cell", "{st}");
+            let rpm = st["rpm"].as_f64().expect("rpm");
+            let want = truth.eval(rpm);
+            let got = st["thrust_n"].as_f64().expect("thrust");
+            assert!((got - want).abs() <= 0.02 * want, "{got} N at {rpm} rpm, the stand's curve says {want}");
+        }
+        let _ = std::fs::remove_dir_all(&d);
+    }
+
+    /// On a terminal, `yes` typed spins and anything else does not (exit 2, nothing sent).
+    #[test]
+    fn a_terminal_confirms_or_declines() {
+        use serialport::SerialPort;
+        if !vcan_gate(IFACE) {
+            return;
+        }
+        let d = dir("tty");
+        let p = profile(&d, "endurance.toml", &[("duration_s = 2.0", "duration_s = 0.5")]);
+        let esc = esc_sim(&[]);
+        for (answer, code) in [("no", 2), ("yes", 0)] {
+            let (mut master, slave) = serialport::TTYPort::pair().expect("openpty");
+            let tty = std::fs::OpenOptions::new().read(true).write(true).open(slave.name().expect("pty")).expect("tty");
+            let out = d.join(format!("run-{answer}"));
+            let mut cmd = bench(["esc-test", p.to_str().expect("utf8"), "--out", out.to_str().expect("utf8")]);
+            cmd.stdin(Stdio::from(tty));
+            let t = Watched::spawn(cmd, LIMIT);
+            writeln!(master, "{answer}").expect("type the answer");
+            let r = t.wait();
+            let err = String::from_utf8_lossy(&r.stderr);
+            assert_eq!(r.status.code(), Some(code), "{answer}: {err}");
+            assert!(err.contains("Type yes to spin"), "{err}");
+            if code == 2 {
+                assert!(err.contains("not confirmed; nothing spun") && !out.exists(), "{err}");
+            } else {
+                bus(&out).ends_at_zero();
+            }
+            drop(slave);
+        }
+        stop(esc);
         let _ = std::fs::remove_dir_all(&d);
     }
 }

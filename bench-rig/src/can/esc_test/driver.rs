@@ -307,6 +307,7 @@ impl<'a> Driver<'a> {
                 self.il.trip(now, StopReason::Signal);
                 ending = Some(Ending::Signal);
             }
+            out.poll()?;
             let mut fired: Option<CutOff> = None;
             let checking = ending.is_none();
             let start = self.start_ns;

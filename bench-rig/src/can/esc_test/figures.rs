@@ -88,7 +88,7 @@ fn scatter(
 }
 
 /// Writes the figures into `dir`; the files written.
-pub fn draw(dir: &Path, steps: &[StepRow]) -> anyhow::Result<Vec<PathBuf>> {
+pub fn draw(dir: &Path, steps: &[StepRow], thrust_source: &str) -> anyhow::Result<Vec<PathBuf>> {
     let rows = read(&dir.join(CSV_FILE))?;
     let mut escs: Vec<u8> = rows.iter().map(|r| r.esc).collect();
     escs.sort_unstable();
@@ -155,12 +155,12 @@ pub fn draw(dir: &Path, steps: &[StepRow]) -> anyhow::Result<Vec<PathBuf>> {
     {
         let root = SVGBackend::new(&tr, (1100, 500)).into_drawing_area();
         root.fill(&WHITE)?;
-        scatter(
-            &root,
-            "Thrust against RPM (derived from rpm_to_thrust)",
-            ("rpm", "thrust / N"),
-            &per_esc(|r| r.rpm, |r| r.thrust, |s| s.rpm, |s| s.thrust_n),
-        )?;
+        let title = if thrust_source == "load-cell" {
+            "Thrust against RPM (load cell)"
+        } else {
+            "Thrust against RPM (derived from rpm_to_thrust)"
+        };
+        scatter(&root, title, ("rpm", "thrust / N"), &per_esc(|r| r.rpm, |r| r.thrust, |s| s.rpm, |s| s.thrust_n))?;
         root.present()?;
     }
     svgs.push(tr);

@@ -181,6 +181,10 @@ pub fn run(args: &EscTestArgs) -> Result<ExitCode, CliError> {
         args.out.clone().unwrap_or_else(|| PathBuf::from("runs").join(format!("{stamp}-esc-test-{}", profile.name)));
     std::fs::create_dir_all(&out).with_context(|| format!("cannot create run folder {}", out.display()))?;
 
+    let load_cell = match &profile.load_cell {
+        Some(c) => Some(crate::can::loadcell::LoadCell::open(c).map_err(usage)?),
+        None => None,
+    };
     let mut driver = Driver::open(&can, &profile.escs, &out).map_err(usage)?;
     let windows = profile.windows();
     let settling = matches!(profile.test, Test::Settling { .. });
@@ -188,8 +192,15 @@ pub fn run(args: &EscTestArgs) -> Result<ExitCode, CliError> {
         eprintln!("esc-test: interrupted before the ESCs were online; nothing spun");
         return Ok(ExitCode::from(130));
     }
-    let mut outputs =
-        Outputs::create(&out, &profile.scenario, driver.motors(), windows, settling, &format!("esc-test-{stamp}"))?;
+    let mut outputs = Outputs::create(
+        &out,
+        &profile.scenario,
+        driver.motors(),
+        windows,
+        settling,
+        &format!("esc-test-{stamp}"),
+        load_cell,
+    )?;
     let run_start_wall_ns = crate::can::io::wall_now_ns();
     outputs.watch(args.watch);
     let ending = driver.run(&plan, &profile.cutoff, profile.command_rate_hz, &controls, &mut outputs);
@@ -220,7 +231,8 @@ pub fn run(args: &EscTestArgs) -> Result<ExitCode, CliError> {
         "planned_duration_s": plan.duration(),
         "run_start_wall_ns": run_start_wall_ns,
         "rows": outputs.rows(),
-        "thrust_source": "derived",
+        "thrust_source": outputs.thrust_source(),
+        "load_cell_lines": outputs.load_cell_lines().map(|(good, bad, first)| json!({"good": good, "bad": bad, "first_error": first})),
         "ending": match &ending { Ending::Completed => "completed", Ending::CutOff(_) => "cut-off", Ending::Signal => "signal" },
         "cutoff": match &ending { Ending::CutOff(c) => serde_json::to_value(c).unwrap_or_default(), _ => serde_json::Value::Null },
         "cutoffs": {
@@ -246,11 +258,16 @@ pub fn run(args: &EscTestArgs) -> Result<ExitCode, CliError> {
     let sp = out.join("summary.json");
     std::fs::write(&sp, serde_json::to_vec_pretty(&summary).map_err(anyhow::Error::from)?)
         .with_context(|| format!("writing {}", sp.display()))?;
-    let figs = figures::draw(&out, &steps)?;
+    let figs = figures::draw(&out, &steps, outputs.thrust_source())?;
     eprintln!("esc-test: {} samples, {} figures, in {}", outputs.rows(), figs.len() / 2, out.display());
     print_steps(&steps);
     if let Some(f) = &fits {
-        println!("# fitted from {} (thrust derived from the scenario's rpm_to_thrust)", out.display());
+        let from = if outputs.thrust_source() == "load-cell" {
+            "the load cell"
+        } else {
+            "the scenario's rpm_to_thrust (derived)"
+        };
+        println!("# fitted from {}, thrust from {from}", out.display());
         print!("{}", fit::as_toml(f));
         if let Some(w) = &args.write {
             fit::write(w, f)?;

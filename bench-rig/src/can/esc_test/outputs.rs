@@ -15,11 +15,14 @@ use serde::Serialize;
 
 use crate::can::esc_test::driver::Sample;
 use crate::can::esc_test::profile::Window;
+use crate::can::loadcell::LoadCell;
 use crate::run::record::{Recorder, RunInfo};
 
 pub const CSV_FILE: &str = "esc-test.csv";
 pub const CSV_HEADER: &str = "t_s,esc,command,rpm,voltage_v,current_a,power_w,temperature_c,thrust_n,thrust_source,torque_nm,mech_power_w,efficiency_g_per_w";
 const G: f64 = 9.80665;
+/// A load-cell reading older than this is not the thrust of the Status at hand.
+const LOAD_CELL_FRESH_NS: u64 = 250_000_000;
 
 /// Running sums of one ESC over one steady-state window.
 #[derive(Debug, Clone, Copy, Default)]
@@ -33,6 +36,8 @@ struct Acc {
     power: f64,
     temp_c: f64,
     thrust: f64,
+    /// Samples whose thrust the load cell measured.
+    measured: u64,
 }
 
 /// One line of the steady-state table.
@@ -128,6 +133,8 @@ pub struct Outputs {
     error: Option<anyhow::Error>,
     /// `--watch`: the next live line is due at this t, s.
     watch_at: Option<f64>,
+    /// Under the first tested ESC's motor.
+    load_cell: Option<LoadCell>,
 }
 
 impl Outputs {
@@ -138,6 +145,7 @@ impl Outputs {
         windows: Vec<Window>,
         settling_kind: bool,
         run_id: &str,
+        load_cell: Option<LoadCell>,
     ) -> anyhow::Result<Self> {
         let p = dir.join(CSV_FILE);
         let mut csv = BufWriter::new(File::create(&p).with_context(|| format!("creating {}", p.display()))?);
@@ -166,6 +174,7 @@ impl Outputs {
             start_ns: 0,
             error: None,
             watch_at: None,
+            load_cell,
         })
     }
 
@@ -187,9 +196,37 @@ impl Outputs {
         self.error.take().map_or(Ok(()), Err)
     }
 
-    /// Thrust of ESC `j` at `rpm`: from its `rpm_to_thrust` curve (derived).
-    fn thrust(&self, j: usize, rpm: f64) -> (f64, &'static str) {
-        (self.motors[j].rpm_to_thrust.eval(rpm.abs()), "derived")
+    /// Takes what the load cell has sent (never blocks).
+    pub fn poll(&mut self) -> anyhow::Result<()> {
+        if let Some(lc) = self.load_cell.as_mut() {
+            lc.poll()?;
+        }
+        Ok(())
+    }
+
+    /// Thrust (and torque) of ESC `j` at `rpm`: the load cell's newest reading for the first
+    /// tested ESC while it is fresh, else its `rpm_to_thrust` curve (derived).
+    fn thrust(&self, j: usize, rpm: f64) -> (f64, &'static str, Option<f64>) {
+        if j == 0
+            && let Some(s) = self.load_cell.as_ref().and_then(LoadCell::latest)
+            && hil_harness::bus::monotonic_ns().saturating_sub(s.host_ns) <= LOAD_CELL_FRESH_NS
+        {
+            return (s.thrust_n, "load-cell", s.torque_nm);
+        }
+        (self.motors[j].rpm_to_thrust.eval(rpm.abs()), "derived", None)
+    }
+
+    /// `load-cell` when the stand measured this ESC's thrust.
+    pub fn thrust_source(&self) -> &'static str {
+        if self.load_cell.is_some() { "load-cell" } else { "derived" }
+    }
+
+    /// Lines the load cell sent and those it could not parse.
+    pub fn load_cell_lines(&self) -> Option<(u64, u64, Option<String>)> {
+        self.load_cell.as_ref().map(|lc| {
+            let p = lc.parser();
+            (p.good_lines(), p.bad_lines(), p.first_error().map(str::to_string))
+        })
     }
 
     pub fn sample(&mut self, s: &Sample) {
@@ -201,11 +238,13 @@ impl Outputs {
     fn sample_inner(&mut self, s: &Sample) -> anyhow::Result<()> {
         let power = s.voltage * s.current;
         let temp_c = s.temperature_k - 273.15;
-        let (thrust, source) = self.thrust(s.j, s.rpm);
+        let (thrust, source, torque) = self.thrust(s.j, s.rpm);
         let eff = (power > 0.5).then(|| thrust / G * 1000.0 / power);
+        let mech = torque.map(|q| q * s.rpm * std::f64::consts::TAU / 60.0);
+        let opt = |v: Option<f64>, d: usize| v.map_or(String::new(), |v| format!("{v:.d$}"));
         writeln!(
             self.csv,
-            "{:.4},{},{:.4},{},{:.3},{:.3},{:.2},{:.2},{:.4},{source},,,{}",
+            "{:.4},{},{:.4},{},{:.3},{:.3},{:.2},{:.2},{:.4},{source},{},{},{}",
             s.t,
             s.esc,
             s.command,
@@ -215,7 +254,9 @@ impl Outputs {
             power,
             temp_c,
             thrust,
-            eff.map_or(String::new(), |e| format!("{e:.3}"))
+            opt(torque, 5),
+            opt(mech, 2),
+            opt(eff, 3)
         )?;
         self.rows += 1;
         if let Some(at) = self.watch_at
@@ -242,6 +283,7 @@ impl Outputs {
                 a.power += power;
                 a.temp_c += temp_c;
                 a.thrust += thrust;
+                a.measured += u64::from(source == "load-cell");
             }
         }
         if self.settling_kind {
@@ -360,7 +402,13 @@ impl Outputs {
                     power_w: power,
                     temperature_c: a.temp_c / n,
                     thrust_n: thrust,
-                    thrust_source: "derived",
+                    thrust_source: if a.measured == a.n {
+                        "load-cell"
+                    } else if a.measured == 0 {
+                        "derived"
+                    } else {
+                        "mixed"
+                    },
                     efficiency_g_per_w: (power > 0.5).then(|| thrust / G * 1000.0 / power),
                 });
             }

@@ -8,6 +8,8 @@ use hil_harness::config::can::Curve;
 use hil_harness::config::{TomlError, from_toml_str, locate};
 use serde::Deserialize;
 
+use crate::can::loadcell::LoadCellConfig;
+
 /// Longest test a profile may ask for, s (a day: endurance runs).
 pub const MAX_DURATION_S: f64 = 86_400.0;
 /// Most levels (or pauses) a profile may list: the per-step tables are this long at most.
@@ -129,6 +131,9 @@ struct ProfileToml {
     test: Test,
     #[serde(default)]
     cutoff: CutOffs,
+    /// A thrust stand's load cell under the first tested ESC's motor.
+    #[serde(default)]
+    load_cell: Option<LoadCellConfig>,
 }
 
 /// A steady-state window: `level` commanded over [t0, t1), averaged over [w0, t1).
@@ -215,6 +220,7 @@ pub struct Profile {
     pub command_rate_hz: f64,
     pub test: Test,
     pub cutoff: CutOffs,
+    pub load_cell: Option<LoadCellConfig>,
     /// Where `[test]` starts, for errors found when the plan is made (a replay's recording).
     text: String,
 }
@@ -264,6 +270,9 @@ impl Profile {
         }
         check_test(&raw.test, &bad)?;
         check_cutoffs(&raw.cutoff, &bad)?;
+        if let Some(lc) = &raw.load_cell {
+            lc.validate().map_err(|(f, m)| bad(&f, m))?;
+        }
         let name = path.file_stem().map_or_else(|| "esc-test".into(), |s| s.to_string_lossy().into_owned());
         Ok(Profile {
             path: path.to_path_buf(),
@@ -273,6 +282,7 @@ impl Profile {
             command_rate_hz,
             test: raw.test,
             cutoff: raw.cutoff,
+            load_cell: raw.load_cell,
             text: text.to_string(),
         })
     }
