@@ -333,6 +333,9 @@ impl<'a> Driver<'a> {
                     }
                 }
                 out.sample(&sample);
+                if fired.is_some() {
+                    out.freeze();
+                }
             })?;
             out.check()?;
             if let Some(c) = fired {
@@ -381,6 +384,9 @@ impl<'a> Driver<'a> {
                 self.send_raw(now);
                 out.command(t, self.il.output())?;
                 next_tick = next_tick.saturating_add(period).max(now);
+            }
+            if ending.is_some() {
+                out.freeze();
             }
             self.heartbeat_if_due(now);
             let mut deadline = next_tick;

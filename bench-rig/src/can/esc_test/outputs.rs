@@ -133,6 +133,8 @@ pub struct Outputs {
     error: Option<anyhow::Error>,
     /// `--watch`: the next live line is due at this t, s.
     watch_at: Option<f64>,
+    /// The test has ended (zero hold): rows still go to the CSV, no longer into the tables.
+    frozen: bool,
     /// Under the first tested ESC's motor.
     load_cell: Option<LoadCell>,
 }
@@ -174,6 +176,7 @@ impl Outputs {
             start_ns: 0,
             error: None,
             watch_at: None,
+            frozen: false,
             load_cell,
         })
     }
@@ -185,6 +188,11 @@ impl Outputs {
     /// `--watch`: a live line on stderr every 0.5 s.
     pub fn watch(&mut self, on: bool) {
         self.watch_at = on.then_some(0.0);
+    }
+
+    /// The plan is over (completed, cut off, signalled): the tables take no more samples.
+    pub fn freeze(&mut self) {
+        self.frozen = true;
     }
 
     pub fn rows(&self) -> u64 {
@@ -272,7 +280,7 @@ impl Outputs {
             );
         }
         for (k, w) in self.windows.iter().enumerate() {
-            if s.t >= w.w0 && s.t < w.t1 {
+            if !self.frozen && s.t >= w.w0 && s.t < w.t1 {
                 let a = &mut self.steps[k][s.j];
                 a.n += 1;
                 a.command += s.command;
@@ -286,7 +294,7 @@ impl Outputs {
                 a.measured += u64::from(source == "load-cell");
             }
         }
-        if self.settling_kind {
+        if self.settling_kind && !self.frozen {
             let k = self.windows.iter().position(|w| s.t >= w.t0 && s.t < w.t1);
             if self.hold[s.j].0 != k.unwrap_or(usize::MAX) {
                 self.close_hold(s.j);
@@ -299,7 +307,7 @@ impl Outputs {
             }
         }
         // The trend of the held level only: not the spin-up, not the zero hold.
-        if self.windows.iter().any(|w| s.t >= w.w0 && s.t < w.t1) {
+        if !self.frozen && self.windows.iter().any(|w| s.t >= w.w0 && s.t < w.t1) {
             self.temperature[s.j].add(s.t, temp_c);
             self.current[s.j].add(s.t, s.current);
         }
