@@ -62,6 +62,9 @@ pub enum Command {
     CanBridge(crate::can::bridge::CanBridgeArgs),
     /// Virtual DroneCAN ESCs on a CAN interface (started by `bench run` for `[can.esc_sim]`).
     EscSim(crate::can::esc_sim::EscSimArgs),
+    /// Bench-test ESCs and motors on their own: a profile's commands through the bridge's
+    /// interlocks, cut-offs, CSV, figures and fitted `[[can.motor]]` curves.
+    EscTest(crate::can::esc_test::EscTestArgs),
     /// A thrust stand's load cell for a virtual ESC: thrust and torque from the ESC's RPM on
     /// the bus, printed as `t_ms,thrust_n,torque_nm` lines to a serial port (or pty).
     LoadCellSim(crate::can::loadcell_sim::LoadCellSimArgs),
@@ -173,6 +176,7 @@ fn dispatch(cli: Cli) -> Result<ExitCode, CliError> {
         Command::Campaign(args) => crate::campaign::run(&args),
         Command::CanBridge(args) => Ok(crate::can::bridge::can_bridge(&args)?),
         Command::EscSim(args) => Ok(crate::can::esc_sim::esc_sim(&args)?),
+        Command::EscTest(args) => crate::can::esc_test::run(&args),
         Command::LoadCellSim(args) => Ok(crate::can::loadcell_sim::load_cell_sim(&args)?),
         Command::Foxglove(args) => crate::live::foxglove::run(&args),
     }
