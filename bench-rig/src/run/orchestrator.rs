@@ -342,7 +342,24 @@ pub fn utc_iso8601(ns: u64) -> String {
     format!("{y:04}-{m:02}-{d:02}T{hh:02}:{mm:02}:{ss:02}.{:03}Z", ns % 1_000_000_000 / 1_000_000)
 }
 
+/// SIGINT and SIGTERM, held back from `bench run`'s start until its node's stop handler is in
+/// place: one in between (a campaign killed as this run starts, a quick Ctrl-C) would end the
+/// process by default with the run's files half made. Held, it is taken when released.
+fn stop_signals() -> nix::sys::signal::SigSet {
+    let mut s = nix::sys::signal::SigSet::empty();
+    s.add(nix::sys::signal::Signal::SIGINT);
+    s.add(nix::sys::signal::Signal::SIGTERM);
+    s
+}
+
+fn hold_stop_signals(hold: bool) -> anyhow::Result<()> {
+    use nix::sys::signal::{SigmaskHow, pthread_sigmask};
+    let how = if hold { SigmaskHow::SIG_BLOCK } else { SigmaskHow::SIG_UNBLOCK };
+    pthread_sigmask(how, Some(&stop_signals()), None).context("SIGINT/SIGTERM mask")
+}
+
 pub fn run(args: &RunArgs) -> Result<ExitCode, CliError> {
+    hold_stop_signals(true)?;
     // Started by `bench campaign --engine run`: dies with it (SIGTERM stops the run).
     if std::env::var_os(crate::roles::PARENT_PID_ENV).is_some() {
         crate::roles::die_with_parent(Role::Orchestrator)?;
@@ -401,7 +418,15 @@ pub fn run(args: &RunArgs) -> Result<ExitCode, CliError> {
         args.out.clone().unwrap_or_else(|| PathBuf::from("runs").join(format!("{}-{}", timestamp(), scenario.name)));
     std::fs::create_dir_all(&out).with_context(|| format!("cannot create run folder {}", out.display()))?;
     let mut console = Console::Off;
-    let (r, ending) = orchestrate(args, &path, &scenario, clock, cpu, &out, &mut console)?;
+    let (r, ending) = match orchestrate(args, &path, &scenario, clock, cpu, &out, &mut console) {
+        Ok(v) => v,
+        // A stop before the run began: the start-up was undone, nothing flew.
+        Err(e) if bus::stop_requested() => {
+            eprintln!("interrupted (SIGINT/SIGTERM) while starting: {}", crate::cli::error_line(&e));
+            return Ok(ExitCode::from(130));
+        }
+        Err(e) => return Err(e.into()),
+    };
     std::fs::write(out.join("summary.json"), serde_json::to_vec_pretty(&r).map_err(anyhow::Error::from)?)
         .with_context(|| format!("writing {}", out.join("summary.json").display()))?;
     // The console shows summary.json until the operator closes it; then ours follows.
@@ -477,6 +502,8 @@ fn orchestrate(
         );
     }
     let node = RoleNode::create(&b, Role::Orchestrator)?;
+    // The stop handler exists with the node; a signal held since the start is taken now.
+    hold_stop_signals(false)?;
     bus::restrict_run_files(&b)?;
     let control = node.control()?;
     // Subscribers first: every role waits for them before it reports ready.
