@@ -191,6 +191,9 @@ impl RoleContext {
                 if e.chain().any(|c| {
                     c.downcast_ref::<RecvError>().is_some_and(RecvError::is_stop)
                         || c.downcast_ref::<BusError>().is_some_and(BusError::is_stop)
+                        // iceoryx2 gives up a blocked delivery on the termination signal
+                        // (SendError::InternalError): a stop, not a failure.
+                        || (c.downcast_ref::<hil_harness::bus::PublishError>().is_some() && bus::stop_requested())
                 }) =>
             {
                 tracing::info!(%role, "stopped");
