@@ -11,8 +11,8 @@ use std::collections::BTreeMap;
 use std::io::{BufRead, Write};
 use std::path::{Path, PathBuf};
 use std::process::ExitCode;
-use std::sync::atomic::{AtomicBool, Ordering};
-use std::sync::{Arc, Mutex};
+use std::sync::Mutex;
+use std::sync::atomic::Ordering;
 use std::time::Instant;
 
 use anyhow::Context;
@@ -229,18 +229,7 @@ pub fn run(args: &CampaignArgs) -> Result<ExitCode, CliError> {
     let a = &args.run;
     // First Ctrl-C (or SIGTERM): no new case; the ones in flight finish and everything done
     // is written. Second: quit at once (cases.jsonl has every finished case).
-    let cancel = Arc::new(AtomicBool::new(false));
-    {
-        let cancel = cancel.clone();
-        let handler = move || {
-            if cancel.swap(true, Ordering::SeqCst) {
-                std::process::exit(130);
-            }
-        };
-        if let Err(e) = ctrlc::set_handler(handler) {
-            tracing::warn!("cannot install the Ctrl-C handler: {e}");
-        }
-    }
+    let cancel = crate::cli::cancel_on_ctrl_c();
     let path = a.campaign.as_ref().context("a campaign file is required").map_err(CliError::usage)?;
     let mut campaign = Campaign::load(path).map_err(CliError::usage)?;
     if a.jobs == Some(0) {

@@ -739,27 +739,17 @@ fn with_sigma_th(path: &Path, text: &str, th: [f64; 3]) -> anyhow::Result<String
 
 /// The campaign field behind a field of a case's scenario.
 fn axis_of(field: &str, c: &Case) -> &'static str {
-    let fault_kind = |i: usize| {
-        let mut k = 0;
-        if c.sensor.is_some() {
-            if i == k {
-                return "sweep.sensor";
-            }
-            k += 1;
-        }
-        if i < k + c.rotors.len() {
-            return "sweep.efficiency";
-        }
-        k += c.rotors.len();
-        if c.payload_kg != 0.0 {
-            if i == k {
-                return "sweep.payload_kg";
-            }
-            k += 1;
-        }
-        let _ = k;
-        "sweep.wind_mps"
-    };
+    // The axis behind each `[[fault]]` of the case, in the order `scenario_text` writes them.
+    let mut faults: Vec<&'static str> = Vec::new();
+    if c.sensor.is_some() {
+        faults.push("sweep.sensor");
+    }
+    faults.extend(c.rotors.iter().map(|_| "sweep.efficiency"));
+    if c.payload_kg != 0.0 {
+        faults.push("sweep.payload_kg");
+    }
+    faults.push("sweep.wind_mps");
+    let fault_kind = |i: usize| faults.get(i).copied().unwrap_or("sweep");
     match field {
         f if f.starts_with("fault[") => {
             let i = f[6..].split(']').next().and_then(|n| n.parse().ok()).unwrap_or(0);

@@ -182,6 +182,23 @@ fn dispatch(cli: Cli) -> Result<ExitCode, CliError> {
     }
 }
 
+/// A flag the first Ctrl-C (or SIGTERM, SIGHUP) sets, for a tool that then finishes what is
+/// in flight and writes its partial result; a second one exits 130 at once.
+pub fn cancel_on_ctrl_c() -> std::sync::Arc<std::sync::atomic::AtomicBool> {
+    use std::sync::atomic::{AtomicBool, Ordering};
+    let cancel = std::sync::Arc::new(AtomicBool::new(false));
+    let flag = cancel.clone();
+    let handler = move || {
+        if flag.swap(true, Ordering::SeqCst) {
+            std::process::exit(130);
+        }
+    };
+    if let Err(e) = ctrlc::set_handler(handler) {
+        tracing::warn!("cannot install the Ctrl-C handler: {e}");
+    }
+    cancel
+}
+
 /// Logs to stderr, filtered by RUST_LOG (default: warnings).
 pub fn init_tracing() {
     let filter = tracing_subscriber::EnvFilter::try_from_default_env()

@@ -3,8 +3,7 @@
 
 use std::path::{Path, PathBuf};
 use std::process::ExitCode;
-use std::sync::Arc;
-use std::sync::atomic::{AtomicBool, Ordering};
+
 use std::time::Instant;
 
 use anyhow::Context;
@@ -363,19 +362,8 @@ pub fn run(args: &ThresholdArgs) -> Result<ExitCode, CliError> {
     if args.threads == Some(0) {
         return Err(usage(anyhow::anyhow!("--threads: must be at least 1")));
     }
-    let cancel = Arc::new(AtomicBool::new(false));
-    {
-        let cancel = cancel.clone();
-        // First Ctrl-C: finish the points in flight and print the partial table. Second: quit.
-        let handler = move || {
-            if cancel.swap(true, Ordering::SeqCst) {
-                std::process::exit(130);
-            }
-        };
-        if let Err(e) = ctrlc::set_handler(handler) {
-            tracing::warn!("cannot install the Ctrl-C handler: {e}");
-        }
-    }
+    // First Ctrl-C: finish the points in flight and print the partial table. Second: quit.
+    let cancel = crate::cli::cancel_on_ctrl_c();
     let pool = match args.threads {
         Some(n) => Some(rayon::ThreadPoolBuilder::new().num_threads(n).build().context("thread pool")?),
         None => None,
