@@ -391,20 +391,35 @@ mod vcan {
         let b = bus(&out);
         let mut checked = 0;
         let mut matched = 0;
+        let mut ramping = 0;
+        let mut misses = Vec::new();
+        let lsb = 1.0 / 8191.0;
+        let mut prev: Option<f64> = None;
         for (ts, c) in &b.raw {
             let t = ts.saturating_sub(t0) as f64 * 1e-9;
+            let c = f64::from(*c) / 8191.0;
+            let before = prev.replace(c);
             if !(0.1..=1.9).contains(&t) {
                 continue;
             }
             checked += 1;
-            let c = f64::from(*c) / 8191.0;
-            // Sent at a tick up to a period after the source sample, maybe mid-ramp.
-            if (0..=10).any(|k| (c - at(t - f64::from(k) * 0.005)).abs() <= 2.0 / 8191.0) {
+            // Sent at a tick up to a period after the source sample (UML's clock jitters).
+            let targets: Vec<f64> = (0..=10).map(|k| at(t - f64::from(k) * 0.005)).collect();
+            if targets.iter().any(|s| (c - s).abs() <= 2.0 * lsb) {
                 matched += 1;
+            } else if let Some(p) = before
+                // Mid-ramp: the interlock's ramp limit moves the last command toward the source.
+                && targets.iter().any(|s| (c - p) * (s - p) > 0.0 && (s - c).abs() < (s - p).abs())
+            {
+                ramping += 1;
+            } else {
+                misses.push(format!("t={t:.3} s: {c:.4}, source {:.4}..{:.4}", targets[10], targets[0]));
             }
         }
         assert!(checked > 50, "{checked} commands in the window");
-        assert!(matched * 100 >= checked * 95, "{matched} of {checked} bus commands match the source");
+        // The ramp limit is 10/s: only the failure's jumps take a few ticks.
+        assert!(ramping * 10 <= checked, "{ramping} of {checked} commands mid-ramp");
+        assert!(misses.is_empty(), "{matched} match, {ramping} ramp, off the source: {misses:#?}");
         let _ = std::fs::remove_dir_all(&d);
     }
 

@@ -617,7 +617,7 @@ fn orchestrate(
         Clock::Lockstep => 1000,
     }));
     let mut capture = Capture { taps: &taps, rec: &mut recorder, live: &mut live };
-    let result = supervise(s, &roles, &control, &mut procs, &mut onlookers, &mut capture, hang, console);
+    let result = supervise(s, clock, &roles, &control, &mut procs, &mut onlookers, &mut capture, hang, console);
     terminate(&mut procs);
     for o in &mut onlookers {
         o.stop();
@@ -763,6 +763,7 @@ struct Taps {
 #[allow(clippy::too_many_arguments)]
 fn supervise(
     s: &Scenario,
+    clock: Clock,
     roles: &[Role],
     control: &bus::ControlChannel,
     procs: &mut [RoleProc],
@@ -916,10 +917,13 @@ fn supervise(
             ));
         }
         // In real time the plant runs on; a role whose output falls a hang bound behind its
-        // input hangs (in lockstep the plant waits, so this is the no-progress case below).
+        // input hangs. In lockstep the plant waits, so a hang is the no-progress case below
+        // (and a recorder that fell behind on one tap must not look like a lagging role).
         let lag = (hang.as_secs_f64() * f64::from(s.rate_hz)) as u64;
         let behind = |ahead: Option<u64>, own: Option<u64>| ahead.is_some_and(|a| a > own.map_or(0, |o| o + 1) + lag);
-        let lagging = if behind(plant_k, estimate_k) {
+        let lagging = if clock == Clock::Lockstep {
+            None
+        } else if behind(plant_k, estimate_k) {
             Some(Role::Observer)
         } else if behind(estimate_k, verdict_k) {
             Some(Role::Monitor)
