@@ -8,11 +8,11 @@ use std::path::Path;
 use std::process::{Child, Command};
 use std::time::Duration;
 
+use bench_rig::run::floor::{RawPort, raw_node};
 use criterion::Criterion;
 use hil_harness::Scenario;
 use hil_harness::bus::{self, Backpressure, BusConfig, RoleNode, SubscriberOptions, WaitStrategy};
 use hil_harness::wire::{DisturbanceEstimate, PlantSample, Role, SafetyVerdict};
-use iceoryx2::prelude::*;
 use monitor::{DisturbanceObserver, SafetyMonitor, wire};
 use sim_plant::PlantLoop;
 
@@ -55,69 +55,13 @@ fn monitor_child(b: &BusConfig) {
     }
 }
 
-// ---- raw iceoryx2 chain: same hops and sizes, no bench code -------------------------------
-
-type Raw<const N: usize> = [u8; N];
-
-struct RawPort<const N: usize, const M: usize> {
-    sub: iceoryx2::port::subscriber::Subscriber<ipc::Service, Raw<N>, ()>,
-    listener: iceoryx2::port::listener::Listener<ipc::Service>,
-    publisher: iceoryx2::port::publisher::Publisher<ipc::Service, Raw<M>, ()>,
-    notifier: iceoryx2::port::notifier::Notifier<ipc::Service>,
-}
-
-fn raw_node(b: &BusConfig) -> Node<ipc::Service> {
-    NodeBuilder::new().config(b.config()).create::<ipc::Service>().expect("raw node")
-}
-
-fn raw_port<const N: usize, const M: usize>(node: &Node<ipc::Service>, input: &str, output: &str) -> RawPort<N, M> {
-    let ps_in = node
-        .service_builder(&ServiceName::new(input).expect("name"))
-        .publish_subscribe::<Raw<N>>()
-        .open_or_create()
-        .expect("in service");
-    let ev_in =
-        node.service_builder(&ServiceName::new(input).expect("name")).event().open_or_create().expect("in event");
-    let ps_out = node
-        .service_builder(&ServiceName::new(output).expect("name"))
-        .publish_subscribe::<Raw<M>>()
-        .open_or_create()
-        .expect("out service");
-    let ev_out =
-        node.service_builder(&ServiceName::new(output).expect("name")).event().open_or_create().expect("out event");
-    RawPort {
-        sub: ps_in.subscriber_builder().create().expect("sub"),
-        listener: ev_in.listener_builder().create().expect("listener"),
-        publisher: ps_out.publisher_builder().create().expect("pub"),
-        notifier: ev_out.notifier_builder().create().expect("notifier"),
-    }
-}
-
-impl<const N: usize, const M: usize> RawPort<N, M> {
-    fn send(&self, byte: u8) {
-        self.publisher.loan_uninit().expect("loan").write_payload([byte; M]).send().expect("send");
-        self.notifier.notify().expect("notify");
-    }
-    /// The next sample, blocking on the wake-up event; None after `patience` of silence.
-    fn recv(&self, patience: Duration) -> Option<u8> {
-        let deadline = std::time::Instant::now() + patience;
-        loop {
-            if let Some(s) = self.sub.receive().expect("receive") {
-                return Some(s.payload()[0]);
-            }
-            let left = deadline.saturating_duration_since(std::time::Instant::now());
-            if left.is_zero() || self.listener.timed_wait(|_| {}, left).is_err() {
-                return None;
-            }
-        }
-    }
-}
+// ---- raw iceoryx2 chain: same hops and sizes, no bench code (bench_rig::run::floor) -------
 
 fn raw_hop<const N: usize, const M: usize>(b: &BusConfig, input: &str, output: &str) {
-    let node = raw_node(b);
-    let port = raw_port::<N, M>(&node, input, output);
-    while let Some(x) = port.recv(TIMEOUT) {
-        port.send(x);
+    let node = raw_node(b).expect("raw node");
+    let port = RawPort::<N, M>::open(&node, input, output).expect("raw port");
+    while let Some((k, t)) = port.recv(TIMEOUT).expect("recv") {
+        port.send(k, t).expect("send");
     }
 }
 
@@ -187,14 +131,14 @@ fn benches(c: &mut Criterion) {
     // Raw chain, same run.
     {
         let b = BusConfig::for_run(&BusConfig::new_run_id("ipcr")).expect("bus");
-        let node = raw_node(&b);
-        let port = raw_port::<VERDICT, PLANT>(&node, "raw/verdict", "raw/plant");
+        let node = raw_node(&b).expect("raw node");
+        let port = RawPort::<VERDICT, PLANT>::open(&node, "raw/verdict", "raw/plant").expect("raw port");
         let mut kids = vec![spawn("raw-observer", &b), spawn("raw-monitor", &b)];
         // Prime until the whole chain answers.
         let mut primed = false;
         for _ in 0..200 {
-            port.send(1);
-            if port.recv(Duration::from_millis(100)).is_some() {
+            port.send(1, 0).expect("send");
+            if port.recv(Duration::from_millis(100)).expect("recv").is_some() {
                 primed = true;
                 break;
             }
@@ -202,8 +146,8 @@ fn benches(c: &mut Criterion) {
         assert!(primed, "raw chain did not answer");
         g.bench_function("raw", |bch| {
             bch.iter(|| {
-                port.send(7);
-                port.recv(TIMEOUT)
+                port.send(7, 0).expect("send");
+                port.recv(TIMEOUT).expect("recv")
             })
         });
         drop(port);

@@ -26,6 +26,8 @@ fn plant_sample_round_trip_between_two_nodes() {
             WaitStrategy::Spin,
             WaitStrategy::Yield,
             WaitStrategy::SpinThenBlock { spin: Duration::from_micros(20) },
+            // No period set: it waits as Yield.
+            WaitStrategy::Paced { lead: Duration::from_micros(100) },
         ] {
             for k in 0..100u64 {
                 let mut sample = PlantSample {
@@ -48,6 +50,57 @@ fn plant_sample_round_trip_between_two_nodes() {
     }
     bus::remove_run_files(&run.bus).expect("remove run files");
     assert!(bus::run_files(&run.bus).is_empty(), "{:?}", bus::run_files(&run.bus));
+}
+
+/// CPU time of the calling thread.
+fn thread_cpu() -> Duration {
+    let t = rustix::time::clock_gettime(rustix::time::ClockId::ThreadCPUTime);
+    Duration::new(t.tv_sec as u64, t.tv_nsec as u32)
+}
+
+#[test]
+fn a_paced_wait_sleeps_until_the_sample_is_nearly_due_and_takes_an_early_one_at_once() {
+    let run = TestRun::new("pace");
+    {
+        let observer = RoleNode::create(&run.bus, Role::Observer).expect("observer node");
+        let sub = observer.subscriber::<PlantSample>(SubscriberOptions::default()).expect("subscriber");
+        let period = Duration::from_millis(2);
+        sub.pace(period);
+        let b = run.bus.clone();
+        // A paced publisher, then (after cycle 99) one that sends ten at once.
+        let sender = std::thread::spawn(move || {
+            let plant = RoleNode::create(&b, Role::Plant).expect("plant node");
+            let publ = plant.publisher::<PlantSample>(Backpressure::default()).expect("publisher");
+            publ.wait_for_subscribers(1, TIMEOUT).expect("subscriber");
+            let t0 = bus::monotonic_ns() + 10_000_000;
+            for k in 0..110u64 {
+                if k < 100 {
+                    bus::sleep_until(t0 + k * period.as_nanos() as u64, 0);
+                }
+                publ.publish(&mut PlantSample { header: SampleHeader::new(k, 0), ..Default::default() })
+                    .expect("publish");
+            }
+            std::thread::sleep(Duration::from_millis(200));
+        });
+        let wait = WaitStrategy::Paced { lead: Duration::from_micros(300) };
+        assert_eq!(sub.recv_cycle(0, wait, TIMEOUT).expect("first").header.cycle, 0);
+        let (cpu0, wall0) = (thread_cpu(), std::time::Instant::now());
+        for k in 1..100 {
+            assert_eq!(sub.recv_cycle(k, wait, TIMEOUT).expect("paced").header.cycle, k);
+        }
+        let (cpu, wall) = (thread_cpu() - cpu0, wall0.elapsed());
+        // Polling 300 µs of every 2 ms: far from a spinner's 100 %.
+        assert!(cpu * 2 < wall, "paced wait used {cpu:?} of CPU in {wall:?}");
+        // The burst comes before it is due: queued samples are taken at once (the sleep is
+        // only for an empty queue), so ten take at most the one window they came in.
+        let t = std::time::Instant::now();
+        for k in 100..110 {
+            assert_eq!(sub.recv_cycle(k, wait, TIMEOUT).expect("burst").header.cycle, k);
+        }
+        assert!(t.elapsed() < period * 3, "the early samples waited {:?}", t.elapsed());
+        sender.join().expect("sender");
+    }
+    bus::remove_run_files(&run.bus).expect("remove run files");
 }
 
 #[test]

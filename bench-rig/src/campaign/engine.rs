@@ -86,7 +86,19 @@ fn run_case(
     let mut cmd = Command::new(exe);
     cmd.arg("run")
         .arg(&scenario)
-        .args(["--lockstep", "--json", "--cpu", &cpu.to_string(), "--run-id", &run_id(case), "--out"])
+        // Blocking: the runs of `--jobs` share the cores with each other's recorders, and a
+        // polling chain would take half of a core from the recorder beside it.
+        .args([
+            "--lockstep",
+            "--wait",
+            "block",
+            "--json",
+            "--cpu",
+            &cpu.to_string(),
+            "--run-id",
+            &run_id(case),
+            "--out",
+        ])
         .arg(&case_dir)
         .stdin(Stdio::null())
         .stdout(Stdio::null())

@@ -20,9 +20,14 @@ pub struct BudgetsArgs {
     /// Budget file.
     #[arg(long, default_value = "configs/budgets.toml")]
     pub budgets: PathBuf,
+    /// Also gate a real-time run against the machine's floor, by `[realtime]`: DIR holds
+    /// `floor.json` (`bench floor --out`) and `run/summary.json` (`bench run --realtime
+    /// --out DIR/run`), measured back to back.
+    #[arg(long, value_name = "DIR")]
+    pub realtime: Option<PathBuf>,
 }
 
-pub use hil_harness::config::budgets::Budget;
+pub use hil_harness::config::budgets::{Budget, Budgets, RealtimeBudget};
 
 /// Median and p99 of one criterion bench, ns.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -103,23 +108,68 @@ pub fn check(dir: &Path, budgets: &[Budget]) -> anyhow::Result<Vec<Row>> {
     Ok(rows)
 }
 
-pub fn load(path: &Path) -> Result<Vec<Budget>, CliError> {
-    Ok(hil_harness::config::budgets::Budgets::load(path).map_err(|e| CliError::usage(e.into()))?.budget)
+/// The rows of the real-time gate: the monitor path's p99 against the raw chain's, and the
+/// late verdicts against the periods the VM's stalls took in the same run.
+pub fn check_realtime(dir: &Path, b: &RealtimeBudget) -> anyhow::Result<Vec<Row>> {
+    let read = |p: PathBuf| -> anyhow::Result<serde_json::Value> {
+        serde_json::from_slice(&std::fs::read(&p).with_context(|| format!("reading {}", p.display()))?)
+            .with_context(|| format!("{} is not JSON", p.display()))
+    };
+    let (floor, run) = (read(dir.join("floor.json"))?, read(dir.join("run/summary.json"))?);
+    let num = |v: &serde_json::Value, path: &str| -> anyhow::Result<f64> {
+        v.pointer(path).and_then(serde_json::Value::as_f64).with_context(|| format!("no {path} in {}", dir.display()))
+    };
+    anyhow::ensure!(run["clock"] == "Realtime", "{}: not a real-time run", dir.join("run").display());
+    let (run_p99, raw_p99) = (num(&run, "/latency/p99_us")?, num(&floor, "/latency/p99_us")?);
+    let late = num(&run, "/plant_timing/late_verdicts")?;
+    let lost = num(&run, "/vm_floor/periods_lost")?;
+    let name =
+        format!("realtime {} Hz, --wait {}", num(&run, "/plant_timing/rate_hz")?, run["wait"].as_str().unwrap_or("?"));
+    Ok(vec![
+        Row {
+            bench: name.clone(),
+            what: "p99 / raw chain p99".into(),
+            measured: run_p99 / raw_p99,
+            budget: b.p99_ratio,
+            unit: "×",
+        },
+        Row {
+            bench: name,
+            what: format!("late verdicts ({lost} lost)"),
+            measured: late,
+            budget: b.late_per_period_lost * lost + b.late_slack as f64,
+            unit: "",
+        },
+    ])
+}
+
+pub fn load(path: &Path) -> Result<Budgets, CliError> {
+    hil_harness::config::budgets::Budgets::load(path).map_err(|e| CliError::usage(e.into()))
 }
 
 pub fn run(args: &BudgetsArgs) -> Result<ExitCode, CliError> {
     let budgets = load(&args.budgets)?;
-    let rows = check(&args.criterion_dir, &budgets).map_err(CliError::usage)?;
+    let mut rows = check(&args.criterion_dir, &budgets.budget).map_err(CliError::usage)?;
+    if let Some(dir) = &args.realtime {
+        let b = budgets.realtime.as_ref().ok_or_else(|| {
+            CliError::usage(anyhow::anyhow!("--realtime: {} has no [realtime] table", args.budgets.display()))
+        })?;
+        rows.extend(check_realtime(dir, b).map_err(CliError::usage)?);
+    }
     println!("{:<34} {:<26} {:>12} {:>12} {:>9}", "bench", "figure", "measured", "budget", "headroom");
-    let fmt = |v: f64, unit: &str| if unit == "ns" { format!("{v:.1} ns") } else { format!("{v:.3}{unit}") };
+    let fmt = |v: f64, unit: &str| match unit {
+        "ns" => format!("{v:.1} ns"),
+        "" => format!("{v:.0}"),
+        _ => format!("{v:.3}{unit}"),
+    };
     for r in &rows {
         println!(
-            "{:<34} {:<26} {:>12} {:>12} {:>8.2}× {}",
+            "{:<34} {:<26} {:>12} {:>12} {:>9} {}",
             r.bench,
             r.what,
             fmt(r.measured, r.unit),
             fmt(r.budget, r.unit),
-            r.headroom(),
+            if r.measured > 0.0 { format!("{:.2}×", r.headroom()) } else { "–".into() },
             if r.ok() { "" } else { "OVER BUDGET" }
         );
     }

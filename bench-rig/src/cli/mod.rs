@@ -71,6 +71,12 @@ pub enum Command {
     /// Serve a running bench to the Foxglove app over WebSocket (live plots, 3D, fault
     /// injection); `bench run --foxglove` starts it with the run.
     Foxglove(crate::live::foxglove::FoxgloveArgs),
+    /// The machine's real-time floor: a paced raw iceoryx2 chain (the three hops, sizes, CPU
+    /// and timer of `bench run --realtime`, no bench code) and a timer probe counting the
+    /// VM's stalls.
+    Floor(crate::run::floor::FloorArgs),
+    /// Role: one hop of `bench floor`'s raw chain (started by `bench floor`).
+    FloorHop(crate::run::floor::HopArgs),
 }
 
 #[derive(Debug, clap::Args)]
@@ -145,6 +151,7 @@ pub fn run(cli: Cli) -> Result<ExitCode, CliError> {
         }
         Command::CanBridge(a) => Some(a.role.run.clone()),
         Command::EscSim(a) => a.run.clone(),
+        Command::FloorHop(a) => Some(a.run.clone()),
         // Started by `bench run --watch`, the console too cleans up after a dead orchestrator.
         Command::Watch(a) if std::env::var_os(crate::roles::PARENT_PID_ENV).is_some() => a.run.clone(),
         _ => None,
@@ -179,6 +186,8 @@ fn dispatch(cli: Cli) -> Result<ExitCode, CliError> {
         Command::EscTest(args) => crate::can::esc_test::run(&args),
         Command::LoadCellSim(args) => Ok(crate::can::loadcell_sim::load_cell_sim(&args)?),
         Command::Foxglove(args) => crate::live::foxglove::run(&args),
+        Command::Floor(args) => crate::run::floor::floor(&args),
+        Command::FloorHop(args) => Ok(crate::run::floor::hop(&args)?),
     }
 }
 

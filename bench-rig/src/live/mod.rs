@@ -9,17 +9,26 @@ use crate::run::orchestrator::RunEntry;
 /// never preempts the chain there. Call it first, before any thread starts (threads inherit
 /// it).
 pub fn keep_off_chain_cpu(entry: &RunEntry) {
-    keep_off_cpu(entry.chain_cpu);
+    let _ = keep_off_cpu(entry.chain_cpu);
 }
 
 /// Pins the calling thread to a CPU other than `chain` (one CPU, or no pinning: nothing to
 /// keep off).
-pub fn keep_off_cpu(chain: Option<usize>) {
-    let n = std::thread::available_parallelism().map_or(1, |n| n.get());
-    if let Some(chain) = chain.filter(|_| n > 1) {
-        let other = if chain == 0 { 1 } else { chain - 1 };
-        if let Err(e) = hil_harness::bus::pin_to_cpu(other) {
+/// Returns the CPU it pinned to.
+pub fn keep_off_cpu(chain: Option<usize>) -> Option<usize> {
+    let other = off_chain_cpu(chain)?;
+    match hil_harness::bus::pin_to_cpu(other) {
+        Ok(()) => Some(other),
+        Err(e) => {
             tracing::warn!(error = %e, "staying where the kernel puts this process");
+            None
         }
     }
+}
+
+/// The CPU beside the chain's (`None`: the chain is not pinned, or there is one CPU). Ask
+/// before pinning: the count is of the CPUs this thread may use.
+pub fn off_chain_cpu(chain: Option<usize>) -> Option<usize> {
+    let n = std::thread::available_parallelism().map_or(1, |n| n.get());
+    chain.filter(|_| n > 1).map(|c| if c == 0 { 1 } else { c - 1 })
 }

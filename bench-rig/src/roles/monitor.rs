@@ -6,13 +6,16 @@ use hil_harness::bus::{Backpressure, SubscriberOptions};
 use hil_harness::wire::{DisturbanceEstimate, HEADER_FINAL, Role, SafetyVerdict};
 use monitor::SafetyMonitor;
 
-use super::{READY_TIMEOUT, RoleArgs, RoleContext, VERDICT_SUBSCRIBERS, next_forever};
+use super::{Clock, READY_TIMEOUT, RoleArgs, RoleContext, VERDICT_SUBSCRIBERS, next_forever};
 
 /// `bench monitor`: estimate k → safety verdict k.
 pub fn monitor(args: &RoleArgs) -> anyhow::Result<ExitCode> {
     let ctx = RoleContext::new(args, Role::Monitor)?;
     let (s, node) = (&ctx.scenario, &ctx.node);
     let input = node.subscriber::<DisturbanceEstimate>(SubscriberOptions { buffer: 1024 })?;
+    if args.clock == Clock::Realtime {
+        input.pace(std::time::Duration::from_nanos(s.dt_ns()));
+    }
     let out = node.publisher::<SafetyVerdict>(Backpressure::default())?;
     out.wait_for_subscribers(VERDICT_SUBSCRIBERS, READY_TIMEOUT)?;
     // Kept for the role's lifetime: a publisher dropped right after sending can take its

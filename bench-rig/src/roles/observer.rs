@@ -6,13 +6,16 @@ use hil_harness::bus::{Backpressure, SubscriberOptions};
 use hil_harness::wire::{DisturbanceEstimate, HEADER_FINAL, PlantSample, Role};
 use monitor::DisturbanceObserver;
 
-use super::{ESTIMATE_SUBSCRIBERS, READY_TIMEOUT, RoleArgs, RoleContext, next_forever};
+use super::{Clock, ESTIMATE_SUBSCRIBERS, READY_TIMEOUT, RoleArgs, RoleContext, next_forever};
 
 /// `bench observer`: plant sample k → disturbance estimate k.
 pub fn observer(args: &RoleArgs) -> anyhow::Result<ExitCode> {
     let ctx = RoleContext::new(args, Role::Observer)?;
     let (s, node) = (&ctx.scenario, &ctx.node);
     let input = node.subscriber::<PlantSample>(SubscriberOptions { buffer: 1024 })?;
+    if args.clock == Clock::Realtime {
+        input.pace(std::time::Duration::from_nanos(s.dt_ns()));
+    }
     let out = node.publisher::<DisturbanceEstimate>(Backpressure::default())?;
     out.wait_for_subscribers(ESTIMATE_SUBSCRIBERS, READY_TIMEOUT)?;
     // Kept for the role's lifetime: a publisher dropped right after sending can take its

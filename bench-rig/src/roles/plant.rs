@@ -156,7 +156,7 @@ fn plant_loop(
                 return Err(RecvError::Stopped { role: Role::Plant, service: "the HIL spin-up" }.into());
             }
             if args.clock == Clock::Realtime {
-                sleep_until(t_start + j * period, args.spin_us * 1000);
+                bus::sleep_until(t_start + j * period, args.spin_us * 1000);
             }
             let h = SampleHeader { flags: HEADER_PREROLL, ..SampleHeader::new(0, 0) };
             e.exchange(s, h, &hover, true, args.clock, &mut last_tel).context("HIL spin-up")?;
@@ -172,7 +172,7 @@ fn plant_loop(
         }
         if args.clock == Clock::Realtime {
             let deadline = t0 + k * period;
-            sleep_until(deadline, args.spin_us * 1000);
+            bus::sleep_until(deadline, args.spin_us * 1000);
             let now = bus::monotonic_ns();
             jitter.saturating_record((now.saturating_sub(deadline) / 1000).max(1));
             if let Some(v) = verdicts.recv_latest()? {
@@ -267,18 +267,5 @@ fn take_fault(
             tracing::warn!(error = %e, "fault command rejected");
             timing.faults_applied.push((k, format!("rejected: {e}")));
         }
-    }
-}
-
-/// Sleep on the absolute monotonic clock until `spin_ns` before `deadline_ns`, then spin.
-fn sleep_until(deadline_ns: u64, spin_ns: u64) {
-    let wake = deadline_ns.saturating_sub(spin_ns);
-    if bus::monotonic_ns() < wake {
-        let ts =
-            rustix::time::Timespec { tv_sec: (wake / 1_000_000_000) as i64, tv_nsec: (wake % 1_000_000_000) as i64 };
-        let _ = rustix::thread::clock_nanosleep_absolute(rustix::thread::ClockId::Monotonic, &ts);
-    }
-    while bus::monotonic_ns() < deadline_ns {
-        std::hint::spin_loop();
     }
 }

@@ -3,6 +3,7 @@
 
 pub mod channels;
 pub mod console;
+pub mod floor;
 pub mod orchestrator;
 pub mod record;
 pub mod report;

@@ -22,6 +22,7 @@ use sim_plant::plant::Contact;
 use crate::cli::CliError;
 use crate::roles::{Clock, PlantTiming};
 use crate::run::console::Console;
+use crate::run::floor::{StallProbe, StallReport};
 use crate::run::record::{Recorder, RunInfo};
 
 /// The built-in default scenario (the README's main job).
@@ -43,9 +44,11 @@ pub struct RunArgs {
     /// Run folder; default runs/<timestamp>-<scenario>/.
     #[arg(long, value_name = "DIR")]
     pub out: Option<PathBuf>,
-    /// Wait strategy of the roles: block, yield, spin or spin-then-block:<µs>.
-    #[arg(long, default_value = "block", value_parser = crate::roles::parse_wait)]
-    pub wait: bus::WaitStrategy,
+    /// Wait strategy of the roles: block, yield, spin, spin-then-block:<µs> or paced:<µs>.
+    /// Default: yield (the chain's core never idles: measured best at 1 and 4 kHz and in
+    /// lockstep, README "Wait strategy"); block for a scenario with `[can]`.
+    #[arg(long, value_parser = crate::roles::parse_wait)]
+    pub wait: Option<bus::WaitStrategy>,
     /// CPU for all roles ("none" to leave placement to the kernel). Default: the last CPU,
     /// so the chain's wake-ups stay on one core (see README, Performance).
     #[arg(long)]
@@ -82,6 +85,23 @@ pub struct RunArgs {
     pub watch: bool,
 }
 
+/// The roles' wait strategy: `--wait`, or yield (the chain's core stays busy, so no wake-up
+/// from an idle vCPU sits on the monitor path; README "Wait strategy"). With `[can]`, block:
+/// the bridge and esc-sim share the chain's core and wait on their sockets, and pollers
+/// beside them were not measured.
+fn wait_of(args: &RunArgs, s: &Scenario) -> bus::WaitStrategy {
+    args.wait.unwrap_or(if s.can.is_some() { bus::WaitStrategy::Block } else { bus::WaitStrategy::Yield })
+}
+
+/// The chain's CPU from `--cpu`: the last by default, `none` for the kernel's choice.
+pub fn chain_cpu(arg: Option<&str>) -> Result<Option<usize>, String> {
+    match arg {
+        None => Ok(Some(std::thread::available_parallelism().map_or(1, |n| n.get()) - 1)),
+        Some("none") => Ok(None),
+        Some(c) => c.parse::<usize>().map(Some).map_err(|_| format!("--cpu `{c}`: a CPU number or none")),
+    }
+}
+
 /// Monitor-path latency t_pub(verdict k) − t_pub(plant k), µs.
 #[derive(Debug, Clone, Serialize, Deserialize)]
 pub struct Latency {
@@ -99,11 +119,15 @@ pub struct RunSummary {
     pub summary: Summary,
     pub run_id: String,
     pub clock: Clock,
+    /// The roles' wait strategy (`--wait`, as given or by default).
+    pub wait: String,
     pub latency: Latency,
     pub wall_s: f64,
     pub cycles_per_s: f64,
     pub realtime_factor: f64,
     pub plant_timing: Option<PlantTiming>,
+    /// Real time: the VM's stalls over the run (a timer probe beside the chain).
+    pub vm_floor: Option<StallReport>,
     /// "completed", or why the run stopped early (a failed or hung role, a signal).
     pub ended: String,
 }
@@ -387,9 +411,12 @@ pub fn run(args: &RunArgs) -> Result<ExitCode, CliError> {
     }
     let clock = if args.realtime { Clock::Realtime } else { Clock::Lockstep };
     if let Some(prio) = args.rt_priority {
-        if !matches!(args.wait, bus::WaitStrategy::Block | bus::WaitStrategy::Yield) {
+        if !matches!(
+            wait_of(args, &scenario),
+            bus::WaitStrategy::Block | bus::WaitStrategy::Yield | bus::WaitStrategy::Paced { .. }
+        ) {
             return Err(CliError::usage(anyhow::anyhow!(
-                "--rt-priority needs --wait block or yield: a SCHED_FIFO role that spins never lets its peers on the same core run"
+                "--rt-priority needs --wait block, yield or paced: a SCHED_FIFO role that spins never lets its peers on the same core run"
             )));
         }
         // Fail before any role starts, not in the middle of the start-up.
@@ -407,13 +434,7 @@ pub fn run(args: &RunArgs) -> Result<ExitCode, CliError> {
         std::net::TcpListener::bind(a)
             .map_err(|e| CliError::usage(anyhow::anyhow!("--foxglove {addr}: cannot listen there: {e}")))?;
     }
-    let cpu = match args.cpu.as_deref() {
-        None => Some(std::thread::available_parallelism().map_or(1, |n| n.get()) - 1),
-        Some("none") => None,
-        Some(c) => Some(
-            c.parse::<usize>().map_err(|_| CliError::usage(anyhow::anyhow!("--cpu `{c}`: a CPU number or none")))?,
-        ),
-    };
+    let cpu = chain_cpu(args.cpu.as_deref()).map_err(|e| CliError::usage(anyhow::anyhow!(e)))?;
     let out =
         args.out.clone().unwrap_or_else(|| PathBuf::from("runs").join(format!("{}-{}", timestamp(), scenario.name)));
     std::fs::create_dir_all(&out).with_context(|| format!("cannot create run folder {}", out.display()))?;
@@ -460,13 +481,25 @@ fn print_timing(r: &RunSummary, out: &Path) {
         l.p50_us, l.p99_us, l.p999_us, l.max_us, l.samples
     );
     println!(
-        "{:?}: {:.0} cycles/s, {:.1}× real time, wall {:.2} s",
-        r.clock, r.cycles_per_s, r.realtime_factor, r.wall_s
+        "{:?}, --wait {}: {:.0} cycles/s, {:.1}× real time, wall {:.2} s",
+        r.clock, r.wait, r.cycles_per_s, r.realtime_factor, r.wall_s
     );
     if let Some(t) = r.plant_timing.as_ref().filter(|t| t.clock == Some(Clock::Realtime)) {
         println!(
             "real time at {} Hz: {} late verdicts, {} deadline misses, wake-up jitter p50 {} µs, p99 {} µs, max {} µs",
             t.rate_hz, t.late_verdicts, t.deadline_misses, t.jitter_us_p50, t.jitter_us_p99, t.jitter_us_max
+        );
+    }
+    if let Some(v) = &r.vm_floor {
+        println!(
+            "VM stall floor (timer probe on {}{}): {} wake-ups over {:.0} µs, {} periods lost; wake-up p99 {:.0} µs, max {:.0} µs",
+            v.cpu.map_or("any CPU".into(), |c| format!("CPU {c}")),
+            if v.fifo { ", SCHED_FIFO" } else { "" },
+            v.stalls,
+            v.chain_period_us,
+            v.periods_lost,
+            v.late_p99_us,
+            v.late_max_us
         );
     }
     println!("run folder: {}", out.display());
@@ -482,7 +515,7 @@ fn orchestrate(
     console: &mut Console,
 ) -> anyhow::Result<(RunSummary, Ending)> {
     // The recorder's bursts (and onlookers' extra work beside it) stay off the chain's CPU.
-    crate::live::keep_off_cpu(cpu);
+    let side_cpu = crate::live::keep_off_cpu(cpu);
     // Runs killed with -9 leave their shm behind; each run has its own prefix, so they never
     // collide, and this removes what they left.
     for gone in bus::sweep_dead_runs(bus::DEFAULT_ROOT).unwrap_or_default() {
@@ -556,7 +589,12 @@ fn orchestrate(
             .arg(clock_arg);
         // esc-sim takes only the clock, CPU and rate; every other role the whole set.
         if role != Role::EscSim {
-            c.arg("--wait").arg(wait_arg(args.wait)).arg("--out").arg(out).arg("--seed").arg(s.seed.to_string());
+            c.arg("--wait")
+                .arg(wait_of(args, s).to_string())
+                .arg("--out")
+                .arg(out)
+                .arg("--seed")
+                .arg(s.seed.to_string());
             if let Some(a) = &args.allocation {
                 c.arg("--allocation").arg(a);
             }
@@ -567,6 +605,10 @@ fn orchestrate(
                 c.arg("--rt-priority").arg(p.to_string());
             }
         }
+        let cpu = match std::env::var_os("HIL_EXPERIMENT_FI_OFF") {
+            Some(_) if role == Role::FaultInjector => side_cpu,
+            _ => cpu,
+        };
         if let Some(cpu) = cpu {
             c.arg("--cpu").arg(cpu.to_string());
         }
@@ -617,7 +659,11 @@ fn orchestrate(
         Clock::Lockstep => 1000,
     }));
     let mut capture = Capture { taps: &taps, rec: &mut recorder, live: &mut live };
+    // The VM's own stalls over the run, on another CPU: the floor of its late verdicts.
+    let period = Duration::from_nanos(s.dt_ns());
+    let probe = (clock == Clock::Realtime).then(|| StallProbe::start(side_cpu, period, period));
     let result = supervise(s, clock, &roles, &control, &mut procs, &mut onlookers, &mut capture, hang, console);
+    let vm_floor = probe.and_then(StallProbe::finish);
     terminate(&mut procs);
     for o in &mut onlookers {
         o.stop();
@@ -641,11 +687,13 @@ fn orchestrate(
         summary,
         run_id,
         clock,
+        wait: wait_of(args, s).to_string(),
         latency,
         wall_s: wall,
         cycles_per_s: cycles / wall,
         realtime_factor: cycles / wall / f64::from(s.rate_hz),
         plant_timing,
+        vm_floor,
         ended,
     };
     Ok((r, ending))
@@ -677,15 +725,6 @@ fn remove_run_files_once_alone(b: &BusConfig) -> Result<usize, bus::CleanupError
             }
             r => return r,
         }
-    }
-}
-
-fn wait_arg(w: bus::WaitStrategy) -> String {
-    match w {
-        bus::WaitStrategy::Block => "block".into(),
-        bus::WaitStrategy::Spin => "spin".into(),
-        bus::WaitStrategy::Yield => "yield".into(),
-        bus::WaitStrategy::SpinThenBlock { spin } => format!("spin-then-block:{}", spin.as_micros()),
     }
 }
 

@@ -68,7 +68,7 @@ pub use ports::{
     Backpressure, NodeError, PortError, PublishError, RecvError, RoleNode, SERVICE_MAX_BUFFER, SERVICE_MAX_NODES,
     SubscriberOptions, TopicPublisher, TopicSubscriber,
 };
-pub use wait::{AffinityError, WaitStrategy, current_cpu, pin_to_cpu};
+pub use wait::{AffinityError, WaitStrategy, current_cpu, pin_to_cpu, sleep_until};
 
 /// The iceoryx2 service flavour every role uses (inter-process, single-threaded ports).
 pub type Ipc = iceoryx2::service::ipc::Service;
@@ -144,6 +144,11 @@ mod tests {
         assert_eq!("spin".parse(), Ok(WaitStrategy::Spin));
         assert_eq!("yield".parse(), Ok(WaitStrategy::Yield));
         assert_eq!("spin-then-block:50".parse(), Ok(WaitStrategy::SpinThenBlock { spin: Duration::from_micros(50) }));
+        assert_eq!("paced:120".parse(), Ok(WaitStrategy::Paced { lead: Duration::from_micros(120) }));
         assert!("sometimes".parse::<WaitStrategy>().is_err());
+        assert!("paced:".parse::<WaitStrategy>().is_err());
+        for w in ["block", "spin", "yield", "spin-then-block:50", "paced:100"] {
+            assert_eq!(w.parse::<WaitStrategy>().map(|w| w.to_string()), Ok(w.to_string()));
+        }
     }
 }

@@ -2,6 +2,7 @@
 //! event of its topic. Lossless backpressure with a bound; no allocation per sample.
 
 use core::time::Duration;
+use std::cell::Cell;
 use std::time::Instant;
 
 use iceoryx2::node::NodeCreationFailure;
@@ -244,7 +245,15 @@ impl RoleNode {
             .map_err(|source| PortError::SubscriberCreate { role, service, source })?;
         let listener =
             wake.listener_builder().create().map_err(|source| PortError::ListenerCreate { role, service, source })?;
-        Ok(TopicSubscriber { role, subscriber, listener, pubsub, _wake: wake })
+        Ok(TopicSubscriber {
+            role,
+            subscriber,
+            listener,
+            pubsub,
+            _wake: wake,
+            last_pub_ns: Cell::new(0),
+            period_ns: Cell::new(0),
+        })
     }
 
     /// Control channel of the run (ready/start/stop). Create it after the role's data ports.
@@ -334,13 +343,26 @@ pub struct TopicSubscriber<T: Topic> {
     listener: Listener<Ipc>,
     pubsub: publish_subscribe::PortFactory<Ipc, T, ()>,
     _wake: event::PortFactory<Ipc>,
+    /// `t_pub_ns` of the last sample taken, and the publisher's period (0: unknown), for
+    /// [`WaitStrategy::Paced`].
+    last_pub_ns: Cell<u64>,
+    period_ns: Cell<u64>,
 }
 
 impl<T: Topic> TopicSubscriber<T> {
+    /// The publisher sends one sample every `period` (a real-time plant's cycle), so a
+    /// [`WaitStrategy::Paced`] wait knows when the next is due.
+    pub fn pace(&self, period: Duration) {
+        self.period_ns.set(u64::try_from(period.as_nanos()).unwrap_or(u64::MAX));
+    }
+
     /// Next queued sample, copied out, or `None`. Does not touch the wake-up event.
     pub fn try_recv(&self) -> Result<Option<T>, RecvError> {
         match self.subscriber.receive() {
-            Ok(Some(sample)) => Ok(Some(*sample.payload())),
+            Ok(Some(sample)) => {
+                self.last_pub_ns.set(sample.payload().header().t_pub_ns);
+                Ok(Some(*sample.payload()))
+            }
             Ok(None) => Ok(None),
             Err(source) => Err(RecvError::Receive { role: self.role, service: T::SERVICE, source }),
         }
@@ -373,9 +395,34 @@ impl<T: Topic> TopicSubscriber<T> {
                     return Ok(s);
                 }
             }
+            WaitStrategy::Paced { lead } => return self.paced(start, lead, timeout),
             WaitStrategy::Block => {}
         }
         self.block(start, timeout)
+    }
+
+    /// [`WaitStrategy::Paced`]: sleep until `lead` before the next sample is due, then
+    /// yield-poll.
+    fn paced(&self, start: Instant, lead: Duration, timeout: Duration) -> Result<T, RecvError> {
+        let (last, period) = (self.last_pub_ns.get(), self.period_ns.get());
+        if last > 0 && period > 0 {
+            let lead_ns = u64::try_from(lead.as_nanos()).unwrap_or(u64::MAX);
+            let wake = (last + period).saturating_sub(lead_ns);
+            let early = wake.saturating_sub(monotonic_ns());
+            if early > 0 && Duration::from_nanos(early) < timeout {
+                // clock_nanosleep, not the listener: its socket timeout counts in jiffies
+                // (4 ms here), so it cannot end a 0.1-ms sleep on time. A sample that comes
+                // earlier than `lead` before due waits for the end of the sleep.
+                super::sleep_until(wake, 0);
+                if stop_requested() {
+                    return Err(RecvError::Stopped { role: self.role, service: T::SERVICE });
+                }
+            }
+        }
+        match self.spin(start, timeout, true)? {
+            Some(s) => Ok(s),
+            None => Err(self.timeout(timeout)),
+        }
     }
 
     /// Lockstep receive: the sample of cycle `cycle`. Older samples are skipped (a role that

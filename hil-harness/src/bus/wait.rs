@@ -29,22 +29,59 @@ pub enum WaitStrategy {
     /// as soon as we yield, without the wake-up path (≈ 2 µs per hop), but the core stays
     /// 100 % busy, so give the chain a core of its own.
     Yield,
+    /// Real time: sleep until `lead` before the sample is due (the last one's publish time
+    /// plus the period set with `TopicSubscriber::pace`), then poll with `sched_yield` until
+    /// it comes. The chain's core does not idle while the sample is due, so no wake-up sits
+    /// on the monitor path, and the roles sharing the core hand it on by yielding. A sample
+    /// that comes before the window (a burst after a stall) waits for it. Without a period
+    /// (lockstep, or before the first sample) it waits as `Yield`.
+    Paced { lead: Duration },
 }
 
 impl core::str::FromStr for WaitStrategy {
     type Err = String;
-    /// `block`, `spin`, `yield` or `spin-then-block:<µs>`.
+    /// `block`, `spin`, `yield`, `spin-then-block:<µs>` or `paced:<µs>`.
     fn from_str(s: &str) -> Result<Self, String> {
+        let us = |prefix: &str| s.strip_prefix(prefix).and_then(|us| us.parse::<u64>().ok()).map(Duration::from_micros);
         match s {
             "block" => Ok(Self::Block),
             "spin" => Ok(Self::Spin),
             "yield" => Ok(Self::Yield),
-            _ => s
-                .strip_prefix("spin-then-block:")
-                .and_then(|us| us.parse::<u64>().ok())
-                .map(|us| Self::SpinThenBlock { spin: Duration::from_micros(us) })
-                .ok_or_else(|| format!("unknown wait strategy {s:?}: use block, spin, yield or spin-then-block:<µs>")),
+            _ => us("spin-then-block:")
+                .map(|spin| Self::SpinThenBlock { spin })
+                .or_else(|| us("paced:").map(|lead| Self::Paced { lead }))
+                .ok_or_else(|| {
+                    format!("unknown wait strategy {s:?}: use block, spin, yield, spin-then-block:<µs> or paced:<µs>")
+                }),
         }
+    }
+}
+
+/// The text `from_str` reads back.
+impl core::fmt::Display for WaitStrategy {
+    fn fmt(&self, f: &mut core::fmt::Formatter<'_>) -> core::fmt::Result {
+        match self {
+            Self::Block => f.write_str("block"),
+            Self::Spin => f.write_str("spin"),
+            Self::Yield => f.write_str("yield"),
+            Self::SpinThenBlock { spin } => write!(f, "spin-then-block:{}", spin.as_micros()),
+            Self::Paced { lead } => write!(f, "paced:{}", lead.as_micros()),
+        }
+    }
+}
+
+/// Sleeps on the absolute monotonic clock until `spin_ns` before `deadline_ns`, then spins
+/// to it (a sleep alone wakes tens of µs late here). Lower the timer slack first
+/// (`set_current_timer_slack`), or its default 50 µs eats the spin window.
+pub fn sleep_until(deadline_ns: u64, spin_ns: u64) {
+    let wake = deadline_ns.saturating_sub(spin_ns);
+    if super::monotonic_ns() < wake {
+        let ts =
+            rustix::time::Timespec { tv_sec: (wake / 1_000_000_000) as i64, tv_nsec: (wake % 1_000_000_000) as i64 };
+        let _ = rustix::thread::clock_nanosleep_absolute(rustix::thread::ClockId::Monotonic, &ts);
+    }
+    while super::monotonic_ns() < deadline_ns {
+        core::hint::spin_loop();
     }
 }
 

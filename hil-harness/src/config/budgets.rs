@@ -46,10 +46,23 @@ pub struct Budget {
     pub note: String,
 }
 
+/// The real-time gate (`bench budgets --realtime DIR`): a `bench run --realtime` against
+/// `bench floor`'s paced raw chain and the run's own VM stall probe, measured back to back.
+#[derive(Debug, Clone, Copy, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct RealtimeBudget {
+    /// The run's monitor-path p99 ÷ the raw chain's.
+    pub p99_ratio: f64,
+    /// Late verdicts ≤ this × the periods the VM's stalls took + `late_slack`.
+    pub late_per_period_lost: f64,
+    pub late_slack: u64,
+}
+
 #[derive(Debug, Clone, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct Budgets {
     pub budget: Vec<Budget>,
+    pub realtime: Option<RealtimeBudget>,
     /// Instructions per call (callgrind Ir), by the name of the criterion bench (a
     /// `[[budget]]`) whose work the gungraun bench counts.
     #[serde(default)]

@@ -1,0 +1,495 @@
+//! The machine's real-time floor, measured beside the bench: a timer probe that counts the
+//! VM's own stalls (as cyclictest does), and a paced raw iceoryx2 chain with the three hops,
+//! sample sizes, CPU placement and absolute timer of `bench run --realtime` but no bench code
+//! (`bench floor`; the `ipc_cycle` bench runs the same chain unpaced).
+
+use std::path::PathBuf;
+use std::process::{Child, Command, ExitCode};
+use std::sync::Arc;
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::thread::JoinHandle;
+use std::time::{Duration, Instant};
+
+use anyhow::Context;
+use hdrhistogram::Histogram;
+use hil_harness::bus::{self, BusConfig};
+use hil_harness::wire::{DisturbanceEstimate, PlantSample, Role, SafetyVerdict};
+use iceoryx2::prelude::*;
+use serde::{Deserialize, Serialize};
+
+use crate::cli::CliError;
+use crate::run::orchestrator::Latency;
+
+// ---- the VM's stalls ----------------------------------------------------------------------
+
+/// What the timer probe saw: how late its absolute-timer wake-ups came.
+#[derive(Debug, Clone, Serialize, Deserialize, PartialEq)]
+pub struct StallReport {
+    /// The CPU it ran on (`None`: not pinned).
+    pub cpu: Option<usize>,
+    /// Its timer period, and the chain period its stalls are counted in, µs.
+    pub period_us: f64,
+    pub chain_period_us: f64,
+    /// Whether it ran under SCHED_FIFO, as cyclictest does (root or CAP_SYS_NICE).
+    pub fifo: bool,
+    pub wakeups: u64,
+    pub late_p50_us: f64,
+    pub late_p99_us: f64,
+    pub late_max_us: f64,
+    /// Wake-ups later than one chain period: the VM had the core away that long.
+    pub stalls: u64,
+    /// Chain periods that fell inside those stalls: the late verdicts no wait strategy can
+    /// avoid.
+    pub periods_lost: u64,
+}
+
+/// A thread that sleeps to absolute deadlines every `period` and records how late it wakes.
+#[derive(Debug)]
+pub struct StallProbe {
+    stop: Arc<AtomicBool>,
+    handle: JoinHandle<StallReport>,
+}
+
+impl StallProbe {
+    /// Starts the probe on `cpu` (pinned, under SCHED_FIFO 99 where allowed). `chain_period`
+    /// is the unit stalls are counted in.
+    pub fn start(cpu: Option<usize>, period: Duration, chain_period: Duration) -> Self {
+        let stop = Arc::new(AtomicBool::new(false));
+        let flag = stop.clone();
+        let handle = std::thread::spawn(move || probe(cpu, period, chain_period, &flag));
+        StallProbe { stop, handle }
+    }
+
+    /// The report; `None` if the probe thread panicked.
+    pub fn finish(self) -> Option<StallReport> {
+        self.stop.store(true, Ordering::Relaxed);
+        self.handle.join().ok()
+    }
+}
+
+fn probe(cpu: Option<usize>, period: Duration, chain_period: Duration, stop: &AtomicBool) -> StallReport {
+    let cpu = cpu.filter(|&c| match bus::pin_to_cpu(c) {
+        Ok(()) => true,
+        Err(e) => {
+            tracing::warn!(error = %e, "the stall probe stays where the kernel puts it");
+            false
+        }
+    });
+    let fifo = crate::roles::set_realtime_priority(99).is_ok();
+    let _ = rustix::thread::set_current_timer_slack(std::num::NonZeroU64::new(1));
+    let period_ns = period.as_nanos().max(1) as u64;
+    let chain_ns = chain_period.as_nanos().max(1) as u64;
+    // 1 µs to 60 s: a late wake-up past that is clamped (saturating_record).
+    let mut late = Histogram::<u64>::new_with_bounds(1, 60_000_000, 3).expect("static bounds");
+    let (mut stalls, mut lost, mut wakeups) = (0u64, 0u64, 0u64);
+    let mut next = bus::monotonic_ns() + period_ns;
+    while !stop.load(Ordering::Relaxed) {
+        bus::sleep_until(next, 0);
+        let now = bus::monotonic_ns();
+        let l = now - next;
+        wakeups += 1;
+        late.saturating_record((l / 1000).max(1));
+        if l > chain_ns {
+            stalls += 1;
+            lost += l / chain_ns;
+        }
+        next += period_ns;
+        if next <= now {
+            // Deadlines inside a stall are not wake-ups; start again from now.
+            next = now + period_ns;
+        }
+    }
+    StallReport {
+        cpu,
+        period_us: period_ns as f64 / 1e3,
+        chain_period_us: chain_ns as f64 / 1e3,
+        fifo,
+        wakeups,
+        late_p50_us: late.value_at_quantile(0.5) as f64,
+        late_p99_us: late.value_at_quantile(0.99) as f64,
+        late_max_us: late.max() as f64,
+        stalls,
+        periods_lost: lost,
+    }
+}
+
+// ---- the raw chain --------------------------------------------------------------------------
+
+const PLANT: usize = size_of::<PlantSample>();
+const EST: usize = size_of::<DisturbanceEstimate>();
+const VERDICT: usize = size_of::<SafetyVerdict>();
+
+/// A raw sample of `N` bytes: (cycle, t_pub_ns of the plant sample) up front, the rest padding.
+pub type Raw<const N: usize> = [u8; N];
+
+fn stamp<const N: usize>(cycle: u64, t_ns: u64) -> Raw<N> {
+    let mut r = [0u8; N];
+    r[..8].copy_from_slice(&cycle.to_ne_bytes());
+    r[8..16].copy_from_slice(&t_ns.to_ne_bytes());
+    r
+}
+
+fn unstamp<const N: usize>(r: &Raw<N>) -> (u64, u64) {
+    let word = |i: usize| u64::from_ne_bytes(r[i..i + 8].try_into().expect("8 bytes"));
+    (word(0), word(8))
+}
+
+/// One hop of a raw iceoryx2 chain: a subscriber and listener on `input`, a publisher and
+/// notifier on `output`, with no bench code in between.
+#[derive(Debug)]
+pub struct RawPort<const N: usize, const M: usize> {
+    sub: iceoryx2::port::subscriber::Subscriber<ipc::Service, Raw<N>, ()>,
+    listener: iceoryx2::port::listener::Listener<ipc::Service>,
+    publisher: iceoryx2::port::publisher::Publisher<ipc::Service, Raw<M>, ()>,
+    notifier: iceoryx2::port::notifier::Notifier<ipc::Service>,
+}
+
+pub fn raw_node(b: &BusConfig) -> anyhow::Result<Node<ipc::Service>> {
+    NodeBuilder::new().config(b.config()).create::<ipc::Service>().context("raw chain: node")
+}
+
+impl<const N: usize, const M: usize> RawPort<N, M> {
+    pub fn open(node: &Node<ipc::Service>, input: &str, output: &str) -> anyhow::Result<Self> {
+        let name = |s: &str| ServiceName::new(s).with_context(|| format!("service name {s}"));
+        let ps_in = node.service_builder(&name(input)?).publish_subscribe::<Raw<N>>().open_or_create()?;
+        let ev_in = node.service_builder(&name(input)?).event().open_or_create()?;
+        let ps_out = node.service_builder(&name(output)?).publish_subscribe::<Raw<M>>().open_or_create()?;
+        let ev_out = node.service_builder(&name(output)?).event().open_or_create()?;
+        Ok(RawPort {
+            sub: ps_in.subscriber_builder().create()?,
+            listener: ev_in.listener_builder().create()?,
+            publisher: ps_out.publisher_builder().create()?,
+            notifier: ev_out.notifier_builder().create()?,
+        })
+    }
+
+    /// Sends `cycle` and `t_ns` on, and wakes the next hop.
+    pub fn send(&self, cycle: u64, t_ns: u64) -> anyhow::Result<()> {
+        self.publisher.loan_uninit()?.write_payload(stamp::<M>(cycle, t_ns)).send()?;
+        self.notifier.notify()?;
+        Ok(())
+    }
+
+    /// Every sample queued, without waiting.
+    pub fn drain(&self, mut each: impl FnMut(u64, u64)) -> anyhow::Result<()> {
+        while let Some(s) = self.sub.receive()? {
+            let (c, t) = unstamp(s.payload());
+            each(c, t);
+        }
+        Ok(())
+    }
+
+    /// The next sample, blocking on the wake-up event; `None` after `patience` of silence or
+    /// on a stop request.
+    pub fn recv(&self, patience: Duration) -> anyhow::Result<Option<(u64, u64)>> {
+        self.recv_with(RawWait::Block, patience)
+    }
+
+    /// The next sample, waiting as `wait` says.
+    pub fn recv_with(&self, wait: RawWait, patience: Duration) -> anyhow::Result<Option<(u64, u64)>> {
+        let deadline = Instant::now() + patience;
+        let mut polls = 0u32;
+        loop {
+            if let Some(s) = self.sub.receive()? {
+                return Ok(Some(unstamp(s.payload())));
+            }
+            if wait == RawWait::Yield {
+                polls = polls.wrapping_add(1);
+                if !polls.is_multiple_of(64) {
+                    rustix::thread::sched_yield();
+                    continue;
+                }
+            }
+            let left = deadline.saturating_duration_since(Instant::now());
+            if left.is_zero() || bus::stop_requested() {
+                return Ok(None);
+            }
+            if wait == RawWait::Yield {
+                continue;
+            }
+            match self.listener.timed_wait(|_| {}, left.min(Duration::from_millis(100))) {
+                Ok(_) => {}
+                Err(iceoryx2::port::listener::ListenerWaitError::InterruptSignal) => return Ok(None),
+                Err(e) => return Err(e.into()),
+            }
+        }
+    }
+}
+
+/// How a raw hop waits: iceoryx2's own blocking wait, or polling with `sched_yield` (the
+/// bench's `--wait yield`).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum RawWait {
+    Block,
+    Yield,
+}
+
+/// `bench floor-hop`: one hop of the raw chain, started by `bench floor`.
+#[derive(Debug, clap::Args)]
+pub struct HopArgs {
+    /// observer (plant → estimate) or monitor (estimate → verdict).
+    #[arg(long, value_parser = ["observer", "monitor"])]
+    pub hop: String,
+    #[arg(long)]
+    pub run: String,
+    #[arg(long)]
+    pub cpu: Option<usize>,
+    #[arg(long, value_enum, default_value = "block")]
+    pub wait: RawWait,
+}
+
+/// A hop stamps its own publish time in the verdict (the monitor hop): the driver's monitor
+/// path is t_pub(verdict) − t_pub(plant), as in a run.
+pub fn hop(args: &HopArgs) -> anyhow::Result<ExitCode> {
+    let role = if args.hop == "observer" { Role::Observer } else { Role::Monitor };
+    crate::roles::die_with_parent(role)?;
+    bus::stop_on_signals()?;
+    if let Some(c) = args.cpu {
+        bus::pin_to_cpu(c)?;
+    }
+    let b = BusConfig::for_run(&args.run)?;
+    let node = raw_node(&b)?;
+    // Silence this long means the driver is gone (it sends every period).
+    let patience = Duration::from_secs(2);
+    if role == Role::Observer {
+        let port = RawPort::<PLANT, EST>::open(&node, "raw/plant", "raw/estimate")?;
+        while let Some((k, t)) = port.recv_with(args.wait, patience)? {
+            port.send(k, t)?;
+        }
+    } else {
+        let port = RawPort::<EST, VERDICT>::open(&node, "raw/estimate", "raw/verdict")?;
+        while let Some((k, _)) = port.recv_with(args.wait, patience)? {
+            port.send(k, bus::monotonic_ns())?;
+        }
+    }
+    Ok(ExitCode::SUCCESS)
+}
+
+// ---- bench floor --------------------------------------------------------------------------
+
+/// `bench floor`: the paced raw chain and the stall probe.
+#[derive(Debug, clap::Args)]
+pub struct FloorArgs {
+    /// Cycle rate, Hz (as `bench run --realtime --rate-hz`).
+    #[arg(long, default_value_t = 1000, value_parser = clap::value_parser!(u32).range(100..=10_000))]
+    pub rate_hz: u32,
+    /// How long to run, s.
+    #[arg(long, default_value_t = 10.0)]
+    pub duration_s: f64,
+    /// CPU of the chain ("none": the kernel places it); default: the last, as `bench run`.
+    #[arg(long)]
+    pub cpu: Option<String>,
+    /// How the hops wait: block (iceoryx2's wake-up event) or yield (poll with sched_yield,
+    /// as `bench run --wait yield`).
+    #[arg(long, value_enum, default_value = "yield")]
+    pub wait: RawWait,
+    /// Busy-wait this long before each deadline, µs (as the plant's default).
+    #[arg(long, default_value_t = 50)]
+    pub spin_us: u64,
+    /// Print the result as JSON.
+    #[arg(long)]
+    pub json: bool,
+    /// Also write the JSON here.
+    #[arg(long, value_name = "FILE")]
+    pub out: Option<PathBuf>,
+    /// Run id of its iceoryx2 files (1–20 letters or digits); default: a fresh one.
+    #[arg(long)]
+    pub run_id: Option<String>,
+}
+
+/// What `bench floor` measured.
+#[derive(Debug, Clone, Serialize, Deserialize)]
+pub struct Floor {
+    pub rate_hz: u32,
+    pub wait: RawWait,
+    pub cycles: u64,
+    pub cpu: Option<usize>,
+    /// The raw chain's monitor path, t_pub(verdict k) − t_pub(plant k).
+    pub latency: Latency,
+    /// Cycles that started without the reply of the cycle before.
+    pub late_replies: u64,
+    pub vm: StallReport,
+}
+
+/// The longest `bench floor` run: its cycle count sizes nothing, but a typo of hours would
+/// hold the machine.
+const MAX_FLOOR_S: f64 = 3600.0;
+
+pub fn floor(args: &FloorArgs) -> Result<ExitCode, CliError> {
+    if !(args.duration_s.is_finite() && args.duration_s > 0.0 && args.duration_s <= MAX_FLOOR_S) {
+        return Err(CliError::usage(anyhow::anyhow!("--duration-s {}: give 0 < s ≤ {MAX_FLOOR_S}", args.duration_s)));
+    }
+    let cpu =
+        crate::run::orchestrator::chain_cpu(args.cpu.as_deref()).map_err(|e| CliError::usage(anyhow::anyhow!(e)))?;
+    let run_id = args.run_id.clone().unwrap_or_else(|| BusConfig::new_run_id("floor"));
+    let f = measure(&run_id, args.rate_hz, args.duration_s, cpu, args.wait, args.spin_us)?;
+    let json = serde_json::to_string_pretty(&f).map_err(anyhow::Error::from)?;
+    if let Some(p) = &args.out {
+        std::fs::write(p, &json).with_context(|| format!("writing {}", p.display()))?;
+    }
+    if args.json {
+        println!("{json}");
+    } else {
+        print!("{}", describe(&f));
+    }
+    Ok(if bus::stop_requested() { ExitCode::from(130) } else { ExitCode::SUCCESS })
+}
+
+pub fn describe(f: &Floor) -> String {
+    let l = &f.latency;
+    let v = &f.vm;
+    let on = |c: Option<usize>| c.map_or("any CPU".to_string(), |c| format!("CPU {c}"));
+    format!(
+        "paced raw iceoryx2 chain (plant → observer → monitor → plant, no bench code), {} Hz on {}, hops {}, {} cycles\n  \
+         monitor path: p50 {:.1} µs, p99 {:.1} µs, p99.9 {:.1} µs, max {:.1} µs\n  \
+         late replies: {}\n\
+         VM stall floor: {} wake-ups over {:.0} µs ({} periods lost) on {}{}; wake-up p50 {:.0} µs, p99 {:.0} µs, max {:.0} µs\n",
+        f.rate_hz,
+        on(f.cpu),
+        if f.wait == RawWait::Yield { "yield-polling" } else { "blocking" },
+        f.cycles,
+        l.p50_us,
+        l.p99_us,
+        l.p999_us,
+        l.max_us,
+        f.late_replies,
+        v.stalls,
+        v.chain_period_us,
+        v.periods_lost,
+        on(v.cpu),
+        if v.fifo { ", SCHED_FIFO" } else { "" },
+        v.late_p50_us,
+        v.late_p99_us,
+        v.late_max_us,
+    )
+}
+
+struct Hops(Vec<Child>);
+
+impl Hops {
+    /// Fails naming a hop that has exited.
+    fn check(&mut self, k: u64) -> anyhow::Result<()> {
+        for (c, hop) in self.0.iter_mut().zip(["observer", "monitor"]) {
+            if let Some(st) = c.try_wait()? {
+                anyhow::bail!("the raw {hop} hop exited ({st}) at cycle {k}");
+            }
+        }
+        Ok(())
+    }
+}
+
+impl Drop for Hops {
+    fn drop(&mut self) {
+        for c in &mut self.0 {
+            let _ = c.kill();
+            let _ = c.wait();
+        }
+    }
+}
+
+/// Runs the paced raw chain for `duration_s` with the stall probe beside it.
+pub fn measure(
+    run_id: &str,
+    rate_hz: u32,
+    duration_s: f64,
+    cpu: Option<usize>,
+    wait: RawWait,
+    spin_us: u64,
+) -> anyhow::Result<Floor> {
+    bus::stop_on_signals().context("SIGINT/SIGTERM handler")?;
+    let b = BusConfig::for_run(run_id)?;
+    anyhow::ensure!(
+        bus::run_files(&b).is_empty(),
+        "run {run_id}: its files already exist (another bench floor with this --run-id?)"
+    );
+    let r = (|| {
+        let node = raw_node(&b)?;
+        let port = RawPort::<VERDICT, PLANT>::open(&node, "raw/verdict", "raw/plant")?;
+        let exe = std::env::current_exe().context("cannot find the bench executable")?;
+        let mut hops = Hops(Vec::new());
+        for hop in ["observer", "monitor"] {
+            let mut c = Command::new(&exe);
+            c.args(["floor-hop", "--hop", hop, "--run", run_id])
+                .env(crate::roles::PARENT_PID_ENV, std::process::id().to_string());
+            if let Some(c2) = cpu {
+                c.arg("--cpu").arg(c2.to_string());
+            }
+            c.arg("--wait").arg(if wait == RawWait::Yield { "yield" } else { "block" });
+            hops.0.push(c.spawn().with_context(|| format!("starting the raw {hop} hop"))?);
+        }
+        let side_cpu = crate::live::off_chain_cpu(cpu);
+        if let Some(c) = cpu {
+            bus::pin_to_cpu(c)?;
+        }
+        let _ = rustix::thread::set_current_timer_slack(std::num::NonZeroU64::new(1));
+        // Prime until the whole chain answers (the hops open their ports as they start).
+        let primed = (0..100)
+            .any(|_| port.send(u64::MAX, 0).is_ok() && port.recv(Duration::from_millis(100)).ok().flatten().is_some());
+        anyhow::ensure!(primed, "the raw chain's hops did not answer within 10 s");
+        let period = 1_000_000_000 / u64::from(rate_hz);
+        let probe = StallProbe::start(side_cpu, Duration::from_nanos(period), Duration::from_nanos(period));
+        let n = (duration_s * f64::from(rate_hz)).round().max(1.0) as u64;
+        let mut hist = Histogram::<u64>::new_with_bounds(1, 60_000_000, 3).expect("static bounds");
+        let mut late = 0u64;
+        let mut sent: [u64; 2] = [0; 2];
+        let mut last_reply: Option<u64> = None;
+        let t0 = bus::monotonic_ns() + 5_000_000;
+        let mut cycles = 0;
+        for k in 0..n {
+            if bus::stop_requested() {
+                break;
+            }
+            bus::sleep_until(t0 + k * period, spin_us * 1000);
+            // Replies of the last two cycles (older ones, from the priming, do not count).
+            port.drain(|c, t_pub| {
+                if c != u64::MAX && c < k && c + 2 >= k {
+                    hist.saturating_record(t_pub.saturating_sub(sent[(c % 2) as usize]).div_ceil(1000).max(1));
+                    last_reply = Some(c);
+                }
+            })?;
+            if k > 0 && last_reply != Some(k - 1) {
+                late += 1;
+                // A stalled VM costs milliseconds; a tenth of a second is a stopped or hung hop.
+                if k - last_reply.map_or(0, |c| c + 1) > u64::from(rate_hz / 10) {
+                    hops.check(k)?;
+                    anyhow::bail!("the raw chain stopped answering at cycle {k} (a hop is stopped or hung)");
+                }
+            }
+            let t = bus::monotonic_ns();
+            sent[(k % 2) as usize] = t;
+            port.send(k, t)?;
+            cycles += 1;
+            if k % 256 == 0 {
+                hops.check(k)?;
+            }
+        }
+        // The last reply.
+        if let Some((c, t_pub)) = port.recv(Duration::from_millis(100))?
+            && c + 1 == cycles
+        {
+            hist.saturating_record(t_pub.saturating_sub(sent[(c % 2) as usize]).div_ceil(1000).max(1));
+        }
+        let vm = probe.finish().context("the stall probe failed")?;
+        drop(hops);
+        let q = |p: f64| hist.value_at_quantile(p) as f64;
+        Ok(Floor {
+            rate_hz,
+            wait,
+            cycles,
+            cpu,
+            latency: Latency {
+                samples: hist.len(),
+                p50_us: q(0.5),
+                p99_us: q(0.99),
+                p999_us: q(0.999),
+                max_us: hist.max() as f64,
+            },
+            late_replies: late,
+            vm,
+        })
+    })();
+    let _ = bus::cleanup_dead_nodes(&b);
+    let _ = bus::remove_run_files(&b);
+    r
+}

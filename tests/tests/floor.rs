@@ -1,0 +1,122 @@
+//! `bench floor` over real processes and real iceoryx2: the paced raw chain measures, and its
+//! hops are supervised like a run's roles (kill -9, SIGSTOP, SIGTERM; they die with it and
+//! leave no file behind).
+
+use std::time::{Duration, Instant};
+
+use hil_tests::{Watched, alive, bench, run_id, signal, wait_until};
+use serde_json::Value;
+
+const LIMIT: Duration = Duration::from_secs(60);
+
+fn text(b: &[u8]) -> String {
+    String::from_utf8_lossy(b).into_owned()
+}
+
+fn floor(id: &str, seconds: &str, extra: &[&str]) -> Watched {
+    let mut args = vec!["floor", "--duration-s", seconds, "--run-id", id, "--json"];
+    args.extend_from_slice(extra);
+    Watched::spawn(bench(args), LIMIT).run(id).grace(Duration::from_secs(3))
+}
+
+/// The two hops `bench floor` started (its children), once both are up.
+fn hops(pid: u32) -> Vec<u32> {
+    let mut kids = Vec::new();
+    assert!(
+        wait_until(Duration::from_secs(10), || {
+            kids = std::fs::read_to_string(format!("/proc/{pid}/task/{pid}/children"))
+                .unwrap_or_default()
+                .split_whitespace()
+                .filter_map(|p| p.parse().ok())
+                .collect();
+            kids.len() == 2
+        }),
+        "bench floor has children {kids:?}"
+    );
+    // Past the priming: the chain answers.
+    std::thread::sleep(Duration::from_millis(800));
+    kids
+}
+
+#[test]
+fn the_paced_raw_chain_and_the_stall_probe_measure_every_cycle() {
+    let id = run_id("flr");
+    let out = floor(&id, "1", &["--rate-hz", "2000"]).wait();
+    assert!(out.status.success(), "{}", text(&out.stderr));
+    let v: Value = serde_json::from_slice(&out.stdout).expect("json");
+    assert_eq!(v["rate_hz"], 2000);
+    assert_eq!(v["cycles"], 2000, "{v}");
+    let l = &v["latency"];
+    // Every reply but the ones a VM stall made older than a cycle.
+    let samples = l["samples"].as_u64().expect("samples");
+    assert!(samples >= 1900, "{l}");
+    let p = ["p50_us", "p99_us", "p999_us", "max_us"].map(|k| l[k].as_f64().expect(k));
+    assert!(p[0] >= 1.0 && p.windows(2).all(|w| w[0] <= w[1]), "{l}");
+    // The probe woke every chain period (500 µs) on the other CPU.
+    let vm = &v["vm"];
+    let wakeups = vm["wakeups"].as_u64().expect("wakeups");
+    assert!((1500..=2100).contains(&wakeups), "{vm}");
+    assert_eq!(vm["chain_period_us"], 500.0, "{vm}");
+    assert!(vm["stalls"].as_u64().expect("stalls") <= vm["periods_lost"].as_u64().expect("lost"), "{vm}");
+    if std::thread::available_parallelism().map_or(1, |n| n.get()) > 1 {
+        assert_ne!(v["cpu"], vm["cpu"], "the probe shares the chain's CPU: {v}");
+    }
+}
+
+#[test]
+fn bad_arguments_exit_2_naming_the_argument() {
+    for (args, says) in [
+        (&["floor", "--duration-s", "0"][..], "--duration-s 0"),
+        (&["floor", "--duration-s", "1e9"][..], "--duration-s 1000000000"),
+        (&["floor", "--cpu", "first"][..], "--cpu `first`"),
+        (&["floor", "--rate-hz", "50"][..], "--rate-hz"),
+    ] {
+        let out = Watched::spawn(bench(args), LIMIT).wait();
+        assert_eq!(out.status.code(), Some(2), "{args:?}: {}", text(&out.stderr));
+        let err = text(&out.stderr);
+        assert!(err.contains(says), "{args:?}: {err}");
+    }
+}
+
+#[test]
+fn sigterm_stops_it_with_130_and_nothing_left() {
+    let id = run_id("flt");
+    let child = floor(&id, "30", &[]);
+    let kids = hops(child.pid());
+    signal("-TERM", child.pid());
+    let t = Instant::now();
+    let out = child.wait();
+    assert_eq!(out.status.code(), Some(130), "{}", text(&out.stderr));
+    assert!(t.elapsed() < Duration::from_secs(3), "took {:?}", t.elapsed());
+    assert!(kids.iter().all(|&k| !alive(k)));
+}
+
+#[test]
+fn a_killed_or_stopped_hop_fails_it_by_name() {
+    for (sig, says) in [("-9", "the raw observer hop exited"), ("-STOP", "stopped answering")] {
+        let id = run_id(if sig == "-9" { "flk" } else { "fls" });
+        let child = floor(&id, "30", &[]);
+        let kids = hops(child.pid());
+        signal(sig, kids[0]);
+        let t = Instant::now();
+        let out = child.wait();
+        assert_eq!(out.status.code(), Some(1), "{sig}: {}", text(&out.stderr));
+        let err = text(&out.stderr);
+        assert!(err.contains(says), "{sig}: {err}");
+        assert!(t.elapsed() < Duration::from_secs(3), "{sig}: took {:?}", t.elapsed());
+        // The stopped hop is killed with the rest (a stopped process still takes SIGKILL).
+        assert!(wait_until(Duration::from_secs(3), || kids.iter().all(|&k| !alive(k))), "{sig}: hops left");
+    }
+}
+
+#[test]
+fn the_hops_die_with_it_and_clean_up() {
+    let id = run_id("fl9");
+    let child = floor(&id, "30", &[]);
+    let kids = hops(child.pid());
+    signal("-9", child.pid());
+    // PR_SET_PDEATHSIG: SIGTERM to each hop; the last to leave removes the files (the
+    // wait checks them).
+    assert!(wait_until(Duration::from_secs(3), || kids.iter().all(|&k| !alive(k))), "hops outlived bench floor");
+    let _ = child.wait();
+}
