@@ -258,9 +258,11 @@ fn sched_of(pid: u32) -> Option<(u32, u32)> {
 
 #[test]
 fn rt_priority_runs_the_chain_under_sched_fifo_and_says_why_when_it_cannot() {
-    let out = bench_output(&["run", "--rt-priority", "50", "--wait", "spin"], LIMIT);
-    assert_eq!(out.status.code(), Some(2));
-    assert!(text(&out.stderr).contains("--wait block or yield"), "{}", text(&out.stderr));
+    for wait in ["spin", "yield", "paced:100"] {
+        let out = bench_output(&["run", "--rt-priority", "50", "--wait", wait], LIMIT);
+        assert_eq!(out.status.code(), Some(2), "{wait}");
+        assert!(text(&out.stderr).contains("--rt-priority needs --wait block"), "{wait}: {}", text(&out.stderr));
+    }
     let out = bench_output(&["run", "--rt-priority", "0"], LIMIT);
     assert_eq!(out.status.code(), Some(2), "priority 0 is not a SCHED_FIFO priority");
     if !is_root() {

@@ -46,7 +46,8 @@ pub struct RunArgs {
     pub out: Option<PathBuf>,
     /// Wait strategy of the roles: block, yield, spin, spin-then-block:<µs> or paced:<µs>.
     /// Default: yield (the chain's core never idles: measured best at 1 and 4 kHz and in
-    /// lockstep, README "Wait strategy"); block for a scenario with `[can]`.
+    /// lockstep, README "Wait strategy"); block for a scenario with `[can]` and with
+    /// `--rt-priority`.
     #[arg(long, value_parser = crate::roles::parse_wait)]
     pub wait: Option<bus::WaitStrategy>,
     /// CPU for all roles ("none" to leave placement to the kernel). Default: the last CPU,
@@ -68,7 +69,7 @@ pub struct RunArgs {
     pub run_id: Option<String>,
     /// Run plant, observer and monitor under SCHED_FIFO at this priority (1–99), as
     /// `chrt -f` would. Needs root or CAP_SYS_NICE (or an rtprio limit); with --wait block
-    /// or yield only, since a FIFO spinner would starve its peers on a shared core.
+    /// only (its default then), since a FIFO poller would starve the rest of its core.
     #[arg(long, value_name = "PRIO", value_parser = clap::value_parser!(u8).range(1..=99))]
     pub rt_priority: Option<u8>,
     /// Serve the run to the Foxglove app over WebSocket (`bench foxglove`) on ADDR
@@ -86,11 +87,12 @@ pub struct RunArgs {
 }
 
 /// The roles' wait strategy: `--wait`, or yield (the chain's core stays busy, so no wake-up
-/// from an idle vCPU sits on the monitor path; README "Wait strategy"). With `[can]`, block:
-/// the bridge and esc-sim share the chain's core and wait on their sockets, and pollers
-/// beside them were not measured.
+/// from an idle vCPU sits on the monitor path; README "Wait strategy"). Block with `[can]`
+/// (the bridge and esc-sim share the chain's core and wait on their sockets; pollers beside
+/// them were not measured) and with `--rt-priority` (a SCHED_FIFO poller starves its core).
 fn wait_of(args: &RunArgs, s: &Scenario) -> bus::WaitStrategy {
-    args.wait.unwrap_or(if s.can.is_some() { bus::WaitStrategy::Block } else { bus::WaitStrategy::Yield })
+    let block = s.can.is_some() || args.rt_priority.is_some();
+    args.wait.unwrap_or(if block { bus::WaitStrategy::Block } else { bus::WaitStrategy::Yield })
 }
 
 /// The chain's CPU from `--cpu`: the last by default, `none` for the kernel's choice.
@@ -411,12 +413,9 @@ pub fn run(args: &RunArgs) -> Result<ExitCode, CliError> {
     }
     let clock = if args.realtime { Clock::Realtime } else { Clock::Lockstep };
     if let Some(prio) = args.rt_priority {
-        if !matches!(
-            wait_of(args, &scenario),
-            bus::WaitStrategy::Block | bus::WaitStrategy::Yield | bus::WaitStrategy::Paced { .. }
-        ) {
+        if wait_of(args, &scenario) != bus::WaitStrategy::Block {
             return Err(CliError::usage(anyhow::anyhow!(
-                "--rt-priority needs --wait block, yield or paced: a SCHED_FIFO role that spins never lets its peers on the same core run"
+                "--rt-priority needs --wait block: a SCHED_FIFO role that polls keeps every other process off its core (the fault injector there)"
             )));
         }
         // Fail before any role starts, not in the middle of the start-up.
