@@ -14,7 +14,6 @@ use serde::{Deserialize, Deserializer, Serialize};
 
 use crate::allocation::{AllocationError, Thrusts};
 use crate::controller::{Command, FlightController, Sensed};
-use crate::dynamics::euler;
 use crate::plant::{Contact, Plant};
 
 #[derive(Debug, thiserror::Error)]
@@ -188,7 +187,7 @@ impl PlantLoop {
             t_s: self.plant.time_s(),
             position_ned: b.position.into(),
             velocity_ned: b.velocity.into(),
-            euler: euler(&b.attitude),
+            euler: self.plant.euler(),
             attitude: [b.attitude.w, b.attitude.i, b.attitude.j, b.attitude.k],
             rates: b.rates.into(),
             sensed: self.sensed,

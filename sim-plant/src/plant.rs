@@ -73,6 +73,37 @@ pub struct Plant {
     delay_head: usize,
     noise_rng: Pcg64Mcg,
     wind_rng: Pcg64Mcg,
+    /// Per-step constants: the motor lag's factor, and mass, inertia and its inverse (they
+    /// change only with the payload).
+    motor_alpha: f64,
+    mass: MassProperties,
+    /// Euler angles of `truth_of`: the sensors' truth, reused by the cycle's output.
+    truth_euler: [f64; 3],
+    truth_of: UnitQuaternion<f64>,
+}
+
+#[derive(Debug, Clone, Copy)]
+struct MassProperties {
+    mass_kg: f64,
+    inertia: Matrix3<f64>,
+    inertia_inv: Matrix3<f64>,
+}
+
+impl MassProperties {
+    fn of(airframe: &Airframe, payload: Option<Payload>) -> Self {
+        let j0 = Matrix3::from_diagonal(&Vector3::from(airframe.inertia_kgm2));
+        let (mass_kg, inertia) = match payload {
+            Some(p) => {
+                let r = p.offset_m;
+                (
+                    airframe.mass_kg + p.mass_kg,
+                    j0 + p.mass_kg * (Matrix3::identity() * r.norm_squared() - r * r.transpose()),
+                )
+            }
+            None => (airframe.mass_kg, j0),
+        };
+        MassProperties { mass_kg, inertia, inertia_inv: inertia.try_inverse().unwrap_or(Matrix3::zeros()) }
+    }
 }
 
 impl Plant {
@@ -111,6 +142,10 @@ impl Plant {
             // Independent streams: adding gusts does not change the sensor noise draws.
             noise_rng: Pcg64Mcg::seed_from_u64(seed),
             wind_rng: Pcg64Mcg::seed_from_u64(seed ^ 0x5749_4e44),
+            motor_alpha: 1.0 - (-dt / params.motor_time_constant_s).exp(),
+            mass: MassProperties::of(airframe, None),
+            truth_euler: euler(&body.attitude),
+            truth_of: body.attitude,
         };
         let first = plant.true_outputs();
         plant.delay = vec![first; sensors.delay_cycles as usize + 1];
@@ -155,6 +190,7 @@ impl Plant {
             }
             FaultKind::Payload { mass_kg, offset_m, attach } => {
                 self.payload = attach.then_some(Payload { mass_kg, offset_m: Vector3::from(offset_m) });
+                self.mass = MassProperties::of(&self.airframe, self.payload);
             }
             FaultKind::Battery { drain_per_s, min_scale } => {
                 self.battery = Some(Battery { start_s: self.t, drain_per_s, min_scale });
@@ -181,8 +217,14 @@ impl Plant {
         }
     }
 
-    fn true_outputs(&self) -> Sensed {
+    /// Roll, pitch, yaw of the body now, rad.
+    pub fn euler(&self) -> [f64; 3] {
+        if self.truth_of == self.body.attitude { self.truth_euler } else { euler(&self.body.attitude) }
+    }
+
+    fn true_outputs(&mut self) -> Sensed {
         let e = euler(&self.body.attitude);
+        (self.truth_euler, self.truth_of) = (e, self.body.attitude);
         Sensed {
             altitude_m: -self.body.position.z,
             climb_mps: -self.body.velocity.z,
@@ -199,10 +241,9 @@ impl Plant {
     /// One plant step of `dt` with commanded thrusts `f_cmd`; returns the measured outputs
     /// at the end of the step (after the sensor delay).
     pub fn step(&mut self, f_cmd: &Thrusts) -> Sensed {
-        let dt = self.dt;
         let scale = self.battery_scale();
         // First-order motor lag, exact for a step held over dt.
-        let alpha = 1.0 - (-dt / self.params.motor_time_constant_s).exp();
+        let alpha = self.motor_alpha;
         let n = self.airframe.n_rotors();
         for i in 0..MAX_ROTORS {
             if i >= n {
@@ -237,17 +278,15 @@ impl Plant {
     fn integrate(&mut self) -> Sensed {
         let dt = self.dt;
         let u = self.effectiveness * self.thrust;
-        let j0 = Matrix3::from_diagonal(&Vector3::from(self.airframe.inertia_kgm2));
-        let (mass, inertia, payload_torque) = match self.payload {
+        let MassProperties { mass_kg: mass, inertia, inertia_inv } = self.mass;
+        let payload_torque = match self.payload {
             Some(p) => {
-                let r = p.offset_m;
-                let j = j0 + p.mass_kg * (Matrix3::identity() * r.norm_squared() - r * r.transpose());
                 // The payload's weight acts at its offset: a torque about the CoG in the body frame.
                 let w_body =
                     self.body.attitude.inverse() * Vector3::new(0.0, 0.0, p.mass_kg * self.airframe.gravity_mps2);
-                (self.airframe.mass_kg + p.mass_kg, j, r.cross(&w_body))
+                p.offset_m.cross(&w_body)
             }
-            None => (self.airframe.mass_kg, j0, Vector3::zeros()),
+            None => Vector3::zeros(),
         };
         let wind = match self.wind.as_mut() {
             Some(w) => {
@@ -265,7 +304,7 @@ impl Plant {
         let loads = Loads {
             mass_kg: mass,
             inertia,
-            inertia_inv: inertia.try_inverse().unwrap_or(Matrix3::zeros()),
+            inertia_inv,
             force_body: Vector3::new(0.0, 0.0, -u[0]) + self.extra_force,
             torque_body: Vector3::new(u[1], u[2], u[3]) + payload_torque + self.extra_torque,
             force_ned: Vector3::zeros(),
@@ -316,13 +355,26 @@ impl Plant {
         let s = self.sensors;
         let k = self.sensor_noise_scale;
         let mut m = truth;
-        m.altitude_m += self.sensor_bias[0] + self.noise(s.noise_altitude_m * k[0]);
-        m.climb_mps += self.noise(s.noise_vertical_speed_mps * k[0]);
-        for i in 0..3 {
-            m.euler[i] += self.sensor_bias[1 + i] + self.noise(s.noise_angle_rad * k[1 + i]);
-        }
-        for i in 0..3 {
-            m.rates[i] += self.noise(s.noise_rate_radps);
+        if s.noise_altitude_m != 0.0
+            || s.noise_vertical_speed_mps != 0.0
+            || s.noise_angle_rad != 0.0
+            || s.noise_rate_radps != 0.0
+        {
+            m.altitude_m += self.sensor_bias[0] + self.noise(s.noise_altitude_m * k[0]);
+            m.climb_mps += self.noise(s.noise_vertical_speed_mps * k[0]);
+            for i in 0..3 {
+                m.euler[i] += self.sensor_bias[1 + i] + self.noise(s.noise_angle_rad * k[1 + i]);
+            }
+            for i in 0..3 {
+                m.rates[i] += self.noise(s.noise_rate_radps);
+            }
+        } else {
+            // Exact sensors draw nothing (σ·n is zero for every n, and the stream is the
+            // sensors' own): the biases only.
+            m.altitude_m += self.sensor_bias[0];
+            for i in 0..3 {
+                m.euler[i] += self.sensor_bias[1 + i];
+            }
         }
         if self.contact == Contact::Landed && truth.altitude_m <= 0.0 {
             m.climb_mps = 0.0;
