@@ -604,10 +604,6 @@ fn orchestrate(
                 c.arg("--rt-priority").arg(p.to_string());
             }
         }
-        let cpu = match std::env::var_os("HIL_EXPERIMENT_FI_OFF") {
-            Some(_) if role == Role::FaultInjector => side_cpu,
-            _ => cpu,
-        };
         if let Some(cpu) = cpu {
             c.arg("--cpu").arg(cpu.to_string());
         }
