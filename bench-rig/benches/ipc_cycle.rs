@@ -8,7 +8,7 @@ use std::path::Path;
 use std::process::{Child, Command};
 use std::time::Duration;
 
-use bench_rig::run::floor::{RawPort, raw_node};
+use bench_rig::run::floor::{RawPort, Stamp, raw_node};
 use criterion::Criterion;
 use hil_harness::Scenario;
 use hil_harness::bus::{self, Backpressure, BusConfig, RoleNode, SubscriberOptions, WaitStrategy};
@@ -18,6 +18,7 @@ use sim_plant::PlantLoop;
 
 const CHILD: &str = "HIL_IPC_BENCH_CHILD";
 const TIMEOUT: Duration = Duration::from_secs(10);
+const STAMP: Stamp = Stamp { cycle: 1, plant_ns: 0, verdict_ns: 0 };
 
 fn scenario() -> Scenario {
     Scenario::load(&Path::new(env!("CARGO_MANIFEST_DIR")).join("../configs/scenarios/hexa-rotor2-fail.toml"))
@@ -60,8 +61,8 @@ fn monitor_child(b: &BusConfig) {
 fn raw_hop<const N: usize, const M: usize>(b: &BusConfig, input: &str, output: &str) {
     let node = raw_node(b).expect("raw node");
     let port = RawPort::<N, M>::open(&node, input, output).expect("raw port");
-    while let Some((k, t)) = port.recv(TIMEOUT).expect("recv") {
-        port.send(k, t).expect("send");
+    while let Some(s) = port.recv(TIMEOUT).expect("recv") {
+        port.send(s).expect("send");
     }
 }
 
@@ -137,7 +138,7 @@ fn benches(c: &mut Criterion) {
         // Prime until the whole chain answers.
         let mut primed = false;
         for _ in 0..200 {
-            port.send(1, 0).expect("send");
+            port.send(STAMP).expect("send");
             if port.recv(Duration::from_millis(100)).expect("recv").is_some() {
                 primed = true;
                 break;
@@ -146,7 +147,7 @@ fn benches(c: &mut Criterion) {
         assert!(primed, "raw chain did not answer");
         g.bench_function("raw", |bch| {
             bch.iter(|| {
-                port.send(7, 0).expect("send");
+                port.send(STAMP).expect("send");
                 port.recv(TIMEOUT).expect("recv")
             })
         });

@@ -370,7 +370,8 @@ impl Plant {
             }
         } else {
             // Exact sensors draw nothing (σ·n is zero for every n, and the stream is the
-            // sensors' own): the biases only.
+            // sensors' own): the biases only. Only the sign of a zero reading can differ from
+            // adding ±0 (a −0.0 climb stays −0.0); no arithmetic downstream sees it.
             m.altitude_m += self.sensor_bias[0];
             for i in 0..3 {
                 m.euler[i] += self.sensor_bias[1 + i];

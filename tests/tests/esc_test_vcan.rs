@@ -413,7 +413,8 @@ mod vcan {
             {
                 ramping += 1;
             } else {
-                misses.push(format!("t={t:.3} s: {c:.4}, source {:.4}..{:.4}", targets[10], targets[0]));
+                let (lo, hi) = targets.iter().fold((f64::MAX, f64::MIN), |m, s| (m.0.min(*s), m.1.max(*s)));
+                misses.push(format!("t={t:.3} s: {c:.4}, source within {lo:.4}..{hi:.4} over the look-back"));
             }
         }
         assert!(checked > 50, "{checked} commands in the window");

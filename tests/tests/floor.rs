@@ -47,9 +47,8 @@ fn the_paced_raw_chain_and_the_stall_probe_measure_every_cycle() {
     assert_eq!(v["rate_hz"], 2000);
     assert_eq!(v["cycles"], 2000, "{v}");
     let l = &v["latency"];
-    // Every reply but the ones a VM stall made older than a cycle.
-    let samples = l["samples"].as_u64().expect("samples");
-    assert!(samples >= 1900, "{l}");
+    // Every reply, however late.
+    assert_eq!(l["samples"], 2000, "{l}");
     let p = ["p50_us", "p99_us", "p999_us", "max_us"].map(|k| l[k].as_f64().expect(k));
     assert!(p[0] >= 1.0 && p.windows(2).all(|w| w[0] <= w[1]), "{l}");
     // The probe woke every chain period (500 µs) on the other CPU.

@@ -120,11 +120,22 @@ pub fn check_realtime(dir: &Path, b: &RealtimeBudget) -> anyhow::Result<Vec<Row>
         v.pointer(path).and_then(serde_json::Value::as_f64).with_context(|| format!("no {path} in {}", dir.display()))
     };
     anyhow::ensure!(run["clock"] == "Realtime", "{}: not a real-time run", dir.join("run").display());
+    anyhow::ensure!(run["ended"] == "completed", "{}: the run ended {}", dir.join("run").display(), run["ended"]);
+    // Like against like: the same rate and the same wait.
+    let (rate, floor_rate) = (num(&run, "/plant_timing/rate_hz")?, num(&floor, "/rate_hz")?);
+    anyhow::ensure!(rate == floor_rate, "the run is at {rate} Hz, the floor at {floor_rate} Hz");
+    anyhow::ensure!(
+        run["wait"] == floor["wait"],
+        "the run waits with {}, the floor with {}",
+        run["wait"],
+        floor["wait"]
+    );
     let (run_p99, raw_p99) = (num(&run, "/latency/p99_us")?, num(&floor, "/latency/p99_us")?);
     let late = num(&run, "/plant_timing/late_verdicts")?;
     let lost = num(&run, "/vm_floor/periods_lost")?;
-    let name =
-        format!("realtime {} Hz, --wait {}", num(&run, "/plant_timing/rate_hz")?, run["wait"].as_str().unwrap_or("?"));
+    let fifo =
+        if run.pointer("/vm_floor/fifo") == Some(&serde_json::Value::Bool(true)) { "" } else { " (probe not FIFO)" };
+    let name = format!("realtime {rate} Hz, --wait {}{fifo}", run["wait"].as_str().unwrap_or("?"));
     Ok(vec![
         Row {
             bench: name.clone(),

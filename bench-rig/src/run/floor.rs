@@ -43,11 +43,39 @@ pub struct StallReport {
     pub periods_lost: u64,
 }
 
+impl StallReport {
+    /// The line a run and `bench floor` print.
+    pub fn line(&self) -> String {
+        format!(
+            "VM stall floor (timer probe on {}{}): {} wake-ups over {:.0} µs, {} periods lost; wake-up p50 {:.0} µs, p99 {:.0} µs, max {:.0} µs",
+            on(self.cpu),
+            if self.fifo { ", SCHED_FIFO" } else { ", not SCHED_FIFO: it also counts its own waits for the CPU" },
+            self.stalls,
+            self.chain_period_us,
+            self.periods_lost,
+            self.late_p50_us,
+            self.late_p99_us,
+            self.late_max_us,
+        )
+    }
+}
+
+fn on(cpu: Option<usize>) -> String {
+    cpu.map_or("any CPU".to_string(), |c| format!("CPU {c}"))
+}
+
 /// A thread that sleeps to absolute deadlines every `period` and records how late it wakes.
+/// Dropped without [`StallProbe::finish`] (an error on the way), it stops too.
 #[derive(Debug)]
 pub struct StallProbe {
     stop: Arc<AtomicBool>,
-    handle: JoinHandle<StallReport>,
+    handle: Option<JoinHandle<StallReport>>,
+}
+
+impl Drop for StallProbe {
+    fn drop(&mut self) {
+        self.stop.store(true, Ordering::Relaxed);
+    }
 }
 
 impl StallProbe {
@@ -57,13 +85,13 @@ impl StallProbe {
         let stop = Arc::new(AtomicBool::new(false));
         let flag = stop.clone();
         let handle = std::thread::spawn(move || probe(cpu, period, chain_period, &flag));
-        StallProbe { stop, handle }
+        StallProbe { stop, handle: Some(handle) }
     }
 
     /// The report; `None` if the probe thread panicked.
-    pub fn finish(self) -> Option<StallReport> {
+    pub fn finish(mut self) -> Option<StallReport> {
         self.stop.store(true, Ordering::Relaxed);
-        self.handle.join().ok()
+        self.handle.take()?.join().ok()
     }
 }
 
@@ -119,19 +147,31 @@ const PLANT: usize = size_of::<PlantSample>();
 const EST: usize = size_of::<DisturbanceEstimate>();
 const VERDICT: usize = size_of::<SafetyVerdict>();
 
-/// A raw sample of `N` bytes: (cycle, t_pub_ns of the plant sample) up front, the rest padding.
+/// A raw sample of `N` bytes: [`Stamp`] up front, the rest padding.
 pub type Raw<const N: usize> = [u8; N];
 
-fn stamp<const N: usize>(cycle: u64, t_ns: u64) -> Raw<N> {
-    let mut r = [0u8; N];
-    r[..8].copy_from_slice(&cycle.to_ne_bytes());
-    r[8..16].copy_from_slice(&t_ns.to_ne_bytes());
-    r
+/// What a raw sample carries: the cycle, the plant sample's publish time and the verdict's
+/// (0 until the monitor hop), ns.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct Stamp {
+    pub cycle: u64,
+    pub plant_ns: u64,
+    pub verdict_ns: u64,
 }
 
-fn unstamp<const N: usize>(r: &Raw<N>) -> (u64, u64) {
-    let word = |i: usize| u64::from_ne_bytes(r[i..i + 8].try_into().expect("8 bytes"));
-    (word(0), word(8))
+impl Stamp {
+    fn write<const N: usize>(self) -> Raw<N> {
+        let mut r = [0u8; N];
+        for (i, w) in [self.cycle, self.plant_ns, self.verdict_ns].into_iter().enumerate() {
+            r[i * 8..i * 8 + 8].copy_from_slice(&w.to_ne_bytes());
+        }
+        r
+    }
+
+    fn read<const N: usize>(r: &Raw<N>) -> Self {
+        let word = |i: usize| u64::from_ne_bytes(r[i * 8..i * 8 + 8].try_into().expect("8 bytes"));
+        Stamp { cycle: word(0), plant_ns: word(1), verdict_ns: word(2) }
+    }
 }
 
 /// One hop of a raw iceoryx2 chain: a subscriber and listener on `input`, a publisher and
@@ -163,35 +203,34 @@ impl<const N: usize, const M: usize> RawPort<N, M> {
         })
     }
 
-    /// Sends `cycle` and `t_ns` on, and wakes the next hop.
-    pub fn send(&self, cycle: u64, t_ns: u64) -> anyhow::Result<()> {
-        self.publisher.loan_uninit()?.write_payload(stamp::<M>(cycle, t_ns)).send()?;
+    /// Sends `s` on, and wakes the next hop.
+    pub fn send(&self, s: Stamp) -> anyhow::Result<()> {
+        self.publisher.loan_uninit()?.write_payload(s.write::<M>()).send()?;
         self.notifier.notify()?;
         Ok(())
     }
 
     /// Every sample queued, without waiting.
-    pub fn drain(&self, mut each: impl FnMut(u64, u64)) -> anyhow::Result<()> {
+    pub fn drain(&self, mut each: impl FnMut(Stamp)) -> anyhow::Result<()> {
         while let Some(s) = self.sub.receive()? {
-            let (c, t) = unstamp(s.payload());
-            each(c, t);
+            each(Stamp::read(s.payload()));
         }
         Ok(())
     }
 
     /// The next sample, blocking on the wake-up event; `None` after `patience` of silence or
     /// on a stop request.
-    pub fn recv(&self, patience: Duration) -> anyhow::Result<Option<(u64, u64)>> {
+    pub fn recv(&self, patience: Duration) -> anyhow::Result<Option<Stamp>> {
         self.recv_with(RawWait::Block, patience)
     }
 
     /// The next sample, waiting as `wait` says.
-    pub fn recv_with(&self, wait: RawWait, patience: Duration) -> anyhow::Result<Option<(u64, u64)>> {
+    pub fn recv_with(&self, wait: RawWait, patience: Duration) -> anyhow::Result<Option<Stamp>> {
         let deadline = Instant::now() + patience;
         let mut polls = 0u32;
         loop {
             if let Some(s) = self.sub.receive()? {
-                return Ok(Some(unstamp(s.payload())));
+                return Ok(Some(Stamp::read(s.payload())));
             }
             if wait == RawWait::Yield {
                 polls = polls.wrapping_add(1);
@@ -254,13 +293,13 @@ pub fn hop(args: &HopArgs) -> anyhow::Result<ExitCode> {
     let patience = Duration::from_secs(2);
     if role == Role::Observer {
         let port = RawPort::<PLANT, EST>::open(&node, "raw/plant", "raw/estimate")?;
-        while let Some((k, t)) = port.recv_with(args.wait, patience)? {
-            port.send(k, t)?;
+        while let Some(s) = port.recv_with(args.wait, patience)? {
+            port.send(s)?;
         }
     } else {
         let port = RawPort::<EST, VERDICT>::open(&node, "raw/estimate", "raw/verdict")?;
-        while let Some((k, _)) = port.recv_with(args.wait, patience)? {
-            port.send(k, bus::monotonic_ns())?;
+        while let Some(s) = port.recv_with(args.wait, patience)? {
+            port.send(Stamp { verdict_ns: bus::monotonic_ns(), ..s })?;
         }
     }
     Ok(ExitCode::SUCCESS)
@@ -285,7 +324,7 @@ pub struct FloorArgs {
     #[arg(long, value_enum, default_value = "yield")]
     pub wait: RawWait,
     /// Busy-wait this long before each deadline, µs (as the plant's default).
-    #[arg(long, default_value_t = 50)]
+    #[arg(long, default_value_t = 50, value_parser = clap::value_parser!(u64).range(0..=10_000))]
     pub spin_us: u64,
     /// Print the result as JSON.
     #[arg(long)]
@@ -322,8 +361,16 @@ pub fn floor(args: &FloorArgs) -> Result<ExitCode, CliError> {
     }
     let cpu =
         crate::run::orchestrator::chain_cpu(args.cpu.as_deref()).map_err(|e| CliError::usage(anyhow::anyhow!(e)))?;
+    let n_cpus = std::thread::available_parallelism().map_or(1, |n| n.get());
+    if let Some(c) = cpu.filter(|&c| c >= n_cpus) {
+        return Err(CliError::usage(anyhow::anyhow!("--cpu {c}: this machine has CPUs 0–{}", n_cpus - 1)));
+    }
     let run_id = args.run_id.clone().unwrap_or_else(|| BusConfig::new_run_id("floor"));
-    let f = measure(&run_id, args.rate_hz, args.duration_s, cpu, args.wait, args.spin_us)?;
+    BusConfig::for_run(&run_id).map_err(|e| CliError::usage(anyhow::anyhow!("--run-id {run_id:?}: {e}")))?;
+    let Some(f) = measure(&run_id, args.rate_hz, args.duration_s, cpu, args.wait, args.spin_us)? else {
+        eprintln!("bench floor: stopped before the first cycle");
+        return Ok(ExitCode::from(130));
+    };
     let json = serde_json::to_string_pretty(&f).map_err(anyhow::Error::from)?;
     if let Some(p) = &args.out {
         std::fs::write(p, &json).with_context(|| format!("writing {}", p.display()))?;
@@ -338,13 +385,10 @@ pub fn floor(args: &FloorArgs) -> Result<ExitCode, CliError> {
 
 pub fn describe(f: &Floor) -> String {
     let l = &f.latency;
-    let v = &f.vm;
-    let on = |c: Option<usize>| c.map_or("any CPU".to_string(), |c| format!("CPU {c}"));
     format!(
         "paced raw iceoryx2 chain (plant → observer → monitor → plant, no bench code), {} Hz on {}, hops {}, {} cycles\n  \
          monitor path: p50 {:.1} µs, p99 {:.1} µs, p99.9 {:.1} µs, max {:.1} µs\n  \
-         late replies: {}\n\
-         VM stall floor: {} wake-ups over {:.0} µs ({} periods lost) on {}{}; wake-up p50 {:.0} µs, p99 {:.0} µs, max {:.0} µs\n",
+         late replies: {}\n{}\n",
         f.rate_hz,
         on(f.cpu),
         if f.wait == RawWait::Yield { "yield-polling" } else { "blocking" },
@@ -354,14 +398,7 @@ pub fn describe(f: &Floor) -> String {
         l.p999_us,
         l.max_us,
         f.late_replies,
-        v.stalls,
-        v.chain_period_us,
-        v.periods_lost,
-        on(v.cpu),
-        if v.fifo { ", SCHED_FIFO" } else { "" },
-        v.late_p50_us,
-        v.late_p99_us,
-        v.late_max_us,
+        f.vm.line(),
     )
 }
 
@@ -396,7 +433,7 @@ pub fn measure(
     cpu: Option<usize>,
     wait: RawWait,
     spin_us: u64,
-) -> anyhow::Result<Floor> {
+) -> anyhow::Result<Option<Floor>> {
     bus::stop_on_signals().context("SIGINT/SIGTERM handler")?;
     let b = BusConfig::for_run(run_id)?;
     anyhow::ensure!(
@@ -424,16 +461,32 @@ pub fn measure(
         }
         let _ = rustix::thread::set_current_timer_slack(std::num::NonZeroU64::new(1));
         // Prime until the whole chain answers (the hops open their ports as they start).
-        let primed = (0..100)
-            .any(|_| port.send(u64::MAX, 0).is_ok() && port.recv(Duration::from_millis(100)).ok().flatten().is_some());
+        let priming = Stamp { cycle: u64::MAX, plant_ns: 0, verdict_ns: 0 };
+        let mut primed = false;
+        for _ in 0..100 {
+            hops.check(0)?;
+            if bus::stop_requested() {
+                return Ok(None);
+            }
+            port.send(priming)?;
+            if port.recv(Duration::from_millis(100))?.is_some() {
+                primed = true;
+                break;
+            }
+        }
         anyhow::ensure!(primed, "the raw chain's hops did not answer within 10 s");
         let period = 1_000_000_000 / u64::from(rate_hz);
         let probe = StallProbe::start(side_cpu, Duration::from_nanos(period), Duration::from_nanos(period));
         let n = (duration_s * f64::from(rate_hz)).round().max(1.0) as u64;
-        let mut hist = Histogram::<u64>::new_with_bounds(1, 60_000_000, 3).expect("static bounds");
+        // 1 ns to 60 s, as a run's.
+        let mut hist = Histogram::<u64>::new_with_bounds(1, 60_000_000_000, 3).expect("static bounds");
         let mut late = 0u64;
-        let mut sent: [u64; 2] = [0; 2];
         let mut last_reply: Option<u64> = None;
+        let mut replied_ns = bus::monotonic_ns();
+        // Every reply, however late, carries both publish times.
+        let record = |s: Stamp, hist: &mut Histogram<u64>| {
+            hist.saturating_record(s.verdict_ns.saturating_sub(s.plant_ns).max(1));
+        };
         let t0 = bus::monotonic_ns() + 5_000_000;
         let mut cycles = 0;
         for k in 0..n {
@@ -441,53 +494,49 @@ pub fn measure(
                 break;
             }
             bus::sleep_until(t0 + k * period, spin_us * 1000);
-            // Replies of the last two cycles (older ones, from the priming, do not count).
-            port.drain(|c, t_pub| {
-                if c != u64::MAX && c < k && c + 2 >= k {
-                    hist.saturating_record(t_pub.saturating_sub(sent[(c % 2) as usize]).div_ceil(1000).max(1));
-                    last_reply = Some(c);
+            // The priming's replies do not count.
+            port.drain(|s| {
+                if s.cycle < k {
+                    record(s, &mut hist);
+                    last_reply = Some(s.cycle);
+                    replied_ns = bus::monotonic_ns();
                 }
             })?;
             if k > 0 && last_reply != Some(k - 1) {
                 late += 1;
-                // A stalled VM costs milliseconds; a tenth of a second is a stopped or hung hop.
-                if k - last_reply.map_or(0, |c| c + 1) > u64::from(rate_hz / 10) {
+                // A stalled VM costs milliseconds; a tenth of a second without any reply is a
+                // stopped or hung hop.
+                if bus::monotonic_ns().saturating_sub(replied_ns) > 100_000_000 {
                     hops.check(k)?;
                     anyhow::bail!("the raw chain stopped answering at cycle {k} (a hop is stopped or hung)");
                 }
             }
-            let t = bus::monotonic_ns();
-            sent[(k % 2) as usize] = t;
-            port.send(k, t)?;
+            port.send(Stamp { cycle: k, plant_ns: bus::monotonic_ns(), verdict_ns: 0 })?;
             cycles += 1;
             if k % 256 == 0 {
                 hops.check(k)?;
             }
         }
-        // The last reply.
-        if let Some((c, t_pub)) = port.recv(Duration::from_millis(100))?
-            && c + 1 == cycles
+        // The last replies.
+        while last_reply.map_or(0, |c| c + 1) < cycles
+            && let Some(s) = port.recv(Duration::from_millis(100))?
         {
-            hist.saturating_record(t_pub.saturating_sub(sent[(c % 2) as usize]).div_ceil(1000).max(1));
+            if s.cycle < cycles {
+                record(s, &mut hist);
+                last_reply = Some(s.cycle);
+            }
         }
         let vm = probe.finish().context("the stall probe failed")?;
         drop(hops);
-        let q = |p: f64| hist.value_at_quantile(p) as f64;
-        Ok(Floor {
+        Ok(Some(Floor {
             rate_hz,
             wait,
             cycles,
             cpu,
-            latency: Latency {
-                samples: hist.len(),
-                p50_us: q(0.5),
-                p99_us: q(0.99),
-                p999_us: q(0.999),
-                max_us: hist.max() as f64,
-            },
+            latency: crate::run::orchestrator::latency_of(&hist),
             late_replies: late,
             vm,
-        })
+        }))
     })();
     let _ = bus::cleanup_dead_nodes(&b);
     let _ = bus::remove_run_files(&b);

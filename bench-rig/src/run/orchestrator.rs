@@ -45,8 +45,8 @@ pub struct RunArgs {
     #[arg(long, value_name = "DIR")]
     pub out: Option<PathBuf>,
     /// Wait strategy of the roles: block, yield, spin, spin-then-block:<µs> or paced:<µs>.
-    /// Default: yield (the chain's core never idles: measured best at 1 and 4 kHz and in
-    /// lockstep, README "Wait strategy"); block for a scenario with `[can]` and with
+    /// Default: yield (the chain's core never idles: the best of block, yield and paced at
+    /// 1 kHz and in lockstep, README "Wait strategy"); block for a scenario with `[can]` and with
     /// `--rt-priority`.
     #[arg(long, value_parser = crate::roles::parse_wait)]
     pub wait: Option<bus::WaitStrategy>,
@@ -490,16 +490,7 @@ fn print_timing(r: &RunSummary, out: &Path) {
         );
     }
     if let Some(v) = &r.vm_floor {
-        println!(
-            "VM stall floor (timer probe on {}{}): {} wake-ups over {:.0} µs, {} periods lost; wake-up p99 {:.0} µs, max {:.0} µs",
-            v.cpu.map_or("any CPU".into(), |c| format!("CPU {c}")),
-            if v.fifo { ", SCHED_FIFO" } else { "" },
-            v.stalls,
-            v.chain_period_us,
-            v.periods_lost,
-            v.late_p99_us,
-            v.late_max_us
-        );
+        println!("{}", v.line());
     }
     println!("run folder: {}", out.display());
 }
@@ -654,10 +645,27 @@ fn orchestrate(
         Clock::Lockstep => 1000,
     }));
     let mut capture = Capture { taps: &taps, rec: &mut recorder, live: &mut live };
-    // The VM's own stalls over the run, on another CPU: the floor of its late verdicts.
+    // The VM's own stalls over the run (from cycle 0, not the start-up), on another CPU: the
+    // floor of its late verdicts.
     let period = Duration::from_nanos(s.dt_ns());
-    let probe = (clock == Clock::Realtime).then(|| StallProbe::start(side_cpu, period, period));
-    let result = supervise(s, clock, &roles, &control, &mut procs, &mut onlookers, &mut capture, hang, console);
+    let mut probe = None;
+    let mut start_probe = || {
+        if clock == Clock::Realtime {
+            probe = Some(StallProbe::start(side_cpu, period, period));
+        }
+    };
+    let result = supervise(
+        s,
+        clock,
+        &roles,
+        &control,
+        &mut procs,
+        &mut onlookers,
+        &mut capture,
+        hang,
+        console,
+        &mut start_probe,
+    );
     let vm_floor = probe.and_then(StallProbe::finish);
     terminate(&mut procs);
     for o in &mut onlookers {
@@ -805,6 +813,7 @@ fn supervise(
     cap: &mut Capture,
     hang: Duration,
     console: &mut Console,
+    on_start: &mut dyn FnMut(),
 ) -> anyhow::Result<(Outcome, Ending)> {
     let check_children = |procs: &mut [RoleProc]| -> anyhow::Result<()> {
         match reap_exited(procs)? {
@@ -820,6 +829,7 @@ fn supervise(
     console.start();
     let n = s.cycles();
     control.broadcast_start(n)?;
+    on_start();
     let start = Instant::now();
 
     let mut pending: VecDeque<PlantSample> = VecDeque::new();
@@ -1002,7 +1012,8 @@ fn supervise(
     Ok(((trace, contact, invalid, latency_of(&hist), wall), Ending::Completed))
 }
 
-fn latency_of(hist: &Histogram<u64>) -> Latency {
+/// The percentiles of a histogram of ns.
+pub(crate) fn latency_of(hist: &Histogram<u64>) -> Latency {
     let us = |q: f64| hist.value_at_quantile(q) as f64 / 1000.0;
     Latency {
         samples: hist.len(),

@@ -407,7 +407,8 @@ impl<T: Topic> TopicSubscriber<T> {
         let (last, period) = (self.last_pub_ns.get(), self.period_ns.get());
         if last > 0 && period > 0 {
             let lead_ns = u64::try_from(lead.as_nanos()).unwrap_or(u64::MAX);
-            let wake = (last + period).saturating_sub(lead_ns);
+            // From the last sample's publish time: a late sample moves the next window too.
+            let wake = last.saturating_add(period).saturating_sub(lead_ns);
             let early = wake.saturating_sub(monotonic_ns());
             if early > 0 && Duration::from_nanos(early) < timeout {
                 // clock_nanosleep, not the listener: its socket timeout counts in jiffies

@@ -16,7 +16,7 @@ pub struct AffinityError {
 pub enum WaitStrategy {
     /// Sleep in the kernel until the publisher's wake-up event arrives. Cheap when the
     /// peers share a core (≈ 4–5 µs per hop); a wake-up across cores costs ≈ 40 µs per hop
-    /// here (IPI to a halted vCPU). The default: pin a lockstep chain to one core.
+    /// here (IPI to a halted vCPU).
     Block,
     /// Busy-poll for up to `spin`, then block. Only pays off when the waiter has a core of its
     /// own; on a shared core the peer cannot run while we spin (+2·`spin` per round trip).
@@ -32,9 +32,10 @@ pub enum WaitStrategy {
     /// Real time: sleep until `lead` before the sample is due (the last one's publish time
     /// plus the period set with `TopicSubscriber::pace`), then poll with `sched_yield` until
     /// it comes. The chain's core does not idle while the sample is due, so no wake-up sits
-    /// on the monitor path, and the roles sharing the core hand it on by yielding. A sample
-    /// that comes before the window (a burst after a stall) waits for it. Without a period
-    /// (lockstep, or before the first sample) it waits as `Yield`.
+    /// on the monitor path, and the roles sharing the core hand it on by yielding. Queued
+    /// samples are taken at once; one that arrives during the sleep (the one after a late
+    /// sample) waits for the window. Without a period (lockstep, or before the first sample)
+    /// it waits as `Yield`.
     Paced { lead: Duration },
 }
 
@@ -75,11 +76,13 @@ impl core::fmt::Display for WaitStrategy {
 /// (`set_current_timer_slack`), or its default 50 µs eats the spin window.
 pub fn sleep_until(deadline_ns: u64, spin_ns: u64) {
     let wake = deadline_ns.saturating_sub(spin_ns);
-    if super::monotonic_ns() < wake {
-        let ts =
-            rustix::time::Timespec { tv_sec: (wake / 1_000_000_000) as i64, tv_nsec: (wake % 1_000_000_000) as i64 };
-        let _ = rustix::thread::clock_nanosleep_absolute(rustix::thread::ClockId::Monotonic, &ts);
-    }
+    let ts = rustix::time::Timespec { tv_sec: (wake / 1_000_000_000) as i64, tv_nsec: (wake % 1_000_000_000) as i64 };
+    // A signal ends the sleep early: sleep on, unless it asked for a stop.
+    while super::monotonic_ns() < wake
+        && rustix::thread::clock_nanosleep_absolute(rustix::thread::ClockId::Monotonic, &ts)
+            == Err(rustix::io::Errno::INTR)
+        && !super::stop_requested()
+    {}
     while super::monotonic_ns() < deadline_ns {
         core::hint::spin_loop();
     }

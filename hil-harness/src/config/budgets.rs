@@ -16,6 +16,8 @@ pub enum BudgetError {
     Toml(#[from] TomlError),
     #[error("{path}: budget for `{bench}` needs median_ns/p99_ns, or baseline with median_ratio/p99_ratio")]
     Incomplete { path: PathBuf, bench: String },
+    #[error("{path}: [realtime] p99_ratio and late_per_period_lost must be finite and ≥ 0")]
+    Realtime { path: PathBuf },
     #[error("{path}: [instructions] has no `{name}`")]
     NoInstructionLimit { path: PathBuf, name: String },
     #[error("{at}: [instructions] limit `{name}` names no [[budget]] bench (they share names)")]
@@ -82,6 +84,12 @@ impl Budgets {
     pub fn parse(path: &Path, text: &str) -> Result<Self, BudgetError> {
         let mut b: Budgets = from_toml_str(path, text)?;
         b.path = path.to_path_buf();
+        if let Some(r) = &b.realtime {
+            let ok = |v: f64| v.is_finite() && v >= 0.0;
+            if !(ok(r.p99_ratio) && ok(r.late_per_period_lost)) {
+                return Err(BudgetError::Realtime { path: b.path.clone() });
+            }
+        }
         for x in &b.budget {
             let any = x.median_ns.or(x.p99_ns).or(x.median_ratio).or(x.p99_ratio).is_some();
             let ratio_without_base = (x.median_ratio.is_some() || x.p99_ratio.is_some()) && x.baseline.is_none();
