@@ -69,6 +69,9 @@ fn bad_arguments_exit_2_naming_the_argument() {
         (&["floor", "--duration-s", "1e9"][..], "--duration-s 1000000000"),
         (&["floor", "--cpu", "first"][..], "--cpu `first`"),
         (&["floor", "--rate-hz", "50"][..], "--rate-hz"),
+        (&["floor", "--cpu", "64"][..], "--cpu 64: this machine has CPUs"),
+        (&["floor", "--run-id", "no such id!"][..], "--run-id \"no such id!\""),
+        (&["floor", "--spin-us", "99999999999"][..], "--spin-us"),
     ] {
         let out = Watched::spawn(bench(args), LIMIT).wait();
         assert_eq!(out.status.code(), Some(2), "{args:?}: {}", text(&out.stderr));
