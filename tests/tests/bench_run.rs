@@ -231,6 +231,13 @@ fn malformed_scenario_names_file_line_and_field() {
 }
 
 #[test]
+fn a_cpu_the_machine_lacks_is_refused_before_any_role_starts() {
+    let out = bench_output(&["run", "--cpu", "64"], LIMIT);
+    assert_eq!(out.status.code(), Some(2), "{}", text(&out.stderr));
+    assert!(text(&out.stderr).contains("--cpu 64: this machine has CPUs"), "{}", text(&out.stderr));
+}
+
+#[test]
 fn a_can_scenario_on_a_missing_interface_is_refused_before_any_role_starts() {
     let tmp = TempDir::new("nocan");
     let edit = [("iface = \"vcan0\"", "iface = \"nocan7\"")];

@@ -361,10 +361,6 @@ pub fn floor(args: &FloorArgs) -> Result<ExitCode, CliError> {
     }
     let cpu =
         crate::run::orchestrator::chain_cpu(args.cpu.as_deref()).map_err(|e| CliError::usage(anyhow::anyhow!(e)))?;
-    let n_cpus = std::thread::available_parallelism().map_or(1, |n| n.get());
-    if let Some(c) = cpu.filter(|&c| c >= n_cpus) {
-        return Err(CliError::usage(anyhow::anyhow!("--cpu {c}: this machine has CPUs 0–{}", n_cpus - 1)));
-    }
     let run_id = args.run_id.clone().unwrap_or_else(|| BusConfig::new_run_id("floor"));
     BusConfig::for_run(&run_id).map_err(|e| CliError::usage(anyhow::anyhow!("--run-id {run_id:?}: {e}")))?;
     let Some(f) = measure(&run_id, args.rate_hz, args.duration_s, cpu, args.wait, args.spin_us)? else {

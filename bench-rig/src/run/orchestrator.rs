@@ -95,12 +95,18 @@ fn wait_of(args: &RunArgs, s: &Scenario) -> bus::WaitStrategy {
     args.wait.unwrap_or(if block { bus::WaitStrategy::Block } else { bus::WaitStrategy::Yield })
 }
 
-/// The chain's CPU from `--cpu`: the last by default, `none` for the kernel's choice.
+/// The chain's CPU from `--cpu`: the last by default, `none` for the kernel's choice. Ask
+/// before pinning: the count is of the CPUs this thread may use.
 pub fn chain_cpu(arg: Option<&str>) -> Result<Option<usize>, String> {
+    let n = std::thread::available_parallelism().map_or(1, |n| n.get());
     match arg {
-        None => Ok(Some(std::thread::available_parallelism().map_or(1, |n| n.get()) - 1)),
+        None => Ok(Some(n - 1)),
         Some("none") => Ok(None),
-        Some(c) => c.parse::<usize>().map(Some).map_err(|_| format!("--cpu `{c}`: a CPU number or none")),
+        Some(c) => match c.parse::<usize>() {
+            Ok(c) if c < n => Ok(Some(c)),
+            Ok(c) => Err(format!("--cpu {c}: this machine has CPUs 0–{}", n - 1)),
+            Err(_) => Err(format!("--cpu `{c}`: a CPU number or none")),
+        },
     }
 }
 
