@@ -48,10 +48,24 @@ pub struct PlantOutput {
     /// The mode the controller flew this cycle.
     pub mode: Mode,
     pub contact: Contact,
-    pub tilt_deg: f64,
 }
 
 impl PlantOutput {
+    fn attitude_quaternion(&self) -> UnitQuaternion<f64> {
+        let [w, x, y, z] = self.attitude;
+        UnitQuaternion::new_unchecked(nalgebra::Quaternion::new(w, x, y, z))
+    }
+
+    /// cos of the tilt (see [`crate::dynamics::cos_tilt`]).
+    pub fn cos_tilt(&self) -> f64 {
+        crate::dynamics::cos_tilt(&self.attitude_quaternion())
+    }
+
+    /// Angle between body z and NED z, degrees (computed on demand: acos is costly).
+    pub fn tilt_deg(&self) -> f64 {
+        crate::dynamics::tilt_of_cos(self.cos_tilt()).to_degrees()
+    }
+
     /// Plant output of cycle k → PlantSample k. `dt_ns`: the step length.
     pub fn to_sample(&self, n_rotors: usize, dt_ns: u64) -> PlantSample {
         let mut f_cmd = [0.0; MAX_ROTORS];
@@ -195,7 +209,6 @@ impl PlantLoop {
             thrust: *self.plant.thrust(),
             mode,
             contact: self.plant.contact(),
-            tilt_deg: self.plant.tilt_deg(),
         }
     }
 }

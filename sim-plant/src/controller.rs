@@ -132,7 +132,9 @@ impl FlightController {
             }
             Mode::M3 | Mode::Land => self.i_altitude + p.altitude_kd * (-p.descent_rate_mps - s.climb_mps),
         };
-        let tilt_cos = (s.euler[0].cos() * s.euler[1].cos()).max(0.5);
+        let (sr, cr) = s.euler[0].sin_cos();
+        let (sp, cp) = s.euler[1].sin_cos();
+        let tilt_cos = (cr * cp).max(0.5);
         let raw_thrust = self.mass_kg * (self.gravity + a_cmd) / tilt_cos;
         let thrust = raw_thrust.clamp(0.0, self.max_collective);
         self.collective_saturated = thrust != raw_thrust;
@@ -142,8 +144,6 @@ impl FlightController {
         // this is the usual rate setpoint −k·(φ, θ) for small angles.
         let rates = Vector3::from(s.rates);
         let lim = p.max_rate_radps;
-        let sr = s.euler[0].sin();
-        let (sp, cp) = s.euler[1].sin_cos();
         let (gx, gy) = (-sp, sr * cp);
         let r = s.rates[2];
         let mut rate_sp = Vector3::new(

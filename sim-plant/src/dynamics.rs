@@ -91,8 +91,17 @@ pub fn euler(q: &UnitQuaternion<f64>) -> [f64; 3] {
 
 /// Angle between body z and NED z, rad.
 pub fn tilt(q: &UnitQuaternion<f64>) -> f64 {
-    let z = q * Vector3::z();
-    z.z.clamp(-1.0, 1.0).acos()
+    tilt_of_cos(cos_tilt(q))
+}
+
+/// cos of [`tilt`]: the NED z component of body z. Cheap where acos is not (near 1).
+pub fn cos_tilt(q: &UnitQuaternion<f64>) -> f64 {
+    (q * Vector3::z()).z
+}
+
+/// [`tilt`] from its cosine, rad.
+pub fn tilt_of_cos(c: f64) -> f64 {
+    c.clamp(-1.0, 1.0).acos()
 }
 
 #[cfg(test)]

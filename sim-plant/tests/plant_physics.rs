@@ -42,7 +42,7 @@ fn payload_at_the_cog_adds_its_weight() {
     let produced: f64 = plant.plant().thrust().iter().sum();
     assert!((out.command.u_cmd[0] - want).abs() < 1e-3, "commanded {} vs {want}", out.command.u_cmd[0]);
     assert!((produced - want).abs() < 1e-3, "produced {produced} vs {want}");
-    assert!((-out.position_ned[2] - 1.0).abs() < 1e-3 && out.tilt_deg < 1e-6, "{out:?}");
+    assert!((-out.position_ned[2] - 1.0).abs() < 1e-3 && out.tilt_deg() < 1e-6, "{out:?}");
 }
 
 /// A payload m_p at r = (0.1, 0, 0) m (forward): its weight acts at r, a torque
@@ -60,7 +60,7 @@ fn offset_payload_torque_is_cancelled() {
     assert!((u[2] - tau_y).abs() < 1e-4, "commanded τy {} vs {tau_y}", u[2]);
     assert!(u[1].abs() < 1e-6 && u[3].abs() < 1e-6, "{u}");
     assert!((u[0] - (m + mp) * g).abs() < 1e-3, "collective {} vs {}", u[0], (m + mp) * g);
-    assert!(out.tilt_deg < 0.05, "{out:?}");
+    assert!(out.tilt_deg() < 0.05, "{out:?}");
 }
 
 /// Battery sag: the fault's doc says maximum thrust scales by 1 − drain·t, never below
@@ -114,7 +114,7 @@ fn wind_drag_matches_the_closed_form() {
     let vx = wx * (1.0 - (-c * t / m).exp());
     assert!((vx - 1.3580).abs() < 1e-4, "{vx}");
     assert!((out.velocity_ned[0] - vx).abs() < 1e-6, "v_x {} vs {vx}", out.velocity_ned[0]);
-    assert!(out.velocity_ned[1].abs() < 1e-9 && out.tilt_deg < 1e-6, "{out:?}");
+    assert!(out.velocity_ned[1].abs() < 1e-9 && out.tilt_deg() < 1e-6, "{out:?}");
     assert!(
         (out.command.u_cmd[0] - (m * g + c * wz)).abs() < 1e-3,
         "collective {} vs {}",

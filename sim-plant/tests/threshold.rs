@@ -195,7 +195,7 @@ fn trimmed_thrusts_reproduce_the_lumped_disturbance() {
     for i in 0..4 {
         assert!((u[i] - d[i]).abs() < 1e-3 * (1.0 + d[i].abs()), "B_f f = {u} vs d = {d}");
     }
-    assert!((-out.position_ned[2] - 1.0).abs() < 0.01 && out.tilt_deg < 0.1, "{out:?}");
+    assert!((-out.position_ned[2] - 1.0).abs() < 0.01 && out.tilt_deg() < 0.1, "{out:?}");
     // And the threshold run calls this point stable.
     let s = setup(&a, Model::M1, PlantModel::Nonlinear, StabilityCriterion::default());
     assert_eq!(s.simulate(&d).expect("sim").0, Outcome::Stable);

@@ -140,7 +140,7 @@ impl ThresholdSetup {
                 climb_mps: -out.velocity_ned[2],
                 euler: out.euler,
                 rates: out.rates,
-                tilt_deg: out.tilt_deg,
+                cos_tilt: out.cos_tilt(),
                 grounded: out.contact != Contact::Airborne,
             };
             if let Some(v) = judge.step(out.t_s, &o) {
@@ -175,13 +175,12 @@ impl ThresholdSetup {
                 x[i] += v[i] * dt + 0.5 * acc * dt * dt;
                 v[i] += acc * dt;
             }
-            let tilt = (x[1].cos() * x[2].cos()).clamp(-1.0, 1.0).acos().to_degrees();
             let o = Observed {
                 altitude_m: x[0],
                 climb_mps: v[0],
                 euler: [x[1], x[2], x[3]],
                 rates: [v[1], v[2], v[3]],
-                tilt_deg: tilt,
+                cos_tilt: x[1].cos() * x[2].cos(),
                 grounded: x[0] <= 0.0,
             };
             if let Some(verdict) = judge.step((k + 1) as f64 * dt, &o) {

@@ -129,7 +129,8 @@ pub(super) struct Observed {
     pub(super) climb_mps: f64,
     pub(super) euler: [f64; 3],
     pub(super) rates: [f64; 3],
-    pub(super) tilt_deg: f64,
+    /// cos of the tilt: its acos is taken only where the exact angle matters.
+    pub(super) cos_tilt: f64,
     pub(super) grounded: bool,
 }
 
@@ -143,6 +144,8 @@ pub(super) struct Judge {
     yaw_ref: f64,
     hold_cycles: u32,
     settle_cycles: u32,
+    /// A tilt with a cosine at or above this is below both the tolerance and the bound.
+    cos_fast: f64,
     /// Consecutive cycles within tolerance.
     streak: u32,
     /// Consecutive cycles at rest outside tolerance, and the excess when that began.
@@ -160,6 +163,9 @@ impl Judge {
         rate_hz: u32,
     ) -> Self {
         let cycles = |t: f64| ((t * f64::from(rate_hz)).round() as u32).max(1);
+        // 0.1 % below the smaller angle: far more than acos's rounding.
+        let fast_deg = c.tol_tilt_deg.min(c.max_tilt_deg) * 0.999;
+        let cos_fast = if fast_deg > 0.0 && fast_deg < 90.0 { fast_deg.to_radians().cos() } else { f64::INFINITY };
         Judge {
             c,
             mode,
@@ -168,6 +174,7 @@ impl Judge {
             yaw_ref,
             hold_cycles: cycles(c.hold_s),
             settle_cycles: cycles(c.settle_s),
+            cos_fast,
             streak: 0,
             settled_streak: 0,
             settled_from: 0.0,
@@ -180,7 +187,7 @@ impl Judge {
         let finite = o.altitude_m.is_finite()
             && o.climb_mps.is_finite()
             && o.euler.iter().chain(&o.rates).all(|v| v.is_finite())
-            && o.tilt_deg.is_finite();
+            && !o.cos_tilt.is_nan();
         if !finite {
             return Some(Outcome::Unstable(Unstable::NonFinite));
         }
@@ -192,7 +199,9 @@ impl Judge {
             if self.mode == Mode::M3 { (self.h0 - self.descent_mps * t_s, -self.descent_mps) } else { (self.h0, 0.0) };
         let h_err = o.altitude_m - h_ref;
         let climb_err = o.climb_mps - climb_ref;
-        if o.tilt_deg > c.max_tilt_deg {
+        let tilt_deg = || crate::dynamics::tilt_of_cos(o.cos_tilt).to_degrees();
+        let mut tilt = (o.cos_tilt < self.cos_fast).then(tilt_deg);
+        if tilt.is_some_and(|t| t > c.max_tilt_deg) {
             return Some(Outcome::Unstable(Unstable::Tilt));
         }
         // M3 descends: it diverges when its sink rate runs away, not its height.
@@ -216,20 +225,25 @@ impl Judge {
         // Largest position-like error in units of its tolerance: ≤ 1 is within tolerance.
         // M3's reference is a descent rate, not a height: its altitude only has to stay
         // within the divergence bound of the descent profile.
-        let mut excess = o.tilt_deg / c.tol_tilt_deg;
+        // The tilt's share is taken last: without it (`tilt` None) it is below 1.
+        let mut others = 0.0_f64;
         if self.mode != Mode::M3 {
-            excess = excess.max(h_err.abs() / c.tol_altitude_m);
+            others = others.max(h_err.abs() / c.tol_altitude_m);
         }
         let mut rates_ok = o.rates[0].abs() <= c.tol_rate_radps && o.rates[1].abs() <= c.tol_rate_radps;
         let mut at_rest = climb_err.abs() <= c.settled_rate
             && o.rates[0].abs() <= c.settled_rate
             && o.rates[1].abs() <= c.settled_rate;
         if yaw {
-            excess = excess.max(yaw_err.abs() / c.tol_yaw_deg);
+            others = others.max(yaw_err.abs() / c.tol_yaw_deg);
             rates_ok &= o.rates[2].abs() <= c.tol_rate_radps;
             at_rest &= o.rates[2].abs() <= c.settled_rate;
         }
-        let within = excess <= 1.0 && climb_err.abs() <= c.tol_climb_mps && rates_ok;
+        let excess_of = |t: f64| (t / c.tol_tilt_deg).max(others);
+        let excess_within = tilt.map_or(others <= 1.0, |t| excess_of(t) <= 1.0);
+        let within = excess_within && climb_err.abs() <= c.tol_climb_mps && rates_ok;
+        // Settling compares the exact excess: only then is the acos needed.
+        let excess = if at_rest && !within { excess_of(*tilt.get_or_insert_with(tilt_deg)) } else { f64::NAN };
         self.streak = if within { self.streak + 1 } else { 0 };
         if at_rest && !within {
             if self.settled_streak == 0 {
