@@ -16,6 +16,7 @@ use hil_harness::wire::{
     verdict_model_valid, verdict_reason,
 };
 use hil_harness::{Airframe, MAX_ROTORS};
+use serde::Serialize;
 use serde_json::{Map, Value, json};
 
 use crate::run::wellknown::{self, Every, LogLine, Narrator};
@@ -169,8 +170,8 @@ pub fn utc_now_ns() -> u64 {
 /// A sample that has a channel: its JSON body and its place on the run's time line.
 pub trait Recordable: Topic {
     const CHANNEL: Channel;
-    /// The message body, per-rotor arrays trimmed to `n_rotors`.
-    fn body(&self, n_rotors: usize) -> Value;
+    /// The message body as JSON text, per-rotor arrays trimmed to `n_rotors`.
+    fn write_body(&self, n_rotors: usize, out: &mut Vec<u8>);
     /// Simulated time the sample belongs to, ns.
     fn sim_time_ns(&self, _dt_ns: u64) -> u64 {
         self.header().t_sim_ns
@@ -179,7 +180,15 @@ pub trait Recordable: Topic {
 
 /// The JSON body of `sample` (no publish clock in it), per-rotor arrays trimmed to `n_rotors`.
 pub fn encode<T: Recordable>(sample: &T, n_rotors: usize) -> Vec<u8> {
-    sample.body(n_rotors).to_string().into_bytes()
+    let mut out = Vec::with_capacity(512);
+    sample.write_body(n_rotors, &mut out);
+    out
+}
+
+/// JSON of a body that serialises directly (no `Value` per message on the per-cycle
+/// topics). Fields are declared in key order: the text equals a `Value`'s, whose map sorts.
+fn write_json(body: &impl Serialize, out: &mut Vec<u8>) {
+    serde_json::to_writer(out, body).expect("a body of numbers, bools and names serialises");
 }
 
 /// Log time of `sample`: run start + its simulated time (a fault: its apply cycle × dt).
@@ -301,86 +310,161 @@ pub fn describe_fault(f: &FaultCommand) -> String {
     }
 }
 
+#[derive(Serialize)]
+struct HeaderJson {
+    cycle: u64,
+    #[serde(rename = "final")]
+    is_final: bool,
+    preroll: bool,
+    source: &'static str,
+    t_sim_ns: u64,
+}
+
+fn header_json(h: &SampleHeader) -> HeaderJson {
+    HeaderJson {
+        cycle: h.cycle,
+        is_final: h.flags & HEADER_FINAL != 0,
+        preroll: h.flags & HEADER_PREROLL != 0,
+        source: role_name(h.source),
+        t_sim_ns: h.t_sim_ns,
+    }
+}
+
 fn header(h: &SampleHeader) -> Value {
-    json!({
-        "cycle": h.cycle,
-        "t_sim_ns": h.t_sim_ns,
-        "source": role_name(h.source),
-        "final": h.flags & HEADER_FINAL != 0,
-        "preroll": h.flags & HEADER_PREROLL != 0,
-    })
+    serde_json::to_value(header_json(h)).expect("a header serialises")
+}
+
+#[derive(Serialize)]
+struct PlantJson<'a> {
+    attitude: &'a [f64; 4],
+    body_rates: &'a [f64; 3],
+    f_actual: &'a [f64],
+    f_cmd: &'a [f64],
+    header: HeaderJson,
+    mode: &'static str,
+    n_rotors: u32,
+    position_ned: &'a [f64; 3],
+    rates_meas: &'a [f64; 3],
+    status: PlantStatusJson,
+    u_cmd: &'a [f64; 4],
+    velocity_ned: &'a [f64; 3],
+    y_meas: &'a [f64; 4],
+}
+
+#[derive(Serialize)]
+struct PlantStatusJson {
+    crashed: bool,
+    esc_in_loop: bool,
+    landed: bool,
+}
+
+#[derive(Serialize)]
+struct EstimateJson<'a> {
+    d_hat: &'a [f64; 4],
+    header: HeaderJson,
+    measured_cycle: u64,
+    p_dd: &'a [f64; 16],
+    valid: bool,
+}
+
+#[derive(Serialize)]
+struct VerdictJson<'a> {
+    header: HeaderJson,
+    mode: &'static str,
+    model_valid: [bool; 3],
+    reason: &'static str,
+    rho: &'a [f64; 3],
+    rho_max: &'a [f64; 3],
+    s: &'a [f64; 3],
+    s_lower: &'a [f64; 3],
+    sigma: &'a [f64; 3],
 }
 
 fn bits(mask: u32, n: usize) -> Vec<bool> {
     (0..n).map(|i| mask & (1 << i) != 0).collect()
 }
 
+fn plant_json<'a>(s: &'a PlantSample, n_rotors: usize) -> PlantJson<'a> {
+    let n = rotors(n_rotors);
+    PlantJson {
+        attitude: &s.attitude,
+        body_rates: &s.body_rates,
+        f_actual: &s.f_actual[..n],
+        f_cmd: &s.f_cmd[..n],
+        header: header_json(&s.header),
+        mode: mode_name(s.mode),
+        n_rotors: s.n_rotors,
+        position_ned: &s.position_ned,
+        rates_meas: &s.rates_meas,
+        status: PlantStatusJson {
+            crashed: s.status & PLANT_CRASHED != 0,
+            esc_in_loop: s.status & PLANT_ESC_IN_LOOP != 0,
+            landed: s.status & PLANT_LANDED != 0,
+        },
+        u_cmd: &s.u_cmd,
+        velocity_ned: &s.velocity_ned,
+        y_meas: &s.y_meas,
+    }
+}
+
 impl Recordable for PlantSample {
     const CHANNEL: Channel = Channel::Plant;
-    fn body(&self, n_rotors: usize) -> Value {
-        let n = rotors(n_rotors);
-        json!({
-            "header": header(&self.header),
-            "position_ned": self.position_ned,
-            "velocity_ned": self.velocity_ned,
-            "attitude": self.attitude,
-            "body_rates": self.body_rates,
-            "y_meas": self.y_meas,
-            "rates_meas": self.rates_meas,
-            "u_cmd": self.u_cmd,
-            "f_cmd": &self.f_cmd[..n],
-            "f_actual": &self.f_actual[..n],
-            "n_rotors": self.n_rotors,
-            "mode": mode_name(self.mode),
-            "status": {
-                "crashed": self.status & PLANT_CRASHED != 0,
-                "landed": self.status & PLANT_LANDED != 0,
-                "esc_in_loop": self.status & PLANT_ESC_IN_LOOP != 0,
-            },
-        })
+    fn write_body(&self, n_rotors: usize, out: &mut Vec<u8>) {
+        write_json(&plant_json(self, n_rotors), out);
+    }
+}
+
+fn estimate_json<'a>(s: &'a DisturbanceEstimate) -> EstimateJson<'a> {
+    EstimateJson {
+        d_hat: &s.d_hat,
+        header: header_json(&s.header),
+        measured_cycle: s.measured_cycle,
+        p_dd: &s.p_dd,
+        valid: s.valid != 0,
     }
 }
 
 impl Recordable for DisturbanceEstimate {
     const CHANNEL: Channel = Channel::Estimate;
-    fn body(&self, _: usize) -> Value {
-        json!({
-            "header": header(&self.header),
-            "d_hat": self.d_hat,
-            "p_dd": self.p_dd,
-            "measured_cycle": self.measured_cycle,
-            "valid": self.valid != 0,
-        })
+    fn write_body(&self, _: usize, out: &mut Vec<u8>) {
+        write_json(&estimate_json(self), out);
+    }
+}
+
+fn verdict_json<'a>(s: &'a SafetyVerdict) -> VerdictJson<'a> {
+    VerdictJson {
+        header: header_json(&s.header),
+        mode: mode_name(s.mode),
+        model_valid: std::array::from_fn(|i| s.valid & verdict_model_valid(i) != 0),
+        reason: reason_name(s.reason),
+        rho: &s.rho,
+        rho_max: &s.rho_max,
+        s: &s.s,
+        s_lower: &s.s_lower,
+        sigma: &s.sigma,
     }
 }
 
 impl Recordable for SafetyVerdict {
     const CHANNEL: Channel = Channel::Verdict;
-    fn body(&self, _: usize) -> Value {
-        json!({
-            "header": header(&self.header),
-            "rho": self.rho,
-            "rho_max": self.rho_max,
-            "sigma": self.sigma,
-            "s": self.s,
-            "s_lower": self.s_lower,
-            "mode": mode_name(self.mode),
-            "model_valid": (0..3).map(|i| self.valid & verdict_model_valid(i) != 0).collect::<Vec<_>>(),
-            "reason": reason_name(self.reason),
-        })
+    fn write_body(&self, _: usize, out: &mut Vec<u8>) {
+        write_json(&verdict_json(self), out);
     }
 }
 
 impl Recordable for FaultCommand {
     const CHANNEL: Channel = Channel::Fault;
-    fn body(&self, _: usize) -> Value {
-        json!({
-            "header": header(&self.header),
-            "kind": fault_name(self.kind),
-            "index": self.index,
-            "values": self.values,
-            "text": describe_fault(self),
-        })
+    fn write_body(&self, _: usize, out: &mut Vec<u8>) {
+        write_json(
+            &json!({
+                "header": header(&self.header),
+                "kind": fault_name(self.kind),
+                "index": self.index,
+                "values": self.values,
+                "text": describe_fault(self),
+            }),
+            out,
+        );
     }
     /// A fault belongs to the cycle it applies at; its `t_sim_ns` is not stamped.
     fn sim_time_ns(&self, dt_ns: u64) -> u64 {
@@ -390,36 +474,42 @@ impl Recordable for FaultCommand {
 
 impl Recordable for EscCommand {
     const CHANNEL: Channel = Channel::EscCommand;
-    fn body(&self, n_rotors: usize) -> Value {
+    fn write_body(&self, n_rotors: usize, out: &mut Vec<u8>) {
         let n = rotors(n_rotors);
-        json!({
-            "header": header(&self.header),
-            "throttle": &self.throttle[..n],
-            "thrust_n": &self.thrust_n[..n],
-            "seq": self.seq,
-            "armed": self.armed != 0,
-            "n_rotors": self.n_rotors,
-        })
+        write_json(
+            &json!({
+                "header": header(&self.header),
+                "throttle": &self.throttle[..n],
+                "thrust_n": &self.thrust_n[..n],
+                "seq": self.seq,
+                "armed": self.armed != 0,
+                "n_rotors": self.n_rotors,
+            }),
+            out,
+        );
     }
 }
 
 impl Recordable for EscTelemetry {
     const CHANNEL: Channel = Channel::EscTelemetry;
-    fn body(&self, n_rotors: usize) -> Value {
+    fn write_body(&self, n_rotors: usize, out: &mut Vec<u8>) {
         let n = rotors(n_rotors);
-        json!({
-            "header": header(&self.header),
-            "rpm": &self.rpm[..n],
-            "voltage_v": &self.voltage[..n],
-            "current_a": &self.current[..n],
-            "temperature_k": &self.temperature[..n],
-            "error_count": &self.error_count[..n],
-            "command_seq": self.command_seq,
-            "online": bits(self.online, n),
-            "fresh": bits(self.fresh, n),
-            "bridge_state": bridge_state_name(self.bridge_state),
-            "n_rotors": self.n_rotors,
-        })
+        write_json(
+            &json!({
+                "header": header(&self.header),
+                "rpm": &self.rpm[..n],
+                "voltage_v": &self.voltage[..n],
+                "current_a": &self.current[..n],
+                "temperature_k": &self.temperature[..n],
+                "error_count": &self.error_count[..n],
+                "command_seq": self.command_seq,
+                "online": bits(self.online, n),
+                "fresh": bits(self.fresh, n),
+                "bridge_state": bridge_state_name(self.bridge_state),
+                "n_rotors": self.n_rotors,
+            }),
+            out,
+        );
     }
 }
 
@@ -813,6 +903,44 @@ mod tests {
         // A bad rotor count never indexes past the arrays.
         conforms(&EscTelemetry::default(), 8);
         let _ = encode(&EscTelemetry::default(), 99);
+    }
+
+    /// The per-cycle bodies serialise directly; their text must stay what a `Value` writes
+    /// (sorted keys, the same numbers), which recordings made before rely on.
+    fn same_as_value<T: Recordable>(s: &T, n: usize, body: impl Serialize) {
+        let value = serde_json::to_value(body).expect("a body serialises");
+        assert_eq!(String::from_utf8_lossy(&encode(s, n)), value.to_string());
+    }
+
+    proptest::proptest! {
+        #[test]
+        fn direct_bodies_equal_value_bodies(
+            x in proptest::array::uniform16(proptest::num::f64::ANY),
+            bits in proptest::num::u32::ANY,
+            cycle in proptest::num::u64::ANY,
+            n in 0usize..=MAX_ROTORS,
+        ) {
+            let mut header = SampleHeader::new(cycle, cycle / 3);
+            header.flags = bits;
+            header.source = bits % 16;
+            let x4 = [x[0], x[1], x[2], x[3]];
+            let x3 = [x[4], x[5], x[6]];
+            let mut p = PlantSample {
+                header, position_ned: x3, velocity_ned: [x[7], x[8], x[9]], attitude: x4,
+                body_rates: x3, y_meas: x4, rates_meas: x3, u_cmd: x4, n_rotors: n as u32,
+                mode: bits % 7, status: bits, ..Default::default()
+            };
+            p.f_cmd.copy_from_slice(&x[..MAX_ROTORS]);
+            p.f_actual.copy_from_slice(&x[16 - MAX_ROTORS..]);
+            same_as_value(&p, n, plant_json(&p, n));
+            let e = DisturbanceEstimate { header, d_hat: x4, p_dd: x, measured_cycle: cycle, valid: bits % 2, ..Default::default() };
+            same_as_value(&e, n, estimate_json(&e));
+            let v = SafetyVerdict {
+                header, rho: x3, rho_max: [x[10], x[11], x[12]], sigma: [x[13], x[14], x[15]], s: x3,
+                s_lower: x3, mode: bits % 7, valid: bits, reason: bits % 9, ..Default::default()
+            };
+            same_as_value(&v, n, verdict_json(&v));
+        }
     }
 
     #[test]
