@@ -180,7 +180,8 @@ pub trait Recordable: Topic {
 
 /// The JSON body of `sample` (no publish clock in it), per-rotor arrays trimmed to `n_rotors`.
 pub fn encode<T: Recordable>(sample: &T, n_rotors: usize) -> Vec<u8> {
-    let mut out = Vec::with_capacity(512);
+    // A plant body is about 1 kB: one allocation, no regrowth copies.
+    let mut out = Vec::with_capacity(1536);
     sample.write_body(n_rotors, &mut out);
     out
 }
