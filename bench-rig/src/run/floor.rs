@@ -12,7 +12,7 @@ use std::time::{Duration, Instant};
 
 use anyhow::Context;
 use hdrhistogram::Histogram;
-use hil_harness::bus::{self, BusConfig};
+use hil_harness::bus::{self, BusConfig, SERVICE_MAX_BUFFER};
 use hil_harness::wire::{DisturbanceEstimate, PlantSample, Role, SafetyVerdict};
 use iceoryx2::prelude::*;
 use serde::{Deserialize, Serialize};
@@ -191,12 +191,21 @@ pub fn raw_node(b: &BusConfig) -> anyhow::Result<Node<ipc::Service>> {
 impl<const N: usize, const M: usize> RawPort<N, M> {
     pub fn open(node: &Node<ipc::Service>, input: &str, output: &str) -> anyhow::Result<Self> {
         let name = |s: &str| ServiceName::new(s).with_context(|| format!("service name {s}"));
-        let ps_in = node.service_builder(&name(input)?).publish_subscribe::<Raw<N>>().open_or_create()?;
+        // Queues as deep as the bench's roles': a stalled hop delays replies, never drops one.
+        let ps_in = node
+            .service_builder(&name(input)?)
+            .publish_subscribe::<Raw<N>>()
+            .subscriber_max_buffer_size(SERVICE_MAX_BUFFER)
+            .open_or_create()?;
         let ev_in = node.service_builder(&name(input)?).event().open_or_create()?;
-        let ps_out = node.service_builder(&name(output)?).publish_subscribe::<Raw<M>>().open_or_create()?;
+        let ps_out = node
+            .service_builder(&name(output)?)
+            .publish_subscribe::<Raw<M>>()
+            .subscriber_max_buffer_size(SERVICE_MAX_BUFFER)
+            .open_or_create()?;
         let ev_out = node.service_builder(&name(output)?).event().open_or_create()?;
         Ok(RawPort {
-            sub: ps_in.subscriber_builder().create()?,
+            sub: ps_in.subscriber_builder().buffer_size(SERVICE_MAX_BUFFER).create()?,
             listener: ev_in.listener_builder().create()?,
             publisher: ps_out.publisher_builder().create()?,
             notifier: ev_out.notifier_builder().create()?,
