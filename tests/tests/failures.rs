@@ -232,7 +232,8 @@ fn a_million_lockstep_cycles_keep_memory_flat_and_lose_nothing() {
         std::thread::sleep(Duration::from_millis(500));
     }
     let out = child.wait();
-    assert!(out.status.success(), "{}", text(&out.stderr));
+    // The status too: a run killed by a signal writes no stderr.
+    assert!(out.status.success(), "{:?}: {}{}", out.status, text(&out.stderr), text(&out.stdout));
     let s = summary(tmp.path());
     assert_eq!(s["cycles"], 1_000_000, "{s}");
     let bytes = std::fs::read(tmp.path().join("run.mcap")).expect("recording");
