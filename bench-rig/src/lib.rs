@@ -13,6 +13,7 @@ pub mod campaign;
 pub mod can;
 pub mod cli;
 pub mod live;
+pub mod net;
 pub mod roles;
 pub mod run;
 

@@ -22,8 +22,29 @@ pub struct InjectArgs {
     /// applies at once).
     #[arg(long, value_name = "T")]
     pub at_s: Option<f64>,
+    /// With --connect: the rig the run is on (needed when two rigs have the same run id).
+    #[arg(long)]
+    pub rig: Option<String>,
+    #[command(flatten)]
+    pub zenoh: crate::net::ZenohArgs,
     #[command(subcommand)]
     pub fault: InjectFault,
+}
+
+#[derive(Debug, Args)]
+pub struct ListArgs {
+    /// With --connect: only this rig's runs.
+    #[arg(long)]
+    pub rig: Option<String>,
+    #[command(flatten)]
+    pub zenoh: crate::net::ZenohArgs,
+}
+
+impl crate::net::ZenohArgs {
+    /// True when the command goes to a rig's gateway rather than to this host's benches.
+    pub fn remote(&self) -> bool {
+        !self.connect.is_empty() || self.zenoh_config.is_some()
+    }
 }
 
 fn vec3(s: &str) -> Result<[f64; 3], String> {
@@ -236,8 +257,19 @@ pub fn pick_run(run: Option<&str>) -> Result<RunEntry, CliError> {
 }
 
 pub fn inject(args: &InjectArgs) -> Result<ExitCode, CliError> {
-    let entry = pick_run(args.run.as_deref())?;
     let kind = args.fault.kind();
+    if args.zenoh.remote() {
+        if let Some(t) = args.at_s
+            && !(t.is_finite() && t >= 0.0)
+        {
+            return Err(CliError::usage(anyhow::anyhow!("--at-s {t}: must be a finite time ≥ 0 s")));
+        }
+        return crate::net::remote::inject(&args.zenoh, args.rig.as_deref(), args.run.as_deref(), &kind, args.at_s);
+    }
+    if args.rig.is_some() {
+        return Err(CliError::usage(anyhow::anyhow!("--rig names a rig behind --connect")));
+    }
+    let entry = pick_run(args.run.as_deref())?;
     validate(&entry, &kind).map_err(CliError::usage)?;
     if let Some(t) = args.at_s {
         validate_at(&entry, t).map_err(CliError::usage)?;
@@ -307,7 +339,13 @@ pub fn send_at(run_id: &str, kind: &FaultKind, at_s: Option<f64>) -> anyhow::Res
     bail!("run {run_id}: the fault injector did not confirm the command within 3 s (is the run still going?)")
 }
 
-pub fn list() -> Result<ExitCode, CliError> {
+pub fn list(args: &ListArgs) -> Result<ExitCode, CliError> {
+    if args.zenoh.remote() {
+        return crate::net::remote::list(&args.zenoh, args.rig.as_deref());
+    }
+    if args.rig.is_some() {
+        return Err(CliError::usage(anyhow::anyhow!("--rig names a rig behind --connect")));
+    }
     let runs = running()?;
     if runs.is_empty() {
         println!("no bench is running");

@@ -29,8 +29,9 @@ pub enum Command {
     Run(crate::run::orchestrator::RunArgs),
     /// Send a fault to a running bench, applied at its next cycle.
     Inject(inject::InjectArgs),
-    /// Show the running benches, their run ids and roles.
-    List,
+    /// Show the running benches, their run ids and roles (with --connect: those a rig's
+    /// gateway answers for).
+    List(inject::ListArgs),
     /// Live console of a running bench: safety measures, mode, flight, rotors, faults; keys
     /// inject faults and stop the run. Needs a terminal.
     Watch(crate::live::watch::WatchArgs),
@@ -71,6 +72,9 @@ pub enum Command {
     /// Serve a running bench to the Foxglove app over WebSocket (live plots, 3D, fault
     /// injection); `bench run --foxglove` starts it with the run.
     Foxglove(crate::live::foxglove::FoxgloveArgs),
+    /// Put a running bench on Zenoh for other hosts (`hil/<rig>/<run-id>/...`) and take
+    /// faults from them; `bench run --zenoh` starts it with the run.
+    Gateway(crate::net::gateway::GatewayArgs),
     /// The machine's real-time floor: a paced raw iceoryx2 chain (the three hops, sizes, CPU
     /// and timer of `bench run --realtime`, no bench code) and a timer probe counting the
     /// VM's stalls.
@@ -169,7 +173,7 @@ fn dispatch(cli: Cli) -> Result<ExitCode, CliError> {
         Command::Sim(args) => sim::run(&args),
         Command::Run(args) => crate::run::orchestrator::run(&args),
         Command::Inject(args) => inject::inject(&args),
-        Command::List => inject::list(),
+        Command::List(args) => inject::list(&args),
         Command::Watch(args) => crate::live::watch::watch(&args),
         Command::Report(args) => crate::run::report::run(&args),
         Command::Recover(args) => recover(&args),
@@ -186,6 +190,7 @@ fn dispatch(cli: Cli) -> Result<ExitCode, CliError> {
         Command::EscTest(args) => crate::can::esc_test::run(&args),
         Command::LoadCellSim(args) => Ok(crate::can::loadcell_sim::load_cell_sim(&args)?),
         Command::Foxglove(args) => crate::live::foxglove::run(&args),
+        Command::Gateway(args) => crate::net::gateway::run(&args),
         Command::Floor(args) => crate::run::floor::floor(&args),
         Command::FloorHop(args) => Ok(crate::run::floor::hop(&args)?),
     }

@@ -76,6 +76,16 @@ pub struct RunArgs {
     /// (default 127.0.0.1:8765, loopback only; 0.0.0.0:8765 opens it to the network).
     #[arg(long, value_name = "ADDR", num_args = 0..=1, default_missing_value = crate::live::foxglove::DEFAULT_LISTEN)]
     pub foxglove: Option<String>,
+    /// Put the run on Zenoh (`bench gateway`), listening on ENDPOINT (default
+    /// tcp/127.0.0.1:7447, loopback only; tcp/0.0.0.0:7447 opens it to the network).
+    #[arg(long, value_name = "ENDPOINT", num_args = 0..=1, default_missing_value = crate::net::DEFAULT_LISTEN)]
+    pub zenoh: Option<String>,
+    /// With --zenoh: the rig name in every key (default: this host's name).
+    #[arg(long, requires = "zenoh")]
+    pub rig: Option<String>,
+    /// With --zenoh: a Zenoh JSON5 config file for the gateway (TLS, users, access control).
+    #[arg(long, value_name = "FILE", requires = "zenoh")]
+    pub zenoh_config: Option<PathBuf>,
     /// A role that makes no progress this long is hung: the run stops and exits 1.
     /// Default: 100 ms in real time, 1000 ms in lockstep.
     #[arg(long, value_name = "MS", value_parser = clap::value_parser!(u64).range(1..=600_000))]
@@ -439,6 +449,13 @@ pub fn run(args: &RunArgs) -> Result<ExitCode, CliError> {
         std::net::TcpListener::bind(a)
             .map_err(|e| CliError::usage(anyhow::anyhow!("--foxglove {addr}: cannot listen there: {e}")))?;
     }
+    if let Some(ep) = &args.zenoh {
+        // Bad endpoints, rig names and config files fail here, before any role starts.
+        if let Some(rig) = &args.rig {
+            crate::net::check_rig(rig).map_err(CliError::usage)?;
+        }
+        crate::net::config(args.zenoh_config.as_deref(), std::slice::from_ref(ep), &[]).map_err(CliError::usage)?;
+    }
     let cpu = chain_cpu(args.cpu.as_deref()).map_err(|e| CliError::usage(anyhow::anyhow!(e)))?;
     let out =
         args.out.clone().unwrap_or_else(|| PathBuf::from("runs").join(format!("{}-{}", timestamp(), scenario.name)));
@@ -641,6 +658,17 @@ fn orchestrate(
         let mut c = Command::new(&exe);
         c.args(["foxglove", "--run", &run_id, "--listen", addr]);
         onlookers.push(Onlooker::spawn("foxglove", c)?);
+    }
+    if let Some(ep) = &args.zenoh {
+        let mut c = Command::new(&exe);
+        c.args(["gateway", "--run", &run_id, "--listen", ep]);
+        if let Some(rig) = &args.rig {
+            c.args(["--rig", rig]);
+        }
+        if let Some(f) = &args.zenoh_config {
+            c.arg("--zenoh-config").arg(f);
+        }
+        onlookers.push(Onlooker::spawn("gateway", c)?);
     }
     if !onlookers.is_empty() {
         entry.roles.extend(onlookers.iter().map(|o| (o.name.to_string(), o.child.id())));

@@ -39,6 +39,7 @@ const _: () = assert!(size_of::<ControlSample>() == 56 && align_of::<ControlSamp
 
 impl Topic for ControlSample {
     const SERVICE: &'static str = "hil/run/control";
+    const TYPE_NAME: &'static str = "hil/ControlSample/v1";
     const MAX_PUBLISHERS: usize = 16;
     const MAX_SUBSCRIBERS: usize = 16;
     impl_header!();
@@ -59,6 +60,7 @@ const _: () = assert!(size_of::<LatencyProbe>() == 256 && align_of::<LatencyProb
 
 impl Topic for LatencyProbe {
     const SERVICE: &'static str = "hil/tool/probe";
+    const TYPE_NAME: &'static str = "hil/LatencyProbe/v1";
     impl_header!();
     fn is_finite(&self) -> bool {
         true

@@ -8,7 +8,7 @@ use crate::MAX_ROTORS;
 
 /// Plant (controller) → can-bridge: rotor commands of one cycle.
 #[repr(C)]
-#[derive(Debug, Clone, Copy, Default, PartialEq, serde::Serialize)]
+#[derive(Debug, Clone, Copy, Default, PartialEq, serde::Serialize, bytemuck::Pod, bytemuck::Zeroable)]
 #[cfg_attr(feature = "bus", derive(ZeroCopySend), type_name("hil/EscCommand/v2"))]
 pub struct EscCommand {
     pub header: SampleHeader,
@@ -27,6 +27,7 @@ const _: () = assert!(size_of::<EscCommand>() == 176 && align_of::<EscCommand>()
 
 impl Topic for EscCommand {
     const SERVICE: &'static str = "hil/esc/command";
+    const TYPE_NAME: &'static str = "hil/EscCommand/v2";
     impl_header!();
     fn is_finite(&self) -> bool {
         finite(&self.throttle) && finite(&self.thrust_n)
@@ -45,7 +46,7 @@ pub mod bridge_state {
 
 /// can-bridge → plant: ESC Status of every rotor (index = rotor), as of `header.t_pub_ns`.
 #[repr(C)]
-#[derive(Debug, Clone, Copy, Default, PartialEq, serde::Serialize)]
+#[derive(Debug, Clone, Copy, Default, PartialEq, serde::Serialize, bytemuck::Pod, bytemuck::Zeroable)]
 #[cfg_attr(feature = "bus", derive(ZeroCopySend), type_name("hil/EscTelemetry/v3"))]
 pub struct EscTelemetry {
     pub header: SampleHeader,
@@ -70,6 +71,7 @@ const _: () = assert!(size_of::<EscTelemetry>() == 344 && align_of::<EscTelemetr
 
 impl Topic for EscTelemetry {
     const SERVICE: &'static str = "hil/esc/telemetry";
+    const TYPE_NAME: &'static str = "hil/EscTelemetry/v3";
     impl_header!();
     fn is_finite(&self) -> bool {
         finite(&self.rpm) && finite(&self.voltage) && finite(&self.current) && finite(&self.temperature)

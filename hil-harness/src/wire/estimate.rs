@@ -7,7 +7,7 @@ use super::{SampleHeader, Topic, finite};
 
 /// Published by the observer for every plant cycle.
 #[repr(C)]
-#[derive(Debug, Clone, Copy, Default, PartialEq, serde::Serialize)]
+#[derive(Debug, Clone, Copy, Default, PartialEq, serde::Serialize, bytemuck::Pod, bytemuck::Zeroable)]
 #[cfg_attr(feature = "bus", derive(ZeroCopySend), type_name("hil/DisturbanceEstimate/v3"))]
 pub struct DisturbanceEstimate {
     pub header: SampleHeader,
@@ -33,6 +33,7 @@ const _: () = assert!(size_of::<DisturbanceEstimate>() == 216 && align_of::<Dist
 
 impl Topic for DisturbanceEstimate {
     const SERVICE: &'static str = "hil/observer/estimate";
+    const TYPE_NAME: &'static str = "hil/DisturbanceEstimate/v3";
     impl_header!();
     fn is_finite(&self) -> bool {
         finite(&self.d_hat) && finite(&self.p_dd)

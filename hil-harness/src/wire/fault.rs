@@ -29,7 +29,7 @@ pub mod fault_kind {
 
 /// A fault to apply at `header.cycle` (the plant applies it at the start of that cycle).
 #[repr(C)]
-#[derive(Debug, Clone, Copy, Default, PartialEq, serde::Serialize)]
+#[derive(Debug, Clone, Copy, Default, PartialEq, serde::Serialize, bytemuck::Pod, bytemuck::Zeroable)]
 #[cfg_attr(feature = "bus", derive(ZeroCopySend), type_name("hil/FaultCommand/v1"))]
 pub struct FaultCommand {
     pub header: SampleHeader,
@@ -157,6 +157,7 @@ impl FaultCommand {
 
 impl Topic for FaultCommand {
     const SERVICE: &'static str = "hil/faults/command";
+    const TYPE_NAME: &'static str = "hil/FaultCommand/v1";
     // fault-injector (scenario) and `bench inject` (operator) at once, plus spares.
     const MAX_PUBLISHERS: usize = 4;
     impl_header!();
@@ -177,6 +178,7 @@ const _: () = assert!(size_of::<OperatorCommand>() == 88 && align_of::<OperatorC
 
 impl Topic for OperatorCommand {
     const SERVICE: &'static str = "hil/operator/command";
+    const TYPE_NAME: &'static str = "hil/OperatorCommand/v1";
     const MAX_PUBLISHERS: usize = 8;
     fn header(&self) -> &SampleHeader {
         &self.fault.header

@@ -53,10 +53,12 @@ pub enum Role {
     Watcher = 11,
     /// The Foxglove WebSocket server of `bench run --foxglove`.
     Foxglove = 12,
+    /// The Zenoh gateway of `bench run --zenoh` (`bench gateway`).
+    Gateway = 13,
 }
 
 impl Role {
-    pub const ALL: [Role; 12] = [
+    pub const ALL: [Role; 13] = [
         Role::Orchestrator,
         Role::Plant,
         Role::Observer,
@@ -69,6 +71,7 @@ impl Role {
         Role::Tool,
         Role::Watcher,
         Role::Foxglove,
+        Role::Gateway,
     ];
 
     /// Name used for the iceoryx2 node and in logs.
@@ -86,6 +89,7 @@ impl Role {
             Role::Tool => "tool",
             Role::Watcher => "watcher",
             Role::Foxglove => "foxglove",
+            Role::Gateway => "gateway",
         }
     }
 
@@ -110,7 +114,7 @@ impl TryFrom<u32> for Role {
 
 /// Common header of every sample.
 #[repr(C)]
-#[derive(Debug, Clone, Copy, Default, PartialEq, serde::Serialize)]
+#[derive(Debug, Clone, Copy, Default, PartialEq, serde::Serialize, bytemuck::Pod, bytemuck::Zeroable)]
 #[cfg_attr(feature = "bus", derive(ZeroCopySend), type_name("hil/SampleHeader/v1"))]
 pub struct SampleHeader {
     /// Plant cycle index this sample belongs to (for a [`FaultCommand`]: the cycle to apply at).
@@ -144,6 +148,9 @@ impl SampleHeader {
 pub trait Topic: Copy + Debug + Default + Shareable + 'static {
     /// iceoryx2 service name. The paired wake-up event service uses the same name.
     const SERVICE: &'static str;
+    /// The versioned layout name (as iceoryx2's `type_name`): what a byte copy of the sample
+    /// is, off the host (the Zenoh gateway's encoding).
+    const TYPE_NAME: &'static str;
     /// Publishers this topic allows (the service is created with this limit).
     const MAX_PUBLISHERS: usize = 2;
     /// Subscribers this topic allows (roles + recorder + spare for tools).
@@ -202,6 +209,18 @@ mod tests {
                 <LatencyProbe as ZeroCopySend>::type_name(),
             ]
         };
+        // TYPE_NAME says the same off the host.
+        let consts = [
+            PlantSample::TYPE_NAME,
+            DisturbanceEstimate::TYPE_NAME,
+            SafetyVerdict::TYPE_NAME,
+            FaultCommand::TYPE_NAME,
+            EscCommand::TYPE_NAME,
+            EscTelemetry::TYPE_NAME,
+            ControlSample::TYPE_NAME,
+            LatencyProbe::TYPE_NAME,
+        ];
+        assert_eq!(names, consts);
         for n in names {
             let version = n.rsplit_once("/v").map(|(_, v)| v).unwrap_or("");
             assert!(n.starts_with("hil/") && !version.is_empty() && version.bytes().all(|b| b.is_ascii_digit()), "{n}");

@@ -15,7 +15,7 @@ pub const PLANT_ESC_IN_LOOP: u32 = 1 << 1;
 
 /// Published by the plant once per cycle, after integrating the step.
 #[repr(C)]
-#[derive(Debug, Clone, Copy, Default, PartialEq, serde::Serialize)]
+#[derive(Debug, Clone, Copy, Default, PartialEq, serde::Serialize, bytemuck::Pod, bytemuck::Zeroable)]
 #[cfg_attr(feature = "bus", derive(ZeroCopySend), type_name("hil/PlantSample/v1"))]
 pub struct PlantSample {
     pub header: SampleHeader,
@@ -55,6 +55,7 @@ impl PlantSample {
 
 impl Topic for PlantSample {
     const SERVICE: &'static str = "hil/plant/state";
+    const TYPE_NAME: &'static str = "hil/PlantSample/v1";
     impl_header!();
     fn is_finite(&self) -> bool {
         finite(&self.position_ned)

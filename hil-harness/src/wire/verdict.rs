@@ -23,7 +23,7 @@ pub const fn verdict_model_valid(i: usize) -> u32 {
 
 /// Published by the monitor for every plant cycle. Index `i` of each array is model M(i+1).
 #[repr(C)]
-#[derive(Debug, Clone, Copy, Default, PartialEq, serde::Serialize)]
+#[derive(Debug, Clone, Copy, Default, PartialEq, serde::Serialize, bytemuck::Pod, bytemuck::Zeroable)]
 #[cfg_attr(feature = "bus", derive(ZeroCopySend), type_name("hil/SafetyVerdict/v1"))]
 pub struct SafetyVerdict {
     pub header: SampleHeader,
@@ -50,6 +50,7 @@ const _: () = assert!(size_of::<SafetyVerdict>() == 168 && align_of::<SafetyVerd
 
 impl Topic for SafetyVerdict {
     const SERVICE: &'static str = "hil/monitor/verdict";
+    const TYPE_NAME: &'static str = "hil/SafetyVerdict/v1";
     impl_header!();
     fn is_finite(&self) -> bool {
         finite(&self.rho) && finite(&self.rho_max) && finite(&self.sigma) && finite(&self.s) && finite(&self.s_lower)

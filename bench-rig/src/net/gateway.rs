@@ -1,0 +1,267 @@
+//! `bench gateway`: a running bench on Zenoh. An onlooker like the Foxglove server: it reads
+//! the run's live tap ([`LiveSubscriber`]: lossy, no wake-up to anyone), so neither a slow
+//! network nor a dead gateway can hold up the chain; Zenoh's puts drop under congestion.
+//! Faults from Zenoh get the checks of `bench inject` and go through the fault injector.
+
+use std::process::ExitCode;
+use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
+use std::sync::{Arc, Mutex};
+use std::time::{Duration, Instant};
+
+use anyhow::Context as _;
+use clap::Args;
+use hil_harness::bus::{self, BusConfig, LiveSubscriber, RoleNode};
+use hil_harness::config::scenario::FaultKind;
+use hil_harness::wire::{
+    DisturbanceEstimate, EscCommand, EscTelemetry, FaultCommand, PlantSample, Role, SafetyVerdict,
+};
+use zenoh::Wait;
+use zenoh::qos::CongestionControl;
+
+use super::{RunInfo, Wire, check_rig, default_rig, encoding, key};
+use crate::cli::CliError;
+use crate::cli::inject::{pick_run, send_at, validate, validate_at};
+use crate::run::orchestrator::RunEntry;
+
+#[derive(Debug, Args)]
+pub struct GatewayArgs {
+    /// Run id (see `bench list`); may be left out when exactly one bench is running.
+    #[arg(long)]
+    pub run: Option<String>,
+    /// Rig name, the second part of every key (default: this host's name).
+    #[arg(long)]
+    pub rig: Option<String>,
+    /// Zenoh endpoint to listen on (repeatable; default tcp/127.0.0.1:7447, loopback only).
+    /// Another host reaches the rig only on an address such as tcp/0.0.0.0:7447.
+    #[arg(long, value_name = "ENDPOINT")]
+    pub listen: Vec<String>,
+    #[command(flatten)]
+    pub zenoh: super::ZenohArgs,
+}
+
+/// One topic: the run's live tap in, a Zenoh publisher out.
+struct Forward<T: Wire> {
+    tap: LiveSubscriber<T>,
+    out: zenoh::pubsub::Publisher<'static>,
+}
+
+impl<T: Wire> Forward<T> {
+    fn new(node: &RoleNode, session: &zenoh::Session, rig: &str, run_id: &str) -> anyhow::Result<Self> {
+        let out = session
+            .declare_publisher(key(rig, run_id, T::KEY))
+            .encoding(encoding::<T>())
+            .congestion_control(CongestionControl::Drop)
+            .wait()
+            .map_err(|e| anyhow::anyhow!("declaring {}: {e}", key(rig, run_id, T::KEY)))?;
+        Ok(Forward { tap: LiveSubscriber::create(node)?, out })
+    }
+
+    /// Puts what is queued; returns how many, and whether the run's last sample was one.
+    fn pump(&mut self) -> anyhow::Result<(u64, bool)> {
+        let (mut n, mut last) = (0, false);
+        while let Some(s) = self.tap.try_recv()? {
+            self.out.put(bytemuck::bytes_of(&s).to_vec()).wait().map_err(|e| anyhow::anyhow!("zenoh put: {e}"))?;
+            last |= s.header().is_final();
+            n += 1;
+        }
+        Ok((n, last))
+    }
+}
+
+struct Forwards {
+    plant: Forward<PlantSample>,
+    estimate: Forward<DisturbanceEstimate>,
+    verdict: Forward<SafetyVerdict>,
+    fault: Forward<FaultCommand>,
+    esc_command: Forward<EscCommand>,
+    esc_telemetry: Forward<EscTelemetry>,
+}
+
+impl Forwards {
+    /// Returns the samples put and whether the plant's last one was among them.
+    fn pump(&mut self) -> anyhow::Result<(u64, bool)> {
+        let (n, last) = self.plant.pump()?;
+        let mut total = n;
+        total += self.estimate.pump()?.0;
+        total += self.verdict.pump()?.0;
+        total += self.fault.pump()?.0;
+        total += self.esc_command.pump()?.0;
+        total += self.esc_telemetry.pump()?.0;
+        Ok((total, last))
+    }
+
+    fn lost(&self) -> u64 {
+        self.plant.tap.lost() + self.estimate.tap.lost() + self.verdict.tap.lost() + self.esc_command.tap.lost()
+    }
+}
+
+/// A fault from Zenoh: a FaultCommand in its layout (its `t_sim_ns` the time to apply at, 0
+/// for the next cycle), or JSON with the fields of a scenario `[[fault]]` table.
+pub fn parse_inject(entry: &RunEntry, payload: &[u8]) -> anyhow::Result<(FaultKind, Option<f64>)> {
+    if payload.first() == Some(&b'{') {
+        return Ok((crate::live::foxglove::parse_fault(payload)?, None));
+    }
+    let cmd = super::decode::<FaultCommand>(payload)
+        .context("a fault is a hil/FaultCommand/v1 in its layout, or a JSON [[fault]] table")?;
+    let kind = cmd.to_kind(entry.n_rotors).map_err(|e| anyhow::anyhow!("{e}"))?;
+    let at_s = (cmd.header.t_sim_ns > 0).then_some(cmd.header.t_sim_ns as f64 * 1e-9);
+    Ok((kind, at_s))
+}
+
+/// Checks and sends one fault: the cycle it applies at.
+fn inject(entry: &RunEntry, payload: &[u8]) -> anyhow::Result<(FaultKind, u64)> {
+    let (kind, at_s) = parse_inject(entry, payload)?;
+    validate(entry, &kind)?;
+    if let Some(t) = at_s {
+        validate_at(entry, t)?;
+    }
+    Ok((kind, send_at(&entry.run_id, &kind, at_s)?))
+}
+
+/// The gateway's shared counts, for `…/info` and the last line.
+#[derive(Default)]
+struct Counts {
+    published: AtomicU64,
+    lost: AtomicU64,
+    refused: AtomicU64,
+    ended: AtomicBool,
+}
+
+impl Counts {
+    fn info(&self, rig: &str, entry: &RunEntry) -> RunInfo {
+        RunInfo {
+            rig: rig.to_string(),
+            status: if self.ended.load(Ordering::Relaxed) { "ended" } else { "running" }.into(),
+            published: self.published.load(Ordering::Relaxed),
+            lost: self.lost.load(Ordering::Relaxed),
+            refused: self.refused.load(Ordering::Relaxed),
+            run: entry.clone(),
+        }
+    }
+}
+
+pub fn run(args: &GatewayArgs) -> Result<ExitCode, CliError> {
+    if std::env::var_os(crate::roles::PARENT_PID_ENV).is_some() {
+        crate::roles::die_with_parent(Role::Gateway)?;
+    }
+    let rig = args.rig.clone().unwrap_or_else(default_rig);
+    check_rig(&rig).map_err(CliError::usage)?;
+    let listen = if args.listen.is_empty() { vec![super::DEFAULT_LISTEN.to_string()] } else { args.listen.clone() };
+    let config =
+        super::config(args.zenoh.zenoh_config.as_deref(), &listen, &args.zenoh.connect).map_err(CliError::usage)?;
+    let entry = pick_run(args.run.as_deref())?;
+    crate::live::keep_off_chain_cpu(&entry);
+    let r = serve(&entry, &rig, config, &listen);
+    // The last process of a run whose orchestrator died removes the run's files.
+    crate::roles::clean_up_if_orphaned(&entry.run_id);
+    r?;
+    Ok(ExitCode::SUCCESS)
+}
+
+fn serve(entry: &RunEntry, rig: &str, config: zenoh::Config, listen: &[String]) -> anyhow::Result<()> {
+    let session = super::open(config).with_context(|| format!("listening on {}", listen.join(", ")))?;
+    let node = RoleNode::create(&BusConfig::for_run(&entry.run_id)?, Role::Gateway)?;
+    let id = entry.run_id.as_str();
+    let mut fw = Forwards {
+        plant: Forward::new(&node, &session, rig, id)?,
+        estimate: Forward::new(&node, &session, rig, id)?,
+        verdict: Forward::new(&node, &session, rig, id)?,
+        fault: Forward::new(&node, &session, rig, id)?,
+        esc_command: Forward::new(&node, &session, rig, id)?,
+        esc_telemetry: Forward::new(&node, &session, rig, id)?,
+    };
+    let counts = Arc::new(Counts::default());
+    let zerr = |what: String| move |e: zenoh::Error| anyhow::anyhow!("declaring {what}: {e}");
+
+    let info_key = key(rig, id, "info");
+    let _info = {
+        let (counts, rig, entry, k) = (counts.clone(), rig.to_string(), entry.clone(), info_key.clone());
+        session
+            .declare_queryable(&info_key)
+            .callback(move |q| {
+                let body = serde_json::to_vec(&counts.info(&rig, &entry)).expect("info serialises");
+                let _ = q.reply(&k, body).encoding(zenoh::bytes::Encoding::APPLICATION_JSON).wait();
+            })
+            .wait()
+            .map_err(zerr(info_key.clone()))?
+    };
+
+    // Faults wait seconds for the injector's stamp: one thread takes them in turn, off
+    // Zenoh's own threads. A query hears the cycle or why not; a put is answered in the log.
+    let inject_key = key(rig, id, "inject");
+    let queries = session.declare_queryable(&inject_key).wait().map_err(zerr(inject_key.clone()))?;
+    let puts = session.declare_subscriber(&inject_key).wait().map_err(zerr(inject_key.clone()))?;
+    let pending: Arc<Mutex<()>> = Arc::new(Mutex::new(()));
+    {
+        let (entry, counts, k, lock) = (entry.clone(), counts.clone(), inject_key.clone(), pending.clone());
+        std::thread::Builder::new().name("inject-query".into()).spawn(move || {
+            while let Ok(q) = queries.recv() {
+                let payload = q.payload().map(|p| p.to_bytes().into_owned()).unwrap_or_default();
+                let r = {
+                    let _one = lock.lock();
+                    inject(&entry, &payload)
+                };
+                match r {
+                    Ok((kind, cycle)) => {
+                        println!("gateway: fault from Zenoh: {kind:?} applies at plant cycle {cycle}");
+                        let body = serde_json::json!({ "cycle": cycle, "fault": format!("{kind:?}") }).to_string();
+                        let _ = q.reply(&k, body).encoding(zenoh::bytes::Encoding::APPLICATION_JSON).wait();
+                    }
+                    Err(e) => {
+                        counts.refused.fetch_add(1, Ordering::Relaxed);
+                        let m = format!("refused a fault from Zenoh: {}", crate::cli::error_line(&e));
+                        eprintln!("gateway: {m}");
+                        let _ = q.reply_err(m).wait();
+                    }
+                }
+            }
+        })?;
+    }
+    {
+        let (entry, counts, lock) = (entry.clone(), counts.clone(), pending.clone());
+        std::thread::Builder::new().name("inject-put".into()).spawn(move || {
+            while let Ok(s) = puts.recv() {
+                let r = {
+                    let _one = lock.lock();
+                    inject(&entry, &s.payload().to_bytes())
+                };
+                match r {
+                    Ok((kind, cycle)) => println!("gateway: fault from Zenoh: {kind:?} applies at plant cycle {cycle}"),
+                    Err(e) => {
+                        counts.refused.fetch_add(1, Ordering::Relaxed);
+                        eprintln!("gateway: refused a fault from Zenoh: {}", crate::cli::error_line(&e));
+                    }
+                }
+            }
+        })?;
+    }
+    println!("gateway: run {id} on Zenoh as hil/{rig}/{id}/* (listening on {})", listen.join(", "));
+
+    let mut ended = None::<Instant>;
+    loop {
+        let (n, last) = fw.pump()?;
+        counts.published.fetch_add(n, Ordering::Relaxed);
+        counts.lost.store(fw.lost(), Ordering::Relaxed);
+        if last {
+            counts.ended.store(true, Ordering::Relaxed);
+            ended.get_or_insert_with(Instant::now);
+        }
+        if bus::stop_requested() {
+            break;
+        }
+        let orchestrator_gone = !std::path::Path::new(&format!("/proc/{}", entry.pid)).exists();
+        if orchestrator_gone || ended.is_some_and(|t| t.elapsed() > Duration::from_secs(1)) {
+            break;
+        }
+        if n == 0 {
+            std::thread::sleep(Duration::from_millis(1));
+        }
+    }
+    let c = counts.info(rig, entry);
+    println!(
+        "gateway of run {id} (rig {rig}): {} samples published, {} lost to a slow gateway, {} faults refused",
+        c.published, c.lost, c.refused
+    );
+    let _ = session.close().wait();
+    Ok(())
+}

@@ -1,0 +1,153 @@
+//! Several hosts over Zenoh. `bench gateway` puts a running bench's samples on Zenoh and
+//! takes faults from it; `--connect` makes `bench list` and `bench inject` work from another
+//! host. No protocol of our own: Zenoh carries the samples as they are.
+//!
+//! Keys name the rig and the run, so two rigs on one network never cross:
+//! - `hil/<rig>/<run-id>/{plant,estimate,verdict,fault,esc/command,esc/telemetry}`: one
+//!   sample a put, its fixed layout (little-endian `#[repr(C)]`, no padding), encoding
+//!   `application/octet-stream;<type name>` (e.g. `hil/SafetyVerdict/v1`);
+//! - `hil/<rig>/<run-id>/info`: a queryable answering with the run (JSON, [`RunInfo`]);
+//! - `hil/<rig>/<run-id>/inject`: a queryable (and subscriber) taking a FaultCommand in its
+//!   layout, or a scenario `[[fault]]` table as JSON; a query is answered with the cycle.
+
+pub mod gateway;
+pub mod remote;
+
+use std::path::{Path, PathBuf};
+
+use anyhow::{Context, bail};
+use hil_harness::wire::Topic;
+use serde::{Deserialize, Serialize};
+use zenoh::Wait;
+
+use crate::run::orchestrator::RunEntry;
+
+/// Zenoh's usual port, on loopback: opening the rig to the network is explicit.
+pub const DEFAULT_LISTEN: &str = "tcp/127.0.0.1:7447";
+
+/// Where a Zenoh session listens and connects, and the config file that says the rest (TLS,
+/// users, access control).
+#[derive(Debug, Clone, Default, clap::Args)]
+pub struct ZenohArgs {
+    /// Zenoh endpoint to connect to, e.g. tcp/192.168.1.20:7447 (repeatable).
+    #[arg(long, value_name = "ENDPOINT")]
+    pub connect: Vec<String>,
+    /// A Zenoh JSON5 config file (TLS, users, access control); --connect and --listen add to it.
+    #[arg(long, value_name = "FILE")]
+    pub zenoh_config: Option<PathBuf>,
+}
+
+/// What `…/info` answers: the run as its registry entry says, and the gateway's counts.
+#[derive(Debug, Clone, Serialize, Deserialize)]
+pub struct RunInfo {
+    pub rig: String,
+    /// `running`, or `ended` once the plant's last sample went out.
+    pub status: String,
+    pub published: u64,
+    /// Samples the gateway's tap lost because it fell behind (the chain never waits for it).
+    pub lost: u64,
+    /// Faults from Zenoh that did not parse or failed their checks.
+    pub refused: u64,
+    pub run: RunEntry,
+}
+
+/// The key of `topic` of run `run_id` on rig `rig`.
+pub fn key(rig: &str, run_id: &str, topic: &str) -> String {
+    format!("hil/{rig}/{run_id}/{topic}")
+}
+
+/// A sample type the gateway carries: its key's last part and its layout as bytes.
+pub trait Wire: Topic + bytemuck::Pod {
+    const KEY: &'static str;
+}
+
+macro_rules! wire {
+    ($($t:ty => $k:literal),* $(,)?) => {
+        $(impl Wire for $t { const KEY: &'static str = $k; })*
+    };
+}
+wire! {
+    hil_harness::wire::PlantSample => "plant",
+    hil_harness::wire::DisturbanceEstimate => "estimate",
+    hil_harness::wire::SafetyVerdict => "verdict",
+    hil_harness::wire::FaultCommand => "fault",
+    hil_harness::wire::EscCommand => "esc/command",
+    hil_harness::wire::EscTelemetry => "esc/telemetry",
+}
+
+/// The encoding a sample of `T` travels with.
+pub fn encoding<T: Wire>() -> zenoh::bytes::Encoding {
+    zenoh::bytes::Encoding::APPLICATION_OCTET_STREAM.with_schema(T::TYPE_NAME)
+}
+
+/// A sample of `T` from its bytes: the size must be the layout's.
+pub fn decode<T: Wire>(bytes: &[u8]) -> anyhow::Result<T> {
+    bytemuck::try_pod_read_unaligned::<T>(bytes)
+        .map_err(|_| anyhow::anyhow!("{} bytes is not a {} ({} bytes)", bytes.len(), T::TYPE_NAME, size_of::<T>()))
+}
+
+/// A rig name fit for a key: letters, digits, `-`, `_`, `.`; 1 to 64 of them.
+pub fn check_rig(rig: &str) -> anyhow::Result<()> {
+    let ok = !rig.is_empty()
+        && rig.len() <= 64
+        && rig.bytes().all(|b| b.is_ascii_alphanumeric() || matches!(b, b'-' | b'_' | b'.'));
+    if !ok {
+        bail!("--rig `{rig}`: a rig name is 1 to 64 letters, digits, `-`, `_` or `.` (it is a part of every key)");
+    }
+    Ok(())
+}
+
+/// This host's name, the default rig name (`rig` if it is not fit for a key).
+pub fn default_rig() -> String {
+    let name = std::fs::read_to_string("/proc/sys/kernel/hostname").unwrap_or_default().trim().to_string();
+    if check_rig(&name).is_ok() { name } else { "rig".into() }
+}
+
+/// An endpoint as Zenoh reads it (`tcp/HOST:PORT`), checked before any session opens.
+fn check_endpoint(flag: &str, e: &str) -> anyhow::Result<()> {
+    e.parse::<zenoh::config::EndPoint>()
+        .map_err(|err| anyhow::anyhow!("{flag} `{e}`: not a Zenoh endpoint such as {DEFAULT_LISTEN} ({err})"))?;
+    Ok(())
+}
+
+/// A session's config: the file's (if any), else a peer that listens (the gateway) or a
+/// client that connects, multicast scouting off (a session meets only the endpoints it is
+/// given, so tests and rigs stay apart); then the endpoints.
+pub fn config(file: Option<&Path>, listen: &[String], connect: &[String]) -> anyhow::Result<zenoh::Config> {
+    for e in listen {
+        check_endpoint("--listen", e)?;
+    }
+    for e in connect {
+        check_endpoint("--connect", e)?;
+    }
+    let mut c = match file {
+        Some(f) => {
+            if !f.exists() {
+                bail!("--zenoh-config {}: no such file", f.display());
+            }
+            zenoh::Config::from_file(f).map_err(|e| anyhow::anyhow!("--zenoh-config {}: {e}", f.display()))?
+        }
+        None => zenoh::Config::default(),
+    };
+    let set = |c: &mut zenoh::Config, k: &str, v: String| {
+        c.insert_json5(k, &v).map_err(|e| anyhow::anyhow!("zenoh config {k} = {v}: {e}"))
+    };
+    if file.is_none() {
+        // A gateway is a peer others connect to; a remote command is a client of it.
+        let mode = if listen.is_empty() { "\"client\"" } else { "\"peer\"" };
+        set(&mut c, "mode", mode.into())?;
+        set(&mut c, "scouting/multicast/enabled", "false".into())?;
+    }
+    let list = |v: &[String]| serde_json::to_string(v).expect("strings serialise");
+    if !listen.is_empty() {
+        set(&mut c, "listen/endpoints", list(listen))?;
+    }
+    if !connect.is_empty() {
+        set(&mut c, "connect/endpoints", list(connect))?;
+    }
+    Ok(c)
+}
+
+pub fn open(c: zenoh::Config) -> anyhow::Result<zenoh::Session> {
+    zenoh::open(c).wait().map_err(|e| anyhow::anyhow!("opening the Zenoh session: {e}")).context("zenoh")
+}

@@ -1,0 +1,192 @@
+//! `bench run --zenoh`: the gateway puts the run on real Zenoh (loopback, a free port each);
+//! `bench list --connect` and `bench inject --connect` work through it as another host would;
+//! a Python eclipse-zenoh client decodes verdicts from the documented layout alone; the
+//! gateway may die or stall without touching the run.
+
+use std::process::{Command, Output};
+use std::time::{Duration, Instant};
+
+use hil_tests::foxglove::free_port;
+use hil_tests::{TempDir, Watched, bench, edited_scenario, role_pid, run_id, scenario, signal, skip};
+use serde_json::Value;
+
+const LIMIT: Duration = Duration::from_secs(120);
+const REGISTERED: Duration = Duration::from_secs(20);
+/// One real-time run at a time (2 cores).
+static REALTIME: std::sync::Mutex<()> = std::sync::Mutex::new(());
+
+fn text(b: &[u8]) -> String {
+    String::from_utf8_lossy(b).into_owned()
+}
+
+fn out_of(mut c: Command) -> Output {
+    c.output().expect("bench runs")
+}
+
+/// `bench list --connect EP` until it names `id` (the gateway needs a moment after the run).
+fn listed(ep: &str, id: &str, within: Duration) -> String {
+    let t = Instant::now();
+    loop {
+        let out = out_of(bench(["list", "--connect", ep]));
+        let s = text(&out.stdout);
+        if s.contains(id) || t.elapsed() > within {
+            assert!(out.status.success(), "{}", text(&out.stderr));
+            return s;
+        }
+        std::thread::sleep(Duration::from_millis(200));
+    }
+}
+
+#[test]
+fn a_remote_host_lists_the_run_and_its_inject_changes_the_outcome() {
+    let _one = REALTIME.lock().unwrap_or_else(|e| e.into_inner());
+    let tmp = TempDir::new("zen");
+    let id = run_id("zen");
+    // hexa-rotor2-fail with its failure made a no-op: only the remote fault can fail rotor 2.
+    let f = edited_scenario(
+        tmp.path(),
+        "hexa-rotor2-fail.toml",
+        "healthy.toml",
+        &[("efficiency = 0.0", "efficiency = 1.0")],
+    );
+    let ep = format!("tcp/127.0.0.1:{}", free_port());
+    let dir = tmp.path().join("run");
+    let (f, d) = (f.to_str().expect("utf8"), dir.to_str().expect("utf8"));
+    let args = [
+        "run",
+        f,
+        "--realtime",
+        "--duration-s",
+        "8",
+        "--json",
+        "--run-id",
+        &id,
+        "--out",
+        d,
+        "--zenoh",
+        &ep,
+        "--rig",
+        "lab-a",
+    ];
+    let child = Watched::spawn(bench(args), LIMIT).run(&id);
+    let list = listed(&ep, &id, Duration::from_secs(20));
+    assert!(list.contains(&format!("{id}  rig lab-a  scenario healthy  running")), "{list}");
+    // Another rig's name finds nothing.
+    let other = out_of(bench(["list", "--connect", &ep, "--rig", "lab-b"]));
+    assert!(text(&other.stdout).contains("no gateway answered"), "{}", text(&other.stdout));
+
+    // Refused by the gateway's checks, named, and the run goes on.
+    let bad = out_of(bench(["inject", "--connect", &ep, "--run", &id, "rotor", "9", "--efficiency", "0"]));
+    assert_eq!(bad.status.code(), Some(2), "{}", text(&bad.stderr));
+    assert!(text(&bad.stderr).contains("rotor 9 outside 1..=6"), "{}", text(&bad.stderr));
+
+    let good =
+        out_of(bench(["inject", "--connect", &ep, "--run", &id, "--rig", "lab-a", "rotor", "2", "--efficiency", "0"]));
+    assert!(good.status.success(), "{}", text(&good.stderr));
+    let said = text(&good.stdout);
+    let cycle: u64 = said
+        .split("applies at plant cycle ")
+        .nth(1)
+        .and_then(|n| n.trim().parse().ok())
+        .unwrap_or_else(|| panic!("no cycle in `{said}`"));
+
+    let out = child.wait();
+    assert!(matches!(out.status.code(), Some(0 | 1)), "{}", text(&out.stderr));
+    let v: Value = serde_json::from_slice(&out.stdout).expect("--json stays JSON with the gateway's output on stderr");
+    assert_eq!(v["ended"], "completed", "{v}");
+    assert_eq!(v["mode_switches"][0]["to"], "M2", "the remote fault changed the outcome: {v}");
+    let applied = v["plant_timing"]["faults_applied"].as_array().expect("faults");
+    assert!(applied.iter().any(|a| a[0] == cycle && a[1].as_str().is_some_and(|k| k.contains("rotor: 2"))), "{v}");
+    let err = text(&out.stderr);
+    assert!(err.contains("faults refused") && err.contains("1 faults refused"), "{err}");
+}
+
+/// The wire format without our code: Python's eclipse-zenoh subscribes to `hil/**` and
+/// unpacks verdicts with `struct` from the layout the README documents.
+#[test]
+fn a_python_client_decodes_verdicts_from_the_documented_layout() {
+    let probe = Command::new("python3").args(["-c", "import zenoh"]).output();
+    if !probe.as_ref().is_ok_and(|o| o.status.success()) {
+        skip("python3 with eclipse-zenoh is missing (`pip install eclipse-zenoh`; .ci/run installs it)");
+        return;
+    }
+    let _one = REALTIME.lock().unwrap_or_else(|e| e.into_inner());
+    let tmp = TempDir::new("zpy");
+    let id = run_id("zpy");
+    let f = scenario("hexa-rotor2-fail.toml");
+    let ep = format!("tcp/127.0.0.1:{}", free_port());
+    let (f, d) = (f.to_str().expect("utf8"), tmp.path().to_str().expect("utf8"));
+    let args =
+        ["run", f, "--realtime", "--duration-s", "4", "--run-id", &id, "--out", d, "--zenoh", &ep, "--rig", "py"];
+    let child = Watched::spawn(bench(args), LIMIT).run(&id);
+    let _ = listed(&ep, &id, Duration::from_secs(20));
+    let script = hil_tests::repo().join("tests/python/verdicts.py");
+    let py = Command::new("python3").arg(&script).args([&ep, "300"]).output().expect("python3 runs");
+    assert!(py.status.success(), "{}{}", text(&py.stdout), text(&py.stderr));
+    let lines: Vec<Value> = text(&py.stdout).lines().map(|l| serde_json::from_str(l).expect("json line")).collect();
+    assert_eq!(lines.len(), 300, "{lines:?}");
+    for w in lines.windows(2) {
+        assert!(w[1]["cycle"].as_u64() > w[0]["cycle"].as_u64(), "{w:?}");
+    }
+    for l in &lines {
+        assert_eq!(l["key"], format!("hil/py/{id}/verdict"), "{l}");
+        assert_eq!(l["encoding"], "application/octet-stream;hil/SafetyVerdict/v1", "{l}");
+        assert_eq!(l["mode"], 1, "M1 before the failure at 5 s: {l}");
+        let sigma = l["sigma1"].as_f64().expect("sigma");
+        assert!(sigma > 0.0 && sigma <= 1.0, "{l}");
+    }
+    let out = child.wait();
+    // 4 s of the scenario: its failure at 5 s never comes, so its expectations fail (exit 1).
+    assert!(matches!(out.status.code(), Some(0 | 1)), "{}", text(&out.stderr));
+}
+
+/// The gateway may be killed, stopped or terminated mid-run: the run completes and names
+/// what happened; no process or file of the run is left (the wait checks that).
+#[test]
+fn the_gateway_dying_or_stalling_leaves_the_run_flying() {
+    let _one = REALTIME.lock().unwrap_or_else(|e| e.into_inner());
+    for (sig, said) in
+        [("-9", "exited (killed by signal 9)"), ("-STOP", "is stopped (SIGSTOP)"), ("-TERM", "exited (exit status 0)")]
+    {
+        let tmp = TempDir::new("zsig");
+        let id = run_id("zsig");
+        let f = scenario("hexa-rotor2-fail.toml");
+        let ep = format!("tcp/127.0.0.1:{}", free_port());
+        let (f, d) = (f.to_str().expect("utf8"), tmp.path().to_str().expect("utf8"));
+        let args = ["run", f, "--realtime", "--duration-s", "6", "--json", "--run-id", &id, "--out", d, "--zenoh", &ep];
+        let child = Watched::spawn(bench(args), LIMIT).run(&id);
+        let pid = role_pid(&id, "gateway", REGISTERED);
+        let _ = listed(&ep, &id, Duration::from_secs(20));
+        signal(sig, pid);
+        let out = child.wait();
+        let err = text(&out.stderr);
+        assert!(out.status.success(), "{sig}: {err}");
+        assert!(err.contains(&format!("gateway (pid {pid}) {said}; the run goes on without it")), "{sig}: {err}");
+        let v: Value = serde_json::from_slice(&out.stdout).expect("json");
+        assert_eq!(v["ended"], "completed", "{sig}: {v}");
+        // Nobody answers for the run any more.
+        let after = out_of(bench(["list", "--connect", &ep]));
+        assert!(!text(&after.stdout).contains(&id), "{sig}: {}", text(&after.stdout));
+    }
+}
+
+#[test]
+fn bad_zenoh_arguments_exit_2_naming_them() {
+    let f = scenario("hexa-rotor2-fail.toml");
+    let f = f.to_str().expect("utf8");
+    for (args, says) in [
+        (vec!["run", f, "--zenoh", "7447"], "--listen `7447`: not a Zenoh endpoint"),
+        (vec!["run", f, "--zenoh", "tcp/127.0.0.1:7447", "--rig", "a/b"], "--rig `a/b`"),
+        (
+            vec!["run", f, "--zenoh", "tcp/127.0.0.1:7447", "--zenoh-config", "/nonexistent.json5"],
+            "--zenoh-config /nonexistent.json5: no such file",
+        ),
+        (vec!["list", "--connect", "nowhere"], "--connect `nowhere`: not a Zenoh endpoint"),
+        (vec!["inject", "--rig", "x", "rotor", "1", "--efficiency", "0"], "--rig names a rig behind --connect"),
+    ] {
+        let out = out_of(bench(&args));
+        assert_eq!(out.status.code(), Some(2), "{args:?}: {}", text(&out.stderr));
+        let err = text(&out.stderr);
+        assert!(err.contains(says), "{args:?}: {err}");
+    }
+}
