@@ -170,6 +170,88 @@ fn the_gateway_dying_or_stalling_leaves_the_run_flying() {
     }
 }
 
+/// `bench record --connect`, started before the run as a lab server's would be, writes the
+/// same recording as the rig's own, message by message (real time: the gateway keeps up).
+/// Killed mid-run it leaves the rig unaffected; started again it picks up the next run.
+#[test]
+fn a_remote_recorder_writes_the_rigs_recording_and_may_die_and_come_back() {
+    let _one = REALTIME.lock().unwrap_or_else(|e| e.into_inner());
+    let tmp = TempDir::new("zrec");
+    let ep = format!("tcp/127.0.0.1:{}", free_port());
+    let remote = tmp.path().join("remote");
+    let record = |runs: &str| {
+        let mut c = bench(["record", "--connect", &ep, "--runs", runs, "--out", remote.to_str().expect("utf8")]);
+        c.stdout(std::process::Stdio::piped()).stderr(std::process::Stdio::piped());
+        c.spawn().expect("bench record starts")
+    };
+    let f = scenario("hexa-rotor2-fail.toml");
+    let fly = |id: &str, secs: &str| {
+        let d = tmp.path().join(id);
+        let args = ["run", f.to_str().expect("utf8"), "--realtime", "--duration-s", secs, "--run-id", id];
+        let mut c = bench(args);
+        c.args(["--out", d.to_str().expect("utf8"), "--zenoh", &ep, "--rig", "lab"]);
+        Watched::spawn(c, LIMIT).run(id)
+    };
+
+    // 1. Recorded whole: every channel equal to the rig's, message by message.
+    let rec = record("1");
+    std::thread::sleep(Duration::from_millis(500));
+    let a = run_id("zra");
+    let out = fly(&a, "6").wait();
+    assert!(out.status.success(), "{}", text(&out.stderr));
+    let rec = rec.wait_with_output().expect("bench record ends after one run");
+    let said = text(&rec.stdout);
+    assert!(rec.status.success(), "{said}{}", text(&rec.stderr));
+    assert!(
+        said.contains(&format!("recorded run {a} (rig lab)"))
+            && said.contains("from cycle 0, 0 cycles lost, completed"),
+        "{said}"
+    );
+    let local = hil_tests::streams(&tmp.path().join(&a).join("run.mcap"));
+    let theirs = hil_tests::streams(&remote.join("lab").join(&a).join("run.mcap"));
+    assert_eq!(local.keys().collect::<Vec<_>>(), theirs.keys().collect::<Vec<_>>());
+    for (topic, msgs) in &local {
+        assert_eq!(msgs.len(), theirs[topic].len(), "{topic}");
+        assert!(msgs == &theirs[topic], "{topic}: the remote recording differs");
+    }
+    let s: Value =
+        serde_json::from_slice(&std::fs::read(remote.join("lab").join(&a).join("summary.json")).expect("summary"))
+            .expect("json");
+    let l: Value = serde_json::from_slice(&std::fs::read(tmp.path().join(&a).join("summary.json")).expect("summary"))
+        .expect("json");
+    assert_eq!(
+        (s["cycles"].clone(), s["mode_switches"].clone()),
+        (l["cycles"].clone(), l["mode_switches"].clone()),
+        "{s}"
+    );
+    assert_eq!(s["expectations"], l["expectations"], "{s}");
+
+    // 2. Killed mid-run: the rig flies on and completes.
+    let mut rec = record("5");
+    std::thread::sleep(Duration::from_millis(500));
+    let b = run_id("zrb");
+    let run = fly(&b, "7");
+    std::thread::sleep(Duration::from_secs(3));
+    signal("-9", rec.id());
+    let _ = rec.wait();
+    let out = run.wait();
+    assert!(out.status.success(), "{}", text(&out.stderr));
+
+    // 3. Started again: it picks up the next run.
+    let rec = record("1");
+    std::thread::sleep(Duration::from_millis(500));
+    let c = run_id("zrc");
+    let out = fly(&c, "3").wait();
+    assert!(matches!(out.status.code(), Some(0 | 1)), "{}", text(&out.stderr));
+    let rec = rec.wait_with_output().expect("bench record ends");
+    let said = text(&rec.stdout);
+    assert!(said.contains(&format!("recorded run {c} (rig lab)")), "{said}{}", text(&rec.stderr));
+    assert!(
+        remote.join("lab").join(&c).join("run.mcap").exists()
+            && remote.join("lab").join(&c).join("summary.json").exists()
+    );
+}
+
 #[test]
 fn bad_zenoh_arguments_exit_2_naming_them() {
     let f = scenario("hexa-rotor2-fail.toml");
@@ -183,6 +265,8 @@ fn bad_zenoh_arguments_exit_2_naming_them() {
         ),
         (vec!["list", "--connect", "nowhere"], "--connect `nowhere`: not a Zenoh endpoint"),
         (vec!["inject", "--rig", "x", "rotor", "1", "--efficiency", "0"], "--rig names a rig behind --connect"),
+        (vec!["record"], "bench record needs --connect ENDPOINT"),
+        (vec!["record", "--connect", "tcp/127.0.0.1:7447", "--rig", "*"], "--rig `*`"),
     ] {
         let out = out_of(bench(&args));
         assert_eq!(out.status.code(), Some(2), "{args:?}: {}", text(&out.stderr));

@@ -75,6 +75,9 @@ pub enum Command {
     /// Put a running bench on Zenoh for other hosts (`hil/<rig>/<run-id>/...`) and take
     /// faults from them; `bench run --zenoh` starts it with the run.
     Gateway(crate::net::gateway::GatewayArgs),
+    /// Record every run the gateways behind --connect put on Zenoh, each in its own run
+    /// folder (run.mcap, summary.json), until stopped.
+    Record(crate::net::record::RecordArgs),
     /// The machine's real-time floor: a paced raw iceoryx2 chain (the three hops, sizes, CPU
     /// and timer of `bench run --realtime`, no bench code) and a timer probe counting the
     /// VM's stalls.
@@ -191,6 +194,7 @@ fn dispatch(cli: Cli) -> Result<ExitCode, CliError> {
         Command::LoadCellSim(args) => Ok(crate::can::loadcell_sim::load_cell_sim(&args)?),
         Command::Foxglove(args) => crate::live::foxglove::run(&args),
         Command::Gateway(args) => crate::net::gateway::run(&args),
+        Command::Record(args) => crate::net::record::run(&args),
         Command::Floor(args) => crate::run::floor::floor(&args),
         Command::FloorHop(args) => Ok(crate::run::floor::hop(&args)?),
     }

@@ -23,6 +23,9 @@ use crate::cli::CliError;
 use crate::cli::inject::{pick_run, send_at, validate, validate_at};
 use crate::run::orchestrator::RunEntry;
 
+/// How long the gateway holds the run's first samples for a first subscriber.
+const FIRST_SUBSCRIBER: Duration = Duration::from_secs(1);
+
 #[derive(Debug, Args)]
 pub struct GatewayArgs {
     /// Run id (see `bench list`); may be left out when exactly one bench is running.
@@ -119,23 +122,49 @@ fn inject(entry: &RunEntry, payload: &[u8]) -> anyhow::Result<(FaultKind, u64)> 
 }
 
 /// The gateway's shared counts, for `…/info` and the last line.
-#[derive(Default)]
 struct Counts {
     published: AtomicU64,
     lost: AtomicU64,
     refused: AtomicU64,
     ended: AtomicBool,
+    /// `…/info` as of the start; the counts are filled in on each answer.
+    base: RunInfo,
 }
 
 impl Counts {
-    fn info(&self, rig: &str, entry: &RunEntry) -> RunInfo {
-        RunInfo {
+    fn new(rig: &str, entry: &RunEntry) -> anyhow::Result<Self> {
+        let read = |p: &std::path::Path| std::fs::read_to_string(p).with_context(|| format!("reading {}", p.display()));
+        let s = hil_harness::Scenario::load(&entry.scenario_path)
+            .with_context(|| format!("run {}: its scenario {}", entry.run_id, entry.scenario_path.display()))?;
+        let name = |p: &std::path::Path| p.file_name().map_or_else(String::new, |n| n.to_string_lossy().into_owned());
+        let base = RunInfo {
             rig: rig.to_string(),
+            status: String::new(),
+            published: 0,
+            lost: 0,
+            refused: 0,
+            run: entry.clone(),
+            scenario_file: name(&s.path),
+            scenario_toml: read(&s.path)?,
+            airframe_file: name(&s.airframe_path),
+            airframe_toml: read(&s.airframe_path)?,
+        };
+        Ok(Counts {
+            published: AtomicU64::new(0),
+            lost: AtomicU64::new(0),
+            refused: AtomicU64::new(0),
+            ended: AtomicBool::new(false),
+            base,
+        })
+    }
+
+    fn info(&self) -> RunInfo {
+        RunInfo {
             status: if self.ended.load(Ordering::Relaxed) { "ended" } else { "running" }.into(),
             published: self.published.load(Ordering::Relaxed),
             lost: self.lost.load(Ordering::Relaxed),
             refused: self.refused.load(Ordering::Relaxed),
-            run: entry.clone(),
+            ..self.base.clone()
         }
     }
 }
@@ -170,16 +199,16 @@ fn serve(entry: &RunEntry, rig: &str, config: zenoh::Config, listen: &[String]) 
         esc_command: Forward::new(&node, &session, rig, id)?,
         esc_telemetry: Forward::new(&node, &session, rig, id)?,
     };
-    let counts = Arc::new(Counts::default());
+    let counts = Arc::new(Counts::new(rig, entry)?);
     let zerr = |what: String| move |e: zenoh::Error| anyhow::anyhow!("declaring {what}: {e}");
 
     let info_key = key(rig, id, "info");
     let _info = {
-        let (counts, rig, entry, k) = (counts.clone(), rig.to_string(), entry.clone(), info_key.clone());
+        let (counts, k) = (counts.clone(), info_key.clone());
         session
             .declare_queryable(&info_key)
             .callback(move |q| {
-                let body = serde_json::to_vec(&counts.info(&rig, &entry)).expect("info serialises");
+                let body = serde_json::to_vec(&counts.info()).expect("info serialises");
                 let _ = q.reply(&k, body).encoding(zenoh::bytes::Encoding::APPLICATION_JSON).wait();
             })
             .wait()
@@ -236,6 +265,15 @@ fn serve(entry: &RunEntry, rig: &str, config: zenoh::Config, listen: &[String]) 
         })?;
     }
     println!("gateway: run {id} on Zenoh as hil/{rig}/{id}/* (listening on {})", listen.join(", "));
+    // A recorder or console that reconnects as the run begins hears it from cycle 0: the
+    // tap holds the first samples (up to its queue) while a subscriber's interest arrives.
+    let t = Instant::now();
+    while t.elapsed() < FIRST_SUBSCRIBER && !fw.plant.out.matching_status().wait().is_ok_and(|m| m.matching()) {
+        if bus::stop_requested() {
+            break;
+        }
+        std::thread::sleep(Duration::from_millis(10));
+    }
 
     let mut ended = None::<Instant>;
     loop {
@@ -257,7 +295,7 @@ fn serve(entry: &RunEntry, rig: &str, config: zenoh::Config, listen: &[String]) 
             std::thread::sleep(Duration::from_millis(1));
         }
     }
-    let c = counts.info(rig, entry);
+    let c = counts.info();
     println!(
         "gateway of run {id} (rig {rig}): {} samples published, {} lost to a slow gateway, {} faults refused",
         c.published, c.lost, c.refused

@@ -11,6 +11,7 @@
 //!   layout, or a scenario `[[fault]]` table as JSON; a query is answered with the cycle.
 
 pub mod gateway;
+pub mod record;
 pub mod remote;
 
 use std::path::{Path, PathBuf};
@@ -49,6 +50,35 @@ pub struct RunInfo {
     /// Faults from Zenoh that did not parse or failed their checks.
     pub refused: u64,
     pub run: RunEntry,
+    /// The scenario and airframe files as the run read them: another host needs no copy.
+    pub scenario_file: String,
+    pub scenario_toml: String,
+    pub airframe_file: String,
+    pub airframe_toml: String,
+}
+
+impl RunInfo {
+    /// The run's scenario, its files written under `dir` (`<dir>/<file name>`), with the
+    /// run's rate and length (a command line's overrides).
+    pub fn scenario(&self, dir: &Path) -> anyhow::Result<hil_harness::Scenario> {
+        let file = |name: &str| {
+            let name = Path::new(name).file_name().map(|n| n.to_owned()).context("a file name")?;
+            Ok::<_, anyhow::Error>(dir.join(name))
+        };
+        let (sp, ap) = (file(&self.scenario_file)?, file(&self.airframe_file)?);
+        std::fs::create_dir_all(dir).with_context(|| format!("creating {}", dir.display()))?;
+        std::fs::write(&sp, &self.scenario_toml).with_context(|| format!("writing {}", sp.display()))?;
+        std::fs::write(&ap, &self.airframe_toml).with_context(|| format!("writing {}", ap.display()))?;
+        let mut s = hil_harness::Scenario::from_toml_with_airframe(&sp, &self.scenario_toml, &ap, &self.airframe_toml)
+            .with_context(|| format!("run {}: its scenario", self.run.run_id))?;
+        if self.run.rate_hz > 0 {
+            s.rate_hz = self.run.rate_hz;
+        }
+        if self.run.cycles > 0 {
+            s.duration_s = self.run.cycles as f64 / f64::from(s.rate_hz);
+        }
+        Ok(s)
+    }
 }
 
 /// The key of `topic` of run `run_id` on rig `rig`.
@@ -114,6 +144,21 @@ fn check_endpoint(flag: &str, e: &str) -> anyhow::Result<()> {
 /// client that connects, multicast scouting off (a session meets only the endpoints it is
 /// given, so tests and rigs stay apart); then the endpoints.
 pub fn config(file: Option<&Path>, listen: &[String], connect: &[String]) -> anyhow::Result<zenoh::Config> {
+    config_as(file, listen, connect, false)
+}
+
+/// [`config`] for a session that outlives its peers (`bench record`): a peer that keeps
+/// trying its endpoints, so it starts before a rig's gateway and follows it from run to run.
+pub fn persistent_config(file: Option<&Path>, connect: &[String]) -> anyhow::Result<zenoh::Config> {
+    config_as(file, &[], connect, true)
+}
+
+fn config_as(
+    file: Option<&Path>,
+    listen: &[String],
+    connect: &[String],
+    persistent: bool,
+) -> anyhow::Result<zenoh::Config> {
     for e in listen {
         check_endpoint("--listen", e)?;
     }
@@ -134,9 +179,20 @@ pub fn config(file: Option<&Path>, listen: &[String], connect: &[String]) -> any
     };
     if file.is_none() {
         // A gateway is a peer others connect to; a remote command is a client of it.
-        let mode = if listen.is_empty() { "\"client\"" } else { "\"peer\"" };
+        let mode = if listen.is_empty() && !persistent { "\"client\"" } else { "\"peer\"" };
         set(&mut c, "mode", mode.into())?;
         set(&mut c, "scouting/multicast/enabled", "false".into())?;
+        if persistent {
+            // No port of its own; open returns at once and the links come when they can.
+            set(&mut c, "listen/endpoints", "[]".into())?;
+            set(&mut c, "connect/timeout_ms", "-1".into())?;
+            set(&mut c, "connect/exit_on_failure", "false".into())?;
+            set(
+                &mut c,
+                "connect/retry",
+                "{period_init_ms: 100, period_max_ms: 500, period_increase_factor: 2}".into(),
+            )?;
+        }
     }
     let list = |v: &[String]| serde_json::to_string(v).expect("strings serialise");
     if !listen.is_empty() {

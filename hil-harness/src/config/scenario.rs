@@ -564,10 +564,33 @@ impl Scenario {
 
     /// Parse a scenario; its `airframe` path is relative to the scenario file.
     pub fn from_toml(path: &Path, text: &str) -> Result<Self, ScenarioError> {
+        Self::parse(path, text, |raw| {
+            let p = path.parent().unwrap_or(Path::new(".")).join(raw);
+            let a = Airframe::load(&p)?;
+            Ok((p, a))
+        })
+    }
+
+    /// Parse a scenario whose airframe is given, not read from its `airframe` path (another
+    /// host's run: both texts came over the network and are kept at these paths).
+    pub fn from_toml_with_airframe(
+        path: &Path,
+        text: &str,
+        airframe_path: &Path,
+        airframe_text: &str,
+    ) -> Result<Self, ScenarioError> {
+        Self::parse(path, text, |_| {
+            Ok((airframe_path.to_path_buf(), Airframe::from_toml(airframe_path, airframe_text)?))
+        })
+    }
+
+    fn parse(
+        path: &Path,
+        text: &str,
+        airframe: impl FnOnce(&Path) -> Result<(PathBuf, Airframe), AirframeError>,
+    ) -> Result<Self, ScenarioError> {
         let raw: ScenarioToml = from_toml_str(path, text)?;
-        let base = path.parent().unwrap_or(Path::new("."));
-        let airframe_path = base.join(&raw.airframe);
-        let airframe = Airframe::load(&airframe_path).map_err(|e| ScenarioError::Airframe {
+        let (airframe_path, airframe) = airframe(&raw.airframe).map_err(|e| ScenarioError::Airframe {
             path: path.to_path_buf(),
             airframe: raw.airframe.clone(),
             source: Box::new(e),
