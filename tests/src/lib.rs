@@ -11,6 +11,7 @@ use std::time::{Duration, Instant};
 pub use hil_harness::testkit::*;
 
 pub mod foxglove;
+pub mod tmux;
 
 /// The `bench` binary cargo built next to this test (`cargo test --workspace` builds it).
 pub fn bench_exe() -> PathBuf {

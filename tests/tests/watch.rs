@@ -4,10 +4,10 @@
 //! bench, and a console killed or stopped never takes the run with it.
 
 use std::path::{Path, PathBuf};
-use std::process::Command;
-use std::time::{Duration, Instant};
+use std::time::Duration;
 
-use hil_tests::{TempDir, Watched, bench, bench_exe, run_files, run_id, skip, wait_until};
+use hil_tests::tmux::{Tmux, shell};
+use hil_tests::{TempDir, Watched, bench, run_files, run_id, wait_until};
 use serde_json::Value;
 
 const LIMIT: Duration = Duration::from_secs(120);
@@ -16,86 +16,6 @@ const LIMIT: Duration = Duration::from_secs(120);
 const HANG: &str = "1000";
 /// One real-time run at a time: two at once on this 2-core machine would stall each other.
 static REALTIME: std::sync::Mutex<()> = std::sync::Mutex::new(());
-
-/// A tmux server of its own (`-L`), one session of `cmd` in a 160×50 window; killed on drop.
-struct Tmux {
-    socket: String,
-    /// The server's socket file, which kill-server leaves behind.
-    path: Option<PathBuf>,
-}
-
-impl Tmux {
-    /// `None` (after a [`skip`]) when tmux is not installed.
-    fn start(tag: &str, cmd: &str) -> Option<Self> {
-        if Command::new("tmux").arg("-V").output().map_or(true, |o| !o.status.success()) {
-            skip("tmux is not installed (apt-get install tmux; .ci/run does)");
-            return None;
-        }
-        let mut t = Tmux { socket: format!("hilwatch-{tag}-{}", std::process::id()), path: None };
-        let ok = t.tmux(&["-f", "/dev/null", "new-session", "-d", "-x", "160", "-y", "50", cmd]);
-        assert!(ok.status.success(), "tmux new-session: {}", String::from_utf8_lossy(&ok.stderr));
-        let path = t.tmux(&["display-message", "-p", "#{socket_path}"]).stdout;
-        t.path = Some(PathBuf::from(String::from_utf8_lossy(&path).trim()));
-        Some(t)
-    }
-
-    fn tmux(&self, args: &[&str]) -> std::process::Output {
-        Command::new("tmux").arg("-L").arg(&self.socket).args(args).output().expect("tmux")
-    }
-
-    fn screen(&self) -> String {
-        String::from_utf8_lossy(&self.tmux(&["capture-pane", "-p"]).stdout).into_owned()
-    }
-
-    /// Types `keys` (tmux key names: "q", "Enter", "Left").
-    fn keys(&self, keys: &[&str]) {
-        for k in keys {
-            let out = self.tmux(&["send-keys", k]);
-            assert!(out.status.success(), "send-keys {k}");
-            // One key per frame or so, as a person types.
-            std::thread::sleep(Duration::from_millis(60));
-        }
-    }
-
-    /// The screen once `want` holds, or a panic with the last screen after `within`.
-    fn wait_for(&self, what: &str, within: Duration, want: impl Fn(&str) -> bool) -> String {
-        let t = Instant::now();
-        loop {
-            let s = self.screen();
-            if want(&s) {
-                return s;
-            }
-            assert!(t.elapsed() < within, "no {what} on screen within {within:?}:\n{s}");
-            std::thread::sleep(Duration::from_millis(100));
-        }
-    }
-}
-
-impl Drop for Tmux {
-    fn drop(&mut self) {
-        let _ = self.tmux(&["kill-server"]);
-        if let Some(p) = self.path.take().filter(|p| p.file_name().is_some()) {
-            let _ = std::fs::remove_file(p);
-        }
-    }
-}
-
-fn sh_quote(p: &Path) -> String {
-    format!("'{}'", p.to_str().expect("utf8").replace('\'', r"'\''"))
-}
-
-/// A shell line that runs `bench ARGS`, its stderr to `dir/err.txt` and its exit code to
-/// `dir/rc`, then keeps the pane open for `capture-pane`.
-fn shell<S: AsRef<str>>(dir: &Path, args: &[S]) -> String {
-    let args: Vec<String> = args.iter().map(|a| sh_quote(Path::new(a.as_ref()))).collect();
-    format!(
-        "{} {} 2>{}; echo $? >{}; sleep 600",
-        sh_quote(&bench_exe()),
-        args.join(" "),
-        sh_quote(&dir.join("err.txt")),
-        sh_quote(&dir.join("rc"))
-    )
-}
 
 /// `bench run SCENARIO --realtime [--watch] ...` into `run_dir`.
 fn realtime_run(scenario: &str, id: &str, run_dir: &Path, watch: bool) -> Vec<String> {

@@ -58,17 +58,28 @@ pub struct RunInfo {
 }
 
 impl RunInfo {
-    /// The run's scenario, its files written under `dir` (`<dir>/<file name>`), with the
-    /// run's rate and length (a command line's overrides).
-    pub fn scenario(&self, dir: &Path) -> anyhow::Result<hil_harness::Scenario> {
+    /// Where the scenario and airframe files go under `dir` (`<dir>/<file name>`).
+    fn input_paths(&self, dir: &Path) -> anyhow::Result<(PathBuf, PathBuf)> {
         let file = |name: &str| {
             let name = Path::new(name).file_name().map(|n| n.to_owned()).context("a file name")?;
             Ok::<_, anyhow::Error>(dir.join(name))
         };
-        let (sp, ap) = (file(&self.scenario_file)?, file(&self.airframe_file)?);
+        Ok((file(&self.scenario_file)?, file(&self.airframe_file)?))
+    }
+
+    /// Keeps the scenario and airframe files under `dir`; returns the run's scenario there.
+    pub fn write_inputs(&self, dir: &Path) -> anyhow::Result<hil_harness::Scenario> {
+        let (sp, ap) = self.input_paths(dir)?;
         std::fs::create_dir_all(dir).with_context(|| format!("creating {}", dir.display()))?;
         std::fs::write(&sp, &self.scenario_toml).with_context(|| format!("writing {}", sp.display()))?;
         std::fs::write(&ap, &self.airframe_toml).with_context(|| format!("writing {}", ap.display()))?;
+        self.scenario(dir)
+    }
+
+    /// The run's scenario from the texts, as if its files were under `dir`, with the run's
+    /// rate and length (a command line's overrides).
+    pub fn scenario(&self, dir: &Path) -> anyhow::Result<hil_harness::Scenario> {
+        let (sp, ap) = self.input_paths(dir)?;
         let mut s = hil_harness::Scenario::from_toml_with_airframe(&sp, &self.scenario_toml, &ap, &self.airframe_toml)
             .with_context(|| format!("run {}: its scenario", self.run.run_id))?;
         if self.run.rate_hz > 0 {

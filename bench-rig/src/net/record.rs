@@ -82,7 +82,7 @@ struct Active {
 impl Active {
     fn start(info: RunInfo, out: &std::path::Path) -> anyhow::Result<Self> {
         let dir = out.join(&info.rig).join(&info.run.run_id);
-        let scenario = info.scenario(&dir.join("inputs"))?;
+        let scenario = info.write_inputs(&dir.join("inputs"))?;
         let clock = match info.run.clock {
             Some(crate::roles::Clock::Lockstep) => "lockstep",
             _ => "realtime",

@@ -83,7 +83,41 @@ fn pick(z: &ZenohArgs, rig: Option<&str>, run: Option<&str>) -> Result<RunInfo, 
     }
 }
 
+/// Why a remote fault did not apply.
+enum Refusal {
+    /// The gateway's checks said no (bad input).
+    Refused(String),
+    /// Nobody answered, or Zenoh failed.
+    NoAnswer(String),
+}
+
 /// Sends `kind` to the run's gateway and waits for the cycle it applies at.
+fn send(s: &zenoh::Session, target: &RunInfo, kind: &FaultKind, at_s: Option<f64>) -> Result<u64, Refusal> {
+    let mut cmd = FaultCommand::from_kind(0, kind);
+    cmd.header.t_sim_ns = at_s.map_or(0, |t| (t * 1e9).round() as u64);
+    let k = key(&target.rig, &target.run.run_id, "inject");
+    let replies = s
+        .get(&k)
+        .payload(bytemuck::bytes_of(&cmd).to_vec())
+        .encoding(super::encoding::<FaultCommand>())
+        .timeout(Duration::from_secs(6))
+        .wait()
+        .map_err(|e| Refusal::NoAnswer(format!("querying {k}: {e}")))?;
+    match replies.recv().ok().as_ref().map(|r| r.result()) {
+        Some(Ok(sample)) => {
+            let v: serde_json::Value = serde_json::from_slice(&sample.payload().to_bytes()).unwrap_or_default();
+            v["cycle"].as_u64().ok_or_else(|| Refusal::NoAnswer(format!("{k}: an answer without a cycle: {v}")))
+        }
+        Some(Err(e)) => Err(Refusal::Refused(
+            e.payload().try_to_string().map(|s| s.into_owned()).unwrap_or_else(|_| "refused".into()),
+        )),
+        None => Err(Refusal::NoAnswer(format!(
+            "no answer on {k} within 6 s (the run may have ended, or an access-control rule refuses this \
+             client's inject)"
+        ))),
+    }
+}
+
 pub fn inject(
     z: &ZenohArgs,
     rig: Option<&str>,
@@ -92,35 +126,125 @@ pub fn inject(
     at_s: Option<f64>,
 ) -> Result<ExitCode, CliError> {
     let target = pick(z, rig, run)?;
-    let mut cmd = FaultCommand::from_kind(0, kind);
-    cmd.header.t_sim_ns = at_s.map_or(0, |t| (t * 1e9).round() as u64);
     let s = session(z)?;
-    let k = key(&target.rig, &target.run.run_id, "inject");
-    let replies = s
-        .get(&k)
-        .payload(bytemuck::bytes_of(&cmd).to_vec())
-        .encoding(super::encoding::<FaultCommand>())
-        .timeout(Duration::from_secs(6))
-        .wait()
-        .map_err(|e| anyhow::anyhow!("querying {k}: {e}"))?;
-    let answer = replies.recv().ok();
+    let r = send(&s, &target, kind, at_s);
     let _ = s.close().wait();
-    match answer.as_ref().map(|r| r.result()) {
-        Some(Ok(sample)) => {
-            let v: serde_json::Value = serde_json::from_slice(&sample.payload().to_bytes()).unwrap_or_default();
-            println!("run {} (rig {}): {kind:?} applies at plant cycle {}", target.run.run_id, target.rig, v["cycle"]);
+    let (id, rig) = (&target.run.run_id, &target.rig);
+    match r {
+        Ok(cycle) => {
+            println!("run {id} (rig {rig}): {kind:?} applies at plant cycle {cycle}");
             Ok(ExitCode::SUCCESS)
         }
-        Some(Err(e)) => {
-            let why = e.payload().try_to_string().map(|s| s.into_owned()).unwrap_or_else(|_| "refused".into());
-            Err(CliError::usage(anyhow::anyhow!("run {} (rig {}): {why}", target.run.run_id, target.rig)))
+        Err(Refusal::Refused(why)) => Err(CliError::usage(anyhow::anyhow!("run {id} (rig {rig}): {why}"))),
+        Err(Refusal::NoAnswer(why)) => Err(anyhow::anyhow!("run {id} (rig {rig}): {why}").into()),
+    }
+}
+
+/// `bench watch --connect`: the console on a run of another host, fed by its gateway.
+pub fn watch(args: &crate::live::watch::WatchArgs) -> Result<ExitCode, CliError> {
+    use crate::live::watch::{Injector, console, run_info, schedule};
+    let target = pick(&args.zenoh, args.rig.as_deref(), args.run.as_deref())?;
+    // The rig's paths, for the screen: the texts came with the answer.
+    let dir = target.run.scenario_path.parent().map(std::path::Path::to_path_buf).unwrap_or_default();
+    let s = target.scenario(&dir)?;
+    let info = run_info(&target.run, &s);
+    let mut model = crate::live::watch::model::Model::new(info, &schedule(&target.run, &s), args.window_s)
+        .map_err(anyhow::Error::from)?;
+    let session = session(&args.zenoh)?;
+    let selector = key(&target.rig, &target.run.run_id, "**");
+    let sub = session
+        .declare_subscriber(&selector)
+        .with(zenoh::handlers::FifoChannel::new(1 << 15))
+        .wait()
+        .map_err(|e| anyhow::anyhow!("subscribing to {selector}: {e}"))?;
+    let mut feed = Remote {
+        sub: Some(sub),
+        target: target.clone(),
+        heard: std::time::Instant::now(),
+        received: 0,
+        lost: 0,
+        next: None,
+    };
+    let (s2, t2) = (session.clone(), target.clone());
+    let injector = Injector::spawn(move |kind, at_s| {
+        send(&s2, &t2, &kind, at_s).map_err(|r| match r {
+            Refusal::Refused(w) | Refusal::NoAnswer(w) => w,
+        })
+    });
+    let r = console(&mut model, &mut feed, &injector);
+    let _ = session.close().wait();
+    r
+}
+
+/// A run on another host, heard through its gateway.
+struct Remote {
+    sub: Option<zenoh::pubsub::Subscriber<zenoh::handlers::FifoChannelHandler<zenoh::sample::Sample>>>,
+    target: RunInfo,
+    heard: std::time::Instant,
+    received: u64,
+    /// Plant cycles that never arrived (a slow link drops at the gateway).
+    lost: u64,
+    next: Option<u64>,
+}
+
+impl crate::live::watch::Feed for Remote {
+    fn drain(&mut self, m: &mut crate::live::watch::model::Model, now: std::time::Instant) -> anyhow::Result<()> {
+        use hil_harness::wire::{EscTelemetry, PlantSample, SafetyVerdict};
+        let Some(sub) = &self.sub else { return Ok(()) };
+        while let Ok(Some(s)) = sub.try_recv() {
+            let k = s.key_expr().as_str();
+            let topic = k.rsplit_once(&format!("{}/", self.target.run.run_id)).map_or("", |(_, t)| t);
+            let bytes = s.payload().to_bytes();
+            self.heard = now;
+            match topic {
+                "plant" => {
+                    let p: PlantSample = super::decode(&bytes)?;
+                    if let Some(n) = self.next
+                        && p.header.cycle > n
+                    {
+                        self.lost += p.header.cycle - n;
+                    }
+                    self.next = Some(p.header.cycle + 1);
+                    m.on_plant(&p, now);
+                }
+                "verdict" => m.on_verdict(&super::decode::<SafetyVerdict>(&bytes)?),
+                "fault" => m.on_fault(&super::decode(&bytes)?),
+                "esc/telemetry" => m.on_esc(&super::decode::<EscTelemetry>(&bytes)?),
+                _ => continue,
+            }
+            self.received += 1;
         }
-        None => Err(anyhow::anyhow!(
-            "run {} (rig {}): no answer on {k} within 6 s (the run may have ended, or an access-control rule \
-             refuses this client's inject)",
-            target.run.run_id,
-            target.rig
-        )
-        .into()),
+        m.lost_and_received(self.lost, self.received);
+        Ok(())
+    }
+
+    fn over(&self, m: &crate::live::watch::model::Model) -> Option<String> {
+        let rig = &self.target.rig;
+        if m.final_seen {
+            return Some(format!(
+                "completed (last sample seen); its summary is on rig {rig} in {}",
+                m.info.out.display()
+            ));
+        }
+        (self.heard.elapsed() > Duration::from_secs(3)).then(|| format!("rig {rig}'s gateway went silent for 3 s"))
+    }
+
+    fn leave(&mut self) {
+        self.sub = None;
+    }
+
+    fn summary(&self, _: &crate::live::watch::model::Model) -> Option<serde_json::Value> {
+        None
+    }
+
+    fn summary_lost(&self, _: &crate::live::watch::model::Model) -> bool {
+        false
+    }
+
+    fn stop(&self, _: &mut crate::live::watch::model::Model, ui: &mut crate::live::watch::keys::Ui) {
+        ui.status = Some((
+            format!("stopping is the rig's ({}): Ctrl-C there; a remote console injects faults only", self.target.rig),
+            true,
+        ));
     }
 }

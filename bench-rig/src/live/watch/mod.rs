@@ -41,6 +41,11 @@ pub struct WatchArgs {
     /// Strip chart window, s.
     #[arg(long, default_value_t = 10.0, value_parser = parse_window)]
     pub window_s: f64,
+    /// With --connect: the rig the run is on.
+    #[arg(long)]
+    pub rig: Option<String>,
+    #[command(flatten)]
+    pub zenoh: crate::net::ZenohArgs,
 }
 
 fn parse_window(s: &str) -> Result<f64, String> {
@@ -68,22 +73,89 @@ pub fn watch(args: &WatchArgs) -> Result<ExitCode, CliError> {
         crate::roles::die_with_parent(Role::Watcher)?;
     }
     require_tty("bench watch")?;
+    if args.zenoh.remote() {
+        return crate::net::remote::watch(args);
+    }
+    if args.rig.is_some() {
+        return Err(CliError::usage(anyhow::anyhow!("--rig names a rig behind --connect")));
+    }
     let entry = pick_run(args.run.as_deref())?;
     crate::live::keep_off_chain_cpu(&entry);
     let scenario = Scenario::load(&entry.scenario_path)
         .with_context(|| format!("run {}: its scenario {}", entry.run_id, entry.scenario_path.display()))?;
     let info = run_info(&entry, &scenario);
     let mut model = Model::new(info, &schedule(&entry, &scenario), args.window_s).map_err(anyhow::Error::from)?;
-    let tap = Tap::attach(&entry.run_id)?;
-    let injector = Injector::spawn(entry.clone());
+    let mut feed = Local {
+        tap: Some(Tap::attach(&entry.run_id)?),
+        registry: registry_dir().join(format!("{}.json", entry.run_id)),
+    };
+    let e = entry.clone();
+    let injector = Injector::spawn(move |kind, at_s| {
+        validate(&e, &kind)
+            .and_then(|()| at_s.map_or(Ok(()), |t| validate_at(&e, t)))
+            .and_then(|()| send_at(&e.run_id, &kind, at_s))
+            .map_err(|err| crate::cli::error_line(&err))
+    });
+    console(&mut model, &mut feed, &injector)
+}
+
+/// The console on its terminal until the operator leaves.
+pub fn console(model: &mut Model, feed: &mut dyn Feed, injector: &Injector) -> Result<ExitCode, CliError> {
     let mut screen = Screen::enter().context("setting up the terminal")?;
-    let r = run_loop(&mut screen, &mut model, Some(tap), &injector, &entry);
+    let r = run_loop(&mut screen, model, feed, injector);
     drop(screen);
     r.map_err(CliError::from)
 }
 
+/// Where the console's samples come from, and how it learns the run is over.
+pub trait Feed {
+    /// Everything that arrived since the last frame.
+    fn drain(&mut self, m: &mut Model, now: Instant) -> anyhow::Result<()>;
+    /// Why the run is over, if it is.
+    fn over(&self, m: &Model) -> Option<String>;
+    /// The run ended: let go of the source at once.
+    fn leave(&mut self);
+    /// The run's summary.json once it is written, if this console can read it.
+    fn summary(&self, m: &Model) -> Option<serde_json::Value>;
+    /// Whether waiting longer for the summary is pointless (its writer is gone).
+    fn summary_lost(&self, m: &Model) -> bool;
+    /// Stops the run, as Ctrl-C on the rig would.
+    fn stop(&self, m: &mut Model, ui: &mut Ui);
+}
+
+/// A run on this host: its live tap, its registry entry and its folder.
+struct Local {
+    tap: Option<Tap>,
+    registry: PathBuf,
+}
+
+impl Feed for Local {
+    fn drain(&mut self, m: &mut Model, now: Instant) -> anyhow::Result<()> {
+        match self.tap.as_mut() {
+            Some(t) => t.drain(m, now),
+            None => Ok(()),
+        }
+    }
+    fn over(&self, m: &Model) -> Option<String> {
+        run_is_over(m, &self.registry)
+    }
+    fn leave(&mut self) {
+        // Leave the bus at once, so the orchestrator can remove the run's files.
+        self.tap = None;
+    }
+    fn summary(&self, m: &Model) -> Option<serde_json::Value> {
+        std::fs::read(m.info.out.join("summary.json")).ok().and_then(|b| serde_json::from_slice(&b).ok())
+    }
+    fn summary_lost(&self, m: &Model) -> bool {
+        !Path::new(&format!("/proc/{}", m.info.pid)).exists()
+    }
+    fn stop(&self, m: &mut Model, ui: &mut Ui) {
+        stop_run(m, ui);
+    }
+}
+
 /// The registry entry plus what the scenario adds: thresholds and thrust scale.
-fn run_info(entry: &RunEntry, s: &Scenario) -> RunInfo {
+pub(crate) fn run_info(entry: &RunEntry, s: &Scenario) -> RunInfo {
     // A relative run folder is relative to the orchestrator's working directory.
     let out = if entry.out.is_absolute() {
         entry.out.clone()
@@ -108,7 +180,7 @@ fn run_info(entry: &RunEntry, s: &Scenario) -> RunInfo {
 }
 
 /// The scenario's fault timeline in the run's cycles (its rate may be overridden).
-fn schedule(entry: &RunEntry, s: &Scenario) -> Vec<(u64, FaultKind)> {
+pub(crate) fn schedule(entry: &RunEntry, s: &Scenario) -> Vec<(u64, FaultKind)> {
     let mut s = s.clone();
     if entry.rate_hz > 0 {
         s.rate_hz = entry.rate_hz;
@@ -161,22 +233,21 @@ impl Tap {
 }
 
 /// Sends faults off the UI thread: each send waits up to seconds for the injector's answer.
-struct Injector {
+#[derive(Debug)]
+pub struct Injector {
     requests: mpsc::Sender<(FaultKind, Option<f64>)>,
     /// (fault, the cycle it applies at, or why not).
     results: mpsc::Receiver<(FaultKind, Result<u64, String>)>,
 }
 
 impl Injector {
-    fn spawn(entry: RunEntry) -> Self {
+    /// `send(fault, at_s)`: the cycle it applies at, or why not.
+    pub fn spawn(send: impl Fn(FaultKind, Option<f64>) -> Result<u64, String> + Send + 'static) -> Self {
         let (requests, rx) = mpsc::channel::<(FaultKind, Option<f64>)>();
         let (tx, results) = mpsc::channel();
         std::thread::spawn(move || {
             for (kind, at_s) in rx {
-                let r = validate(&entry, &kind)
-                    .and_then(|()| at_s.map_or(Ok(()), |t| validate_at(&entry, t)))
-                    .and_then(|()| send_at(&entry.run_id, &kind, at_s))
-                    .map_err(|e| crate::cli::error_line(&e));
+                let r = send(kind, at_s);
                 if tx.send((kind, r)).is_err() {
                     break;
                 }
@@ -223,41 +294,33 @@ fn run_is_over(m: &Model, registry: &Path) -> Option<String> {
     (!registry.exists()).then(|| "the orchestrator is shutting the run down".into())
 }
 
-fn run_loop(
-    screen: &mut Screen,
-    m: &mut Model,
-    mut tap: Option<Tap>,
-    injector: &Injector,
-    entry: &RunEntry,
-) -> anyhow::Result<ExitCode> {
+fn run_loop(screen: &mut Screen, m: &mut Model, feed: &mut dyn Feed, injector: &Injector) -> anyhow::Result<ExitCode> {
     let mut ui = Ui::default();
-    let registry: PathBuf = registry_dir().join(format!("{}.json", entry.run_id));
     let summary_path = m.info.out.join("summary.json");
     let mut ended_at: Option<Instant> = None;
     loop {
         let now = Instant::now();
-        if let Some(t) = tap.as_mut()
-            && let Err(e) = t.drain(m, now)
+        if !m.ended()
+            && let Err(e) = feed.drain(m, now)
         {
             ui.status = Some((format!("live tap: {}", crate::cli::error_line(&e)), true));
             m.end("the live tap failed");
         }
         if !m.ended()
-            && let Some(why) = run_is_over(m, &registry)
+            && let Some(why) = feed.over(m)
         {
             m.end(why);
         }
         if m.ended() {
-            // Leave the bus at once, so the orchestrator can remove the run's files.
-            tap = None;
+            feed.leave();
             ended_at.get_or_insert(now);
         }
-        if let Phase::Ended { summary: summary @ None, why } = &mut m.phase {
-            match std::fs::read(&summary_path).ok().and_then(|b| serde_json::from_slice(&b).ok()) {
-                Some(v) => *summary = Some(v),
-                None if ended_at.is_some_and(|t| t.elapsed() > Duration::from_secs(10))
-                    && !Path::new(&format!("/proc/{}", m.info.pid)).exists() =>
-                {
+        let summary = if matches!(m.phase, Phase::Ended { summary: None, .. }) { feed.summary(m) } else { None };
+        let lost = ended_at.is_some_and(|t| t.elapsed() > Duration::from_secs(10)) && feed.summary_lost(m);
+        if let Phase::Ended { summary: slot @ None, why } = &mut m.phase {
+            match summary {
+                Some(v) => *slot = Some(v),
+                None if lost => {
                     *why = format!("{why}; it wrote no {}", summary_path.display());
                     ended_at = None;
                 }
@@ -302,7 +365,7 @@ fn run_loop(
             match ui.on_key(key, m) {
                 Action::None => {}
                 Action::Quit => return Ok(ExitCode::SUCCESS),
-                Action::Stop => stop_run(m, &mut ui),
+                Action::Stop => feed.stop(m, &mut ui),
                 Action::Inject { faults, at_s } => {
                     let n = faults.len();
                     for kind in faults {
