@@ -314,6 +314,57 @@ fn a_remote_recorder_writes_the_rigs_recording_and_may_die_and_come_back() {
     );
 }
 
+/// configs/zenoh/: a rig whose gateway makes every client log in. A viewer lists the run
+/// but its inject is refused by the access-control rule (it never reaches the run); the
+/// operator's applies; a client without credentials cannot connect at all.
+#[test]
+fn an_access_control_rule_refuses_a_viewers_inject() {
+    let _one = REALTIME.lock().unwrap_or_else(|e| e.into_inner());
+    let tmp = TempDir::new("zacl");
+    let id = run_id("zacl");
+    let repo = hil_tests::repo();
+    let f = edited_scenario(
+        tmp.path(),
+        "hexa-rotor2-fail.toml",
+        "healthy.toml",
+        &[("efficiency = 0.0", "efficiency = 1.0")],
+    );
+    let ep = format!("tcp/127.0.0.1:{}", free_port());
+    let dir = tmp.path().join("run");
+    let (f, d) = (f.to_str().expect("utf8"), dir.to_str().expect("utf8"));
+    let args = ["run", f, "--realtime", "--duration-s", "8", "--json", "--run-id", &id, "--out", d, "--zenoh", &ep];
+    // The shipped file names its dictionary relative to the repository, as a user runs it.
+    let mut c = bench(args);
+    c.args(["--zenoh-config", "configs/zenoh/rig-acl.json5"]).current_dir(&repo);
+    let child = Watched::spawn(c, LIMIT).run(&id);
+    let as_user = |who: &str, args: &[&str]| {
+        let conf = repo.join(format!("configs/zenoh/{who}.json5"));
+        // The connection flags before the fault's subcommand, which takes what follows it.
+        let mut c = bench(&args[..1]);
+        c.args(["--connect", &ep, "--zenoh-config", conf.to_str().expect("utf8")]).args(&args[1..]);
+        out_of(c)
+    };
+    let t = Instant::now();
+    while !text(&as_user("viewer", &["list"]).stdout).contains(&id) {
+        assert!(t.elapsed() < Duration::from_secs(20), "the viewer never saw run {id}");
+        std::thread::sleep(Duration::from_millis(200));
+    }
+    let refused = as_user("viewer", &["inject", "--run", &id, "rotor", "3", "--efficiency", "0"]);
+    assert_eq!(refused.status.code(), Some(1), "{}", text(&refused.stdout));
+    assert!(text(&refused.stderr).contains("an access-control rule refuses"), "{}", text(&refused.stderr));
+    let applied = as_user("operator", &["inject", "--run", &id, "rotor", "2", "--efficiency", "0"]);
+    assert!(applied.status.success(), "{}", text(&applied.stderr));
+    let anonymous = out_of(bench(["list", "--connect", &ep]));
+    assert!(!anonymous.status.success() && !text(&anonymous.stdout).contains(&id), "{}", text(&anonymous.stdout));
+
+    let out = child.wait();
+    let v: Value = serde_json::from_slice(&out.stdout).expect("json");
+    let faults: Vec<&str> =
+        v["plant_timing"]["faults_applied"].as_array().expect("faults").iter().filter_map(|a| a[1].as_str()).collect();
+    assert!(faults.iter().any(|k| k.contains("rotor: 2")), "{v}");
+    assert!(!faults.iter().any(|k| k.contains("rotor: 3")), "the viewer's fault applied: {v}");
+}
+
 #[test]
 fn bad_zenoh_arguments_exit_2_naming_them() {
     let f = scenario("hexa-rotor2-fail.toml");

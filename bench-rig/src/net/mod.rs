@@ -194,16 +194,16 @@ fn config_as(
         set(&mut c, "mode", mode.into())?;
         set(&mut c, "scouting/multicast/enabled", "false".into())?;
         if persistent {
-            // No port of its own; open returns at once and the links come when they can.
+            // No port of its own.
             set(&mut c, "listen/endpoints", "[]".into())?;
-            set(&mut c, "connect/timeout_ms", "-1".into())?;
-            set(&mut c, "connect/exit_on_failure", "false".into())?;
-            set(
-                &mut c,
-                "connect/retry",
-                "{period_init_ms: 100, period_max_ms: 500, period_increase_factor: 2}".into(),
-            )?;
         }
+    }
+    if persistent {
+        // Open returns at once and the links come when they can, again after each run.
+        set(&mut c, "connect/timeout_ms", "-1".into())?;
+        set(&mut c, "connect/exit_on_failure", "false".into())?;
+        let retry = "{period_init_ms: 100, period_max_ms: 500, period_increase_factor: 2}";
+        set(&mut c, "connect/retry", retry.into())?;
     }
     let list = |v: &[String]| serde_json::to_string(v).expect("strings serialise");
     if !listen.is_empty() {
