@@ -366,11 +366,35 @@ fn an_access_control_rule_refuses_a_viewers_inject() {
 }
 
 #[test]
+fn the_gateway_dies_with_a_killed_orchestrator() {
+    let _one = REALTIME.lock().unwrap_or_else(|e| e.into_inner());
+    let tmp = TempDir::new("zk9");
+    let id = run_id("zk9");
+    let f = scenario("hexa-rotor2-fail.toml");
+    let ep = format!("tcp/127.0.0.1:{}", free_port());
+    let (f, d) = (f.to_str().expect("utf8"), tmp.path().to_str().expect("utf8"));
+    let args = ["run", f, "--realtime", "--duration-s", "30", "--run-id", &id, "--out", d, "--zenoh", &ep];
+    let child = Watched::spawn(bench(args), LIMIT).run(&id).grace(Duration::from_secs(2));
+    let pid = role_pid(&id, "gateway", REGISTERED);
+    let _ = listed(&ep, &id, Duration::from_secs(20));
+    signal("-9", child.pid());
+    assert!(
+        hil_tests::wait_until(Duration::from_secs(2), || !hil_tests::alive(pid)),
+        "the gateway outlived its orchestrator"
+    );
+    // The wait checks that no process and no file of the run is left.
+    let _ = child.wait();
+}
+
+#[test]
 fn bad_zenoh_arguments_exit_2_naming_them() {
+    let taken = std::net::TcpListener::bind("127.0.0.1:0").expect("bind");
+    let taken = format!("tcp/{}", taken.local_addr().expect("addr"));
     let f = scenario("hexa-rotor2-fail.toml");
     let f = f.to_str().expect("utf8");
     for (args, says) in [
         (vec!["run", f, "--zenoh", "7447"], "--listen `7447`: not a Zenoh endpoint"),
+        (vec!["run", f, "--zenoh", &taken], "cannot listen there"),
         (vec!["run", f, "--zenoh", "tcp/127.0.0.1:7447", "--rig", "a/b"], "--rig `a/b`"),
         (
             vec!["run", f, "--zenoh", "tcp/127.0.0.1:7447", "--zenoh-config", "/nonexistent.json5"],

@@ -23,7 +23,7 @@ use crate::cli::CliError;
 use crate::cli::inject::{pick_run, send_at, validate, validate_at};
 use crate::run::orchestrator::RunEntry;
 
-/// How long the gateway holds the run's first samples for a first subscriber.
+/// How long, at most, the gateway holds a real-time run's first samples for a first subscriber.
 const FIRST_SUBSCRIBER: Duration = Duration::from_secs(1);
 
 #[derive(Debug, Args)]
@@ -46,6 +46,8 @@ pub struct GatewayArgs {
 struct Forward<T: Wire> {
     tap: LiveSubscriber<T>,
     out: zenoh::pubsub::Publisher<'static>,
+    /// The first cycle put (a gateway started beside a running bench joins it there).
+    first: Option<u64>,
 }
 
 impl<T: Wire> Forward<T> {
@@ -56,15 +58,18 @@ impl<T: Wire> Forward<T> {
             .congestion_control(CongestionControl::Drop)
             .wait()
             .map_err(|e| anyhow::anyhow!("declaring {}: {e}", key(rig, run_id, T::KEY)))?;
-        Ok(Forward { tap: LiveSubscriber::create(node)?, out })
+        Ok(Forward { tap: LiveSubscriber::create(node)?, out, first: None })
     }
 
     /// Puts what is queued; returns how many, and whether the run's last sample was one.
     fn pump(&mut self) -> anyhow::Result<(u64, bool)> {
         let (mut n, mut last) = (0, false);
-        while let Some(s) = self.tap.try_recv()? {
+        loop {
+            let next = if T::PER_CYCLE { self.tap.try_recv_cycle()? } else { self.tap.try_recv()? };
+            let Some(s) = next else { break };
             self.out.put(bytemuck::bytes_of(&s).to_vec()).wait().map_err(|e| anyhow::anyhow!("zenoh put: {e}"))?;
             last |= s.header().is_final();
+            self.first.get_or_insert(s.header().cycle);
             n += 1;
         }
         Ok((n, last))
@@ -93,6 +98,7 @@ impl Forwards {
         Ok((total, last))
     }
 
+    /// Samples the tap lost: cycle gaps on the per-cycle topics.
     fn lost(&self) -> u64 {
         self.plant.tap.lost() + self.estimate.tap.lost() + self.verdict.tap.lost() + self.esc_command.tap.lost()
     }
@@ -265,10 +271,16 @@ fn serve(entry: &RunEntry, rig: &str, config: zenoh::Config, listen: &[String]) 
         })?;
     }
     println!("gateway: run {id} on Zenoh as hil/{rig}/{id}/* (listening on {})", listen.join(", "));
-    // A recorder or console that reconnects as the run begins hears it from cycle 0: the
-    // tap holds the first samples (up to its queue) while a subscriber's interest arrives.
+    // In real time a recorder or console that reconnects as the run begins hears it from
+    // cycle 0: the tap holds the first samples while a subscriber's interest arrives (for
+    // 80 % of what its queue holds). Lockstep outruns any queue: no wait.
+    let hold = match entry.clock {
+        Some(crate::roles::Clock::Realtime) => FIRST_SUBSCRIBER
+            .min(Duration::from_secs_f64(0.8 * bus::LIVE_BUFFER as f64 / f64::from(entry.rate_hz.max(1)))),
+        _ => Duration::ZERO,
+    };
     let t = Instant::now();
-    while t.elapsed() < FIRST_SUBSCRIBER && !fw.plant.out.matching_status().wait().is_ok_and(|m| m.matching()) {
+    while t.elapsed() < hold && !fw.plant.out.matching_status().wait().is_ok_and(|m| m.matching()) {
         if bus::stop_requested() {
             break;
         }
@@ -292,12 +304,15 @@ fn serve(entry: &RunEntry, rig: &str, config: zenoh::Config, listen: &[String]) 
             break;
         }
         if n == 0 {
-            std::thread::sleep(Duration::from_millis(1));
+            // Off the chain's CPU; 0.2 ms keeps the tap's delay small against a 1-ms cycle.
+            std::thread::sleep(Duration::from_micros(200));
         }
     }
     let c = counts.info();
+    let first = fw.plant.first.map_or_else(|| "-".into(), |c| c.to_string());
     println!(
-        "gateway of run {id} (rig {rig}): {} samples published, {} lost to a slow gateway, {} faults refused",
+        "gateway of run {id} (rig {rig}): {} samples published from plant cycle {first}, {} lost to a slow gateway, {} \
+         faults refused",
         c.published, c.lost, c.refused
     );
     let _ = session.close().wait();

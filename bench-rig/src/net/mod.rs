@@ -100,20 +100,22 @@ pub fn key(rig: &str, run_id: &str, topic: &str) -> String {
 /// A sample type the gateway carries: its key's last part and its layout as bytes.
 pub trait Wire: Topic + bytemuck::Pod {
     const KEY: &'static str;
+    /// One sample a plant cycle: a gap in the cycles is a lost sample.
+    const PER_CYCLE: bool;
 }
 
 macro_rules! wire {
-    ($($t:ty => $k:literal),* $(,)?) => {
-        $(impl Wire for $t { const KEY: &'static str = $k; })*
+    ($($t:ty => $k:literal, $c:literal);* $(;)?) => {
+        $(impl Wire for $t { const KEY: &'static str = $k; const PER_CYCLE: bool = $c; })*
     };
 }
 wire! {
-    hil_harness::wire::PlantSample => "plant",
-    hil_harness::wire::DisturbanceEstimate => "estimate",
-    hil_harness::wire::SafetyVerdict => "verdict",
-    hil_harness::wire::FaultCommand => "fault",
-    hil_harness::wire::EscCommand => "esc/command",
-    hil_harness::wire::EscTelemetry => "esc/telemetry",
+    hil_harness::wire::PlantSample => "plant", true;
+    hil_harness::wire::DisturbanceEstimate => "estimate", true;
+    hil_harness::wire::SafetyVerdict => "verdict", true;
+    hil_harness::wire::FaultCommand => "fault", false;
+    hil_harness::wire::EscCommand => "esc/command", true;
+    hil_harness::wire::EscTelemetry => "esc/telemetry", false;
 }
 
 /// The encoding a sample of `T` travels with.

@@ -58,6 +58,10 @@ struct RemoteSummary {
     messages: u64,
     /// "completed" (the plant's last sample arrived) or "silent" (it stopped arriving).
     ended: &'static str,
+    /// Verdicts: arrival here − publish on the rig (CLOCK_MONOTONIC of both), the gateway's
+    /// end-to-end latency. Meaningful only when both share one clock (one machine, or its
+    /// network namespaces); across machines the clocks differ.
+    publish_to_here: crate::run::orchestrator::Latency,
 }
 
 /// One run being recorded.
@@ -77,6 +81,7 @@ struct Active {
     lost: u64,
     heard: Instant,
     done: bool,
+    latency: hdrhistogram::Histogram<u64>,
 }
 
 impl Active {
@@ -110,6 +115,8 @@ impl Active {
             lost: 0,
             heard: Instant::now(),
             done: false,
+            // 1 ns to 60 s, as a run's monitor path.
+            latency: hdrhistogram::Histogram::new_with_bounds(1, 60_000_000_000, 3).expect("static bounds"),
         })
     }
 
@@ -143,6 +150,8 @@ impl Active {
             }
             SafetyVerdict::KEY => {
                 let v: SafetyVerdict = decode(bytes)?;
+                let arrived = hil_harness::bus::monotonic_ns();
+                self.latency.saturating_record(arrived.saturating_sub(v.header.t_pub_ns).max(1));
                 self.gap(2, v.header.cycle);
                 self.recorder.verdict(&v)?;
                 self.invalid += u64::from(v.reason != verdict_reason::OK);
@@ -191,16 +200,21 @@ impl Active {
             lost: self.lost,
             messages,
             ended,
+            publish_to_here: crate::run::orchestrator::latency_of(&self.latency),
         };
         let path = self.dir.join("summary.json");
         std::fs::write(&path, serde_json::to_vec_pretty(&summary)?)
             .with_context(|| format!("writing {}", path.display()))?;
+        let l = &summary.publish_to_here;
         Ok(format!(
-            "recorded run {} (rig {}): {messages} messages from cycle {}, {} cycles lost, {ended}; {}",
+            "recorded run {} (rig {}): {messages} messages from cycle {}, {} cycles lost, {ended}; verdict publish → \
+             here p50 {:.1} µs, p99 {:.1} µs (one clock only on one machine); {}",
             summary.run_id,
             summary.rig,
             self.first_cycle.map_or_else(|| "-".into(), |c| c.to_string()),
             self.lost,
+            l.p50_us,
+            l.p99_us,
             self.dir.display()
         ))
     }

@@ -455,6 +455,10 @@ pub fn run(args: &RunArgs) -> Result<ExitCode, CliError> {
             crate::net::check_rig(rig).map_err(CliError::usage)?;
         }
         crate::net::config(args.zenoh_config.as_deref(), std::slice::from_ref(ep), &[]).map_err(CliError::usage)?;
+        if let Some(a) = ep.strip_prefix("tcp/").and_then(|a| a.parse::<std::net::SocketAddr>().ok()) {
+            std::net::TcpListener::bind(a)
+                .map_err(|e| CliError::usage(anyhow::anyhow!("--zenoh {ep}: cannot listen there: {e}")))?;
+        }
     }
     let cpu = chain_cpu(args.cpu.as_deref()).map_err(|e| CliError::usage(anyhow::anyhow!(e)))?;
     let out =
