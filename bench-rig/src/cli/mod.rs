@@ -220,6 +220,8 @@ pub fn cancel_on_ctrl_c() -> std::sync::Arc<std::sync::atomic::AtomicBool> {
 /// Logs to stderr, filtered by RUST_LOG (default: warnings).
 pub fn init_tracing() {
     let filter = tracing_subscriber::EnvFilter::try_from_default_env()
-        .unwrap_or_else(|_| tracing_subscriber::EnvFilter::new("warn"));
+        // Zenoh's connect loop warns at every retry while a rig is down: `bench record`
+        // waits for rigs on purpose, and says itself what it records.
+        .unwrap_or_else(|_| tracing_subscriber::EnvFilter::new("warn,zenoh::net::runtime::orchestrator=error"));
     let _ = tracing_subscriber::fmt().with_env_filter(filter).with_writer(std::io::stderr).try_init();
 }
