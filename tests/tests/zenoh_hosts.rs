@@ -1,12 +1,13 @@
 //! Two hosts on one machine: network namespaces `rig` and `lab` joined by a veth pair, made
 //! by the test (as root). The bench runs in `rig` with its gateway on the rig's veth address;
-//! `bench list`, `bench inject` and `bench record` run in `lab` and reach it only over the
-//! veth link. Without root or `ip netns` the test is skipped (a failure under `CI=true`).
+//! `bench list`, `bench watch` (whose key fails rotor 3) and `bench record` run in `lab` and
+//! reach it only over the veth link: the README's walk-through. Without root or `ip netns` the test is skipped (a failure under `CI=true`).
 
 use std::ffi::OsStr;
 use std::process::{Command, Output, Stdio};
 use std::time::{Duration, Instant};
 
+use hil_tests::tmux::{Tmux, shell};
 use hil_tests::{TempDir, Watched, bench_exe, edited_scenario, run_id, skip};
 use serde_json::Value;
 
@@ -73,7 +74,7 @@ impl Drop for Hosts {
 }
 
 #[test]
-fn from_the_lab_host_a_user_lists_fails_a_rotor_and_records_the_rigs_run() {
+fn from_the_lab_host_a_user_watches_fails_rotor_3_with_a_key_and_records_the_rigs_run() {
     let tag = std::process::id() % 10_000;
     let Some(h) = Hosts::make(tag) else { return };
     let tmp = TempDir::new("zhosts");
@@ -124,15 +125,23 @@ fn from_the_lab_host_a_user_lists_fails_a_rotor_and_records_the_rigs_run() {
         std::thread::sleep(Duration::from_millis(200));
     };
     assert!(listed.contains(&format!("{id}  rig rig1")), "{listed}");
-    let inj = Hosts::bench(&h.lab, ["inject", "--connect", &ep, "--run", &id, "rotor", "3", "--efficiency", "0"])
-        .output()
-        .expect("runs");
-    assert!(inj.status.success(), "{}", text(&inj.stderr));
-    let cycle: u64 = text(&inj.stdout)
-        .split("applies at plant cycle ")
+    // The README's walk-through from the lab: the live console, rotor 3 failed with a key.
+    let console = format!("ip netns exec {} {}", h.lab, shell(tmp.path(), &["watch", "--connect", &ep, "--run", &id]));
+    let Some(tmux) = Tmux::start("zhosts", &console) else { return };
+    tmux.wait_for("a running flight past 1.5 s", LIMIT, |s| {
+        s.contains("running")
+            && s.split("  t ").nth(1).and_then(|r| r.split(' ').next()?.parse::<f64>().ok()).is_some_and(|t| t > 1.5)
+    });
+    tmux.keys(&["3", "f"]);
+    let failed =
+        tmux.wait_for("the echo of rotor 3 failing", Duration::from_secs(10), |s| s.contains("applies at cycle"));
+    let cycle: u64 = failed
+        .split("rotor 3 η 0.00 applies at cycle ")
         .nth(1)
-        .and_then(|n| n.trim().parse().ok())
-        .unwrap_or_else(|| panic!("no cycle in {}", text(&inj.stdout)));
+        .and_then(|r| r.split(' ').next())
+        .and_then(|c| c.parse().ok())
+        .unwrap_or_else(|| panic!("no echoed cycle in\n{failed}"));
+    tmux.wait_for("mode M2", LIMIT, |s| s.contains("mode M2"));
 
     let out = run.wait();
     assert!(matches!(out.status.code(), Some(0 | 1)), "{}", text(&out.stderr));

@@ -18,7 +18,7 @@ use clap::Args;
 use foxglove::websocket::{Capability, Client, ClientChannel, ServerListener, Status};
 use foxglove::{ChannelBuilder, Context, PartialMetadata, RawChannel, Schema, WebSocketServer};
 use hil_harness::Scenario;
-use hil_harness::bus::{self, BusConfig, LiveSubscriber, RoleNode};
+use hil_harness::bus::{BusConfig, LiveSubscriber, RoleNode};
 use hil_harness::config::scenario::FaultKind;
 use hil_harness::wire::{
     DisturbanceEstimate, EscCommand, EscTelemetry, FaultCommand, PlantSample, Role, SafetyVerdict,
@@ -247,12 +247,8 @@ fn serve(entry: &RunEntry, scenario: &Scenario, addr: SocketAddr) -> anyhow::Res
         if last {
             ended.get_or_insert_with(Instant::now);
         }
-        if bus::stop_requested() {
-            break;
-        }
         // A run that ended (or whose orchestrator is gone) has nothing more to show.
-        let orchestrator_gone = !std::path::Path::new(&format!("/proc/{}", entry.pid)).exists();
-        if orchestrator_gone || ended.is_some_and(|t| t.elapsed() > Duration::from_secs(1)) {
+        if crate::live::onlooker_done(entry, ended) {
             break;
         }
         if n == 0 {

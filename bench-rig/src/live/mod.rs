@@ -3,7 +3,17 @@
 pub mod foxglove;
 pub mod watch;
 
+use std::time::{Duration, Instant};
+
 use crate::run::orchestrator::RunEntry;
+
+/// An onlooker's loop is over: a stop request, the orchestrator gone, or a second past the
+/// run's last sample (`ended`).
+pub fn onlooker_done(entry: &RunEntry, ended: Option<Instant>) -> bool {
+    hil_harness::bus::stop_requested()
+        || !std::path::Path::new(&format!("/proc/{}", entry.pid)).exists()
+        || ended.is_some_and(|t| t.elapsed() > Duration::from_secs(1))
+}
 
 /// An onlooker moves off the CPU the run's roles are pinned to, so its drawing or encoding
 /// never preempts the chain there. Call it first, before any thread starts (threads inherit

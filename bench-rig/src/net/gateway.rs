@@ -296,11 +296,9 @@ fn serve(entry: &RunEntry, rig: &str, config: zenoh::Config, listen: &[String]) 
             counts.ended.store(true, Ordering::Relaxed);
             ended.get_or_insert_with(Instant::now);
         }
-        if bus::stop_requested() {
-            break;
-        }
-        let orchestrator_gone = !std::path::Path::new(&format!("/proc/{}", entry.pid)).exists();
-        if orchestrator_gone || ended.is_some_and(|t| t.elapsed() > Duration::from_secs(1)) {
+        if crate::live::onlooker_done(entry, ended) {
+            // What the tap still holds goes out first (a run's last samples, at SIGTERM).
+            counts.published.fetch_add(fw.pump()?.0, Ordering::Relaxed);
             break;
         }
         if n == 0 {
