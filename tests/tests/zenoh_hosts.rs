@@ -127,7 +127,11 @@ fn from_the_lab_host_a_user_watches_fails_rotor_3_with_a_key_and_records_the_rig
     assert!(listed.contains(&format!("{id}  rig rig1")), "{listed}");
     // The README's walk-through from the lab: the live console, rotor 3 failed with a key.
     let console = format!("ip netns exec {} {}", h.lab, shell(tmp.path(), &["watch", "--connect", &ep, "--run", &id]));
-    let Some(tmux) = Tmux::start("zhosts", &console) else { return };
+    let Some(tmux) = Tmux::start("zhosts", &console) else {
+        let _ = rec.kill();
+        let _ = rec.wait();
+        return;
+    };
     tmux.wait_for("a running flight past 1.5 s", LIMIT, |s| {
         s.contains("running")
             && s.split("  t ").nth(1).and_then(|r| r.split(' ').next()?.parse::<f64>().ok()).is_some_and(|t| t > 1.5)
