@@ -196,3 +196,39 @@ pub fn vcan_gate(iface: &str) -> bool {
         }
     }
 }
+
+/// A child the test waits for later, killed and reaped if the test ends first (a panic).
+#[derive(Debug)]
+pub struct Reaped(Option<std::process::Child>);
+
+impl Reaped {
+    /// Starts `c` with its stdout and stderr piped.
+    pub fn spawn(mut c: Command) -> Self {
+        c.stdout(Stdio::piped()).stderr(Stdio::piped());
+        Reaped(Some(c.spawn().expect("the child starts")))
+    }
+
+    pub fn id(&self) -> u32 {
+        self.0.as_ref().map_or(0, std::process::Child::id)
+    }
+
+    /// Its output once it exits by itself within `within`; killed after that.
+    pub fn output_within(mut self, within: Duration) -> Output {
+        let mut c = self.0.take().expect("waited once");
+        let t = std::time::Instant::now();
+        while c.try_wait().expect("wait").is_none() && t.elapsed() < within {
+            std::thread::sleep(Duration::from_millis(50));
+        }
+        let _ = c.kill();
+        c.wait_with_output().expect("output")
+    }
+}
+
+impl Drop for Reaped {
+    fn drop(&mut self) {
+        if let Some(mut c) = self.0.take() {
+            let _ = c.kill();
+            let _ = c.wait();
+        }
+    }
+}

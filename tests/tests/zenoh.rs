@@ -8,7 +8,7 @@ use std::time::{Duration, Instant};
 
 use hil_tests::foxglove::free_port;
 use hil_tests::tmux::{Tmux, shell};
-use hil_tests::{TempDir, Watched, bench, edited_scenario, role_pid, run_id, scenario, signal, skip};
+use hil_tests::{Reaped, TempDir, Watched, bench, edited_scenario, role_pid, run_id, scenario, signal, skip};
 use serde_json::Value;
 
 const LIMIT: Duration = Duration::from_secs(120);
@@ -242,9 +242,7 @@ fn a_remote_recorder_writes_the_rigs_recording_and_may_die_and_come_back() {
     let ep = format!("tcp/127.0.0.1:{}", free_port());
     let remote = tmp.path().join("remote");
     let record = |runs: &str| {
-        let mut c = bench(["record", "--connect", &ep, "--runs", runs, "--out", remote.to_str().expect("utf8")]);
-        c.stdout(std::process::Stdio::piped()).stderr(std::process::Stdio::piped());
-        c.spawn().expect("bench record starts")
+        Reaped::spawn(bench(["record", "--connect", &ep, "--runs", runs, "--out", remote.to_str().expect("utf8")]))
     };
     let f = scenario("hexa-rotor2-fail.toml");
     let fly = |id: &str, secs: &str| {
@@ -261,7 +259,7 @@ fn a_remote_recorder_writes_the_rigs_recording_and_may_die_and_come_back() {
     let a = run_id("zra");
     let out = fly(&a, "6").wait();
     assert!(out.status.success(), "{}", text(&out.stderr));
-    let rec = rec.wait_with_output().expect("bench record ends after one run");
+    let rec = rec.output_within(Duration::from_secs(20));
     let said = text(&rec.stdout);
     assert!(rec.status.success(), "{said}{}", text(&rec.stderr));
     assert!(
@@ -287,15 +285,22 @@ fn a_remote_recorder_writes_the_rigs_recording_and_may_die_and_come_back() {
         "{s}"
     );
     assert_eq!(s["expectations"], l["expectations"], "{s}");
+    // inputs/ loads on its own: the recorded scenario flies again here.
+    let again = out_of(bench([
+        "sim",
+        remote.join("lab").join(&a).join("inputs/hexa-rotor2-fail.toml").to_str().expect("utf8"),
+        "--json",
+    ]));
+    assert!(again.status.success(), "{}", text(&again.stderr));
 
     // 2. Killed mid-run: the rig flies on and completes.
-    let mut rec = record("5");
+    let rec = record("5");
     std::thread::sleep(Duration::from_millis(500));
     let b = run_id("zrb");
     let run = fly(&b, "7");
     std::thread::sleep(Duration::from_secs(3));
     signal("-9", rec.id());
-    let _ = rec.wait();
+    drop(rec);
     let out = run.wait();
     assert!(out.status.success(), "{}", text(&out.stderr));
 
@@ -305,7 +310,7 @@ fn a_remote_recorder_writes_the_rigs_recording_and_may_die_and_come_back() {
     let c = run_id("zrc");
     let out = fly(&c, "3").wait();
     assert!(matches!(out.status.code(), Some(0 | 1)), "{}", text(&out.stderr));
-    let rec = rec.wait_with_output().expect("bench record ends");
+    let rec = rec.output_within(Duration::from_secs(20));
     let said = text(&rec.stdout);
     assert!(said.contains(&format!("recorded run {c} (rig lab)")), "{said}{}", text(&rec.stderr));
     assert!(
@@ -333,6 +338,21 @@ fn an_access_control_rule_refuses_a_viewers_inject() {
     let dir = tmp.path().join("run");
     let (f, d) = (f.to_str().expect("utf8"), dir.to_str().expect("utf8"));
     let args = ["run", f, "--realtime", "--duration-s", "8", "--json", "--run-id", &id, "--out", d, "--zenoh", &ep];
+    // A viewer may record: the lab server's recorder logs in as one.
+    let viewer = repo.join("configs/zenoh/viewer.json5");
+    let remote = tmp.path().join("remote");
+    let rec = Reaped::spawn(bench([
+        "record",
+        "--connect",
+        &ep,
+        "--zenoh-config",
+        viewer.to_str().expect("utf8"),
+        "--runs",
+        "1",
+        "--out",
+        remote.to_str().expect("utf8"),
+    ]));
+    std::thread::sleep(Duration::from_millis(500));
     // The shipped file names its dictionary relative to the repository, as a user runs it.
     let mut c = bench(args);
     c.args(["--zenoh-config", "configs/zenoh/rig-acl.json5"]).current_dir(&repo);
@@ -363,6 +383,8 @@ fn an_access_control_rule_refuses_a_viewers_inject() {
         v["plant_timing"]["faults_applied"].as_array().expect("faults").iter().filter_map(|a| a[1].as_str()).collect();
     assert!(faults.iter().any(|k| k.contains("rotor: 2")), "{v}");
     assert!(!faults.iter().any(|k| k.contains("rotor: 3")), "the viewer's fault applied: {v}");
+    let rec = rec.output_within(Duration::from_secs(20));
+    assert!(text(&rec.stdout).contains(&format!("recorded run {id}")), "{}{}", text(&rec.stdout), text(&rec.stderr));
 }
 
 #[test]

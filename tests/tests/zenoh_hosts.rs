@@ -8,7 +8,7 @@ use std::process::{Command, Output, Stdio};
 use std::time::{Duration, Instant};
 
 use hil_tests::tmux::{Tmux, shell};
-use hil_tests::{TempDir, Watched, bench_exe, edited_scenario, run_id, skip};
+use hil_tests::{Reaped, TempDir, Watched, bench_exe, edited_scenario, run_id, skip};
 use serde_json::Value;
 
 const LIMIT: Duration = Duration::from_secs(120);
@@ -80,15 +80,12 @@ fn from_the_lab_host_a_user_watches_fails_rotor_3_with_a_key_and_records_the_rig
     let tmp = TempDir::new("zhosts");
     let id = run_id("zh");
     let ep = format!("tcp/{}:7447", h.rig_ip);
-    // The lab cannot reach the rig's loopback: only the veth address.
-    let lo = Hosts::bench(&h.lab, ["list", "--connect", "tcp/127.0.0.1:7447"]).output().expect("runs");
-    assert!(!lo.status.success(), "the lab reached the rig on its own loopback: {}", text(&lo.stdout));
 
     let remote = tmp.path().join("recorder");
-    let mut rec =
-        Hosts::bench(&h.lab, ["record", "--connect", &ep, "--runs", "1", "--out", remote.to_str().expect("utf8")])
-            .spawn()
-            .expect("bench record starts");
+    let rec = Reaped::spawn(Hosts::bench(
+        &h.lab,
+        ["record", "--connect", &ep, "--runs", "1", "--out", remote.to_str().expect("utf8")],
+    ));
     let f = edited_scenario(
         tmp.path(),
         "hexa-rotor2-fail.toml",
@@ -125,13 +122,12 @@ fn from_the_lab_host_a_user_watches_fails_rotor_3_with_a_key_and_records_the_rig
         std::thread::sleep(Duration::from_millis(200));
     };
     assert!(listed.contains(&format!("{id}  rig rig1")), "{listed}");
+    // With the gateway up, the lab still cannot reach the rig's loopback: only the veth address.
+    let lo = Hosts::bench(&h.lab, ["list", "--connect", "tcp/127.0.0.1:7447"]).output().expect("runs");
+    assert!(!lo.status.success(), "the lab reached the rig on its own loopback: {}", text(&lo.stdout));
     // The README's walk-through from the lab: the live console, rotor 3 failed with a key.
     let console = format!("ip netns exec {} {}", h.lab, shell(tmp.path(), &["watch", "--connect", &ep, "--run", &id]));
-    let Some(tmux) = Tmux::start("zhosts", &console) else {
-        let _ = rec.kill();
-        let _ = rec.wait();
-        return;
-    };
+    let Some(tmux) = Tmux::start("zhosts", &console) else { return };
     tmux.wait_for("a running flight past 1.5 s", LIMIT, |s| {
         s.contains("running")
             && s.split("  t ").nth(1).and_then(|r| r.split(' ').next()?.parse::<f64>().ok()).is_some_and(|t| t > 1.5)
@@ -154,12 +150,7 @@ fn from_the_lab_host_a_user_watches_fails_rotor_3_with_a_key_and_records_the_rig
     let applied = v["plant_timing"]["faults_applied"].as_array().expect("faults");
     assert!(applied.iter().any(|a| a[0] == cycle && a[1].as_str().is_some_and(|k| k.contains("rotor: 3"))), "{v}");
 
-    let deadline = Instant::now() + Duration::from_secs(20);
-    while rec.try_wait().expect("wait").is_none() && Instant::now() < deadline {
-        std::thread::sleep(Duration::from_millis(100));
-    }
-    let _ = rec.kill();
-    let r = rec.wait_with_output().expect("record output");
+    let r = rec.output_within(Duration::from_secs(20));
     assert!(r.status.success(), "{}{}", text(&r.stdout), text(&r.stderr));
     let local = hil_tests::streams(&dir.join("run.mcap"));
     let theirs = hil_tests::streams(&remote.join("rig1").join(&id).join("run.mcap"));

@@ -181,7 +181,11 @@ pub fn run(args: &GatewayArgs) -> Result<ExitCode, CliError> {
     }
     let rig = args.rig.clone().unwrap_or_else(default_rig);
     check_rig(&rig).map_err(CliError::usage)?;
-    let listen = if args.listen.is_empty() { vec![super::DEFAULT_LISTEN.to_string()] } else { args.listen.clone() };
+    // Loopback unless told otherwise: by --listen, or by the config file's own endpoints.
+    let listen = match (args.listen.is_empty(), &args.zenoh.zenoh_config) {
+        (true, None) => vec![super::DEFAULT_LISTEN.to_string()],
+        _ => args.listen.clone(),
+    };
     let config =
         super::config(args.zenoh.zenoh_config.as_deref(), &listen, &args.zenoh.connect).map_err(CliError::usage)?;
     let entry = pick_run(args.run.as_deref())?;
@@ -194,7 +198,8 @@ pub fn run(args: &GatewayArgs) -> Result<ExitCode, CliError> {
 }
 
 fn serve(entry: &RunEntry, rig: &str, config: zenoh::Config, listen: &[String]) -> anyhow::Result<()> {
-    let session = super::open(config).with_context(|| format!("listening on {}", listen.join(", ")))?;
+    let on = if listen.is_empty() { "the config file's endpoints".to_string() } else { listen.join(", ") };
+    let session = super::open(config).with_context(|| format!("listening on {on}"))?;
     let node = RoleNode::create(&BusConfig::for_run(&entry.run_id)?, Role::Gateway)?;
     let id = entry.run_id.as_str();
     let mut fw = Forwards {
@@ -270,7 +275,7 @@ fn serve(entry: &RunEntry, rig: &str, config: zenoh::Config, listen: &[String]) 
             }
         })?;
     }
-    println!("gateway: run {id} on Zenoh as hil/{rig}/{id}/* (listening on {})", listen.join(", "));
+    println!("gateway: run {id} on Zenoh as hil/{rig}/{id}/* (listening on {on})");
     // In real time a recorder or console that reconnects as the run begins hears it from
     // cycle 0: the tap holds the first samples while a subscriber's interest arrives (for
     // 80 % of what its queue holds). Lockstep outruns any queue: no wait.

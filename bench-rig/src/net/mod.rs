@@ -33,7 +33,8 @@ pub struct ZenohArgs {
     /// Zenoh endpoint to connect to, e.g. tcp/192.168.1.20:7447 (repeatable).
     #[arg(long, value_name = "ENDPOINT")]
     pub connect: Vec<String>,
-    /// A Zenoh JSON5 config file (TLS, users, access control); --connect and --listen add to it.
+    /// A Zenoh JSON5 config file (TLS, users, access control); --connect and --listen, when
+    /// given, replace its endpoints.
     #[arg(long, value_name = "FILE")]
     pub zenoh_config: Option<PathBuf>,
 }
@@ -67,11 +68,19 @@ impl RunInfo {
         Ok((file(&self.scenario_file)?, file(&self.airframe_file)?))
     }
 
-    /// Keeps the scenario and airframe files under `dir`; returns the run's scenario there.
+    /// Keeps the scenario and airframe files under `dir`, the scenario's `airframe` pointing
+    /// at the copy beside it (so the folder loads on its own); returns the run's scenario.
     pub fn write_inputs(&self, dir: &Path) -> anyhow::Result<hil_harness::Scenario> {
         let (sp, ap) = self.input_paths(dir)?;
+        if sp == ap {
+            bail!("run {}: its scenario and airframe files have one name", self.run.run_id);
+        }
+        let mut doc: toml_edit::DocumentMut =
+            self.scenario_toml.parse().with_context(|| format!("run {}: its scenario", self.run.run_id))?;
+        let name = ap.file_name().map(|n| n.to_string_lossy().into_owned()).unwrap_or_default();
+        doc["airframe"] = toml_edit::value(name);
         std::fs::create_dir_all(dir).with_context(|| format!("creating {}", dir.display()))?;
-        std::fs::write(&sp, &self.scenario_toml).with_context(|| format!("writing {}", sp.display()))?;
+        std::fs::write(&sp, doc.to_string()).with_context(|| format!("writing {}", sp.display()))?;
         std::fs::write(&ap, &self.airframe_toml).with_context(|| format!("writing {}", ap.display()))?;
         self.scenario(dir)
     }
@@ -129,15 +138,27 @@ pub fn decode<T: Wire>(bytes: &[u8]) -> anyhow::Result<T> {
         .map_err(|_| anyhow::anyhow!("{} bytes is not a {} ({} bytes)", bytes.len(), T::TYPE_NAME, size_of::<T>()))
 }
 
-/// A rig name fit for a key: letters, digits, `-`, `_`, `.`; 1 to 64 of them.
+/// A rig name fit for a key and a folder: letters, digits, `-`, `_`, `.` (not dots alone);
+/// 1 to 64 of them.
 pub fn check_rig(rig: &str) -> anyhow::Result<()> {
     let ok = !rig.is_empty()
         && rig.len() <= 64
-        && rig.bytes().all(|b| b.is_ascii_alphanumeric() || matches!(b, b'-' | b'_' | b'.'));
+        && rig.bytes().all(|b| b.is_ascii_alphanumeric() || matches!(b, b'-' | b'_' | b'.'))
+        && !rig.bytes().all(|b| b == b'.');
     if !ok {
         bail!("--rig `{rig}`: a rig name is 1 to 64 letters, digits, `-`, `_` or `.` (it is a part of every key)");
     }
     Ok(())
+}
+
+/// `hil/<rig>/<run-id>/<topic>` → (rig, run id, topic), with the rig and the run id fit for a
+/// folder (a key from the network names one on disk).
+pub fn parts(k: &str) -> Option<(&str, &str, &str)> {
+    let rest = k.strip_prefix("hil/")?;
+    let (rig, rest) = rest.split_once('/')?;
+    let (run, topic) = rest.split_once('/')?;
+    let run_ok = hil_harness::bus::BusConfig::for_run(run).is_ok();
+    (check_rig(rig).is_ok() && run_ok).then_some((rig, run, topic))
 }
 
 /// This host's name, the default rig name (`rig` if it is not fit for a key).

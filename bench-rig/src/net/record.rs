@@ -19,7 +19,7 @@ use serde::Serialize;
 use sim_plant::closed_loop::{Summariser, Summary, TracePoint, contact_of};
 use zenoh::Wait;
 
-use super::{RunInfo, Wire, ZenohArgs, decode, key};
+use super::{RunInfo, Wire, ZenohArgs, decode, key, parts};
 use crate::cli::CliError;
 use crate::run::channels::RunClock;
 use crate::run::record::{self, Recorder};
@@ -42,6 +42,10 @@ pub struct RecordArgs {
 /// A run that ends without its last sample (the rig or the network went away) is closed
 /// after this much silence.
 const SILENCE: Duration = Duration::from_secs(3);
+/// How long a closed run's stragglers are ignored (then it is forgotten: the set stays small).
+const FORGET: Duration = Duration::from_secs(60);
+/// Samples kept for pairing plant with verdict (4 s at 1 kHz).
+const PAIRING: usize = 4096;
 
 /// `summary.json` of a remote recording: the run's summary as the samples say, and what
 /// reached this host.
@@ -52,9 +56,11 @@ struct RemoteSummary {
     run_id: String,
     rig: String,
     recorded_by: &'static str,
-    /// The first plant cycle heard, and the cycles missing after it.
+    /// The first plant cycle heard, and the plant cycles missing after it.
     first_cycle: Option<u64>,
     lost: u64,
+    /// Estimate and verdict samples missing (their own cycle gaps).
+    lost_samples: u64,
     messages: u64,
     /// "completed" (the plant's last sample arrived) or "silent" (it stopped arriving).
     ended: &'static str,
@@ -75,10 +81,11 @@ struct Active {
     verdicts: VecDeque<SafetyVerdict>,
     last_plant: Option<PlantSample>,
     invalid: u64,
-    /// The next cycle expected per per-cycle topic (plant, estimate, verdict).
-    next: [Option<u64>; 3],
+    /// The next cycle expected per per-cycle topic (plant, estimate, verdict, ESC command).
+    next: [Option<u64>; 4],
     first_cycle: Option<u64>,
-    lost: u64,
+    /// Cycle gaps per topic, as `next`.
+    gaps: [u64; 4],
     heard: Instant,
     done: bool,
     latency: hdrhistogram::Histogram<u64>,
@@ -110,9 +117,9 @@ impl Active {
             verdicts: VecDeque::new(),
             last_plant: None,
             invalid: 0,
-            next: [None; 3],
+            next: [None; 4],
             first_cycle: None,
-            lost: 0,
+            gaps: [0; 4],
             heard: Instant::now(),
             done: false,
             // 1 ns to 60 s, as a run's monitor path.
@@ -120,14 +127,13 @@ impl Active {
         })
     }
 
-    /// Counts the cycles skipped on per-cycle topic `i`.
+    /// Counts the cycles skipped on per-cycle topic `i` (a cycle from the network may be
+    /// anything: no overflow).
     fn gap(&mut self, i: usize, cycle: u64) {
-        if let Some(n) = self.next[i]
-            && cycle > n
-        {
-            self.lost += cycle - n;
+        if let Some(n) = self.next[i] {
+            self.gaps[i] += cycle.saturating_sub(n);
         }
-        self.next[i] = Some(cycle + 1);
+        self.next[i] = Some(cycle.saturating_add(1));
     }
 
     fn sample(&mut self, topic: &str, bytes: &[u8]) -> anyhow::Result<()> {
@@ -140,6 +146,10 @@ impl Active {
                 self.recorder.plant(&p)?;
                 self.done |= p.header.is_final();
                 self.plants.push_back(p);
+                // Verdicts that never come must not make the queue grow with the run.
+                if self.plants.len() > PAIRING {
+                    self.plants.pop_front();
+                }
                 self.last_plant = Some(p);
                 self.pair();
             }
@@ -156,10 +166,17 @@ impl Active {
                 self.recorder.verdict(&v)?;
                 self.invalid += u64::from(v.reason != verdict_reason::OK);
                 self.verdicts.push_back(v);
+                if self.verdicts.len() > PAIRING {
+                    self.verdicts.pop_front();
+                }
                 self.pair();
             }
             FaultCommand::KEY => self.recorder.fault(&decode(bytes)?)?,
-            EscCommand::KEY => self.recorder.esc_command(&decode(bytes)?)?,
+            EscCommand::KEY => {
+                let c: EscCommand = decode(bytes)?;
+                self.gap(3, c.header.cycle);
+                self.recorder.esc_command(&c)?;
+            }
             EscTelemetry::KEY => self.recorder.esc_telemetry(&decode(bytes)?)?,
             _ => {}
         }
@@ -197,7 +214,8 @@ impl Active {
             rig: self.info.rig.clone(),
             recorded_by: "bench record",
             first_cycle: self.first_cycle,
-            lost: self.lost,
+            lost: self.gaps[0],
+            lost_samples: self.gaps[1] + self.gaps[2] + self.gaps[3],
             messages,
             ended,
             publish_to_here: crate::run::orchestrator::latency_of(&self.latency),
@@ -212,20 +230,12 @@ impl Active {
             summary.run_id,
             summary.rig,
             self.first_cycle.map_or_else(|| "-".into(), |c| c.to_string()),
-            self.lost,
+            self.gaps[0],
             l.p50_us,
             l.p99_us,
             self.dir.display()
         ))
     }
-}
-
-/// `hil/<rig>/<run-id>/<topic>` → (rig, run id, topic).
-fn parts(k: &str) -> Option<(&str, &str, &str)> {
-    let rest = k.strip_prefix("hil/")?;
-    let (rig, rest) = rest.split_once('/')?;
-    let (run, topic) = rest.split_once('/')?;
-    Some((rig, run, topic))
 }
 
 pub fn run(args: &RecordArgs) -> Result<ExitCode, CliError> {
@@ -250,8 +260,8 @@ pub fn run(args: &RecordArgs) -> Result<ExitCode, CliError> {
         .map_err(|e| anyhow::anyhow!("subscribing to {selector}: {e}"))?;
     println!("bench record: recording every run on {selector} into {}", args.out.display());
     let mut active: BTreeMap<(String, String), Active> = BTreeMap::new();
-    // Runs closed (or refused) here: a straggling sample must not open them again.
-    let mut closed: std::collections::BTreeSet<(String, String)> = Default::default();
+    // Runs closed (or refused) here, and when: a straggling sample must not open them again.
+    let mut closed: BTreeMap<(String, String), Instant> = BTreeMap::new();
     let mut recorded = 0u64;
     let mut failed = false;
     while !cancel.load(Ordering::Relaxed) {
@@ -263,11 +273,21 @@ pub fn run(args: &RecordArgs) -> Result<ExitCode, CliError> {
                     continue;
                 }
                 let id = (rig.to_string(), run.to_string());
-                if closed.contains(&id) {
+                if closed.contains_key(&id) {
                     continue;
                 }
                 if !active.contains_key(&id) {
-                    match info(&session, rig, run).and_then(|i| Active::start(i, &args.out)) {
+                    let answer = info(&session, rig, run).and_then(|i| {
+                        // The folder is named by the key; the answer must be about that run.
+                        anyhow::ensure!(
+                            i.rig == rig && i.run.run_id == run,
+                            "{k}: the answer is about run {} of rig {}",
+                            i.run.run_id,
+                            i.rig
+                        );
+                        Active::start(i, &args.out)
+                    });
+                    match answer {
                         Ok(a) => {
                             println!("bench record: run {run} (rig {rig}) → {}", a.dir.display());
                             active.insert(id.clone(), a);
@@ -277,8 +297,7 @@ pub fn run(args: &RecordArgs) -> Result<ExitCode, CliError> {
                                 "bench record: cannot record run {run} (rig {rig}): {}",
                                 crate::cli::error_line(&e)
                             );
-                            closed.insert(id);
-                            failed = true;
+                            closed.insert(id, Instant::now());
                             continue;
                         }
                     }
@@ -303,7 +322,7 @@ pub fn run(args: &RecordArgs) -> Result<ExitCode, CliError> {
             .collect();
         for id in over {
             let a = active.remove(&id).expect("listed");
-            closed.insert(id);
+            closed.insert(id, Instant::now());
             match a.finish() {
                 Ok(line) => println!("bench record: {line}"),
                 Err(e) => {
@@ -313,6 +332,7 @@ pub fn run(args: &RecordArgs) -> Result<ExitCode, CliError> {
             }
             recorded += 1;
         }
+        closed.retain(|_, at| at.elapsed() < FORGET);
         if args.runs.is_some_and(|n| recorded >= n) {
             break;
         }

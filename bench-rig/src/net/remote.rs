@@ -191,28 +191,31 @@ impl crate::live::watch::Feed for Remote {
     fn drain(&mut self, m: &mut crate::live::watch::model::Model, now: std::time::Instant) -> anyhow::Result<()> {
         use hil_harness::wire::{EscTelemetry, PlantSample, SafetyVerdict};
         let Some(sub) = &self.sub else { return Ok(()) };
-        while let Ok(Some(s)) = sub.try_recv() {
+        // A frame's worth at most: a flood must not stop the screen and the keys.
+        for _ in 0..4 * hil_harness::bus::LIVE_BUFFER {
+            let Ok(Some(s)) = sub.try_recv() else { break };
             let k = s.key_expr().as_str();
-            let topic = k.rsplit_once(&format!("{}/", self.target.run.run_id)).map_or("", |(_, t)| t);
+            let topic = super::parts(k).map_or("", |(_, _, t)| t);
             let bytes = s.payload().to_bytes();
             self.heard = now;
-            match topic {
-                "plant" => {
-                    let p: PlantSample = super::decode(&bytes)?;
-                    if let Some(n) = self.next
-                        && p.header.cycle > n
-                    {
-                        self.lost += p.header.cycle - n;
+            // A sample that does not decode is counted and skipped, not the console's end.
+            let ok = match topic {
+                "plant" => super::decode::<PlantSample>(&bytes).map(|p| {
+                    if let Some(n) = self.next {
+                        self.lost += p.header.cycle.saturating_sub(n);
                     }
-                    self.next = Some(p.header.cycle + 1);
+                    self.next = Some(p.header.cycle.saturating_add(1));
                     m.on_plant(&p, now);
-                }
-                "verdict" => m.on_verdict(&super::decode::<SafetyVerdict>(&bytes)?),
-                "fault" => m.on_fault(&super::decode(&bytes)?),
-                "esc/telemetry" => m.on_esc(&super::decode::<EscTelemetry>(&bytes)?),
+                }),
+                "verdict" => super::decode::<SafetyVerdict>(&bytes).map(|v| m.on_verdict(&v)),
+                "fault" => super::decode(&bytes).map(|f| m.on_fault(&f)),
+                "esc/telemetry" => super::decode::<EscTelemetry>(&bytes).map(|t| m.on_esc(&t)),
                 _ => continue,
+            };
+            match ok {
+                Ok(()) => self.received += 1,
+                Err(_) => self.lost += 1,
             }
-            self.received += 1;
         }
         m.lost_and_received(self.lost, self.received);
         Ok(())

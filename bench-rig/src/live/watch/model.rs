@@ -148,7 +148,7 @@ impl Timing {
         if let Some(p) = self.peek(cycle).and_then(|s| s.plant_ns) {
             self.pair(p, pub_ns);
         }
-        if let Some(next) = self.peek(cycle + 1).and_then(|s| s.plant_ns) {
+        if let Some(next) = self.peek(cycle.saturating_add(1)).and_then(|s| s.plant_ns) {
             self.late_verdicts += u64::from(pub_ns > next);
         }
     }
