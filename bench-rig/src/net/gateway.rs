@@ -127,6 +127,36 @@ fn inject(entry: &RunEntry, payload: &[u8]) -> anyhow::Result<(FaultKind, u64)> 
     Ok((kind, send_at(&entry.run_id, &kind, at_s)?))
 }
 
+/// Faults from Zenoh, queried or put, taken one at a time (each waits for the injector's
+/// stamp): the outcome is logged, a refusal counted.
+struct Faults {
+    entry: RunEntry,
+    counts: Arc<Counts>,
+    one: Mutex<()>,
+}
+
+impl Faults {
+    /// The fault and the cycle it applies at, or the refusal's line.
+    fn take(&self, payload: &[u8]) -> Result<(FaultKind, u64), String> {
+        let r = {
+            let _one = self.one.lock();
+            inject(&self.entry, payload)
+        };
+        match r {
+            Ok((kind, cycle)) => {
+                println!("gateway: fault from Zenoh: {kind:?} applies at plant cycle {cycle}");
+                Ok((kind, cycle))
+            }
+            Err(e) => {
+                self.counts.refused.fetch_add(1, Ordering::Relaxed);
+                let m = format!("refused a fault from Zenoh: {}", crate::cli::error_line(&e));
+                eprintln!("gateway: {m}");
+                Err(m)
+            }
+        }
+    }
+}
+
 /// The gateway's shared counts, for `…/info` and the last line.
 struct Counts {
     published: AtomicU64,
@@ -231,50 +261,27 @@ fn serve(entry: &RunEntry, rig: &str, config: zenoh::Config, listen: &[String]) 
     let inject_key = key(rig, id, "inject");
     let queries = session.declare_queryable(&inject_key).wait().map_err(zerr(inject_key.clone()))?;
     let puts = session.declare_subscriber(&inject_key).wait().map_err(zerr(inject_key.clone()))?;
-    let pending: Arc<Mutex<()>> = Arc::new(Mutex::new(()));
+    let faults = Arc::new(Faults { entry: entry.clone(), counts: counts.clone(), one: Mutex::new(()) });
     {
-        let (entry, counts, k, lock) = (entry.clone(), counts.clone(), inject_key.clone(), pending.clone());
+        let (faults, k) = (faults.clone(), inject_key.clone());
         std::thread::Builder::new().name("inject-query".into()).spawn(move || {
             while let Ok(q) = queries.recv() {
                 let payload = q.payload().map(|p| p.to_bytes().into_owned()).unwrap_or_default();
-                let r = {
-                    let _one = lock.lock();
-                    inject(&entry, &payload)
-                };
-                match r {
+                let _ = match faults.take(&payload) {
                     Ok((kind, cycle)) => {
-                        println!("gateway: fault from Zenoh: {kind:?} applies at plant cycle {cycle}");
                         let body = serde_json::json!({ "cycle": cycle, "fault": format!("{kind:?}") }).to_string();
-                        let _ = q.reply(&k, body).encoding(zenoh::bytes::Encoding::APPLICATION_JSON).wait();
+                        q.reply(&k, body).encoding(zenoh::bytes::Encoding::APPLICATION_JSON).wait()
                     }
-                    Err(e) => {
-                        counts.refused.fetch_add(1, Ordering::Relaxed);
-                        let m = format!("refused a fault from Zenoh: {}", crate::cli::error_line(&e));
-                        eprintln!("gateway: {m}");
-                        let _ = q.reply_err(m).wait();
-                    }
-                }
-            }
-        })?;
-    }
-    {
-        let (entry, counts, lock) = (entry.clone(), counts.clone(), pending.clone());
-        std::thread::Builder::new().name("inject-put".into()).spawn(move || {
-            while let Ok(s) = puts.recv() {
-                let r = {
-                    let _one = lock.lock();
-                    inject(&entry, &s.payload().to_bytes())
+                    Err(m) => q.reply_err(m).wait(),
                 };
-                match r {
-                    Ok((kind, cycle)) => println!("gateway: fault from Zenoh: {kind:?} applies at plant cycle {cycle}"),
-                    Err(e) => {
-                        counts.refused.fetch_add(1, Ordering::Relaxed);
-                        eprintln!("gateway: refused a fault from Zenoh: {}", crate::cli::error_line(&e));
-                    }
-                }
             }
         })?;
     }
+    std::thread::Builder::new().name("inject-put".into()).spawn(move || {
+        while let Ok(s) = puts.recv() {
+            let _ = faults.take(&s.payload().to_bytes());
+        }
+    })?;
     println!("gateway: run {id} on Zenoh as hil/{rig}/{id}/* (listening on {on})");
     // In real time a recorder or console that reconnects as the run begins hears it from
     // cycle 0: the tap holds the first samples while a subscriber's interest arrives (for
