@@ -232,3 +232,18 @@ impl Drop for Reaped {
         }
     }
 }
+
+/// hexa-rotor2-fail with its failure made a no-op (rotor 2 stays at 1.0), written into `dir`:
+/// only a fault from outside the scenario can fail a rotor.
+pub fn healthy_scenario(dir: &Path) -> PathBuf {
+    edited_scenario(dir, "hexa-rotor2-fail.toml", "healthy.toml", &[("efficiency = 0.0", "efficiency = 1.0")])
+}
+
+/// Whether a run's summary (`plant_timing.faults_applied`) has rotor `rotor`'s fault applied at
+/// plant cycle `cycle`.
+pub fn rotor_fault_at(summary: &serde_json::Value, cycle: u64, rotor: usize) -> bool {
+    let name = format!("rotor: {rotor}");
+    summary["plant_timing"]["faults_applied"]
+        .as_array()
+        .is_some_and(|a| a.iter().any(|f| f[0] == cycle && f[1].as_str().is_some_and(|k| k.contains(&name))))
+}

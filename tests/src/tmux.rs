@@ -61,6 +61,30 @@ impl Tmux {
     }
 }
 
+impl Tmux {
+    /// On a console of a running flight past 1.5 s, fails `rotor` with its keys (`N`, `f`);
+    /// returns the cycle the console echoes it applies at.
+    pub fn fail_rotor(&self, rotor: usize, within: Duration) -> u64 {
+        self.wait_for("a running flight past 1.5 s", within, |s| {
+            s.contains("running")
+                && s.split("  t ")
+                    .nth(1)
+                    .and_then(|r| r.split(' ').next()?.parse::<f64>().ok())
+                    .is_some_and(|t| t > 1.5)
+        });
+        self.keys(&[&rotor.to_string(), "f"]);
+        let failed = self.wait_for(&format!("the echo of rotor {rotor} failing"), Duration::from_secs(10), |s| {
+            s.contains("applies at cycle")
+        });
+        failed
+            .split(&format!("rotor {rotor} η 0.00 applies at cycle "))
+            .nth(1)
+            .and_then(|r| r.split(' ').next())
+            .and_then(|c| c.parse().ok())
+            .unwrap_or_else(|| panic!("no echoed cycle in\n{failed}"))
+    }
+}
+
 impl Drop for Tmux {
     fn drop(&mut self) {
         let _ = self.tmux(&["kill-server"]);

@@ -6,7 +6,7 @@
 use std::time::{Duration, Instant};
 
 use hil_tests::foxglove::{FoxgloveClient, free_port};
-use hil_tests::{TempDir, Watched, alive, bench, edited_scenario, role_pid, run_id, scenario, signal};
+use hil_tests::{TempDir, Watched, alive, bench, healthy_scenario, role_pid, run_id, scenario, signal};
 use serde_json::Value;
 
 const LIMIT: Duration = Duration::from_secs(120);
@@ -24,12 +24,7 @@ fn a_foxglove_client_follows_the_run_and_its_fault_changes_the_outcome() {
     let tmp = TempDir::new("fox");
     let id = run_id("fox");
     // hexa-rotor2-fail with its failure made a no-op: only the client's fault can fail rotor 2.
-    let f = edited_scenario(
-        tmp.path(),
-        "hexa-rotor2-fail.toml",
-        "healthy.toml",
-        &[("efficiency = 0.0", "efficiency = 1.0")],
-    );
+    let f = healthy_scenario(tmp.path());
     let addr = format!("127.0.0.1:{}", free_port());
     let dir = tmp.path().join("run");
     let (f, d) = (f.to_str().expect("utf8"), dir.to_str().expect("utf8"));
@@ -126,8 +121,8 @@ fn a_foxglove_client_follows_the_run_and_its_fault_changes_the_outcome() {
     let v: Value = serde_json::from_slice(&out.stdout).expect("--json stays JSON with the server's output on stderr");
     assert_eq!(v["ended"], "completed", "{v}");
     assert_eq!(v["mode_switches"][0]["to"], "M2", "{v}");
+    assert!(hil_tests::rotor_fault_at(&v, cycle, 2), "{v}");
     let applied = v["plant_timing"]["faults_applied"].as_array().expect("faults");
-    assert!(applied.iter().any(|a| a[0] == cycle && a[1].as_str().is_some_and(|k| k.contains("rotor: 2"))), "{v}");
     assert!(
         !applied.iter().any(|a| a[1].as_str().is_some_and(|k| k.contains("rotor: 9"))),
         "a refused fault was applied: {v}"

@@ -151,19 +151,7 @@ fn keys_fail_a_rotor_of_a_running_realtime_bench() {
         Watched::spawn(bench(realtime_run(f.to_str().expect("utf8"), &id, &run_dir, false)), LIMIT).run(&id);
     hil_tests::role_pid(&id, "fault-injector", Duration::from_secs(20));
     let Some(tmux) = Tmux::start("keys", &shell(tmp.path(), &["watch", "--run", &id])) else { return };
-    tmux.wait_for("a running hover past 1.5 s", LIMIT, |s| {
-        s.contains("running")
-            && s.split("  t ").nth(1).and_then(|r| r.split(' ').next()?.parse::<f64>().ok()).is_some_and(|t| t > 1.5)
-    });
-    tmux.keys(&["2", "f"]);
-    let failed =
-        tmux.wait_for("the echo of rotor 2 failing", Duration::from_secs(10), |s| s.contains("applies at cycle"));
-    let cycle: u64 = failed
-        .split("rotor 2 η 0.00 applies at cycle ")
-        .nth(1)
-        .and_then(|r| r.split(' ').next())
-        .and_then(|c| c.parse().ok())
-        .unwrap_or_else(|| panic!("no echoed cycle in\n{failed}"));
+    let cycle = tmux.fail_rotor(2, LIMIT);
     tmux.keys(&["t", "6", ".", "5", "Enter", "r"]);
     let healed = tmux.wait_for("the echo of rotor 2 restored at 6.5 s", Duration::from_secs(10), |s| {
         s.contains("rotor 2 η 1.00 applies at cycle 6500 (t = 6.500 s)")

@@ -8,7 +8,7 @@ use std::time::{Duration, Instant};
 
 use hil_tests::foxglove::free_port;
 use hil_tests::tmux::{Tmux, shell};
-use hil_tests::{Reaped, TempDir, Watched, bench, edited_scenario, role_pid, run_id, scenario, signal, skip};
+use hil_tests::{Reaped, TempDir, Watched, bench, healthy_scenario, role_pid, run_id, scenario, signal, skip};
 use serde_json::Value;
 
 const LIMIT: Duration = Duration::from_secs(120);
@@ -44,12 +44,7 @@ fn a_remote_host_lists_the_run_and_its_inject_changes_the_outcome() {
     let tmp = TempDir::new("zen");
     let id = run_id("zen");
     // hexa-rotor2-fail with its failure made a no-op: only the remote fault can fail rotor 2.
-    let f = edited_scenario(
-        tmp.path(),
-        "hexa-rotor2-fail.toml",
-        "healthy.toml",
-        &[("efficiency = 0.0", "efficiency = 1.0")],
-    );
+    let f = healthy_scenario(tmp.path());
     let ep = format!("tcp/127.0.0.1:{}", free_port());
     let dir = tmp.path().join("run");
     let (f, d) = (f.to_str().expect("utf8"), dir.to_str().expect("utf8"));
@@ -96,8 +91,7 @@ fn a_remote_host_lists_the_run_and_its_inject_changes_the_outcome() {
     let v: Value = serde_json::from_slice(&out.stdout).expect("--json stays JSON with the gateway's output on stderr");
     assert_eq!(v["ended"], "completed", "{v}");
     assert_eq!(v["mode_switches"][0]["to"], "M2", "the remote fault changed the outcome: {v}");
-    let applied = v["plant_timing"]["faults_applied"].as_array().expect("faults");
-    assert!(applied.iter().any(|a| a[0] == cycle && a[1].as_str().is_some_and(|k| k.contains("rotor: 2"))), "{v}");
+    assert!(hil_tests::rotor_fault_at(&v, cycle, 2), "{v}");
     let err = text(&out.stderr);
     assert!(err.contains("faults refused") && err.contains("1 faults refused"), "{err}");
 }
@@ -109,12 +103,7 @@ fn a_remote_console_watches_the_run_and_a_key_fails_rotor_3() {
     let _one = REALTIME.lock().unwrap_or_else(|e| e.into_inner());
     let tmp = TempDir::new("zwat");
     let id = run_id("zwat");
-    let f = edited_scenario(
-        tmp.path(),
-        "hexa-rotor2-fail.toml",
-        "healthy.toml",
-        &[("efficiency = 0.0", "efficiency = 1.0")],
-    );
+    let f = healthy_scenario(tmp.path());
     let ep = format!("tcp/127.0.0.1:{}", free_port());
     let dir = tmp.path().join("run");
     let (f, d) = (f.to_str().expect("utf8"), dir.to_str().expect("utf8"));
@@ -139,24 +128,11 @@ fn a_remote_console_watches_the_run_and_a_key_fails_rotor_3() {
     let Some(tmux) = Tmux::start("zwatch", &shell(tmp.path(), &["watch", "--connect", &ep, "--run", &id])) else {
         return;
     };
-    tmux.wait_for("a running flight past 1.5 s", LIMIT, |s| {
-        s.contains("running")
-            && s.split("  t ").nth(1).and_then(|r| r.split(' ').next()?.parse::<f64>().ok()).is_some_and(|t| t > 1.5)
-    });
-    tmux.keys(&["3", "f"]);
-    let failed =
-        tmux.wait_for("the echo of rotor 3 failing", Duration::from_secs(10), |s| s.contains("applies at cycle"));
-    let cycle: u64 = failed
-        .split("rotor 3 η 0.00 applies at cycle ")
-        .nth(1)
-        .and_then(|r| r.split(' ').next())
-        .and_then(|c| c.parse().ok())
-        .unwrap_or_else(|| panic!("no echoed cycle in\n{failed}"));
+    let cycle = tmux.fail_rotor(3, LIMIT);
     tmux.wait_for("mode M2", LIMIT, |s| s.contains("mode M2"));
     let out = child.wait();
     let v: Value = serde_json::from_slice(&out.stdout).expect("json");
-    let applied = v["plant_timing"]["faults_applied"].as_array().expect("faults");
-    assert!(applied.iter().any(|a| a[0] == cycle && a[1].as_str().is_some_and(|k| k.contains("rotor: 3"))), "{v}");
+    assert!(hil_tests::rotor_fault_at(&v, cycle, 3), "{v}");
     assert_eq!(v["mode_switches"][0]["to"], "M2", "{v}");
     let end = tmux.wait_for("the end of the run", LIMIT, |s| s.contains("completed (last sample seen)"));
     assert!(end.contains("lab-w"), "{end}");
@@ -328,12 +304,7 @@ fn an_access_control_rule_refuses_a_viewers_inject() {
     let tmp = TempDir::new("zacl");
     let id = run_id("zacl");
     let repo = hil_tests::repo();
-    let f = edited_scenario(
-        tmp.path(),
-        "hexa-rotor2-fail.toml",
-        "healthy.toml",
-        &[("efficiency = 0.0", "efficiency = 1.0")],
-    );
+    let f = healthy_scenario(tmp.path());
     let ep = format!("tcp/127.0.0.1:{}", free_port());
     let dir = tmp.path().join("run");
     let (f, d) = (f.to_str().expect("utf8"), dir.to_str().expect("utf8"));

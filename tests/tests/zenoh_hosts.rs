@@ -8,7 +8,7 @@ use std::process::{Command, Output, Stdio};
 use std::time::{Duration, Instant};
 
 use hil_tests::tmux::{Tmux, shell};
-use hil_tests::{Reaped, TempDir, Watched, bench_exe, edited_scenario, run_id, skip};
+use hil_tests::{Reaped, TempDir, Watched, bench_exe, healthy_scenario, run_id, skip};
 use serde_json::Value;
 
 const LIMIT: Duration = Duration::from_secs(120);
@@ -86,12 +86,7 @@ fn from_the_lab_host_a_user_watches_fails_rotor_3_with_a_key_and_records_the_rig
         &h.lab,
         ["record", "--connect", &ep, "--runs", "1", "--out", remote.to_str().expect("utf8")],
     ));
-    let f = edited_scenario(
-        tmp.path(),
-        "hexa-rotor2-fail.toml",
-        "healthy.toml",
-        &[("efficiency = 0.0", "efficiency = 1.0")],
-    );
+    let f = healthy_scenario(tmp.path());
     let dir = tmp.path().join("rig-run");
     let (f, d) = (f.to_str().expect("utf8"), dir.to_str().expect("utf8"));
     let args = [
@@ -128,27 +123,14 @@ fn from_the_lab_host_a_user_watches_fails_rotor_3_with_a_key_and_records_the_rig
     // The README's walk-through from the lab: the live console, rotor 3 failed with a key.
     let console = format!("ip netns exec {} {}", h.lab, shell(tmp.path(), &["watch", "--connect", &ep, "--run", &id]));
     let Some(tmux) = Tmux::start("zhosts", &console) else { return };
-    tmux.wait_for("a running flight past 1.5 s", LIMIT, |s| {
-        s.contains("running")
-            && s.split("  t ").nth(1).and_then(|r| r.split(' ').next()?.parse::<f64>().ok()).is_some_and(|t| t > 1.5)
-    });
-    tmux.keys(&["3", "f"]);
-    let failed =
-        tmux.wait_for("the echo of rotor 3 failing", Duration::from_secs(10), |s| s.contains("applies at cycle"));
-    let cycle: u64 = failed
-        .split("rotor 3 η 0.00 applies at cycle ")
-        .nth(1)
-        .and_then(|r| r.split(' ').next())
-        .and_then(|c| c.parse().ok())
-        .unwrap_or_else(|| panic!("no echoed cycle in\n{failed}"));
+    let cycle = tmux.fail_rotor(3, LIMIT);
     tmux.wait_for("mode M2", LIMIT, |s| s.contains("mode M2"));
 
     let out = run.wait();
     assert!(matches!(out.status.code(), Some(0 | 1)), "{}", text(&out.stderr));
     let v: Value = serde_json::from_slice(&out.stdout).expect("json");
     assert_eq!(v["mode_switches"][0]["to"], "M2", "the lab's fault changed the outcome: {v}");
-    let applied = v["plant_timing"]["faults_applied"].as_array().expect("faults");
-    assert!(applied.iter().any(|a| a[0] == cycle && a[1].as_str().is_some_and(|k| k.contains("rotor: 3"))), "{v}");
+    assert!(hil_tests::rotor_fault_at(&v, cycle, 3), "{v}");
 
     let r = rec.output_within(Duration::from_secs(20));
     assert!(r.status.success(), "{}{}", text(&r.stdout), text(&r.stderr));
