@@ -1,7 +1,9 @@
 //! `bench budgets`: check criterion's results against `configs/budgets.toml` and fail on
 //! any excess. Absolute budgets are medians (and optionally the 99th percentile of
-//! criterion's per-sample means); cross-process figures are budgeted as a ratio to a
-//! baseline measured in the same run, because this machine's noise moves both together.
+//! criterion's per-sample means), scaled by the machine's speed: a reference bench that runs
+//! no project code, against its median on the machine the budgets were set on. Cross-process
+//! figures are budgeted as a ratio to a baseline measured in the same run, because this
+//! machine's noise moves both together.
 
 use std::path::{Path, PathBuf};
 use std::process::ExitCode;
@@ -27,7 +29,7 @@ pub struct BudgetsArgs {
     pub realtime: Option<PathBuf>,
 }
 
-pub use hil_harness::config::budgets::{Budget, Budgets, RealtimeBudget};
+pub use hil_harness::config::budgets::{Budget, Budgets, Calibration, RealtimeBudget};
 
 /// Median and p99 of one criterion bench, ns.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -88,7 +90,22 @@ impl Row {
     }
 }
 
-pub fn check(dir: &Path, budgets: &[Budget]) -> anyhow::Result<Vec<Row>> {
+/// This machine's speed against the one the budgets were set on: the reference bench's
+/// median here ÷ there (2 means half as fast, so every absolute budget doubles).
+pub fn speed_factor(dir: &Path, c: &Calibration) -> anyhow::Result<f64> {
+    let m = measured(dir, &c.bench).context("[calibration]")?;
+    anyhow::ensure!(
+        m.median_ns.is_finite() && m.median_ns > 0.0,
+        "[calibration]: `{}` measured {} ns",
+        c.bench,
+        m.median_ns
+    );
+    Ok(m.median_ns / c.median_ns)
+}
+
+/// The rows of the criterion budgets; `scale` multiplies the absolute ones (see
+/// [`speed_factor`]), not the ratios.
+pub fn check(dir: &Path, budgets: &[Budget], scale: f64) -> anyhow::Result<Vec<Row>> {
     let mut rows = Vec::new();
     for b in budgets {
         let m = measured(dir, &b.bench)?;
@@ -97,8 +114,8 @@ pub fn check(dir: &Path, budgets: &[Budget]) -> anyhow::Result<Vec<Row>> {
                 rows.push(Row { bench: b.bench.clone(), what: what.into(), measured, budget, unit });
             }
         };
-        row("median", m.median_ns, b.median_ns, "ns");
-        row("p99", m.p99_ns, b.p99_ns, "ns");
+        row("median", m.median_ns, b.median_ns.map(|v| v * scale), "ns");
+        row("p99", m.p99_ns, b.p99_ns.map(|v| v * scale), "ns");
         if let Some(base) = &b.baseline {
             let bm = measured(dir, base)?;
             row(&format!("median / {base}"), m.median_ns / bm.median_ns, b.median_ratio, "×");
@@ -160,7 +177,20 @@ pub fn load(path: &Path) -> Result<Budgets, CliError> {
 
 pub fn run(args: &BudgetsArgs) -> Result<ExitCode, CliError> {
     let budgets = load(&args.budgets)?;
-    let mut rows = check(&args.criterion_dir, &budgets.budget).map_err(CliError::usage)?;
+    let scale = match &budgets.calibration {
+        Some(c) => {
+            let f = speed_factor(&args.criterion_dir, c).map_err(CliError::usage)?;
+            println!(
+                "machine speed: `{}` took {:.1} ns here, {:.1} ns where the budgets were set: absolute budgets ×{f:.2}",
+                c.bench,
+                f * c.median_ns,
+                c.median_ns
+            );
+            f
+        }
+        None => 1.0,
+    };
+    let mut rows = check(&args.criterion_dir, &budgets.budget, scale).map_err(CliError::usage)?;
     if let Some(dir) = &args.realtime {
         let b = budgets.realtime.as_ref().ok_or_else(|| {
             CliError::usage(anyhow::anyhow!("--realtime: {} has no [realtime] table", args.budgets.display()))
@@ -234,12 +264,25 @@ mod tests {
             Budget { median_ns: Some(150.0), p99_ns: Some(150.0), ..b("a") },
             Budget { baseline: Some("g/raw".into()), median_ratio: Some(1.5), ..b("g/bench") },
         ];
-        let rows = check(&dir, &budgets).expect("check");
+        let rows = check(&dir, &budgets, 1.0).expect("check");
         assert_eq!(rows.len(), 3);
         assert!(rows[0].ok(), "median 100 within 150");
         assert!(!rows[1].ok(), "p99 200 over 150");
         assert!(!rows[2].ok() && (rows[2].measured - 1.6).abs() < 1e-12, "ratio 1.6 over 1.5");
-        assert!(check(&dir, &[b("missing")]).expect_err("missing").to_string().contains("missing"));
+        assert!(check(&dir, &[b("missing")], 1.0).expect_err("missing").to_string().contains("missing"));
+
+        // A machine half as fast (its reference took 2× as long) doubles the absolute budgets
+        // and leaves the ratios alone; one twice as fast halves them.
+        fake(&dir, "cal/ref", 80.0, &[80.0]);
+        let slow = speed_factor(&dir, &Calibration { bench: "cal/ref".into(), median_ns: 40.0 }).expect("factor");
+        assert!((slow - 2.0).abs() < 1e-12, "{slow}");
+        let rows = check(&dir, &budgets, slow).expect("check");
+        assert!(rows[0].ok() && rows[1].ok(), "p99 200 within 150 × 2");
+        assert!(!rows[2].ok() && rows[2].budget == 1.5, "the ratio budget does not scale");
+        let fast = speed_factor(&dir, &Calibration { bench: "cal/ref".into(), median_ns: 160.0 }).expect("factor");
+        assert!(!check(&dir, &budgets, fast).expect("check")[0].ok(), "median 100 over 150 / 2");
+        let e = speed_factor(&dir, &Calibration { bench: "cal/none".into(), median_ns: 40.0 }).expect_err("missing");
+        assert!(format!("{e:#}").contains("[calibration]") && format!("{e:#}").contains("cal/none"), "{e:#}");
         std::fs::remove_dir_all(&dir).ok();
     }
 }

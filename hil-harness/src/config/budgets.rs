@@ -18,6 +18,8 @@ pub enum BudgetError {
     Incomplete { path: PathBuf, bench: String },
     #[error("{path}: [realtime] p99_ratio and late_per_period_lost must be finite and ≥ 0")]
     Realtime { path: PathBuf },
+    #[error("{path}: [calibration] median_ns must be finite and > 0")]
+    Calibration { path: PathBuf },
     #[error("{path}: [instructions] has no `{name}`")]
     NoInstructionLimit { path: PathBuf, name: String },
     #[error("{at}: [instructions] limit `{name}` names no [[budget]] bench (they share names)")]
@@ -60,10 +62,20 @@ pub struct RealtimeBudget {
     pub late_slack: u64,
 }
 
+/// The machine the absolute budgets were set on, by a reference bench that runs no project
+/// code: each absolute budget is scaled by this run's reference median ÷ `median_ns`.
+#[derive(Debug, Clone, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Calibration {
+    pub bench: String,
+    pub median_ns: f64,
+}
+
 #[derive(Debug, Clone, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct Budgets {
     pub budget: Vec<Budget>,
+    pub calibration: Option<Calibration>,
     pub realtime: Option<RealtimeBudget>,
     /// Instructions per call (callgrind Ir), by the name of the criterion bench (a
     /// `[[budget]]`) whose work the gungraun bench counts.
@@ -89,6 +101,9 @@ impl Budgets {
             if !(ok(r.p99_ratio) && ok(r.late_per_period_lost)) {
                 return Err(BudgetError::Realtime { path: b.path.clone() });
             }
+        }
+        if b.calibration.as_ref().is_some_and(|c| !(c.median_ns.is_finite() && c.median_ns > 0.0)) {
+            return Err(BudgetError::Calibration { path: b.path.clone() });
         }
         for x in &b.budget {
             let any = x.median_ns.or(x.p99_ns).or(x.median_ratio).or(x.p99_ratio).is_some();
@@ -122,6 +137,7 @@ mod tests {
     fn shipped_file_parses_and_names_what_is_missing() {
         let path = Path::new(env!("CARGO_MANIFEST_DIR")).join("../configs/budgets.toml");
         let b = Budgets::load(&path).expect("configs/budgets.toml");
+        assert!(b.calibration.is_some(), "the absolute budgets name the machine they were set on");
         // Every bench the gungraun benches read: one with a deterministic path per criterion
         // bench, ipc_cycle (three processes) aside.
         for name in [
@@ -167,5 +183,8 @@ mod tests {
         assert!(e.to_string().contains("`x`"), "{e}");
         let e = Budgets::parse(p, "[[budget]]\nbench = \"x\"\nmedian_nss = 1\n").expect_err("typo");
         assert!(e.to_string().contains("b.toml:3"), "{e}");
+        let cal = "[[budget]]\nbench = \"x\"\nmedian_ns = 1\n[calibration]\nbench = \"c\"\nmedian_ns = 0\n";
+        let e = Budgets::parse(p, cal).expect_err("zero reference").to_string();
+        assert!(e.contains("b.toml") && e.contains("[calibration] median_ns"), "{e}");
     }
 }
