@@ -239,6 +239,14 @@ pub fn healthy_scenario(dir: &Path) -> PathBuf {
     edited_scenario(dir, "hexa-rotor2-fail.toml", "healthy.toml", &[("efficiency = 0.0", "efficiency = 1.0")])
 }
 
+/// A real-time run of scenario file `f`, `duration_s` long, recorded into `out`, with more
+/// flags (`--json`, an onlooker's `--zenoh EP`), watched for run `id`'s files.
+pub fn realtime_run(f: &Path, out: &Path, id: &str, duration_s: &str, more: &[&str], limit: Duration) -> Watched {
+    let (f, d) = (f.to_str().expect("utf8"), out.to_str().expect("utf8"));
+    let args = ["run", f, "--realtime", "--duration-s", duration_s, "--run-id", id, "--out", d];
+    Watched::spawn(bench(args.iter().chain(more)), limit).run(id)
+}
+
 /// Whether a run's summary (`plant_timing.faults_applied`) has rotor `rotor`'s fault applied at
 /// plant cycle `cycle`.
 pub fn rotor_fault_at(summary: &serde_json::Value, cycle: u64, rotor: usize) -> bool {

@@ -162,10 +162,7 @@ fn recording_replays_in_foxglove(mcap: &std::path::Path, scenario_file: &str) {
 
 /// Start a real-time run that lasts long enough to be interfered with.
 fn start_realtime(id: &str, dir: &std::path::Path, seconds: &str) -> Watched {
-    let f = scenario("hexa-rotor2-fail.toml");
-    let (f, dir) = (f.to_str().expect("utf8"), dir.to_str().expect("utf8"));
-    Watched::spawn(bench(["run", f, "--realtime", "--duration-s", seconds, "--run-id", id, "--out", dir]), LIMIT)
-        .run(id)
+    hil_tests::realtime_run(&scenario("hexa-rotor2-fail.toml"), dir, id, seconds, &[], LIMIT)
 }
 
 fn kill9(pid: u32) {

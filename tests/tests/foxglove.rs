@@ -27,10 +27,7 @@ fn a_foxglove_client_follows_the_run_and_its_fault_changes_the_outcome() {
     let f = healthy_scenario(tmp.path());
     let addr = format!("127.0.0.1:{}", free_port());
     let dir = tmp.path().join("run");
-    let (f, d) = (f.to_str().expect("utf8"), dir.to_str().expect("utf8"));
-    let args =
-        ["run", f, "--realtime", "--duration-s", "9", "--json", "--run-id", &id, "--out", d, "--foxglove", &addr];
-    let child = Watched::spawn(bench(args), LIMIT).run(&id);
+    let child = hil_tests::realtime_run(&f, &dir, &id, "9", &["--json", "--foxglove", &addr], LIMIT);
     let mut c = FoxgloveClient::connect(&addr, Duration::from_secs(20));
     assert!(
         c.server_info["capabilities"].as_array().expect("caps").iter().any(|x| x == "clientPublish"),
@@ -141,12 +138,8 @@ fn the_foxglove_server_dying_or_stalling_leaves_the_run_flying() {
     {
         let tmp = TempDir::new("foxsig");
         let id = run_id("foxsig");
-        let f = scenario("hexa-rotor2-fail.toml");
-        let addr = format!("127.0.0.1:{}", free_port());
-        let (f, d) = (f.to_str().expect("utf8"), tmp.path().to_str().expect("utf8"));
-        let args =
-            ["run", f, "--realtime", "--duration-s", "7", "--json", "--run-id", &id, "--out", d, "--foxglove", &addr];
-        let child = Watched::spawn(bench(args), LIMIT).run(&id);
+        let (f, addr) = (scenario("hexa-rotor2-fail.toml"), format!("127.0.0.1:{}", free_port()));
+        let child = hil_tests::realtime_run(&f, tmp.path(), &id, "7", &["--json", "--foxglove", &addr], LIMIT);
         let pid = role_pid(&id, "foxglove", REGISTERED);
         let mut c = FoxgloveClient::connect(&addr, Duration::from_secs(20));
         c.subscribe("/verdict", Duration::from_secs(5));
@@ -197,11 +190,9 @@ fn the_foxglove_server_dies_with_a_killed_orchestrator() {
     let _one = REALTIME.lock().unwrap_or_else(|e| e.into_inner());
     let tmp = TempDir::new("foxk9");
     let id = run_id("foxk9");
-    let f = scenario("hexa-rotor2-fail.toml");
-    let addr = format!("127.0.0.1:{}", free_port());
-    let (f, d) = (f.to_str().expect("utf8"), tmp.path().to_str().expect("utf8"));
-    let args = ["run", f, "--realtime", "--duration-s", "30", "--run-id", &id, "--out", d, "--foxglove", &addr];
-    let child = Watched::spawn(bench(args), LIMIT).run(&id).grace(Duration::from_secs(2));
+    let (f, addr) = (scenario("hexa-rotor2-fail.toml"), format!("127.0.0.1:{}", free_port()));
+    let child =
+        hil_tests::realtime_run(&f, tmp.path(), &id, "30", &["--foxglove", &addr], LIMIT).grace(Duration::from_secs(2));
     let pid = role_pid(&id, "foxglove", REGISTERED);
     let _c = FoxgloveClient::connect(&addr, Duration::from_secs(20));
     signal("-9", child.pid());

@@ -151,12 +151,8 @@ fn a_python_client_decodes_verdicts_from_the_documented_layout() {
     let _one = REALTIME.lock().unwrap_or_else(|e| e.into_inner());
     let tmp = TempDir::new("zpy");
     let id = run_id("zpy");
-    let f = scenario("hexa-rotor2-fail.toml");
-    let ep = format!("tcp/127.0.0.1:{}", free_port());
-    let (f, d) = (f.to_str().expect("utf8"), tmp.path().to_str().expect("utf8"));
-    let args =
-        ["run", f, "--realtime", "--duration-s", "4", "--run-id", &id, "--out", d, "--zenoh", &ep, "--rig", "py"];
-    let child = Watched::spawn(bench(args), LIMIT).run(&id);
+    let (f, ep) = (scenario("hexa-rotor2-fail.toml"), format!("tcp/127.0.0.1:{}", free_port()));
+    let child = hil_tests::realtime_run(&f, tmp.path(), &id, "4", &["--zenoh", &ep, "--rig", "py"], LIMIT);
     let _ = listed(&ep, &id, Duration::from_secs(20));
     let script = hil_tests::repo().join("tests/python/verdicts.py");
     let py = Command::new("python3").arg(&script).args([&ep, "300"]).output().expect("python3 runs");
@@ -188,11 +184,8 @@ fn the_gateway_dying_or_stalling_leaves_the_run_flying() {
     {
         let tmp = TempDir::new("zsig");
         let id = run_id("zsig");
-        let f = scenario("hexa-rotor2-fail.toml");
-        let ep = format!("tcp/127.0.0.1:{}", free_port());
-        let (f, d) = (f.to_str().expect("utf8"), tmp.path().to_str().expect("utf8"));
-        let args = ["run", f, "--realtime", "--duration-s", "6", "--json", "--run-id", &id, "--out", d, "--zenoh", &ep];
-        let child = Watched::spawn(bench(args), LIMIT).run(&id);
+        let (f, ep) = (scenario("hexa-rotor2-fail.toml"), format!("tcp/127.0.0.1:{}", free_port()));
+        let child = hil_tests::realtime_run(&f, tmp.path(), &id, "6", &["--json", "--zenoh", &ep], LIMIT);
         let pid = role_pid(&id, "gateway", REGISTERED);
         let _ = listed(&ep, &id, Duration::from_secs(20));
         signal(sig, pid);
@@ -363,11 +356,9 @@ fn the_gateway_dies_with_a_killed_orchestrator() {
     let _one = REALTIME.lock().unwrap_or_else(|e| e.into_inner());
     let tmp = TempDir::new("zk9");
     let id = run_id("zk9");
-    let f = scenario("hexa-rotor2-fail.toml");
-    let ep = format!("tcp/127.0.0.1:{}", free_port());
-    let (f, d) = (f.to_str().expect("utf8"), tmp.path().to_str().expect("utf8"));
-    let args = ["run", f, "--realtime", "--duration-s", "30", "--run-id", &id, "--out", d, "--zenoh", &ep];
-    let child = Watched::spawn(bench(args), LIMIT).run(&id).grace(Duration::from_secs(2));
+    let (f, ep) = (scenario("hexa-rotor2-fail.toml"), format!("tcp/127.0.0.1:{}", free_port()));
+    let child =
+        hil_tests::realtime_run(&f, tmp.path(), &id, "30", &["--zenoh", &ep], LIMIT).grace(Duration::from_secs(2));
     let pid = role_pid(&id, "gateway", REGISTERED);
     let _ = listed(&ep, &id, Duration::from_secs(20));
     signal("-9", child.pid());

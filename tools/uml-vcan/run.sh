@@ -11,6 +11,8 @@
 #
 # Env: UMLVCAN_DIR (default /var/tmp/umlvcan), UML_MEM (guest memory, default 1G),
 #      UML_TIMEOUT (seconds, default 900), VCAN_IFACES (comma list, default vcan0),
+#      UML_SECCOMP (on/auto/off, default on: the guest's system calls trap through seccomp
+#      instead of ptrace, about 3x faster here; see README.md),
 #      VCAN_TMPFS (comma list of folders that get a guest-private tmpfs, default /tmp/hil;
 #      empty for none)
 set -uo pipefail
@@ -34,6 +36,11 @@ fi
 TMPFS=${VCAN_TMPFS-/tmp/hil}
 [[ -z $TMPFS || $TMPFS =~ ^/[A-Za-z0-9_./,-]+$ ]] || {
   echo "$me: VCAN_TMPFS='$TMPFS' must be a comma-separated list of absolute folders" >&2
+  exit 125
+}
+SECCOMP=${UML_SECCOMP:-on}
+[[ $SECCOMP =~ ^(on|auto|off)$ ]] || {
+  echo "$me: UML_SECCOMP='$SECCOMP' must be on, auto or off" >&2
   exit 125
 }
 [[ $T =~ ^[0-9]+$ ]] || {
@@ -78,7 +85,7 @@ trap 'exit 143' TERM
 
 # TMPDIR: UML backs guest memory with a file there; /dev/shm keeps it in RAM.
 (cd "$JOB" && exec timeout -k 5 "$T" env -u LD_PRELOAD LD_LIBRARY_PATH="$D/lib" TMPDIR=/dev/shm \
-  "$D/linux.uml" mem="${UML_MEM:-1G}" root=/dev/root rootfstype=hostfs rootflags=/ rw quiet \
+  "$D/linux.uml" mem="${UML_MEM:-1G}" root=/dev/root rootfstype=hostfs rootflags=/ rw quiet seccomp="$SECCOMP" \
   con=null con0=null,fd:1 uml_dir="$JOB" init="$D/init" VCAN_JOB="$JOB" \
   VCAN_IFACES="${VCAN_IFACES:-vcan0}") >"$JOB/console" 2>&1 </dev/null &
 uml_pid=$!

@@ -18,7 +18,9 @@ use hil_harness::wire::{EscCommand, EscTelemetry, HEADER_FINAL, HEADER_PREROLL, 
 use hil_harness::{MAX_ROTORS, Scenario};
 
 use crate::can::dronecan::{self, Message, NodeStatus, RawCommand, Receiver, Transmitter};
-use crate::can::interlock::{EscTracker, Interlock, InterlockConfig, State, StopReason, raw_command};
+use crate::can::interlock::{
+    AnswerClock, EscTracker, Interlock, InterlockConfig, MAX_PASS_NS, State, StopReason, raw_command,
+};
 use crate::can::io::{BusFrame, CanBus, Capture, wait_any};
 use crate::roles::{Clock, RoleArgs, RoleContext};
 
@@ -342,7 +344,7 @@ impl<'a> Bridge<'a> {
 struct Waiting {
     header: SampleHeader,
     seq: u64,
-    sent_ns: u64,
+    clock: AnswerClock,
     expected: u32,
     got: u32,
 }
@@ -447,7 +449,7 @@ impl CommandLoop {
             self.waiting = Some(Waiting {
                 header: c.header,
                 seq: c.seq,
-                sent_ns: now,
+                clock: AnswerClock::new(now),
                 expected: br.tracker.expected(now),
                 got: 0,
             });
@@ -467,7 +469,7 @@ impl CommandLoop {
         let Some(w) = self.waiting.as_mut() else { return Ok(()) };
         w.got |= got;
         let missing = w.expected & !w.got;
-        let timed_out = now.saturating_sub(w.sent_ns) > br.tracker.status_timeout_ns();
+        let timed_out = w.clock.pass(now) > br.tracker.status_timeout_ns();
         if missing == 0 || timed_out {
             if missing != 0 {
                 tracing::warn!(missing = format!("{missing:#b}"), "ESC Status timeout: rotors offline");
@@ -516,9 +518,9 @@ impl CommandLoop {
     fn wait(&self, br: &Bridge<'_>, commands: &bus::TopicSubscriber<EscCommand>) -> anyhow::Result<()> {
         let mut deadline = br.next_heartbeat_ns.min(self.next_send);
         if let Some(w) = &self.waiting {
-            deadline = deadline.min(w.sent_ns + br.tracker.status_timeout_ns() + 1);
+            deadline = deadline.min(w.clock.deadline(br.tracker.status_timeout_ns()) + 1);
         }
-        let wait = Duration::from_nanos(deadline.saturating_sub(bus::monotonic_ns()).min(20_000_000));
+        let wait = Duration::from_nanos(deadline.saturating_sub(bus::monotonic_ns()).min(MAX_PASS_NS));
         wait_any(&[br.bus.as_fd(), commands.wakeup_fd()], wait)?;
         Ok(())
     }

@@ -293,11 +293,63 @@ impl EscTracker {
     }
 }
 
+/// The longest a bridge pass sleeps (its wait is capped at this).
+pub const MAX_PASS_NS: u64 = 20_000_000;
+
+/// How long a lockstep command has waited for its Status, as the bridge saw it: a gap between
+/// two passes counts at most [`MAX_PASS_NS`] plus 5 ms. A longer gap means the bridge itself
+/// did not run (a frozen VM, a one-CPU guest busy elsewhere), and the ESCs may not have run
+/// either: counted as wall time, it would mark a healthy ESC silent in some runs and not in
+/// others, and lockstep would no longer repeat itself.
+#[derive(Debug, Clone, Copy)]
+pub struct AnswerClock {
+    last_ns: u64,
+    waited_ns: u64,
+}
+
+impl AnswerClock {
+    const MAX_STEP_NS: u64 = MAX_PASS_NS + 5_000_000;
+
+    pub fn new(sent_ns: u64) -> Self {
+        AnswerClock { last_ns: sent_ns, waited_ns: 0 }
+    }
+
+    /// A pass at `now`: the waited time so far.
+    pub fn pass(&mut self, now: u64) -> u64 {
+        self.waited_ns += now.saturating_sub(self.last_ns).min(Self::MAX_STEP_NS);
+        self.last_ns = self.last_ns.max(now);
+        self.waited_ns
+    }
+
+    /// When the wait reaches `timeout_ns` if the bridge runs on time from the last pass.
+    pub fn deadline(&self, timeout_ns: u64) -> u64 {
+        self.last_ns.saturating_add(timeout_ns.saturating_sub(self.waited_ns))
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
 
     const MS: u64 = 1_000_000;
+
+    #[test]
+    fn a_frozen_bridge_does_not_count_the_freeze_as_waiting() {
+        let mut c = AnswerClock::new(1000 * MS);
+        assert_eq!(c.pass(1010 * MS), 10 * MS);
+        assert_eq!(c.deadline(300 * MS), 1300 * MS);
+        // The whole guest stood still for 400 ms: 25 ms of it count.
+        assert_eq!(c.pass(1410 * MS), 35 * MS);
+        assert_eq!(c.deadline(300 * MS), 1675 * MS);
+        // A silent ESC, the bridge waking every 20 ms: the timeout passes after its length.
+        let mut t = 1410 * MS;
+        while c.pass(t) <= 300 * MS {
+            t += MAX_PASS_NS;
+        }
+        assert_eq!(t, 1690 * MS);
+        // A clock that goes back (it does not: CLOCK_MONOTONIC) adds nothing.
+        assert_eq!(c.pass(t - MS), c.pass(t));
+    }
 
     #[test]
     fn esc_that_answered_stays_online_after_a_timed_out_wait_for_another() {

@@ -14,12 +14,12 @@ pub enum BudgetError {
     Read { path: PathBuf, source: std::io::Error },
     #[error(transparent)]
     Toml(#[from] TomlError),
-    #[error("{path}: budget for `{bench}` needs median_ns/p99_ns, or baseline with median_ratio/p99_ratio")]
-    Incomplete { path: PathBuf, bench: String },
-    #[error("{path}: [realtime] p99_ratio and late_per_period_lost must be finite and ≥ 0")]
-    Realtime { path: PathBuf },
-    #[error("{path}: [calibration] median_ns must be finite and > 0")]
-    Calibration { path: PathBuf },
+    #[error("{at}: budget for `{bench}` needs median_ns/p99_ns, or baseline with median_ratio/p99_ratio")]
+    Incomplete { at: String, bench: String },
+    #[error("{at}: [realtime] {field} must be finite and ≥ 0")]
+    Realtime { at: String, field: &'static str },
+    #[error("{at}: [calibration] median_ns must be finite and > 0")]
+    Calibration { at: String },
     #[error("{path}: [instructions] has no `{name}`")]
     NoInstructionLimit { path: PathBuf, name: String },
     #[error("{at}: [instructions] limit `{name}` names no [[budget]] bench (they share names)")]
@@ -96,27 +96,32 @@ impl Budgets {
     pub fn parse(path: &Path, text: &str) -> Result<Self, BudgetError> {
         let mut b: Budgets = from_toml_str(path, text)?;
         b.path = path.to_path_buf();
+        let at = |field: &str| crate::config::locate(path, text, field);
         if let Some(r) = &b.realtime {
             let ok = |v: f64| v.is_finite() && v >= 0.0;
-            if !(ok(r.p99_ratio) && ok(r.late_per_period_lost)) {
-                return Err(BudgetError::Realtime { path: b.path.clone() });
+            for (field, v) in [("p99_ratio", r.p99_ratio), ("late_per_period_lost", r.late_per_period_lost)] {
+                if !ok(v) {
+                    return Err(BudgetError::Realtime { at: at(&format!("realtime.{field}")), field });
+                }
             }
         }
         if b.calibration.as_ref().is_some_and(|c| !(c.median_ns.is_finite() && c.median_ns > 0.0)) {
-            return Err(BudgetError::Calibration { path: b.path.clone() });
+            return Err(BudgetError::Calibration { at: at("calibration.median_ns") });
         }
-        for x in &b.budget {
+        for (i, x) in b.budget.iter().enumerate() {
             let any = x.median_ns.or(x.p99_ns).or(x.median_ratio).or(x.p99_ratio).is_some();
             let ratio_without_base = (x.median_ratio.is_some() || x.p99_ratio.is_some()) && x.baseline.is_none();
             if !any || ratio_without_base {
-                return Err(BudgetError::Incomplete { path: b.path.clone(), bench: x.bench.clone() });
+                return Err(BudgetError::Incomplete { at: at(&format!("budget[{i}]")), bench: x.bench.clone() });
             }
         }
         // An instruction limit mirrors a criterion bench and carries its name, so a misspelt
         // key is an error here rather than a limit no bench ever reads.
         if let Some(name) = b.instructions.keys().find(|n| !b.budget.iter().any(|x| &x.bench == *n)) {
-            let at = crate::config::locate(path, text, &format!("instructions.{name}"));
-            return Err(BudgetError::UnknownInstructionBench { at, name: name.clone() });
+            return Err(BudgetError::UnknownInstructionBench {
+                at: at(&format!("instructions.{name}")),
+                name: name.clone(),
+            });
         }
         Ok(b)
     }
@@ -179,12 +184,16 @@ mod tests {
     #[test]
     fn a_ratio_without_baseline_and_an_unknown_key_are_rejected() {
         let p = Path::new("b.toml");
-        let e = Budgets::parse(p, "[[budget]]\nbench = \"x\"\nmedian_ratio = 1.5\n").expect_err("no baseline");
-        assert!(e.to_string().contains("`x`"), "{e}");
+        let two = "[[budget]]\nbench = \"a\"\nmedian_ns = 1\n[[budget]]\nbench = \"x\"\nmedian_ratio = 1.5\n";
+        let e = Budgets::parse(p, two).expect_err("no baseline").to_string();
+        assert!(e.starts_with("b.toml:4:1: budget for `x`"), "{e}");
         let e = Budgets::parse(p, "[[budget]]\nbench = \"x\"\nmedian_nss = 1\n").expect_err("typo");
         assert!(e.to_string().contains("b.toml:3"), "{e}");
         let cal = "[[budget]]\nbench = \"x\"\nmedian_ns = 1\n[calibration]\nbench = \"c\"\nmedian_ns = 0\n";
         let e = Budgets::parse(p, cal).expect_err("zero reference").to_string();
-        assert!(e.contains("b.toml") && e.contains("[calibration] median_ns"), "{e}");
+        assert!(e.contains("b.toml:6:13") && e.contains("[calibration] median_ns"), "{e}");
+        let rt = "[[budget]]\nbench = \"x\"\nmedian_ns = 1\n[realtime]\np99_ratio = 1.2\nlate_per_period_lost = -1\nlate_slack = 0\n";
+        let e = Budgets::parse(p, rt).expect_err("negative").to_string();
+        assert_eq!(e, "b.toml:6:24: [realtime] late_per_period_lost must be finite and ≥ 0");
     }
 }
