@@ -57,7 +57,12 @@ fn fail_run(tag: &str, clock: &str, target: &str, sig: &str, dir: &Path) -> (Opt
     let pid = if target == "orchestrator" { child.pid() } else { role_pid(&id, target, REGISTERED) };
     signal(sig, pid);
     let t = Instant::now();
+    // A role told to stop leaves at its next receive, also while its samples keep coming
+    // (lockstep): one once flew on for seconds after its SIGTERM.
+    let left =
+        sig != "-TERM" || target == "orchestrator" || hil_tests::wait_until(Duration::from_secs(1), || !alive(pid));
     let out = child.wait();
+    assert!(left, "{clock} {target} {sig}: the role was still running 1 s after the signal");
     let took = t.elapsed();
     if sig == "-STOP" {
         let _ = Command::new("kill").args(["-CONT", &pid.to_string()]).status();
@@ -84,7 +89,7 @@ fn the_failure_matrix() {
         let case = format!("{clock} {target} {sig}");
         let tmp = TempDir::new("matrix");
         let (code, err, took) = fail_run("mtx", clock, target, sig, tmp.path());
-        assert!(took < STOPPED_WITHIN, "{case}: stopped after {took:?}");
+        assert!(took < STOPPED_WITHIN, "{case}: stopped after {took:?}: {err}");
         let mcap = tmp.path().join("run.mcap");
         match (target, sig) {
             ("orchestrator", "-9") => {

@@ -379,6 +379,11 @@ impl<T: Topic> TopicSubscriber<T> {
 
     /// Next sample, waiting with `wait` for at most `timeout`.
     pub fn recv(&self, wait: WaitStrategy, timeout: Duration) -> Result<T, RecvError> {
+        // First, even with a sample waiting: in lockstep a sample is often there at once or
+        // within a few polls, and a role told to stop would then never reach a check.
+        if stop_requested() {
+            return Err(RecvError::Stopped { role: self.role, service: T::SERVICE });
+        }
         if let Some(s) = self.try_recv()? {
             return Ok(s);
         }
