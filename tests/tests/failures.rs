@@ -58,7 +58,7 @@ fn fail_run(tag: &str, clock: &str, target: &str, sig: &str, dir: &Path) -> (Opt
     signal(sig, pid);
     let t = Instant::now();
     // A role told to stop leaves at its next receive, also while its samples keep coming
-    // (lockstep): one once flew on for seconds after its SIGTERM.
+    // (lockstep): an observer once flew on for seconds after its SIGTERM.
     let left =
         sig != "-TERM" || target == "orchestrator" || hil_tests::wait_until(Duration::from_secs(1), || !alive(pid));
     let out = child.wait();

@@ -81,10 +81,7 @@ fn stale_verdicts_keep_the_plant_in_its_mode_and_are_counted() {
     let f = tmp.path().join("stall.toml");
     let expect = "[[expect]]\nkind = \"switch_within\"\nmode = \"M2\"\nafter_s = 5.0\nwithin_s = 0.5\n\n[[expect]]\nkind = \"no_crash\"\n";
     std::fs::write(&f, flight + expect).expect("write");
-    let dir = tmp.path().to_str().expect("utf8");
-    let args = ["run", f.to_str().expect("utf8"), "--realtime", "--duration-s", "8", "--hang-ms", "2000"];
-    let child =
-        Watched::spawn(bench(args.iter().copied().chain(["--json", "--run-id", &id, "--out", dir])), LIMIT).run(&id);
+    let child = hil_tests::realtime_run(&f, tmp.path(), &id, "8", &["--hang-ms", "2000", "--json"], LIMIT);
     let observer = role_pid(&id, "observer", REGISTERED);
     // The failure is at 5 s and the switch 0.14 s later: stall at about 6.5 s.
     std::thread::sleep(Duration::from_millis(6500));
