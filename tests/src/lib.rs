@@ -77,6 +77,43 @@ pub fn streams(path: &Path) -> BTreeMap<String, Vec<(u64, serde_json::Value)>> {
     m
 }
 
+/// Where two recordings ([`streams`]) part: for each topic that differs, its first differing
+/// message with both versions, earliest first, then the `/log` lines only one of them has.
+/// Empty when they are equal. Made for a failed rerun: the first topic by name is rarely
+/// where the runs parted.
+pub fn first_differences(
+    a: &BTreeMap<String, Vec<(u64, serde_json::Value)>>,
+    b: &BTreeMap<String, Vec<(u64, serde_json::Value)>>,
+) -> String {
+    let mut parted: Vec<(u64, String)> = Vec::new();
+    for topic in a.keys().chain(b.keys().filter(|t| !a.contains_key(*t))) {
+        let (ma, mb) = (a.get(topic).map_or(&[][..], Vec::as_slice), b.get(topic).map_or(&[][..], Vec::as_slice));
+        let i = ma.iter().zip(mb).position(|(x, y)| x != y).unwrap_or(ma.len().min(mb.len()));
+        if i == ma.len() && i == mb.len() {
+            continue;
+        }
+        let t = ma.get(i).or(mb.get(i)).map_or(0, |m| m.0);
+        parted.push((
+            t,
+            format!("{topic}: message {i} of {}/{} differs:\n  {:?}\n  {:?}", ma.len(), mb.len(), ma.get(i), mb.get(i)),
+        ));
+    }
+    parted.sort();
+    let mut out: Vec<String> = parted.into_iter().map(|(_, s)| s).collect();
+    let lines = |m: &BTreeMap<String, Vec<(u64, serde_json::Value)>>| -> std::collections::BTreeSet<String> {
+        m.get("/log")
+            .map_or_else(Default::default, |l| l.iter().map(|(t, v)| format!("{t} {}", v["message"])).collect())
+    };
+    let (la, lb) = (lines(a), lines(b));
+    for (name, x, y) in [("first", &la, &lb), ("second", &lb, &la)] {
+        let only: Vec<&String> = x.difference(y).take(10).collect();
+        if !only.is_empty() {
+            out.push(format!("/log lines only in the {name} run: {only:?}"));
+        }
+    }
+    out.join("\n")
+}
+
 /// Every Foxglove `timestamp: {sec, nsec}` in `v` made relative to `start_ns`.
 fn since_start(v: &mut serde_json::Value, start_ns: u64) {
     match v {

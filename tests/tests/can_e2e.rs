@@ -61,11 +61,14 @@ mod vcan {
 
     /// The CAN scenario in real time, as on a rig: the switch to M2 after rotor 2's ESC goes
     /// silent, every expectation, the zero hold at the end, and the plant's real-time metrics.
-    /// At 250 Hz: a UML guest has one CPU for six processes, and at 1 kHz it misses most
-    /// deadlines (8,531 late verdicts of 12,000 in one run), so estimates turn stale. For the
-    /// same reason the hang bound is 1 s instead of 100 ms, and an estimate counts as stale
-    /// after 250 ms instead of 50 ms: one CI run saw a 68-ms stall, and its one stale verdict
-    /// (no s, so s_sign fails on it) failed the run.
+    /// At 250 Hz, the bridge sending at 250 Hz and the ESCs reporting at 125 Hz (400 and
+    /// 200 by default): a UML guest has one CPU for eight processes and traps each system
+    /// call. At 1 kHz it missed most deadlines (8,531 late verdicts of 12,000 in one run); on
+    /// a 2.0-GHz EPYC host, 250 Hz at the default bus rates crashed (1,802 late verdicts of
+    /// 3,000), and with these rates had 450. For the same reason the hang bound is 1 s
+    /// instead of 100 ms, and an estimate counts as stale after 250 ms instead of 50 ms: one
+    /// CI run saw a 68-ms stall, and its one stale verdict (no s, so s_sign fails on it)
+    /// failed the run.
     #[test]
     fn the_can_scenario_flies_in_real_time() {
         if !vcan() {
@@ -77,7 +80,12 @@ mod vcan {
             tmp.path(),
             "hexa-rotor2-fail-can.toml",
             "can-250.toml",
-            &[("rate_hz = 1000", "rate_hz = 250"), ("[observer]", "[monitor]\nstale_after_s = 0.25\n\n[observer]")],
+            &[
+                ("rate_hz = 1000", "rate_hz = 250"),
+                ("[observer]", "[monitor]\nstale_after_s = 0.25\n\n[observer]"),
+                ("status_timeout_s = 0.3", "status_timeout_s = 0.3\ncommand_rate_hz = 250.0"),
+                ("time_constant_s = 0.02", "time_constant_s = 0.02\nstatus_rate_hz = 125.0"),
+            ],
         );
         let dir = tmp.path().join("run");
         let args = ["run", f.to_str().expect("utf8"), "--realtime", "--hang-ms", "1000", "--json", "--out"];
@@ -166,14 +174,18 @@ mod vcan {
         let out2 = run_can_scenario(tmp2.path(), &run_id("canb"));
         assert!(out2.status.success(), "second run: {}", text(&out2.stderr));
         let b = streams(&tmp2.path().join("run.mcap"));
-        assert_eq!(a.keys().collect::<Vec<_>>(), b.keys().collect::<Vec<_>>());
-        for (topic, ma) in &a {
-            let mb = &b[topic];
-            assert_eq!(ma.len(), mb.len(), "{topic}: message counts differ");
-            if let Some(i) = ma.iter().zip(mb).position(|(x, y)| x != y) {
-                panic!("{topic}: message {i} differs:\n{:?}\n{:?}", ma[i], mb[i]);
-            }
-        }
+        let parted = hil_tests::first_differences(&a, &b);
+        // The roles' warnings are on the run's stderr (roles.log is the console's).
+        let warnings = |o: &std::process::Output| {
+            let e = text(&o.stderr);
+            e.lines().filter(|l| l.contains("WARN") || l.contains("ERROR")).take(20).collect::<Vec<_>>().join("\n")
+        };
+        assert!(
+            parted.is_empty(),
+            "the rerun differs:\n{parted}\nfirst run's warnings:\n{}\nsecond run's:\n{}",
+            warnings(&out),
+            warnings(&out2)
+        );
     }
 
     /// HIL safety on every failure path: a crashed observer, a hung plant and a killed

@@ -214,6 +214,9 @@ fn set_up(args: &CanBridgeArgs) -> anyhow::Result<SetUp> {
 pub fn can_bridge(args: &CanBridgeArgs) -> anyhow::Result<ExitCode> {
     let SetUp { scenario: s, can, node, commands, out } = set_up(args)?;
     let mut br = Bridge::open(&can, s.airframe.n_rotors(), args.role.out.as_deref())?;
+    if args.role.clock == Clock::Lockstep {
+        br.tracker.count_running_time();
+    }
     // The plant and the recorder: no telemetry may go out before both listen.
     out.wait_for_subscribers(2, Duration::from_secs(20))
         .context("can-bridge: the plant or the recorder never subscribed")?;
@@ -279,6 +282,7 @@ impl<'a> Bridge<'a> {
         let deadline = self.start_ns + s_to_ns(self.can.ready_timeout_s);
         loop {
             let now = bus::monotonic_ns();
+            self.tracker.pass(now);
             self.receive(now)?;
             if self.tracker.all_nodes_alive(now) {
                 return Ok(true);
@@ -388,6 +392,7 @@ impl CommandLoop {
         out: &bus::TopicPublisher<EscTelemetry>,
         now: u64,
     ) -> anyhow::Result<Option<Result<(), StopReason>>> {
+        br.tracker.pass(now);
         if bus::stop_requested() && !self.signalled {
             self.signalled = true;
             br.il.trip(now, StopReason::Signal);

@@ -215,6 +215,18 @@ pub struct EscTracker {
     /// Gave no Status within the timeout when it was waited for: not waited for again until
     /// it reports.
     silent: u32,
+    /// Lockstep: the ages above count the bridge's running time, not the wall clock.
+    pass: Option<PassTime>,
+}
+
+/// The bridge's running time: the wall clock with a gap between two passes counted at most
+/// [`MAX_PASS_NS`] plus 5 ms (as [`AnswerClock`] counts a wait). In lockstep a NodeStatus
+/// 3 s old by the wall clock, after a frozen VM, says nothing about a node that answers
+/// every command, and judged so it would mark healthy ESCs offline in some runs only.
+#[derive(Debug, Clone, Copy)]
+struct PassTime {
+    last_ns: u64,
+    t_ns: u64,
 }
 
 impl EscTracker {
@@ -226,7 +238,28 @@ impl EscTracker {
             last_node_status: [None; MAX_ROTORS],
             last_status: [None; MAX_ROTORS],
             silent: 0,
+            pass: None,
         }
+    }
+
+    /// Lockstep: ages count the bridge's running time (see [`PassTime`]) from the first
+    /// [`EscTracker::pass`] on; call it once a pass.
+    pub fn count_running_time(&mut self) {
+        self.pass = Some(PassTime { last_ns: 0, t_ns: 0 });
+    }
+
+    /// A pass of the bridge at wall time `now` (lockstep only; no-op otherwise).
+    pub fn pass(&mut self, now: u64) {
+        if let Some(p) = &mut self.pass {
+            p.t_ns =
+                if p.last_ns == 0 { now } else { p.t_ns + now.saturating_sub(p.last_ns).min(AnswerClock::MAX_STEP_NS) };
+            p.last_ns = p.last_ns.max(now);
+        }
+    }
+
+    /// `now` on the tracker's clock: the wall clock, or in lockstep the last pass's time.
+    fn t(&self, now: u64) -> u64 {
+        self.pass.filter(|p| p.last_ns != 0).map_or(now, |p| p.t_ns)
     }
 
     fn all(&self) -> u32 {
@@ -235,13 +268,13 @@ impl EscTracker {
 
     pub fn node_status(&mut self, rotor: usize, now: u64) {
         if rotor < self.n {
-            self.last_node_status[rotor] = Some(now);
+            self.last_node_status[rotor] = Some(self.t(now));
         }
     }
 
     pub fn status(&mut self, rotor: usize, now: u64) {
         if rotor < self.n {
-            self.last_status[rotor] = Some(now);
+            self.last_status[rotor] = Some(self.t(now));
             self.silent &= !(1 << rotor);
         }
     }
@@ -252,6 +285,7 @@ impl EscTracker {
 
     /// Rotors whose node sent NodeStatus within the node timeout.
     pub fn nodes_alive(&self, now: u64) -> u32 {
+        let now = self.t(now);
         (0..self.n)
             .filter(|&i| Self::fresh(self.last_node_status[i], now, self.node_timeout_ns))
             .fold(0, |m, i| m | 1 << i)
@@ -263,8 +297,9 @@ impl EscTracker {
 
     /// Rotors online: node alive, and a Status within the status timeout.
     pub fn online(&self, now: u64) -> u32 {
+        let t = self.t(now);
         let status = (0..self.n)
-            .filter(|&i| Self::fresh(self.last_status[i], now, self.status_timeout_ns))
+            .filter(|&i| Self::fresh(self.last_status[i], t, self.status_timeout_ns))
             .fold(0, |m, i| m | 1 << i);
         self.nodes_alive(now) & status
     }
@@ -349,6 +384,34 @@ mod tests {
         assert_eq!(t, 1690 * MS);
         // A clock that goes back (it does not: CLOCK_MONOTONIC) adds nothing.
         assert_eq!(c.pass(t - MS), c.pass(t));
+    }
+
+    #[test]
+    fn lockstep_liveness_does_not_count_a_frozen_bridge() {
+        let (mut wall, mut lock) = (EscTracker::new(2, 3000 * MS, 100 * MS), EscTracker::new(2, 3000 * MS, 100 * MS));
+        lock.count_running_time();
+        for t in [&mut wall, &mut lock] {
+            t.pass(1000 * MS);
+            t.node_status(0, 1000 * MS);
+            t.node_status(1, 1000 * MS);
+            t.status(0, 1000 * MS);
+            t.status(1, 1000 * MS);
+        }
+        // The whole guest stood still for 4 s, then a pass: 25 ms of it count in lockstep.
+        for t in [&mut wall, &mut lock] {
+            t.pass(5000 * MS);
+        }
+        assert_eq!(wall.nodes_alive(5000 * MS), 0, "by the wall clock every NodeStatus is 4 s old");
+        assert_eq!(lock.expected(5000 * MS), 0b11);
+        assert_eq!(lock.online(5000 * MS), 0b11);
+        // Running on without a NodeStatus from node 1: offline after 3 s of passes.
+        let mut now = 5000 * MS;
+        while now < 8100 * MS {
+            now += 20 * MS;
+            lock.pass(now);
+            lock.node_status(0, now);
+        }
+        assert_eq!(lock.nodes_alive(now), 0b01);
     }
 
     #[test]

@@ -224,6 +224,23 @@ const ROLES: [Role; 4] = [Role::Plant, Role::Observer, Role::Monitor, Role::Faul
 /// The monitor path: the roles `--rt-priority` applies to.
 const CHAIN: [Role; 3] = [Role::Plant, Role::Observer, Role::Monitor];
 
+/// Samples each recorder tap holds; a full tap blocks its publisher.
+const TAP_BUFFER: usize = 1024;
+
+/// The supervisor's pause after a pass that took `drained` samples (the most of any tap)
+/// `elapsed` after the pass before. It polls rather than block on a listener, so as not to
+/// add wake-ups to the chain; each pass costs a dozen system calls, which a one-CPU UML
+/// guest traps one by one (every 0.5 ms, that was 44 % of its CPU in a 250-Hz CAN run). So
+/// it paces itself to take about a sixteenth of a tap per pass, within [0.5, 5] ms: 5 ms
+/// holds 20 cycles at 4 kHz, and a tap holds 1,024.
+fn poll_pause(drained: usize, elapsed: Duration, last: Duration) -> Duration {
+    const MIN: Duration = Duration::from_micros(500);
+    const MAX: Duration = Duration::from_millis(5);
+    let target = (TAP_BUFFER / 16) as u32;
+    let pause = if drained == 0 { last * 2 } else { elapsed * target / drained.min(1 << 20) as u32 };
+    pause.clamp(MIN, MAX)
+}
+
 struct RoleProc {
     role: Role,
     child: Child,
@@ -557,7 +574,7 @@ fn orchestrate(
     bus::restrict_run_files(&b)?;
     let control = node.control()?;
     // Subscribers first: every role waits for them before it reports ready.
-    let opts = SubscriberOptions { buffer: 1024 };
+    let opts = SubscriberOptions { buffer: TAP_BUFFER };
     let taps = Taps {
         plant: node.subscriber(opts)?,
         estimate: node.subscriber(opts)?,
@@ -887,19 +904,21 @@ fn supervise(
     // A clean exit seen before that: judged after one more drain of the taps, since the last
     // samples may have arrived between the drain and the reap.
     let mut early_exit: Option<String> = None;
+    let (mut last_pass, mut pause) = (Instant::now(), Duration::ZERO);
     let ending = loop {
-        let mut got = false;
+        // Samples taken from each tap this pass (faults are few).
+        let mut drained = [0usize; 5];
         while let Some(p) = cap.taps.plant.try_recv()? {
             cap.plant(&p)?;
             plant_k = Some(p.header.cycle);
             final_seen |= p.header.is_final();
             pending.push_back(p);
-            got = true;
+            drained[0] += 1;
         }
         while let Some(e) = cap.taps.estimate.try_recv()? {
             cap.estimate(&e)?;
             estimate_k = Some(e.header.cycle);
-            got = true;
+            drained[1] += 1;
         }
         while let Some(f) = cap.taps.fault.try_recv()? {
             cap.fault(&f)?;
@@ -908,19 +927,21 @@ fn supervise(
             while let Some(c) = cmd.try_recv()? {
                 cap.esc_command(&c)?;
                 final_seen |= c.header.is_final();
-                got = true;
+                drained[2] += 1;
             }
             while let Some(t) = tel.try_recv()? {
                 cap.esc_telemetry(&t)?;
-                got = true;
+                drained[3] += 1;
             }
         }
         while let Some(v) = cap.taps.verdict.try_recv()? {
             cap.verdict(&v)?;
             verdict_k = Some(v.header.cycle);
             verdicts.push_back(v);
-            got = true;
+            drained[4] += 1;
         }
+        let most = drained.iter().copied().max().unwrap_or(0);
+        let got = most > 0;
         // Pair plant sample k with verdict k; each stream is in cycle order.
         while let (Some(p), Some(v)) = (pending.front(), verdicts.front()) {
             match p.header.cycle.cmp(&v.header.cycle) {
@@ -1030,9 +1051,9 @@ fn supervise(
                 hang.as_millis()
             ));
         }
-        // Poll rather than block on a listener: the recorder must not add wake-ups to the
-        // roles' chain.
-        std::thread::sleep(Duration::from_micros(500));
+        pause = poll_pause(most, now - last_pass, pause);
+        last_pass = now;
+        std::thread::sleep(pause);
     };
     let wall = start.elapsed().as_secs_f64();
     if ending != Ending::Completed {
@@ -1059,5 +1080,26 @@ pub(crate) fn latency_of(hist: &Histogram<u64>) -> Latency {
         p99_us: us(0.99),
         p999_us: us(0.999),
         max_us: hist.max() as f64 / 1000.0,
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    const MS: Duration = Duration::from_millis(1);
+
+    #[test]
+    fn the_supervisor_takes_a_sixteenth_of_a_tap_per_pass() {
+        // Lockstep at 50,000 cycles/s: 50 samples in 1 ms, so 64 in 1.28 ms.
+        assert_eq!(poll_pause(50, MS, MS / 2), Duration::from_micros(1280));
+        // Faster than a tap's sixteenth every 0.5 ms: no shorter than 0.5 ms.
+        assert_eq!(poll_pause(500, MS, MS), MS / 2);
+        // Real time at 1 kHz: 5 samples in 5 ms would allow 64 ms; 5 ms at most.
+        assert_eq!(poll_pause(5, 5 * MS, 5 * MS), 5 * MS);
+        // Nothing came: twice as long each pass, up to 5 ms.
+        assert_eq!(poll_pause(0, MS, Duration::ZERO), MS / 2);
+        assert_eq!(poll_pause(0, MS, 2 * MS), 4 * MS);
+        assert_eq!(poll_pause(0, MS, 4 * MS), 5 * MS);
     }
 }
