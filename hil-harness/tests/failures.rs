@@ -12,6 +12,15 @@ use rustix::process::{Pid, Signal, kill_process};
 const TIMEOUT: Duration = Duration::from_secs(10);
 const WATCHDOG: Duration = Duration::from_secs(60);
 
+/// One test of this file at a time. The sweep looks at every run under the root while the
+/// others keep dead nodes on purpose: one CI run saw the kill test's clean-up fail and the
+/// sweep wait forever in iceoryx2 (opening a service of a run being torn down).
+static SERIAL: std::sync::Mutex<()> = std::sync::Mutex::new(());
+
+fn serial() -> std::sync::MutexGuard<'static, ()> {
+    SERIAL.lock().unwrap_or_else(std::sync::PoisonError::into_inner)
+}
+
 /// Child observer: echoes until killed, or until a stop request when `expect_stop`.
 fn observer(bus: &bus::BusConfig, wait: WaitStrategy) -> Result<(), BusError> {
     let node = RoleNode::create(bus, Role::Observer)?;
@@ -118,6 +127,7 @@ fn node_monitors(run: &TestRun) -> usize {
 #[test]
 fn stale_resources_of_a_killed_role_are_removed() {
     child_entry(child_body);
+    let _serial = serial();
     let run = TestRun::new("kill");
     {
         let plant = Plant::new(&run);
@@ -178,25 +188,30 @@ fn stop_by_signal(test: &str, mode: &str, signal: Signal) {
 #[test]
 fn sigterm_stops_a_blocked_role() {
     child_entry(child_body);
+    let _serial = serial();
     stop_by_signal("sigterm_stops_a_blocked_role", "block", Signal::TERM);
 }
 
 #[test]
 fn sigint_stops_a_spinning_role() {
     child_entry(child_body);
+    let _serial = serial();
     stop_by_signal("sigint_stops_a_spinning_role", "spin", Signal::INT);
 }
 
 #[test]
 fn sweep_removes_a_whole_killed_run_but_not_a_live_one() {
     child_entry(child_body);
+    let _serial = serial();
     let dead = TestRun::new("swd");
     let live = TestRun::new("swl");
-    let child = spawn_child("sweep_removes_a_whole_killed_run_but_not_a_live_one", "block", &dead.bus, WATCHDOG);
-    // Wait until the child's node exists, then kill the whole "run".
+    // Kill the whole "run" once the child is ready: killed while it creates its services, it
+    // leaves one half made, which iceoryx2 waits on forever when it opens it (seen in CI).
+    // The plant's node, there to see it ready, leaves first.
+    let child = Plant::new(&dead).start("sweep_removes_a_whole_killed_run_but_not_a_live_one", "block");
     let t = std::time::Instant::now();
-    while bus::alive_nodes(&dead.bus).expect("list") == 0 {
-        assert!(t.elapsed() < TIMEOUT, "child never created its node");
+    while bus::alive_nodes(&dead.bus).expect("list") != 1 {
+        assert!(t.elapsed() < TIMEOUT, "the plant's node never left the dead run");
         std::thread::sleep(Duration::from_millis(5));
     }
     let _live_node = RoleNode::create(&live.bus, Role::Monitor).expect("live node");
@@ -214,5 +229,6 @@ fn sweep_removes_a_whole_killed_run_but_not_a_live_one() {
 #[test]
 fn sigterm_ends_a_waitset_loop() {
     child_entry(child_body);
+    let _serial = serial();
     stop_by_signal("sigterm_ends_a_waitset_loop", "waitset", Signal::TERM);
 }
