@@ -226,6 +226,36 @@ fn sweep_removes_a_whole_killed_run_but_not_a_live_one() {
     assert!(!bus::run_files(&live.bus).is_empty());
 }
 
+/// A run whose role was killed between creating a segment and sizing it: the sweep removes
+/// it instead of waiting for ever (iceoryx2 0.10 retries opening a segment of size zero).
+#[test]
+fn sweep_removes_a_run_killed_while_it_created_a_segment() {
+    child_entry(child_body);
+    let _serial = serial();
+    let dead = TestRun::new("swz");
+    let child = Plant::new(&dead).start("sweep_removes_a_run_killed_while_it_created_a_segment", "block");
+    let t = std::time::Instant::now();
+    while bus::alive_nodes(&dead.bus).expect("list") != 1 {
+        assert!(t.elapsed() < TIMEOUT, "the plant's node never left the dead run");
+        std::thread::sleep(Duration::from_millis(5));
+    }
+    child.signal("-9");
+    let _ = child.wait();
+    // What the killed creator would have left: its services' dynamic configs, never sized.
+    let mut emptied = 0;
+    for p in bus::run_files(&dead.bus).iter().filter(|p| p.to_string_lossy().ends_with(".dynamic")) {
+        std::fs::File::options().write(true).open(p).and_then(|f| f.set_len(0)).expect("truncate");
+        emptied += 1;
+    }
+    assert!(emptied > 0, "no dynamic config in {:?}", bus::run_files(&dead.bus));
+    let root = bus::DEFAULT_ROOT;
+    let (tx, rx) = std::sync::mpsc::channel();
+    std::thread::spawn(move || tx.send(bus::sweep_dead_runs(root).map_err(|e| e.to_string())));
+    let removed = rx.recv_timeout(TIMEOUT).expect("the sweep returns").expect("sweep");
+    assert!(removed.contains(&dead.bus.run_id().to_owned()), "{removed:?}");
+    assert!(bus::run_files(&dead.bus).is_empty(), "{:?}", bus::run_files(&dead.bus));
+}
+
 #[test]
 fn sigterm_ends_a_waitset_loop() {
     child_entry(child_body);

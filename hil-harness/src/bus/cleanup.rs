@@ -80,18 +80,21 @@ pub fn remove_run_files(bus: &BusConfig) -> Result<usize, CleanupError> {
     if alive > 0 {
         return Err(CleanupError::RunStillAlive { prefix: bus.prefix().to_owned(), alive });
     }
+    // A segment of size zero is one that a process killed between creating and sizing it
+    // left behind; iceoryx2 0.10 retries opening such a segment for ever (a CI run's sweep
+    // hung so), so with no node alive it goes before anything is opened.
+    let mut removed = remove_prefixed(bus.prefix(), std::path::Path::new(SHM_DIR), true)?;
     cleanup_dead_nodes(bus)?;
     let root = bus.root().trim_end_matches('/');
-    let mut removed = 0;
     for dir in [SHM_DIR.to_owned(), root.to_owned(), format!("{root}/services"), format!("{root}/nodes")] {
-        removed += remove_prefixed(bus.prefix(), std::path::Path::new(&dir))?;
+        removed += remove_prefixed(bus.prefix(), std::path::Path::new(&dir), false)?;
     }
     // Per-node directories `<root>/nodes/<node id>/` of dead nodes hold prefixed tags.
     if let Ok(entries) = std::fs::read_dir(format!("{root}/nodes")) {
         for entry in entries.flatten() {
             let path = entry.path();
             if path.is_dir() {
-                let n = remove_prefixed(bus.prefix(), &path)?;
+                let n = remove_prefixed(bus.prefix(), &path, false)?;
                 removed += n;
                 if n > 0 {
                     // Only empty once every tag is gone; another run's tags keep it.
@@ -133,7 +136,9 @@ pub fn sweep_dead_runs(root: &str) -> Result<Vec<String>, CleanupError> {
     Ok(removed)
 }
 
-fn remove_prefixed(prefix: &str, dir: &std::path::Path) -> Result<usize, CleanupError> {
+/// Removes the files in `dir` whose names start with `prefix` (only those of size zero
+/// when `only_empty`); returns how many.
+fn remove_prefixed(prefix: &str, dir: &std::path::Path, only_empty: bool) -> Result<usize, CleanupError> {
     let Ok(entries) = std::fs::read_dir(dir) else {
         return Ok(0);
     };
@@ -141,7 +146,7 @@ fn remove_prefixed(prefix: &str, dir: &std::path::Path) -> Result<usize, Cleanup
     for entry in entries.flatten() {
         let name = entry.file_name();
         let is_ours = name.to_str().is_some_and(|n| n.starts_with(prefix));
-        if !is_ours || entry.path().is_dir() {
+        if !is_ours || entry.path().is_dir() || (only_empty && !entry.metadata().is_ok_and(|m| m.len() == 0)) {
             continue;
         }
         match std::fs::remove_file(entry.path()) {
