@@ -288,6 +288,72 @@ fn a_remote_recorder_writes_the_rigs_recording_and_may_die_and_come_back() {
     );
 }
 
+/// The remote recorder's part of the failure matrix (killed: above). Stopped (SIGSTOP) for
+/// 2 s mid-run, the rig flies on and completes; continued, the recorder closes that run.
+/// Terminated (SIGTERM) mid-run, it closes the open recording readable, says so, exits 130
+/// and logs no error (it once logged Zenoh's for every sample still arriving at close).
+#[test]
+fn a_remote_recorder_stopped_or_terminated_leaves_the_rig_flying_and_its_recording_readable() {
+    let _one = REALTIME.lock().unwrap_or_else(|e| e.into_inner());
+    let tmp = TempDir::new("zrst");
+    let ep = format!("tcp/127.0.0.1:{}", free_port());
+    let remote = tmp.path().join("remote");
+    let f = scenario("hexa-rotor2-fail.toml");
+    let fly = |id: &str| {
+        let d = tmp.path().join(id);
+        let args = ["run", f.to_str().expect("utf8"), "--realtime", "--duration-s", "6", "--run-id", id, "--json"];
+        let mut c = bench(args);
+        c.args(["--out", d.to_str().expect("utf8"), "--zenoh", &ep, "--rig", "lab"]);
+        Watched::spawn(c, LIMIT).run(id)
+    };
+    let rec =
+        Reaped::spawn(bench(["record", "--connect", &ep, "--runs", "5", "--out", remote.to_str().expect("utf8")]));
+    std::thread::sleep(Duration::from_millis(500));
+
+    let a = run_id("zrs");
+    let run = fly(&a);
+    std::thread::sleep(Duration::from_secs(2));
+    signal("-STOP", rec.id());
+    std::thread::sleep(Duration::from_secs(2));
+    signal("-CONT", rec.id());
+    let out = run.wait();
+    assert!(out.status.success(), "{}", text(&out.stderr));
+    let v: Value = serde_json::from_slice(&out.stdout).expect("json");
+    assert_eq!(v["ended"], "completed", "{v}");
+    // The recorder closes run a by itself once its samples stop (summary.json comes last).
+    let summary = remote.join("lab").join(&a).join("summary.json");
+    let t = Instant::now();
+    while !summary.exists() {
+        assert!(t.elapsed() < Duration::from_secs(20), "the continued recorder never closed run {a}");
+        std::thread::sleep(Duration::from_millis(100));
+    }
+
+    let b = run_id("zrt");
+    let run = fly(&b);
+    let plant = remote.join("lab").join(&b).join("run.mcap");
+    let t = Instant::now();
+    while !plant.exists() {
+        assert!(t.elapsed() < Duration::from_secs(20), "the recorder never opened run {b}");
+        std::thread::sleep(Duration::from_millis(100));
+    }
+    std::thread::sleep(Duration::from_secs(1));
+    signal("-TERM", rec.id());
+    let rec = rec.output_within(Duration::from_secs(20));
+    let (said, err) = (text(&rec.stdout), text(&rec.stderr));
+    assert_eq!(rec.status.code(), Some(130), "{said}{err}");
+    assert!(said.contains(&format!("recorded run {a} (rig lab)")), "{said}");
+    assert!(said.contains(&format!("recorded run {b} (rig lab)")) && said.contains("(stopped)"), "{said}");
+    assert!(!err.contains("ERROR"), "{err}");
+    let streams = hil_tests::streams(&plant);
+    assert!(streams.get("/plant").is_some_and(|m| !m.is_empty()), "{:?}", streams.keys().collect::<Vec<_>>());
+    assert!(remote.join("lab").join(&b).join("summary.json").exists());
+    // The rig never noticed.
+    let out = run.wait();
+    assert!(out.status.success(), "{}", text(&out.stderr));
+    let v: Value = serde_json::from_slice(&out.stdout).expect("json");
+    assert_eq!(v["ended"], "completed", "{v}");
+}
+
 /// configs/zenoh/: a rig whose gateway makes every client log in. A viewer lists the run
 /// but its inject is refused by the access-control rule (it never reaches the run); the
 /// operator's applies; a client without credentials cannot connect at all.

@@ -337,6 +337,9 @@ pub fn run(args: &RecordArgs) -> Result<ExitCode, CliError> {
             break;
         }
     }
+    // Undeclared before the recordings close and well before the session does: closing a
+    // session that samples still arrive for logs an ERROR from Zenoh for each of them.
+    let _ = sub.undeclare().wait();
     // Stopped: what is open is closed readable.
     for (_, a) in std::mem::take(&mut active) {
         match a.finish() {

@@ -172,6 +172,8 @@ pub fn watch(args: &crate::live::watch::WatchArgs) -> Result<ExitCode, CliError>
         })
     });
     let r = console(&mut model, &mut feed, &injector);
+    // The subscriber goes first: samples that reach a closing session are logged as errors.
+    drop(feed);
     let _ = session.close().wait();
     r
 }
