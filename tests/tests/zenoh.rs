@@ -460,4 +460,21 @@ fn bad_zenoh_arguments_exit_2_naming_them() {
         let err = text(&out.stderr);
         assert!(err.contains(says), "{args:?}: {err}");
     }
+    // Nobody listening: exit 1, the endpoint named once with what to check, and none of
+    // Zenoh's source paths.
+    let nobody = format!("tcp/127.0.0.1:{}", free_port());
+    for args in
+        [vec!["list", "--connect", &nobody], vec!["inject", "--connect", &nobody, "rotor", "1", "--efficiency", "0"]]
+    {
+        let cmd = args[0];
+        let out = out_of(bench(&args));
+        let err = text(&out.stderr);
+        assert_eq!(out.status.code(), Some(1), "{cmd}: {err}");
+        assert_eq!(err.matches(&nobody).count(), 2, "{cmd}: {err}");
+        assert!(
+            err.contains(&format!("connecting to {nobody}: ")) && err.contains("(is a rig's gateway running there?"),
+            "{cmd}: {err}"
+        );
+        assert!(!err.contains(".rs:"), "{cmd}: {err}");
+    }
 }

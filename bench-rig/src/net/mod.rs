@@ -239,5 +239,23 @@ fn config_as(
 }
 
 pub fn open(c: zenoh::Config) -> anyhow::Result<zenoh::Session> {
-    zenoh::open(c).wait().map_err(|e| anyhow::anyhow!("opening the Zenoh session: {e}")).context("zenoh")
+    zenoh::open(c).wait().map_err(|e| anyhow::anyhow!("opening the Zenoh session: {}", reason(&e.to_string())))
+}
+
+/// Zenoh's error text without the source location it appends (` at <file>:<line>.`), which
+/// names a path on the build machine and nothing the user can act on.
+fn reason(text: &str) -> &str {
+    text.rfind(" at /").map_or(text, |i| text[..i].trim_end())
+}
+
+#[cfg(test)]
+mod reason_tests {
+    use super::reason;
+
+    #[test]
+    fn zenoh_errors_lose_their_source_location() {
+        let e = "Unable to connect to any of [Single(tcp/10.77.0.1:7447)]!  at /root/.cargo/registry/src/zenoh-1.10.2/src/net/runtime/orchestrator.rs:447.";
+        assert_eq!(reason(e), "Unable to connect to any of [Single(tcp/10.77.0.1:7447)]!");
+        assert_eq!(reason("no location"), "no location");
+    }
 }

@@ -4,7 +4,6 @@
 use std::process::ExitCode;
 use std::time::Duration;
 
-use anyhow::Context as _;
 use hil_harness::config::scenario::FaultKind;
 use hil_harness::wire::FaultCommand;
 use zenoh::Wait;
@@ -17,7 +16,13 @@ const ANSWER: Duration = Duration::from_secs(3);
 
 fn session(z: &ZenohArgs) -> Result<zenoh::Session, CliError> {
     let c = super::config(z.zenoh_config.as_deref(), &[], &z.connect).map_err(CliError::usage)?;
-    Ok(super::open(c).with_context(|| format!("connecting to {}", z.connect.join(", ")))?)
+    Ok(super::open(c).map_err(|e| {
+        anyhow::anyhow!(
+            "connecting to {}: {e:#} (is a rig's gateway running there? `bench run --zenoh` listens on \
+             tcp/127.0.0.1:7447, its own host only, unless given an address such as tcp/0.0.0.0:7447)",
+            z.connect.join(", ")
+        )
+    })?)
 }
 
 /// The runs the gateways behind `z` answer for (of `rig`, or of every rig), by rig and run id.
