@@ -10,6 +10,9 @@ use hil_harness::wire::{FaultCommand, HEADER_FINAL, OperatorCommand, PlantSample
 
 use super::{Clock, FAULT_SUBSCRIBERS, READY_TIMEOUT, RoleArgs, RoleContext};
 
+/// The smallest queue of a fault subscriber (the plant's, esc-sim's, the recorder's tap).
+const FAULT_QUEUE: usize = 1024;
+
 /// `bench fault-injector`: publishes the scenario's fault timeline, then turns operator
 /// commands (`bench inject`) into fault commands stamped with the plant's next cycle.
 pub fn fault_injector(args: &RoleArgs) -> anyhow::Result<ExitCode> {
@@ -21,16 +24,31 @@ pub fn fault_injector(args: &RoleArgs) -> anyhow::Result<ExitCode> {
     let esc_sim = s.can.as_ref().is_some_and(|c| c.esc_sim.is_some());
     out.wait_for_subscribers(FAULT_SUBSCRIBERS + usize::from(esc_sim), READY_TIMEOUT)?;
     let control = node.control()?;
+    // The timeline goes out before this role reports ready, so it waits in the plant's queue
+    // when cycle 0 starts: sent after the start, a lockstep plant could outrun it (a CI soak
+    // saw rotor 2 fail 14 s late while this process was descheduled). Beyond what the
+    // subscribers' queues hold, the rest follows the start.
+    let schedule = s.fault_schedule();
+    let early = schedule.len().min(FAULT_QUEUE - 1);
+    for (cycle, kind) in &schedule[..early] {
+        out.publish(&mut FaultCommand::from_kind(*cycle, kind))?;
+    }
+    let end = || FaultCommand {
+        header: hil_harness::wire::SampleHeader { flags: HEADER_FINAL, ..Default::default() },
+        ..Default::default()
+    };
+    if early == schedule.len() {
+        out.publish(&mut end())?;
+    }
     control.announce_ready()?;
     let r = (|| -> anyhow::Result<()> {
         control.wait_for_start(READY_TIMEOUT)?;
-        for (cycle, kind) in s.fault_schedule() {
-            out.publish(&mut FaultCommand::from_kind(cycle, &kind))?;
+        if early < schedule.len() {
+            for (cycle, kind) in &schedule[early..] {
+                out.publish(&mut FaultCommand::from_kind(*cycle, kind))?;
+            }
+            out.publish(&mut end())?;
         }
-        out.publish(&mut FaultCommand {
-            header: hil_harness::wire::SampleHeader { flags: HEADER_FINAL, ..Default::default() },
-            ..Default::default()
-        })?;
         let mut latest = Latest::default();
         let dt_ns = s.dt_ns();
         let lead = match args.clock {
