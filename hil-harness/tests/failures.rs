@@ -199,24 +199,28 @@ fn sigint_stops_a_spinning_role() {
     stop_by_signal("sigint_stops_a_spinning_role", "spin", Signal::INT);
 }
 
+/// Kills the whole "run" once the child `test` started in it is ready: killed while it
+/// creates its services, it leaves one half made, which iceoryx2 waits on forever when it
+/// opens it (seen in CI). The plant's node, there to see it ready, leaves first.
+fn kill_a_ready_plant(run: &TestRun, test: &str) {
+    let child = Plant::new(run).start(test, "block");
+    let t = std::time::Instant::now();
+    while bus::alive_nodes(&run.bus).expect("list") != 1 {
+        assert!(t.elapsed() < TIMEOUT, "the plant's node never left the dead run");
+        std::thread::sleep(Duration::from_millis(5));
+    }
+    child.signal("-9");
+    let _ = child.wait();
+}
+
 #[test]
 fn sweep_removes_a_whole_killed_run_but_not_a_live_one() {
     child_entry(child_body);
     let _serial = serial();
     let dead = TestRun::new("swd");
     let live = TestRun::new("swl");
-    // Kill the whole "run" once the child is ready: killed while it creates its services, it
-    // leaves one half made, which iceoryx2 waits on forever when it opens it (seen in CI).
-    // The plant's node, there to see it ready, leaves first.
-    let child = Plant::new(&dead).start("sweep_removes_a_whole_killed_run_but_not_a_live_one", "block");
-    let t = std::time::Instant::now();
-    while bus::alive_nodes(&dead.bus).expect("list") != 1 {
-        assert!(t.elapsed() < TIMEOUT, "the plant's node never left the dead run");
-        std::thread::sleep(Duration::from_millis(5));
-    }
+    kill_a_ready_plant(&dead, "sweep_removes_a_whole_killed_run_but_not_a_live_one");
     let _live_node = RoleNode::create(&live.bus, Role::Monitor).expect("live node");
-    child.signal("-9");
-    let _ = child.wait();
     assert!(!bus::run_files(&dead.bus).is_empty());
 
     let removed = bus::sweep_dead_runs(bus::DEFAULT_ROOT).expect("sweep");
@@ -233,14 +237,7 @@ fn sweep_removes_a_run_killed_while_it_created_a_segment() {
     child_entry(child_body);
     let _serial = serial();
     let dead = TestRun::new("swz");
-    let child = Plant::new(&dead).start("sweep_removes_a_run_killed_while_it_created_a_segment", "block");
-    let t = std::time::Instant::now();
-    while bus::alive_nodes(&dead.bus).expect("list") != 1 {
-        assert!(t.elapsed() < TIMEOUT, "the plant's node never left the dead run");
-        std::thread::sleep(Duration::from_millis(5));
-    }
-    child.signal("-9");
-    let _ = child.wait();
+    kill_a_ready_plant(&dead, "sweep_removes_a_run_killed_while_it_created_a_segment");
     // What the killed creator would have left: its services' dynamic configs, never sized.
     let mut emptied = 0;
     for p in bus::run_files(&dead.bus).iter().filter(|p| p.to_string_lossy().ends_with(".dynamic")) {
