@@ -52,6 +52,31 @@ fn plant_sample_round_trip_between_two_nodes() {
     assert!(bus::run_files(&run.bus).is_empty(), "{:?}", bus::run_files(&run.bus));
 }
 
+#[test]
+fn a_tap_takes_every_sample_and_adds_no_wake_up_listener() {
+    let run = TestRun::new("tap");
+    {
+        let plant = RoleNode::create(&run.bus, Role::Plant).expect("plant node");
+        let observer = RoleNode::create(&run.bus, Role::Observer).expect("observer node");
+        let recorder = RoleNode::create(&run.bus, Role::Orchestrator).expect("recorder node");
+        let sub = observer.subscriber::<PlantSample>(SubscriberOptions::default()).expect("subscriber");
+        let tap = recorder.tap::<PlantSample>(256).expect("tap");
+        let publ = plant.publisher::<PlantSample>(Backpressure::default()).expect("publisher");
+        assert_eq!(publ.subscriber_count(), 2);
+        // The observer may sleep on its wake-up event; the tap is only polled.
+        assert_eq!(publ.listener_count(), 1);
+        for k in 0..200u64 {
+            let mut sample = PlantSample { header: SampleHeader::new(k, k * 1_000_000), ..Default::default() };
+            assert_eq!(publ.publish(&mut sample).expect("publish"), 2);
+            assert_eq!(sub.recv_cycle(k, WaitStrategy::Block, TIMEOUT).expect("observer").header.cycle, k);
+        }
+        let taken: Vec<u64> = std::iter::from_fn(|| tap.try_recv().expect("tap")).map(|s| s.header.cycle).collect();
+        assert_eq!(taken, (0..200).collect::<Vec<_>>());
+    }
+    bus::remove_run_files(&run.bus).expect("remove run files");
+    assert!(bus::run_files(&run.bus).is_empty(), "{:?}", bus::run_files(&run.bus));
+}
+
 /// CPU time of the calling thread.
 fn thread_cpu() -> Duration {
     let t = rustix::time::clock_gettime(rustix::time::ClockId::ThreadCPUTime);

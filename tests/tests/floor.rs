@@ -63,6 +63,27 @@ fn the_paced_raw_chain_and_the_stall_probe_measure_every_cycle() {
 }
 
 #[test]
+fn the_unpaced_raw_chain_measures_lockstep_throughput() {
+    let id = run_id("fll");
+    let out = floor(&id, "3", &["--lockstep"]).wait();
+    assert!(out.status.success(), "{}", text(&out.stderr));
+    let v: Value = serde_json::from_slice(&out.stdout).expect("json");
+    assert_eq!(v["lockstep"], true, "{v}");
+    // --duration-s × --rate-hz cycles, as `bench run --lockstep`, each answered before the next.
+    assert_eq!(v["cycles"], 3000, "{v}");
+    assert_eq!(v["latency"]["samples"], 3000, "{v}");
+    assert_eq!(v["late_replies"], 0, "{v}");
+    // Not paced: a timer would hold it to 1000 cycles/s.
+    let rate = v["cycles_per_s"].as_f64().expect("cycles_per_s");
+    assert!(rate > 2000.0, "{v}");
+    let paced = floor(&run_id("flp"), "1", &[]).wait();
+    let p: Value = serde_json::from_slice(&paced.stdout).expect("json");
+    assert_eq!(p["lockstep"], false, "{p}");
+    let paced_rate = p["cycles_per_s"].as_f64().expect("cycles_per_s");
+    assert!((900.0..=1010.0).contains(&paced_rate), "{p}");
+}
+
+#[test]
 fn bad_arguments_exit_2_naming_the_argument() {
     for (args, says) in [
         (&["floor", "--duration-s", "0"][..], "--duration-s 0"),
@@ -72,6 +93,7 @@ fn bad_arguments_exit_2_naming_the_argument() {
         (&["floor", "--cpu", "64"][..], "--cpu 64: this machine has CPUs"),
         (&["floor", "--run-id", "no such id!"][..], "--run-id \"no such id!\""),
         (&["floor", "--spin-us", "99999999999"][..], "--spin-us"),
+        (&["floor", "--lockstep", "--spin-us", "10"][..], "--spin-us"),
     ] {
         let out = Watched::spawn(bench(args), LIMIT).wait();
         assert_eq!(out.status.code(), Some(2), "{args:?}: {}", text(&out.stderr));
@@ -95,17 +117,23 @@ fn sigterm_stops_it_with_130_and_nothing_left() {
 
 #[test]
 fn a_killed_or_stopped_hop_fails_it_by_name() {
-    for (sig, says) in [("-9", "the raw observer hop exited"), ("-STOP", "stopped answering")] {
+    // Paced for 30 s, or lockstep for 3.6 million cycles (over a minute here).
+    for (sig, says, seconds, mode) in [
+        ("-9", "the raw observer hop exited", "30", &[][..]),
+        ("-STOP", "stopped answering", "30", &[][..]),
+        ("-9", "the raw observer hop exited", "3600", &["--lockstep"][..]),
+        ("-STOP", "stopped answering", "3600", &["--lockstep"][..]),
+    ] {
         let id = run_id(if sig == "-9" { "flk" } else { "fls" });
-        let child = floor(&id, "30", &[]);
+        let child = floor(&id, seconds, mode);
         let kids = hops(child.pid());
         signal(sig, kids[0]);
         let t = Instant::now();
         let out = child.wait();
-        assert_eq!(out.status.code(), Some(1), "{sig}: {}", text(&out.stderr));
+        assert_eq!(out.status.code(), Some(1), "{sig} {mode:?}: {}", text(&out.stderr));
         let err = text(&out.stderr);
-        assert!(err.contains(says), "{sig}: {err}");
-        assert!(t.elapsed() < Duration::from_secs(3), "{sig}: took {:?}", t.elapsed());
+        assert!(err.contains(says), "{sig} {mode:?}: {err}");
+        assert!(t.elapsed() < Duration::from_secs(3), "{sig} {mode:?}: took {:?}", t.elapsed());
         // The stopped hop is killed with the rest (a stopped process still takes SIGKILL).
         assert!(wait_until(Duration::from_secs(3), || kids.iter().all(|&k| !alive(k))), "{sig}: hops left");
     }

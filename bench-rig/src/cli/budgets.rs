@@ -27,9 +27,14 @@ pub struct BudgetsArgs {
     /// --out DIR/run`), measured back to back.
     #[arg(long, value_name = "DIR")]
     pub realtime: Option<PathBuf>,
+    /// Also gate a lockstep run against the unpaced raw chain, by `[lockstep]`: DIR holds
+    /// `floor.json` (`bench floor --lockstep --out`) and `run/summary.json` (`bench run
+    /// --lockstep --out DIR/run`), measured back to back.
+    #[arg(long, value_name = "DIR")]
+    pub lockstep: Option<PathBuf>,
 }
 
-pub use hil_harness::config::budgets::{Budget, Budgets, Calibration, RealtimeBudget};
+pub use hil_harness::config::budgets::{Budget, Budgets, Calibration, LockstepBudget, RealtimeBudget};
 
 /// Median and p99 of one criterion bench, ns.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -127,26 +132,61 @@ pub fn check(dir: &Path, budgets: &[Budget], scale: f64) -> anyhow::Result<Vec<R
 
 /// The rows of the real-time gate: the monitor path's p99 against the raw chain's, and the
 /// late verdicts against the periods the VM's stalls took in the same run.
-pub fn check_realtime(dir: &Path, b: &RealtimeBudget) -> anyhow::Result<Vec<Row>> {
+/// `floor.json` and `run/summary.json` of a gate's DIR, the run checked to have completed on
+/// `clock`; and a reader of their numbers.
+fn gate_pair(dir: &Path, clock: &str) -> anyhow::Result<(serde_json::Value, serde_json::Value)> {
     let read = |p: PathBuf| -> anyhow::Result<serde_json::Value> {
         serde_json::from_slice(&std::fs::read(&p).with_context(|| format!("reading {}", p.display()))?)
             .with_context(|| format!("{} is not JSON", p.display()))
     };
     let (floor, run) = (read(dir.join("floor.json"))?, read(dir.join("run/summary.json"))?);
-    let num = |v: &serde_json::Value, path: &str| -> anyhow::Result<f64> {
-        v.pointer(path).and_then(serde_json::Value::as_f64).with_context(|| format!("no {path} in {}", dir.display()))
-    };
-    anyhow::ensure!(run["clock"] == "Realtime", "{}: not a real-time run", dir.join("run").display());
+    anyhow::ensure!(run["clock"] == clock, "{}: not a {} run", dir.join("run").display(), clock.to_lowercase());
     anyhow::ensure!(run["ended"] == "completed", "{}: the run ended {}", dir.join("run").display(), run["ended"]);
-    // Like against like: the same rate and the same wait.
-    let (rate, floor_rate) = (num(&run, "/plant_timing/rate_hz")?, num(&floor, "/rate_hz")?);
-    anyhow::ensure!(rate == floor_rate, "the run is at {rate} Hz, the floor at {floor_rate} Hz");
     anyhow::ensure!(
         run["wait"] == floor["wait"],
         "the run waits with {}, the floor with {}",
         run["wait"],
         floor["wait"]
     );
+    Ok((floor, run))
+}
+
+fn num(dir: &Path, v: &serde_json::Value, path: &str) -> anyhow::Result<f64> {
+    v.pointer(path).and_then(serde_json::Value::as_f64).with_context(|| format!("no {path} in {}", dir.display()))
+}
+
+/// The row of the lockstep gate: how much slower the run's chain cycles than the unpaced raw
+/// chain measured beside it.
+pub fn check_lockstep(dir: &Path, b: &LockstepBudget) -> anyhow::Result<Row> {
+    let (floor, run) = gate_pair(dir, "Lockstep")?;
+    anyhow::ensure!(
+        floor["lockstep"] == serde_json::Value::Bool(true),
+        "{}: a paced floor; the lockstep gate needs `bench floor --lockstep`",
+        dir.join("floor.json").display()
+    );
+    let (raw, bench) = (num(dir, &floor, "/cycles_per_s")?, num(dir, &run, "/cycles_per_s")?);
+    anyhow::ensure!(bench > 0.0, "{}: the run made no cycles", dir.join("run").display());
+    Ok(Row {
+        bench: format!("lockstep, --wait {}", run["wait"].as_str().unwrap_or("?")),
+        // Constant text: CI matches a figure over budget in two measurements by it.
+        what: "raw chain / run cycles/s".into(),
+        measured: raw / bench,
+        budget: b.slowdown,
+        unit: "×",
+    })
+}
+
+pub fn check_realtime(dir: &Path, b: &RealtimeBudget) -> anyhow::Result<Vec<Row>> {
+    let (floor, run) = gate_pair(dir, "Realtime")?;
+    let num = |v: &serde_json::Value, path: &str| num(dir, v, path);
+    anyhow::ensure!(
+        floor["lockstep"] != serde_json::Value::Bool(true),
+        "{}: an unpaced floor (bench floor --lockstep), not the paced chain",
+        dir.join("floor.json").display()
+    );
+    // Like against like: the same rate (and the same wait, above).
+    let (rate, floor_rate) = (num(&run, "/plant_timing/rate_hz")?, num(&floor, "/rate_hz")?);
+    anyhow::ensure!(rate == floor_rate, "the run is at {rate} Hz, the floor at {floor_rate} Hz");
     let (run_p99, raw_p99) = (num(&run, "/latency/p99_us")?, num(&floor, "/latency/p99_us")?);
     let late = num(&run, "/plant_timing/late_verdicts")?;
     let lost = num(&run, "/vm_floor/periods_lost")?;
@@ -196,6 +236,12 @@ pub fn run(args: &BudgetsArgs) -> Result<ExitCode, CliError> {
             CliError::usage(anyhow::anyhow!("--realtime: {} has no [realtime] table", args.budgets.display()))
         })?;
         rows.extend(check_realtime(dir, b).map_err(CliError::usage)?);
+    }
+    if let Some(dir) = &args.lockstep {
+        let b = budgets.lockstep.as_ref().ok_or_else(|| {
+            CliError::usage(anyhow::anyhow!("--lockstep: {} has no [lockstep] table", args.budgets.display()))
+        })?;
+        rows.push(check_lockstep(dir, b).map_err(CliError::usage)?);
     }
     println!("{:<34} {:<26} {:>12} {:>12} {:>9}", "bench", "figure", "measured", "budget", "headroom");
     let fmt = |v: f64, unit: &str| match unit {
@@ -283,6 +329,56 @@ mod tests {
         assert!(!check(&dir, &budgets, fast).expect("check")[0].ok(), "median 100 over 150 / 2");
         let e = speed_factor(&dir, &Calibration { bench: "cal/none".into(), median_ns: 40.0 }).expect_err("missing");
         assert!(format!("{e:#}").contains("[calibration]") && format!("{e:#}").contains("cal/none"), "{e:#}");
+        std::fs::remove_dir_all(&dir).ok();
+    }
+
+    #[test]
+    fn the_realtime_gate_takes_only_a_paced_floor_of_the_same_rate_and_wait() {
+        let dir = std::env::temp_dir().join(format!("budgets-rt-{}", std::process::id()));
+        let _ = std::fs::remove_dir_all(&dir);
+        std::fs::create_dir_all(dir.join("run")).expect("dir");
+        let floor = |extra: &str| {
+            let f = format!(r#"{{"rate_hz":1000,"wait":"yield",{extra}"latency":{{"p99_us":20.0}}}}"#);
+            std::fs::write(dir.join("floor.json"), f).expect("write");
+        };
+        std::fs::write(
+            dir.join("run/summary.json"),
+            r#"{"clock":"Realtime","ended":"completed","wait":"yield","plant_timing":{"rate_hz":1000,"late_verdicts":3},
+               "latency":{"p99_us":30.0},"vm_floor":{"periods_lost":4,"fifo":true}}"#,
+        )
+        .expect("write");
+        let b = RealtimeBudget { p99_ratio: 2.0, late_per_period_lost: 1.5, late_slack: 20 };
+        floor("");
+        let rows = check_realtime(&dir, &b).expect("paced floor");
+        assert!((rows[0].measured - 1.5).abs() < 1e-12 && rows[0].ok(), "{:?}", rows[0].measured);
+        assert!(rows[1].measured == 3.0 && rows[1].budget == 26.0, "{} of {}", rows[1].measured, rows[1].budget);
+        floor(r#""lockstep":true,"#);
+        let e = check_realtime(&dir, &b).expect_err("lockstep floor").to_string();
+        assert!(e.contains("bench floor --lockstep"), "{e}");
+        std::fs::write(dir.join("floor.json"), r#"{"rate_hz":4000,"wait":"yield","latency":{"p99_us":20.0}}"#)
+            .expect("write");
+        let e = check_realtime(&dir, &b).expect_err("other rate").to_string();
+        assert!(e.contains("the floor at 4000 Hz"), "{e}");
+
+        // Lockstep: the unpaced floor's cycles/s over the run's.
+        let l = LockstepBudget { slowdown: 2.0 };
+        let e = check_lockstep(&dir, &l).expect_err("a real-time run").to_string();
+        assert!(e.contains("not a lockstep run"), "{e}");
+        std::fs::write(
+            dir.join("run/summary.json"),
+            r#"{"clock":"Lockstep","ended":"completed","wait":"yield","cycles_per_s":40000.0}"#,
+        )
+        .expect("write");
+        let e = check_lockstep(&dir, &l).expect_err("a paced floor").to_string();
+        assert!(e.contains("needs `bench floor --lockstep`"), "{e}");
+        std::fs::write(dir.join("floor.json"), r#"{"wait":"yield","lockstep":true,"cycles_per_s":100000.0}"#)
+            .expect("write");
+        let row = check_lockstep(&dir, &l).expect("lockstep pair");
+        assert!(row.measured == 2.5 && !row.ok(), "{}", row.measured);
+        std::fs::write(dir.join("floor.json"), r#"{"wait":"block","lockstep":true,"cycles_per_s":100000.0}"#)
+            .expect("write");
+        let e = check_lockstep(&dir, &l).expect_err("other wait").to_string();
+        assert!(e.contains("the floor with \"block\""), "{e}");
         std::fs::remove_dir_all(&dir).ok();
     }
 }

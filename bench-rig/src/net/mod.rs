@@ -222,10 +222,13 @@ fn config_as(
         }
     }
     if persistent {
-        // Open returns at once and the links come when they can, again after each run.
+        // Open returns at once and the links come when they can, again after each run. A
+        // gateway holds a real-time run's first samples for 0.8 s at most (1 kHz): a retry
+        // every 200 ms at most leaves room for the link and the subscription under load (at
+        // 500 ms, a loaded CI run once joined 72 cycles late).
         set(&mut c, "connect/timeout_ms", "-1".into())?;
         set(&mut c, "connect/exit_on_failure", "false".into())?;
-        let retry = "{period_init_ms: 100, period_max_ms: 500, period_increase_factor: 2}";
+        let retry = "{period_init_ms: 100, period_max_ms: 200, period_increase_factor: 2}";
         set(&mut c, "connect/retry", retry.into())?;
     }
     let list = |v: &[String]| serde_json::to_string(v).expect("strings serialise");

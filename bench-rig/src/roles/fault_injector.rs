@@ -6,6 +6,7 @@ use std::time::Duration;
 
 use anyhow::bail;
 use hil_harness::bus::{self, Backpressure, RecvError, SubscriberOptions, WaitStrategy};
+use hil_harness::config::scenario::FaultKind;
 use hil_harness::wire::{FaultCommand, HEADER_FINAL, OperatorCommand, PlantSample, Role};
 
 use super::{Clock, FAULT_SUBSCRIBERS, READY_TIMEOUT, RoleArgs, RoleContext};
@@ -29,25 +30,26 @@ pub fn fault_injector(args: &RoleArgs) -> anyhow::Result<ExitCode> {
     // saw rotor 2 fail 14 s late while this process was descheduled). Beyond what the
     // subscribers' queues hold, the rest follows the start.
     let schedule = s.fault_schedule();
-    let early = schedule.len().min(FAULT_QUEUE - 1);
-    for (cycle, kind) in &schedule[..early] {
-        out.publish(&mut FaultCommand::from_kind(*cycle, kind))?;
-    }
-    let end = || FaultCommand {
-        header: hil_harness::wire::SampleHeader { flags: HEADER_FINAL, ..Default::default() },
-        ..Default::default()
+    let (before, after) = schedule.split_at(schedule.len().min(FAULT_QUEUE - 1));
+    // Part of the timeline, and the end marker after its last part.
+    let send = |faults: &[(u64, FaultKind)], last: bool| -> anyhow::Result<()> {
+        for (cycle, kind) in faults {
+            out.publish(&mut FaultCommand::from_kind(*cycle, kind))?;
+        }
+        if last {
+            out.publish(&mut FaultCommand {
+                header: hil_harness::wire::SampleHeader { flags: HEADER_FINAL, ..Default::default() },
+                ..Default::default()
+            })?;
+        }
+        Ok(())
     };
-    if early == schedule.len() {
-        out.publish(&mut end())?;
-    }
+    send(before, after.is_empty())?;
     control.announce_ready()?;
     let r = (|| -> anyhow::Result<()> {
         control.wait_for_start(READY_TIMEOUT)?;
-        if early < schedule.len() {
-            for (cycle, kind) in &schedule[early..] {
-                out.publish(&mut FaultCommand::from_kind(*cycle, kind))?;
-            }
-            out.publish(&mut end())?;
+        if !after.is_empty() {
+            send(after, true)?;
         }
         let mut latest = Latest::default();
         let dt_ns = s.dt_ns();

@@ -1,7 +1,7 @@
 //! The machine's real-time floor, measured beside the bench: a timer probe that counts the
 //! VM's own stalls (as cyclictest does), and a paced raw iceoryx2 chain with the three hops,
 //! sample sizes, CPU placement and absolute timer of `bench run --realtime` but no bench code
-//! (`bench floor`; the `ipc_cycle` bench runs the same chain unpaced).
+//! (`bench floor`; `--lockstep` and the `ipc_cycle` bench run the same chain unpaced).
 
 use std::path::PathBuf;
 use std::process::{Child, Command, ExitCode};
@@ -335,6 +335,11 @@ pub struct FloorArgs {
     /// Busy-wait this long before each deadline, µs (as the plant's default).
     #[arg(long, default_value_t = 50, value_parser = clap::value_parser!(u64).range(0..=10_000))]
     pub spin_us: u64,
+    /// Unpaced, as `bench run --lockstep`: each cycle goes out as soon as the reply to the
+    /// last is in, for --duration-s × --rate-hz cycles; reports cycles/s, the floor of
+    /// lockstep throughput.
+    #[arg(long, conflicts_with = "spin_us")]
+    pub lockstep: bool,
     /// Print the result as JSON.
     #[arg(long)]
     pub json: bool,
@@ -351,7 +356,13 @@ pub struct FloorArgs {
 pub struct Floor {
     pub rate_hz: u32,
     pub wait: RawWait,
+    /// Unpaced (`--lockstep`): each cycle sent when the reply to the last was in.
+    #[serde(default)]
+    pub lockstep: bool,
     pub cycles: u64,
+    /// Cycles per second of wall time, first send to last reply.
+    #[serde(default)]
+    pub cycles_per_s: f64,
     pub cpu: Option<usize>,
     /// The raw chain's monitor path, t_pub(verdict k) − t_pub(plant k).
     pub latency: Latency,
@@ -372,7 +383,8 @@ pub fn floor(args: &FloorArgs) -> Result<ExitCode, CliError> {
         crate::run::orchestrator::chain_cpu(args.cpu.as_deref()).map_err(|e| CliError::usage(anyhow::anyhow!(e)))?;
     let run_id = args.run_id.clone().unwrap_or_else(|| BusConfig::new_run_id("floor"));
     BusConfig::for_run(&run_id).map_err(|e| CliError::usage(anyhow::anyhow!("--run-id {run_id:?}: {e}")))?;
-    let Some(f) = measure(&run_id, args.rate_hz, args.duration_s, cpu, args.wait, args.spin_us)? else {
+    let pace = if args.lockstep { Pace::Lockstep } else { Pace::Timer { spin_us: args.spin_us } };
+    let Some(f) = measure(&run_id, args.rate_hz, args.duration_s, cpu, args.wait, pace)? else {
         eprintln!("bench floor: stopped before the first cycle");
         return Ok(ExitCode::from(130));
     };
@@ -390,11 +402,18 @@ pub fn floor(args: &FloorArgs) -> Result<ExitCode, CliError> {
 
 pub fn describe(f: &Floor) -> String {
     let l = &f.latency;
+    let pace = if f.lockstep {
+        format!(
+            "unpaced raw iceoryx2 chain (lockstep: plant → observer → monitor → plant, no bench code), {:.0} cycles/s",
+            f.cycles_per_s
+        )
+    } else {
+        format!("paced raw iceoryx2 chain (plant → observer → monitor → plant, no bench code), {} Hz", f.rate_hz)
+    };
     format!(
-        "paced raw iceoryx2 chain (plant → observer → monitor → plant, no bench code), {} Hz on {}, hops {}, {} cycles\n  \
+        "{pace} on {}, hops {}, {} cycles\n  \
          monitor path: p50 {:.1} µs, p99 {:.1} µs, p99.9 {:.1} µs, max {:.1} µs\n  \
          late replies: {}\n{}\n",
-        f.rate_hz,
         on(f.cpu),
         if f.wait == RawWait::Yield { "yield-polling" } else { "blocking" },
         f.cycles,
@@ -421,6 +440,28 @@ impl Hops {
     }
 }
 
+impl Hops {
+    /// Why the chain went silent at cycle `k`: a hop that exited, by name, or else one that
+    /// is stopped or hung.
+    fn silent(&mut self, k: u64) -> anyhow::Error {
+        match self.check(k) {
+            Err(e) => e,
+            Ok(()) => anyhow::anyhow!("the raw chain stopped answering at cycle {k} (a hop is stopped or hung)"),
+        }
+    }
+}
+
+/// The reply to cycle `k`, past any priming reply still queued; `None` after half a second
+/// of silence or on a stop request.
+fn reply_to(port: &RawPort<VERDICT, PLANT>, wait: RawWait, k: u64) -> anyhow::Result<Option<Stamp>> {
+    while let Some(s) = port.recv_with(wait, Duration::from_millis(500))? {
+        if s.cycle == k {
+            return Ok(Some(s));
+        }
+    }
+    Ok(None)
+}
+
 impl Drop for Hops {
     fn drop(&mut self) {
         for c in &mut self.0 {
@@ -430,14 +471,23 @@ impl Drop for Hops {
     }
 }
 
-/// Runs the paced raw chain for `duration_s` with the stall probe beside it.
+/// What starts a cycle of the raw chain.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Pace {
+    /// The absolute timer of `bench run --realtime`, busy-waiting `spin_us` before each deadline.
+    Timer { spin_us: u64 },
+    /// The reply to the cycle before, as `bench run --lockstep`.
+    Lockstep,
+}
+
+/// Runs the raw chain for `duration_s` × `rate_hz` cycles with the stall probe beside it.
 pub fn measure(
     run_id: &str,
     rate_hz: u32,
     duration_s: f64,
     cpu: Option<usize>,
     wait: RawWait,
-    spin_us: u64,
+    pace: Pace,
 ) -> anyhow::Result<Option<Floor>> {
     bus::stop_on_signals().context("SIGINT/SIGTERM handler")?;
     let b = BusConfig::for_run(run_id)?;
@@ -494,30 +544,44 @@ pub fn measure(
         };
         let t0 = bus::monotonic_ns() + 5_000_000;
         let mut cycles = 0;
+        if pace == Pace::Lockstep {
+            bus::sleep_until(t0, 0);
+        }
         for k in 0..n {
             if bus::stop_requested() {
                 break;
             }
-            bus::sleep_until(t0 + k * period, spin_us * 1000);
-            // The priming's replies do not count.
-            port.drain(|s| {
-                if s.cycle < k {
-                    record(s, &mut hist);
-                    last_reply = Some(s.cycle);
-                    replied_ns = bus::monotonic_ns();
-                }
-            })?;
-            if k > 0 && last_reply != Some(k - 1) {
-                late += 1;
-                // A stalled VM costs milliseconds; a tenth of a second without any reply is a
-                // stopped or hung hop.
-                if bus::monotonic_ns().saturating_sub(replied_ns) > 100_000_000 {
-                    hops.check(k)?;
-                    anyhow::bail!("the raw chain stopped answering at cycle {k} (a hop is stopped or hung)");
+            if let Pace::Timer { spin_us } = pace {
+                bus::sleep_until(t0 + k * period, spin_us * 1000);
+                // The priming's replies do not count.
+                port.drain(|s| {
+                    if s.cycle < k {
+                        record(s, &mut hist);
+                        last_reply = Some(s.cycle);
+                        replied_ns = bus::monotonic_ns();
+                    }
+                })?;
+                if k > 0 && last_reply != Some(k - 1) {
+                    late += 1;
+                    // A stalled VM costs milliseconds; a tenth of a second without any reply
+                    // is a stopped or hung hop.
+                    if bus::monotonic_ns().saturating_sub(replied_ns) > 100_000_000 {
+                        return Err(hops.silent(k));
+                    }
                 }
             }
             port.send(Stamp { cycle: k, plant_ns: bus::monotonic_ns(), verdict_ns: 0 })?;
             cycles += 1;
+            if pace == Pace::Lockstep {
+                match reply_to(&port, wait, k)? {
+                    Some(s) => {
+                        record(s, &mut hist);
+                        last_reply = Some(k);
+                    }
+                    None if bus::stop_requested() => {}
+                    None => return Err(hops.silent(k)),
+                }
+            }
             if k % 256 == 0 {
                 hops.check(k)?;
             }
@@ -531,12 +595,15 @@ pub fn measure(
                 last_reply = Some(s.cycle);
             }
         }
+        let wall_s = bus::monotonic_ns().saturating_sub(t0) as f64 / 1e9;
         let vm = probe.finish().context("the stall probe failed")?;
         drop(hops);
         Ok(Some(Floor {
             rate_hz,
             wait,
+            lockstep: pace == Pace::Lockstep,
             cycles,
+            cycles_per_s: if wall_s > 0.0 { cycles as f64 / wall_s } else { 0.0 },
             cpu,
             latency: crate::run::orchestrator::latency_of(&hist),
             late_replies: late,

@@ -11,7 +11,7 @@ use anyhow::{Context, bail};
 use clap::Args;
 use hdrhistogram::Histogram;
 use hil_harness::Scenario;
-use hil_harness::bus::{self, BusConfig, RoleNode, SubscriberOptions};
+use hil_harness::bus::{self, BusConfig, RoleNode};
 use hil_harness::wire::{
     DisturbanceEstimate, EscCommand, EscTelemetry, FaultCommand, PlantSample, Role, SafetyVerdict, verdict_reason,
 };
@@ -574,14 +574,13 @@ fn orchestrate(
     bus::restrict_run_files(&b)?;
     let control = node.control()?;
     // Subscribers first: every role waits for them before it reports ready.
-    let opts = SubscriberOptions { buffer: TAP_BUFFER };
     let taps = Taps {
-        plant: node.subscriber(opts)?,
-        estimate: node.subscriber(opts)?,
-        verdict: node.subscriber(opts)?,
-        fault: node.subscriber(opts)?,
+        plant: node.tap(TAP_BUFFER)?,
+        estimate: node.tap(TAP_BUFFER)?,
+        verdict: node.tap(TAP_BUFFER)?,
+        fault: node.tap(TAP_BUFFER)?,
         esc: match s.can {
-            Some(_) => Some((node.subscriber(opts)?, node.subscriber(opts)?)),
+            Some(_) => Some((node.tap(TAP_BUFFER)?, node.tap(TAP_BUFFER)?)),
             None => None,
         },
     };
@@ -848,12 +847,26 @@ impl Capture<'_> {
 
 /// The orchestrator's subscriptions: everything it records.
 struct Taps {
-    plant: bus::TopicSubscriber<PlantSample>,
-    estimate: bus::TopicSubscriber<DisturbanceEstimate>,
-    verdict: bus::TopicSubscriber<SafetyVerdict>,
-    fault: bus::TopicSubscriber<FaultCommand>,
+    plant: bus::TopicTap<PlantSample>,
+    estimate: bus::TopicTap<DisturbanceEstimate>,
+    verdict: bus::TopicTap<SafetyVerdict>,
+    fault: bus::TopicTap<FaultCommand>,
     /// Runs with a `[can]` table: the plant's commands and the bridge's telemetry.
-    esc: Option<(bus::TopicSubscriber<EscCommand>, bus::TopicSubscriber<EscTelemetry>)>,
+    esc: Option<(bus::TopicTap<EscCommand>, bus::TopicTap<EscTelemetry>)>,
+}
+
+impl Taps {
+    fn attach(&self) -> Result<(), bus::RecvError> {
+        self.plant.update_connections()?;
+        self.estimate.update_connections()?;
+        self.verdict.update_connections()?;
+        self.fault.update_connections()?;
+        if let Some((c, t)) = &self.esc {
+            c.update_connections()?;
+            t.update_connections()?;
+        }
+        Ok(())
+    }
 }
 
 // Each part is orchestrate's, which tears them down in order after the loop.
@@ -881,6 +894,10 @@ fn supervise(
             check_children(procs).map_err(|e| bus::HandshakeError::Peer(format!("{e:#}")))
         })
         .context("starting the roles")?;
+    // Every role's publishers exist now. Attached before the start, a full tap blocks its
+    // publisher even if this process is held up before its first pass; unattached, lockstep
+    // samples past the tap's 1,024 were dropped (a CI run lost 18,501 cycles so).
+    cap.taps.attach()?;
     console.start();
     let n = s.cycles();
     control.broadcast_start(n)?;
@@ -964,17 +981,6 @@ fn supervise(
         }
         if done {
             break Ending::Completed;
-        }
-        for sub in [
-            cap.taps.plant.listener(),
-            cap.taps.estimate.listener(),
-            cap.taps.verdict.listener(),
-            cap.taps.fault.listener(),
-        ]
-        .into_iter()
-        .chain(cap.taps.esc.iter().flat_map(|(c, t)| [c.listener(), t.listener()]))
-        {
-            let _ = sub.try_wait(|_| {});
         }
         if bus::stop_requested() {
             break Ending::Interrupted(format!("interrupted (SIGINT/SIGTERM) after {} cycles", trace.cycles()));

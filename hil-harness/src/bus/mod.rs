@@ -66,7 +66,7 @@ pub use control::{ControlChannel, HandshakeError, request_stop, stop_on_signals,
 pub use live::{LIVE_BUFFER, LIVE_MAX_SUBSCRIBERS, LivePublisher, LiveSubscriber};
 pub use ports::{
     Backpressure, NodeError, PortError, PublishError, RecvError, RoleNode, SERVICE_MAX_BUFFER, SERVICE_MAX_NODES,
-    SubscriberOptions, TopicPublisher, TopicSubscriber,
+    SubscriberOptions, TopicPublisher, TopicSubscriber, TopicTap,
 };
 pub use wait::{AffinityError, WaitStrategy, current_cpu, pin_to_cpu, sleep_until};
 

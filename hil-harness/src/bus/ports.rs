@@ -231,29 +231,36 @@ impl RoleNode {
             Backpressure::Block { give_up_after } => give_up_after,
             Backpressure::Discard => Duration::ZERO,
         };
-        Ok(TopicPublisher { role, give_up_after, publisher, notifier, pubsub, _wake: wake })
+        Ok(TopicPublisher { role, give_up_after, publisher, notifier, pubsub, wake })
     }
 
     pub fn subscriber<T: Topic>(&self, options: SubscriberOptions) -> Result<TopicSubscriber<T>, PortError> {
-        let role = self.role;
-        let service = T::SERVICE;
+        let (tap, wake) = self.tap_of::<T>(options.buffer)?;
+        let listener = wake.listener_builder().create().map_err(|source| PortError::ListenerCreate {
+            role: self.role,
+            service: T::SERVICE,
+            source,
+        })?;
+        Ok(TopicSubscriber { tap, listener, _wake: wake, last_pub_ns: Cell::new(0), period_ns: Cell::new(0) })
+    }
+
+    /// A subscriber with no wake-up listener, for a process that only polls (the recorder's
+    /// taps): every publish notifies each listener of its topic with a system call, so a
+    /// listener nobody sleeps on costs the publisher for nothing.
+    pub fn tap<T: Topic>(&self, buffer: usize) -> Result<TopicTap<T>, PortError> {
+        Ok(self.tap_of::<T>(buffer)?.0)
+    }
+
+    /// The subscriber of topic `T` with a queue of `buffer`, and the topic's wake-up event.
+    fn tap_of<T: Topic>(&self, buffer: usize) -> Result<(TopicTap<T>, event::PortFactory<Ipc>), PortError> {
+        let (role, service) = (self.role, T::SERVICE);
         let (pubsub, wake) = self.open_topic::<T>()?;
         let subscriber = pubsub
             .subscriber_builder()
-            .buffer_size(options.buffer.clamp(1, SERVICE_MAX_BUFFER))
+            .buffer_size(buffer.clamp(1, SERVICE_MAX_BUFFER))
             .create()
             .map_err(|source| PortError::SubscriberCreate { role, service, source })?;
-        let listener =
-            wake.listener_builder().create().map_err(|source| PortError::ListenerCreate { role, service, source })?;
-        Ok(TopicSubscriber {
-            role,
-            subscriber,
-            listener,
-            pubsub,
-            _wake: wake,
-            last_pub_ns: Cell::new(0),
-            period_ns: Cell::new(0),
-        })
+        Ok((TopicTap { role, subscriber, pubsub }, wake))
     }
 
     /// Control channel of the run (ready/start/stop). Create it after the role's data ports.
@@ -284,7 +291,7 @@ pub struct TopicPublisher<T: Topic> {
     publisher: Publisher<Ipc, T, ()>,
     notifier: Notifier<Ipc>,
     pubsub: publish_subscribe::PortFactory<Ipc, T, ()>,
-    _wake: event::PortFactory<Ipc>,
+    wake: event::PortFactory<Ipc>,
 }
 
 impl<T: Topic> TopicPublisher<T> {
@@ -307,6 +314,12 @@ impl<T: Topic> TopicPublisher<T> {
     /// Subscribers attached to the topic right now (all processes).
     pub fn subscriber_count(&self) -> usize {
         self.pubsub.dynamic_config().number_of_subscribers()
+    }
+
+    /// Listeners of the topic's wake-up event right now (all processes): what each publish
+    /// notifies. A [`TopicTap`] has none.
+    pub fn listener_count(&self) -> usize {
+        self.wake.dynamic_config().number_of_listeners()
     }
 
     /// Connects to subscribers that appeared since the last send (send does this itself).
@@ -335,13 +348,36 @@ impl<T: Topic> TopicPublisher<T> {
     }
 }
 
-/// Typed subscriber plus the wake-up listener of its topic.
+/// A subscriber that is only polled ([`RoleNode::tap`]).
 #[derive(Debug)]
-pub struct TopicSubscriber<T: Topic> {
+pub struct TopicTap<T: Topic> {
     role: Role,
     subscriber: Subscriber<Ipc, T, ()>,
-    listener: Listener<Ipc>,
     pubsub: publish_subscribe::PortFactory<Ipc, T, ()>,
+}
+
+impl<T: Topic> TopicTap<T> {
+    /// Attaches the connections of the publishers there are now (receive does this itself).
+    /// Until it has, a publisher that finds the tap full drops the sample instead of blocking.
+    pub fn update_connections(&self) -> Result<(), RecvError> {
+        let (role, service) = (self.role, T::SERVICE);
+        self.subscriber.update_connections().map_err(|source| RecvError::Connection { role, service, source })
+    }
+
+    /// The next sample queued, without waiting.
+    pub fn try_recv(&self) -> Result<Option<T>, RecvError> {
+        match self.subscriber.receive() {
+            Ok(s) => Ok(s.map(|s| *s.payload())),
+            Err(source) => Err(RecvError::Receive { role: self.role, service: T::SERVICE, source }),
+        }
+    }
+}
+
+/// Typed subscriber (a [`TopicTap`]) plus the wake-up listener of its topic.
+#[derive(Debug)]
+pub struct TopicSubscriber<T: Topic> {
+    tap: TopicTap<T>,
+    listener: Listener<Ipc>,
     _wake: event::PortFactory<Ipc>,
     /// `t_pub_ns` of the last sample taken, and the publisher's period (0: unknown), for
     /// [`WaitStrategy::Paced`].
@@ -358,14 +394,11 @@ impl<T: Topic> TopicSubscriber<T> {
 
     /// Next queued sample, copied out, or `None`. Does not touch the wake-up event.
     pub fn try_recv(&self) -> Result<Option<T>, RecvError> {
-        match self.subscriber.receive() {
-            Ok(Some(sample)) => {
-                self.last_pub_ns.set(sample.payload().header().t_pub_ns);
-                Ok(Some(*sample.payload()))
-            }
-            Ok(None) => Ok(None),
-            Err(source) => Err(RecvError::Receive { role: self.role, service: T::SERVICE, source }),
+        let s = self.tap.try_recv()?;
+        if let Some(s) = &s {
+            self.last_pub_ns.set(s.header().t_pub_ns);
         }
+        Ok(s)
     }
 
     /// Drains the queue and returns the newest sample (real-time mode: "latest verdict").
@@ -382,7 +415,7 @@ impl<T: Topic> TopicSubscriber<T> {
         // First, even with a sample waiting: in lockstep a sample is often there at once or
         // within a few polls, and a role told to stop would then never reach a check.
         if stop_requested() {
-            return Err(RecvError::Stopped { role: self.role, service: T::SERVICE });
+            return Err(RecvError::Stopped { role: self.tap.role, service: T::SERVICE });
         }
         if let Some(s) = self.try_recv()? {
             return Ok(s);
@@ -421,7 +454,7 @@ impl<T: Topic> TopicSubscriber<T> {
                 // earlier than `lead` before due waits for the end of the sleep.
                 super::sleep_until(wake, 0);
                 if stop_requested() {
-                    return Err(RecvError::Stopped { role: self.role, service: T::SERVICE });
+                    return Err(RecvError::Stopped { role: self.tap.role, service: T::SERVICE });
                 }
             }
         }
@@ -441,13 +474,18 @@ impl<T: Topic> TopicSubscriber<T> {
                 return Ok(s);
             }
             if got > cycle {
-                return Err(RecvError::CycleMismatch { role: self.role, service: T::SERVICE, expected: cycle, got });
+                return Err(RecvError::CycleMismatch {
+                    role: self.tap.role,
+                    service: T::SERVICE,
+                    expected: cycle,
+                    got,
+                });
             }
         }
     }
 
     fn timeout(&self, waited: Duration) -> RecvError {
-        RecvError::Timeout { role: self.role, service: T::SERVICE, waited }
+        RecvError::Timeout { role: self.tap.role, service: T::SERVICE, waited }
     }
 
     fn spin(&self, start: Instant, limit: Duration, yield_cpu: bool) -> Result<Option<T>, RecvError> {
@@ -459,7 +497,7 @@ impl<T: Topic> TopicSubscriber<T> {
             polls = polls.wrapping_add(1);
             if polls.is_multiple_of(32) {
                 if stop_requested() {
-                    return Err(RecvError::Stopped { role: self.role, service: T::SERVICE });
+                    return Err(RecvError::Stopped { role: self.tap.role, service: T::SERVICE });
                 }
                 if start.elapsed() >= limit {
                     return Ok(None);
@@ -476,7 +514,7 @@ impl<T: Topic> TopicSubscriber<T> {
     fn block(&self, start: Instant, timeout: Duration) -> Result<T, RecvError> {
         loop {
             if stop_requested() {
-                return Err(RecvError::Stopped { role: self.role, service: T::SERVICE });
+                return Err(RecvError::Stopped { role: self.tap.role, service: T::SERVICE });
             }
             let elapsed = start.elapsed();
             if elapsed >= timeout {
@@ -487,7 +525,7 @@ impl<T: Topic> TopicSubscriber<T> {
             match self.listener.timed_wait(|_| {}, (timeout - elapsed).min(MAX_BLOCK_SLICE)) {
                 Ok(_) | Err(ListenerWaitError::InterruptSignal) => {}
                 Err(source) => {
-                    return Err(RecvError::Wait { role: self.role, service: T::SERVICE, source });
+                    return Err(RecvError::Wait { role: self.tap.role, service: T::SERVICE, source });
                 }
             }
             if let Some(s) = self.try_recv()? {
@@ -500,7 +538,7 @@ impl<T: Topic> TopicSubscriber<T> {
     /// WaitSet keeps firing.
     pub fn drain_wakeups(&self) -> Result<u64, RecvError> {
         self.listener.try_wait(|_| {}).map_err(|source| RecvError::Wait {
-            role: self.role,
+            role: self.tap.role,
             service: T::SERVICE,
             source,
         })
@@ -509,11 +547,7 @@ impl<T: Topic> TopicSubscriber<T> {
     /// Attaches the subscriber side of new connections (receive does this itself). Until it
     /// has, a publisher that finds this queue full drops the sample instead of blocking.
     pub fn update_connections(&self) -> Result<(), RecvError> {
-        self.subscriber.update_connections().map_err(|source| RecvError::Connection {
-            role: self.role,
-            service: T::SERVICE,
-            source,
-        })
+        self.tap.update_connections()
     }
 
     /// The wake-up listener, to attach to a WaitSet.
@@ -535,6 +569,6 @@ impl<T: Topic> TopicSubscriber<T> {
 
     /// Publishers attached to the topic right now (all processes).
     pub fn publisher_count(&self) -> usize {
-        self.pubsub.dynamic_config().number_of_publishers()
+        self.tap.pubsub.dynamic_config().number_of_publishers()
     }
 }

@@ -18,6 +18,8 @@ pub enum BudgetError {
     Incomplete { at: String, bench: String },
     #[error("{at}: [realtime] {field} must be finite and ≥ 0")]
     Realtime { at: String, field: &'static str },
+    #[error("{at}: [lockstep] slowdown must be finite and > 0")]
+    Lockstep { at: String },
     #[error("{at}: [calibration] median_ns must be finite and > 0")]
     Calibration { at: String },
     #[error("{path}: [instructions] has no `{name}`")]
@@ -62,6 +64,15 @@ pub struct RealtimeBudget {
     pub late_slack: u64,
 }
 
+/// The lockstep gate (`bench budgets --lockstep DIR`): a `bench run --lockstep` against
+/// `bench floor --lockstep`'s unpaced raw chain, measured back to back.
+#[derive(Debug, Clone, Copy, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct LockstepBudget {
+    /// The raw chain's cycles/s ÷ the run's.
+    pub slowdown: f64,
+}
+
 /// The machine the absolute budgets were set on, by a reference bench that runs no project
 /// code: each absolute budget is scaled by this run's reference median ÷ `median_ns`.
 #[derive(Debug, Clone, Deserialize)]
@@ -77,6 +88,7 @@ pub struct Budgets {
     pub budget: Vec<Budget>,
     pub calibration: Option<Calibration>,
     pub realtime: Option<RealtimeBudget>,
+    pub lockstep: Option<LockstepBudget>,
     /// Instructions per call (callgrind Ir), by the name of the criterion bench (a
     /// `[[budget]]`) whose work the gungraun bench counts.
     #[serde(default)]
@@ -104,6 +116,9 @@ impl Budgets {
                     return Err(BudgetError::Realtime { at: at(&format!("realtime.{field}")), field });
                 }
             }
+        }
+        if b.lockstep.is_some_and(|l| !(l.slowdown.is_finite() && l.slowdown > 0.0)) {
+            return Err(BudgetError::Lockstep { at: at("lockstep.slowdown") });
         }
         if b.calibration.as_ref().is_some_and(|c| !(c.median_ns.is_finite() && c.median_ns > 0.0)) {
             return Err(BudgetError::Calibration { at: at("calibration.median_ns") });
@@ -195,5 +210,10 @@ mod tests {
         let rt = "[[budget]]\nbench = \"x\"\nmedian_ns = 1\n[realtime]\np99_ratio = 1.2\nlate_per_period_lost = -1\nlate_slack = 0\n";
         let e = Budgets::parse(p, rt).expect_err("negative").to_string();
         assert_eq!(e, "b.toml:6:24: [realtime] late_per_period_lost must be finite and ≥ 0");
+        let ls = "[[budget]]\nbench = \"x\"\nmedian_ns = 1\n[lockstep]\nslowdown = 0\n";
+        let e = Budgets::parse(p, ls).expect_err("zero").to_string();
+        assert_eq!(e, "b.toml:5:12: [lockstep] slowdown must be finite and > 0");
+        let b = Budgets::parse(p, &ls.replace("= 0", "= 2.5")).expect("valid");
+        assert_eq!(b.lockstep.map(|l| l.slowdown), Some(2.5));
     }
 }
