@@ -66,6 +66,8 @@ fn decodes_candump_l_and_bare_lines_from_a_file() {
 
 #[test]
 fn bad_lines_are_reported_with_their_numbers_from_stdin() {
+    // Line 5 is the rest of a Status transfer under way when the log began: skipped, not bad.
+    // Line 6 is a later transfer (TID 0) whose start is missing.
     let input = format!("{RAW}\nnot a frame\n\n123#00\n{}\n10040A14#4C80C0B05CC7CF00\n", STATUS[1]);
     // Any bad line fails the command; --lenient reports them and exits 0.
     let out = bench_stdin(&["can", "decode", "-"], &input);
@@ -74,8 +76,10 @@ fn bad_lines_are_reported_with_their_numbers_from_stdin() {
     let err = text(&out.stderr);
     assert!(err.contains("<stdin>:2:") && err.contains("no '#'"), "{err}");
     assert!(err.contains("<stdin>:4:") && err.contains("standard 11-bit"), "{err}");
-    assert!(err.contains("<stdin>:5:") && err.contains("without start-of-transfer"), "{err}");
-    assert!(err.contains("1 transfers") && err.contains("4 bad lines"), "{err}");
+    assert!(!err.contains("<stdin>:5:"), "{err}");
+    assert!(err.contains("<stdin>:6:") && err.contains("without start-of-transfer (transfer ID 0)"), "{err}");
+    assert!(err.contains("1 transfers") && err.contains("3 bad lines"), "{err}");
+    assert!(err.contains("1 frames of transfers under way when the log began"), "{err}");
     let lenient = bench_stdin(&["can", "decode", "--lenient"], &input);
     assert!(lenient.status.success());
     assert_eq!(text(&lenient.stdout), text(&out.stdout));

@@ -142,7 +142,7 @@ fn decode_stream(name: &str, mut input: Box<dyn BufRead>, args: &DecodeArgs) -> 
     let s = d.stats();
     let _ = writeln!(
         stderr,
-        "{name}: {line_no} lines, {} frames, {} transfers, {bad} bad lines ({} frame errors: {} bad CRC, {} toggle, {} transfer ID, {} missed start, {} timeout, {} unknown type)",
+        "{name}: {line_no} lines, {} frames, {} transfers, {bad} bad lines ({} frame errors: {} bad CRC, {} toggle, {} transfer ID, {} missed start, {} timeout, {} unknown type; {} frames of transfers under way when the log began)",
         s.frames,
         s.transfers,
         s.errors(),
@@ -151,7 +151,8 @@ fn decode_stream(name: &str, mut input: Box<dyn BufRead>, args: &DecodeArgs) -> 
         s.unexpected_transfer_id,
         s.missed_start,
         s.timeout,
-        s.unknown_data_type
+        s.unknown_data_type,
+        d.joined_mid_transfer()
     );
     Ok(if bad > 0 && !args.lenient { ExitCode::from(1) } else { ExitCode::SUCCESS })
 }

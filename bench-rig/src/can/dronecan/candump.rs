@@ -1,12 +1,14 @@
 //! candump logs: parsing `candump -L` (and bare `ID#DATA`) lines, printing them as can-utils
 //! does, and decoding a whole log into transfers.
 
+use std::collections::HashMap;
+
 use serde::Serialize;
 use thiserror::Error;
 
-use super::errors::RxError;
-use super::frame::{CAN_EXT_ID_MASK, CanFrame};
-use super::messages::Message;
+use super::errors::{RxError, SessionKey};
+use super::frame::{CAN_EXT_ID_MASK, CanFrame, MessageId, TailByte};
+use super::messages::{Message, MessageKind};
 use super::reassembly::{Receiver, RxStats};
 
 /// What is wrong with a candump line.
@@ -160,6 +162,8 @@ pub struct DecodedLog {
     /// (1-based line number, what was wrong).
     pub errors: Vec<(usize, LogError)>,
     pub stats: RxStats,
+    /// Frames of transfers already under way when the log began (skipped, not errors).
+    pub joined_mid_transfer: u64,
 }
 
 impl DecodedLog {
@@ -176,16 +180,44 @@ impl DecodedLog {
 
 /// Decodes a candump log one line at a time (either format, may be mixed), so a log of any
 /// length takes bounded memory. Lines without a timestamp take the last one seen (0 before
-/// any), so timeouts only act on timestamped logs.
+/// any), so timeouts only act on timestamped logs. A log taken from a live bus can begin in
+/// the middle of a transfer: those frames are skipped and counted, not errors.
 #[derive(Debug)]
 pub struct LogDecoder {
     rx: Receiver,
     clock: u64,
+    /// Per source seen so far: the transfer ID it was in the middle of when the log began,
+    /// until its first start of transfer. One entry per (data type, node), so bounded.
+    joined: HashMap<SessionKey, Option<u8>>,
+    joined_frames: u64,
 }
 
 impl LogDecoder {
     pub fn new(timeout_ns: u64) -> Self {
-        LogDecoder { rx: Receiver::new(timeout_ns), clock: 0 }
+        LogDecoder { rx: Receiver::new(timeout_ns), clock: 0, joined: HashMap::new(), joined_frames: 0 }
+    }
+
+    /// Whether `frame` belongs to the transfer its source was in the middle of when the log
+    /// began. Any other frame without a start still reaches the receiver as a missed start.
+    fn began_mid_transfer(&mut self, frame: &CanFrame) -> bool {
+        let (Ok(id), Some(&tail)) = (MessageId::from_can_id(frame.id()), frame.data().last()) else {
+            return false;
+        };
+        if MessageKind::from_data_type_id(id.data_type_id).is_none() {
+            return false;
+        }
+        let tail = TailByte::from_byte(tail);
+        if tail.start_of_transfer {
+            self.joined.insert(id.key(), None);
+            return false;
+        }
+        let mid = Some(tail.transfer_id);
+        *self.joined.entry(id.key()).or_insert(mid) == mid
+    }
+
+    /// Frames skipped as the rest of a transfer under way when the log began.
+    pub fn joined_mid_transfer(&self) -> u64 {
+        self.joined_frames
     }
 
     /// One line (1-based `line_no`): a completed transfer, nothing yet, or what is wrong with
@@ -197,6 +229,10 @@ impl LogDecoder {
         let parsed = parse_candump_line(line)?;
         if let Some(ts) = parsed.timestamp_ns {
             self.clock = ts;
+        }
+        if self.began_mid_transfer(&parsed.frame) {
+            self.joined_frames += 1;
+            return Ok(None);
         }
         Ok(self.rx.push(&parsed.frame, self.clock)?.map(|t| LoggedTransfer {
             line: line_no,
@@ -226,7 +262,7 @@ pub fn decode_log(text: &str, timeout_ns: u64) -> DecodedLog {
             Err(e) => errors.push((i + 1, e)),
         }
     }
-    DecodedLog { transfers, errors, stats: d.stats() }
+    DecodedLog { transfers, errors, stats: d.stats(), joined_mid_transfer: d.joined_mid_transfer() }
 }
 
 #[cfg(test)]
@@ -323,6 +359,40 @@ mod tests {
         let status: serde_json::Value = serde_json::from_str(json.lines().nth(1).unwrap()).unwrap();
         assert_eq!(status["fields"]["rpm"], -12345);
         assert_eq!(status["fields"]["voltage"], 16.5);
+    }
+
+    #[test]
+    fn a_log_that_begins_mid_transfer_skips_only_that_transfers_frames() {
+        // Tail 0x26: a middle frame of transfer 6, whose start is not in the log.
+        let other_tid = "10040A14#4C80C0B05CC7CF26";
+        let log = format!(
+            "{}\n{}\n{RAW_4}\n{}\n{}\n{}\n{}\n",
+            ESC_STATUS[1], ESC_STATUS[2], ESC_STATUS[0], ESC_STATUS[1], ESC_STATUS[2], ESC_STATUS[1]
+        );
+        let d = decode_log(&log, DEFAULT_TRANSFER_TIMEOUT_NS);
+        assert_eq!(d.joined_mid_transfer, 2);
+        let lines: Vec<_> = d.transfers.iter().map(|t| (t.line, t.type_name)).collect();
+        assert_eq!(lines, [(3, "uavcan.equipment.esc.RawCommand"), (6, "uavcan.equipment.esc.Status")]);
+        // Once its source has started a transfer in the log, a frame without a start is lost data.
+        assert!(
+            matches!(d.errors[..], [(7, LogError::Rx(RxError::MissedStart { transfer_id: 5, .. }))]),
+            "{:?}",
+            d.errors
+        );
+
+        // Only the transfer under way at the log's start is skipped: the next one's start is lost.
+        let d = decode_log(&format!("{}\n{other_tid}\n", ESC_STATUS[1]), DEFAULT_TRANSFER_TIMEOUT_NS);
+        assert_eq!(d.joined_mid_transfer, 1);
+        assert!(
+            matches!(d.errors[..], [(2, LogError::Rx(RxError::MissedStart { transfer_id: 6, .. }))]),
+            "{:?}",
+            d.errors
+        );
+
+        // An unknown data type is reported, even as the log's first frame.
+        let d = decode_log("10FFFF14#4C80C0B05CC7CF25\n", DEFAULT_TRANSFER_TIMEOUT_NS);
+        assert_eq!(d.joined_mid_transfer, 0);
+        assert!(matches!(d.errors[..], [(1, LogError::Rx(RxError::UnknownDataType(_)))]), "{:?}", d.errors);
     }
 
     proptest! {
