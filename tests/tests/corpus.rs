@@ -11,7 +11,7 @@ fn every_invalid_config_gives_its_error_once() {
     let dir = repo().join("tests/corpus/invalid");
     let mut files: Vec<_> = std::fs::read_dir(&dir).expect("corpus").flatten().map(|e| e.path()).collect();
     files.sort();
-    assert!(files.len() >= 14, "corpus has {} files", files.len());
+    assert!(files.len() >= 16, "corpus has {} files", files.len());
     for f in files {
         let text = std::fs::read_to_string(&f).expect("read");
         let expect = text

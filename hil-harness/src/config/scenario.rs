@@ -34,7 +34,7 @@ struct ScenarioToml {
     #[serde(default)]
     fault: Vec<Fault>,
     #[serde(default)]
-    expect: Vec<Expect>,
+    expect: Vec<ExpectTable>,
     #[serde(default)]
     assess: Option<Assess>,
     /// HIL over DroneCAN (see [`crate::config::can`]); absent: a pure simulation.
@@ -408,6 +408,15 @@ pub struct Fault {
     pub kind: FaultKind,
 }
 
+/// One `[[expect]]` table. The struct is there for the error positions: an error inside a
+/// bare internally tagged enum points at the first `[[expect]]` table, inside a struct at its
+/// own table (as `[[fault]]` does).
+#[derive(Debug, Clone, PartialEq, Deserialize)]
+struct ExpectTable {
+    #[serde(flatten)]
+    expect: Expect,
+}
+
 /// Sign of s in an expectation.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Deserialize)]
 #[serde(rename_all = "lowercase")]
@@ -618,7 +627,7 @@ impl Scenario {
             observer: raw.observer,
             monitor: raw.monitor,
             faults: raw.fault,
-            expect: raw.expect,
+            expect: raw.expect.into_iter().map(|t| t.expect).collect(),
             can,
             assess: raw.assess,
         };
