@@ -174,6 +174,28 @@ fn a_run_longer_than_the_limit_is_refused_at_load() {
     }
 }
 
+/// A bad run id is a usage error (exit 2) that names the argument, before a run folder or
+/// anything else exists; the other commands that join a run refuse it the same way.
+#[test]
+fn a_bad_run_id_is_refused_before_anything_is_made() {
+    let tmp = TempDir::new("badid");
+    let out_dir = tmp.path().join("out");
+    let f = scenario("hexa-rotor2-fail.toml");
+    let o = out_dir.to_str().expect("utf8");
+    for (args, why) in [
+        (vec!["run", f.to_str().expect("utf8"), "--run-id", "bad id!", "--out", o], "only ASCII letters and digits"),
+        (vec!["run", f.to_str().expect("utf8"), "--run-id", "abcdefghijklmnopqrstu", "--out", o], "1 to 20 characters"),
+        (vec!["inject", "--run", "x!", "rotor", "3", "--efficiency", "0"], "only ASCII letters and digits"),
+        (vec!["watch", "--run", ""], "1 to 20 characters"),
+    ] {
+        let out = bench_output(&args, LIMIT);
+        let err = text(&out.stderr);
+        assert_eq!(out.status.code(), Some(2), "{args:?}: {err}");
+        assert!(err.contains("invalid value") && err.contains(why), "{args:?}: {err}");
+        assert!(!out_dir.exists(), "{args:?} made {}", out_dir.display());
+    }
+}
+
 /// Every file of a running bench, in /dev/shm and under the root path, is owner-only:
 /// iceoryx2 creates its management segment 0666, and the orchestrator narrows it.
 #[test]

@@ -168,7 +168,7 @@ pub struct EscSimArgs {
     pub scenario: Option<PathBuf>,
     /// Join this bench run: live rotor faults and its cycle clock (from EscCommand headers
     /// only; the commands themselves come over CAN).
-    #[arg(long)]
+    #[arg(long, value_parser = crate::cli::args::parse_run_id)]
     pub run: Option<String>,
     /// lockstep: each RawCommand steps the motors by one plant cycle and gets one Status per
     /// ESC (deterministic). realtime (default): wall-clock motors, Status at --status-hz.

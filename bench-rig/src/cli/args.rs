@@ -20,6 +20,12 @@ pub fn parse_vec4(s: &str) -> Result<[f64; 4], String> {
     Ok(v)
 }
 
+/// A run id, checked as the bus will use it (1–20 ASCII letters or digits), so a bad one is a
+/// usage error (exit 2) before anything is created.
+pub fn parse_run_id(s: &str) -> Result<String, String> {
+    hil_harness::bus::BusConfig::for_run(s).map(|_| s.to_owned()).map_err(|e| e.to_string())
+}
+
 /// `I=ETA`: a 1-based rotor index and an efficiency in [0, 1].
 pub fn parse_efficiency(s: &str) -> Result<(usize, f64), String> {
     let (i, eta) = s.split_once('=').ok_or_else(|| format!("expected ROTOR=ETA such as 2=0.5, got `{s}`"))?;

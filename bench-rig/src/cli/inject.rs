@@ -16,7 +16,7 @@ use crate::run::orchestrator::{RunEntry, registry_dir};
 #[derive(Debug, Args)]
 pub struct InjectArgs {
     /// Run id (see `bench list`); may be left out when exactly one bench is running.
-    #[arg(long)]
+    #[arg(long, value_parser = crate::cli::args::parse_run_id)]
     pub run: Option<String>,
     /// Apply at this simulated time, s, instead of the next cycle (a time already past
     /// applies at once).

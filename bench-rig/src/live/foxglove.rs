@@ -40,7 +40,7 @@ const CLIENT_BACKLOG: usize = 8192;
 #[derive(Debug, Args)]
 pub struct FoxgloveArgs {
     /// Run id (see `bench list`); may be left out when exactly one bench is running.
-    #[arg(long)]
+    #[arg(long, value_parser = crate::cli::args::parse_run_id)]
     pub run: Option<String>,
     /// Address to listen on, HOST:PORT. Another machine reaches it only on a non-loopback
     /// address such as 0.0.0.0:8765.

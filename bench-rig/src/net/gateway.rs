@@ -29,7 +29,7 @@ const FIRST_SUBSCRIBER: Duration = Duration::from_secs(1);
 #[derive(Debug, Args)]
 pub struct GatewayArgs {
     /// Run id (see `bench list`); may be left out when exactly one bench is running.
-    #[arg(long)]
+    #[arg(long, value_parser = crate::cli::args::parse_run_id)]
     pub run: Option<String>,
     /// Rig name, the second part of every key (default: this host's name).
     #[arg(long)]

@@ -51,7 +51,7 @@ pub struct RoleArgs {
     #[arg(long)]
     pub scenario: PathBuf,
     /// Run id (the iceoryx2 prefix is derived from it).
-    #[arg(long)]
+    #[arg(long, value_parser = crate::cli::args::parse_run_id)]
     pub run: String,
     #[arg(long, value_enum, default_value = "lockstep")]
     pub clock: Clock,

@@ -65,7 +65,7 @@ pub struct RunArgs {
     #[arg(long)]
     pub duration_s: Option<f64>,
     /// Run id (1–20 letters or digits); default: a fresh one.
-    #[arg(long)]
+    #[arg(long, value_parser = crate::cli::args::parse_run_id)]
     pub run_id: Option<String>,
     /// Run plant, observer and monitor under SCHED_FIFO at this priority (1–99), as
     /// `chrt -f` would. Needs root or CAP_SYS_NICE (or an rtprio limit); with --wait block

@@ -36,7 +36,7 @@ const FRAME: Duration = Duration::from_millis(50);
 #[derive(Debug, Args)]
 pub struct WatchArgs {
     /// Run id (see `bench list`); may be left out when exactly one bench is running.
-    #[arg(long)]
+    #[arg(long, value_parser = crate::cli::args::parse_run_id)]
     pub run: Option<String>,
     /// Strip chart window, s.
     #[arg(long, default_value_t = 10.0, value_parser = parse_window)]
