@@ -130,10 +130,8 @@ pub fn check(dir: &Path, budgets: &[Budget], scale: f64) -> anyhow::Result<Vec<R
     Ok(rows)
 }
 
-/// The rows of the real-time gate: the monitor path's p99 against the raw chain's, and the
-/// late verdicts against the periods the VM's stalls took in the same run.
 /// `floor.json` and `run/summary.json` of a gate's DIR, the run checked to have completed on
-/// `clock`; and a reader of their numbers.
+/// `clock` with the floor's wait.
 fn gate_pair(dir: &Path, clock: &str) -> anyhow::Result<(serde_json::Value, serde_json::Value)> {
     let read = |p: PathBuf| -> anyhow::Result<serde_json::Value> {
         serde_json::from_slice(&std::fs::read(&p).with_context(|| format!("reading {}", p.display()))?)
@@ -176,6 +174,8 @@ pub fn check_lockstep(dir: &Path, b: &LockstepBudget) -> anyhow::Result<Row> {
     })
 }
 
+/// The rows of the real-time gate: the monitor path's p99 against the raw chain's, and the
+/// late verdicts against the periods the VM's stalls took in the same run.
 pub fn check_realtime(dir: &Path, b: &RealtimeBudget) -> anyhow::Result<Vec<Row>> {
     let (floor, run) = gate_pair(dir, "Realtime")?;
     let num = |v: &serde_json::Value, path: &str| num(dir, v, path);

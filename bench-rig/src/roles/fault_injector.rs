@@ -19,7 +19,9 @@ const FAULT_QUEUE: usize = 1024;
 pub fn fault_injector(args: &RoleArgs) -> anyhow::Result<ExitCode> {
     let ctx = RoleContext::new(args, Role::FaultInjector)?;
     let (s, node) = (&ctx.scenario, &ctx.node);
-    let plant = node.subscriber::<PlantSample>(SubscriberOptions { buffer: 1024 })?;
+    // Only polled (the injector sleeps on the operator's topic): no wake-up listener for
+    // the plant to notify every cycle.
+    let plant = node.tap::<PlantSample>(1024)?;
     let operator = node.subscriber::<OperatorCommand>(SubscriberOptions::default())?;
     let out = node.publisher::<FaultCommand>(Backpressure::default())?;
     let esc_sim = s.can.as_ref().is_some_and(|c| c.esc_sim.is_some());
@@ -61,7 +63,6 @@ pub fn fault_injector(args: &RoleArgs) -> anyhow::Result<ExitCode> {
         };
         loop {
             latest.catch_up(&plant)?;
-            plant.drain_wakeups()?;
             if latest.finished {
                 return Ok(());
             }
@@ -113,7 +114,7 @@ struct Latest {
 
 impl Latest {
     /// Keeps up with the plant's cycle without waking on each of its samples.
-    fn catch_up(&mut self, plant: &bus::TopicSubscriber<PlantSample>) -> Result<(), RecvError> {
+    fn catch_up(&mut self, plant: &bus::TopicTap<PlantSample>) -> Result<(), RecvError> {
         while let Some(p) = plant.try_recv()? {
             (self.cycle, self.pub_ns) = (p.header.cycle, p.header.t_pub_ns);
             self.finished |= p.header.is_final();

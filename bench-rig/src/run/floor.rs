@@ -438,9 +438,7 @@ impl Hops {
         }
         Ok(())
     }
-}
 
-impl Hops {
     /// Why the chain went silent at cycle `k`: a hop that exited, by name, or else one that
     /// is stopped or hung.
     fn silent(&mut self, k: u64) -> anyhow::Error {
