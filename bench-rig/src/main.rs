@@ -1,10 +1,8 @@
 use std::process::ExitCode;
 
-use clap::Parser;
-
 fn main() -> ExitCode {
     bench_rig::init_tracing();
-    let cli = bench_rig::Cli::parse();
+    let cli = bench_rig::cli::help::parse();
     match bench_rig::run(cli) {
         Ok(code) => code,
         Err(e) => {

@@ -58,11 +58,11 @@ pub fn edited_scenario(dir: &std::path::Path, name: &str, file: &str, edits: &[(
 /// the publish clock, so two runs of one scenario compare message by message (`/log` in
 /// time order).
 pub fn streams(path: &Path) -> BTreeMap<String, Vec<(u64, serde_json::Value)>> {
-    let start = bench_rig::run::record::run_start_ns(path).expect("recording");
+    let start = bench_record::record::run_start_ns(path).expect("recording");
     assert!(start > 0, "{}: no run start in the metadata", path.display());
     let mut m: BTreeMap<String, Vec<(u64, serde_json::Value)>> = BTreeMap::new();
-    for bench_rig::run::record::Recorded { topic, log_time, mut body, .. } in
-        bench_rig::run::record::read(path).expect("recording")
+    for bench_record::record::Recorded { topic, log_time, mut body, .. } in
+        bench_record::record::read(path).expect("recording")
     {
         since_start(&mut body, start);
         let t =

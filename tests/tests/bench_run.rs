@@ -5,7 +5,7 @@ use std::collections::BTreeMap;
 use std::process::Command;
 use std::time::{Duration, Instant};
 
-use bench_rig::run::record::read;
+use bench_record::record::read;
 use hil_tests::{
     TempDir, Watched, bench, bench_exe, bench_output, is_root, role_pid, run_files, run_id, scenario, skip, streams,
 };

@@ -6,8 +6,8 @@ use std::path::Path;
 use std::process::Command;
 use std::time::{Duration, Instant};
 
-use bench_rig::can::dronecan::Message;
 use bench_rig::can::io::decode_capture;
+use dronecan::Message;
 use hil_tests::{TempDir, Watched, bench, bench_output, role_pid, run_id, scenario, streams, vcan_gate};
 use serde_json::Value;
 
@@ -214,7 +214,7 @@ mod vcan {
             std::thread::sleep(Duration::from_millis(500));
             let pid =
                 if target == "orchestrator" { child.pid() } else { role_pid(&id, target, Duration::from_secs(1)) };
-            let at = bench_rig::can::io::wall_now_ns();
+            let at = bench_record::time::utc_now_ns();
             let ok = Command::new("kill").args([sig, &pid.to_string()]).status().expect("kill");
             assert!(ok.success());
             let out = child.wait();
@@ -244,7 +244,7 @@ mod vcan {
                 let r = bench_output(&["recover", tmp.path().to_str().expect("utf8")], LIMIT);
                 assert!(r.status.success(), "{}", text(&r.stderr));
             }
-            assert!(!bench_rig::run::record::read(&mcap).expect("recording reads").is_empty());
+            assert!(!bench_record::record::read(&mcap).expect("recording reads").is_empty());
         }
     }
 

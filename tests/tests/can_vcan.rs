@@ -8,8 +8,8 @@
 use std::path::{Path, PathBuf};
 use std::time::{Duration, Instant};
 
-use bench_rig::can::dronecan::{DEFAULT_TRANSFER_TIMEOUT_NS, EscStatus, Message, RawCommand, Receiver, Transmitter};
 use bench_rig::can::io::{BusFrame, CanBus, CanIoError};
+use dronecan::{DEFAULT_TRANSFER_TIMEOUT_NS, EscStatus, Message, RawCommand, Receiver, Transmitter};
 use hil_harness::bus::{self, Backpressure, BusConfig, RoleNode, SubscriberOptions, WaitStrategy};
 use hil_harness::config::scenario::FaultKind;
 use hil_harness::wire::{EscCommand, EscTelemetry, FaultCommand, HEADER_FINAL, Role, SampleHeader, bridge_state};
@@ -239,7 +239,7 @@ mod vcan {
         while rx.recv().expect("drain").is_some() {}
         let msg = Message::RawCommand(RawCommand::new(&[1000, 2000, 3000, -8192, 5, 6]).expect("cmd"));
         let out = Transmitter::new().encode(&msg, 0, 10).expect("encode");
-        let before = bench_rig::can::io::wall_now_ns();
+        let before = bench_record::time::utc_now_ns();
         let mut n = 0;
         for f in out.frames() {
             tx.send(&f).expect("send");

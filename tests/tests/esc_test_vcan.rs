@@ -9,8 +9,8 @@ use std::path::{Path, PathBuf};
 use std::process::Stdio;
 use std::time::{Duration, Instant};
 
-use bench_rig::can::dronecan::{DEFAULT_TRANSFER_TIMEOUT_NS, Message, Receiver};
 use bench_rig::can::io::{BusFrame, CanBus, decode_capture};
+use dronecan::{DEFAULT_TRANSFER_TIMEOUT_NS, Message, Receiver};
 use hil_harness::Scenario;
 use hil_tests::{Watched, bench, repo, vcan_gate};
 use serde_json::Value;
@@ -174,7 +174,7 @@ fn complete(tag: &str, name: &str, edits: &[(&str, &str)], extra: &[&str]) -> (P
     bus(&out).ends_at_zero();
     // The recording carries what went out and what came back.
     let topics: Vec<String> =
-        bench_rig::run::record::read(&out.join("run.mcap")).expect("mcap").into_iter().map(|m| m.topic).collect();
+        bench_record::record::read(&out.join("run.mcap")).expect("mcap").into_iter().map(|m| m.topic).collect();
     assert!(topics.iter().any(|t| t == "/esc/command") && topics.iter().any(|t| t == "/esc/telemetry"));
     (out, s)
 }
@@ -374,8 +374,8 @@ mod vcan {
         // The source: rotor 1's f_cmd from 4.5 s to 6.5 s, through ESC 0's thrust_to_command.
         let sc = Scenario::load(&d.join("hexa-rotor2-fail-can.toml")).expect("scenario");
         let curve = &sc.can.as_ref().expect("can").motors[0].thrust_to_command;
-        let start = bench_rig::run::record::run_start_ns(&mcap).expect("start");
-        let mut src: Vec<(f64, f64)> = bench_rig::run::record::read(&mcap)
+        let start = bench_record::record::run_start_ns(&mcap).expect("start");
+        let mut src: Vec<(f64, f64)> = bench_record::record::read(&mcap)
             .expect("source")
             .into_iter()
             .filter(|m| m.topic == "/plant")
@@ -535,7 +535,7 @@ mod vcan {
         for _ in 0..10 {
             std::thread::sleep(Duration::from_millis(200));
             // Taken before the write: the line cannot count from earlier than this.
-            released = bench_rig::can::io::wall_now_ns();
+            released = bench_record::time::utc_now_ns();
             writeln!(stdin, "alive").expect("dead-man line");
         }
         // Released: the pipe stays open, no more lines.

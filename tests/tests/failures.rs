@@ -6,7 +6,7 @@ use std::path::Path;
 use std::process::Command;
 use std::time::{Duration, Instant};
 
-use bench_rig::run::record::read;
+use bench_record::record::read;
 use hil_tests::{
     TempDir, Watched, alive, bench, bench_exe, bench_output, edited_scenario, is_root, role_pid, run_files, run_id,
     scenario, signal, skip,
@@ -144,7 +144,7 @@ fn the_roles_die_with_a_killed_orchestrator() {
     assert!(plant >= 1000, "only {plant} plant samples recovered");
     // The run's context survives too: its start (so log times still mean something) and the
     // scenario attached.
-    let kept = bench_rig::run::record::embedded(&mcap).expect("recovered file reads");
+    let kept = bench_record::record::embedded(&mcap).expect("recovered file reads");
     assert!(kept.run_start_ns().is_some_and(|t| t > 0), "{:?}", kept.metadata);
     assert!(kept.attachments.iter().any(|a| a.name.starts_with("scenario/")), "no scenario attached after recovery");
     assert!(tmp.path().join("run.mcap.truncated").exists());

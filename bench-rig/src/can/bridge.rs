@@ -17,12 +17,12 @@ use hil_harness::config::can::{CanConfig, CanMotor};
 use hil_harness::wire::{EscCommand, EscTelemetry, HEADER_FINAL, HEADER_PREROLL, Role, SampleHeader, control_kind};
 use hil_harness::{MAX_ROTORS, Scenario};
 
-use crate::can::dronecan::{self, Message, NodeStatus, RawCommand, Receiver, Transmitter};
 use crate::can::interlock::{
     AnswerClock, EscTracker, Interlock, InterlockConfig, MAX_PASS_NS, State, StopReason, raw_command,
 };
 use crate::can::io::{BusFrame, CanBus, Capture, wait_any};
 use crate::roles::{Clock, RoleArgs, RoleContext};
+use dronecan::{self, Message, NodeStatus, RawCommand, Receiver, Transmitter};
 
 #[derive(Debug, Clone, Args)]
 pub struct CanBridgeArgs {

@@ -8,8 +8,8 @@ use anyhow::Context;
 use clap::{Args, Subcommand};
 use serde::Serialize;
 
-use crate::can::dronecan::{DecodedLog, LogDecoder, LoggedTransfer, Message};
-use crate::cli::CliError;
+use crate::exit::CliError;
+use dronecan::{DecodedLog, LogDecoder, LoggedTransfer, Message};
 
 #[derive(Debug, Args)]
 pub struct CanArgs {

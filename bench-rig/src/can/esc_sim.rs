@@ -21,9 +21,9 @@ use rand::SeedableRng;
 use rand_distr::{Distribution, StandardNormal};
 use rand_pcg::Pcg64Mcg;
 
-use crate::can::dronecan::{self, EscStatus, Message, NodeStatus, Receiver, Transmitter};
 use crate::can::io::{BusFrame, CanBus};
 use crate::roles::Clock;
+use dronecan::{self, EscStatus, Message, NodeStatus, Receiver, Transmitter};
 
 /// Telemetry that lies: reported = true · scale + bias.
 #[derive(Debug, Clone, Copy, PartialEq)]

@@ -12,7 +12,7 @@ use socketcan::{
     SocketOptions,
 };
 
-use crate::can::dronecan::{self, CanFrame};
+use dronecan::{self, CanFrame};
 
 /// `ARPHRD_CAN` in /sys/class/net/IF/type.
 const ARPHRD_CAN: u32 = 280;
@@ -212,13 +212,9 @@ pub fn wait_any(fds: &[BorrowedFd<'_>], timeout: Duration) -> std::io::Result<[b
     Ok(out)
 }
 
+/// A kernel receive stamp on the bench's one wall clock ([`bench_record::time::utc_now_ns`]).
 fn wall_ns(t: SystemTime) -> u64 {
     t.duration_since(SystemTime::UNIX_EPOCH).map_or(0, |d| d.as_nanos() as u64)
-}
-
-/// Wall clock now, ns since the epoch (the clock of [`Received::wall_ns`]).
-pub fn wall_now_ns() -> u64 {
-    wall_ns(SystemTime::now())
 }
 
 fn data_frame(f: &CanDataFrame) -> BusFrame {

@@ -16,8 +16,8 @@ use hil_harness::Scenario;
 use hil_harness::bus;
 use hil_harness::config::can::Curve;
 
-use crate::can::dronecan::{self, Message, Receiver};
 use crate::can::io::{BusFrame, CanBus};
+use dronecan::{self, Message, Receiver};
 
 #[derive(Debug, Clone, Args)]
 pub struct LoadCellSimArgs {

@@ -4,7 +4,6 @@
 
 pub mod bridge;
 pub mod decode;
-pub mod dronecan;
 pub mod esc_sim;
 pub mod esc_test;
 pub mod interlock;

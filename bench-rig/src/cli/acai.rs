@@ -10,8 +10,8 @@ use monitor::{Authority, Model};
 use nalgebra::Vector4;
 use serde::Serialize;
 
-use crate::cli::CliError;
 use crate::cli::args::{parse_efficiency, parse_vec4};
+use crate::exit::CliError;
 
 #[derive(Debug, Args)]
 pub struct AcaiArgs {

@@ -12,7 +12,7 @@ use anyhow::Context;
 use clap::Args;
 use serde::Deserialize;
 
-use crate::cli::CliError;
+use crate::exit::CliError;
 
 #[derive(Debug, Args)]
 pub struct BudgetsArgs {

@@ -1,17 +1,13 @@
 //! `bench inject` (an operator fails a propulsor on a running bench) and `bench list`.
 
-use std::path::{Path, PathBuf};
 use std::process::ExitCode;
-use std::time::Duration;
 
-use anyhow::{Context, bail};
 use clap::{Args, Subcommand};
-use hil_harness::bus::{self, Backpressure, BusConfig, RecvError, RoleNode, SubscriberOptions, WaitStrategy};
-use hil_harness::config::scenario::{FaultKind, SensorChannel, validate_fault};
-use hil_harness::wire::{FaultCommand, OperatorCommand, Role};
+use hil_harness::config::scenario::{FaultKind, SensorChannel};
 
-use crate::cli::CliError;
-use crate::run::orchestrator::{RunEntry, registry_dir};
+use crate::exit::CliError;
+use crate::faults::{send_at, validate, validate_at};
+use crate::registry::{pick_run, running};
 
 #[derive(Debug, Args)]
 pub struct InjectArgs {
@@ -38,13 +34,6 @@ pub struct ListArgs {
     pub rig: Option<String>,
     #[command(flatten)]
     pub zenoh: crate::net::ZenohArgs,
-}
-
-impl crate::net::ZenohArgs {
-    /// True when the command goes to a rig's gateway rather than to this host's benches.
-    pub fn remote(&self) -> bool {
-        !self.connect.is_empty() || self.zenoh_config.is_some()
-    }
 }
 
 fn vec3(s: &str) -> Result<[f64; 3], String> {
@@ -178,84 +167,6 @@ impl InjectFault {
     }
 }
 
-/// Runs whose orchestrator is alive (stale registry entries are removed).
-/// The benches running on this host, from the registry `bench run` keeps under the root
-/// path. Another user's benches are not readable: that is a clear error, not "none running".
-pub fn running() -> Result<Vec<RunEntry>, CliError> {
-    let mut out = Vec::new();
-    let reg = registry_dir();
-    let dir = match std::fs::read_dir(&reg) {
-        Ok(d) => d,
-        Err(e) if e.kind() == std::io::ErrorKind::NotFound => return Ok(out),
-        Err(e) if e.kind() == std::io::ErrorKind::PermissionDenied => {
-            return Err(not_yours(&format!("the bench root {}", bus::DEFAULT_ROOT), Path::new(bus::DEFAULT_ROOT)));
-        }
-        Err(e) => return Err(anyhow::Error::from(e).context(format!("reading {}", reg.display())).into()),
-    };
-    for e in dir.flatten() {
-        let p: PathBuf = e.path();
-        let bytes = match std::fs::read(&p) {
-            Ok(b) => b,
-            Err(err) if err.kind() == std::io::ErrorKind::PermissionDenied => {
-                let id = p.file_stem().map_or_else(String::new, |s| s.to_string_lossy().into_owned());
-                return Err(not_yours(&format!("bench run {id}"), &p));
-            }
-            Err(_) => continue,
-        };
-        let Ok(entry) = serde_json::from_slice::<RunEntry>(&bytes) else { continue };
-        if PathBuf::from(format!("/proc/{}", entry.pid)).exists() {
-            out.push(entry);
-        } else {
-            std::fs::remove_file(&p).ok();
-        }
-    }
-    out.sort_by(|a, b| a.run_id.cmp(&b.run_id));
-    Ok(out)
-}
-
-/// "permission denied: bench run X is owned by root".
-fn not_yours(what: &str, path: &Path) -> CliError {
-    use std::os::unix::fs::MetadataExt;
-    let owner = std::fs::metadata(path).map_or_else(|_| "another user".into(), |m| user_name(m.uid()));
-    CliError::usage(anyhow::anyhow!("permission denied: {what} is owned by {owner}; run this as {owner}"))
-}
-
-/// The login name of `uid` from /etc/passwd, else `uid N`.
-fn user_name(uid: u32) -> String {
-    std::fs::read_to_string("/etc/passwd")
-        .ok()
-        .and_then(|p| {
-            p.lines().find_map(|l| {
-                let mut f = l.split(':');
-                let name = f.next()?;
-                (f.nth(1)?.parse::<u32>().ok()? == uid).then(|| name.to_owned())
-            })
-        })
-        .unwrap_or_else(|| format!("uid {uid}"))
-}
-
-/// The running bench `run` names, or the only one running.
-pub fn pick_run(run: Option<&str>) -> Result<RunEntry, CliError> {
-    let runs = running()?;
-    Ok(match run {
-        Some(id) => runs.iter().find(|r| r.run_id == id).cloned().ok_or_else(|| {
-            CliError::usage(anyhow::anyhow!("no running bench with run id `{id}` (see `bench list`)"))
-        })?,
-        None => match runs.as_slice() {
-            [one] => one.clone(),
-            [] => return Err(CliError::usage(anyhow::anyhow!("no bench is running (start one with `bench run`)"))),
-            many => {
-                let ids: Vec<&str> = many.iter().map(|r| r.run_id.as_str()).collect();
-                return Err(CliError::usage(anyhow::anyhow!(
-                    "{} benches are running ({}): pick one with --run",
-                    ids.len(),
-                    ids.join(", ")
-                )));
-            }
-        },
-    })
-}
-
 pub fn inject(args: &InjectArgs) -> Result<ExitCode, CliError> {
     let kind = args.fault.kind();
     if args.zenoh.remote() {
@@ -277,66 +188,6 @@ pub fn inject(args: &InjectArgs) -> Result<ExitCode, CliError> {
     let cycle = send_at(&entry.run_id, &kind, args.at_s)?;
     println!("run {}: {kind:?} applies at plant cycle {cycle}", entry.run_id);
     Ok(ExitCode::SUCCESS)
-}
-
-/// The checks a scenario file's fault gets, against the running bench: the same for
-/// `bench inject`, the console's keys and a Foxglove client.
-pub fn validate(entry: &RunEntry, kind: &FaultKind) -> anyhow::Result<()> {
-    validate_fault(kind, entry.n_rotors).map_err(|(field, msg)| {
-        anyhow::anyhow!("{field}: {msg} (run {} has {} rotors)", entry.run_id, entry.n_rotors)
-    })?;
-    if kind.acts_on_escs() && !entry.can {
-        bail!("{kind:?}: run {} has no [can] table, so no virtual ESC to act on", entry.run_id);
-    }
-    Ok(())
-}
-
-/// A requested application time: finite, not negative, and before the run's end.
-pub fn validate_at(entry: &RunEntry, t_s: f64) -> anyhow::Result<()> {
-    let end = entry.cycles as f64 / f64::from(entry.rate_hz.max(1));
-    if !(t_s.is_finite() && t_s >= 0.0) {
-        bail!("--at-s {t_s}: must be a finite time ≥ 0 s");
-    }
-    if entry.cycles > 0 && t_s >= end {
-        bail!("--at-s {t_s}: run {} ends at t = {end} s", entry.run_id);
-    }
-    Ok(())
-}
-
-/// Send the command and wait until the fault injector has stamped it with a cycle: the
-/// publisher must outlive the delivery, and the operator learns when the fault lands.
-/// Validate `kind` against the run first ([`validate_fault`]).
-pub fn send(run_id: &str, kind: &FaultKind) -> anyhow::Result<u64> {
-    send_at(run_id, kind, None)
-}
-
-/// [`send`], to apply at simulated time `at_s` (the cycle a scenario file's `at_s` would
-/// give) or, if that has passed or is `None`, at the next cycle. Check `at_s` with
-/// [`validate_at`] first.
-pub fn send_at(run_id: &str, kind: &FaultKind, at_s: Option<f64>) -> anyhow::Result<u64> {
-    let b = BusConfig::for_run(run_id)?;
-    let node = RoleNode::create(&b, Role::Operator)?;
-    let stamped = node.subscriber::<FaultCommand>(SubscriberOptions::default())?;
-    let publisher = node.publisher::<OperatorCommand>(Backpressure::default())?;
-    publisher.wait_for_subscribers(1, Duration::from_secs(2)).context("the run's fault injector does not listen")?;
-    let mut cmd = FaultCommand::from_kind(0, kind);
-    // The injector reads a requested time from t_sim_ns; 0 is "next cycle".
-    cmd.header.t_sim_ns = at_s.map_or(0, |t| (t * 1e9).round() as u64);
-    let delivered = publisher.publish(&mut OperatorCommand { fault: cmd })?;
-    if delivered == 0 {
-        bail!("the fault injector of run {run_id} did not take the command");
-    }
-    let deadline = std::time::Instant::now() + Duration::from_secs(3);
-    while std::time::Instant::now() < deadline {
-        match stamped.recv(WaitStrategy::Block, Duration::from_millis(100)) {
-            Ok(f) if f.kind == cmd.kind && f.index == cmd.index && f.values == cmd.values && f.header.cycle > 0 => {
-                return Ok(f.header.cycle);
-            }
-            Ok(_) | Err(RecvError::Timeout { .. }) => {}
-            Err(e) => return Err(e.into()),
-        }
-    }
-    bail!("run {run_id}: the fault injector did not confirm the command within 3 s (is the run still going?)")
 }
 
 pub fn list(args: &ListArgs) -> Result<ExitCode, CliError> {

@@ -3,6 +3,7 @@
 pub mod acai;
 pub mod args;
 pub mod budgets;
+pub mod help;
 pub mod inject;
 pub mod sim;
 pub mod threshold;
@@ -10,6 +11,8 @@ pub mod threshold;
 use std::process::ExitCode;
 
 use clap::{Parser, Subcommand};
+
+use crate::exit::CliError;
 
 /// Multicopter hardware-in-the-loop bench: control-authority safety monitoring.
 #[derive(Debug, Parser)]
@@ -19,70 +22,93 @@ pub struct Cli {
     pub command: Command,
 }
 
+/// The commands, in the groups `bench --help` shows them in ([`GROUPS`]); the roles that
+/// `bench run` starts are hidden there and listed by `bench help roles`.
 #[derive(Debug, Subcommand)]
 pub enum Command {
-    /// Control authority (ACAI ρ, σ, s) of an airframe at one disturbance.
-    Acai(acai::AcaiArgs),
-    /// Run a scenario's closed loop (plant, controller, observer, monitor) in one process.
-    Sim(sim::SimArgs),
+    // ---- fly
     /// Run a scenario on the bench: every role a separate process over iceoryx2.
     Run(crate::run::orchestrator::RunArgs),
+    /// Run a scenario's closed loop (plant, controller, observer, monitor) in one process.
+    Sim(sim::SimArgs),
+    /// Control authority (ACAI ρ, σ, s) of an airframe at one disturbance.
+    Acai(acai::AcaiArgs),
+    /// Find σ_th by the seed's Algorithm 1: closed loop over a disturbance grid, binned by σ.
+    Threshold(threshold::ThresholdArgs),
+    // ---- watch and drive
+    /// Live console of a running bench: safety measures, mode, flight, rotors, faults; keys
+    /// inject faults and stop the run. Needs a terminal.
+    Watch(crate::live::watch::WatchArgs),
+    /// Serve a running bench to the Foxglove app over WebSocket (live plots, 3D, fault
+    /// injection); `bench run --foxglove` starts it with the run.
+    Foxglove(crate::live::foxglove::FoxgloveArgs),
     /// Send a fault to a running bench, applied at its next cycle.
     Inject(inject::InjectArgs),
     /// Show the running benches, their run ids and roles (with --connect: those a rig's
     /// gateway answers for).
     List(inject::ListArgs),
-    /// Live console of a running bench: safety measures, mode, flight, rotors, faults; keys
-    /// inject faults and stop the run. Needs a terminal.
-    Watch(crate::live::watch::WatchArgs),
-    /// Check criterion results against configs/budgets.toml; non-zero exit on any excess.
-    Budgets(budgets::BudgetsArgs),
-    /// Draw a run's figures (states, measures and mode; rotor thrusts; latency) and export CSV.
-    Report(crate::run::report::ReportArgs),
-    /// Rewrite a run's `run.mcap` that a crash left without its summary (the original is kept
-    /// as `run.mcap.truncated`).
-    Recover(RecoverArgs),
-    /// DroneCAN tools: `bench can decode` turns candump logs into JSON lines.
-    Can(crate::can::decode::CanArgs),
-    /// Role: the plant simulator and flight controller (started by `bench run`).
-    Plant(crate::roles::RoleArgs),
-    /// Role: the Kalman disturbance observer (started by `bench run`).
-    Observer(crate::roles::RoleArgs),
-    /// Role: the safety monitor (started by `bench run`).
-    Monitor(crate::roles::RoleArgs),
-    /// Role: the fault injector (started by `bench run`).
-    FaultInjector(crate::roles::RoleArgs),
-    /// Fly a campaign: a base scenario over a sweep of failures, payloads, wind, sensor errors
-    /// and thresholds; each case judged against the ground truth; JUnit, failure matrix,
-    /// confusion matrices, baseline comparison, shards (`bench campaign merge`).
-    Campaign(crate::campaign::CampaignArgs),
-    /// Find σ_th by the seed's Algorithm 1: closed loop over a disturbance grid, binned by σ.
-    Threshold(threshold::ThresholdArgs),
-    /// Role: the DroneCAN bridge to the ESCs, with the safety interlocks (started by
-    /// `bench run` when the scenario has a `[can]` table).
-    CanBridge(crate::can::bridge::CanBridgeArgs),
-    /// Virtual DroneCAN ESCs on a CAN interface (started by `bench run` for `[can.esc_sim]`).
-    EscSim(crate::can::esc_sim::EscSimArgs),
-    /// Bench-test ESCs and motors on their own: a profile's commands through the bridge's
-    /// interlocks, cut-offs, CSV, figures and fitted `[[can.motor]]` curves.
-    EscTest(crate::can::esc_test::EscTestArgs),
-    /// A thrust stand's load cell for a virtual ESC: thrust and torque from the ESC's RPM on
-    /// the bus, printed as `t_ms,thrust_n,torque_nm` lines to a serial port (or pty).
-    LoadCellSim(crate::can::loadcell_sim::LoadCellSimArgs),
-    /// Serve a running bench to the Foxglove app over WebSocket (live plots, 3D, fault
-    /// injection); `bench run --foxglove` starts it with the run.
-    Foxglove(crate::live::foxglove::FoxgloveArgs),
     /// Put a running bench on Zenoh for other hosts (`hil/<rig>/<run-id>/...`) and take
     /// faults from them; `bench run --zenoh` starts it with the run.
     Gateway(crate::net::gateway::GatewayArgs),
     /// Record every run the gateways behind --connect put on Zenoh, each in its own run
     /// folder (run.mcap, summary.json), until stopped.
     Record(crate::net::record::RecordArgs),
+    // ---- CAN and motors
+    /// Bench-test ESCs and motors on their own: a profile's commands through the bridge's
+    /// interlocks, cut-offs, CSV, figures and fitted `[[can.motor]]` curves.
+    EscTest(crate::can::esc_test::EscTestArgs),
+    /// Virtual DroneCAN ESCs on a CAN interface (started by `bench run` for `[can.esc_sim]`).
+    EscSim(crate::can::esc_sim::EscSimArgs),
+    /// A thrust stand's load cell for a virtual ESC: thrust and torque from the ESC's RPM on
+    /// the bus, printed as `t_ms,thrust_n,torque_nm` lines to a serial port (or pty).
+    LoadCellSim(crate::can::loadcell_sim::LoadCellSimArgs),
+    /// DroneCAN tools: `bench can decode` turns candump logs into JSON lines.
+    Can(crate::can::decode::CanArgs),
+    // ---- analysis
+    /// Draw a run's figures (states, measures and mode; rotor thrusts; latency) and export CSV.
+    Report(crate::run::report::ReportArgs),
+    /// Rewrite a run's `run.mcap` that a crash left without its summary (the original is kept
+    /// as `run.mcap.truncated`).
+    Recover(RecoverArgs),
+    /// Fly a campaign: a base scenario over a sweep of failures, payloads, wind, sensor errors
+    /// and thresholds; each case judged against the ground truth; JUnit, failure matrix,
+    /// confusion matrices, baseline comparison, shards (`bench campaign merge`).
+    Campaign(crate::run::campaign::CampaignArgs),
+    // ---- CI
+    /// Check criterion results against configs/budgets.toml; non-zero exit on any excess.
+    Budgets(budgets::BudgetsArgs),
     /// The machine's real-time floor: a paced raw iceoryx2 chain (the three hops, sizes, CPU
     /// and timer of `bench run --realtime`, no bench code) and a timer probe counting the
     /// VM's stalls.
     Floor(crate::run::floor::FloorArgs),
+    // ---- the shell
+    /// Shell completions for bash, zsh, fish, elvish or PowerShell, on stdout
+    /// (e.g. `bench completions bash > ~/.local/share/bash-completion/completions/bench`).
+    Completions(help::CompletionsArgs),
+    /// The man page (roff) on stdout: `bench man | man -l -`.
+    Man,
+    // ---- roles (hidden)
+    /// The internal roles `bench run` and `bench floor` start; `bench help roles` lists them.
+    #[command(hide = true, long_about = help::ROLES)]
+    Roles,
+    /// Role: the plant simulator and flight controller (started by `bench run`).
+    #[command(hide = true)]
+    Plant(crate::roles::RoleArgs),
+    /// Role: the Kalman disturbance observer (started by `bench run`).
+    #[command(hide = true)]
+    Observer(crate::roles::RoleArgs),
+    /// Role: the safety monitor (started by `bench run`).
+    #[command(hide = true)]
+    Monitor(crate::roles::RoleArgs),
+    /// Role: the fault injector (started by `bench run`).
+    #[command(hide = true)]
+    FaultInjector(crate::roles::RoleArgs),
+    /// Role: the DroneCAN bridge to the ESCs, with the safety interlocks (started by
+    /// `bench run` when the scenario has a `[can]` table).
+    #[command(hide = true)]
+    CanBridge(crate::can::bridge::CanBridgeArgs),
     /// Role: one hop of `bench floor`'s raw chain (started by `bench floor`).
+    #[command(hide = true)]
     FloorHop(crate::run::floor::HopArgs),
 }
 
@@ -97,58 +123,13 @@ fn recover(args: &RecoverArgs) -> Result<ExitCode, CliError> {
     if !path.exists() {
         return Err(CliError::usage(anyhow::anyhow!("{}: no such recording", path.display())));
     }
-    let r = crate::run::record::recover(&path)?;
+    let r = bench_record::record::recover(&path)?;
     if r.was_truncated {
         println!("{}: recovered {} messages; the original is {}.truncated", path.display(), r.messages, path.display());
     } else {
         println!("{}: complete ({} messages), left as it is", path.display(), r.messages);
     }
     Ok(ExitCode::SUCCESS)
-}
-
-/// An error with the exit code it deserves: 2 for bad input (arguments, files), 1 otherwise.
-#[derive(Debug)]
-pub struct CliError {
-    pub error: anyhow::Error,
-    pub usage: bool,
-}
-
-impl CliError {
-    pub fn usage(error: anyhow::Error) -> Self {
-        CliError { error, usage: true }
-    }
-
-    pub fn exit_code(&self) -> u8 {
-        if self.usage { 2 } else { 1 }
-    }
-}
-
-impl std::fmt::Display for CliError {
-    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
-        if f.alternate() { f.write_str(&error_line(&self.error)) } else { write!(f, "{}", self.error) }
-    }
-}
-
-/// An error and its causes on one line, each said once: many errors (ours, io, iceoryx2)
-/// already quote their source in their own message, so a cause already shown is skipped.
-pub fn error_line(e: &anyhow::Error) -> String {
-    let mut out = String::new();
-    for cause in e.chain() {
-        let msg = cause.to_string();
-        if !out.contains(&msg) {
-            if !out.is_empty() {
-                out.push_str(": ");
-            }
-            out.push_str(&msg);
-        }
-    }
-    out
-}
-
-impl From<anyhow::Error> for CliError {
-    fn from(error: anyhow::Error) -> Self {
-        CliError { error, usage: false }
-    }
 }
 
 pub fn run(cli: Cli) -> Result<ExitCode, CliError> {
@@ -187,7 +168,7 @@ fn dispatch(cli: Cli) -> Result<ExitCode, CliError> {
         Command::Monitor(args) => Ok(crate::roles::monitor(&args)?),
         Command::FaultInjector(args) => Ok(crate::roles::fault_injector(&args)?),
         Command::Threshold(args) => threshold::run(&args),
-        Command::Campaign(args) => crate::campaign::run(&args),
+        Command::Campaign(args) => crate::run::campaign::run(&args),
         Command::CanBridge(args) => Ok(crate::can::bridge::can_bridge(&args)?),
         Command::EscSim(args) => Ok(crate::can::esc_sim::esc_sim(&args)?),
         Command::EscTest(args) => crate::can::esc_test::run(&args),
@@ -197,24 +178,10 @@ fn dispatch(cli: Cli) -> Result<ExitCode, CliError> {
         Command::Record(args) => crate::net::record::run(&args),
         Command::Floor(args) => crate::run::floor::floor(&args),
         Command::FloorHop(args) => Ok(crate::run::floor::hop(&args)?),
+        Command::Completions(args) => help::completions(&args),
+        Command::Man => help::man(),
+        Command::Roles => help::roles(),
     }
-}
-
-/// A flag the first Ctrl-C (or SIGTERM, SIGHUP) sets, for a tool that then finishes what is
-/// in flight and writes its partial result; a second one exits 130 at once.
-pub fn cancel_on_ctrl_c() -> std::sync::Arc<std::sync::atomic::AtomicBool> {
-    use std::sync::atomic::{AtomicBool, Ordering};
-    let cancel = std::sync::Arc::new(AtomicBool::new(false));
-    let flag = cancel.clone();
-    let handler = move || {
-        if flag.swap(true, Ordering::SeqCst) {
-            std::process::exit(130);
-        }
-    };
-    if let Err(e) = ctrlc::set_handler(handler) {
-        tracing::warn!("cannot install the Ctrl-C handler: {e}");
-    }
-    cancel
 }
 
 /// Logs to stderr, filtered by RUST_LOG (default: warnings).

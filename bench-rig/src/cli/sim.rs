@@ -12,11 +12,11 @@ use sim_plant::closed_loop::cycle_samples;
 
 use crate::cli::args::apply_overrides;
 use crate::run::orchestrator::resolve_scenario;
-use sim_plant::{CycleRecord, Summary, run_scenario};
+use sim_plant::{CycleRecord, run_scenario};
 
-use crate::run::record::{Recorder, RunInfo};
+use bench_record::record::{Recorder, RunInfo};
 
-use crate::cli::CliError;
+use crate::exit::CliError;
 
 #[derive(Debug, Args)]
 pub struct SimArgs {
@@ -90,38 +90,6 @@ pub fn csv_row(r: &CycleRecord, n: usize) -> String {
     v.push(p.mode.name().to_string());
     v.push((r.verdict.validity == monitor::Validity::Valid).to_string());
     v.join(",")
-}
-
-/// The human summary, shared with `bench run`.
-pub fn print_summary(s: &Summary) {
-    println!("scenario {} (seed {}): {} cycles, {} s", s.scenario, s.seed, s.cycles, s.duration_s);
-    if s.mode_switches.is_empty() {
-        println!("mode switches: none");
-    }
-    for w in &s.mode_switches {
-        println!("mode switch at t = {:.3} s: {} -> {}", w.t_s, w.from, w.to);
-    }
-    println!("min s: m1 {:.4}, m2 {:.4}, m3 {:.4}", s.min_s[0], s.min_s[1], s.min_s[2]);
-    println!(
-        "final: altitude {:.3} m, tilt {:.2}°, {}",
-        s.final_state.altitude_m,
-        s.final_state.tilt_deg,
-        if s.crashed {
-            "CRASHED"
-        } else if s.landed {
-            "landed"
-        } else {
-            "airborne"
-        }
-    );
-    if s.invalid_verdicts > 0 {
-        println!("invalid verdicts: {}", s.invalid_verdicts);
-    }
-    for e in &s.expectations {
-        println!("  [{}] {}: {}", if e.passed { "pass" } else { "FAIL" }, e.name, e.detail);
-    }
-    let failed = s.expectations.iter().filter(|e| !e.passed).count();
-    println!("expectations: {} passed, {} failed", s.expectations.len() - failed, failed);
 }
 
 pub fn run(args: &SimArgs) -> Result<ExitCode, CliError> {
@@ -201,7 +169,7 @@ pub fn run(args: &SimArgs) -> Result<ExitCode, CliError> {
     if args.json {
         println!("{}", serde_json::to_string_pretty(&summary).map_err(anyhow::Error::from)?);
     } else {
-        print_summary(&summary);
+        crate::run::summary::print_summary(&summary);
     }
     Ok(if summary.passed() { ExitCode::SUCCESS } else { ExitCode::from(1) })
 }

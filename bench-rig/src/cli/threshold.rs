@@ -17,7 +17,7 @@ use sim_plant::algorithm1::{
     Walk, axis_names, bounding_box, default_base, exact_sensors, run_algorithm1,
 };
 
-use crate::cli::CliError;
+use crate::exit::CliError;
 
 /// Default plant and controller rate of threshold runs: a quarter of `bench sim`'s 1000 Hz,
 /// a quarter of the cost, and the same verdict at every point (README, "Thresholds").
@@ -363,7 +363,7 @@ pub fn run(args: &ThresholdArgs) -> Result<ExitCode, CliError> {
         return Err(usage(anyhow::anyhow!("--threads: must be at least 1")));
     }
     // First Ctrl-C: finish the points in flight and print the partial table. Second: quit.
-    let cancel = crate::cli::cancel_on_ctrl_c();
+    let cancel = crate::exit::cancel_on_ctrl_c();
     let pool = match args.threads {
         Some(n) => Some(rayon::ThreadPoolBuilder::new().num_threads(n).build().context("thread pool")?),
         None => None,

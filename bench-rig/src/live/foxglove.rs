@@ -19,16 +19,16 @@ use foxglove::websocket::{Capability, Client, ClientChannel, ServerListener, Sta
 use foxglove::{ChannelBuilder, Context, PartialMetadata, RawChannel, Schema, WebSocketServer};
 use hil_harness::Scenario;
 use hil_harness::bus::{BusConfig, LiveSubscriber, RoleNode};
-use hil_harness::config::scenario::FaultKind;
 use hil_harness::wire::{
     DisturbanceEstimate, EscCommand, EscTelemetry, FaultCommand, PlantSample, Role, SafetyVerdict,
 };
 
-use crate::cli::CliError;
-use crate::cli::inject::{pick_run, send, validate};
-use crate::run::channels::{self, Channel, RunClock, RunStream};
-use crate::run::orchestrator::RunEntry;
-use crate::run::wellknown::{self, Level};
+use crate::exit::CliError;
+use crate::faults::{parse_fault, send, validate};
+use crate::registry::RunEntry;
+use crate::registry::pick_run;
+use bench_record::channels::{self, Channel, RunClock, RunStream};
+use bench_record::wellknown::{self, Level};
 
 /// Foxglove's usual port, on loopback: opening the bench to a network is explicit.
 pub const DEFAULT_LISTEN: &str = "127.0.0.1:8765";
@@ -134,16 +134,10 @@ impl ServerListener for Inbox {
     }
 }
 
-/// A client's fault: JSON with the fields of a scenario `[[fault]]` table, `at_s` left out.
-pub fn parse_fault(payload: &[u8]) -> anyhow::Result<FaultKind> {
-    let text = std::str::from_utf8(payload).context("the message is not UTF-8 JSON")?;
-    serde_json::from_str::<FaultKind>(text).with_context(|| format!("`{}` is not a fault", text.trim()))
-}
-
 /// Turns client publishes into faults, one at a time (each waits for the injector's stamp).
 fn injector(entry: RunEntry, rx: mpsc::Receiver<(Client, Vec<u8>)>, log: Arc<RawChannel>, refused: Arc<AtomicU64>) {
     let line = |level, m: &str| {
-        let now = channels::utc_now_ns();
+        let now = bench_record::time::utc_now_ns();
         (wellknown::log(now, level, "foxglove", m).to_string().into_bytes(), now)
     };
     for (client, payload) in rx {
@@ -176,7 +170,7 @@ pub fn run(args: &FoxgloveArgs) -> Result<ExitCode, CliError> {
         crate::roles::die_with_parent(Role::Foxglove)?;
     }
     let entry = pick_run(args.run.as_deref())?;
-    crate::live::keep_off_chain_cpu(&entry);
+    crate::onlooker::keep_off_chain_cpu(&entry);
     let scenario = Scenario::load(&entry.scenario_path)
         .with_context(|| format!("run {}: reading its scenario", entry.run_id))
         .map_err(CliError::from)?;
@@ -248,7 +242,7 @@ fn serve(entry: &RunEntry, scenario: &Scenario, addr: SocketAddr) -> anyhow::Res
             ended.get_or_insert_with(Instant::now);
         }
         // A run that ended (or whose orchestrator is gone) has nothing more to show.
-        if crate::live::onlooker_done(entry, ended) {
+        if crate::onlooker::onlooker_done(entry, ended) {
             break;
         }
         if n == 0 {

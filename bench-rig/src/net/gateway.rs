@@ -19,9 +19,10 @@ use zenoh::Wait;
 use zenoh::qos::CongestionControl;
 
 use super::{RunInfo, Wire, check_rig, default_rig, encoding, key};
-use crate::cli::CliError;
-use crate::cli::inject::{pick_run, send_at, validate, validate_at};
-use crate::run::orchestrator::RunEntry;
+use crate::exit::CliError;
+use crate::faults::{send_at, validate, validate_at};
+use crate::registry::RunEntry;
+use crate::registry::pick_run;
 
 /// How long, at most, the gateway holds a real-time run's first samples for a first subscriber.
 const FIRST_SUBSCRIBER: Duration = Duration::from_secs(1);
@@ -108,7 +109,7 @@ impl Forwards {
 /// for the next cycle), or JSON with the fields of a scenario `[[fault]]` table.
 pub fn parse_inject(entry: &RunEntry, payload: &[u8]) -> anyhow::Result<(FaultKind, Option<f64>)> {
     if payload.first() == Some(&b'{') {
-        return Ok((crate::live::foxglove::parse_fault(payload)?, None));
+        return Ok((crate::faults::parse_fault(payload)?, None));
     }
     let cmd = super::decode::<FaultCommand>(payload)
         .context("a fault is a hil/FaultCommand/v1 in its layout, or a JSON [[fault]] table")?;
@@ -149,7 +150,7 @@ impl Faults {
             }
             Err(e) => {
                 self.counts.refused.fetch_add(1, Ordering::Relaxed);
-                let m = format!("refused a fault from Zenoh: {}", crate::cli::error_line(&e));
+                let m = format!("refused a fault from Zenoh: {}", crate::exit::error_line(&e));
                 eprintln!("gateway: {m}");
                 Err(m)
             }
@@ -219,7 +220,7 @@ pub fn run(args: &GatewayArgs) -> Result<ExitCode, CliError> {
     let config =
         super::config(args.zenoh.zenoh_config.as_deref(), &listen, &args.zenoh.connect).map_err(CliError::usage)?;
     let entry = pick_run(args.run.as_deref())?;
-    crate::live::keep_off_chain_cpu(&entry);
+    crate::onlooker::keep_off_chain_cpu(&entry);
     let r = serve(&entry, &rig, config, &listen);
     // The last process of a run whose orchestrator died removes the run's files.
     crate::roles::clean_up_if_orphaned(&entry.run_id);
@@ -308,7 +309,7 @@ fn serve(entry: &RunEntry, rig: &str, config: zenoh::Config, listen: &[String]) 
             counts.ended.store(true, Ordering::Relaxed);
             ended.get_or_insert_with(Instant::now);
         }
-        if crate::live::onlooker_done(entry, ended) {
+        if crate::onlooker::onlooker_done(entry, ended) {
             // What the tap still holds goes out first (a run's last samples, at SIGTERM).
             counts.published.fetch_add(fw.pump()?.0, Ordering::Relaxed);
             break;

@@ -21,7 +21,7 @@ use hil_harness::wire::Topic;
 use serde::{Deserialize, Serialize};
 use zenoh::Wait;
 
-use crate::run::orchestrator::RunEntry;
+use crate::registry::RunEntry;
 
 /// Zenoh's usual port, on loopback: opening the rig to the network is explicit.
 pub const DEFAULT_LISTEN: &str = "tcp/127.0.0.1:7447";
@@ -37,6 +37,13 @@ pub struct ZenohArgs {
     /// given, replace its endpoints.
     #[arg(long, value_name = "FILE")]
     pub zenoh_config: Option<PathBuf>,
+}
+
+impl ZenohArgs {
+    /// True when the command goes to a rig's gateway rather than to this host's benches.
+    pub fn remote(&self) -> bool {
+        !self.connect.is_empty() || self.zenoh_config.is_some()
+    }
 }
 
 /// What `…/info` answers: the run as its registry entry says, and the gateway's counts.

@@ -20,9 +20,9 @@ use sim_plant::closed_loop::{Summariser, Summary, TracePoint, contact_of};
 use zenoh::Wait;
 
 use super::{RunInfo, Wire, ZenohArgs, decode, key, parts};
-use crate::cli::CliError;
-use crate::run::channels::RunClock;
-use crate::run::record::{self, Recorder};
+use crate::exit::CliError;
+use bench_record::channels::RunClock;
+use bench_record::record::{self, Recorder};
 
 #[derive(Debug, Args)]
 pub struct RecordArgs {
@@ -67,7 +67,7 @@ struct RemoteSummary {
     /// Verdicts: arrival here − publish on the rig (CLOCK_MONOTONIC of both), the gateway's
     /// end-to-end latency. Meaningful only when both share one clock (one machine, or its
     /// network namespaces); across machines the clocks differ.
-    publish_to_here: crate::run::orchestrator::Latency,
+    publish_to_here: bench_record::summary::Latency,
 }
 
 /// One run being recorded.
@@ -218,7 +218,7 @@ impl Active {
             lost_samples: self.gaps[1] + self.gaps[2] + self.gaps[3],
             messages,
             ended,
-            publish_to_here: crate::run::orchestrator::latency_of(&self.latency),
+            publish_to_here: bench_record::summary::latency_of(&self.latency),
         };
         let path = self.dir.join("summary.json");
         std::fs::write(&path, serde_json::to_vec_pretty(&summary)?)
@@ -247,7 +247,7 @@ pub fn run(args: &RecordArgs) -> Result<ExitCode, CliError> {
     if let Some(r) = &args.rig {
         super::check_rig(r).map_err(CliError::usage)?;
     }
-    let cancel = crate::cli::cancel_on_ctrl_c();
+    let cancel = crate::exit::cancel_on_ctrl_c();
     let c =
         super::persistent_config(args.zenoh.zenoh_config.as_deref(), &args.zenoh.connect).map_err(CliError::usage)?;
     let session = super::open(c)?;
@@ -295,7 +295,7 @@ pub fn run(args: &RecordArgs) -> Result<ExitCode, CliError> {
                         Err(e) => {
                             eprintln!(
                                 "bench record: cannot record run {run} (rig {rig}): {}",
-                                crate::cli::error_line(&e)
+                                crate::exit::error_line(&e)
                             );
                             closed.insert(id, Instant::now());
                             continue;
@@ -304,7 +304,7 @@ pub fn run(args: &RecordArgs) -> Result<ExitCode, CliError> {
                 }
                 let a = active.get_mut(&id).expect("inserted");
                 if let Err(e) = a.sample(topic, &s.payload().to_bytes()) {
-                    eprintln!("bench record: run {run} (rig {rig}): {k}: {}", crate::cli::error_line(&e));
+                    eprintln!("bench record: run {run} (rig {rig}): {k}: {}", crate::exit::error_line(&e));
                 }
             }
             Ok(None) => {}
@@ -326,7 +326,7 @@ pub fn run(args: &RecordArgs) -> Result<ExitCode, CliError> {
             match a.finish() {
                 Ok(line) => println!("bench record: {line}"),
                 Err(e) => {
-                    eprintln!("bench record: {}", crate::cli::error_line(&e));
+                    eprintln!("bench record: {}", crate::exit::error_line(&e));
                     failed = true;
                 }
             }
@@ -344,7 +344,7 @@ pub fn run(args: &RecordArgs) -> Result<ExitCode, CliError> {
     for (_, a) in std::mem::take(&mut active) {
         match a.finish() {
             Ok(line) => println!("bench record: {line} (stopped)"),
-            Err(e) => eprintln!("bench record: {}", crate::cli::error_line(&e)),
+            Err(e) => eprintln!("bench record: {}", crate::exit::error_line(&e)),
         }
     }
     let _ = session.close().wait();

@@ -235,8 +235,7 @@ pub fn clean_up_if_orphaned(run_id: &str) {
     }
 }
 
-/// Set by `bench run` for its roles: the pid they must die with.
-pub const PARENT_PID_ENV: &str = "HIL_PARENT_PID";
+pub use hil_harness::bus::PARENT_PID_ENV;
 
 /// Block for the next sample, in slices, until it comes or a stop is requested.
 fn next<T: Topic>(sub: &bus::TopicSubscriber<T>, wait: WaitStrategy, patience: Duration) -> Result<T, RecvError> {

@@ -17,8 +17,8 @@ use hil_harness::wire::{DisturbanceEstimate, PlantSample, Role, SafetyVerdict};
 use iceoryx2::prelude::*;
 use serde::{Deserialize, Serialize};
 
-use crate::cli::CliError;
-use crate::run::orchestrator::Latency;
+use crate::exit::CliError;
+use bench_record::summary::Latency;
 
 // ---- the VM's stalls ----------------------------------------------------------------------
 
@@ -508,7 +508,7 @@ pub fn measure(
             c.arg("--wait").arg(if wait == RawWait::Yield { "yield" } else { "block" });
             hops.0.push(c.spawn().with_context(|| format!("starting the raw {hop} hop"))?);
         }
-        let side_cpu = crate::live::off_chain_cpu(cpu);
+        let side_cpu = crate::onlooker::off_chain_cpu(cpu);
         if let Some(c) = cpu {
             bus::pin_to_cpu(c)?;
         }
@@ -603,7 +603,7 @@ pub fn measure(
             cycles,
             cycles_per_s: if wall_s > 0.0 { cycles as f64 / wall_s } else { 0.0 },
             cpu,
-            latency: crate::run::orchestrator::latency_of(&hist),
+            latency: bench_record::summary::latency_of(&hist),
             late_replies: late,
             vm,
         }))

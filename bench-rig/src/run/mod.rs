@@ -1,10 +1,9 @@
 //! `bench run`: the orchestrator, the MCAP recorder and the report drawn from a run folder;
 //! the channels they share with the live view. `console` runs `bench watch` for `bench run --watch`.
 
-pub mod channels;
+pub mod campaign;
 pub mod console;
 pub mod floor;
 pub mod orchestrator;
-pub mod record;
 pub mod report;
-pub mod wellknown;
+pub mod summary;

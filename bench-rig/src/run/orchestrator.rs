@@ -15,15 +15,18 @@ use hil_harness::bus::{self, BusConfig, RoleNode};
 use hil_harness::wire::{
     DisturbanceEstimate, EscCommand, EscTelemetry, FaultCommand, PlantSample, Role, SafetyVerdict, verdict_reason,
 };
-use serde::{Deserialize, Serialize};
-use sim_plant::closed_loop::{Summariser, Summary, TracePoint, contact_of};
+use sim_plant::closed_loop::{Summariser, TracePoint, contact_of};
 use sim_plant::plant::Contact;
 
-use crate::cli::CliError;
-use crate::roles::{Clock, PlantTiming};
+use crate::exit::CliError;
+use crate::registry::{RunEntry, register, registry_dir};
+use crate::roles::Clock;
 use crate::run::console::Console;
-use crate::run::floor::{StallProbe, StallReport};
-use crate::run::record::{Recorder, RunInfo};
+use crate::run::floor::StallProbe;
+use crate::run::summary::RunSummary;
+use bench_record::record::{Recorder, RunInfo};
+use bench_record::summary::{Latency, latency_of};
+use bench_record::time::timestamp;
 
 /// The built-in default scenario (the README's main job).
 pub const DEFAULT_SCENARIO: &str = "hexa-rotor2-fail";
@@ -120,36 +123,6 @@ pub fn chain_cpu(arg: Option<&str>) -> Result<Option<usize>, String> {
     }
 }
 
-/// Monitor-path latency t_pub(verdict k) − t_pub(plant k), µs.
-#[derive(Debug, Clone, Serialize, Deserialize)]
-pub struct Latency {
-    pub samples: u64,
-    pub p50_us: f64,
-    pub p99_us: f64,
-    pub p999_us: f64,
-    pub max_us: f64,
-}
-
-/// `summary.json` of a run: the `bench sim` summary plus timing.
-#[derive(Debug, Clone, Serialize)]
-pub struct RunSummary {
-    #[serde(flatten)]
-    pub summary: Summary,
-    pub run_id: String,
-    pub clock: Clock,
-    /// The roles' wait strategy (`--wait`, as given or by default).
-    pub wait: String,
-    pub latency: Latency,
-    pub wall_s: f64,
-    pub cycles_per_s: f64,
-    pub realtime_factor: f64,
-    pub plant_timing: Option<PlantTiming>,
-    /// Real time: the VM's stalls over the run (a timer probe beside the chain).
-    pub vm_floor: Option<StallReport>,
-    /// "completed", or why the run stopped early (a failed or hung role, a signal).
-    pub ended: String,
-}
-
 /// How a run ended.
 #[derive(Debug, Clone, PartialEq)]
 enum Ending {
@@ -167,40 +140,6 @@ impl Ending {
             Ending::Interrupted(m) | Ending::Failed(m) => m.clone(),
         }
     }
-}
-
-/// What `bench list` shows; written to <root>/runs/<id>.json while a run is alive.
-#[derive(Debug, Clone, Serialize, Deserialize)]
-pub struct RunEntry {
-    pub run_id: String,
-    pub pid: u32,
-    pub scenario: String,
-    /// The scenario file (absolute), so an onlooker knows the airframe and thresholds.
-    #[serde(default)]
-    pub scenario_path: PathBuf,
-    pub out: PathBuf,
-    /// When the run started, ns since the Unix epoch: live log time is this + simulated time.
-    #[serde(default)]
-    pub started_utc_ns: u64,
-    pub n_rotors: usize,
-    pub roles: Vec<(String, u32)>,
-    /// The run has a `[can]` table (ESC faults apply).
-    #[serde(default)]
-    pub can: bool,
-    /// The CPU the roles are pinned to (`--cpu`), which onlookers keep off.
-    #[serde(default)]
-    pub chain_cpu: Option<usize>,
-    /// The run's clock, plant rate and length, overrides applied (0 and `None`: not known).
-    #[serde(default)]
-    pub clock: Option<Clock>,
-    #[serde(default)]
-    pub rate_hz: u32,
-    #[serde(default)]
-    pub cycles: u64,
-}
-
-pub fn registry_dir() -> PathBuf {
-    Path::new(bus::DEFAULT_ROOT).join("runs")
 }
 
 /// A shipped scenario by name, or a path.
@@ -373,34 +312,6 @@ fn terminate(procs: &mut [RoleProc]) {
     }
 }
 
-/// UTC calendar date and time of `secs` since the epoch, without a date crate: days since
-/// epoch → civil date (Hinnant's algorithm). (year, month, day, hour, minute, second)
-fn civil(secs: u64) -> (i64, i64, i64, u64, u64, u64) {
-    let (days, rem) = ((secs / 86_400) as i64, secs % 86_400);
-    let z = days + 719_468;
-    let era = z.div_euclid(146_097);
-    let doe = z - era * 146_097;
-    let yoe = (doe - doe / 1460 + doe / 36_524 - doe / 146_096) / 365;
-    let doy = doe - (365 * yoe + yoe / 4 - yoe / 100);
-    let mp = (5 * doy + 2) / 153;
-    let d = doy - (153 * mp + 2) / 5 + 1;
-    let m = if mp < 10 { mp + 3 } else { mp - 9 };
-    let y = yoe + era * 400 + i64::from(m <= 2);
-    (y, m, d, rem / 3600, rem % 3600 / 60, rem % 60)
-}
-
-/// The run folder's time stamp, `YYYYMMDD-HHMMSS` (UTC).
-pub(crate) fn timestamp() -> String {
-    let (y, m, d, hh, mm, ss) = civil(crate::run::channels::utc_now_ns() / 1_000_000_000);
-    format!("{y:04}{m:02}{d:02}-{hh:02}{mm:02}{ss:02}")
-}
-
-/// ISO 8601 UTC of `ns` since the epoch, to the millisecond: `2026-12-16T20:30:12.123Z`.
-pub fn utc_iso8601(ns: u64) -> String {
-    let (y, m, d, hh, mm, ss) = civil(ns / 1_000_000_000);
-    format!("{y:04}-{m:02}-{d:02}T{hh:02}:{mm:02}:{ss:02}.{:03}Z", ns % 1_000_000_000 / 1_000_000)
-}
-
 /// SIGINT and SIGTERM, held back from `bench run`'s start until its node's stop handler is in
 /// place: one in between (a campaign killed as this run starts, a quick Ctrl-C) would end the
 /// process by default with the run's files half made. Held, it is taken when released.
@@ -486,7 +397,7 @@ pub fn run(args: &RunArgs) -> Result<ExitCode, CliError> {
         Ok(v) => v,
         // A stop before the run began: the start-up was undone, nothing flew.
         Err(e) if bus::stop_requested() => {
-            eprintln!("interrupted (SIGINT/SIGTERM) while starting: {}", crate::cli::error_line(&e));
+            eprintln!("interrupted (SIGINT/SIGTERM) while starting: {}", crate::exit::error_line(&e));
             return Ok(ExitCode::from(130));
         }
         Err(e) => return Err(e.into()),
@@ -502,7 +413,7 @@ pub fn run(args: &RunArgs) -> Result<ExitCode, CliError> {
     if args.json {
         println!("{}", serde_json::to_string_pretty(&r).map_err(anyhow::Error::from)?);
     } else if ending == Ending::Completed {
-        crate::cli::sim::print_summary(&r.summary);
+        crate::run::summary::print_summary(&r.summary);
         print_timing(&r, &out);
     }
     match ending {
@@ -549,7 +460,7 @@ fn orchestrate(
     console: &mut Console,
 ) -> anyhow::Result<(RunSummary, Ending)> {
     // The recorder's bursts (and onlookers' extra work beside it) stay off the chain's CPU.
-    let side_cpu = crate::live::keep_off_cpu(cpu);
+    let side_cpu = crate::onlooker::keep_off_cpu(cpu);
     // Runs killed with -9 leave their shm behind; each run has its own prefix, so they never
     // collide, and this removes what they left.
     for gone in bus::sweep_dead_runs(bus::DEFAULT_ROOT).unwrap_or_default() {
@@ -754,21 +665,6 @@ fn orchestrate(
         ended,
     };
     Ok((r, ending))
-}
-
-/// Writes the run's registry entry, owner-only like the run's shared memory: another user
-/// learns nothing of the run. Renamed into place, so a reader never sees half of it.
-fn register(file: &Path, entry: &RunEntry) -> anyhow::Result<()> {
-    use std::io::Write;
-    use std::os::unix::fs::OpenOptionsExt;
-    let tmp = file.with_extension("json.new");
-    let f = std::fs::OpenOptions::new().write(true).create(true).truncate(true).mode(0o600).open(&tmp);
-    if let Ok(mut f) = f
-        && f.write_all(&serde_json::to_vec_pretty(entry)?).is_ok()
-    {
-        std::fs::rename(&tmp, file).ok();
-    }
-    Ok(())
 }
 
 /// Onlookers (a console) leave the bus once they see the run end: give them a moment
@@ -1075,18 +971,6 @@ fn supervise(
         ));
     }
     Ok(((trace, contact, invalid, latency_of(&hist), wall), Ending::Completed))
-}
-
-/// The percentiles of a histogram of ns.
-pub(crate) fn latency_of(hist: &Histogram<u64>) -> Latency {
-    let us = |q: f64| hist.value_at_quantile(q) as f64 / 1000.0;
-    Latency {
-        samples: hist.len(),
-        p50_us: us(0.5),
-        p99_us: us(0.99),
-        p999_us: us(0.999),
-        max_us: hist.max() as f64 / 1000.0,
-    }
 }
 
 #[cfg(test)]

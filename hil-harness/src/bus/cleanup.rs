@@ -6,6 +6,10 @@ use iceoryx2::prelude::{CallbackProgression, Node};
 
 use super::{BusConfig, Ipc};
 
+/// Set by `bench run` (and campaigns, consoles, floors) for the processes it starts: the pid
+/// they must die with.
+pub const PARENT_PID_ENV: &str = "HIL_PARENT_PID";
+
 /// Where iceoryx2 puts POSIX shared memory on Linux.
 pub const SHM_DIR: &str = "/dev/shm";
 

@@ -58,8 +58,8 @@ mod ports;
 mod wait;
 
 pub use cleanup::{
-    CleanupError, CleanupReport, SHM_DIR, alive_nodes, cleanup_dead_nodes, remove_run_files, restrict_run_files,
-    run_files, sweep_dead_runs,
+    CleanupError, CleanupReport, PARENT_PID_ENV, SHM_DIR, alive_nodes, cleanup_dead_nodes, remove_run_files,
+    restrict_run_files, run_files, sweep_dead_runs,
 };
 pub use config::{BusConfig, ConfigError, DEFAULT_ROOT, MAX_ROOT_PLUS_PREFIX, MAX_RUN_ID_LEN, RUN_ID_ENV};
 pub use control::{ControlChannel, HandshakeError, request_stop, stop_on_signals, stop_requested};

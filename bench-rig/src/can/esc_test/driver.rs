@@ -14,11 +14,11 @@ use hil_harness::config::can::{CanConfig, CanMotor};
 use crate::can::bridge::{
     CAPTURE_FILE, PRIO_COMMAND, PRIO_HEARTBEAT, interlock_config, node_status, raw_command_for, send_message,
 };
-use crate::can::dronecan::{self, Message, Receiver, Transmitter};
 use crate::can::esc_test::outputs::Outputs;
 use crate::can::esc_test::profile::{CutOffs, Plan};
 use crate::can::interlock::{EscTracker, Interlock, State, StopReason, raw_command};
 use crate::can::io::{BusFrame, CanBus, Capture};
+use dronecan::{self, Message, Receiver, Transmitter};
 
 /// One ESC Status of a tested ESC, as the test saw it.
 #[derive(Debug, Clone, Copy, PartialEq)]

@@ -9,7 +9,7 @@ use anyhow::Context;
 use plotters::prelude::*;
 
 use crate::can::esc_test::outputs::{CSV_FILE, StepRow};
-use crate::run::report::{COLORS, FONT, Series, panel, series, svg_to_png};
+use bench_plot::{COLORS, FONT, Series, panel, series, svg_to_png};
 
 /// At most this many points per trace.
 const MAX_POINTS: usize = 4000;
@@ -56,12 +56,7 @@ type Scatter = (String, Vec<(f64, f64)>, Vec<(f64, f64)>);
 type Quantity = (&'static str, &'static str, fn(&Row) -> f64);
 
 /// y against x, one colour per ESC: the samples as dots, the steady steps as crosses.
-fn scatter(
-    area: &crate::run::report::Area<'_>,
-    title: &str,
-    (xd, yd): (&str, &str),
-    traces: &[Scatter],
-) -> anyhow::Result<()> {
+fn scatter(area: &bench_plot::Area<'_>, title: &str, (xd, yd): (&str, &str), traces: &[Scatter]) -> anyhow::Result<()> {
     let all = || traces.iter().flat_map(|t| t.1.iter().chain(&t.2)).filter(|p| p.0.is_finite() && p.1.is_finite());
     let (x1, y1) = all().fold((1e-3f64, 1e-3f64), |m, p| (m.0.max(p.0), m.1.max(p.1)));
     let mut chart = ChartBuilder::on(area)

@@ -24,7 +24,7 @@ use serde_json::json;
 use crate::can::esc_test::driver::{Controls, Driver, Ending};
 use crate::can::esc_test::outputs::Outputs;
 use crate::can::esc_test::profile::{Profile, Test};
-use crate::cli::CliError;
+use crate::exit::CliError;
 
 #[derive(Debug, Clone, Args)]
 pub struct EscTestArgs {
@@ -176,7 +176,7 @@ pub fn run(args: &EscTestArgs) -> Result<ExitCode, CliError> {
         signal_hook::flag::register(sig, Arc::clone(&stop)).context("installing the signal handler")?;
     }
     let controls = Controls { stop, deadman: args.deadman.then(deadman_thread) };
-    let stamp = crate::run::orchestrator::timestamp();
+    let stamp = bench_record::time::timestamp();
     let out =
         args.out.clone().unwrap_or_else(|| PathBuf::from("runs").join(format!("{stamp}-esc-test-{}", profile.name)));
     std::fs::create_dir_all(&out).with_context(|| format!("cannot create run folder {}", out.display()))?;
@@ -201,7 +201,7 @@ pub fn run(args: &EscTestArgs) -> Result<ExitCode, CliError> {
         &format!("esc-test-{stamp}"),
         load_cell,
     )?;
-    let run_start_wall_ns = crate::can::io::wall_now_ns();
+    let run_start_wall_ns = bench_record::time::utc_now_ns();
     outputs.watch(args.watch);
     let ending = driver.run(&plan, &profile.cutoff, profile.command_rate_hz, &controls, &mut outputs);
     // Everything recorded so far is written, whatever the ending.

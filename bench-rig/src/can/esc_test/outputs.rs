@@ -16,7 +16,7 @@ use serde::Serialize;
 use crate::can::esc_test::driver::Sample;
 use crate::can::esc_test::profile::Window;
 use crate::can::loadcell::LoadCell;
-use crate::run::record::{Recorder, RunInfo};
+use bench_record::record::{Recorder, RunInfo};
 
 pub const CSV_FILE: &str = "esc-test.csv";
 pub const CSV_HEADER: &str = "t_s,esc,command,rpm,voltage_v,current_a,power_w,temperature_c,thrust_n,thrust_source,torque_nm,mech_power_w,efficiency_g_per_w";

@@ -523,7 +523,7 @@ fn replay_source(
     from_s: f64,
     to_s: Option<f64>,
 ) -> Result<Vec<(f64, f64)>, String> {
-    let start = crate::run::record::run_start_ns(path).map_err(|e| format!("{e:#}"))?;
+    let start = bench_record::record::run_start_ns(path).map_err(|e| format!("{e:#}"))?;
     let (topic, field) = match stream {
         Stream::EscCommand => ("/esc/command", "thrust_n"),
         Stream::Plant => ("/plant", "f_cmd"),

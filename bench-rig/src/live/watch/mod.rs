@@ -8,6 +8,7 @@
 
 pub mod keys;
 pub mod model;
+pub mod remote;
 pub mod view;
 
 use std::io::IsTerminal;
@@ -24,9 +25,9 @@ use hil_harness::config::scenario::FaultKind;
 use hil_harness::wire::{EscTelemetry, FaultCommand, PlantSample, Role, SafetyVerdict};
 use ratatui::crossterm::event::{self, Event, KeyEventKind};
 
-use crate::cli::CliError;
-use crate::cli::inject::{pick_run, send_at, validate, validate_at};
-use crate::run::orchestrator::{RunEntry, registry_dir};
+use crate::exit::CliError;
+use crate::faults::{send_at, validate, validate_at};
+use crate::registry::{RunEntry, pick_run, registry_dir};
 use keys::{Action, Ui};
 use model::{Model, Phase, RunInfo};
 
@@ -74,13 +75,13 @@ pub fn watch(args: &WatchArgs) -> Result<ExitCode, CliError> {
     }
     require_tty("bench watch")?;
     if args.zenoh.remote() {
-        return crate::net::remote::watch(args);
+        return remote::watch(args);
     }
     if args.rig.is_some() {
         return Err(CliError::usage(anyhow::anyhow!("--rig names a rig behind --connect")));
     }
     let entry = pick_run(args.run.as_deref())?;
-    crate::live::keep_off_chain_cpu(&entry);
+    crate::onlooker::keep_off_chain_cpu(&entry);
     let scenario = Scenario::load(&entry.scenario_path)
         .with_context(|| format!("run {}: its scenario {}", entry.run_id, entry.scenario_path.display()))?;
     let info = run_info(&entry, &scenario);
@@ -94,7 +95,7 @@ pub fn watch(args: &WatchArgs) -> Result<ExitCode, CliError> {
         validate(&e, &kind)
             .and_then(|()| at_s.map_or(Ok(()), |t| validate_at(&e, t)))
             .and_then(|()| send_at(&e.run_id, &kind, at_s))
-            .map_err(|err| crate::cli::error_line(&err))
+            .map_err(|err| crate::exit::error_line(&err))
     });
     console(&mut model, &mut feed, &injector)
 }
@@ -303,7 +304,7 @@ fn run_loop(screen: &mut Screen, m: &mut Model, feed: &mut dyn Feed, injector: &
         if !m.ended()
             && let Err(e) = feed.drain(m, now)
         {
-            ui.status = Some((format!("live tap: {}", crate::cli::error_line(&e)), true));
+            ui.status = Some((format!("live tap: {}", crate::exit::error_line(&e)), true));
             m.end("the live tap failed");
         }
         if !m.ended()

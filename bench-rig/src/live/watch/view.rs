@@ -51,7 +51,7 @@ fn mode_style(mode: Option<Mode>) -> Style {
 
 /// HH:MM:SS UTC now.
 fn wall_clock() -> String {
-    let s = crate::run::channels::utc_now_ns() / 1_000_000_000 % 86_400;
+    let s = bench_record::time::utc_now_ns() / 1_000_000_000 % 86_400;
     format!("{:02}:{:02}:{:02} UTC", s / 3600, s % 3600 / 60, s % 60)
 }
 

@@ -11,8 +11,8 @@ use rayon::prelude::*;
 use serde::Deserialize;
 use sim_plant::Summary;
 
-use crate::campaign::results::CaseResult;
-use crate::campaign::spec::{Campaign, Case};
+use crate::results::CaseResult;
+use crate::spec::{Campaign, Case};
 
 /// The case's scenario file, for a rerun by hand (`bench sim` or `bench run` it).
 pub fn write_case(c: &Campaign, case: &Case, dir: &Path) -> anyhow::Result<std::path::PathBuf> {
@@ -108,7 +108,7 @@ fn run_case(
     // The run dies with the campaign (PR_SET_PDEATHSIG, SIGTERM: it stops its roles), as
     // roles die with their orchestrator.
     use std::os::unix::process::CommandExt;
-    cmd.process_group(0).env(crate::roles::PARENT_PID_ENV, std::process::id().to_string());
+    cmd.process_group(0).env(hil_harness::bus::PARENT_PID_ENV, std::process::id().to_string());
     let status = cmd.spawn().context("cannot start bench run")?.wait().context("waiting for bench run")?;
     let stopped = || cancel.load(Ordering::SeqCst);
     if status.code() == Some(130) {

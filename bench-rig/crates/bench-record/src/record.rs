@@ -1,4 +1,4 @@
-//! Run recording: every channel of [`crate::run::channels`] in one MCAP file, with the
+//! Run recording: every channel of [`crate::channels`] in one MCAP file, with the
 //! scenario and airframe TOML attached and the run described in metadata `bench`. Log time is
 //! the run's start (UTC) plus simulated time, so lockstep runs differ only by that offset
 //! ([`run_start_ns`]); publish time is CLOCK_MONOTONIC at publish.
@@ -13,7 +13,7 @@ use hil_harness::Scenario;
 use hil_harness::wire::{DisturbanceEstimate, EscCommand, EscTelemetry, FaultCommand, PlantSample, SafetyVerdict};
 use serde_json::Value;
 
-use crate::run::channels::{self, Message, RunClock, RunStream};
+use crate::channels::{self, Message, RunClock, RunStream};
 
 /// Name of the MCAP metadata record that describes the run.
 pub const METADATA: &str = "bench";
@@ -85,7 +85,7 @@ fn metadata(s: &Scenario, info: &RunInfo) -> BTreeMap<String, String> {
     put("run_id", info.run_id.clone());
     put("clock", info.clock.clone());
     put("run_start_utc_ns", info.time.start_utc_ns.to_string());
-    put("run_start_utc", crate::run::orchestrator::utc_iso8601(info.time.start_utc_ns));
+    put("run_start_utc", crate::time::utc_iso8601(info.time.start_utc_ns));
     put("scenario", s.name.clone());
     put("scenario_file", s.path.display().to_string());
     put("airframe", s.airframe.name.clone());

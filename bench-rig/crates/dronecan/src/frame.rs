@@ -301,8 +301,8 @@ impl OutgoingTransfer {
 #[allow(clippy::unwrap_used)] // in a test, a failed unwrap is a failed test
 mod tests {
     use super::*;
-    use crate::can::dronecan::NodeStatus;
-    use crate::can::dronecan::fixtures::*;
+    use crate::NodeStatus;
+    use crate::fixtures::*;
 
     fn frames_of(m: &Message, priority: u8, node: u8, tid: u8) -> Vec<String> {
         let t = OutgoingTransfer::new(m, priority, node, tid).expect("encode");

@@ -153,8 +153,8 @@ pub(super) fn f16_saturated(value: f32) -> u16 {
 #[allow(clippy::unwrap_used)] // in a test, a failed unwrap is a failed test
 mod tests {
     use super::*;
-    use crate::can::dronecan::EscStatus;
-    use crate::can::dronecan::fixtures::*;
+    use crate::EscStatus;
+    use crate::fixtures::*;
     use proptest::prelude::*;
 
     #[test]

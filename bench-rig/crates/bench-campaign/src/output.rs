@@ -10,8 +10,8 @@ use anyhow::Context;
 use plotters::prelude::*;
 use serde::{Deserialize, Serialize};
 
-use crate::campaign::results::{CaseResult, Confusion, ThresholdScan, Verdict, confusion, threshold_scan};
-use crate::campaign::spec::{CaseExpect, GroundTruth, Variant};
+use crate::results::{CaseResult, Confusion, ThresholdScan, Verdict, confusion, threshold_scan};
+use crate::spec::{CaseExpect, GroundTruth, Variant};
 
 /// What the outputs say about the campaign itself (`campaign.json` in every folder).
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -317,7 +317,7 @@ pub fn write_figures(dir: &Path, summary: &CampaignSummary) -> anyhow::Result<Ve
             root.present()?;
         }
         written.push(svg.clone());
-        written.push(crate::run::report::svg_to_png(&svg)?);
+        written.push(bench_plot::svg_to_png(&svg)?);
     }
     Ok(written)
 }

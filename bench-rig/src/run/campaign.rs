@@ -2,11 +2,6 @@
 //! errors, observer tunings, seeds and thresholds; each case judged against the ground truth,
 //! with JUnit, a failure matrix, confusion matrices, a baseline comparison, shards and merge.
 
-pub mod engine;
-pub mod output;
-pub mod results;
-pub mod spec;
-
 use std::collections::BTreeMap;
 use std::io::{BufRead, Write};
 use std::path::{Path, PathBuf};
@@ -19,10 +14,11 @@ use anyhow::Context;
 use clap::{Args, Subcommand};
 use indicatif::{ProgressBar, ProgressStyle};
 
-use crate::campaign::output::{CampaignSummary, Meta};
-use crate::campaign::results::{CaseResult, compare};
-use crate::campaign::spec::Campaign;
-use crate::cli::CliError;
+use crate::exit::CliError;
+use bench_campaign::engine;
+use bench_campaign::output::{self, CampaignSummary, Meta};
+use bench_campaign::results::{CaseResult, compare};
+use bench_campaign::spec::{self, Campaign};
 
 #[derive(Debug, Args)]
 #[command(args_conflicts_with_subcommands = true, subcommand_negates_reqs = true)]
@@ -151,8 +147,8 @@ fn ordered(results: Vec<CaseResult>) -> Vec<CaseResult> {
 }
 
 fn timestamp() -> String {
-    let ns = crate::run::channels::utc_now_ns();
-    crate::run::orchestrator::utc_iso8601(ns).replace([':', '-'], "").replace('.', "-")
+    let ns = bench_record::time::utc_now_ns();
+    bench_record::time::utc_iso8601(ns).replace([':', '-'], "").replace('.', "-")
 }
 
 /// Where and how a campaign's results are reported.
@@ -229,7 +225,7 @@ pub fn run(args: &CampaignArgs) -> Result<ExitCode, CliError> {
     let a = &args.run;
     // First Ctrl-C (or SIGTERM): no new case; the ones in flight finish and everything done
     // is written. Second: quit at once (cases.jsonl has every finished case).
-    let cancel = crate::cli::cancel_on_ctrl_c();
+    let cancel = crate::exit::cancel_on_ctrl_c();
     let path = a.campaign.as_ref().context("a campaign file is required").map_err(CliError::usage)?;
     let mut campaign = Campaign::load(path).map_err(CliError::usage)?;
     if a.jobs == Some(0) {

@@ -269,8 +269,8 @@ pub fn decode_log(text: &str, timeout_ns: u64) -> DecodedLog {
 #[allow(clippy::unwrap_used)] // in a test, a failed unwrap is a failed test
 mod tests {
     use super::*;
-    use crate::can::dronecan::fixtures::*;
-    use crate::can::dronecan::{DEFAULT_TRANSFER_TIMEOUT_NS, OutgoingTransfer};
+    use crate::fixtures::*;
+    use crate::{DEFAULT_TRANSFER_TIMEOUT_NS, OutgoingTransfer};
     use proptest::prelude::*;
 
     #[test]

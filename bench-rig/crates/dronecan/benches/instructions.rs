@@ -6,19 +6,23 @@
 
 use std::hint::black_box;
 
-use bench_rig::can::dronecan::{
-    CanFrame, DEFAULT_TRANSFER_TIMEOUT_NS, Message, RawCommand, ReceivedTransfer, Receiver, Transmitter,
-};
+use ::dronecan::{CanFrame, DEFAULT_TRANSFER_TIMEOUT_NS, Message, RawCommand, ReceivedTransfer, Receiver, Transmitter};
 use gungraun::{Callgrind, EventKind, LibraryBenchmarkConfig, library_benchmark, library_benchmark_group, main};
-use hil_harness::config::budgets;
 
 mod common;
 use common::{BRIDGE_NODE, PRIORITY, esc_status_frames};
 
 /// The hard instruction limit of `name` from configs/budgets.toml.
 fn limit(name: &str) -> LibraryBenchmarkConfig {
-    let text = include_str!("../../configs/budgets.toml");
-    let n = budgets::instruction_limit(text, name).unwrap_or_else(|e| panic!("{e}"));
+    // Read with toml alone: the codec crate depends on no bench crate, not even in its benches.
+    let text = include_str!("../../../../configs/budgets.toml");
+    let table: toml::Table = toml::from_str(text).unwrap_or_else(|e| panic!("configs/budgets.toml: {e}"));
+    let n = table
+        .get("instructions")
+        .and_then(|t| t.get(name))
+        .and_then(toml::Value::as_integer)
+        .and_then(|n| u64::try_from(n).ok())
+        .unwrap_or_else(|| panic!("configs/budgets.toml: no [instructions] limit {name:?}"));
     LibraryBenchmarkConfig::default().tool(Callgrind::default().hard_limits([(EventKind::Ir, n)])).clone()
 }
 

@@ -6,9 +6,9 @@
 
 use std::hint::black_box;
 
-use bench_rig::can::dronecan::{CanFrame, DEFAULT_TRANSFER_TIMEOUT_NS, Message, RawCommand, Receiver, Transmitter};
 use criterion::measurement::WallTime;
 use criterion::{BenchmarkGroup, Criterion, criterion_group, criterion_main};
+use dronecan::{CanFrame, DEFAULT_TRANSFER_TIMEOUT_NS, Message, RawCommand, Receiver, Transmitter};
 
 mod common;
 use common::{BRIDGE_NODE, PRIORITY, esc_status_frames};

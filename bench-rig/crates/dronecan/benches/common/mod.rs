@@ -1,7 +1,7 @@
 //! What the DroneCAN criterion bench (`dronecan.rs`) and its instruction counts
 //! (`instructions.rs`) share, so both measure the same frames.
 
-use bench_rig::can::dronecan::{CanFrame, EscStatus, Message, OutgoingTransfer};
+use dronecan::{CanFrame, EscStatus, Message, OutgoingTransfer};
 
 pub const BRIDGE_NODE: u8 = 100;
 pub const ESC_NODE: u8 = 11;

@@ -19,7 +19,7 @@ use hil_harness::{Airframe, MAX_ROTORS};
 use serde::Serialize;
 use serde_json::{Map, Value, json};
 
-use crate::run::wellknown::{self, Every, LogLine, Narrator};
+use crate::wellknown::{self, Every, LogLine, Narrator};
 
 /// Schema encoding of every channel.
 pub const SCHEMA_ENCODING: &str = "jsonschema";
@@ -153,18 +153,13 @@ pub struct RunClock {
 impl RunClock {
     /// A clock starting now.
     pub fn starting_now(dt_ns: u64) -> Self {
-        RunClock { start_utc_ns: utc_now_ns(), dt_ns }
+        RunClock { start_utc_ns: crate::time::utc_now_ns(), dt_ns }
     }
 
     /// Log time of simulated time `t_sim_ns`.
     pub const fn at(&self, t_sim_ns: u64) -> u64 {
         self.start_utc_ns.saturating_add(t_sim_ns)
     }
-}
-
-/// UTC now, ns since the Unix epoch (0 if the clock is before it).
-pub fn utc_now_ns() -> u64 {
-    std::time::SystemTime::now().duration_since(std::time::UNIX_EPOCH).map_or(0, |d| d.as_nanos() as u64)
 }
 
 /// A sample that has a channel: its JSON body and its place on the run's time line.

@@ -286,7 +286,7 @@ impl Message {
 #[allow(clippy::unwrap_used)] // in a test, a failed unwrap is a failed test
 mod tests {
     use super::*;
-    use crate::can::dronecan::fixtures::*;
+    use crate::fixtures::*;
     use proptest::prelude::*;
 
     #[test]

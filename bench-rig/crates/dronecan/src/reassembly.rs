@@ -254,8 +254,8 @@ fn finish(
 #[allow(clippy::unwrap_used)] // in a test, a failed unwrap is a failed test
 mod tests {
     use super::*;
-    use crate::can::dronecan::fixtures::*;
-    use crate::can::dronecan::{EscStatus, OutgoingTransfer, Transmitter, parse_candump_line};
+    use crate::fixtures::*;
+    use crate::{EscStatus, OutgoingTransfer, Transmitter, parse_candump_line};
     use proptest::prelude::*;
 
     fn frame(text: &str) -> CanFrame {

@@ -6,7 +6,7 @@
 //! timeout paths. A panic anywhere fails the test. `FUZZ_ITERS` sets the count (default
 //! 10⁷; `--ignored`: about a minute here).
 
-use bench_rig::can::dronecan::{DEFAULT_TRANSFER_TIMEOUT_NS, Receiver, parse_candump_line};
+use dronecan::{DEFAULT_TRANSFER_TIMEOUT_NS, Receiver, parse_candump_line};
 use rand::{RngExt, SeedableRng};
 
 /// Lines of a real run's capture: RawCommand (2 frames), ESC Status (3 frames), NodeStatus.

@@ -6,7 +6,7 @@ use std::collections::BTreeMap;
 use serde::{Deserialize, Serialize};
 use sim_plant::Summary;
 
-use crate::campaign::spec::{Campaign, Case, GroundTruth};
+use crate::spec::{Campaign, Case, GroundTruth};
 
 /// What the monitor said against what happened.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, PartialOrd, Ord, Serialize, Deserialize)]

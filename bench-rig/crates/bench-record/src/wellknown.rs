@@ -10,7 +10,7 @@ use hil_harness::{Airframe, MAX_ROTORS};
 use nalgebra::{Quaternion, UnitQuaternion, Vector3};
 use serde_json::{Value, json};
 
-use crate::run::channels::{bridge_state_name, describe_fault, mode_name};
+use crate::channels::{bridge_state_name, describe_fault, mode_name};
 
 // The three schemas are the Foxglove SDK's generated JSON Schemas
 // (github.com/foxglove/foxglove-sdk, schemas/jsonschema/), vendored unchanged.
@@ -413,7 +413,8 @@ mod tests {
     }
 
     fn hexa() -> Airframe {
-        let p = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../configs/airframes/hexa-du2015-pnpnpn.toml");
+        let p =
+            std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../../../configs/airframes/hexa-du2015-pnpnpn.toml");
         Airframe::load(&p).expect("shipped airframe")
     }
 

@@ -1,0 +1,12 @@
+//! Fault campaigns: a base scenario flown over a sweep of failures, payloads, wind, sensor
+//! errors, observer tunings, seeds and thresholds, each case judged against the ground truth.
+//!
+//! - [`spec`]: the campaign file and its cases;
+//! - [`engine`]: the two engines (`sim` in this process, `run` as real `bench run`s);
+//! - [`results`]: a case's verdict, confusion matrices, the baseline comparison;
+//! - [`output`]: JUnit, the failure matrix, figures and the summary.
+
+pub mod engine;
+pub mod output;
+pub mod results;
+pub mod spec;

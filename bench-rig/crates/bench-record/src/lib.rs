@@ -1,0 +1,14 @@
+//! The bench's recording, shared by the recorder (`bench run`), the live onlookers (console,
+//! Foxglove, Zenoh) and the CAN tools, so that all of them carry the same channels:
+//!
+//! - [`channels`]: the channel table, each sample's JSON body and schema, the run's clock;
+//! - [`wellknown`]: Foxglove well-known channels (FrameTransform, SceneUpdate, Log);
+//! - [`record`]: the MCAP writer, reader and recovery of a truncated file;
+//! - [`summary`]: what every run summary shares (the monitor-path latency);
+//! - [`time`]: the one UTC wall clock and its calendar forms.
+
+pub mod channels;
+pub mod record;
+pub mod summary;
+pub mod time;
+pub mod wellknown;

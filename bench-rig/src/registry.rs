@@ -1,0 +1,137 @@
+//! The run registry: one owner-only JSON entry per live run under the bench root, which
+//! `bench list`, `inject`, `watch`, `foxglove` and the gateway read to find a run.
+
+use std::path::{Path, PathBuf};
+
+use hil_harness::bus;
+use serde::{Deserialize, Serialize};
+
+use crate::exit::CliError;
+use crate::roles::Clock;
+
+/// What `bench list` shows; written to <root>/runs/<id>.json while a run is alive.
+#[derive(Debug, Clone, Serialize, Deserialize)]
+pub struct RunEntry {
+    pub run_id: String,
+    pub pid: u32,
+    pub scenario: String,
+    /// The scenario file (absolute), so an onlooker knows the airframe and thresholds.
+    #[serde(default)]
+    pub scenario_path: PathBuf,
+    pub out: PathBuf,
+    /// When the run started, ns since the Unix epoch: live log time is this + simulated time.
+    #[serde(default)]
+    pub started_utc_ns: u64,
+    pub n_rotors: usize,
+    pub roles: Vec<(String, u32)>,
+    /// The run has a `[can]` table (ESC faults apply).
+    #[serde(default)]
+    pub can: bool,
+    /// The CPU the roles are pinned to (`--cpu`), which onlookers keep off.
+    #[serde(default)]
+    pub chain_cpu: Option<usize>,
+    /// The run's clock, plant rate and length, overrides applied (0 and `None`: not known).
+    #[serde(default)]
+    pub clock: Option<Clock>,
+    #[serde(default)]
+    pub rate_hz: u32,
+    #[serde(default)]
+    pub cycles: u64,
+}
+
+pub fn registry_dir() -> PathBuf {
+    Path::new(bus::DEFAULT_ROOT).join("runs")
+}
+
+/// Writes the run's registry entry, owner-only like the run's shared memory: another user
+/// learns nothing of the run. Renamed into place, so a reader never sees half of it.
+pub fn register(file: &Path, entry: &RunEntry) -> anyhow::Result<()> {
+    use std::io::Write;
+    use std::os::unix::fs::OpenOptionsExt;
+    let tmp = file.with_extension("json.new");
+    let f = std::fs::OpenOptions::new().write(true).create(true).truncate(true).mode(0o600).open(&tmp);
+    if let Ok(mut f) = f
+        && f.write_all(&serde_json::to_vec_pretty(entry)?).is_ok()
+    {
+        std::fs::rename(&tmp, file).ok();
+    }
+    Ok(())
+}
+
+/// Runs whose orchestrator is alive (stale registry entries are removed).
+/// The benches running on this host, from the registry `bench run` keeps under the root
+/// path. Another user's benches are not readable: that is a clear error, not "none running".
+pub fn running() -> Result<Vec<RunEntry>, CliError> {
+    let mut out = Vec::new();
+    let reg = registry_dir();
+    let dir = match std::fs::read_dir(&reg) {
+        Ok(d) => d,
+        Err(e) if e.kind() == std::io::ErrorKind::NotFound => return Ok(out),
+        Err(e) if e.kind() == std::io::ErrorKind::PermissionDenied => {
+            return Err(not_yours(&format!("the bench root {}", bus::DEFAULT_ROOT), Path::new(bus::DEFAULT_ROOT)));
+        }
+        Err(e) => return Err(anyhow::Error::from(e).context(format!("reading {}", reg.display())).into()),
+    };
+    for e in dir.flatten() {
+        let p: PathBuf = e.path();
+        let bytes = match std::fs::read(&p) {
+            Ok(b) => b,
+            Err(err) if err.kind() == std::io::ErrorKind::PermissionDenied => {
+                let id = p.file_stem().map_or_else(String::new, |s| s.to_string_lossy().into_owned());
+                return Err(not_yours(&format!("bench run {id}"), &p));
+            }
+            Err(_) => continue,
+        };
+        let Ok(entry) = serde_json::from_slice::<RunEntry>(&bytes) else { continue };
+        if PathBuf::from(format!("/proc/{}", entry.pid)).exists() {
+            out.push(entry);
+        } else {
+            std::fs::remove_file(&p).ok();
+        }
+    }
+    out.sort_by(|a, b| a.run_id.cmp(&b.run_id));
+    Ok(out)
+}
+
+/// "permission denied: bench run X is owned by root".
+fn not_yours(what: &str, path: &Path) -> CliError {
+    use std::os::unix::fs::MetadataExt;
+    let owner = std::fs::metadata(path).map_or_else(|_| "another user".into(), |m| user_name(m.uid()));
+    CliError::usage(anyhow::anyhow!("permission denied: {what} is owned by {owner}; run this as {owner}"))
+}
+
+/// The login name of `uid` from /etc/passwd, else `uid N`.
+fn user_name(uid: u32) -> String {
+    std::fs::read_to_string("/etc/passwd")
+        .ok()
+        .and_then(|p| {
+            p.lines().find_map(|l| {
+                let mut f = l.split(':');
+                let name = f.next()?;
+                (f.nth(1)?.parse::<u32>().ok()? == uid).then(|| name.to_owned())
+            })
+        })
+        .unwrap_or_else(|| format!("uid {uid}"))
+}
+
+/// The running bench `run` names, or the only one running.
+pub fn pick_run(run: Option<&str>) -> Result<RunEntry, CliError> {
+    let runs = running()?;
+    Ok(match run {
+        Some(id) => runs.iter().find(|r| r.run_id == id).cloned().ok_or_else(|| {
+            CliError::usage(anyhow::anyhow!("no running bench with run id `{id}` (see `bench list`)"))
+        })?,
+        None => match runs.as_slice() {
+            [one] => one.clone(),
+            [] => return Err(CliError::usage(anyhow::anyhow!("no bench is running (start one with `bench run`)"))),
+            many => {
+                let ids: Vec<&str> = many.iter().map(|r| r.run_id.as_str()).collect();
+                return Err(CliError::usage(anyhow::anyhow!(
+                    "{} benches are running ({}): pick one with --run",
+                    ids.len(),
+                    ids.join(", ")
+                )));
+            }
+        },
+    })
+}
