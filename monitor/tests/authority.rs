@@ -149,8 +149,9 @@ fn sampled_rho(h: &DMatrix<f64>, k: &[f64], d: &DVector<f64>) -> f64 {
 /// ρ at hover of both Du-2015 hexacopters, healthy and for every single rotor failure (Ω
 /// built with the failure known), all three models. Reference numbers:
 /// - M1 after a single failure: Du, Quan, Yang, Cai, JGCD 38(5) 2015, as quoted in the
-///   README ("bench acai"): PNPNPN any rotor 0.0000 (on the boundary); PPNNPN rotor 1 or
-///   4: 0.7221, 2 or 3: 0.4510, 5 or 6: −0.2133 (exact distance 0.2133).
+///   guide (bench-rig/doc/computation.md, "bench acai"): PNPNPN any rotor 0.0000 (on the
+///   boundary); PPNNPN rotor 1 or 4: 0.7221, 2 or 3: 0.4510, 5 or 6: −0.2133 (exact distance
+///   0.2133).
 /// - Healthy hover, and M2/M3 after a failure: computed here by `reference_rho` and
 ///   `sampled_rho`, which share no code with the library; the healthy M3 value is also the
 ///   closed form √3 r K of the regular hexagon Ω₃ (three pairs of opposite generators

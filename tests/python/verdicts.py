@@ -1,5 +1,5 @@
 """A third-party client: subscribes to hil/** over Zenoh and decodes SafetyVerdict samples
-with the layout the README documents, without any of the bench's code.
+with the layout bench-rig/doc/several-machines.md documents, without any of the bench's code.
 
 usage: verdicts.py ENDPOINT COUNT   (prints COUNT JSON lines, one per verdict)
 """
@@ -10,7 +10,7 @@ import threading
 
 import zenoh
 
-# hil/SafetyVerdict/v1: little-endian, no padding (README "Several machines").
+# hil/SafetyVerdict/v1: little-endian, no padding (bench-rig/doc/several-machines.md, "Keys and wire format").
 HEADER = "<QQQII"  # cycle, t_sim_ns, t_pub_ns, source, flags
 VERDICT = HEADER + "3d3d3d3d3dIIII"  # rho, rho_max, sigma, s, s_lower; mode, valid, reason, pad
 SIZE = struct.calcsize(VERDICT)

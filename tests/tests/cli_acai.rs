@@ -49,8 +49,8 @@ fn rotor_failure_outside_gives_exact_distance() {
 }
 
 /// `bench acai --json` prints Du et al. (2015)'s ρ at hover for every single failure (the
-/// README table): PNPNPN 0 exactly; PPNNPN 0.7221 (rotor 1 or 4), 0.4510 (2 or 3) and
-/// −0.2133 (5 or 6, exact distance 0.2133).
+/// table in bench-rig/doc/computation.md, "bench acai"): PNPNPN 0 exactly; PPNNPN 0.7221
+/// (rotor 1 or 4), 0.4510 (2 or 3) and −0.2133 (5 or 6, exact distance 0.2133).
 #[test]
 fn pnpnpn_loses_m1_on_every_failure_ppnnpn_keeps_four() {
     let ppnnpn = [0.7221, 0.4510, 0.4510, 0.7221, -0.2133, -0.2133];

@@ -125,7 +125,7 @@ fn the_console_shows_the_switch_to_m2_as_it_happens() {
     assert!((5.0..5.5).contains(&t_switch), "switched at {t_switch}");
     let end = tmux.wait_for("the final summary", LIMIT, |s| s.contains("expectations: 7 passed, 0 failed"));
     assert!(end.contains("final summary") && end.contains("M1 → M2"), "{end}");
-    // The screen the README shows.
+    // The screen bench-rig/doc/live-view.md shows.
     println!("--- live screen ---\n{m2}\n--- final screen ---\n{end}");
     tmux.keys(&["q"]);
     assert_eq!(exit_code(tmp.path(), LIMIT), 0, "{}", tmux.screen());

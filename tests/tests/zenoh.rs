@@ -140,7 +140,7 @@ fn a_remote_console_watches_the_run_and_a_key_fails_rotor_3() {
 }
 
 /// The wire format without our code: Python's eclipse-zenoh subscribes to `hil/**` and
-/// unpacks verdicts with `struct` from the layout the README documents.
+/// unpacks verdicts with `struct` from the layout bench-rig/doc/several-machines.md documents.
 #[test]
 fn a_python_client_decodes_verdicts_from_the_documented_layout() {
     let probe = Command::new("python3").args(["-c", "import zenoh"]).output();

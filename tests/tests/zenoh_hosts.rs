@@ -1,7 +1,7 @@
 //! Two hosts on one machine: network namespaces `rig` and `lab` joined by a veth pair, made
 //! by the test (as root). The bench runs in `rig` with its gateway on the rig's veth address;
 //! `bench list`, `bench watch` (whose key fails rotor 3) and `bench record` run in `lab` and
-//! reach it only over the veth link: the README's walk-through. Without root or `ip netns` the test is skipped (a failure under `CI=true`).
+//! reach it only over the veth link: the walk-through of bench-rig/doc/several-machines.md. Without root or `ip netns` the test is skipped (a failure under `CI=true`).
 
 use std::ffi::OsStr;
 use std::process::{Command, Output, Stdio};
@@ -120,7 +120,7 @@ fn from_the_lab_host_a_user_watches_fails_rotor_3_with_a_key_and_records_the_rig
     // With the gateway up, the lab still cannot reach the rig's loopback: only the veth address.
     let lo = Hosts::bench(&h.lab, ["list", "--connect", "tcp/127.0.0.1:7447"]).output().expect("runs");
     assert!(!lo.status.success(), "the lab reached the rig on its own loopback: {}", text(&lo.stdout));
-    // The README's walk-through from the lab: the live console, rotor 3 failed with a key.
+    // The walk-through of bench-rig/doc/several-machines.md from the lab: the live console, rotor 3 failed with a key.
     let console = format!("ip netns exec {} {}", h.lab, shell(tmp.path(), &["watch", "--connect", &ep, "--run", &id]));
     let Some(tmux) = Tmux::start("zhosts", &console) else { return };
     let cycle = tmux.fail_rotor(3, LIMIT);
