@@ -5,8 +5,9 @@ use std::fmt;
 
 use super::errors::EncodeError;
 
-/// Largest payload of the supported types (RawCommand: 20 × int14 = 280 bits).
-pub const MAX_PAYLOAD_LEN: usize = 35;
+/// Largest payload of the fixed-size message types (RPMCommand: 20 × int18 = 360 bits); the
+/// node services' longer transfers go through [`crate::node`] instead.
+pub const MAX_PAYLOAD_LEN: usize = 45;
 
 /// A serialized payload in a fixed buffer, so encoding allocates nothing.
 #[derive(Clone, Copy, PartialEq, Eq)]

@@ -21,6 +21,8 @@ pub enum FrameError {
     Service { id: u32 },
     #[error("frame {id:08X}: anonymous transfers (source node 0) are not handled")]
     Anonymous { id: u32 },
+    #[error("frame {id:08X}: a service frame with source or destination node 0")]
+    AnonymousService { id: u32 },
 }
 
 /// A message that cannot be put on the wire as given.
@@ -45,6 +47,10 @@ pub enum DecodeError {
     RaggedArray { type_name: &'static str, got: usize },
     #[error("{type_name}: payload of {got} bytes holds more than {max} elements")]
     TooManyElements { type_name: &'static str, got: usize, max: usize },
+    #[error("{type_name}: payload of {got} bytes ends inside a field")]
+    Truncated { type_name: &'static str, got: usize },
+    #[error("{type_name}: union tag {tag} names no field")]
+    BadUnionTag { type_name: &'static str, tag: u8 },
 }
 
 /// Which transfer a reception error belongs to.

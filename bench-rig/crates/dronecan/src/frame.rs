@@ -64,6 +64,83 @@ impl MessageId {
     }
 }
 
+/// Who a frame is from and for: the four kinds of DroneCAN CAN ID.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum Route {
+    /// A broadcast message from a node that has an ID.
+    Broadcast,
+    /// A message from a node without an ID yet (source 0, single frame only): dynamic node
+    /// ID allocation requests. Only the low 2 bits of the data type are on the wire.
+    Anonymous { discriminator: u16 },
+    /// A service request to `destination`.
+    Request { destination: u8 },
+    /// A service response to `destination`.
+    Response { destination: u8 },
+}
+
+/// Every field of a 29-bit DroneCAN CAN ID, whatever its kind. Service types are 8 bits, an
+/// anonymous message's type only its low 2 bits.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Serialize, Deserialize)]
+pub struct CanId {
+    pub priority: u8,
+    pub data_type_id: u16,
+    pub source_node: u8,
+    pub route: Route,
+}
+
+impl CanId {
+    pub fn to_can_id(self) -> u32 {
+        let base = (u32::from(self.priority) & 0x1F) << 24 | u32::from(self.source_node) & 0x7F;
+        match self.route {
+            Route::Broadcast => base | u32::from(self.data_type_id) << 8,
+            Route::Anonymous { discriminator } => {
+                base | (u32::from(discriminator) & 0x3FFF) << 10 | (u32::from(self.data_type_id) & 0x3) << 8
+            }
+            Route::Request { destination } | Route::Response { destination } => {
+                let request = matches!(self.route, Route::Request { .. });
+                base | (u32::from(self.data_type_id) & 0xFF) << 16
+                    | u32::from(request) << 15
+                    | (u32::from(destination) & 0x7F) << 8
+                    | 0x80
+            }
+        }
+    }
+
+    pub fn from_can_id(id: u32) -> Result<Self, FrameError> {
+        if id > CAN_EXT_ID_MASK {
+            return Err(FrameError::IdTooLarge(id));
+        }
+        let priority = (id >> 24) as u8 & 0x1F;
+        let source_node = (id & 0x7F) as u8;
+        if id & 0x80 != 0 {
+            let destination = (id >> 8) as u8 & 0x7F;
+            if source_node == 0 || destination == 0 {
+                return Err(FrameError::AnonymousService { id });
+            }
+            let route = if id & 0x8000 != 0 { Route::Request { destination } } else { Route::Response { destination } };
+            return Ok(Self { priority, data_type_id: (id >> 16) as u16 & 0xFF, source_node, route });
+        }
+        if source_node == 0 {
+            let route = Route::Anonymous { discriminator: (id >> 10) as u16 & 0x3FFF };
+            return Ok(Self { priority, data_type_id: (id >> 8) as u16 & 0x3, source_node, route });
+        }
+        Ok(Self { priority, data_type_id: (id >> 8) as u16, source_node, route: Route::Broadcast })
+    }
+
+    pub const fn is_service(self) -> bool {
+        matches!(self.route, Route::Request { .. } | Route::Response { .. })
+    }
+
+    /// The node a service frame is for (`None` for messages).
+    pub const fn destination(self) -> Option<u8> {
+        match self.route {
+            Route::Request { destination } | Route::Response { destination } => Some(destination),
+            _ => None,
+        }
+    }
+}
+
 /// The last data byte of every frame.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize)]
 pub struct TailByte {
@@ -187,10 +264,15 @@ impl<'a> TransferFrames<'a> {
     /// `transfer_id` is taken mod 32. A payload of up to 7 bytes goes in one frame; longer
     /// ones get the transfer CRC in front and are split 7 bytes a frame.
     pub fn new(id: MessageId, transfer_id: u8, signature: u64, payload: &'a [u8]) -> Self {
+        Self::with_can_id(id.to_can_id(), transfer_id, signature, payload)
+    }
+
+    /// Frames under any 29-bit ID (services, anonymous messages: see [`CanId`]).
+    pub fn with_can_id(can_id: u32, transfer_id: u8, signature: u64, payload: &'a [u8]) -> Self {
         let mut crc = Crc16::with_signature(signature);
         crc.add(payload);
         Self {
-            can_id: id.to_can_id(),
+            can_id,
             transfer_id: transfer_id & 0x1F,
             crc: crc.value().to_le_bytes(),
             payload,

@@ -1,13 +1,15 @@
-//! DroneCAN (UAVCAN v0) on classic CAN: frame layer, multi-frame transfers, the three message
-//! types the bench uses, and candump log parsing/formatting.
+//! DroneCAN (UAVCAN v0) on classic CAN: frame layer, multi-frame transfers, the message types
+//! of a cycle, the node services, and candump log parsing/formatting.
 //!
 //! Wire rules follow libcanard (`canardBroadcast`, `canardHandleRxFrame`,
 //! `canardEncodeScalar`/`canardDecodeScalar`) and pydronecan. The transmit path and frame
 //! reassembly allocate nothing per frame, so they can sit in the bridge's cycle loop.
 //!
-//! One file per concern: `bits` (bit packing, float16), `frame` (CAN ID, tail byte, frames,
-//! transfers), `messages` (the message types), `reassembly` (the receive side) and `candump`
-//! (log lines); `errors` holds the error types they share.
+//! One file per concern: `bits` (bit packing, float16), `frame` (CAN IDs of every kind, tail
+//! byte, frames, transfers), `messages` (the fixed-size message types of a cycle),
+//! `reassembly` (their receive side), `node` (the node services: allocation, GetNodeInfo,
+//! parameters, restart, log messages), `transfer` (transfers of any kind and length, for the
+//! node services) and `candump` (log lines); `errors` holds the error types they share.
 
 mod bits;
 mod candump;
@@ -16,7 +18,11 @@ mod errors;
 mod fixtures;
 mod frame;
 mod messages;
+pub mod node;
+#[cfg(test)]
+mod node_tests;
 mod reassembly;
+mod transfer;
 
 pub use bits::{MAX_PAYLOAD_LEN, Payload, f16_from_f32, f32_from_f16};
 pub use candump::{
@@ -25,8 +31,9 @@ pub use candump::{
 };
 pub use errors::{DecodeError, EncodeError, FrameError, RxError, SessionKey};
 pub use frame::{
-    CanFrame, Crc16, FRAME_PAYLOAD, MAX_NODE_ID, MAX_PRIORITY, MessageId, OutgoingTransfer, TailByte, TransferFrames,
-    Transmitter,
+    CanFrame, CanId, Crc16, FRAME_PAYLOAD, MAX_NODE_ID, MAX_PRIORITY, MessageId, OutgoingTransfer, Route, TailByte,
+    TransferFrames, Transmitter,
 };
-pub use messages::{EscStatus, Message, MessageKind, NodeStatus, RawCommand};
+pub use messages::{ArmingStatus, EscStatus, Message, MessageKind, NodeStatus, RawCommand, RpmCommand, SafetyState};
 pub use reassembly::{DEFAULT_TRANSFER_TIMEOUT_NS, ReceivedTransfer, Receiver, RxStats};
+pub use transfer::{MAX_TRANSFER_LEN, OutgoingAny, SendError, Transfer, TransferError, TransferReceiver, signature_of};

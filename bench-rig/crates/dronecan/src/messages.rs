@@ -12,16 +12,23 @@ pub enum MessageKind {
     RawCommand,
     EscStatus,
     NodeStatus,
+    RpmCommand,
+    ArmingStatus,
+    SafetyState,
 }
 
 impl MessageKind {
-    pub const ALL: [MessageKind; 3] = [Self::RawCommand, Self::EscStatus, Self::NodeStatus];
+    pub const ALL: [MessageKind; 6] =
+        [Self::RawCommand, Self::EscStatus, Self::NodeStatus, Self::RpmCommand, Self::ArmingStatus, Self::SafetyState];
 
     pub const fn data_type_id(self) -> u16 {
         match self {
             Self::RawCommand => 1030,
             Self::EscStatus => 1034,
             Self::NodeStatus => 341,
+            Self::RpmCommand => 1031,
+            Self::ArmingStatus => 1100,
+            Self::SafetyState => 20000,
         }
     }
 
@@ -31,6 +38,9 @@ impl MessageKind {
             Self::RawCommand => 0x217F_5C87_D7EC_951D,
             Self::EscStatus => 0xA9AF_28AE_A2FB_B254,
             Self::NodeStatus => 0x0F08_68D0_C1A7_C6F1,
+            Self::RpmCommand => 0xCE0F_9F62_1CF7_E70B,
+            Self::ArmingStatus => 0x8700_F375_556A_8003,
+            Self::SafetyState => 0xE965_701A_95A1_A6A1,
         }
     }
 
@@ -39,14 +49,19 @@ impl MessageKind {
             Self::RawCommand => "uavcan.equipment.esc.RawCommand",
             Self::EscStatus => "uavcan.equipment.esc.Status",
             Self::NodeStatus => "uavcan.protocol.NodeStatus",
+            Self::RpmCommand => "uavcan.equipment.esc.RPMCommand",
+            Self::ArmingStatus => "uavcan.equipment.safety.ArmingStatus",
+            Self::SafetyState => "ardupilot.indication.SafetyState",
         }
     }
 
     pub const fn max_payload_len(self) -> usize {
         match self {
-            Self::RawCommand => MAX_PAYLOAD_LEN,
+            Self::RawCommand => 35,
             Self::EscStatus => 14,
             Self::NodeStatus => 7,
+            Self::RpmCommand => MAX_PAYLOAD_LEN,
+            Self::ArmingStatus | Self::SafetyState => 1,
         }
     }
 
@@ -254,6 +269,9 @@ pub enum Message {
     RawCommand(RawCommand),
     EscStatus(EscStatus),
     NodeStatus(NodeStatus),
+    RpmCommand(RpmCommand),
+    ArmingStatus(ArmingStatus),
+    SafetyState(SafetyState),
 }
 
 impl Message {
@@ -262,6 +280,9 @@ impl Message {
             Self::RawCommand(_) => MessageKind::RawCommand,
             Self::EscStatus(_) => MessageKind::EscStatus,
             Self::NodeStatus(_) => MessageKind::NodeStatus,
+            Self::RpmCommand(_) => MessageKind::RpmCommand,
+            Self::ArmingStatus(_) => MessageKind::ArmingStatus,
+            Self::SafetyState(_) => MessageKind::SafetyState,
         }
     }
 
@@ -270,6 +291,9 @@ impl Message {
             Self::RawCommand(m) => Ok(m.encode()),
             Self::EscStatus(m) => m.encode(),
             Self::NodeStatus(m) => m.encode(),
+            Self::RpmCommand(m) => Ok(m.encode()),
+            Self::ArmingStatus(m) => Ok(one_byte(m.status)),
+            Self::SafetyState(m) => Ok(one_byte(m.status)),
         }
     }
 
@@ -278,7 +302,127 @@ impl Message {
             MessageKind::RawCommand => Self::RawCommand(RawCommand::decode(payload)?),
             MessageKind::EscStatus => Self::EscStatus(EscStatus::decode(payload)?),
             MessageKind::NodeStatus => Self::NodeStatus(NodeStatus::decode(payload)?),
+            MessageKind::RpmCommand => Self::RpmCommand(RpmCommand::decode(payload)?),
+            MessageKind::ArmingStatus => Self::ArmingStatus(ArmingStatus { status: status_byte(kind, payload)? }),
+            MessageKind::SafetyState => Self::SafetyState(SafetyState { status: status_byte(kind, payload)? }),
         })
+    }
+}
+
+/// `uavcan.equipment.esc.RPMCommand`: `int18[<=20] rpm`, one entry per ESC index, for ESCs
+/// that close the speed loop themselves. A tail array, like RawCommand's.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(try_from = "RpmCommandFields", into = "RpmCommandFields")]
+pub struct RpmCommand {
+    len: u8,
+    rpm: [i32; RawCommand::MAX_LEN],
+}
+
+#[derive(Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+struct RpmCommandFields {
+    rpm: Vec<i32>,
+}
+
+impl RpmCommand {
+    pub const MAX_LEN: usize = 20;
+    pub const MIN: i32 = -(1 << 17);
+    pub const MAX: i32 = (1 << 17) - 1;
+    const NAME: &'static str = MessageKind::RpmCommand.full_name();
+
+    pub fn new(rpm: &[i32]) -> Result<Self, EncodeError> {
+        if rpm.len() > Self::MAX_LEN {
+            return Err(EncodeError::TooManyElements {
+                type_name: Self::NAME,
+                field: "rpm",
+                len: rpm.len(),
+                max: Self::MAX_LEN,
+            });
+        }
+        let mut out = [0; Self::MAX_LEN];
+        for (slot, &r) in out.iter_mut().zip(rpm) {
+            check_range(Self::NAME, "rpm", r.into(), 18, true)?;
+            *slot = r;
+        }
+        Ok(Self { len: rpm.len() as u8, rpm: out })
+    }
+
+    pub fn rpm(&self) -> &[i32] {
+        &self.rpm[..self.len as usize]
+    }
+
+    pub fn encode(&self) -> Payload {
+        let mut buf = [0u8; MAX_PAYLOAD_LEN];
+        for (i, &r) in self.rpm().iter().enumerate() {
+            put_bits(&mut buf, i * 18, 18, r as u64 & 0x3_FFFF);
+        }
+        Payload::from_bits(buf, self.rpm().len() * 18)
+    }
+
+    pub fn decode(payload: &[u8]) -> Result<Self, DecodeError> {
+        let bits = payload.len() * 8;
+        let n = bits / 18;
+        if bits - n * 18 >= 8 {
+            return Err(DecodeError::RaggedArray { type_name: Self::NAME, got: payload.len() });
+        }
+        if n > Self::MAX_LEN {
+            return Err(DecodeError::TooManyElements { type_name: Self::NAME, got: payload.len(), max: Self::MAX_LEN });
+        }
+        let mut rpm = [0; Self::MAX_LEN];
+        for (i, slot) in rpm.iter_mut().take(n).enumerate() {
+            *slot = get_signed(payload, i * 18, 18) as i32;
+        }
+        Ok(Self { len: n as u8, rpm })
+    }
+}
+
+impl TryFrom<RpmCommandFields> for RpmCommand {
+    type Error = EncodeError;
+    fn try_from(f: RpmCommandFields) -> Result<Self, EncodeError> {
+        Self::new(&f.rpm)
+    }
+}
+
+impl From<RpmCommand> for RpmCommandFields {
+    fn from(r: RpmCommand) -> Self {
+        Self { rpm: r.rpm().to_vec() }
+    }
+}
+
+/// `uavcan.equipment.safety.ArmingStatus`: what AM32 (`REQUIRE_ARMING`) waits for.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct ArmingStatus {
+    pub status: u8,
+}
+
+impl ArmingStatus {
+    pub const DISARMED: u8 = 0;
+    pub const FULLY_ARMED: u8 = 255;
+}
+
+/// `ardupilot.indication.SafetyState`: what AP_Periph with a safety switch waits for.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct SafetyState {
+    pub status: u8,
+}
+
+impl SafetyState {
+    pub const SAFETY_ON: u8 = 0;
+    pub const SAFETY_OFF: u8 = 255;
+}
+
+fn one_byte(b: u8) -> Payload {
+    let mut buf = [0u8; MAX_PAYLOAD_LEN];
+    buf[0] = b;
+    Payload::from_bits(buf, 8)
+}
+
+fn status_byte(kind: MessageKind, payload: &[u8]) -> Result<u8, DecodeError> {
+    match payload {
+        [b] => Ok(*b),
+        _ => Err(DecodeError::WrongLength { type_name: kind.full_name(), expected: 1, got: payload.len() }),
     }
 }
 
