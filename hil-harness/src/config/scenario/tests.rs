@@ -1,0 +1,128 @@
+use super::*;
+
+fn dir() -> PathBuf {
+    Path::new(env!("CARGO_MANIFEST_DIR")).join("../configs/scenarios")
+}
+
+fn parse(text: &str) -> Result<Scenario, ScenarioError> {
+    Scenario::from_toml(&dir().join("test.toml"), text)
+}
+
+const OK: &str = r#"
+airframe = "../airframes/hexa-du2015-pnpnpn.toml"
+duration_s = 2.0
+[[fault]]
+at_s = 1.0
+kind = "rotor"
+rotor = 2
+efficiency = 0.0
+[[expect]]
+kind = "mode_at"
+t_s = 1.5
+mode = "M2"
+"#;
+
+#[test]
+fn minimal_scenario_loads_with_defaults() {
+    let s = parse(OK).expect("valid");
+    assert_eq!(s.rate_hz, 1000);
+    assert_eq!(s.cycles(), 2000);
+    assert_eq!(s.cycle_at(1.0), 1000);
+    assert_eq!(s.faults[0].kind, FaultKind::Rotor { rotor: 2, efficiency: 0.0 });
+    assert_eq!(s.initial.altitude_m, 1.0);
+}
+
+#[test]
+fn esc_faults_parse_with_defaults_and_need_a_can_table() {
+    let faults = "[[fault]]\nat_s = 1.0\nkind = \"esc_wrong\"\nrotor = 3\nrpm_scale = 0.8\n\
+                  [[fault]]\nat_s = 1.0\nkind = \"esc_thermal\"\nrotor = 1\n\
+                  [[fault]]\nat_s = 1.0\nkind = \"esc_stuck\"\nrotor = 2\nstuck = false\n";
+    let s = parse(&format!("{OK}\n{faults}[can]\niface = \"vcan0\"\n[can.esc_sim]\npack_voltage_v = 25.2\n"))
+        .expect("valid");
+    let kinds: Vec<FaultKind> = s.faults.iter().map(|f| f.kind).collect();
+    assert!(kinds.contains(&FaultKind::EscWrong {
+        rotor: 3,
+        rpm_scale: 0.8,
+        rpm_bias: 0.0,
+        current_scale: 1.0,
+        current_bias: 0.0
+    }));
+    assert!(kinds.contains(&FaultKind::EscThermal { rotor: 1, heat_w: 60.0 }));
+    assert!(kinds.contains(&FaultKind::EscStuck { rotor: 2, stuck: false }));
+    assert_eq!(s.can.and_then(|c| c.esc_sim).map(|p| p.pack_voltage_v), Some(25.2));
+    let e = parse(&format!("{OK}\n{faults}")).expect_err("no [can]").to_string();
+    assert!(e.contains("fault[1].kind") && e.contains("[can]"), "{e}");
+    let bad = faults.replace("rpm_scale = 0.8", "rpm_scale = 1e9");
+    let e = parse(&format!("{OK}\n{bad}[can]\niface = \"vcan0\"\n")).expect_err("huge").to_string();
+    assert!(e.contains("rpm_scale"), "{e}");
+    let e = parse(&format!("{OK}\n[can]\niface = \"vcan0\"\n[can.esc_sim]\nambient_k = -3\n"))
+        .expect_err("ambient")
+        .to_string();
+    assert!(e.contains("can.esc_sim.ambient_k"), "{e}");
+}
+
+#[test]
+fn can_table_resolves_defaults_per_rotor() {
+    let s = parse(&format!("{OK}\n[can]\niface = \"vcan0\"\n[can.esc_sim]\n")).expect("valid");
+    let c = s.can.expect("[can]");
+    assert_eq!(c.motors.len(), 6);
+    assert_eq!((c.motors[2].esc_index, c.motors[2].node_id), (2, 22));
+    assert_eq!(c.command_rate_hz, 400.0);
+    assert_eq!(c.node_timeout_s, 3.0);
+    assert!(c.esc_sim.is_some());
+    // Default curves: thrust ∝ RPM², command ∝ RPM, consistent with each other.
+    let k = s.airframe.rotors[0].max_thrust_n;
+    assert!((c.thrust_from_rpm(0, c.max_rpm, k) - k).abs() < 1e-12);
+    assert!((c.thrust_from_rpm(0, c.max_rpm / 2.0, k) - k / 4.0).abs() < 1e-9);
+    assert!((c.motors[0].thrust_to_command.eval(k / 4.0) - 0.5).abs() < 1e-9);
+    assert!(parse(OK).expect("valid").can.is_none());
+}
+
+#[test]
+fn errors_name_file_line_and_field() {
+    let e = parse(&OK.replace("duration_s = 2.0", "duration_s = 2.0\nduraton = 1")).expect_err("typo").to_string();
+    assert!(e.contains("test.toml:4:1") && e.contains("duraton"), "{e}");
+    let e = parse(&OK.replace("kind = \"rotor\"", "kind = \"propeller\"")).expect_err("kind").to_string();
+    assert!(e.contains("test.toml:") && e.contains("propeller"), "{e}");
+    let e = parse(&OK.replace("rotor = 2", "rotor = 7")).expect_err("rotor").to_string();
+    assert!(e.contains("fault[0].rotor") && e.contains("rotor 7"), "{e}");
+    // Semantic errors point at the value too.
+    assert!(e.contains("test.toml:7:9:"), "{e}");
+    // Live and scripted faults share the bounds: a 1e30-kg payload is refused.
+    let e =
+        validate_fault(&FaultKind::Payload { mass_kg: 1e30, offset_m: [0.0; 3], attach: true }, 6).expect_err("mass");
+    assert_eq!(e.0, "mass_kg");
+    let d = FaultKind::Disturbance { force_n: [1e300, 0.0, 0.0], torque_nm: [0.0; 3] };
+    assert_eq!(validate_fault(&d, 6).expect_err("force").0, "force_n");
+    let e = parse(&OK.replace(
+        "kind = \"rotor\"\nrotor = 2\nefficiency = 0.0",
+        "kind = \"esc_noise\"\nrotor = 2\nrpm_sigma = 100.0",
+    ))
+    .expect_err("esc_noise without [can]")
+    .to_string();
+    assert!(e.contains("fault[0].kind") && e.contains("[can]"), "{e}");
+    // An unknown mode fails at load, at its line and column (its [[expect]] table).
+    let e = parse(&OK.replace("mode = \"M2\"", "mode = \"M5\"")).expect_err("mode").to_string();
+    assert!(e.contains("test.toml:9:1") && e.contains("unknown mode `M5`"), "{e}");
+    let e = parse(&OK.replace("duration_s = 2.0", "duration_s = 2.0\nrate_hz = 100")).expect_err("rate").to_string();
+    assert!(e.contains("rate_hz") && e.contains("test.toml:4:11:"), "{e}");
+    let e = parse(&format!("{OK}\n[can]\niface = \"vcan0\"\nbitrate = 1\n")).expect_err("key").to_string();
+    assert!(e.contains("test.toml:") && e.contains("bitrate"), "{e}");
+    let e = parse(&format!("{OK}\n[can]\niface = \"vcan0\"\nzero_hold_s = 9.0\n")).expect_err("hold").to_string();
+    assert!(e.contains("can.zero_hold_s"), "{e}");
+    let e = parse(&format!("{OK}\n[can]\niface = \"can/0\"\n")).expect_err("iface").to_string();
+    assert!(e.contains("can.iface"), "{e}");
+    let motors = "[[can.motor]]\nesc_index = 0\n".repeat(6);
+    let e = parse(&format!("{OK}\n[can]\niface = \"vcan0\"\n{motors}")).expect_err("dup").to_string();
+    assert!(e.contains("can.motor[1].esc_index") && e.contains("two rotors"), "{e}");
+    let e = parse(&format!(
+        "{OK}\n[can]\niface = \"vcan0\"\n[[can.motor]]\nesc_index = 0\nrpm_to_thrust = [[0.0, 1.0], [1.0, 0.5]]\n"
+    ))
+    .expect_err("curve")
+    .to_string();
+    assert!(e.contains("test.toml:") && e.contains("y must not decrease"), "{e}");
+    let e = parse(&OK.replace("../airframes/hexa-du2015-pnpnpn.toml", "nope.toml")).expect_err("airframe").to_string();
+    assert!(e.contains("nope.toml"), "{e}");
+    let e = parse(&OK.replace("efficiency = 0.0", "efficiency = 0.0\nmass_kg = 1")).expect_err("field").to_string();
+    assert!(e.contains("mass_kg"), "{e}");
+}
