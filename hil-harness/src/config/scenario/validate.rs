@@ -5,6 +5,18 @@ use super::{Scenario, ScenarioError, validate_fault};
 use crate::wire::Mode;
 
 impl Scenario {
+    /// Every check, table by table in the order of the file: the first bad field is the error.
+    pub(super) fn validate(&self) -> Result<(), ScenarioError> {
+        self.validate_timing()?;
+        self.validate_plant()?;
+        self.validate_sensors()?;
+        self.validate_controller()?;
+        self.validate_observer()?;
+        self.validate_modes()?;
+        self.validate_assess()?;
+        self.validate_faults()
+    }
+
     fn invalid(&self, field: &str, message: impl Into<String>) -> ScenarioError {
         ScenarioError::Invalid {
             path: self.path.clone(),
@@ -14,36 +26,48 @@ impl Scenario {
         }
     }
 
-    pub(super) fn validate(&self) -> Result<(), ScenarioError> {
+    fn nonneg(&self, field: &str, v: f64) -> Result<(), ScenarioError> {
+        if v.is_finite() && v >= 0.0 {
+            Ok(())
+        } else {
+            Err(self.invalid(field, format!("must be finite and ≥ 0, got {v}")))
+        }
+    }
+
+    fn pos(&self, field: &str, v: f64) -> Result<(), ScenarioError> {
+        if v.is_finite() && v > 0.0 {
+            Ok(())
+        } else {
+            Err(self.invalid(field, format!("must be finite and > 0, got {v}")))
+        }
+    }
+
+    /// The rate and the run length.
+    fn validate_timing(&self) -> Result<(), ScenarioError> {
         if !(250..=10_000).contains(&self.rate_hz) {
             return Err(self.invalid("rate_hz", format!("{} Hz outside 250..=10000", self.rate_hz)));
         }
         if let Err(msg) = check_length(self.duration_s, self.rate_hz) {
             return Err(self.invalid("duration_s", msg));
         }
-        let nonneg = |field: &str, v: f64| -> Result<(), ScenarioError> {
-            if v.is_finite() && v >= 0.0 {
-                Ok(())
-            } else {
-                Err(self.invalid(field, format!("must be finite and ≥ 0, got {v}")))
-            }
-        };
-        let pos = |field: &str, v: f64| -> Result<(), ScenarioError> {
-            if v.is_finite() && v > 0.0 {
-                Ok(())
-            } else {
-                Err(self.invalid(field, format!("must be finite and > 0, got {v}")))
-            }
-        };
-        pos("initial.altitude_m", self.initial.altitude_m)?;
-        nonneg("initial.yaw_deg", self.initial.yaw_deg.abs())?;
-        pos("plant.motor_time_constant_s", self.plant.motor_time_constant_s)?;
-        nonneg("plant.drag_n_per_mps", self.plant.drag_n_per_mps)?;
-        for v in self.plant.rotational_drag_nm_per_radps {
-            nonneg("plant.rotational_drag_nm_per_radps", v)?;
+        Ok(())
+    }
+
+    /// `[initial]` and `[plant]`.
+    fn validate_plant(&self) -> Result<(), ScenarioError> {
+        self.pos("initial.altitude_m", self.initial.altitude_m)?;
+        self.nonneg("initial.yaw_deg", self.initial.yaw_deg.abs())?;
+        let p = &self.plant;
+        self.pos("plant.motor_time_constant_s", p.motor_time_constant_s)?;
+        self.nonneg("plant.drag_n_per_mps", p.drag_n_per_mps)?;
+        for v in p.rotational_drag_nm_per_radps {
+            self.nonneg("plant.rotational_drag_nm_per_radps", v)?;
         }
-        pos("plant.crash_speed_mps", self.plant.crash_speed_mps)?;
-        pos("plant.crash_tilt_deg", self.plant.crash_tilt_deg)?;
+        self.pos("plant.crash_speed_mps", p.crash_speed_mps)?;
+        self.pos("plant.crash_tilt_deg", p.crash_tilt_deg)
+    }
+
+    fn validate_sensors(&self) -> Result<(), ScenarioError> {
         let s = &self.sensors;
         for (f, v) in [
             ("sensors.noise_altitude_m", s.noise_altitude_m),
@@ -51,14 +75,19 @@ impl Scenario {
             ("sensors.noise_angle_rad", s.noise_angle_rad),
             ("sensors.noise_rate_radps", s.noise_rate_radps),
         ] {
-            nonneg(f, v)?;
+            self.nonneg(f, v)?;
         }
         for v in s.bias {
-            nonneg("sensors.bias", v.abs())?;
+            self.nonneg("sensors.bias", v.abs())?;
         }
         if s.delay_cycles > 4096 {
             return Err(self.invalid("sensors.delay_cycles", format!("{} > 4096", s.delay_cycles)));
         }
+        Ok(())
+    }
+
+    /// The controller's gains and limits (its start mode goes with the monitor's settings).
+    fn validate_controller(&self) -> Result<(), ScenarioError> {
         let c = &self.controller;
         for (f, v) in [
             ("controller.altitude_kp", c.altitude_kp),
@@ -74,41 +103,60 @@ impl Scenario {
             ("controller.altitude_i_limit", c.altitude_i_limit),
             ("controller.rate_i_limit", c.rate_i_limit),
         ] {
-            nonneg(f, v)?;
+            self.nonneg(f, v)?;
         }
-        pos("controller.max_rate_radps", c.max_rate_radps)?;
-        pos("controller.descent_rate_mps", c.descent_rate_mps)?;
+        self.pos("controller.max_rate_radps", c.max_rate_radps)?;
+        self.pos("controller.descent_rate_mps", c.descent_rate_mps)?;
         if let Some(h) = c.altitude_ref_m {
-            pos("controller.altitude_ref_m", h)?;
+            self.pos("controller.altitude_ref_m", h)?;
         }
+        Ok(())
+    }
+
+    fn validate_observer(&self) -> Result<(), ScenarioError> {
         let o = &self.observer;
-        pos("observer.sigma_p", o.sigma_p)?;
-        pos("observer.sigma_rate", o.sigma_rate)?;
-        pos("observer.q_thrust", o.q_thrust)?;
-        pos("observer.q_torque", o.q_torque)?;
-        pos("observer.q_accel", o.q_accel)?;
+        self.pos("observer.sigma_p", o.sigma_p)?;
+        self.pos("observer.sigma_rate", o.sigma_rate)?;
+        self.pos("observer.q_thrust", o.q_thrust)?;
+        self.pos("observer.q_torque", o.q_torque)?;
+        self.pos("observer.q_accel", o.q_accel)?;
         for v in o.bias {
-            nonneg("observer.bias", v.abs())?;
+            self.nonneg("observer.bias", v.abs())?;
         }
-        nonneg("observer.delay_s", o.delay_s)?;
+        self.nonneg("observer.delay_s", o.delay_s)?;
         if o.delay_s * f64::from(self.rate_hz) > 4096.0 {
             return Err(self.invalid("observer.delay_s", "more than 4096 cycles"));
         }
+        Ok(())
+    }
+
+    /// What decides the modes: the monitor's settings, and the mode the controller starts in.
+    fn validate_modes(&self) -> Result<(), ScenarioError> {
         let m = &self.monitor;
-        nonneg("monitor.min_dwell_s", m.min_dwell_s)?;
-        nonneg("monitor.confirm_s", m.confirm_s)?;
-        nonneg("monitor.confidence_k", m.confidence_k)?;
-        pos("monitor.stale_after_s", m.stale_after_s)?;
-        nonneg("monitor.arm_after_s", m.arm_after_s)?;
-        nonneg("monitor.upgrade_margin", m.upgrade_margin)?;
+        self.nonneg("monitor.min_dwell_s", m.min_dwell_s)?;
+        self.nonneg("monitor.confirm_s", m.confirm_s)?;
+        self.nonneg("monitor.confidence_k", m.confidence_k)?;
+        self.pos("monitor.stale_after_s", m.stale_after_s)?;
+        self.nonneg("monitor.arm_after_s", m.arm_after_s)?;
+        self.nonneg("monitor.upgrade_margin", m.upgrade_margin)?;
         if self.controller.initial_mode == Mode::Land {
             return Err(self.invalid("controller.initial_mode", "LAND is not a mode to start in: use M1, M2 or M3"));
         }
+        Ok(())
+    }
+
+    fn validate_assess(&self) -> Result<(), ScenarioError> {
         if let Some(a) = &self.assess {
-            nonneg("assess.from_s", a.from_s)?;
-            nonneg("assess.delay_s", a.delay_s)?;
-            pos("assess.window_s", a.window_s)?;
+            self.nonneg("assess.from_s", a.from_s)?;
+            self.nonneg("assess.delay_s", a.delay_s)?;
+            self.pos("assess.window_s", a.window_s)?;
         }
+        Ok(())
+    }
+
+    /// The fault timeline: times, values (the bounds live faults share), and a `[can]` table
+    /// for the faults only virtual ESCs act on.
+    fn validate_faults(&self) -> Result<(), ScenarioError> {
         for (i, f) in self.faults.iter().enumerate() {
             let field = format!("fault[{i}]");
             if f.at_s.0 < 0.0 {
