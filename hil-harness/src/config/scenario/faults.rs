@@ -176,92 +176,57 @@ fn num(v: f64) -> String {
     if v.abs() >= 1e6 { format!("{v:e}") } else { format!("{v}") }
 }
 
+/// A fault's bad field and why.
+type FieldError = (&'static str, String);
+
 /// Check a fault's values; the error names the field.
 pub fn validate_fault(kind: &FaultKind, n_rotors: usize) -> Result<(), (&'static str, String)> {
     use fault_limits as lim;
-    let finite3 = |v: &[f64; 3]| v.iter().all(|x| x.is_finite());
-    let within3 = |field: &'static str, v: &[f64; 3], max: f64| -> Result<(), (&'static str, String)> {
-        if !finite3(v) {
-            return Err((field, "must be finite".into()));
-        }
-        match v.iter().find(|x| x.abs() > max) {
-            Some(x) => Err((field, format!("{} beyond ±{max}", num(*x)))),
-            None => Ok(()),
-        }
-    };
-    let at_most = |field: &'static str, v: f64, max: f64| -> Result<(), (&'static str, String)> {
-        if v > max { Err((field, format!("{} above the limit {max}", num(v)))) } else { Ok(()) }
-    };
-    let esc_rotor = |rotor: usize| -> Result<(), (&'static str, String)> {
-        if rotor == 0 || rotor > n_rotors {
-            return Err(("rotor", format!("rotor {rotor} outside 1..={n_rotors}")));
-        }
-        Ok(())
-    };
     match *kind {
         FaultKind::Rotor { rotor, efficiency } => {
-            if rotor == 0 || rotor > n_rotors {
-                return Err(("rotor", format!("rotor {rotor} outside 1..={n_rotors}")));
-            }
-            if !(0.0..=1.0).contains(&efficiency) {
-                return Err(("efficiency", format!("{efficiency} outside [0, 1]")));
-            }
+            rotor_in(rotor, n_rotors)?;
+            fraction("efficiency", efficiency)
         }
         FaultKind::Payload { mass_kg, offset_m, .. } => {
-            if !(mass_kg.is_finite() && mass_kg >= 0.0) {
-                return Err(("mass_kg", format!("must be finite and ≥ 0, got {mass_kg}")));
-            }
+            nonneg("mass_kg", mass_kg)?;
             at_most("mass_kg", mass_kg, lim::MASS_KG)?;
-            within3("offset_m", &offset_m, lim::OFFSET_M)?;
+            within3("offset_m", &offset_m, lim::OFFSET_M)
         }
         FaultKind::Battery { drain_per_s, min_scale } => {
-            if !(drain_per_s.is_finite() && drain_per_s >= 0.0) {
-                return Err(("drain_per_s", format!("must be finite and ≥ 0, got {drain_per_s}")));
-            }
+            nonneg("drain_per_s", drain_per_s)?;
             at_most("drain_per_s", drain_per_s, lim::DRAIN_PER_S)?;
-            if !(0.0..=1.0).contains(&min_scale) {
-                return Err(("min_scale", format!("{min_scale} outside [0, 1]")));
-            }
+            fraction("min_scale", min_scale)
         }
         FaultKind::Wind { velocity_mps, gust_mps, gust_tau_s } => {
             within3("velocity_mps", &velocity_mps, lim::WIND_MPS)?;
-            if !(gust_mps.is_finite() && gust_mps >= 0.0) {
-                return Err(("gust_mps", format!("must be finite and ≥ 0, got {gust_mps}")));
-            }
+            nonneg("gust_mps", gust_mps)?;
             at_most("gust_mps", gust_mps, lim::WIND_MPS)?;
             if !(gust_tau_s.is_finite() && gust_tau_s > 0.0) {
                 return Err(("gust_tau_s", format!("must be finite and > 0, got {gust_tau_s}")));
             }
+            Ok(())
         }
         FaultKind::Sensor { bias, noise_scale, .. } => {
             if !bias.is_finite() {
                 return Err(("bias", "must be finite".into()));
             }
             at_most("bias", bias.abs(), lim::SENSOR_BIAS)?;
-            if !(noise_scale.is_finite() && noise_scale >= 0.0) {
-                return Err(("noise_scale", format!("must be finite and ≥ 0, got {noise_scale}")));
-            }
-            at_most("noise_scale", noise_scale, lim::NOISE_SCALE)?;
+            nonneg("noise_scale", noise_scale)?;
+            at_most("noise_scale", noise_scale, lim::NOISE_SCALE)
         }
         FaultKind::EscNoise { rotor, rpm_sigma } => {
-            if rotor == 0 || rotor > n_rotors {
-                return Err(("rotor", format!("rotor {rotor} outside 1..={n_rotors}")));
-            }
-            if !(rpm_sigma.is_finite() && rpm_sigma >= 0.0) {
-                return Err(("rpm_sigma", format!("must be finite and ≥ 0, got {rpm_sigma}")));
-            }
-            at_most("rpm_sigma", rpm_sigma, lim::RPM_SIGMA)?;
+            rotor_in(rotor, n_rotors)?;
+            nonneg("rpm_sigma", rpm_sigma)?;
+            at_most("rpm_sigma", rpm_sigma, lim::RPM_SIGMA)
         }
         FaultKind::EscThermal { rotor, heat_w } => {
-            esc_rotor(rotor)?;
-            if !(heat_w.is_finite() && heat_w >= 0.0) {
-                return Err(("heat_w", format!("must be finite and ≥ 0, got {heat_w}")));
-            }
-            at_most("heat_w", heat_w, lim::HEAT_W)?;
+            rotor_in(rotor, n_rotors)?;
+            nonneg("heat_w", heat_w)?;
+            at_most("heat_w", heat_w, lim::HEAT_W)
         }
-        FaultKind::EscStall { rotor, .. } | FaultKind::EscStuck { rotor, .. } => esc_rotor(rotor)?,
+        FaultKind::EscStall { rotor, .. } | FaultKind::EscStuck { rotor, .. } => rotor_in(rotor, n_rotors),
         FaultKind::EscWrong { rotor, rpm_scale, rpm_bias, current_scale, current_bias } => {
-            esc_rotor(rotor)?;
+            rotor_in(rotor, n_rotors)?;
             for (f, v, max) in [
                 ("rpm_scale", rpm_scale, lim::TELEMETRY_SCALE),
                 ("rpm_bias", rpm_bias, lim::RPM_BIAS),
@@ -273,11 +238,49 @@ pub fn validate_fault(kind: &FaultKind, n_rotors: usize) -> Result<(), (&'static
                 }
                 at_most(f, v.abs(), max)?;
             }
+            Ok(())
         }
         FaultKind::Disturbance { force_n, torque_nm } => {
             within3("force_n", &force_n, lim::FORCE_N)?;
-            within3("torque_nm", &torque_nm, lim::TORQUE_NM)?;
+            within3("torque_nm", &torque_nm, lim::TORQUE_NM)
         }
     }
+}
+
+/// Rotors are numbered from 1.
+fn rotor_in(rotor: usize, n_rotors: usize) -> Result<(), FieldError> {
+    if rotor == 0 || rotor > n_rotors {
+        return Err(("rotor", format!("rotor {rotor} outside 1..={n_rotors}")));
+    }
     Ok(())
+}
+
+fn nonneg(field: &'static str, v: f64) -> Result<(), FieldError> {
+    if !(v.is_finite() && v >= 0.0) {
+        return Err((field, format!("must be finite and ≥ 0, got {v}")));
+    }
+    Ok(())
+}
+
+/// In [0, 1]: an efficiency or a scale.
+fn fraction(field: &'static str, v: f64) -> Result<(), FieldError> {
+    if !(0.0..=1.0).contains(&v) {
+        return Err((field, format!("{v} outside [0, 1]")));
+    }
+    Ok(())
+}
+
+fn at_most(field: &'static str, v: f64, max: f64) -> Result<(), FieldError> {
+    if v > max { Err((field, format!("{} above the limit {max}", num(v)))) } else { Ok(()) }
+}
+
+/// Every component finite and within ±max.
+fn within3(field: &'static str, v: &[f64; 3], max: f64) -> Result<(), FieldError> {
+    if !v.iter().all(|x| x.is_finite()) {
+        return Err((field, "must be finite".into()));
+    }
+    match v.iter().find(|x| x.abs() > max) {
+        Some(x) => Err((field, format!("{} beyond ±{max}", num(*x)))),
+        None => Ok(()),
+    }
 }
