@@ -284,102 +284,22 @@ pub struct CanConfig {
 /// Largest RawCommand index (RawCommand carries at most 20 commands, ESC Status 5 bits).
 pub const MAX_ESC_INDEX: u8 = 19;
 
+/// A `[can]` error: the field (`can.` included) and why.
+type CanFieldError = (String, String);
+
+fn bad<T>(field: &str, message: String) -> Result<T, CanFieldError> {
+    Err((format!("can.{field}"), message))
+}
+
+fn node_ok(v: u8) -> bool {
+    (1..=127).contains(&v)
+}
+
 impl CanToml {
     /// Resolves defaults against the airframe; errors are (field, message).
-    pub(crate) fn resolve(self, airframe: &Airframe) -> Result<CanConfig, (String, String)> {
-        let e = |f: &str, m: String| Err((format!("can.{f}"), m));
-        let iface_ok = !self.iface.is_empty()
-            && self.iface.len() < 16
-            && self.iface.bytes().all(|b| b.is_ascii_alphanumeric() || b == b'_' || b == b'-');
-        if !iface_ok {
-            return e("iface", format!("`{}` is not an interface name (1–15 letters, digits, _ or -)", self.iface));
-        }
-        for (f, v) in [
-            ("command_rate_hz", self.command_rate_hz),
-            ("node_timeout_s", self.node_timeout_s),
-            ("status_timeout_s", self.status_timeout_s),
-            ("telemetry_timeout_s", self.telemetry_timeout_s),
-            ("command_timeout_s", self.command_timeout_s),
-            ("ramp_per_s", self.ramp_per_s),
-            ("max_rpm", self.max_rpm),
-            ("ready_timeout_s", self.ready_timeout_s),
-        ] {
-            if !(v.is_finite() && v > 0.0) {
-                return e(f, format!("must be finite and > 0, got {v}"));
-            }
-        }
-        if !(1.0..=2000.0).contains(&self.command_rate_hz) {
-            return e("command_rate_hz", format!("{} outside 1..=2000", self.command_rate_hz));
-        }
-        // The orchestrator gives a role 5 s after SIGTERM before it kills it.
-        if !(0.0..=4.0).contains(&self.zero_hold_s) {
-            return e("zero_hold_s", format!("{} outside [0, 4] s", self.zero_hold_s));
-        }
-        if !(0.0..=30.0).contains(&self.spinup_s) {
-            return e("spinup_s", format!("{} outside [0, 30] s", self.spinup_s));
-        }
-        // ESC Status carries RPM as int18.
-        if self.max_rpm > 131_071.0 {
-            return e("max_rpm", format!("{} exceeds 131071, the largest RPM ESC Status carries", self.max_rpm));
-        }
-        if !(self.max_command > 0.0 && self.max_command <= 1.0) {
-            return e("max_command", format!("{} outside (0, 1]", self.max_command));
-        }
-        if let Some(p) = &self.esc_sim {
-            p.validate().map_err(|(f, m)| (format!("can.esc_sim.{f}"), m))?;
-        }
-        let n = airframe.n_rotors();
-        if !self.motor.is_empty() && self.motor.len() != n {
-            return e(
-                "motor",
-                format!("{} [[can.motor]] tables for {n} rotors: give one per rotor or none", self.motor.len()),
-            );
-        }
-        let node_ok = |v: u8| (1..=127).contains(&v);
-        if !node_ok(self.bridge_node_id) {
-            return e("bridge_node_id", format!("{} outside 1..=127", self.bridge_node_id));
-        }
-        let mut motors = Vec::with_capacity(n);
-        for i in 0..n {
-            let k = airframe.rotors[i].max_thrust_n;
-            let max_rpm = self.max_rpm;
-            // Defaults: command ∝ RPM (what esc-sim does), thrust ∝ RPM².
-            let default_rpm_to_thrust = Curve::sampled(max_rpm, 21, |r| k * (r / max_rpm).powi(2));
-            let default_thrust_to_command =
-                Curve(default_rpm_to_thrust.points().iter().map(|p| [p[1], p[0] / max_rpm]).collect::<Vec<_>>());
-            let m = match self.motor.get(i) {
-                Some(m) => CanMotor {
-                    esc_index: m.esc_index,
-                    node_id: m.node_id.unwrap_or(self.esc_node_id_base.saturating_add(m.esc_index)),
-                    thrust_to_command: m.thrust_to_command.clone().unwrap_or(default_thrust_to_command),
-                    rpm_to_thrust: m.rpm_to_thrust.clone().unwrap_or(default_rpm_to_thrust),
-                },
-                None => CanMotor {
-                    esc_index: i as u8,
-                    node_id: self.esc_node_id_base.saturating_add(i as u8),
-                    thrust_to_command: default_thrust_to_command,
-                    rpm_to_thrust: default_rpm_to_thrust,
-                },
-            };
-            let f = |x: &str| format!("motor[{i}].{x}");
-            if m.esc_index > MAX_ESC_INDEX {
-                return e(&f("esc_index"), format!("{} outside 0..={MAX_ESC_INDEX}", m.esc_index));
-            }
-            if !node_ok(m.node_id) || m.node_id == self.bridge_node_id {
-                return e(
-                    &f("node_id"),
-                    format!("{} must be in 1..=127 and differ from bridge_node_id {}", m.node_id, self.bridge_node_id),
-                );
-            }
-            if motors.iter().any(|o: &CanMotor| o.esc_index == m.esc_index) {
-                return e(&f("esc_index"), format!("ESC index {} is used by two rotors", m.esc_index));
-            }
-            let c = m.thrust_to_command.points();
-            if c[0][1] < 0.0 || c[c.len() - 1][1] > 1.0 {
-                return e(&f("thrust_to_command"), "commands must lie in [0, 1] (fraction of full scale)".into());
-            }
-            motors.push(m);
-        }
+    pub(crate) fn resolve(self, airframe: &Airframe) -> Result<CanConfig, CanFieldError> {
+        self.check_link()?;
+        let motors = self.resolve_motors(airframe)?;
         debug_assert!(motors.len() <= MAX_ROTORS);
         Ok(CanConfig {
             iface: self.iface,
@@ -398,6 +318,119 @@ impl CanToml {
             ready_timeout_s: self.ready_timeout_s,
             motors,
         })
+    }
+
+    /// The interface, the rates and timeouts, the command limits and `[can.esc_sim]`.
+    fn check_link(&self) -> Result<(), CanFieldError> {
+        let iface_ok = !self.iface.is_empty()
+            && self.iface.len() < 16
+            && self.iface.bytes().all(|b| b.is_ascii_alphanumeric() || b == b'_' || b == b'-');
+        if !iface_ok {
+            return bad("iface", format!("`{}` is not an interface name (1–15 letters, digits, _ or -)", self.iface));
+        }
+        for (f, v) in [
+            ("command_rate_hz", self.command_rate_hz),
+            ("node_timeout_s", self.node_timeout_s),
+            ("status_timeout_s", self.status_timeout_s),
+            ("telemetry_timeout_s", self.telemetry_timeout_s),
+            ("command_timeout_s", self.command_timeout_s),
+            ("ramp_per_s", self.ramp_per_s),
+            ("max_rpm", self.max_rpm),
+            ("ready_timeout_s", self.ready_timeout_s),
+        ] {
+            if !(v.is_finite() && v > 0.0) {
+                return bad(f, format!("must be finite and > 0, got {v}"));
+            }
+        }
+        if !(1.0..=2000.0).contains(&self.command_rate_hz) {
+            return bad("command_rate_hz", format!("{} outside 1..=2000", self.command_rate_hz));
+        }
+        // The orchestrator gives a role 5 s after SIGTERM before it kills it.
+        if !(0.0..=4.0).contains(&self.zero_hold_s) {
+            return bad("zero_hold_s", format!("{} outside [0, 4] s", self.zero_hold_s));
+        }
+        if !(0.0..=30.0).contains(&self.spinup_s) {
+            return bad("spinup_s", format!("{} outside [0, 30] s", self.spinup_s));
+        }
+        // ESC Status carries RPM as int18.
+        if self.max_rpm > 131_071.0 {
+            return bad("max_rpm", format!("{} exceeds 131071, the largest RPM ESC Status carries", self.max_rpm));
+        }
+        if !(self.max_command > 0.0 && self.max_command <= 1.0) {
+            return bad("max_command", format!("{} outside (0, 1]", self.max_command));
+        }
+        if let Some(p) = &self.esc_sim {
+            p.validate().map_err(|(f, m)| (format!("can.esc_sim.{f}"), m))?;
+        }
+        Ok(())
+    }
+
+    /// One ESC per rotor: the `[[can.motor]]` tables (all or none) over the defaults, checked
+    /// against the bridge's node id and each other.
+    fn resolve_motors(&self, airframe: &Airframe) -> Result<Vec<CanMotor>, CanFieldError> {
+        let n = airframe.n_rotors();
+        if !self.motor.is_empty() && self.motor.len() != n {
+            return bad(
+                "motor",
+                format!("{} [[can.motor]] tables for {n} rotors: give one per rotor or none", self.motor.len()),
+            );
+        }
+        if !node_ok(self.bridge_node_id) {
+            return bad("bridge_node_id", format!("{} outside 1..=127", self.bridge_node_id));
+        }
+        let mut motors = Vec::with_capacity(n);
+        for i in 0..n {
+            let m = self.rotor_esc(i, airframe.rotors[i].max_thrust_n);
+            self.check_motor(i, &m, &motors)?;
+            motors.push(m);
+        }
+        Ok(motors)
+    }
+
+    /// Rotor i's ESC: its `[[can.motor]]` table, else the i-th ESC from `esc_node_id_base`.
+    fn rotor_esc(&self, i: usize, max_thrust_n: f64) -> CanMotor {
+        let k = max_thrust_n;
+        let max_rpm = self.max_rpm;
+        // Defaults: command ∝ RPM (what esc-sim does), thrust ∝ RPM².
+        let default_rpm_to_thrust = Curve::sampled(max_rpm, 21, |r| k * (r / max_rpm).powi(2));
+        let default_thrust_to_command =
+            Curve(default_rpm_to_thrust.points().iter().map(|p| [p[1], p[0] / max_rpm]).collect::<Vec<_>>());
+        match self.motor.get(i) {
+            Some(m) => CanMotor {
+                esc_index: m.esc_index,
+                node_id: m.node_id.unwrap_or(self.esc_node_id_base.saturating_add(m.esc_index)),
+                thrust_to_command: m.thrust_to_command.clone().unwrap_or(default_thrust_to_command),
+                rpm_to_thrust: m.rpm_to_thrust.clone().unwrap_or(default_rpm_to_thrust),
+            },
+            None => CanMotor {
+                esc_index: i as u8,
+                node_id: self.esc_node_id_base.saturating_add(i as u8),
+                thrust_to_command: default_thrust_to_command,
+                rpm_to_thrust: default_rpm_to_thrust,
+            },
+        }
+    }
+
+    /// Rotor i's ESC against the limits of the protocol and the ESCs before it.
+    fn check_motor(&self, i: usize, m: &CanMotor, before: &[CanMotor]) -> Result<(), CanFieldError> {
+        let f = |x: &str| format!("motor[{i}].{x}");
+        if m.esc_index > MAX_ESC_INDEX {
+            return bad(&f("esc_index"), format!("{} outside 0..={MAX_ESC_INDEX}", m.esc_index));
+        }
+        if !node_ok(m.node_id) || m.node_id == self.bridge_node_id {
+            return bad(
+                &f("node_id"),
+                format!("{} must be in 1..=127 and differ from bridge_node_id {}", m.node_id, self.bridge_node_id),
+            );
+        }
+        if before.iter().any(|o| o.esc_index == m.esc_index) {
+            return bad(&f("esc_index"), format!("ESC index {} is used by two rotors", m.esc_index));
+        }
+        let c = m.thrust_to_command.points();
+        if c[0][1] < 0.0 || c[c.len() - 1][1] > 1.0 {
+            return bad(&f("thrust_to_command"), "commands must lie in [0, 1] (fraction of full scale)".into());
+        }
+        Ok(())
     }
 }
 
