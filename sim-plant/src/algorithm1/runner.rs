@@ -126,107 +126,13 @@ pub fn run_algorithm1(
     if grid.model != setup.model {
         return Err(ThresholdError::Model { setup: setup.model, grid: grid.model });
     }
-    let airframe = &setup.base.airframe;
-    let sigma = sigmas(grid, airframe)?;
-    let mut points: Vec<PointResult> = sigma
-        .iter()
-        .map(|&s| PointResult {
-            sigma: s,
-            bin: bin_of(s, dsigma) as u32,
-            // σ = 0 (and NaN): outside Ω, Theorem 1; not simulated.
-            outcome: if s > 0.0 { Outcome::Skipped } else { Outcome::Unstable(Unstable::OutsideOmega) },
-            cycles: 0,
-        })
-        .collect();
-    // Top bin first, as Algorithm 1 walks them, in blocks run one after the other (each in
-    // parallel): an interrupted run has every block before the last one done, so its upper
-    // bins are whole. A block is large enough that the wait at its end costs little.
-    let mut order: Vec<usize> = (0..points.len()).filter(|&i| points[i].sigma > 0.0).collect();
-    match walk {
-        Walk::Table => order.sort_by_key(|&i| (points[i].bin, i)),
-        Walk::Decide => order.sort_by(|&a, &b| {
-            (points[a].bin, points[a].sigma, a).partial_cmp(&(points[b].bin, points[b].sigma, b)).expect("σ > 0")
-        }),
-    }
-    // Bins that hold a σ = 0 point are unstable without a simulation.
-    let mut has_zero = vec![false; empty_bins(dsigma).len()];
-    for p in points.iter().filter(|p| p.sigma.is_nan() || p.sigma <= 0.0) {
-        has_zero[p.bin as usize] = true;
-    }
-    let mut planned = 0u64;
-    if walk == Walk::Table {
-        planned = order.len() as u64;
-        progress(Progress::Planned(planned));
-    }
-    let mut simulated = 0;
-    let mut cancelled = false;
-    let mut start = 0;
-    while start < order.len() {
-        if cancel.load(Ordering::Relaxed) {
-            cancelled = true;
-            break;
-        }
-        let bin = points[order[start]].bin;
-        let end = match walk {
-            Walk::Table => (start + BLOCK).min(order.len()),
-            Walk::Decide => {
-                let bin_end =
-                    order[start..].iter().position(|&i| points[i].bin != bin).map_or(order.len(), |n| start + n);
-                if start == 0 || points[order[start - 1]].bin != bin {
-                    if has_zero[bin as usize] {
-                        break;
-                    }
-                    planned += (bin_end - start) as u64;
-                    progress(Progress::Planned(planned));
-                }
-                (start + DECIDE_BLOCK).min(bin_end)
-            }
-        };
-        let block = &order[start..end];
-        let results: Vec<Result<Option<(Outcome, u32)>, SimError>> = block
-            .par_iter()
-            .map(|&i| {
-                if cancel.load(Ordering::Relaxed) {
-                    return Ok(None);
-                }
-                let r = setup.simulate(&grid.disturbance(i, airframe))?;
-                progress(Progress::Done(1));
-                Ok(Some(r))
-            })
-            .collect();
-        let mut unstable = false;
-        for (&i, r) in block.iter().zip(results) {
-            match r? {
-                Some((outcome, cycles)) => {
-                    points[i].outcome = outcome;
-                    points[i].cycles = cycles;
-                    simulated += 1;
-                    unstable |= matches!(outcome, Outcome::Unstable(_));
-                }
-                None => cancelled = true,
-            }
-        }
-        if walk == Walk::Decide && unstable {
-            break;
-        }
-        start = end;
-    }
-    let mut bins = empty_bins(dsigma);
-    for p in &points {
-        let b = &mut bins[p.bin as usize];
-        b.total += 1;
-        match p.outcome {
-            Outcome::Stable => {
-                b.stable += 1;
-                b.decided += 1;
-            }
-            Outcome::Unstable(u) => {
-                b.decided += 1;
-                b.sigma_zero += u64::from(u == Unstable::OutsideOmega);
-            }
-            Outcome::Skipped => {}
-        }
-    }
+    let sigma = sigmas(grid, &setup.base.airframe)?;
+    let mut points = unsimulated(&sigma, dsigma);
+    let order = walk_order(&points, walk);
+    let has_zero = bins_with_zero(&points, dsigma);
+    let walker = Walker { setup, grid, walk, progress, cancel };
+    let Walked { planned, simulated, cancelled } = walker.simulate(&order, &has_zero, &mut points)?;
+    let bins = tally(&points, dsigma);
     let to_simulate = match walk {
         Walk::Table => order.len() as u64,
         Walk::Decide if cancelled => planned.max(simulated + 1),
@@ -242,4 +148,165 @@ pub fn run_algorithm1(
         to_simulate,
         interrupted: simulated < to_simulate,
     })
+}
+
+/// Every point binned by its σ, none simulated yet.
+fn unsimulated(sigma: &[f64], dsigma: f64) -> Vec<PointResult> {
+    sigma
+        .iter()
+        .map(|&s| PointResult {
+            sigma: s,
+            bin: bin_of(s, dsigma) as u32,
+            // σ = 0 (and NaN): outside Ω, Theorem 1; not simulated.
+            outcome: if s > 0.0 { Outcome::Skipped } else { Outcome::Unstable(Unstable::OutsideOmega) },
+            cycles: 0,
+        })
+        .collect()
+}
+
+/// The points to simulate (σ > 0), top bin first, as Algorithm 1 walks them.
+fn walk_order(points: &[PointResult], walk: Walk) -> Vec<usize> {
+    let mut order: Vec<usize> = (0..points.len()).filter(|&i| points[i].sigma > 0.0).collect();
+    match walk {
+        Walk::Table => order.sort_by_key(|&i| (points[i].bin, i)),
+        Walk::Decide => order.sort_by(|&a, &b| {
+            (points[a].bin, points[a].sigma, a).partial_cmp(&(points[b].bin, points[b].sigma, b)).expect("σ > 0")
+        }),
+    }
+    order
+}
+
+/// Bins that hold a σ = 0 point are unstable without a simulation.
+fn bins_with_zero(points: &[PointResult], dsigma: f64) -> Vec<bool> {
+    let mut has_zero = vec![false; empty_bins(dsigma).len()];
+    for p in points.iter().filter(|p| p.sigma.is_nan() || p.sigma <= 0.0) {
+        has_zero[p.bin as usize] = true;
+    }
+    has_zero
+}
+
+/// Each bin's count of points, decided and stable ones.
+fn tally(points: &[PointResult], dsigma: f64) -> Vec<BinTally> {
+    let mut bins = empty_bins(dsigma);
+    for p in points {
+        let b = &mut bins[p.bin as usize];
+        b.total += 1;
+        match p.outcome {
+            Outcome::Stable => {
+                b.stable += 1;
+                b.decided += 1;
+            }
+            Outcome::Unstable(u) => {
+                b.decided += 1;
+                b.sigma_zero += u64::from(u == Unstable::OutsideOmega);
+            }
+            Outcome::Skipped => {}
+        }
+    }
+    bins
+}
+
+/// What one walk of the points needs besides them.
+struct Walker<'a> {
+    setup: &'a ThresholdSetup,
+    grid: &'a Grid,
+    walk: Walk,
+    progress: &'a (dyn Fn(Progress) + Sync),
+    cancel: &'a AtomicBool,
+}
+
+/// How far a walk got.
+struct Walked {
+    /// Points announced as planned (`Decide`: those of the bins entered).
+    planned: u64,
+    simulated: u64,
+    cancelled: bool,
+}
+
+impl Walker<'_> {
+    /// Simulates the points in `order`, in blocks run one after the other (each in parallel):
+    /// an interrupted run has every block before the last one done, so its upper bins are
+    /// whole. A block is large enough that the wait at its end costs little.
+    fn simulate(
+        &self,
+        order: &[usize],
+        has_zero: &[bool],
+        points: &mut [PointResult],
+    ) -> Result<Walked, ThresholdError> {
+        let mut w = Walked { planned: 0, simulated: 0, cancelled: false };
+        if self.walk == Walk::Table {
+            w.planned = order.len() as u64;
+            (self.progress)(Progress::Planned(w.planned));
+        }
+        let mut start = 0;
+        while start < order.len() {
+            if self.cancel.load(Ordering::Relaxed) {
+                w.cancelled = true;
+                break;
+            }
+            let Some(end) = self.block_end(order, start, points, has_zero, &mut w.planned) else { break };
+            let block = &order[start..end];
+            let mut unstable = false;
+            for (&i, r) in block.iter().zip(self.simulate_block(block)) {
+                match r? {
+                    Some((outcome, cycles)) => {
+                        points[i].outcome = outcome;
+                        points[i].cycles = cycles;
+                        w.simulated += 1;
+                        unstable |= matches!(outcome, Outcome::Unstable(_));
+                    }
+                    None => w.cancelled = true,
+                }
+            }
+            if self.walk == Walk::Decide && unstable {
+                break;
+            }
+            start = end;
+        }
+        Ok(w)
+    }
+
+    /// Where the block from `start` ends; `None` when `Decide` reaches a bin a σ = 0 point
+    /// has decided already. Entering a bin, `Decide` announces its points.
+    fn block_end(
+        &self,
+        order: &[usize],
+        start: usize,
+        points: &[PointResult],
+        has_zero: &[bool],
+        planned: &mut u64,
+    ) -> Option<usize> {
+        match self.walk {
+            Walk::Table => Some((start + BLOCK).min(order.len())),
+            Walk::Decide => {
+                let bin = points[order[start]].bin;
+                let bin_end =
+                    order[start..].iter().position(|&i| points[i].bin != bin).map_or(order.len(), |n| start + n);
+                if start == 0 || points[order[start - 1]].bin != bin {
+                    if has_zero[bin as usize] {
+                        return None;
+                    }
+                    *planned += (bin_end - start) as u64;
+                    (self.progress)(Progress::Planned(*planned));
+                }
+                Some((start + DECIDE_BLOCK).min(bin_end))
+            }
+        }
+    }
+
+    /// One block in parallel: each point's outcome and cycles, `None` if cancelled first.
+    fn simulate_block(&self, block: &[usize]) -> Vec<Result<Option<(Outcome, u32)>, SimError>> {
+        let airframe = &self.setup.base.airframe;
+        block
+            .par_iter()
+            .map(|&i| {
+                if self.cancel.load(Ordering::Relaxed) {
+                    return Ok(None);
+                }
+                let r = self.setup.simulate(&self.grid.disturbance(i, airframe))?;
+                (self.progress)(Progress::Done(1));
+                Ok(Some(r))
+            })
+            .collect()
+    }
 }
