@@ -516,166 +516,31 @@ impl Summariser {
         if let Some((a, acc)) = &mut self.assess
             && p.t_s >= a.from_s - 1e-9
         {
-            acc.altitude_at_from.get_or_insert(p.altitude_m);
-            if matches!(p.mode, Mode::M1 | Mode::M2) {
-                acc.min_altitude = lower(acc.min_altitude, p.altitude_m);
-            }
-            acc.max_tilt = Some(acc.max_tilt.map_or(p.tilt_deg, |m: f64| m.max(p.tilt_deg)));
-            if p.valid {
-                for i in 0..3 {
-                    acc.min_s[i] = lower(acc.min_s[i], p.s[i]);
-                }
-                let w0 = a.from_s + a.delay_s;
-                if p.t_s >= w0 - 1e-9 && p.t_s < w0 + a.window_s - 1e-9 {
-                    for i in 0..3 {
-                        acc.sum_s[i] += p.s[i];
-                    }
-                    acc.window_n += 1;
-                }
-            }
+            acc.push(a, p);
         }
         for (e, c) in self.expect.iter().zip(&mut self.checks) {
-            match (e, c) {
-                (Expect::ModeAt { t_s, .. }, Check::ModeAt(seen)) if seen.is_none() && p.t_s >= *t_s - 1e-9 => {
-                    *seen = Some((p.t_s, p.mode));
-                }
-                (Expect::MinAltitudeM { after_s, .. }, Check::Extreme { m, n }) if p.t_s >= *after_s => {
-                    *m = m.min(p.altitude_m);
-                    *n += 1;
-                }
-                (Expect::MaxTiltDeg { after_s, .. }, Check::Extreme { m, n }) if p.t_s >= *after_s => {
-                    *m = m.max(p.tilt_deg);
-                    *n += 1;
-                }
-                (Expect::SSign { model, sign, after_s, until_s }, Check::SSign { n, bad, lo, hi }) => {
-                    let i = model.index();
-                    if p.t_s >= *after_s && p.t_s <= until_s.unwrap_or(f64::INFINITY) {
-                        *n += 1;
-                        let wrong = !p.valid
-                            || match sign {
-                                Sign::Positive => p.s[i].is_nan() || p.s[i] <= 0.0,
-                                Sign::Negative => p.s[i].is_nan() || p.s[i] >= 0.0,
-                            };
-                        if wrong && bad.is_none() {
-                            *bad = Some((p.s[i], p.t_s));
-                        }
-                        *lo = lo.min(p.s[i]);
-                        *hi = hi.max(p.s[i]);
-                    }
-                }
-                (Expect::SFalls { model, from_s, .. }, Check::SFalls(f)) if p.t_s >= *from_s && p.valid => {
-                    if p.t_s >= f.start + 1.0 {
-                        if f.n > 0 {
-                            let mean = f.sum / f.n as f64;
-                            if let Some(prev) = f.last {
-                                f.worst_rise = f.worst_rise.max(mean - prev);
-                            }
-                            f.first.get_or_insert(mean);
-                            f.last = Some(mean);
-                            f.count += 1;
-                        }
-                        f.start += 1.0;
-                        f.sum = 0.0;
-                        f.n = 0;
-                    }
-                    f.sum += p.s[model.index()];
-                    f.n += 1;
-                }
-                _ => {}
-            }
+            c.push(e, p);
         }
         self.last = Some(*p);
     }
 
     /// The summary, with every expectation checked.
     pub fn finish(self, s: &Scenario, contact: Contact, invalid: u64) -> Summary {
-        let crashed = contact == Contact::Crashed;
         let final_state = FinalState {
             altitude_m: self.last.map_or(f64::NAN, |p| p.altitude_m),
             tilt_deg: self.last.map_or(f64::NAN, |p| p.tilt_deg),
         };
-        let switches = &self.switches;
         let expectations = self
             .expect
             .iter()
             .zip(&self.checks)
             .map(|(e, c)| {
-                let (passed, detail) = match (e, c) {
-                    (Expect::ModeAt { t_s, mode }, Check::ModeAt(seen)) => match seen {
-                        Some((t, m)) => (m == mode, format!("mode at t={t:.3} s is {m}")),
-                        None => (false, format!("the run ended before t={t_s}")),
-                    },
-                    (Expect::SwitchWithin { mode, after_s, within_s }, _) => {
-                        // The event at after_s causes the switch: an earlier switch to the same
-                        // mode, or another switch first, is a failure.
-                        let early = switches.iter().find(|w| w.t_s < *after_s && w.to == *mode);
-                        match (early, switches.iter().find(|w| w.t_s >= *after_s)) {
-                            (Some(w), _) => (false, format!("switched to {mode} early, at t={:.3} s", w.t_s)),
-                            (None, Some(w)) if w.to != *mode => {
-                                (false, format!("first switch after t={after_s} is to {}, at t={:.3} s", w.to, w.t_s))
-                            }
-                            (None, Some(w)) => {
-                                let dt = w.t_s - after_s;
-                                (dt <= *within_s, format!("switched to {} {:.3} s after t={after_s}", w.to, dt))
-                            }
-                            (None, None) => (false, format!("no switch to {mode} after t={after_s}")),
-                        }
-                    }
-                    (Expect::NoSwitch {}, _) => (switches.is_empty(), format!("{} switches", switches.len())),
-                    (
-                        Expect::MinAltitudeM { after_s, .. } | Expect::MaxTiltDeg { after_s, .. },
-                        Check::Extreme { n: 0, .. },
-                    ) => (false, format!("no samples after t={after_s}")),
-                    (Expect::MinAltitudeM { value, .. }, Check::Extreme { m, .. }) => {
-                        (*m >= *value, format!("minimum altitude {m:.3} m"))
-                    }
-                    (Expect::MaxTiltDeg { value, .. }, Check::Extreme { m, .. }) => {
-                        (*m <= *value, format!("maximum tilt {m:.2}°"))
-                    }
-                    (Expect::SSign { model, .. }, Check::SSign { n, bad, lo, hi }) => {
-                        let i = model.index();
-                        match (n, bad) {
-                            (0, _) => (false, "no samples in the window".into()),
-                            (_, Some((v, t))) => (false, format!("s{} = {v:.4} at t={t:.3} s", i + 1)),
-                            (_, None) => (true, format!("s{} in [{lo:.4}, {hi:.4}]", i + 1)),
-                        }
-                    }
-                    (Expect::SFalls { model, by, tolerance, .. }, Check::SFalls(f)) => match (f.first, f.last) {
-                        (Some(first), Some(last)) if f.count >= 2 => {
-                            let fall = first - last;
-                            (
-                                fall >= *by && f.worst_rise <= *tolerance,
-                                format!(
-                                    "1-s means of s{} fall by {fall:.4} (largest rise {:.4})",
-                                    model.index() + 1,
-                                    f.worst_rise
-                                ),
-                            )
-                        }
-                        _ => (false, "window shorter than 2 s".into()),
-                    },
-                    (Expect::Landed {}, _) => {
-                        let landed = contact == Contact::Landed;
-                        (landed, if landed { "landed".into() } else { format!("ended {contact:?}").to_lowercase() })
-                    }
-                    (Expect::NoCrash {}, _) => (!crashed, if crashed { "crashed".into() } else { "no crash".into() }),
-                    (Expect::Crash {}, _) => (crashed, if crashed { "crashed".into() } else { "no crash".into() }),
-                    _ => (false, "internal: expectation without its check".into()),
-                };
+                let (passed, detail) = c.judge(e, &self.switches, contact);
                 ExpectationResult { name: e.name(), passed, detail }
             })
             .collect();
-        let assessment = self.assess.map(|(a, acc)| Assessment {
-            from_s: a.from_s,
-            altitude_at_from_m: acc.altitude_at_from,
-            min_altitude_m: acc.min_altitude,
-            max_tilt_deg: acc.max_tilt,
-            first_switch: self.switches.iter().find(|w| w.t_s >= a.from_s - 1e-9).cloned(),
-            min_s: acc.min_s,
-            mean_s: acc.sum_s.map(|v| (acc.window_n > 0).then(|| v / acc.window_n as f64)),
-            window_samples: acc.window_n,
-            final_mode: self.last.map(|p| p.mode),
-        });
+        let final_mode = self.last.map(|p| p.mode);
+        let assessment = self.assess.map(|(a, acc)| acc.assessment(&a, &self.switches, final_mode));
         Summary {
             scenario: s.name.clone(),
             seed: s.seed,
@@ -684,12 +549,181 @@ impl Summariser {
             mode_switches: self.switches,
             min_s: self.min_s,
             final_state,
-            crashed,
+            crashed: contact == Contact::Crashed,
             landed: contact == Contact::Landed,
             invalid_verdicts: invalid,
             expectations,
             assessment,
         }
+    }
+}
+
+impl Assessing {
+    /// A sample at or after `from_s`.
+    fn push(&mut self, a: &Assess, p: &TracePoint) {
+        self.altitude_at_from.get_or_insert(p.altitude_m);
+        if matches!(p.mode, Mode::M1 | Mode::M2) {
+            self.min_altitude = lower(self.min_altitude, p.altitude_m);
+        }
+        self.max_tilt = Some(self.max_tilt.map_or(p.tilt_deg, |m: f64| m.max(p.tilt_deg)));
+        if p.valid {
+            for i in 0..3 {
+                self.min_s[i] = lower(self.min_s[i], p.s[i]);
+            }
+            let w0 = a.from_s + a.delay_s;
+            if p.t_s >= w0 - 1e-9 && p.t_s < w0 + a.window_s - 1e-9 {
+                for i in 0..3 {
+                    self.sum_s[i] += p.s[i];
+                }
+                self.window_n += 1;
+            }
+        }
+    }
+
+    fn assessment(self, a: &Assess, switches: &[ModeSwitch], final_mode: Option<Mode>) -> Assessment {
+        Assessment {
+            from_s: a.from_s,
+            altitude_at_from_m: self.altitude_at_from,
+            min_altitude_m: self.min_altitude,
+            max_tilt_deg: self.max_tilt,
+            first_switch: switches.iter().find(|w| w.t_s >= a.from_s - 1e-9).cloned(),
+            min_s: self.min_s,
+            mean_s: self.sum_s.map(|v| (self.window_n > 0).then(|| v / self.window_n as f64)),
+            window_samples: self.window_n,
+            final_mode,
+        }
+    }
+}
+
+impl Check {
+    /// One more sample for expectation `e`.
+    fn push(&mut self, e: &Expect, p: &TracePoint) {
+        match (e, self) {
+            (Expect::ModeAt { t_s, .. }, Check::ModeAt(seen)) if seen.is_none() && p.t_s >= *t_s - 1e-9 => {
+                *seen = Some((p.t_s, p.mode));
+            }
+            (Expect::MinAltitudeM { after_s, .. }, Check::Extreme { m, n }) if p.t_s >= *after_s => {
+                *m = m.min(p.altitude_m);
+                *n += 1;
+            }
+            (Expect::MaxTiltDeg { after_s, .. }, Check::Extreme { m, n }) if p.t_s >= *after_s => {
+                *m = m.max(p.tilt_deg);
+                *n += 1;
+            }
+            (Expect::SSign { model, sign, after_s, until_s }, Check::SSign { n, bad, lo, hi }) => {
+                let i = model.index();
+                if p.t_s >= *after_s && p.t_s <= until_s.unwrap_or(f64::INFINITY) {
+                    *n += 1;
+                    let wrong = !p.valid
+                        || match sign {
+                            Sign::Positive => p.s[i].is_nan() || p.s[i] <= 0.0,
+                            Sign::Negative => p.s[i].is_nan() || p.s[i] >= 0.0,
+                        };
+                    if wrong && bad.is_none() {
+                        *bad = Some((p.s[i], p.t_s));
+                    }
+                    *lo = lo.min(p.s[i]);
+                    *hi = hi.max(p.s[i]);
+                }
+            }
+            (Expect::SFalls { model, from_s, .. }, Check::SFalls(f)) if p.t_s >= *from_s && p.valid => {
+                f.push(p.t_s, p.s[model.index()]);
+            }
+            _ => {}
+        }
+    }
+
+    /// Whether expectation `e` held over the run, and what was seen.
+    fn judge(&self, e: &Expect, switches: &[ModeSwitch], contact: Contact) -> (bool, String) {
+        let crashed = contact == Contact::Crashed;
+        match (e, self) {
+            (Expect::ModeAt { t_s, mode }, Check::ModeAt(seen)) => match seen {
+                Some((t, m)) => (m == mode, format!("mode at t={t:.3} s is {m}")),
+                None => (false, format!("the run ended before t={t_s}")),
+            },
+            (Expect::SwitchWithin { mode, after_s, within_s }, _) => {
+                switch_within(switches, *mode, *after_s, *within_s)
+            }
+            (Expect::NoSwitch {}, _) => (switches.is_empty(), format!("{} switches", switches.len())),
+            (
+                Expect::MinAltitudeM { after_s, .. } | Expect::MaxTiltDeg { after_s, .. },
+                Check::Extreme { n: 0, .. },
+            ) => (false, format!("no samples after t={after_s}")),
+            (Expect::MinAltitudeM { value, .. }, Check::Extreme { m, .. }) => {
+                (*m >= *value, format!("minimum altitude {m:.3} m"))
+            }
+            (Expect::MaxTiltDeg { value, .. }, Check::Extreme { m, .. }) => {
+                (*m <= *value, format!("maximum tilt {m:.2}°"))
+            }
+            (Expect::SSign { model, .. }, Check::SSign { n, bad, lo, hi }) => {
+                let i = model.index();
+                match (n, bad) {
+                    (0, _) => (false, "no samples in the window".into()),
+                    (_, Some((v, t))) => (false, format!("s{} = {v:.4} at t={t:.3} s", i + 1)),
+                    (_, None) => (true, format!("s{} in [{lo:.4}, {hi:.4}]", i + 1)),
+                }
+            }
+            (Expect::SFalls { model, by, tolerance, .. }, Check::SFalls(f)) => match (f.first, f.last) {
+                (Some(first), Some(last)) if f.count >= 2 => {
+                    let fall = first - last;
+                    (
+                        fall >= *by && f.worst_rise <= *tolerance,
+                        format!(
+                            "1-s means of s{} fall by {fall:.4} (largest rise {:.4})",
+                            model.index() + 1,
+                            f.worst_rise
+                        ),
+                    )
+                }
+                _ => (false, "window shorter than 2 s".into()),
+            },
+            (Expect::Landed {}, _) => {
+                let landed = contact == Contact::Landed;
+                (landed, if landed { "landed".into() } else { format!("ended {contact:?}").to_lowercase() })
+            }
+            (Expect::NoCrash {}, _) => (!crashed, if crashed { "crashed".into() } else { "no crash".into() }),
+            (Expect::Crash {}, _) => (crashed, if crashed { "crashed".into() } else { "no crash".into() }),
+            _ => (false, "internal: expectation without its check".into()),
+        }
+    }
+}
+
+/// `switch_within`: the event at `after_s` causes the switch, so an earlier switch to the same
+/// mode, or another switch first, is a failure.
+fn switch_within(switches: &[ModeSwitch], mode: Mode, after_s: f64, within_s: f64) -> (bool, String) {
+    let early = switches.iter().find(|w| w.t_s < after_s && w.to == mode);
+    match (early, switches.iter().find(|w| w.t_s >= after_s)) {
+        (Some(w), _) => (false, format!("switched to {mode} early, at t={:.3} s", w.t_s)),
+        (None, Some(w)) if w.to != mode => {
+            (false, format!("first switch after t={after_s} is to {}, at t={:.3} s", w.to, w.t_s))
+        }
+        (None, Some(w)) => {
+            let dt = w.t_s - after_s;
+            (dt <= within_s, format!("switched to {} {:.3} s after t={after_s}", w.to, dt))
+        }
+        (None, None) => (false, format!("no switch to {mode} after t={after_s}")),
+    }
+}
+
+impl FallMeans {
+    /// A valid sample of s at `t_s`: closes the current 1-s window first if `t_s` is past it.
+    fn push(&mut self, t_s: f64, s: f64) {
+        if t_s >= self.start + 1.0 {
+            if self.n > 0 {
+                let mean = self.sum / self.n as f64;
+                if let Some(prev) = self.last {
+                    self.worst_rise = self.worst_rise.max(mean - prev);
+                }
+                self.first.get_or_insert(mean);
+                self.last = Some(mean);
+                self.count += 1;
+            }
+            self.start += 1.0;
+            self.sum = 0.0;
+            self.n = 0;
+        }
+        self.sum += s;
+        self.n += 1;
     }
 }
 
