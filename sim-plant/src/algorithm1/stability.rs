@@ -244,6 +244,13 @@ impl Judge {
         let within = excess_within && climb_err.abs() <= c.tol_climb_mps && rates_ok;
         // Settling compares the exact excess: only then is the acos needed.
         let excess = if at_rest && !within { excess_of(*tilt.get_or_insert_with(tilt_deg)) } else { f64::NAN };
+        self.count(within, at_rest, excess)
+    }
+
+    /// The streaks over time: within tolerance for `hold_s` is stable, at rest off the
+    /// reference for `settle_s` with an `excess` that no longer shrinks is settled.
+    fn count(&mut self, within: bool, at_rest: bool, excess: f64) -> Option<Outcome> {
+        let c = &self.c;
         self.streak = if within { self.streak + 1 } else { 0 };
         if at_rest && !within {
             if self.settled_streak == 0 {
