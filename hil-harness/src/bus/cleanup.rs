@@ -5,6 +5,7 @@ use iceoryx2::node::{NodeCleanupFailure, NodeListFailure, NodeState, NodeView};
 use iceoryx2::prelude::{CallbackProgression, Node};
 
 use super::{BusConfig, Ipc};
+use crate::wire::Role;
 
 /// Set by `bench run` (and campaigns, consoles, floors) for the processes it starts: the pid
 /// they must die with.
@@ -203,4 +204,44 @@ pub fn run_files(bus: &BusConfig) -> Vec<std::path::PathBuf> {
     walk(std::path::Path::new(SHM_DIR), bus.prefix(), false, &mut found);
     walk(std::path::Path::new(bus.root()), bus.prefix(), true, &mut found);
     found
+}
+
+/// Why a process cannot tie its life to its orchestrator's.
+#[derive(Debug, thiserror::Error)]
+pub enum DieWithParentError {
+    #[error("{role}: PR_SET_PDEATHSIG")]
+    DeathSignal { role: Role, source: rustix::io::Errno },
+    #[error("{role}: the orchestrator (pid {parent}) is gone; exiting")]
+    Orphaned { role: Role, parent: i32 },
+}
+
+/// No orphans: the kernel sends SIGTERM when the orchestrator dies, which each role handles
+/// like a Ctrl-C (the bridge zeroes its ESCs first). A parent that is already gone (reparented
+/// to init or a subreaper before the call) ends the role at once.
+pub fn die_with_parent(role: Role) -> Result<(), DieWithParentError> {
+    rustix::process::set_parent_process_death_signal(Some(rustix::process::Signal::TERM))
+        .map_err(|source| DieWithParentError::DeathSignal { role, source })?;
+    if let Some(parent) = orphaned_from() {
+        return Err(DieWithParentError::Orphaned { role, parent });
+    }
+    Ok(())
+}
+
+/// The orchestrator's pid (from [`PARENT_PID_ENV`]) when it is no longer this process's parent.
+fn orphaned_from() -> Option<i32> {
+    let parent = std::env::var(PARENT_PID_ENV).ok().and_then(|p| p.parse::<i32>().ok())?;
+    let ppid = rustix::process::getppid().map_or(0, |p| p.as_raw_nonzero().get());
+    (parent != ppid).then_some(parent)
+}
+
+/// After a role's node is gone: if its orchestrator died, the roles clean the run's files up
+/// themselves. Each sweeps after dropping its own node, so the last one to leave finds every
+/// node of the run dead and removes the run's files.
+pub fn clean_up_if_orphaned(run_id: &str) {
+    if orphaned_from().is_some()
+        && let Ok(b) = BusConfig::for_run(run_id)
+        && let Ok(n) = remove_run_files(&b)
+    {
+        tracing::info!(run_id, files = n, "orchestrator gone: removed the run's shared memory");
+    }
 }

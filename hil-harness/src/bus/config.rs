@@ -114,3 +114,9 @@ impl BusConfig {
         &self.config
     }
 }
+
+/// A run id, checked as the bus will use it (1–20 ASCII letters or digits), so a bad one is a
+/// usage error (exit 2) before anything is created. A clap value parser.
+pub fn parse_run_id(s: &str) -> Result<String, ConfigError> {
+    BusConfig::for_run(s).map(|_| s.to_owned())
+}

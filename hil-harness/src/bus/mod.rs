@@ -1,6 +1,7 @@
 //! The iceoryx2 0.10 wiring: one isolated iceoryx2 instance per run, one node per role, typed
 //! publishers/subscribers with a paired wake-up event, lossless backpressure, a ready/start
-//! handshake, wait strategies, CPU pinning, signal handling and stale-resource clean-up.
+//! handshake, wait strategies, CPU pinning, signal handling, stale-resource clean-up and
+//! dying with the orchestrator.
 //!
 //! # Naming
 //! - A run has a run id: 1–20 ASCII letters or digits (no `_`, it ends the prefix).
@@ -58,10 +59,12 @@ mod ports;
 mod wait;
 
 pub use cleanup::{
-    CleanupError, CleanupReport, PARENT_PID_ENV, SHM_DIR, alive_nodes, cleanup_dead_nodes, remove_run_files,
-    restrict_run_files, run_files, sweep_dead_runs,
+    CleanupError, CleanupReport, DieWithParentError, PARENT_PID_ENV, SHM_DIR, alive_nodes, clean_up_if_orphaned,
+    cleanup_dead_nodes, die_with_parent, remove_run_files, restrict_run_files, run_files, sweep_dead_runs,
 };
-pub use config::{BusConfig, ConfigError, DEFAULT_ROOT, MAX_ROOT_PLUS_PREFIX, MAX_RUN_ID_LEN, RUN_ID_ENV};
+pub use config::{
+    BusConfig, ConfigError, DEFAULT_ROOT, MAX_ROOT_PLUS_PREFIX, MAX_RUN_ID_LEN, RUN_ID_ENV, parse_run_id,
+};
 pub use control::{ControlChannel, HandshakeError, request_stop, stop_on_signals, stop_requested};
 pub use live::{LIVE_BUFFER, LIVE_MAX_SUBSCRIBERS, LivePublisher, LiveSubscriber};
 pub use ports::{
@@ -127,6 +130,13 @@ mod tests {
         let id = BusConfig::new_run_id("t");
         assert!(BusConfig::for_run(&id).is_ok(), "{id}");
         assert_ne!(id, BusConfig::new_run_id("t"));
+    }
+
+    #[test]
+    fn run_id_parser_keeps_the_id_or_says_why_not() {
+        assert_eq!(parse_run_id("abc123").ok().as_deref(), Some("abc123"));
+        let e = parse_run_id("a_b").expect_err("underscore").to_string();
+        assert!(e.contains("\"a_b\"") && e.contains("only ASCII letters and digits"), "{e}");
     }
 
     #[test]

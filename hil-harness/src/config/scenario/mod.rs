@@ -218,6 +218,16 @@ impl Scenario {
     pub fn cycle_at(&self, t_s: f64) -> u64 {
         (t_s * f64::from(self.rate_hz)).round() as u64
     }
+
+    /// The `--allocation` and `--seed` overrides of `bench sim`, `bench run` and the roles.
+    pub fn apply_overrides(&mut self, allocation: Option<&str>, seed: Option<u64>) {
+        if let Some(a) = allocation {
+            self.controller.allocation = if a == "qp" { Allocation::Qp } else { Allocation::Pinv };
+        }
+        if let Some(seed) = seed {
+            self.seed = seed;
+        }
+    }
 }
 
 #[cfg(test)]

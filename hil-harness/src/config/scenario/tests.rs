@@ -126,3 +126,14 @@ fn errors_name_file_line_and_field() {
     let e = parse(&OK.replace("efficiency = 0.0", "efficiency = 0.0\nmass_kg = 1")).expect_err("field").to_string();
     assert!(e.contains("mass_kg"), "{e}");
 }
+
+#[test]
+fn overrides_set_allocation_and_seed() {
+    let mut s = parse(OK).expect("valid");
+    s.apply_overrides(Some("qp"), Some(7));
+    assert_eq!((s.controller.allocation, s.seed), (Allocation::Qp, 7));
+    s.apply_overrides(None, None);
+    assert_eq!((s.controller.allocation, s.seed), (Allocation::Qp, 7));
+    s.apply_overrides(Some("pinv"), None);
+    assert_eq!((s.controller.allocation, s.seed), (Allocation::Pinv, 7));
+}
