@@ -11,6 +11,7 @@
 //! parameters, restart, log messages), `transfer` (transfers of any kind and length, for the
 //! node services) and `candump` (log lines); `errors` holds the error types they share.
 
+pub mod allocator;
 mod bits;
 mod candump;
 mod errors;
