@@ -429,6 +429,23 @@ pub fn describe(f: &Floor) -> String {
 struct Hops(Vec<Child>);
 
 impl Hops {
+    /// Starts the observer and monitor hops of run `run_id`; dropped, they are killed.
+    fn spawn(run_id: &str, cpu: Option<usize>, wait: RawWait) -> anyhow::Result<Self> {
+        let exe = std::env::current_exe().context("cannot find the bench executable")?;
+        let mut hops = Hops(Vec::new());
+        for hop in ["observer", "monitor"] {
+            let mut c = Command::new(&exe);
+            c.args(["floor-hop", "--hop", hop, "--run", run_id])
+                .env(crate::roles::PARENT_PID_ENV, std::process::id().to_string());
+            if let Some(c2) = cpu {
+                c.arg("--cpu").arg(c2.to_string());
+            }
+            c.arg("--wait").arg(if wait == RawWait::Yield { "yield" } else { "block" });
+            hops.0.push(c.spawn().with_context(|| format!("starting the raw {hop} hop"))?);
+        }
+        Ok(hops)
+    }
+
     /// Fails naming a hop that has exited.
     fn check(&mut self, k: u64) -> anyhow::Result<()> {
         for (c, hop) in self.0.iter_mut().zip(["observer", "monitor"]) {
@@ -493,122 +510,187 @@ pub fn measure(
         bus::run_files(&b).is_empty(),
         "run {run_id}: its files already exist (another bench floor with this --run-id?)"
     );
-    let r = (|| {
-        let node = raw_node(&b)?;
+    let r = Plan { run_id, rate_hz, duration_s, cpu, wait, pace }.run(&b);
+    let _ = bus::cleanup_dead_nodes(&b);
+    let _ = bus::remove_run_files(&b);
+    r
+}
+
+/// What [`measure`] was asked for.
+struct Plan<'a> {
+    run_id: &'a str,
+    rate_hz: u32,
+    duration_s: f64,
+    cpu: Option<usize>,
+    wait: RawWait,
+    pace: Pace,
+}
+
+impl Plan<'_> {
+    /// Starts the hops, primes the chain, drives it and reports; `None` on a stop request
+    /// before the first cycle. The caller removes the run's files whatever happens.
+    fn run(&self, b: &BusConfig) -> anyhow::Result<Option<Floor>> {
+        let node = raw_node(b)?;
         let port = RawPort::<VERDICT, PLANT>::open(&node, "raw/verdict", "raw/plant")?;
-        let exe = std::env::current_exe().context("cannot find the bench executable")?;
-        let mut hops = Hops(Vec::new());
-        for hop in ["observer", "monitor"] {
-            let mut c = Command::new(&exe);
-            c.args(["floor-hop", "--hop", hop, "--run", run_id])
-                .env(crate::roles::PARENT_PID_ENV, std::process::id().to_string());
-            if let Some(c2) = cpu {
-                c.arg("--cpu").arg(c2.to_string());
-            }
-            c.arg("--wait").arg(if wait == RawWait::Yield { "yield" } else { "block" });
-            hops.0.push(c.spawn().with_context(|| format!("starting the raw {hop} hop"))?);
-        }
-        let side_cpu = crate::onlooker::off_chain_cpu(cpu);
-        if let Some(c) = cpu {
+        let mut hops = Hops::spawn(self.run_id, self.cpu, self.wait)?;
+        let side_cpu = crate::onlooker::off_chain_cpu(self.cpu);
+        if let Some(c) = self.cpu {
             bus::pin_to_cpu(c)?;
         }
         let _ = rustix::thread::set_current_timer_slack(std::num::NonZeroU64::new(1));
-        // Prime until the whole chain answers (the hops open their ports as they start).
-        let priming = Stamp { cycle: u64::MAX, plant_ns: 0, verdict_ns: 0 };
-        let mut primed = false;
-        for _ in 0..100 {
-            hops.check(0)?;
-            if bus::stop_requested() {
-                return Ok(None);
-            }
-            port.send(priming)?;
-            if port.recv(Duration::from_millis(100))?.is_some() {
-                primed = true;
-                break;
-            }
+        if !prime(&port, &mut hops)? {
+            return Ok(None);
         }
-        anyhow::ensure!(primed, "the raw chain's hops did not answer within 10 s");
-        let period = 1_000_000_000 / u64::from(rate_hz);
+        let period = 1_000_000_000 / u64::from(self.rate_hz);
         let probe = StallProbe::start(side_cpu, Duration::from_nanos(period), Duration::from_nanos(period));
-        let n = (duration_s * f64::from(rate_hz)).round().max(1.0) as u64;
-        // 1 ns to 60 s, as a run's.
-        let mut hist = Histogram::<u64>::new_with_bounds(1, 60_000_000_000, 3).expect("static bounds");
-        let mut late = 0u64;
-        let mut last_reply: Option<u64> = None;
-        let mut replied_ns = bus::monotonic_ns();
-        // Every reply, however late, carries both publish times.
-        let record = |s: Stamp, hist: &mut Histogram<u64>| {
-            hist.saturating_record(s.verdict_ns.saturating_sub(s.plant_ns).max(1));
-        };
+        let n = (self.duration_s * f64::from(self.rate_hz)).round().max(1.0) as u64;
+        let replies = Replies::new();
         let t0 = bus::monotonic_ns() + 5_000_000;
+        let mut drive = Drive { port: &port, hops: &mut hops, wait: self.wait, pace: self.pace, t0, period, replies };
+        let cycles = drive.cycles(n)?;
+        drive.last_replies(cycles)?;
+        let wall_s = bus::monotonic_ns().saturating_sub(t0) as f64 / 1e9;
+        let Replies { hist, late, .. } = drive.replies;
+        let vm = probe.finish().context("the stall probe failed")?;
+        drop(hops);
+        Ok(Some(Floor {
+            rate_hz: self.rate_hz,
+            wait: self.wait,
+            lockstep: self.pace == Pace::Lockstep,
+            cycles,
+            cycles_per_s: if wall_s > 0.0 { cycles as f64 / wall_s } else { 0.0 },
+            cpu: self.cpu,
+            latency: bench_record::summary::latency_of(&hist),
+            late_replies: late,
+            vm,
+        }))
+    }
+}
+
+/// Primes until the whole chain answers (the hops open their ports as they start); false on
+/// a stop request.
+fn prime(port: &RawPort<VERDICT, PLANT>, hops: &mut Hops) -> anyhow::Result<bool> {
+    let priming = Stamp { cycle: u64::MAX, plant_ns: 0, verdict_ns: 0 };
+    for _ in 0..100 {
+        hops.check(0)?;
+        if bus::stop_requested() {
+            return Ok(false);
+        }
+        port.send(priming)?;
+        if port.recv(Duration::from_millis(100))?.is_some() {
+            return Ok(true);
+        }
+    }
+    anyhow::bail!("the raw chain's hops did not answer within 10 s")
+}
+
+/// The replies the raw chain has given.
+struct Replies {
+    /// Their monitor path, 1 ns to 60 s, as a run's.
+    hist: Histogram<u64>,
+    /// Cycles that started without the reply of the cycle before.
+    late: u64,
+    /// The last cycle replied to, and when a reply last came.
+    last: Option<u64>,
+    at_ns: u64,
+}
+
+impl Replies {
+    fn new() -> Self {
+        let hist = Histogram::<u64>::new_with_bounds(1, 60_000_000_000, 3).expect("static bounds");
+        Replies { hist, late: 0, last: None, at_ns: bus::monotonic_ns() }
+    }
+
+    /// Every reply, however late, carries both publish times.
+    fn record(&mut self, s: Stamp) {
+        self.hist.saturating_record(s.verdict_ns.saturating_sub(s.plant_ns).max(1));
+    }
+}
+
+/// The primed chain as [`measure`] drives it, from cycle 0 at `t0` every `period` ns.
+struct Drive<'a> {
+    port: &'a RawPort<VERDICT, PLANT>,
+    hops: &'a mut Hops,
+    wait: RawWait,
+    pace: Pace,
+    t0: u64,
+    period: u64,
+    replies: Replies,
+}
+
+impl Drive<'_> {
+    /// Sends up to `n` cycles, each on its pace; returns how many went out (fewer on a stop
+    /// request).
+    fn cycles(&mut self, n: u64) -> anyhow::Result<u64> {
         let mut cycles = 0;
-        if pace == Pace::Lockstep {
-            bus::sleep_until(t0, 0);
+        if self.pace == Pace::Lockstep {
+            bus::sleep_until(self.t0, 0);
         }
         for k in 0..n {
             if bus::stop_requested() {
                 break;
             }
-            if let Pace::Timer { spin_us } = pace {
-                bus::sleep_until(t0 + k * period, spin_us * 1000);
-                // The priming's replies do not count.
-                port.drain(|s| {
-                    if s.cycle < k {
-                        record(s, &mut hist);
-                        last_reply = Some(s.cycle);
-                        replied_ns = bus::monotonic_ns();
-                    }
-                })?;
-                if k > 0 && last_reply != Some(k - 1) {
-                    late += 1;
-                    // A stalled VM costs milliseconds; a tenth of a second without any reply
-                    // is a stopped or hung hop.
-                    if bus::monotonic_ns().saturating_sub(replied_ns) > 100_000_000 {
-                        return Err(hops.silent(k));
-                    }
-                }
+            if let Pace::Timer { spin_us } = self.pace {
+                self.on_timer(k, spin_us)?;
             }
-            port.send(Stamp { cycle: k, plant_ns: bus::monotonic_ns(), verdict_ns: 0 })?;
+            self.port.send(Stamp { cycle: k, plant_ns: bus::monotonic_ns(), verdict_ns: 0 })?;
             cycles += 1;
-            if pace == Pace::Lockstep {
-                match reply_to(&port, wait, k)? {
-                    Some(s) => {
-                        record(s, &mut hist);
-                        last_reply = Some(k);
-                    }
-                    None if bus::stop_requested() => {}
-                    None => return Err(hops.silent(k)),
-                }
+            if self.pace == Pace::Lockstep {
+                self.await_reply(k)?;
             }
             if k % 256 == 0 {
-                hops.check(k)?;
+                self.hops.check(k)?;
             }
         }
-        // The last replies.
-        while last_reply.map_or(0, |c| c + 1) < cycles
-            && let Some(s) = port.recv(Duration::from_millis(100))?
+        Ok(cycles)
+    }
+
+    /// Sleeps to cycle `k`'s deadline and takes the replies come since.
+    fn on_timer(&mut self, k: u64, spin_us: u64) -> anyhow::Result<()> {
+        bus::sleep_until(self.t0 + k * self.period, spin_us * 1000);
+        let replies = &mut self.replies;
+        // The priming's replies do not count.
+        self.port.drain(|s| {
+            if s.cycle < k {
+                replies.record(s);
+                replies.last = Some(s.cycle);
+                replies.at_ns = bus::monotonic_ns();
+            }
+        })?;
+        if k > 0 && replies.last != Some(k - 1) {
+            replies.late += 1;
+            // A stalled VM costs milliseconds; a tenth of a second without any reply is a
+            // stopped or hung hop.
+            if bus::monotonic_ns().saturating_sub(replies.at_ns) > 100_000_000 {
+                return Err(self.hops.silent(k));
+            }
+        }
+        Ok(())
+    }
+
+    /// Lockstep: the reply to cycle `k` before the next goes out.
+    fn await_reply(&mut self, k: u64) -> anyhow::Result<()> {
+        match reply_to(self.port, self.wait, k)? {
+            Some(s) => {
+                self.replies.record(s);
+                self.replies.last = Some(k);
+            }
+            None if bus::stop_requested() => {}
+            None => return Err(self.hops.silent(k)),
+        }
+        Ok(())
+    }
+
+    /// The replies still on their way after the last of `cycles` went out.
+    fn last_replies(&mut self, cycles: u64) -> anyhow::Result<()> {
+        while self.replies.last.map_or(0, |c| c + 1) < cycles
+            && let Some(s) = self.port.recv(Duration::from_millis(100))?
         {
             if s.cycle < cycles {
-                record(s, &mut hist);
-                last_reply = Some(s.cycle);
+                self.replies.record(s);
+                self.replies.last = Some(s.cycle);
             }
         }
-        let wall_s = bus::monotonic_ns().saturating_sub(t0) as f64 / 1e9;
-        let vm = probe.finish().context("the stall probe failed")?;
-        drop(hops);
-        Ok(Some(Floor {
-            rate_hz,
-            wait,
-            lockstep: pace == Pace::Lockstep,
-            cycles,
-            cycles_per_s: if wall_s > 0.0 { cycles as f64 / wall_s } else { 0.0 },
-            cpu,
-            latency: bench_record::summary::latency_of(&hist),
-            late_replies: late,
-            vm,
-        }))
-    })();
-    let _ = bus::cleanup_dead_nodes(&b);
-    let _ = bus::remove_run_files(&b);
-    r
+        Ok(())
+    }
 }
