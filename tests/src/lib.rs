@@ -10,7 +10,9 @@ use std::time::{Duration, Instant};
 
 pub use hil_harness::testkit::*;
 
+pub mod am32;
 pub mod foxglove;
+pub mod netns;
 pub mod tmux;
 
 /// The `bench` binary cargo built next to this test (`cargo test --workspace` builds it).

@@ -28,7 +28,8 @@ use dronecan::{self, Message, NodeStatus, RawCommand, Receiver, Transmitter};
 pub struct CanBridgeArgs {
     #[command(flatten)]
     pub role: RoleArgs,
-    /// CAN interface (default: the scenario's `[can] iface`).
+    /// CAN interface, or the DroneCAN SITL bus `mcast:N[:IFACE]` (IFACE: lo when not given, never
+    /// the default route's interface). Default: the scenario's `[can] iface`.
     #[arg(long)]
     pub iface: Option<String>,
 }

@@ -123,7 +123,8 @@ fn parse_wrong(v: &str) -> Result<WrongTelemetry, String> {
 
 #[derive(Debug, Clone, Args)]
 pub struct EscSimArgs {
-    /// CAN interface (default: the scenario's `[can] iface`, else vcan0).
+    /// CAN interface, or the DroneCAN SITL bus `mcast:N[:IFACE]` (IFACE: lo when not given, never
+    /// the default route's interface). Default: the scenario's `[can] iface`, else vcan0.
     #[arg(long)]
     pub iface: Option<String>,
     /// Number of ESCs, indices 0..N (default: one per rotor of the scenario, else 4).

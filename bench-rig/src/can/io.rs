@@ -1,6 +1,7 @@
-//! SocketCAN transport (socketcan 4): a non-blocking raw socket with kernel receive
-//! timestamps, CAN FD mode where the interface's MTU allows it, and errors that name the
-//! interface and say how to create a vcan.
+//! The bus transports behind one [`CanBus`]: SocketCAN (socketcan 4), a non-blocking raw
+//! socket with kernel receive timestamps and CAN FD mode where the interface's MTU allows it;
+//! and the DroneCAN SITL bus `mcast:N[:IFACE]` ([`super::mcast`], UDP multicast, `lo` when no
+//! IFACE is given). Errors name the interface and say how to create a vcan.
 
 use std::io::{ErrorKind, Write};
 use std::os::fd::{AsFd, BorrowedFd};
@@ -13,6 +14,8 @@ use socketcan::{
 };
 
 use dronecan::{self, CanFrame};
+
+use super::mcast::{self, McastSocket};
 
 /// `ARPHRD_CAN` in /sys/class/net/IF/type.
 const ARPHRD_CAN: u32 = 280;
@@ -35,6 +38,10 @@ pub enum CanIoError {
     Io { iface: String, op: &'static str, source: std::io::Error },
     #[error("CAN interface {iface}: transmit queue full, frame {frame} dropped")]
     TxFull { iface: String, frame: CanFrame },
+    #[error(
+        "CAN bus {uri}: {why} (the SITL bus is mcast:N or mcast:N:IFACE, N in 0..=9, IFACE an interface name or IPv4 address; mcast:N means lo)"
+    )]
+    BadUri { uri: String, why: String },
 }
 
 /// What the socket delivered, converted so that nothing downstream depends on socketcan.
@@ -42,7 +49,8 @@ pub enum CanIoError {
 pub enum BusFrame {
     /// A classic data frame with a 29-bit ID: the only kind DroneCAN uses.
     Extended(CanFrame),
-    /// Any other frame (11-bit ID, remote, error, CAN FD): logged, counted, not decoded.
+    /// Any other frame (11-bit ID, remote, error, CAN FD), or a datagram on the SITL bus that
+    /// is not a frame: logged, counted, not decoded.
     Other { id: u32, len: u8, kind: OtherKind },
 }
 
@@ -52,10 +60,13 @@ pub enum OtherKind {
     Remote,
     Error,
     Fd,
+    /// A datagram on `mcast:N` with a bad magic, CRC or length (`id` and `len` are 0).
+    BadPacket(mcast::BadPacket),
 }
 
 /// A received frame and its kernel receive time (SO_TIMESTAMPNS: wall clock, not
-/// CLOCK_MONOTONIC), ns since the Unix epoch.
+/// CLOCK_MONOTONIC; on `mcast:N` the read time when the kernel gave none), ns since the Unix
+/// epoch.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub struct Received {
     pub frame: BusFrame,
@@ -66,9 +77,10 @@ pub struct Received {
 enum Sock {
     Classic(CanSocket),
     Fd(CanFdSocket),
+    Mcast(McastSocket),
 }
 
-/// One raw CAN socket on one interface, non-blocking.
+/// One raw CAN socket on one interface, or the SITL bus `mcast:N[:IFACE]`; non-blocking.
 #[derive(Debug)]
 pub struct CanBus {
     iface: String,
@@ -81,8 +93,20 @@ fn sys_u32(iface: &str, attr: &str) -> Option<u32> {
     t.strip_prefix("0x").map_or_else(|| t.parse().ok(), |hex| u32::from_str_radix(hex, 16).ok())
 }
 
-/// Checks that `iface` exists, is CAN and is up; returns its MTU.
+/// The SITL bus `uri` and its interface's IPv4 address, or why not.
+fn mcast_target(uri: &str) -> Result<(mcast::McastUri, std::net::Ipv4Addr), CanIoError> {
+    let bad = |why| CanIoError::BadUri { uri: uri.to_owned(), why };
+    let u = mcast::parse_uri(uri).map_err(bad)?;
+    let addr = mcast::interface_addr(&u).map_err(bad)?;
+    Ok((u, addr))
+}
+
+/// Checks that `iface` exists, is CAN and is up, or that it is a SITL bus URI whose interface
+/// has an IPv4 address; returns its MTU (16, classic frames, for `mcast:N`).
 pub fn check_interface(iface: &str) -> Result<u32, CanIoError> {
+    if mcast::is_mcast(iface) {
+        return mcast_target(iface).map(|_| 16);
+    }
     let valid = !iface.is_empty() && iface.len() < 16 && !iface.contains(['/', '.']) && iface != "..";
     if !valid || !Path::new("/sys/class/net").join(iface).exists() {
         return Err(CanIoError::NoSuchInterface { iface: iface.to_owned() });
@@ -99,9 +123,19 @@ pub fn check_interface(iface: &str) -> Result<u32, CanIoError> {
 }
 
 impl CanBus {
-    /// Opens `iface` non-blocking with receive timestamps, in CAN FD mode when its MTU is 72.
+    /// Opens `iface` non-blocking with receive timestamps, in CAN FD mode when its MTU is 72;
+    /// `mcast:N[:IFACE]` opens the SITL bus (classic frames only).
     /// `own_frames`: also receive what this socket sends (for a complete bus capture).
     pub fn open(iface: &str, own_frames: bool) -> Result<Self, CanIoError> {
+        if mcast::is_mcast(iface) {
+            let (uri, addr) = mcast_target(iface)?;
+            let sock = McastSocket::open(&uri, addr, own_frames).map_err(|(op, source)| CanIoError::Io {
+                iface: iface.to_owned(),
+                op,
+                source,
+            })?;
+            return Ok(CanBus { iface: iface.to_owned(), sock: Sock::Mcast(sock) });
+        }
         let mtu = check_interface(iface)?;
         let io = |op| move |source| CanIoError::Io { iface: iface.to_owned(), op, source };
         let sock = if mtu >= CANFD_MTU {
@@ -121,6 +155,7 @@ impl CanBus {
                 s.set_recv_timestamp(true).map_err(io("enable receive timestamps"))?;
                 s.set_recv_own_msgs(own_frames).map_err(io("receive own frames"))?;
             }
+            Sock::Mcast(_) => {}
         }
         Ok(bus)
     }
@@ -131,6 +166,15 @@ impl CanBus {
 
     pub fn is_fd(&self) -> bool {
         matches!(self.sock, Sock::Fd(_))
+    }
+
+    /// Datagrams on the SITL bus that were not frames (bad magic, CRC or length), since open;
+    /// always 0 on SocketCAN.
+    pub fn bad_packets(&self) -> u64 {
+        match &self.sock {
+            Sock::Mcast(m) => m.bad_packets(),
+            Sock::Classic(_) | Sock::Fd(_) => 0,
+        }
     }
 
     /// Sends one classic frame. A full transmit queue is [`CanIoError::TxFull`] (the caller
@@ -149,6 +193,7 @@ impl CanBus {
         let r = match &self.sock {
             Sock::Classic(s) => s.write_frame(&SockFrame::Data(data)),
             Sock::Fd(s) => s.write_frame(&SockFrame::Data(data)),
+            Sock::Mcast(m) => m.send(frame),
         };
         match r {
             Ok(()) => Ok(()),
@@ -165,6 +210,7 @@ impl CanBus {
         let r = match &self.sock {
             Sock::Classic(s) => s.read_frame_with_timestamp().map(|(f, t)| (convert_classic(&f), t)),
             Sock::Fd(s) => s.read_frame_with_timestamp().map(|(f, t)| (convert_any(&f), t)),
+            Sock::Mcast(m) => return self.recv_mcast(m),
         };
         match r {
             Ok((frame, t)) => Ok(Some(Received { frame, wall_ns: wall_ns(t) })),
@@ -172,6 +218,14 @@ impl CanBus {
             Err(e) if e.kind() == ErrorKind::Interrupted => Ok(None),
             Err(source) => Err(CanIoError::Io { iface: self.iface.clone(), op: "receive", source }),
         }
+    }
+
+    fn recv_mcast(&self, m: &McastSocket) -> Result<Option<Received>, CanIoError> {
+        let d = m.recv().map_err(|source| CanIoError::Io { iface: self.iface.clone(), op: "receive", source })?;
+        Ok(d.map(|d| Received {
+            frame: d.frame.unwrap_or_else(|bad| BusFrame::Other { id: 0, len: 0, kind: OtherKind::BadPacket(bad) }),
+            wall_ns: d.wall_ns,
+        }))
     }
 
     /// Blocks until a frame is readable or `timeout` passed (or a signal came). True when
@@ -188,6 +242,7 @@ impl CanBus {
         match &self.sock {
             Sock::Classic(s) => s.as_fd(),
             Sock::Fd(s) => s.as_fd(),
+            Sock::Mcast(m) => m.as_fd(),
         }
     }
 }

@@ -21,7 +21,8 @@ use dronecan::{self, Message, Receiver};
 
 #[derive(Debug, Clone, Args)]
 pub struct LoadCellSimArgs {
-    /// CAN interface the ESC is on.
+    /// CAN interface the ESC is on, or the DroneCAN SITL bus `mcast:N[:IFACE]` (IFACE: lo when
+    /// not given, never the default route's interface).
     #[arg(long, default_value = "vcan0")]
     pub iface: String,
     /// Serial port to print to (e.g. a pty's slave, /dev/pts/N).

@@ -1,6 +1,7 @@
-//! The bench's CAN side: the DroneCAN codec, SocketCAN I/O, the `can-bridge` role with its
-//! safety interlocks, the virtual ESCs of `esc-sim`, `bench esc-test` and `bench can decode`; the
-//! thrust stand's load cell (`loadcell`) and its simulator `bench load-cell-sim`.
+//! The bench's CAN side: the DroneCAN codec, SocketCAN and SITL-bus (`mcast:N`) I/O, the
+//! `can-bridge` role with its safety interlocks, the virtual ESCs of `esc-sim`, `bench esc-test`
+//! and `bench can decode`; the thrust stand's load cell (`loadcell`) and its simulator
+//! `bench load-cell-sim`.
 
 pub mod bridge;
 pub mod decode;
@@ -10,3 +11,4 @@ pub mod interlock;
 pub mod io;
 pub mod loadcell;
 pub mod loadcell_sim;
+pub mod mcast;

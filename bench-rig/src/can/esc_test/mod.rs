@@ -30,7 +30,8 @@ use crate::exit::CliError;
 pub struct EscTestArgs {
     /// Test profile (see configs/esc-tests/).
     pub profile: PathBuf,
-    /// CAN interface (default: the profile's scenario's `[can] iface`).
+    /// CAN interface, or the DroneCAN SITL bus `mcast:N[:IFACE]` (IFACE: lo when not given, never
+    /// the default route's interface). Default: the profile's scenario's `[can] iface`.
     #[arg(long)]
     pub iface: Option<String>,
     /// ESC index to test; repeatable (default: the profile's `escs`).
