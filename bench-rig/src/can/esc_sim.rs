@@ -169,7 +169,7 @@ pub struct EscSimArgs {
     pub scenario: Option<PathBuf>,
     /// Join this bench run: live rotor faults and its cycle clock (from EscCommand headers
     /// only; the commands themselves come over CAN).
-    #[arg(long, value_parser = crate::cli::args::parse_run_id)]
+    #[arg(long, value_parser = hil_harness::bus::parse_run_id)]
     pub run: Option<String>,
     /// lockstep: each RawCommand steps the motors by one plant cycle and gets one Status per
     /// ESC (deterministic). realtime (default): wall-clock motors, Status at --status-hz.
@@ -383,7 +383,7 @@ fn set_up(args: &EscSimArgs) -> anyhow::Result<Escs> {
 
     let link = match &args.run {
         Some(run) => {
-            crate::roles::die_with_parent(Role::EscSim)?;
+            hil_harness::bus::die_with_parent(Role::EscSim)?;
             let b = BusConfig::for_run(run)?;
             let node = RoleNode::create(&b, Role::EscSim)?;
             let faults = node.subscriber::<FaultCommand>(SubscriberOptions { buffer: 1024 })?;

@@ -1,7 +1,6 @@
 //! Parsers for CLI values that clap hands over as strings; errors say what was expected.
 
-use hil_harness::config::scenario::Allocation;
-use hil_harness::{MAX_ROTORS, Scenario};
+use hil_harness::MAX_ROTORS;
 
 /// `T,TX,TY,TZ`: four finite numbers.
 pub fn parse_vec4(s: &str) -> Result<[f64; 4], String> {
@@ -20,12 +19,6 @@ pub fn parse_vec4(s: &str) -> Result<[f64; 4], String> {
     Ok(v)
 }
 
-/// A run id, checked as the bus will use it (1–20 ASCII letters or digits), so a bad one is a
-/// usage error (exit 2) before anything is created.
-pub fn parse_run_id(s: &str) -> Result<String, String> {
-    hil_harness::bus::BusConfig::for_run(s).map(|_| s.to_owned()).map_err(|e| e.to_string())
-}
-
 /// `I=ETA`: a 1-based rotor index and an efficiency in [0, 1].
 pub fn parse_efficiency(s: &str) -> Result<(usize, f64), String> {
     let (i, eta) = s.split_once('=').ok_or_else(|| format!("expected ROTOR=ETA such as 2=0.5, got `{s}`"))?;
@@ -38,16 +31,6 @@ pub fn parse_efficiency(s: &str) -> Result<(usize, f64), String> {
         return Err(format!("efficiency {eta} outside [0, 1] (1 healthy, 0 failed)"));
     }
     Ok((i, eta))
-}
-
-/// The `--allocation` and `--seed` overrides of `bench sim`, `bench run` and the roles.
-pub fn apply_overrides(s: &mut Scenario, allocation: Option<&str>, seed: Option<u64>) {
-    if let Some(a) = allocation {
-        s.controller.allocation = if a == "qp" { Allocation::Qp } else { Allocation::Pinv };
-    }
-    if let Some(seed) = seed {
-        s.seed = seed;
-    }
 }
 
 #[cfg(test)]

@@ -12,7 +12,7 @@ use crate::registry::{pick_run, running};
 #[derive(Debug, Args)]
 pub struct InjectArgs {
     /// Run id (see `bench list`); may be left out when exactly one bench is running.
-    #[arg(long, value_parser = crate::cli::args::parse_run_id)]
+    #[arg(long, value_parser = hil_harness::bus::parse_run_id)]
     pub run: Option<String>,
     /// Apply at this simulated time, s, instead of the next cycle (a time already past
     /// applies at once).

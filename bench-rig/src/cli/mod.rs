@@ -141,12 +141,12 @@ pub fn run(cli: Cli) -> Result<ExitCode, CliError> {
         Command::EscSim(a) => a.run.clone(),
         Command::FloorHop(a) => Some(a.run.clone()),
         // Started by `bench run --watch`, the console too cleans up after a dead orchestrator.
-        Command::Watch(a) if std::env::var_os(crate::roles::PARENT_PID_ENV).is_some() => a.run.clone(),
+        Command::Watch(a) if std::env::var_os(hil_harness::bus::PARENT_PID_ENV).is_some() => a.run.clone(),
         _ => None,
     };
     let r = dispatch(cli);
     if let Some(id) = run_id {
-        crate::roles::clean_up_if_orphaned(&id);
+        hil_harness::bus::clean_up_if_orphaned(&id);
     }
     r
 }

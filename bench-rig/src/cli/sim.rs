@@ -10,7 +10,6 @@ use hil_harness::Scenario;
 use hil_harness::wire::{FaultCommand, HEADER_FINAL, Role, SampleHeader};
 use sim_plant::closed_loop::cycle_samples;
 
-use crate::cli::args::apply_overrides;
 use crate::run::orchestrator::resolve_scenario;
 use sim_plant::{CycleRecord, run_scenario};
 
@@ -95,7 +94,7 @@ pub fn csv_row(r: &CycleRecord, n: usize) -> String {
 pub fn run(args: &SimArgs) -> Result<ExitCode, CliError> {
     let path = resolve_scenario(Some(&args.scenario)).map_err(CliError::usage)?;
     let mut scenario = Scenario::load(&path).map_err(|e| CliError::usage(e.into()))?;
-    apply_overrides(&mut scenario, args.allocation.as_deref(), args.seed);
+    scenario.apply_overrides(args.allocation.as_deref(), args.seed);
     let n = scenario.airframe.n_rotors();
     let mut csv = match &args.csv {
         Some(path) => {

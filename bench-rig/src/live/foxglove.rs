@@ -40,7 +40,7 @@ const CLIENT_BACKLOG: usize = 8192;
 #[derive(Debug, Args)]
 pub struct FoxgloveArgs {
     /// Run id (see `bench list`); may be left out when exactly one bench is running.
-    #[arg(long, value_parser = crate::cli::args::parse_run_id)]
+    #[arg(long, value_parser = hil_harness::bus::parse_run_id)]
     pub run: Option<String>,
     /// Address to listen on, HOST:PORT. Another machine reaches it only on a non-loopback
     /// address such as 0.0.0.0:8765.
@@ -166,8 +166,8 @@ fn injector(entry: RunEntry, rx: mpsc::Receiver<(Client, Vec<u8>)>, log: Arc<Raw
 
 pub fn run(args: &FoxgloveArgs) -> Result<ExitCode, CliError> {
     let addr = parse_listen(&args.listen).map_err(|e| CliError::usage(anyhow::anyhow!("--listen {e}")))?;
-    if std::env::var_os(crate::roles::PARENT_PID_ENV).is_some() {
-        crate::roles::die_with_parent(Role::Foxglove)?;
+    if std::env::var_os(hil_harness::bus::PARENT_PID_ENV).is_some() {
+        hil_harness::bus::die_with_parent(Role::Foxglove).map_err(anyhow::Error::from)?;
     }
     let entry = pick_run(args.run.as_deref())?;
     crate::onlooker::keep_off_chain_cpu(&entry);
@@ -176,7 +176,7 @@ pub fn run(args: &FoxgloveArgs) -> Result<ExitCode, CliError> {
         .map_err(CliError::from)?;
     let r = serve(&entry, &scenario, addr);
     // The last process of a run whose orchestrator died removes the run's files.
-    crate::roles::clean_up_if_orphaned(&entry.run_id);
+    hil_harness::bus::clean_up_if_orphaned(&entry.run_id);
     r?;
     Ok(ExitCode::SUCCESS)
 }

@@ -51,7 +51,7 @@ pub struct RoleArgs {
     #[arg(long)]
     pub scenario: PathBuf,
     /// Run id (the iceoryx2 prefix is derived from it).
-    #[arg(long, value_parser = crate::cli::args::parse_run_id)]
+    #[arg(long, value_parser = hil_harness::bus::parse_run_id)]
     pub run: String,
     #[arg(long, value_enum, default_value = "lockstep")]
     pub clock: Clock,
@@ -148,7 +148,7 @@ pub struct RoleContext {
 impl RoleContext {
     pub fn new(args: &RoleArgs, role: Role) -> anyhow::Result<Self> {
         Self::with(role, &args.scenario, &args.run, args.cpu, args.rt_priority, |s| {
-            crate::cli::args::apply_overrides(s, args.allocation.as_deref(), args.seed);
+            s.apply_overrides(args.allocation.as_deref(), args.seed);
             if let Some(r) = args.rate_hz {
                 s.rate_hz = r;
             }
@@ -167,7 +167,7 @@ impl RoleContext {
         rt_priority: Option<u8>,
         overrides: impl FnOnce(&mut Scenario),
     ) -> anyhow::Result<Self> {
-        die_with_parent(role)?;
+        bus::die_with_parent(role)?;
         if let Some(cpu) = cpu {
             bus::pin_to_cpu(cpu).with_context(|| format!("{role}: pinning to CPU {cpu}"))?;
         }
@@ -203,39 +203,6 @@ impl RoleContext {
         }
     }
 }
-
-/// No orphans: the kernel sends SIGTERM when the orchestrator dies, which each role handles
-/// like a Ctrl-C (the bridge zeroes its ESCs first). A parent that is already gone (reparented
-/// to init or a subreaper before the call) ends the role at once.
-pub fn die_with_parent(role: Role) -> anyhow::Result<()> {
-    rustix::process::set_parent_process_death_signal(Some(rustix::process::Signal::TERM))
-        .with_context(|| format!("{role}: PR_SET_PDEATHSIG"))?;
-    if let Some(parent) = orphaned_from() {
-        anyhow::bail!("{role}: the orchestrator (pid {parent}) is gone; exiting");
-    }
-    Ok(())
-}
-
-/// The orchestrator's pid (from [`PARENT_PID_ENV`]) when it is no longer this process's parent.
-fn orphaned_from() -> Option<i32> {
-    let parent = std::env::var(PARENT_PID_ENV).ok().and_then(|p| p.parse::<i32>().ok())?;
-    let ppid = rustix::process::getppid().map_or(0, |p| p.as_raw_nonzero().get());
-    (parent != ppid).then_some(parent)
-}
-
-/// After a role's node is gone: if its orchestrator died, the roles clean the run's files up
-/// themselves. Each sweeps after dropping its own node, so the last one to leave finds every
-/// node of the run dead and removes the run's files.
-pub fn clean_up_if_orphaned(run_id: &str) {
-    if orphaned_from().is_some()
-        && let Ok(b) = BusConfig::for_run(run_id)
-        && let Ok(n) = bus::remove_run_files(&b)
-    {
-        tracing::info!(run_id, files = n, "orchestrator gone: removed the run's shared memory");
-    }
-}
-
-pub use hil_harness::bus::PARENT_PID_ENV;
 
 /// Block for the next sample, in slices, until it comes or a stop is requested.
 fn next<T: Topic>(sub: &bus::TopicSubscriber<T>, wait: WaitStrategy, patience: Duration) -> Result<T, RecvError> {

@@ -44,7 +44,7 @@ impl Console {
         let termios = rustix::termios::tcgetattr(std::io::stdin()).ok();
         let spawned = Command::new(&exe)
             .args(["watch", "--run", &run_id])
-            .env(crate::roles::PARENT_PID_ENV, std::process::id().to_string())
+            .env(hil_harness::bus::PARENT_PID_ENV, std::process::id().to_string())
             .spawn();
         match spawned {
             Ok(child) => *self = Console::On(Watcher { child, run_id, termios, stop_noted: false }),

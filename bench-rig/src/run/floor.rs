@@ -291,7 +291,7 @@ pub struct HopArgs {
 /// path is t_pub(verdict) − t_pub(plant), as in a run.
 pub fn hop(args: &HopArgs) -> anyhow::Result<ExitCode> {
     let role = if args.hop == "observer" { Role::Observer } else { Role::Monitor };
-    crate::roles::die_with_parent(role)?;
+    hil_harness::bus::die_with_parent(role)?;
     bus::stop_on_signals()?;
     if let Some(c) = args.cpu {
         bus::pin_to_cpu(c)?;
@@ -436,7 +436,7 @@ impl Hops {
         for hop in ["observer", "monitor"] {
             let mut c = Command::new(&exe);
             c.args(["floor-hop", "--hop", hop, "--run", run_id])
-                .env(crate::roles::PARENT_PID_ENV, std::process::id().to_string());
+                .env(hil_harness::bus::PARENT_PID_ENV, std::process::id().to_string());
             if let Some(c2) = cpu {
                 c.arg("--cpu").arg(c2.to_string());
             }

@@ -69,7 +69,7 @@ pub struct RunArgs {
     #[arg(long)]
     pub duration_s: Option<f64>,
     /// Run id (1–20 letters or digits); default: a fresh one.
-    #[arg(long, value_parser = crate::cli::args::parse_run_id)]
+    #[arg(long, value_parser = hil_harness::bus::parse_run_id)]
     pub run_id: Option<String>,
     /// Run plant, observer and monitor under SCHED_FIFO at this priority (1–99), as
     /// `chrt -f` would. Needs root or CAP_SYS_NICE (or an rtprio limit); with --wait block
@@ -160,8 +160,8 @@ fn hold_stop_signals(hold: bool) -> anyhow::Result<()> {
 pub fn run(args: &RunArgs) -> Result<ExitCode, CliError> {
     hold_stop_signals(true)?;
     // Started by `bench campaign --engine run`: dies with it (SIGTERM stops the run).
-    if std::env::var_os(crate::roles::PARENT_PID_ENV).is_some() {
-        crate::roles::die_with_parent(Role::Orchestrator)?;
+    if std::env::var_os(hil_harness::bus::PARENT_PID_ENV).is_some() {
+        hil_harness::bus::die_with_parent(Role::Orchestrator).map_err(anyhow::Error::from)?;
     }
     if args.watch {
         crate::live::watch::require_tty("bench run --watch")?;
@@ -191,7 +191,7 @@ pub fn run(args: &RunArgs) -> Result<ExitCode, CliError> {
 fn load_scenario(args: &RunArgs) -> Result<(PathBuf, Scenario), CliError> {
     let path = resolve_scenario(args.scenario.as_deref()).map_err(CliError::usage)?;
     let mut scenario = Scenario::load(&path).map_err(|e| CliError::usage(e.into()))?;
-    crate::cli::args::apply_overrides(&mut scenario, args.allocation.as_deref(), args.seed);
+    scenario.apply_overrides(args.allocation.as_deref(), args.seed);
     if let Some(r) = args.rate_hz {
         if !(250..=10_000).contains(&r) {
             return Err(CliError::usage(anyhow::anyhow!("--rate-hz {r} outside 250..=10000")));

@@ -100,7 +100,7 @@ impl Launch<'_> {
         if let Some(r) = args.rate_hz {
             c.arg("--rate-hz").arg(r.to_string());
         }
-        c.stdin(Stdio::null()).env(crate::roles::PARENT_PID_ENV, std::process::id().to_string());
+        c.stdin(Stdio::null()).env(hil_harness::bus::PARENT_PID_ENV, std::process::id().to_string());
         c
     }
 
@@ -155,7 +155,7 @@ impl Onlooker {
         let err = std::io::stderr().as_fd().try_clone_to_owned().context("duplicating stderr")?;
         c.stdin(Stdio::null())
             .stdout(Stdio::from(err))
-            .env(crate::roles::PARENT_PID_ENV, std::process::id().to_string());
+            .env(hil_harness::bus::PARENT_PID_ENV, std::process::id().to_string());
         let child = c.spawn().with_context(|| format!("starting {name}"))?;
         Ok(Onlooker { name, child, status: None, stopped_noted: false, last_check: Instant::now() })
     }

@@ -37,7 +37,7 @@ const FRAME: Duration = Duration::from_millis(50);
 #[derive(Debug, Args)]
 pub struct WatchArgs {
     /// Run id (see `bench list`); may be left out when exactly one bench is running.
-    #[arg(long, value_parser = crate::cli::args::parse_run_id)]
+    #[arg(long, value_parser = hil_harness::bus::parse_run_id)]
     pub run: Option<String>,
     /// Strip chart window, s.
     #[arg(long, default_value_t = 10.0, value_parser = parse_window)]
@@ -70,8 +70,8 @@ pub fn require_tty(what: &str) -> Result<(), CliError> {
 
 pub fn watch(args: &WatchArgs) -> Result<ExitCode, CliError> {
     // Started by `bench run --watch`: die with the orchestrator, like its roles.
-    if std::env::var_os(crate::roles::PARENT_PID_ENV).is_some() {
-        crate::roles::die_with_parent(Role::Watcher)?;
+    if std::env::var_os(hil_harness::bus::PARENT_PID_ENV).is_some() {
+        hil_harness::bus::die_with_parent(Role::Watcher).map_err(anyhow::Error::from)?;
     }
     require_tty("bench watch")?;
     if args.zenoh.remote() {
