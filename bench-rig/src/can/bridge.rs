@@ -157,13 +157,14 @@ impl Bridge<'_> {
                     self.tel.error_count[i] = s.error_count;
                     got |= 1 << i;
                 }
-                Message::RawCommand(_) => {
+                Message::RawCommand(_) | Message::RpmCommand(_) => {
                     // Another node commands these ESCs: two masters on one bus.
                     if self.foreign == 0 {
-                        tracing::error!(node, "another node sends RawCommand on {}", self.bus.iface());
+                        tracing::error!(node, "another node sends ESC commands on {}", self.bus.iface());
                     }
                     self.foreign += 1;
                 }
+                Message::ArmingStatus(_) | Message::SafetyState(_) => {}
             }
         }
         Ok(got)

@@ -21,6 +21,13 @@ pub struct CanArgs {
 pub enum CanCommand {
     /// Decode a candump log (`candump -L` lines or bare `ID#DATA`) into JSON lines.
     Decode(DecodeArgs),
+    /// The nodes on a bus: node ID, name, versions, unique ID, health, mode, uptime and ESC
+    /// index; node IDs allocated to nodes that ask (DNA), from a table kept across runs.
+    Nodes(crate::can::node::tools::NodesArgs),
+    /// A node's parameters: all of them, one by name, or set one (`--save` stores them).
+    Param(crate::can::node::tools::ParamArgs),
+    /// Restart a node (uavcan.protocol.RestartNode).
+    Restart(crate::can::node::tools::RestartArgs),
 }
 
 #[derive(Debug, Args)]
@@ -84,6 +91,9 @@ pub fn json_lines(d: &DecodedLog) -> Result<String, serde_json::Error> {
 pub fn run(args: &CanArgs) -> Result<ExitCode, CliError> {
     match &args.command {
         CanCommand::Decode(a) => decode(a),
+        CanCommand::Nodes(a) => crate::can::node::tools::nodes(a),
+        CanCommand::Param(a) => crate::can::node::tools::param(a),
+        CanCommand::Restart(a) => crate::can::node::tools::restart(a),
     }
 }
 

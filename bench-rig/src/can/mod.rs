@@ -12,3 +12,4 @@ pub mod io;
 pub mod loadcell;
 pub mod loadcell_sim;
 pub mod mcast;
+pub mod node;
