@@ -24,7 +24,12 @@ fn node_tool(ns: &NetNs, dir: &Path, args: &[&str]) -> Output {
 }
 
 fn text(o: &Output) -> String {
-    format!("status {}\nstdout:\n{}\nstderr:\n{}", o.status, String::from_utf8_lossy(&o.stdout), String::from_utf8_lossy(&o.stderr))
+    format!(
+        "status {}\nstdout:\n{}\nstderr:\n{}",
+        o.status,
+        String::from_utf8_lossy(&o.stdout),
+        String::from_utf8_lossy(&o.stderr)
+    )
 }
 
 /// Runs the tool until it succeeds and `ok` holds of its output (a rebooting ESC misses some
@@ -58,7 +63,8 @@ fn am32_is_allocated_listed_and_its_parameters_saved_across_a_restart() {
         String::from_utf8_lossy(&o.stdout).contains(&uid)
     });
     let rows: serde_json::Value = serde_json::from_slice(&listed.stdout).expect("nodes --json prints JSON");
-    let row = rows.as_array().expect("rows").iter().find(|r| r["unique_id"] == uid.as_str()).expect("AM32's row").clone();
+    let row =
+        rows.as_array().expect("rows").iter().find(|r| r["unique_id"] == uid.as_str()).expect("AM32's row").clone();
     let node = row["node_id"].as_u64().expect("node id");
     assert!((1..=125).contains(&node), "{row}");
     assert!(row["name"].as_str().is_some_and(|n| n.starts_with("org.am32")), "{row}");
@@ -69,9 +75,13 @@ fn am32_is_allocated_listed_and_its_parameters_saved_across_a_restart() {
     // Read, write, save.
     let index = until_ok(&ns, dir.path(), &["param", &id, "ESC_INDEX", "--json"], Duration::from_secs(120), |_| true);
     assert_eq!(param_value(&index), 0, "{}", text(&index));
-    let set = until_ok(&ns, dir.path(), &["param", &id, "TELEM_RATE", "50", "--save", "--json"], Duration::from_secs(120), |o| {
-        String::from_utf8_lossy(&o.stderr).contains("parameters saved")
-    });
+    let set = until_ok(
+        &ns,
+        dir.path(),
+        &["param", &id, "TELEM_RATE", "50", "--save", "--json"],
+        Duration::from_secs(120),
+        |o| String::from_utf8_lossy(&o.stderr).contains("parameters saved"),
+    );
     assert_eq!(param_value(&set), 50, "{}", text(&set));
 
     // Restart; after the reboot it asks for its ID again and gets the same one from the table.

@@ -215,6 +215,37 @@ impl NodeBus {
         now
     }
 
+    /// Sends one service request to `node`; the transfer ID its response will carry.
+    pub fn send_request(&mut self, node: u8, kind: NodeKind, payload: &[u8]) -> Result<u8, RequestError> {
+        let tid = self.next_tid(kind, node);
+        let route = Route::Request { destination: node };
+        if let Ok(t) = OutgoingAny::new(kind, route, PRIORITY, self.local_id, tid, payload.to_vec()) {
+            for f in t.frames() {
+                self.send_frame(&f)?;
+            }
+        }
+        Ok(tid)
+    }
+
+    /// Handles frames for up to `d`; the response to (`node`, `kind`, `tid`) if it came.
+    pub fn await_response(
+        &mut self,
+        node: u8,
+        kind: NodeKind,
+        tid: u8,
+        d: Duration,
+    ) -> Result<Option<Vec<u8>>, RequestError> {
+        let mut got = None;
+        self.pump_until(d, |r| {
+            let ok = is_response(r, node, kind, tid);
+            if ok {
+                got = Some(r.payload.clone());
+            }
+            ok
+        })?;
+        Ok(got)
+    }
+
     /// A service request to `node`, and its response's payload; `timeout` per attempt,
     /// `attempts` tries (a node that rebooted misses one).
     pub fn request(
@@ -227,24 +258,8 @@ impl NodeBus {
     ) -> Result<Vec<u8>, RequestError> {
         let started = Instant::now();
         for _ in 0..attempts.max(1) {
-            let tid = self.next_tid(kind, node);
-            let route = Route::Request { destination: node };
-            let Ok(t) = OutgoingAny::new(kind, route, PRIORITY, self.local_id, tid, payload.to_vec()) else {
-                break;
-            };
-            for f in t.frames() {
-                self.send_frame(&f)?;
-            }
-            let mut got = None;
-            let want = |r: &Transfer| is_response(r, node, kind, tid);
-            self.pump_until(timeout, |r| {
-                let ok = want(r);
-                if ok {
-                    got = Some(r.payload.clone());
-                }
-                ok
-            })?;
-            if let Some(p) = got {
+            let tid = self.send_request(node, kind, payload)?;
+            if let Some(p) = self.await_response(node, kind, tid, timeout)? {
                 return Ok(p);
             }
         }

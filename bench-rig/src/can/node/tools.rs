@@ -333,16 +333,39 @@ fn print_params(rows: &[ParamRow], json: bool) -> Result<(), CliError> {
     Ok(())
 }
 
+/// RestartNode. AM32 reboots at once and never answers, so a restart is also seen in the
+/// node itself: its NodeStatus uptime falling back, or its NodeStatus stopping.
 pub fn restart(a: &RestartArgs) -> Result<ExitCode, CliError> {
     let mut nb = a.bus.open()?;
-    let p = nb
-        .request(a.node, NodeKind::RestartNode, &node::restart_request(), a.bus.request_timeout(), 3)
-        .map_err(fail)?;
-    if node::restart_response_ok(&p).unwrap_or(false) {
-        println!("node {}: restarting", a.node);
-        Ok(ExitCode::SUCCESS)
-    } else {
-        eprintln!("node {}: refused to restart", a.node);
-        Ok(ExitCode::from(1))
+    nb.listen(a.bus.scaled(Duration::from_millis(1500))).map_err(fail)?;
+    let before = nb.nodes.get(&a.node).map(|n| (n.status.uptime_sec, n.last_ns));
+    let tid = nb.send_request(a.node, NodeKind::RestartNode, &node::restart_request()).map_err(fail)?;
+    let deadline = std::time::Instant::now() + 5 * a.bus.request_timeout();
+    while std::time::Instant::now() < deadline {
+        if let Some(p) =
+            nb.await_response(a.node, NodeKind::RestartNode, tid, Duration::from_millis(100)).map_err(fail)?
+        {
+            if node::restart_response_ok(&p).unwrap_or(false) {
+                println!("node {}: restarting", a.node);
+                return Ok(ExitCode::SUCCESS);
+            }
+            eprintln!("node {}: refused to restart", a.node);
+            return Ok(ExitCode::from(1));
+        }
+        let now = nb.nodes.get(&a.node).map(|n| (n.status.uptime_sec, n.last_ns));
+        if let (Some((up0, _)), Some((up1, seen))) = (before, now)
+            && up1 < up0
+            && before.is_some_and(|(_, t0)| seen > t0)
+        {
+            println!("node {}: restarting (no response; its uptime went from {up0} s to {up1} s)", a.node);
+            return Ok(ExitCode::SUCCESS);
+        }
     }
+    let silent = before.is_some() && nb.nodes.get(&a.node).map(|n| n.last_ns) == before.map(|b| b.1);
+    if silent {
+        println!("node {}: restarting (no response; its NodeStatus stopped)", a.node);
+        return Ok(ExitCode::SUCCESS);
+    }
+    Err(anyhow::anyhow!("node {}: no RestartNode response and no sign of a restart (is the node on the bus?)", a.node)
+        .into())
 }
