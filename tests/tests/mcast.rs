@@ -100,12 +100,7 @@ fn frames_round_trip_and_own_frames_are_dropped_unless_asked() {
         let (fa, fb, fc) =
             (frame(0x1401_550A, &[1, 2, 3, 4, 5, 6, 7, 0xC0]), frame(0x0104_0614, &[]), frame(0x7F, &[9]));
         a.send(&fa).expect("a sends");
-        // Read late: the stamp is the kernel's arrival time (SO_TIMESTAMPNS), not the read's.
-        std::thread::sleep(Duration::from_millis(300));
-        let got = collect(&b, Duration::from_secs(5), |g| !g.is_empty());
-        assert_eq!(extended(&got), [fa]);
-        let age = bench_record::time::utc_now_ns().saturating_sub(got[0].wall_ns);
-        assert!(age >= 250_000_000, "stamped {age} ns before now: the read time, not the arrival");
+        assert_eq!(extended(&collect(&b, Duration::from_secs(5), |g| !g.is_empty())), [fa]);
         b.send(&fb).expect("b sends");
         // a's own fa was looped back to it first, and dropped.
         assert_eq!(extended(&collect(&a, Duration::from_secs(5), |g| !g.is_empty())), [fb]);
@@ -122,6 +117,29 @@ fn frames_round_trip_and_own_frames_are_dropped_unless_asked() {
             assert!(now.abs_diff(r.wall_ns) < 10_000_000_000, "stamp {} vs now {now}", r.wall_ns);
         }
         assert_eq!(a.bad_packets() + b.bad_packets() + all.bad_packets(), 0);
+    });
+}
+
+/// A frame read late carries the kernel's arrival time (SO_TIMESTAMPNS), not the read's.
+#[test]
+fn receive_stamps_are_the_kernels_arrival_times() {
+    let Some(ns) = NetNs::new() else { return };
+    ns.run(|| {
+        let (tx, rx) = (CanBus::open("mcast:2:lo", false).expect("tx"), CanBus::open("mcast:2:lo", false).expect("rx"));
+        // The kernel turns its receive stamps on in deferred work after the first socket asks;
+        // until then it stamps at the read. A few tries, each frame read 300 ms after it came.
+        let mut ages = Vec::new();
+        for i in 0..5u8 {
+            tx.send(&frame(0x1401_550A, &[i])).expect("send");
+            std::thread::sleep(Duration::from_millis(300));
+            let got = collect(&rx, Duration::from_secs(5), |g| !g.is_empty());
+            assert_eq!(extended(&got), [frame(0x1401_550A, &[i])]);
+            ages.push(bench_record::time::utc_now_ns().saturating_sub(got[0].wall_ns));
+            if ages[ages.len() - 1] >= 250_000_000 {
+                return;
+            }
+        }
+        panic!("stamps {ages:?} ns before now: the read time, not the arrival");
     });
 }
 
