@@ -368,6 +368,30 @@ pub fn run(args: &ThresholdArgs) -> Result<ExitCode, CliError> {
         Some(n) => Some(rayon::ThreadPoolBuilder::new().num_threads(n).build().context("thread pool")?),
         None => None,
     };
+    let (run, secs) = simulate(args, &setup, &grid, pool.as_ref(), &cancel).map_err(|e| CliError::from(flagged(e)))?;
+
+    if let Some(path) = &args.csv {
+        write_points_csv(path, &run)?;
+    }
+    let written = write_sigma_th(args, &run)?;
+    if args.json {
+        let report = json_report(args, &setup, &grid, &run, secs, written);
+        println!("{}", serde_json::to_string_pretty(&report).map_err(anyhow::Error::from)?);
+    } else {
+        print_table(args, &setup, &run, &setup.base.airframe, secs);
+    }
+    Ok(if run.interrupted { ExitCode::from(130) } else { ExitCode::SUCCESS })
+}
+
+/// Algorithm 1 over the grid, on the pool if there is one, with a progress bar on stderr;
+/// and the seconds it took.
+fn simulate(
+    args: &ThresholdArgs,
+    setup: &ThresholdSetup,
+    grid: &Grid,
+    pool: Option<&rayon::ThreadPool>,
+    cancel: &std::sync::atomic::AtomicBool,
+) -> Result<(ThresholdRun, f64), ThresholdError> {
     eprintln!(
         "threshold: {} grid points ({} per axis on {} axes); Ctrl-C prints the partial table",
         grid.len(),
@@ -389,77 +413,79 @@ pub fn run(args: &ThresholdArgs) -> Result<ExitCode, CliError> {
     };
     let start = Instant::now();
     let walk = if args.table { Walk::Table } else { Walk::Decide };
-    let work = || run_algorithm1(&setup, &grid, args.dsigma, walk, &progress, &cancel);
-    let result = match &pool {
+    let work = || run_algorithm1(setup, grid, args.dsigma, walk, &progress, cancel);
+    let result = match pool {
         Some(p) => p.install(work),
         None => work(),
     };
     bar.finish_and_clear();
     let secs = start.elapsed().as_secs_f64();
-    let run = result.map_err(|e| CliError::from(flagged(e)))?;
+    Ok((result?, secs))
+}
 
-    if let Some(path) = &args.csv {
-        write_points_csv(path, &run)?;
+/// `--write`: σ_th into the airframe file, only from a finished run and inside [0, 1).
+/// Whether it was written.
+fn write_sigma_th(args: &ThresholdArgs, run: &ThresholdRun) -> Result<bool, CliError> {
+    if !args.write {
+        return Ok(false);
     }
-    let mut written = false;
-    if args.write {
-        match run.sigma_th {
-            _ if run.interrupted => {
-                eprintln!("--write: not writing a threshold from an interrupted run");
-            }
-            Some(th) if (0.0..1.0).contains(&th) => {
-                write_threshold(&args.airframe, args.model.index(), th)?;
-                written = true;
-                eprintln!("wrote sigma_th[{}] = {} into {}", args.model.index(), th, args.airframe.display());
-            }
-            th => {
-                return Err(anyhow::anyhow!(
-                    "--write: Algorithm 1 gave σ_th = {th:?}, outside [0, 1): nothing written to {}",
-                    args.airframe.display()
-                )
-                .into());
-            }
+    match run.sigma_th {
+        _ if run.interrupted => {
+            eprintln!("--write: not writing a threshold from an interrupted run");
+            Ok(false)
         }
+        Some(th) if (0.0..1.0).contains(&th) => {
+            write_threshold(&args.airframe, args.model.index(), th)?;
+            eprintln!("wrote sigma_th[{}] = {} into {}", args.model.index(), th, args.airframe.display());
+            Ok(true)
+        }
+        th => Err(anyhow::anyhow!(
+            "--write: Algorithm 1 gave σ_th = {th:?}, outside [0, 1): nothing written to {}",
+            args.airframe.display()
+        )
+        .into()),
     }
+}
 
-    let airframe = &setup.base.airframe;
-    if args.json {
-        let bins = run
-            .bins
-            .iter()
-            .map(|b| JsonBin {
-                lo: b.lo,
-                hi: b.hi,
-                total: b.total,
-                stable: b.stable,
-                sigma_zero: b.sigma_zero,
-                decided: b.decided,
-            })
-            .collect();
-        let report = JsonReport {
-            airframe: &airframe.name,
-            model: args.model.name(),
-            nd: grid.nd,
-            dsigma: args.dsigma,
-            bounds: &grid.bounds,
-            plant: &args.plant,
-            rate_hz: setup.base.rate_hz,
-            walk: if args.table { "table" } else { "decide" },
-            criterion: setup.criterion,
-            bins,
-            sigma_th: run.sigma_th,
-            points: run.points.len(),
-            simulated: run.simulated,
-            sigma_zero: run.bins.iter().map(|b| b.sigma_zero).sum(),
-            cycles: run.cycles(),
-            unstable: run.unstable_reasons().into_iter().map(|(u, c)| (u.name(), c)).collect(),
-            interrupted: run.interrupted,
-            seconds: secs,
-            written,
-        };
-        println!("{}", serde_json::to_string_pretty(&report).map_err(anyhow::Error::from)?);
-    } else {
-        print_table(args, &setup, &run, airframe, secs);
+fn json_report<'a>(
+    args: &'a ThresholdArgs,
+    setup: &'a ThresholdSetup,
+    grid: &'a Grid,
+    run: &ThresholdRun,
+    secs: f64,
+    written: bool,
+) -> JsonReport<'a> {
+    let bins = run
+        .bins
+        .iter()
+        .map(|b| JsonBin {
+            lo: b.lo,
+            hi: b.hi,
+            total: b.total,
+            stable: b.stable,
+            sigma_zero: b.sigma_zero,
+            decided: b.decided,
+        })
+        .collect();
+    JsonReport {
+        airframe: &setup.base.airframe.name,
+        model: args.model.name(),
+        nd: grid.nd,
+        dsigma: args.dsigma,
+        bounds: &grid.bounds,
+        plant: &args.plant,
+        rate_hz: setup.base.rate_hz,
+        walk: if args.table { "table" } else { "decide" },
+        criterion: setup.criterion,
+        bins,
+        sigma_th: run.sigma_th,
+        points: run.points.len(),
+        simulated: run.simulated,
+        sigma_zero: run.bins.iter().map(|b| b.sigma_zero).sum(),
+        cycles: run.cycles(),
+        unstable: run.unstable_reasons().into_iter().map(|(u, c)| (u.name(), c)).collect(),
+        interrupted: run.interrupted,
+        seconds: secs,
+        written,
     }
-    Ok(if run.interrupted { ExitCode::from(130) } else { ExitCode::SUCCESS })
 }

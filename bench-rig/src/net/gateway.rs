@@ -30,7 +30,7 @@ const FIRST_SUBSCRIBER: Duration = Duration::from_secs(1);
 #[derive(Debug, Args)]
 pub struct GatewayArgs {
     /// Run id (see `bench list`); may be left out when exactly one bench is running.
-    #[arg(long, value_parser = crate::cli::args::parse_run_id)]
+    #[arg(long, value_parser = hil_harness::bus::parse_run_id)]
     pub run: Option<String>,
     /// Rig name, the second part of every key (default: this host's name).
     #[arg(long)]
@@ -87,6 +87,17 @@ struct Forwards {
 }
 
 impl Forwards {
+    fn new(node: &RoleNode, session: &zenoh::Session, rig: &str, id: &str) -> anyhow::Result<Self> {
+        Ok(Forwards {
+            plant: Forward::new(node, session, rig, id)?,
+            estimate: Forward::new(node, session, rig, id)?,
+            verdict: Forward::new(node, session, rig, id)?,
+            fault: Forward::new(node, session, rig, id)?,
+            esc_command: Forward::new(node, session, rig, id)?,
+            esc_telemetry: Forward::new(node, session, rig, id)?,
+        })
+    }
+
     /// Returns the samples put and whether the plant's last one was among them.
     fn pump(&mut self) -> anyhow::Result<(u64, bool)> {
         let (n, last) = self.plant.pump()?;
@@ -207,8 +218,8 @@ impl Counts {
 }
 
 pub fn run(args: &GatewayArgs) -> Result<ExitCode, CliError> {
-    if std::env::var_os(crate::roles::PARENT_PID_ENV).is_some() {
-        crate::roles::die_with_parent(Role::Gateway)?;
+    if std::env::var_os(hil_harness::bus::PARENT_PID_ENV).is_some() {
+        hil_harness::bus::die_with_parent(Role::Gateway).map_err(anyhow::Error::from)?;
     }
     let rig = args.rig.clone().unwrap_or_else(default_rig);
     check_rig(&rig).map_err(CliError::usage)?;
@@ -223,7 +234,7 @@ pub fn run(args: &GatewayArgs) -> Result<ExitCode, CliError> {
     crate::onlooker::keep_off_chain_cpu(&entry);
     let r = serve(&entry, &rig, config, &listen);
     // The last process of a run whose orchestrator died removes the run's files.
-    crate::roles::clean_up_if_orphaned(&entry.run_id);
+    hil_harness::bus::clean_up_if_orphaned(&entry.run_id);
     r?;
     Ok(ExitCode::SUCCESS)
 }
@@ -233,38 +244,58 @@ fn serve(entry: &RunEntry, rig: &str, config: zenoh::Config, listen: &[String]) 
     let session = super::open(config).with_context(|| format!("listening on {on}"))?;
     let node = RoleNode::create(&BusConfig::for_run(&entry.run_id)?, Role::Gateway)?;
     let id = entry.run_id.as_str();
-    let mut fw = Forwards {
-        plant: Forward::new(&node, &session, rig, id)?,
-        estimate: Forward::new(&node, &session, rig, id)?,
-        verdict: Forward::new(&node, &session, rig, id)?,
-        fault: Forward::new(&node, &session, rig, id)?,
-        esc_command: Forward::new(&node, &session, rig, id)?,
-        esc_telemetry: Forward::new(&node, &session, rig, id)?,
-    };
+    let mut fw = Forwards::new(&node, &session, rig, id)?;
     let counts = Arc::new(Counts::new(rig, entry)?);
-    let zerr = |what: String| move |e: zenoh::Error| anyhow::anyhow!("declaring {what}: {e}");
+    let _info = answer_info(&session, &key(rig, id, "info"), &counts)?;
+    take_faults(&session, &key(rig, id, "inject"), entry, &counts)?;
+    println!("gateway: run {id} on Zenoh as hil/{rig}/{id}/* (listening on {on})");
+    wait_for_first_subscriber(entry, &fw.plant.out);
+    forward(entry, &mut fw, &counts)?;
+    let c = counts.info();
+    let first = fw.plant.first.map_or_else(|| "-".into(), |c| c.to_string());
+    println!(
+        "gateway of run {id} (rig {rig}): {} samples published from plant cycle {first}, {} lost to a slow gateway, {} \
+         faults refused",
+        c.published, c.lost, c.refused
+    );
+    let _ = session.close().wait();
+    Ok(())
+}
 
-    let info_key = key(rig, id, "info");
-    let _info = {
-        let (counts, k) = (counts.clone(), info_key.clone());
-        session
-            .declare_queryable(&info_key)
-            .callback(move |q| {
-                let body = serde_json::to_vec(&counts.info()).expect("info serialises");
-                let _ = q.reply(&k, body).encoding(zenoh::bytes::Encoding::APPLICATION_JSON).wait();
-            })
-            .wait()
-            .map_err(zerr(info_key.clone()))?
-    };
+fn zerr(what: &str) -> impl FnOnce(zenoh::Error) -> anyhow::Error + '_ {
+    move |e| anyhow::anyhow!("declaring {what}: {e}")
+}
 
-    // Faults wait seconds for the injector's stamp: one thread takes them in turn, off
-    // Zenoh's own threads. A query hears the cycle or why not; a put is answered in the log.
-    let inject_key = key(rig, id, "inject");
-    let queries = session.declare_queryable(&inject_key).wait().map_err(zerr(inject_key.clone()))?;
-    let puts = session.declare_subscriber(&inject_key).wait().map_err(zerr(inject_key.clone()))?;
+/// `…/info` answered from the counts as they are; kept while the returned queryable lives.
+fn answer_info(
+    session: &zenoh::Session,
+    info_key: &str,
+    counts: &Arc<Counts>,
+) -> anyhow::Result<zenoh::query::Queryable<()>> {
+    let (counts, k) = (counts.clone(), info_key.to_string());
+    session
+        .declare_queryable(info_key)
+        .callback(move |q| {
+            let body = serde_json::to_vec(&counts.info()).expect("info serialises");
+            let _ = q.reply(&k, body).encoding(zenoh::bytes::Encoding::APPLICATION_JSON).wait();
+        })
+        .wait()
+        .map_err(zerr(info_key))
+}
+
+/// Faults wait seconds for the injector's stamp: one thread takes them in turn, off Zenoh's
+/// own threads. A query hears the cycle or why not; a put is answered in the log.
+fn take_faults(
+    session: &zenoh::Session,
+    inject_key: &str,
+    entry: &RunEntry,
+    counts: &Arc<Counts>,
+) -> anyhow::Result<()> {
+    let queries = session.declare_queryable(inject_key).wait().map_err(zerr(inject_key))?;
+    let puts = session.declare_subscriber(inject_key).wait().map_err(zerr(inject_key))?;
     let faults = Arc::new(Faults { entry: entry.clone(), counts: counts.clone(), one: Mutex::new(()) });
     {
-        let (faults, k) = (faults.clone(), inject_key.clone());
+        let (faults, k) = (faults.clone(), inject_key.to_string());
         std::thread::Builder::new().name("inject-query".into()).spawn(move || {
             while let Ok(q) = queries.recv() {
                 let payload = q.payload().map(|p| p.to_bytes().into_owned()).unwrap_or_default();
@@ -283,23 +314,29 @@ fn serve(entry: &RunEntry, rig: &str, config: zenoh::Config, listen: &[String]) 
             let _ = faults.take(&s.payload().to_bytes());
         }
     })?;
-    println!("gateway: run {id} on Zenoh as hil/{rig}/{id}/* (listening on {on})");
-    // In real time a recorder or console that reconnects as the run begins hears it from
-    // cycle 0: the tap holds the first samples while a subscriber's interest arrives (for
-    // 80 % of what its queue holds). Lockstep outruns any queue: no wait.
+    Ok(())
+}
+
+/// In real time a recorder or console that reconnects as the run begins hears it from
+/// cycle 0: the tap holds the first samples while a subscriber's interest arrives (for
+/// 80 % of what its queue holds). Lockstep outruns any queue: no wait.
+fn wait_for_first_subscriber(entry: &RunEntry, plant: &zenoh::pubsub::Publisher<'static>) {
     let hold = match entry.clock {
         Some(crate::roles::Clock::Realtime) => FIRST_SUBSCRIBER
             .min(Duration::from_secs_f64(0.8 * bus::LIVE_BUFFER as f64 / f64::from(entry.rate_hz.max(1)))),
         _ => Duration::ZERO,
     };
     let t = Instant::now();
-    while t.elapsed() < hold && !fw.plant.out.matching_status().wait().is_ok_and(|m| m.matching()) {
+    while t.elapsed() < hold && !plant.matching_status().wait().is_ok_and(|m| m.matching()) {
         if bus::stop_requested() {
             break;
         }
         std::thread::sleep(Duration::from_millis(10));
     }
+}
 
+/// Puts what the taps hold until the run is over for an onlooker.
+fn forward(entry: &RunEntry, fw: &mut Forwards, counts: &Counts) -> anyhow::Result<()> {
     let mut ended = None::<Instant>;
     loop {
         let (n, last) = fw.pump()?;
@@ -312,20 +349,11 @@ fn serve(entry: &RunEntry, rig: &str, config: zenoh::Config, listen: &[String]) 
         if crate::onlooker::onlooker_done(entry, ended) {
             // What the tap still holds goes out first (a run's last samples, at SIGTERM).
             counts.published.fetch_add(fw.pump()?.0, Ordering::Relaxed);
-            break;
+            return Ok(());
         }
         if n == 0 {
             // Off the chain's CPU; 0.2 ms keeps the tap's delay small against a 1-ms cycle.
             std::thread::sleep(Duration::from_micros(200));
         }
     }
-    let c = counts.info();
-    let first = fw.plant.first.map_or_else(|| "-".into(), |c| c.to_string());
-    println!(
-        "gateway of run {id} (rig {rig}): {} samples published from plant cycle {first}, {} lost to a slow gateway, {} \
-         faults refused",
-        c.published, c.lost, c.refused
-    );
-    let _ = session.close().wait();
-    Ok(())
 }

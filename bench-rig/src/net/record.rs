@@ -259,60 +259,92 @@ pub fn run(args: &RecordArgs) -> Result<ExitCode, CliError> {
         .wait()
         .map_err(|e| anyhow::anyhow!("subscribing to {selector}: {e}"))?;
     println!("bench record: recording every run on {selector} into {}", args.out.display());
-    let mut active: BTreeMap<(String, String), Active> = BTreeMap::new();
-    // Runs closed (or refused) here, and when: a straggling sample must not open them again.
-    let mut closed: BTreeMap<(String, String), Instant> = BTreeMap::new();
-    let mut recorded = 0u64;
-    let mut failed = false;
+    let mut runs = Runs::default();
     while !cancel.load(Ordering::Relaxed) {
         match sub.recv_timeout(Duration::from_millis(100)) {
             Ok(Some(s)) => {
-                let k = s.key_expr().as_str().to_string();
-                let Some((rig, run, topic)) = parts(&k) else { continue };
-                if matches!(topic, "info" | "inject") {
+                if !runs.take(&session, &args.out, &s) {
                     continue;
-                }
-                let id = (rig.to_string(), run.to_string());
-                if closed.contains_key(&id) {
-                    continue;
-                }
-                if !active.contains_key(&id) {
-                    let answer = info(&session, rig, run).and_then(|i| {
-                        // The folder is named by the key; the answer must be about that run.
-                        anyhow::ensure!(
-                            i.rig == rig && i.run.run_id == run,
-                            "{k}: the answer is about run {} of rig {}",
-                            i.run.run_id,
-                            i.rig
-                        );
-                        Active::start(i, &args.out)
-                    });
-                    match answer {
-                        Ok(a) => {
-                            println!("bench record: run {run} (rig {rig}) → {}", a.dir.display());
-                            active.insert(id.clone(), a);
-                        }
-                        Err(e) => {
-                            eprintln!(
-                                "bench record: cannot record run {run} (rig {rig}): {}",
-                                crate::exit::error_line(&e)
-                            );
-                            closed.insert(id, Instant::now());
-                            continue;
-                        }
-                    }
-                }
-                let a = active.get_mut(&id).expect("inserted");
-                if let Err(e) = a.sample(topic, &s.payload().to_bytes()) {
-                    eprintln!("bench record: run {run} (rig {rig}): {k}: {}", crate::exit::error_line(&e));
                 }
             }
             Ok(None) => {}
             Err(_) => break,
         }
-        // A run is over once its plant's last sample came (a moment for its verdict) or it
-        // went silent.
-        let over: Vec<(String, String)> = active
+        runs.close_ended();
+        if args.runs.is_some_and(|n| runs.recorded >= n) {
+            break;
+        }
+    }
+    // Undeclared before the recordings close and well before the session does: closing a
+    // session that samples still arrive for logs an ERROR from Zenoh for each of them.
+    let _ = sub.undeclare().wait();
+    runs.close_open();
+    let _ = session.close().wait();
+    if cancel.load(Ordering::Relaxed) {
+        return Ok(ExitCode::from(130));
+    }
+    Ok(if runs.failed { ExitCode::FAILURE } else { ExitCode::SUCCESS })
+}
+
+/// The runs heard so far, by (rig, run id).
+#[derive(Default)]
+struct Runs {
+    active: BTreeMap<(String, String), Active>,
+    /// Runs closed (or refused) here, and when: a straggling sample must not open them again.
+    closed: BTreeMap<(String, String), Instant>,
+    recorded: u64,
+    /// A recording could not be closed readable.
+    failed: bool,
+}
+
+impl Runs {
+    /// Records one sample, opening its run at the first one heard. False: the sample was
+    /// skipped (not a run's, a closed run's, or one that cannot be recorded).
+    fn take(&mut self, session: &zenoh::Session, out: &std::path::Path, s: &zenoh::sample::Sample) -> bool {
+        let k = s.key_expr().as_str().to_string();
+        let Some((rig, run, topic)) = parts(&k) else { return false };
+        if matches!(topic, "info" | "inject") {
+            return false;
+        }
+        let id = (rig.to_string(), run.to_string());
+        if self.closed.contains_key(&id) {
+            return false;
+        }
+        if !self.active.contains_key(&id) {
+            let answer = info(session, rig, run).and_then(|i| {
+                // The folder is named by the key; the answer must be about that run.
+                anyhow::ensure!(
+                    i.rig == rig && i.run.run_id == run,
+                    "{k}: the answer is about run {} of rig {}",
+                    i.run.run_id,
+                    i.rig
+                );
+                Active::start(i, out)
+            });
+            match answer {
+                Ok(a) => {
+                    println!("bench record: run {run} (rig {rig}) → {}", a.dir.display());
+                    self.active.insert(id.clone(), a);
+                }
+                Err(e) => {
+                    eprintln!("bench record: cannot record run {run} (rig {rig}): {}", crate::exit::error_line(&e));
+                    self.closed.insert(id, Instant::now());
+                    return false;
+                }
+            }
+        }
+        let a = self.active.get_mut(&id).expect("inserted");
+        if let Err(e) = a.sample(topic, &s.payload().to_bytes()) {
+            eprintln!("bench record: run {run} (rig {rig}): {k}: {}", crate::exit::error_line(&e));
+        }
+        true
+    }
+
+    /// Closes the runs that are over: the plant's last sample came (and a moment for its
+    /// verdict), or the run went silent.
+    fn close_ended(&mut self) {
+        let over: Vec<(String, String)> = self
+            .active
             .iter()
             .filter(|(_, a)| {
                 let quiet = a.heard.elapsed();
@@ -321,37 +353,29 @@ pub fn run(args: &RecordArgs) -> Result<ExitCode, CliError> {
             .map(|(k, _)| k.clone())
             .collect();
         for id in over {
-            let a = active.remove(&id).expect("listed");
-            closed.insert(id, Instant::now());
+            let a = self.active.remove(&id).expect("listed");
+            self.closed.insert(id, Instant::now());
             match a.finish() {
                 Ok(line) => println!("bench record: {line}"),
                 Err(e) => {
                     eprintln!("bench record: {}", crate::exit::error_line(&e));
-                    failed = true;
+                    self.failed = true;
                 }
             }
-            recorded += 1;
+            self.recorded += 1;
         }
-        closed.retain(|_, at| at.elapsed() < FORGET);
-        if args.runs.is_some_and(|n| recorded >= n) {
-            break;
-        }
+        self.closed.retain(|_, at| at.elapsed() < FORGET);
     }
-    // Undeclared before the recordings close and well before the session does: closing a
-    // session that samples still arrive for logs an ERROR from Zenoh for each of them.
-    let _ = sub.undeclare().wait();
-    // Stopped: what is open is closed readable.
-    for (_, a) in std::mem::take(&mut active) {
-        match a.finish() {
-            Ok(line) => println!("bench record: {line} (stopped)"),
-            Err(e) => eprintln!("bench record: {}", crate::exit::error_line(&e)),
+
+    /// Stopped: what is open is closed readable.
+    fn close_open(&mut self) {
+        for (_, a) in std::mem::take(&mut self.active) {
+            match a.finish() {
+                Ok(line) => println!("bench record: {line} (stopped)"),
+                Err(e) => eprintln!("bench record: {}", crate::exit::error_line(&e)),
+            }
         }
     }
-    let _ = session.close().wait();
-    if cancel.load(Ordering::Relaxed) {
-        return Ok(ExitCode::from(130));
-    }
-    Ok(if failed { ExitCode::FAILURE } else { ExitCode::SUCCESS })
 }
 
 /// The run's `…/info`, from its gateway.

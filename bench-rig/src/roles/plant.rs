@@ -14,7 +14,8 @@ use hil_harness::wire::{
     EscCommand, EscTelemetry, FaultCommand, HEADER_FINAL, HEADER_PREROLL, PLANT_ESC_IN_LOOP, PlantSample, Role,
     SafetyVerdict, SampleHeader,
 };
-use sim_plant::PlantLoop;
+use monitor::Mode;
+use sim_plant::{PlantLoop, PlantOutput};
 
 use super::{Clock, PEER_TIMEOUT, PLANT_SUBSCRIBERS, PlantTiming, READY_TIMEOUT, RoleArgs, RoleContext, next};
 
@@ -116,78 +117,168 @@ fn plant_loop(
     verdicts: &bus::TopicSubscriber<SafetyVerdict>,
     faults: &bus::TopicSubscriber<FaultCommand>,
     out: &bus::TopicPublisher<PlantSample>,
-    mut esc: Option<EscPorts>,
+    esc: Option<EscPorts>,
 ) -> anyhow::Result<PlantTiming> {
-    let n = s.cycles();
-    let n_rotors = s.airframe.n_rotors();
-    let dt_ns = s.dt_ns();
-    let mut plant = PlantLoop::new(s)?;
-    let mut pending: Vec<(u64, FaultKind)> = Vec::with_capacity(64);
-    let mut due: Vec<FaultKind> = Vec::with_capacity(64);
-    let mut timing = PlantTiming { clock: Some(args.clock), rate_hz: s.rate_hz, ..Default::default() };
-
-    // The fault injector sends the scenario's timeline, then an end marker: wait for it so
-    // that a fault at cycle 0 lands on cycle 0 in every run.
-    loop {
-        let f = next(faults, WaitStrategy::Block, PEER_TIMEOUT).context("waiting for the fault timeline")?;
-        if f.header.flags & HEADER_FINAL != 0 {
-            break;
-        }
-        take_fault(&f, n_rotors, 0, &mut pending, &mut timing);
-    }
-
-    let mut jitter = Histogram::<u64>::new_with_bounds(1, 60_000_000, 3)?;
+    let mut c = Cycles {
+        args,
+        s,
+        verdicts,
+        faults,
+        out,
+        esc,
+        n: s.cycles(),
+        n_rotors: s.airframe.n_rotors(),
+        dt_ns: s.dt_ns(),
+        plant: PlantLoop::new(s)?,
+        pending: Vec::with_capacity(64),
+        due: Vec::with_capacity(64),
+        timing: PlantTiming { clock: Some(args.clock), rate_hz: s.rate_hz, ..Default::default() },
+        jitter: Histogram::<u64>::new_with_bounds(1, 60_000_000, 3)?,
+        last_tel: EscTelemetry::default(),
+        last_mode: None,
+        last_verdict: None,
+    };
+    c.wait_for_fault_timeline()?;
     if args.clock == Clock::Realtime {
         // The default 50 µs timer slack would eat the whole spin window.
         if let Err(e) = rustix::thread::set_current_timer_slack(std::num::NonZeroU64::new(1)) {
             tracing::warn!(error = %e, "cannot lower the timer slack; wake-ups will be late by up to 50 µs");
         }
     }
-    let period = dt_ns;
-    let mut last_tel = EscTelemetry::default();
-    // HIL spin-up: the airframe is held at its initial hover while the motors come up to the
-    // hover command (through the bridge's arming and ramp limit), so cycle 0 starts in hover.
-    if let (Some(e), Some(can)) = (esc.as_mut(), s.can.as_ref()) {
-        let hover = plant.hover_command().f_cmd;
-        let spinup = (can.spinup_s * f64::from(s.rate_hz)).round() as u64;
+    c.spin_up()?;
+    let t0 = bus::monotonic_ns() + 5_000_000;
+    for k in 0..c.n {
+        c.cycle(k, t0)?;
+    }
+    Ok(c.finish())
+}
+
+/// The plant loop's state: what a cycle touches, all of it made before cycle 0 so that a
+/// cycle allocates nothing.
+struct Cycles<'a> {
+    args: &'a RoleArgs,
+    s: &'a Scenario,
+    verdicts: &'a bus::TopicSubscriber<SafetyVerdict>,
+    faults: &'a bus::TopicSubscriber<FaultCommand>,
+    out: &'a bus::TopicPublisher<PlantSample>,
+    esc: Option<EscPorts>,
+    /// Cycles in the run.
+    n: u64,
+    n_rotors: usize,
+    /// The cycle period, ns.
+    dt_ns: u64,
+    plant: PlantLoop,
+    /// Faults waiting for their cycle, and those that apply at this one.
+    pending: Vec<(u64, FaultKind)>,
+    due: Vec<FaultKind>,
+    timing: PlantTiming,
+    /// Real-time wake-up lateness, µs.
+    jitter: Histogram<u64>,
+    last_tel: EscTelemetry,
+    /// The verdict's mode the controller flies, and (real time) the cycle of the latest one.
+    last_mode: Option<Mode>,
+    last_verdict: Option<u64>,
+}
+
+impl Cycles<'_> {
+    /// The fault injector sends the scenario's timeline, then an end marker: waiting for it
+    /// lands a fault at cycle 0 on cycle 0 in every run.
+    fn wait_for_fault_timeline(&mut self) -> anyhow::Result<()> {
+        loop {
+            let f = next(self.faults, WaitStrategy::Block, PEER_TIMEOUT).context("waiting for the fault timeline")?;
+            if f.header.flags & HEADER_FINAL != 0 {
+                return Ok(());
+            }
+            take_fault(&f, self.n_rotors, 0, &mut self.pending, &mut self.timing);
+        }
+    }
+
+    /// HIL spin-up: the airframe is held at its initial hover while the motors come up to
+    /// the hover command (through the bridge's arming and ramp limit), so cycle 0 starts in
+    /// hover.
+    fn spin_up(&mut self) -> anyhow::Result<()> {
+        let (Some(e), Some(can)) = (self.esc.as_mut(), self.s.can.as_ref()) else { return Ok(()) };
+        let hover = self.plant.hover_command().f_cmd;
+        let spinup = (can.spinup_s * f64::from(self.s.rate_hz)).round() as u64;
         let t_start = bus::monotonic_ns();
         for j in 0..spinup {
             if bus::stop_requested() {
                 return Err(RecvError::Stopped { role: Role::Plant, service: "the HIL spin-up" }.into());
             }
-            if args.clock == Clock::Realtime {
-                bus::sleep_until(t_start + j * period, args.spin_us * 1000);
+            if self.args.clock == Clock::Realtime {
+                bus::sleep_until(t_start + j * self.dt_ns, self.args.spin_us * 1000);
             }
             let h = SampleHeader { flags: HEADER_PREROLL, ..SampleHeader::new(0, 0) };
-            e.exchange(s, h, &hover, true, args.clock, &mut last_tel).context("HIL spin-up")?;
+            e.exchange(self.s, h, &hover, true, self.args.clock, &mut self.last_tel).context("HIL spin-up")?;
         }
+        Ok(())
     }
-    let t0 = bus::monotonic_ns() + 5_000_000;
-    let mut last_mode = None;
-    let mut last_verdict: Option<u64> = None;
-    for k in 0..n {
+
+    /// Cycle k: its faults, one step, the sample out, and the verdict (lockstep) or the
+    /// deadline (real time).
+    #[inline]
+    fn cycle(&mut self, k: u64, t0: u64) -> anyhow::Result<()> {
         // Lockstep waits return on a stop request; the real-time timer does not.
         if bus::stop_requested() {
             return Err(RecvError::Stopped { role: Role::Plant, service: "the cycle timer" }.into());
         }
-        if args.clock == Clock::Realtime {
-            let deadline = t0 + k * period;
-            bus::sleep_until(deadline, args.spin_us * 1000);
-            let now = bus::monotonic_ns();
-            jitter.saturating_record((now.saturating_sub(deadline) / 1000).max(1));
-            if let Some(v) = verdicts.recv_latest()? {
-                last_mode = monitor::wire::verdict_mode(&v).or(last_mode);
-                last_verdict = Some(v.header.cycle);
+        if self.args.clock == Clock::Realtime {
+            self.await_tick(k, t0)?;
+        }
+        self.take_due_faults(k)?;
+        let o = self.step(k)?;
+        let mut sample = o.to_sample(self.n_rotors, self.dt_ns);
+        if self.esc.is_some() {
+            sample.status |= PLANT_ESC_IN_LOOP;
+        }
+        if k + 1 == self.n {
+            sample.header.flags |= HEADER_FINAL;
+        }
+        self.out.publish(&mut sample)?;
+        match self.args.clock {
+            Clock::Lockstep => {
+                let v = self
+                    .verdicts
+                    .recv_cycle(k, self.args.wait, PEER_TIMEOUT)
+                    .context("waiting for the monitor's verdict")?;
+                self.last_mode = monitor::wire::verdict_mode(&v);
             }
-            if k > 0 && last_verdict != Some(k - 1) {
-                timing.late_verdicts += 1;
+            Clock::Realtime => {
+                if bus::monotonic_ns() > t0 + (k + 1) * self.dt_ns {
+                    self.timing.deadline_misses += 1;
+                }
             }
         }
-        while let Some(f) = faults.try_recv()? {
-            take_fault(&f, n_rotors, k, &mut pending, &mut timing);
+        self.timing.cycles += 1;
+        Ok(())
+    }
+
+    /// Real time: sleeps to cycle k's deadline, then takes the latest verdict there is.
+    #[inline]
+    fn await_tick(&mut self, k: u64, t0: u64) -> anyhow::Result<()> {
+        let deadline = t0 + k * self.dt_ns;
+        bus::sleep_until(deadline, self.args.spin_us * 1000);
+        let now = bus::monotonic_ns();
+        self.jitter.saturating_record((now.saturating_sub(deadline) / 1000).max(1));
+        if let Some(v) = self.verdicts.recv_latest()? {
+            self.last_mode = monitor::wire::verdict_mode(&v).or(self.last_mode);
+            self.last_verdict = Some(v.header.cycle);
         }
-        due.clear();
-        pending.retain(|(c, f)| {
+        if k > 0 && self.last_verdict != Some(k - 1) {
+            self.timing.late_verdicts += 1;
+        }
+        Ok(())
+    }
+
+    /// Moves the faults due at cycle k from `pending` to `due`.
+    #[inline]
+    fn take_due_faults(&mut self, k: u64) -> anyhow::Result<()> {
+        while let Some(f) = self.faults.try_recv()? {
+            take_fault(&f, self.n_rotors, k, &mut self.pending, &mut self.timing);
+        }
+        self.due.clear();
+        let due = &mut self.due;
+        self.pending.retain(|(c, f)| {
             if *c <= k {
                 due.push(*f);
                 false
@@ -195,61 +286,49 @@ fn plant_loop(
                 true
             }
         });
-        for f in &due {
-            timing.faults_applied.push((k, format!("{f:?}")));
+        for f in &self.due {
+            self.timing.faults_applied.push((k, format!("{f:?}")));
         }
-        let o = match esc.as_mut() {
-            None => plant.cycle(k, &due, last_mode),
-            Some(e) => {
-                let mut header = SampleHeader::new(k, (k + 1) * dt_ns);
-                if k + 1 == n {
-                    header.flags |= HEADER_FINAL;
-                }
-                let mut failed = None;
-                let o = plant.cycle_hil(k, &due, last_mode, |cmd, armed| {
-                    match e.exchange(s, header, &cmd.f_cmd, armed, args.clock, &mut last_tel) {
-                        Ok(f) => f,
-                        Err(err) => {
-                            failed = Some(err);
-                            sim_plant::allocation::Thrusts::zeros()
-                        }
-                    }
-                });
-                if let Some(err) = failed {
-                    return Err(err.context(format!("cycle {k}")));
-                }
-                o
-            }
-        };
-        let mut sample = o.to_sample(n_rotors, dt_ns);
-        if esc.is_some() {
-            sample.status |= PLANT_ESC_IN_LOOP;
-        }
-        if k + 1 == n {
-            sample.header.flags |= HEADER_FINAL;
-        }
-        out.publish(&mut sample)?;
-        match args.clock {
-            Clock::Lockstep => {
-                let v = verdicts.recv_cycle(k, args.wait, PEER_TIMEOUT).context("waiting for the monitor's verdict")?;
-                last_mode = monitor::wire::verdict_mode(&v);
-            }
-            Clock::Realtime => {
-                if bus::monotonic_ns() > t0 + (k + 1) * period {
-                    timing.deadline_misses += 1;
-                }
-            }
-        }
-        timing.cycles += 1;
+        Ok(())
     }
-    if args.clock == Clock::Realtime {
-        // Let the last verdict through before leaving.
-        let _ = verdicts.recv_cycle(n - 1, WaitStrategy::Block, Duration::from_millis(200));
+
+    /// One plant step: simulated rotors, or (HIL) the command out to the ESCs and their
+    /// measured thrust back.
+    #[inline]
+    fn step(&mut self, k: u64) -> anyhow::Result<PlantOutput> {
+        let Some(e) = self.esc.as_mut() else { return Ok(self.plant.cycle(k, &self.due, self.last_mode)) };
+        let mut header = SampleHeader::new(k, (k + 1) * self.dt_ns);
+        if k + 1 == self.n {
+            header.flags |= HEADER_FINAL;
+        }
+        let (s, clock, last_tel) = (self.s, self.args.clock, &mut self.last_tel);
+        let mut failed = None;
+        let o = self.plant.cycle_hil(k, &self.due, self.last_mode, |cmd, armed| {
+            match e.exchange(s, header, &cmd.f_cmd, armed, clock, last_tel) {
+                Ok(f) => f,
+                Err(err) => {
+                    failed = Some(err);
+                    sim_plant::allocation::Thrusts::zeros()
+                }
+            }
+        });
+        if let Some(err) = failed {
+            return Err(err.context(format!("cycle {k}")));
+        }
+        Ok(o)
     }
-    timing.jitter_us_p50 = jitter.value_at_quantile(0.5) as f64;
-    timing.jitter_us_p99 = jitter.value_at_quantile(0.99) as f64;
-    timing.jitter_us_max = jitter.max() as f64;
-    Ok(timing)
+
+    /// After the last cycle: the jitter's quantiles into the timing.
+    fn finish(mut self) -> PlantTiming {
+        if self.args.clock == Clock::Realtime {
+            // Let the last verdict through before leaving.
+            let _ = self.verdicts.recv_cycle(self.n - 1, WaitStrategy::Block, Duration::from_millis(200));
+        }
+        self.timing.jitter_us_p50 = self.jitter.value_at_quantile(0.5) as f64;
+        self.timing.jitter_us_p99 = self.jitter.value_at_quantile(0.99) as f64;
+        self.timing.jitter_us_max = self.jitter.max() as f64;
+        self.timing
+    }
 }
 
 /// Queue a fault command for its cycle (or the next cycle if that has passed). A malformed

@@ -2,6 +2,7 @@
 //! ramp limit, zero hold) to RawCommand at the command rate, every ESC Status checked against
 //! the cut-offs the moment it arrives, and a candump capture of the bus.
 
+use std::ops::ControlFlow;
 use std::sync::Arc;
 use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
 use std::time::Duration;
@@ -126,6 +127,15 @@ pub struct Controls {
 
 pub const DEADMAN_TIMEOUT_NS: u64 = 1_000_000_000;
 
+/// What the test loop carries from one pass to the next.
+struct Pass {
+    /// Command period, ns.
+    period: u64,
+    next_tick: u64,
+    last_tick: Option<u64>,
+    ending: Option<Ending>,
+}
+
 #[derive(Debug)]
 pub struct Driver<'a> {
     can: &'a CanConfig,
@@ -223,9 +233,11 @@ impl<'a> Driver<'a> {
                         on_status(self, j, s, r.wall_ns);
                     }
                 }
-                Message::RawCommand(_) => {
-                    bail!("another node ({node}) sends RawCommand on {}: two masters on one bus", self.bus.iface())
+                Message::RawCommand(_) | Message::RpmCommand(_) => {
+                    bail!("another node ({node}) sends ESC commands on {}: two masters on one bus", self.bus.iface())
                 }
+                // Arming broadcasts of another node: not the ESCs' telemetry.
+                Message::ArmingStatus(_) | Message::SafetyState(_) => {}
             }
         }
         Ok(())
@@ -289,118 +301,39 @@ impl<'a> Driver<'a> {
         controls: &Controls,
         out: &mut Outputs,
     ) -> anyhow::Result<Ending> {
-        let period = (1e9 / rate_hz) as u64;
-        let n = self.motors.len();
         self.start_ns = monotonic_ns();
         out.start(self.start_ns);
         for w in &mut self.watch {
             *w = Watch { last_status_ns: self.start_ns, out_of_band_since: None };
         }
-        let mut next_tick = self.start_ns;
-        let mut last_tick: Option<u64> = None;
-        let mut ending: Option<Ending> = None;
-        let max_rpm = self.can.max_rpm;
+        let mut p = Pass { period: (1e9 / rate_hz) as u64, next_tick: self.start_ns, last_tick: None, ending: None };
         loop {
             let now = monotonic_ns();
             let t = now.saturating_sub(self.start_ns) as f64 * 1e-9;
-            if ending.is_none() && controls.stop.load(Ordering::Relaxed) {
+            if p.ending.is_none() && controls.stop.load(Ordering::Relaxed) {
                 self.il.trip(now, StopReason::Signal);
-                ending = Some(Ending::Signal);
+                p.ending = Some(Ending::Signal);
             }
             out.poll()?;
-            let mut fired: Option<CutOff> = None;
-            let checking = ending.is_none();
-            let start = self.start_ns;
-            self.receive(now, |d, j, s, wall_ns| {
-                let sample = Sample {
-                    t: monotonic_ns().saturating_sub(start) as f64 * 1e-9,
-                    j,
-                    esc: s.esc_index,
-                    command: d.il.output().get(j).copied().unwrap_or(0.0),
-                    rpm: f64::from(s.rpm),
-                    voltage: f64::from(s.voltage),
-                    current: f64::from(s.current),
-                    temperature_k: f64::from(s.temperature),
-                    wall_ns,
-                };
-                if checking && fired.is_none() {
-                    fired = check(cut, &d.motors[j], max_rpm, &sample, &mut d.watch[j]);
-                    if fired.is_some() {
-                        // Zero at once, not at the next tick.
-                        let now = monotonic_ns();
-                        d.il.trip(now, StopReason::CutOff);
-                        d.send_raw(now);
-                    }
-                }
-                out.sample(&sample);
-                if fired.is_some() {
-                    out.freeze();
-                }
-            })?;
-            out.check()?;
-            if let Some(c) = fired {
-                ending = Some(Ending::CutOff(c));
+            if let Some(c) = self.receive_checked(now, cut, p.ending.is_none(), out)? {
+                p.ending = Some(Ending::CutOff(c));
             }
             // The timeouts on every pass (the wait below ends at their deadlines), and zero
             // at once when one fires.
-            if ending.is_none() {
-                ending = self.timeouts(now, t, cut, controls);
-                if ending.is_some() {
+            if p.ending.is_none() {
+                p.ending = self.timeouts(now, t, cut, controls);
+                if p.ending.is_some() {
                     self.send_raw(now);
                 }
             }
-            if now >= next_tick {
-                let mut demand = [0.0; MAX_ROTORS];
-                if ending.is_none() {
-                    match plan.command_at(t) {
-                        Some(c) => demand[..n].fill(c),
-                        None => {
-                            self.il.trip(now, StopReason::EndOfRun);
-                            ending = Some(Ending::Completed);
-                        }
-                    }
-                }
-                let dt = last_tick.map_or(0.0, |l| now.saturating_sub(l) as f64 * 1e-9);
-                last_tick = Some(now);
-                let alive = self.tracker.all_nodes_alive(now);
-                self.il.command(now, &demand[..n], ending.is_none(), alive, dt);
-                // The interlock's own telemetry timeout (no tested ESC answers at all).
-                if ending.is_none()
-                    && let State::ZeroHold { reason: StopReason::TelemetryTimeout, .. } = self.il.state()
-                {
-                    ending = Some(Ending::CutOff(CutOff {
-                        name: "telemetry-loss",
-                        esc: None,
-                        value: self.can.telemetry_timeout_s,
-                        limit: self.can.telemetry_timeout_s,
-                        unit: "s without any Status (interlock)",
-                        t_s: t,
-                        trigger_wall_ns: None,
-                    }));
-                }
-                if let State::Stopped(_) = self.il.state() {
-                    break;
-                }
-                self.send_raw(now);
-                out.command(t, self.il.output())?;
-                next_tick = next_tick.saturating_add(period).max(now);
+            if now >= p.next_tick && self.tick(now, t, plan, &mut p, out)?.is_break() {
+                break;
             }
-            if ending.is_some() {
+            if p.ending.is_some() {
                 out.freeze();
             }
             self.heartbeat_if_due(now);
-            let mut deadline = next_tick;
-            if ending.is_none() {
-                let loss_ns = (cut.telemetry_loss_s * 1e9) as u64;
-                for w in &self.watch {
-                    deadline = deadline.min(w.last_status_ns + loss_ns + 1);
-                }
-                if let Some(d) = &controls.deadman {
-                    deadline = deadline.min(d.load(Ordering::Relaxed) + DEADMAN_TIMEOUT_NS + 1);
-                }
-            }
-            let wait = deadline.saturating_sub(monotonic_ns()).min(20_000_000);
-            self.bus.wait_readable(Duration::from_nanos(wait))?;
+            self.wait_for_next(&p, cut, controls)?;
         }
         // Our last frames come back through the socket: capture them too.
         let until = monotonic_ns() + 20_000_000;
@@ -408,7 +341,114 @@ impl<'a> Driver<'a> {
             self.receive(monotonic_ns(), |_, _, _, _| {})?;
         }
         self.capture.flush().context("writing the bus capture")?;
-        Ok(ending.unwrap_or(Ending::Completed))
+        Ok(p.ending.unwrap_or(Ending::Completed))
+    }
+
+    /// Drains the bus; each Status goes to `out` and, while `checking`, through the cut-offs.
+    /// Returns the cut-off that fired (the ESCs are zeroed by then).
+    fn receive_checked(
+        &mut self,
+        now: u64,
+        cut: &CutOffs,
+        checking: bool,
+        out: &mut Outputs,
+    ) -> anyhow::Result<Option<CutOff>> {
+        let mut fired: Option<CutOff> = None;
+        let start = self.start_ns;
+        let max_rpm = self.can.max_rpm;
+        self.receive(now, |d, j, s, wall_ns| {
+            let sample = Sample {
+                t: monotonic_ns().saturating_sub(start) as f64 * 1e-9,
+                j,
+                esc: s.esc_index,
+                command: d.il.output().get(j).copied().unwrap_or(0.0),
+                rpm: f64::from(s.rpm),
+                voltage: f64::from(s.voltage),
+                current: f64::from(s.current),
+                temperature_k: f64::from(s.temperature),
+                wall_ns,
+            };
+            if checking && fired.is_none() {
+                fired = check(cut, &d.motors[j], max_rpm, &sample, &mut d.watch[j]);
+                if fired.is_some() {
+                    // Zero at once, not at the next tick.
+                    let now = monotonic_ns();
+                    d.il.trip(now, StopReason::CutOff);
+                    d.send_raw(now);
+                }
+            }
+            out.sample(&sample);
+            if fired.is_some() {
+                out.freeze();
+            }
+        })?;
+        out.check()?;
+        Ok(fired)
+    }
+
+    /// A command tick: the plan's command (or its end) through the interlock and onto the
+    /// bus. `Break` once the interlock has stopped.
+    fn tick(
+        &mut self,
+        now: u64,
+        t: f64,
+        plan: &Plan,
+        p: &mut Pass,
+        out: &mut Outputs,
+    ) -> anyhow::Result<ControlFlow<()>> {
+        let n = self.motors.len();
+        let mut demand = [0.0; MAX_ROTORS];
+        if p.ending.is_none() {
+            match plan.command_at(t) {
+                Some(c) => demand[..n].fill(c),
+                None => {
+                    self.il.trip(now, StopReason::EndOfRun);
+                    p.ending = Some(Ending::Completed);
+                }
+            }
+        }
+        let dt = p.last_tick.map_or(0.0, |l| now.saturating_sub(l) as f64 * 1e-9);
+        p.last_tick = Some(now);
+        let alive = self.tracker.all_nodes_alive(now);
+        self.il.command(now, &demand[..n], p.ending.is_none(), alive, dt);
+        // The interlock's own telemetry timeout (no tested ESC answers at all).
+        if p.ending.is_none()
+            && let State::ZeroHold { reason: StopReason::TelemetryTimeout, .. } = self.il.state()
+        {
+            p.ending = Some(Ending::CutOff(CutOff {
+                name: "telemetry-loss",
+                esc: None,
+                value: self.can.telemetry_timeout_s,
+                limit: self.can.telemetry_timeout_s,
+                unit: "s without any Status (interlock)",
+                t_s: t,
+                trigger_wall_ns: None,
+            }));
+        }
+        if let State::Stopped(_) = self.il.state() {
+            return Ok(ControlFlow::Break(()));
+        }
+        self.send_raw(now);
+        out.command(t, self.il.output())?;
+        p.next_tick = p.next_tick.saturating_add(p.period).max(now);
+        Ok(ControlFlow::Continue(()))
+    }
+
+    /// Waits for a frame, the next tick, or (while running) the first timeout's deadline.
+    fn wait_for_next(&self, p: &Pass, cut: &CutOffs, controls: &Controls) -> anyhow::Result<()> {
+        let mut deadline = p.next_tick;
+        if p.ending.is_none() {
+            let loss_ns = (cut.telemetry_loss_s * 1e9) as u64;
+            for w in &self.watch {
+                deadline = deadline.min(w.last_status_ns + loss_ns + 1);
+            }
+            if let Some(d) = &controls.deadman {
+                deadline = deadline.min(d.load(Ordering::Relaxed) + DEADMAN_TIMEOUT_NS + 1);
+            }
+        }
+        let wait = deadline.saturating_sub(monotonic_ns()).min(20_000_000);
+        self.bus.wait_readable(Duration::from_nanos(wait))?;
+        Ok(())
     }
 
     /// The cut-offs that are timeouts: telemetry loss per ESC, the dead-man.
