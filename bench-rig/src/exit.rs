@@ -46,6 +46,20 @@ impl From<anyhow::Error> for CliError {
     }
 }
 
+/// A campaign that does not load is bad input (exit 2): its file, the base scenario or
+/// airframe it names, or a value in it. Listed so that a new kind is a choice made here.
+impl From<bench_campaign::spec::CampaignError> for CliError {
+    fn from(error: bench_campaign::spec::CampaignError) -> Self {
+        use bench_campaign::spec::CampaignError as E;
+        let usage = match &error {
+            E::Read { .. } | E::Toml(_) | E::Invalid { .. } => true,
+            E::Scenario { .. } | E::ReadBase { .. } | E::ReadAirframe { .. } => true,
+            E::AirframeToml { .. } | E::Airframe { .. } => true,
+        };
+        CliError { error: error.into(), usage }
+    }
+}
+
 /// A flag the first Ctrl-C (or SIGTERM, SIGHUP) sets, for a tool that then finishes what is
 /// in flight and writes its partial result; a second one exits 130 at once.
 pub fn cancel_on_ctrl_c() -> std::sync::Arc<std::sync::atomic::AtomicBool> {

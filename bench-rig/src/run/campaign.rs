@@ -7,7 +7,7 @@ use std::io::{BufRead, Write};
 use std::path::{Path, PathBuf};
 use std::process::ExitCode;
 use std::sync::Mutex;
-use std::sync::atomic::Ordering;
+use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::Instant;
 
 use anyhow::Context;
@@ -227,7 +227,7 @@ pub fn run(args: &CampaignArgs) -> Result<ExitCode, CliError> {
     // is written. Second: quit at once (cases.jsonl has every finished case).
     let cancel = crate::exit::cancel_on_ctrl_c();
     let path = a.campaign.as_ref().context("a campaign file is required").map_err(CliError::usage)?;
-    let mut campaign = Campaign::load(path).map_err(CliError::usage)?;
+    let mut campaign = Campaign::load(path)?;
     if a.jobs == Some(0) {
         return Err(CliError::usage(anyhow::anyhow!("--jobs: must be at least 1")));
     }
@@ -241,18 +241,55 @@ pub fn run(args: &CampaignArgs) -> Result<ExitCode, CliError> {
         .clone()
         .or_else(|| resumed.as_ref().map(|(fm, _)| fm.meta.engine.clone()))
         .unwrap_or_else(|| "sim".into());
-    let meta = Meta {
+    let meta = meta_of(&campaign, engine);
+    let (dir, mut have) = folder(a, resumed, &meta, &campaign.name)?;
+    std::fs::create_dir_all(&dir).with_context(|| format!("cannot create {}", dir.display()))?;
+    campaign.prepare(&dir, &cancel).map_err(CliError::usage)?;
+    if cancel.load(Ordering::SeqCst) {
+        eprintln!("interrupted while checking the cases; nothing flown");
+        return Ok(ExitCode::from(130));
+    }
+    let fm = FolderMeta { meta: meta.clone(), shard: a.shard };
+    std::fs::write(dir.join(META_FILE), serde_json::to_vec_pretty(&fm).map_err(anyhow::Error::from)?)
+        .with_context(|| format!("cannot write {}", dir.join(META_FILE).display()))?;
+    let (todo, in_shard) = todo_list(&campaign, &mut have, a.shard);
+    eprintln!(
+        "campaign {}: {} cases{}, {} to fly ({} engine, {jobs} at a time) into {}; Ctrl-C writes what is done",
+        campaign.name,
+        campaign.cases.len(),
+        a.shard.map_or(String::new(), |(k, n)| format!(", shard {k}/{n} has {in_shard}")),
+        todo.len(),
+        meta.engine,
+        dir.display()
+    );
+    let flight = fly(&campaign, &todo, &dir, &meta.engine, jobs, &cancel)?;
+    report(a, path, &dir, &meta, have, flight, cancel.load(Ordering::SeqCst))
+}
+
+/// What a campaign's outputs say about it.
+fn meta_of(campaign: &Campaign, engine: String) -> Meta {
+    Meta {
         campaign: campaign.name.clone(),
         base: campaign.base_as_written.clone(),
         description: campaign.description.clone(),
-        engine: engine.clone(),
+        engine,
         fingerprint: campaign.fingerprint.clone(),
         cases_total: campaign.cases.len(),
         variants: campaign.variants.clone(),
         ground_truth: campaign.ground_truth,
         expect: campaign.expect,
-    };
-    let (dir, mut have) = match (&a.resume, resumed) {
+    }
+}
+
+/// The output folder and the results it has: the `--resume` folder (of this campaign and
+/// shard), or a new one that holds no campaign yet.
+fn folder(
+    a: &RunCampaign,
+    resumed: Option<(FolderMeta, Vec<CaseResult>)>,
+    meta: &Meta,
+    name: &str,
+) -> Result<(PathBuf, Vec<CaseResult>), CliError> {
+    match (&a.resume, resumed) {
         (Some(dir), Some((fm, results))) => {
             if fm.meta.fingerprint != meta.fingerprint || fm.meta.engine != meta.engine {
                 return Err(CliError::usage(anyhow::anyhow!(
@@ -273,52 +310,55 @@ pub fn run(args: &CampaignArgs) -> Result<ExitCode, CliError> {
                     a.shard
                 )));
             }
-            (dir.clone(), results)
+            Ok((dir.clone(), results))
         }
         _ => {
-            let dir = a
-                .out
-                .clone()
-                .unwrap_or_else(|| PathBuf::from("runs").join(format!("campaign-{}-{}", timestamp(), campaign.name)));
+            let dir =
+                a.out.clone().unwrap_or_else(|| PathBuf::from("runs").join(format!("campaign-{}-{name}", timestamp())));
             if dir.join(CASES_FILE).exists() {
                 return Err(CliError::usage(anyhow::anyhow!(
                     "--out {}: it already holds a campaign; use --resume {0} to finish it, or another folder",
                     dir.display()
                 )));
             }
-            (dir, Vec::new())
+            Ok((dir, Vec::new()))
         }
-    };
-    std::fs::create_dir_all(&dir).with_context(|| format!("cannot create {}", dir.display()))?;
-    campaign.prepare(&dir, &cancel).map_err(CliError::usage)?;
-    if cancel.load(Ordering::SeqCst) {
-        eprintln!("interrupted while checking the cases; nothing flown");
-        return Ok(ExitCode::from(130));
     }
-    let fm = FolderMeta { meta: meta.clone(), shard: a.shard };
-    std::fs::write(dir.join(META_FILE), serde_json::to_vec_pretty(&fm).map_err(anyhow::Error::from)?)
-        .with_context(|| format!("cannot write {}", dir.join(META_FILE).display()))?;
+}
+
+/// The cases still to fly (this shard's, less those `have` holds) and how many the shard
+/// has. `have` keeps only results of this campaign's cases.
+fn todo_list<'a>(
+    campaign: &'a Campaign,
+    have: &mut Vec<CaseResult>,
+    shard: Option<(usize, usize)>,
+) -> (Vec<&'a spec::Case>, usize) {
     // Results of another campaign's cases cannot be in a folder with our fingerprint; a key
     // that does not match its index would mean a changed expansion.
     have.retain(|r| campaign.cases.get(r.index).is_some_and(|c| c.key == r.key));
     let done_ix: std::collections::BTreeSet<usize> = have.iter().map(|r| r.index).collect();
-    let todo: Vec<&spec::Case> = campaign
-        .cases
-        .iter()
-        .filter(|c| a.shard.is_none_or(|(k, n)| c.index % n == k - 1))
-        .filter(|c| !done_ix.contains(&c.index))
-        .collect();
-    let in_shard = campaign.cases.iter().filter(|c| a.shard.is_none_or(|(k, n)| c.index % n == k - 1)).count();
-    eprintln!(
-        "campaign {}: {} cases{}, {} to fly ({} engine, {jobs} at a time) into {}; Ctrl-C writes what is done",
-        campaign.name,
-        campaign.cases.len(),
-        a.shard.map_or(String::new(), |(k, n)| format!(", shard {k}/{n} has {in_shard}")),
-        todo.len(),
-        engine,
-        dir.display()
-    );
+    let in_shard = |c: &&spec::Case| shard.is_none_or(|(k, n)| c.index % n == k - 1);
+    let todo: Vec<&spec::Case> =
+        campaign.cases.iter().filter(in_shard).filter(|c| !done_ix.contains(&c.index)).collect();
+    (todo, campaign.cases.iter().filter(in_shard).count())
+}
 
+/// What flying the todo list gave: the error that stopped it, if one did, and the results.
+struct Flight {
+    stopped: anyhow::Result<()>,
+    new: Vec<CaseResult>,
+    seconds: f64,
+}
+
+/// Fly `todo` on the engine, each result appended to cases.jsonl as it finishes.
+fn fly(
+    campaign: &Campaign,
+    todo: &[&spec::Case],
+    dir: &Path,
+    engine: &str,
+    jobs: usize,
+    cancel: &AtomicBool,
+) -> anyhow::Result<Flight> {
     let cases_path = dir.join(CASES_FILE);
     let log = std::fs::OpenOptions::new()
         .create(true)
@@ -343,40 +383,52 @@ pub fn run(args: &CampaignArgs) -> Result<ExitCode, CliError> {
         Ok(())
     };
     let start = Instant::now();
-    let flown = match engine.as_str() {
-        "run" => engine::run_run(&campaign, &todo, &dir, jobs, &cancel, &done),
+    let stopped = match engine {
+        "run" => engine::run_run(campaign, todo, dir, jobs, cancel, &done),
         _ => {
             let pool = rayon::ThreadPoolBuilder::new().num_threads(jobs).build().context("thread pool")?;
-            pool.install(|| engine::run_sim(&campaign, &todo, &dir, &cancel, &done))
+            pool.install(|| engine::run_sim(campaign, todo, dir, cancel, &done))
         }
     };
     bar.finish_and_clear();
     let seconds = start.elapsed().as_secs_f64();
     let (_, new) = sink.into_inner().unwrap_or_else(|e| e.into_inner());
-    let n_new = new.len();
-    have.extend(new);
+    Ok(Flight { stopped, new, seconds })
+}
+
+/// The outputs of what the folder had and what was flown, the report, the exit code. A
+/// case that failed to run still has what is done written.
+fn report(
+    a: &RunCampaign,
+    path: &Path,
+    dir: &Path,
+    meta: &Meta,
+    mut have: Vec<CaseResult>,
+    flight: Flight,
+    interrupted: bool,
+) -> Result<ExitCode, CliError> {
+    let n_new = flight.new.len();
+    have.extend(flight.new);
     let results = ordered(have);
-    // Write what is done even when a case failed to run.
-    let interrupted = cancel.load(Ordering::SeqCst);
-    if let Err(e) = flown {
-        output::write_all(&dir, &meta, &results, a.junit.as_deref()).ok();
+    if let Err(e) = flight.stopped {
+        output::write_all(dir, meta, &results, a.junit.as_deref()).ok();
         return Err(e.context(format!("campaign stopped; {} cases are in {}", results.len(), dir.display())).into());
     }
-    let rate = if n_new > 0 { seconds } else { 0.0 };
+    let rate = if n_new > 0 { flight.seconds } else { 0.0 };
     let report = Report {
         junit: a.junit.as_deref(),
         json: a.json,
         baseline: a.baseline.as_deref(),
         update_baseline: a.update_baseline,
     };
-    let code = finish(&dir, &meta, &results, &report, rate, n_new, interrupted)?;
+    let code = finish(dir, meta, &results, &report, rate, n_new, interrupted)?;
     if interrupted {
         eprintln!(
             "interrupted: {} of {} cases written; finish with `bench campaign {}{} --resume {}`",
             results.len(),
             meta.cases_total,
             path.display(),
-            if engine == "run" { " --engine run" } else { "" },
+            if meta.engine == "run" { " --engine run" } else { "" },
             dir.display()
         );
     }

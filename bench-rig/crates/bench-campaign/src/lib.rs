@@ -1,7 +1,7 @@
 //! Fault campaigns: a base scenario flown over a sweep of failures, payloads, wind, sensor
 //! errors, observer tunings, seeds and thresholds, each case judged against the ground truth.
 //!
-//! - [`spec`]: the campaign file and its cases;
+//! - [`spec`]: the campaign file and its cases (the `[sweep]` expanded in `sweep`);
 //! - [`engine`]: the two engines (`sim` in this process, `run` as real `bench run`s);
 //! - [`results`]: a case's verdict, confusion matrices, the baseline comparison;
 //! - [`output`]: JUnit, the failure matrix, figures and the summary.
@@ -10,3 +10,4 @@ pub mod engine;
 pub mod output;
 pub mod results;
 pub mod spec;
+mod sweep;

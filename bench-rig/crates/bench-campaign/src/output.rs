@@ -201,55 +201,93 @@ fn colour(v: Verdict) -> RGBColor {
 /// first kind flown). Returns the PNGs written.
 pub fn write_figures(dir: &Path, summary: &CampaignSummary) -> anyhow::Result<Vec<PathBuf>> {
     let mut written = Vec::new();
-    let variants: Vec<String> = summary.meta.variants.iter().map(|v| v.name.clone()).collect();
-    for v in &variants {
-        let cases: Vec<&CaseResult> = summary.cases.iter().filter(|r| &r.variant == v).collect();
-        let fly = if cases.iter().any(|r| r.fly == "monitor") {
-            "monitor".to_string()
-        } else {
-            match cases.first() {
-                Some(r) => r.fly.clone(),
-                None => continue,
+    for v in &summary.meta.variants {
+        let Some(matrix) = Matrix::of(summary, &v.name) else { continue };
+        let svg = dir.join(format!("failure-matrix-{}.svg", v.name));
+        matrix.draw(&svg, &summary.meta.campaign)?;
+        written.push(svg.clone());
+        written.push(bench_plot::svg_to_png(&svg)?);
+    }
+    Ok(written)
+}
+
+/// What a failure-matrix axis shows of a case.
+#[derive(Debug, Clone, Copy)]
+enum Label {
+    Rotors,
+    Payload,
+    Wind,
+    Eta,
+    Offset,
+}
+
+impl Label {
+    fn of(self, r: &CaseResult) -> String {
+        let v3 = |v: &[f64; 3]| format!("{},{},{}", v[0], v[1], v[2]);
+        match self {
+            Label::Rotors if r.rotors.is_empty() => "none".to_string(),
+            Label::Rotors => r.rotors.iter().map(|x| x.to_string()).collect::<Vec<_>>().join("+"),
+            Label::Payload => format!("{} kg", r.payload_kg),
+            Label::Wind => v3(&r.wind_mps),
+            Label::Eta => format!("η {}", r.efficiency),
+            Label::Offset => format!("off {}", v3(&r.payload_offset_m)),
+        }
+    }
+
+    /// The labels of `cases`, each once, in sweep order.
+    fn distinct(self, cases: &[&CaseResult]) -> Vec<String> {
+        let mut v: Vec<String> = Vec::new();
+        for r in cases {
+            let k = self.of(r);
+            if !v.contains(&k) {
+                v.push(k);
             }
-        };
+        }
+        v
+    }
+}
+
+type Area<'a> = DrawingArea<SVGBackend<'a>, plotters::coord::Shift>;
+
+/// One variant's failure matrix: its cases of one kind of flight, and the layout.
+#[derive(Debug)]
+struct Matrix<'a> {
+    variant: &'a str,
+    fly: String,
+    cases: Vec<&'a CaseResult>,
+    x: Label,
+    x_name: &'static str,
+    y: Label,
+    cols: Vec<String>,
+    rows: Vec<String>,
+    /// One panel per failure time, in time order.
+    times: Vec<f64>,
+    label_w: u32,
+    cell_w: u32,
+    cell_h: u32,
+}
+
+impl<'a> Matrix<'a> {
+    /// Monitor flights, or the first kind flown; none for a variant without cases.
+    fn of(summary: &'a CampaignSummary, variant: &'a str) -> Option<Self> {
+        let cases: Vec<&CaseResult> = summary.cases.iter().filter(|r| r.variant == variant).collect();
+        let fly =
+            if cases.iter().any(|r| r.fly == "monitor") { "monitor".to_string() } else { cases.first()?.fly.clone() };
         let cases: Vec<&CaseResult> = cases.into_iter().filter(|r| r.fly == fly).collect();
         // Columns: the rotor sets, or for a campaign without failures the payload, else the
         // wind; rows: η, or the payload offset. Each in sweep order.
-        let distinct = |f: &dyn Fn(&CaseResult) -> String| {
-            let mut v: Vec<String> = Vec::new();
-            for r in &cases {
-                let k = f(r);
-                if !v.contains(&k) {
-                    v.push(k);
-                }
-            }
-            v
-        };
-        let rotors = |r: &CaseResult| {
-            if r.rotors.is_empty() {
-                "none".to_string()
-            } else {
-                r.rotors.iter().map(|x| x.to_string()).collect::<Vec<_>>().join("+")
-            }
-        };
-        let v3 = |v: &[f64; 3]| format!("{},{},{}", v[0], v[1], v[2]);
-        let payload = |r: &CaseResult| format!("{} kg", r.payload_kg);
-        let wind = |r: &CaseResult| v3(&r.wind_mps);
-        let eta = |r: &CaseResult| format!("η {}", r.efficiency);
-        let offset = |r: &CaseResult| format!("off {}", v3(&r.payload_offset_m));
-        let (x_of, x_name): (&dyn Fn(&CaseResult) -> String, &str) = if distinct(&rotors).len() > 1 {
-            (&rotors, "failed rotor(s)")
-        } else if distinct(&payload).len() > 1 {
-            (&payload, "payload")
-        } else if distinct(&wind).len() > 1 {
-            (&wind, "wind (m/s, NED)")
+        let varies = |l: Label| l.distinct(&cases).len() > 1;
+        let (x, x_name) = if varies(Label::Rotors) {
+            (Label::Rotors, "failed rotor(s)")
+        } else if varies(Label::Payload) {
+            (Label::Payload, "payload")
+        } else if varies(Label::Wind) {
+            (Label::Wind, "wind (m/s, NED)")
         } else {
-            (&rotors, "failed rotor(s)")
+            (Label::Rotors, "failed rotor(s)")
         };
-        let y_of: &dyn Fn(&CaseResult) -> String =
-            if distinct(&eta).len() > 1 || distinct(&offset).len() <= 1 { &eta } else { &offset };
-        let sets = distinct(x_of);
-        let rows = distinct(y_of);
+        let y = if varies(Label::Eta) || !varies(Label::Offset) { Label::Eta } else { Label::Offset };
+        let (cols, rows) = (x.distinct(&cases), y.distinct(&cases));
         let mut times: Vec<f64> = Vec::new();
         for r in &cases {
             if !times.contains(&r.at_s) {
@@ -258,68 +296,77 @@ pub fn write_figures(dir: &Path, summary: &CampaignSummary) -> anyhow::Result<Ve
         }
         times.sort_by(f64::total_cmp);
         let label_w = 8 * rows.iter().map(|r| r.chars().count()).max().unwrap_or(4) as u32 + 16;
-        let cell_w = (900 / sets.len().max(1)).clamp(48, 120) as u32;
-        let cell_h = 44u32;
-        let pw = label_w + cell_w * sets.len() as u32 + 20;
-        let ph = 60 + cell_h * rows.len() as u32 + 56;
-        let svg = dir.join(format!("failure-matrix-{v}.svg"));
-        {
-            let legend_h = 40;
-            // Wide enough for the legend's one line.
-            let width = pw.max(1000);
-            let n = times.len().max(1) as u32;
-            let root = SVGBackend::new(&svg, (width, ph * n + legend_h)).into_drawing_area();
-            root.fill(&WHITE)?;
-            let (panels, legend) = root.split_vertically(ph * n);
-            let areas = panels.split_evenly((times.len().max(1), 1));
-            let font = ("sans-serif", 15).into_font();
-            for (area, t) in areas.iter().zip(&times) {
-                area.draw(&Text::new(
-                    format!("{} · {v} · {fly} · failure at t = {t} s", summary.meta.campaign),
-                    (10, 10),
-                    ("sans-serif", 17).into_font(),
-                ))?;
-                for (yi, row) in rows.iter().enumerate() {
-                    let y0 = 44 + (rows.len() - 1 - yi) as i32 * cell_h as i32;
-                    area.draw(&Text::new(row.clone(), (10, y0 + 14), font.clone()))?;
-                    for (xi, col) in sets.iter().enumerate() {
-                        let x0 = label_w as i32 + xi as i32 * cell_w as i32;
-                        let here: Vec<&&CaseResult> =
-                            cases.iter().filter(|r| x_of(r) == *col && y_of(r) == *row && r.at_s == *t).collect();
-                        let Some(worst) = here.iter().map(|r| r.verdict).max() else { continue };
-                        area.draw(&Rectangle::new(
-                            [(x0, y0), (x0 + cell_w as i32 - 2, y0 + cell_h as i32 - 2)],
-                            colour(worst).filled(),
-                        ))?;
-                        let modes: BTreeSet<&str> = here.iter().filter_map(|r| r.final_mode.as_deref()).collect();
-                        let text: Vec<&str> = modes.into_iter().collect();
-                        area.draw(&Text::new(text.join("/"), (x0 + 4, y0 + 14), font.clone()))?;
-                    }
-                }
-                let yl = 44 + rows.len() as i32 * cell_h as i32 + 6;
-                for (xi, l) in sets.iter().enumerate() {
-                    let x0 = label_w as i32 + xi as i32 * cell_w as i32;
-                    area.draw(&Text::new(l.clone(), (x0 + 4, yl), font.clone()))?;
-                }
-                area.draw(&Text::new(x_name, (label_w as i32, yl + 22), font.clone()))?;
-            }
-            let mut x = 10;
-            for (vv, name) in [
-                (Verdict::Safe, "safe (said safe)"),
-                (Verdict::FalseAlarm, "false alarm (said unsafe, was safe)"),
-                (Verdict::LostAlarmed, "lost, alarm raised"),
-                (Verdict::MissedAlarm, "missed alarm (said safe, was lost)"),
-            ] {
-                legend.draw(&Rectangle::new([(x, 10), (x + 16, 26)], colour(vv).filled()))?;
-                legend.draw(&Text::new(name, (x + 22, 12), font.clone()))?;
-                x += 60 + 7 * name.len() as i32;
-            }
-            root.present()?;
-        }
-        written.push(svg.clone());
-        written.push(bench_plot::svg_to_png(&svg)?);
+        let cell_w = (900 / cols.len().max(1)).clamp(48, 120) as u32;
+        Some(Matrix { variant, fly, cases, x, x_name, y, cols, rows, times, label_w, cell_w, cell_h: 44 })
     }
-    Ok(written)
+
+    /// The panels stacked, the legend below them.
+    fn draw(&self, svg: &Path, campaign: &str) -> anyhow::Result<()> {
+        let pw = self.label_w + self.cell_w * self.cols.len() as u32 + 20;
+        let ph = 60 + self.cell_h * self.rows.len() as u32 + 56;
+        let legend_h = 40;
+        // Wide enough for the legend's one line.
+        let width = pw.max(1000);
+        let n = self.times.len().max(1) as u32;
+        let root = SVGBackend::new(svg, (width, ph * n + legend_h)).into_drawing_area();
+        root.fill(&WHITE)?;
+        let (panels, legend) = root.split_vertically(ph * n);
+        let areas = panels.split_evenly((self.times.len().max(1), 1));
+        for (area, &t) in areas.iter().zip(&self.times) {
+            self.draw_panel(area, t, campaign)?;
+        }
+        draw_legend(&legend)?;
+        root.present()?;
+        Ok(())
+    }
+
+    /// The cells of failure time `t`, their row and column labels.
+    fn draw_panel(&self, area: &Area, t: f64, campaign: &str) -> anyhow::Result<()> {
+        let font = ("sans-serif", 15).into_font();
+        let (label_w, cell_w, cell_h) = (self.label_w as i32, self.cell_w as i32, self.cell_h as i32);
+        area.draw(&Text::new(
+            format!("{campaign} · {} · {} · failure at t = {t} s", self.variant, self.fly),
+            (10, 10),
+            ("sans-serif", 17).into_font(),
+        ))?;
+        for (yi, row) in self.rows.iter().enumerate() {
+            let y0 = 44 + (self.rows.len() - 1 - yi) as i32 * cell_h;
+            area.draw(&Text::new(row.clone(), (10, y0 + 14), font.clone()))?;
+            for (xi, col) in self.cols.iter().enumerate() {
+                let x0 = label_w + xi as i32 * cell_w;
+                let here: Vec<&&CaseResult> =
+                    self.cases.iter().filter(|r| self.x.of(r) == *col && self.y.of(r) == *row && r.at_s == t).collect();
+                let Some(worst) = here.iter().map(|r| r.verdict).max() else { continue };
+                area.draw(&Rectangle::new([(x0, y0), (x0 + cell_w - 2, y0 + cell_h - 2)], colour(worst).filled()))?;
+                let modes: BTreeSet<&str> = here.iter().filter_map(|r| r.final_mode.as_deref()).collect();
+                let text: Vec<&str> = modes.into_iter().collect();
+                area.draw(&Text::new(text.join("/"), (x0 + 4, y0 + 14), font.clone()))?;
+            }
+        }
+        let yl = 44 + self.rows.len() as i32 * cell_h + 6;
+        for (xi, l) in self.cols.iter().enumerate() {
+            let x0 = label_w + xi as i32 * cell_w;
+            area.draw(&Text::new(l.clone(), (x0 + 4, yl), font.clone()))?;
+        }
+        area.draw(&Text::new(self.x_name, (label_w, yl + 22), font))?;
+        Ok(())
+    }
+}
+
+fn draw_legend(legend: &Area) -> anyhow::Result<()> {
+    let font = ("sans-serif", 15).into_font();
+    let mut x = 10;
+    for (v, name) in [
+        (Verdict::Safe, "safe (said safe)"),
+        (Verdict::FalseAlarm, "false alarm (said unsafe, was safe)"),
+        (Verdict::LostAlarmed, "lost, alarm raised"),
+        (Verdict::MissedAlarm, "missed alarm (said safe, was lost)"),
+    ] {
+        legend.draw(&Rectangle::new([(x, 10), (x + 16, 26)], colour(v).filled()))?;
+        legend.draw(&Text::new(name, (x + 22, 12), font.clone()))?;
+        x += 60 + 7 * name.len() as i32;
+    }
+    Ok(())
 }
 
 /// Everything in `dir`: CSV, summary, JUnit (and `junit` too when given), figures.

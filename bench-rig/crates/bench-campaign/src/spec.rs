@@ -6,11 +6,13 @@ use std::fmt;
 use std::path::{Path, PathBuf};
 
 use anyhow::Context;
-use hil_harness::config::from_toml_str;
 use hil_harness::config::scenario::SensorChannel;
-use hil_harness::{Airframe, Scenario};
+use hil_harness::config::{TomlError, from_toml_str};
+use hil_harness::{Airframe, AirframeError, Scenario, ScenarioError};
 use serde::de::{self, Deserializer, MapAccess, SeqAccess, Visitor};
 use serde::{Deserialize, Serialize};
+
+use crate::sweep::{Axes, SweepToml};
 
 /// More cases than this is a mistyped range, not a campaign (about 2 h at 7,000 cases a
 /// minute; each case is about 200 bytes in memory before it flies).
@@ -38,22 +40,6 @@ struct CampaignToml {
 
 fn default_after() -> f64 {
     5.0
-}
-
-#[derive(Debug, Default, Deserialize)]
-#[serde(deny_unknown_fields)]
-struct SweepToml {
-    rotors: Option<Rotors>,
-    efficiency: Option<Axis>,
-    at_s: Option<Axis>,
-    payload_kg: Option<Axis>,
-    payload_offset_m: Option<Vec<[f64; 3]>>,
-    wind_mps: Option<Vec<[f64; 3]>>,
-    sensor: Option<Vec<SensorError>>,
-    sensor_delay_cycles: Option<Vec<u32>>,
-    observer: Option<Vec<ObserverTuning>>,
-    seed: Option<Axis>,
-    fly: Option<Vec<Fly>>,
 }
 
 /// A list of numbers, or `{ from, to, step }` (both ends included).
@@ -301,272 +287,175 @@ fn fnv1a(parts: &[&str]) -> String {
     format!("{h:016x}")
 }
 
-/// The shortest text of a number that reads back the same.
-fn n(x: f64) -> String {
-    format!("{x}")
+/// Why a campaign does not load: its file, the base scenario or airframe it names, or a value
+/// that cannot be flown. Every one is bad input.
+#[derive(Debug, thiserror::Error)]
+pub enum CampaignError {
+    #[error("cannot read campaign file {path}: {source}")]
+    Read { path: PathBuf, source: std::io::Error },
+    #[error("campaign {0}")]
+    Toml(#[from] TomlError),
+    /// `at` is "path:line:column" where the campaign text has the field, else the path.
+    #[error("campaign {at}: field `{field}`: {message}")]
+    Invalid { at: String, field: String, message: String },
+    /// The base scenario does not load; `at` is where the campaign names it.
+    #[error("campaign {at}: field `base`: {source}")]
+    Scenario { at: String, base: PathBuf, source: Box<ScenarioError> },
+    /// The base scenario's text, read again for the cases.
+    #[error("{path}: {source}")]
+    ReadBase { path: PathBuf, source: std::io::Error },
+    #[error("cannot read airframe {path}: {source}")]
+    ReadAirframe { path: PathBuf, source: std::io::Error },
+    /// The base scenario's airframe, to write a variant's `sigma_th` into.
+    #[error("airframe {path}: not valid TOML: {source}")]
+    AirframeToml { path: PathBuf, source: Box<toml_edit::TomlError> },
+    /// The airframe with the variant's `sigma_th` written in.
+    #[error("the airframe with the variant's sigma_th does not load: {source}")]
+    Airframe { variant: String, source: Box<AirframeError> },
 }
 
-fn v3(v: &[f64; 3]) -> String {
-    format!("{},{},{}", v[0], v[1], v[2])
+/// Where the errors of one campaign text point: a field's line and column in it.
+#[derive(Clone, Copy)]
+pub(crate) struct At<'a> {
+    pub path: &'a Path,
+    pub text: &'a str,
 }
 
-/// A campaign error at a field: "campaign FILE:LINE:COL: field `F`: message".
-fn invalid(path: &Path, text: &str, field: &str, msg: impl fmt::Display) -> anyhow::Error {
-    anyhow::anyhow!("campaign {}: field `{field}`: {msg}", hil_harness::config::locate(path, text, field))
+impl At<'_> {
+    /// "campaign FILE:LINE:COL: field `F`: message".
+    pub fn invalid(self, field: &str, message: impl fmt::Display) -> CampaignError {
+        CampaignError::Invalid {
+            at: hil_harness::config::locate(self.path, self.text, field),
+            field: field.to_string(),
+            message: message.to_string(),
+        }
+    }
+
+    /// An axis given as an empty list.
+    pub fn non_empty(self, field: &str, len: usize) -> Result<(), CampaignError> {
+        if len == 0 { Err(self.invalid(field, "is empty: give at least one value or leave it out")) } else { Ok(()) }
+    }
+}
+
+/// The base scenario and the texts the fingerprint covers.
+struct Base {
+    scenario: Scenario,
+    path: PathBuf,
+    text: String,
+    airframe_text: String,
+}
+
+impl Base {
+    /// `base` is relative to the campaign file.
+    fn load(at: At, base: &Path) -> Result<Self, CampaignError> {
+        let path = at.path.parent().unwrap_or(Path::new(".")).join(base);
+        let scenario = Scenario::load(&path).map_err(|e| CampaignError::Scenario {
+            at: hil_harness::config::locate(at.path, at.text, "base"),
+            base: path.clone(),
+            source: Box::new(e),
+        })?;
+        let text =
+            std::fs::read_to_string(&path).map_err(|source| CampaignError::ReadBase { path: path.clone(), source })?;
+        let airframe_text = std::fs::read_to_string(&scenario.airframe_path)
+            .map_err(|source| CampaignError::ReadAirframe { path: scenario.airframe_path.clone(), source })?;
+        Ok(Base { scenario, path, text, airframe_text })
+    }
+}
+
+/// `after_s`, `[ground_truth]` and `[expect]`: the numbers every case is judged with.
+fn check_judging(at: At, raw: &CampaignToml) -> Result<(), CampaignError> {
+    if !(raw.after_s.is_finite() && raw.after_s > 0.0) {
+        return Err(at.invalid("after_s", format!("{} must be finite and > 0", raw.after_s)));
+    }
+    let g = raw.ground_truth;
+    for (f, v) in [
+        ("ground_truth.max_altitude_loss_m", g.max_altitude_loss_m),
+        ("ground_truth.max_tilt_deg", g.max_tilt_deg),
+        ("ground_truth.assess_window_s", g.assess_window_s),
+    ] {
+        if !(v.is_finite() && v > 0.0) {
+            return Err(at.invalid(f, format!("{v} must be finite and > 0")));
+        }
+    }
+    if !(g.assess_delay_s.is_finite() && g.assess_delay_s >= 0.0) {
+        return Err(at.invalid("ground_truth.assess_delay_s", format!("{} must be finite and ≥ 0", g.assess_delay_s)));
+    }
+    if let Some(w) = raw.expect.switch_within_s
+        && !(w.is_finite() && w > 0.0)
+    {
+        return Err(at.invalid("expect.switch_within_s", format!("{w} must be finite and > 0")));
+    }
+    Ok(())
+}
+
+/// The variants (one named `shipped` when the file has none), their names checked.
+fn variants(at: At, given: Vec<Variant>) -> Result<Vec<Variant>, CampaignError> {
+    let variants = if given.is_empty() {
+        vec![Variant { name: "shipped".into(), sigma_th: None, altitude_i_limit: None }]
+    } else {
+        given
+    };
+    for (i, v) in variants.iter().enumerate() {
+        let ok = !v.name.is_empty()
+            && v.name.len() <= 32
+            && v.name.chars().all(|c| c.is_ascii_alphanumeric() || c == '-' || c == '_');
+        if !ok {
+            return Err(
+                at.invalid(&format!("variant[{i}].name"), format!("`{}`: 1–32 letters, digits, - or _", v.name))
+            );
+        }
+        if variants[..i].iter().any(|o| o.name == v.name) {
+            return Err(at.invalid(&format!("variant[{i}].name"), format!("`{}` is used twice", v.name)));
+        }
+    }
+    Ok(variants)
+}
+
+/// Each variant's σ_th and airframe text (the base airframe with that σ_th).
+fn variant_airframes(at: At, base: &Base, variants: &[Variant]) -> Result<(Vec<[f64; 3]>, Vec<String>), CampaignError> {
+    let mut sigma_th = Vec::new();
+    let mut airframe_texts = Vec::new();
+    for (i, v) in variants.iter().enumerate() {
+        let th = v.sigma_th.unwrap_or(base.scenario.airframe.sigma_th);
+        if let Some(x) = th.iter().find(|x| !(0.0..1.0).contains(*x)) {
+            return Err(at.invalid(&format!("variant[{i}].sigma_th"), format!("{x} outside [0, 1)")));
+        }
+        if let Some(l) = v.altitude_i_limit
+            && !(l.is_finite() && l >= 0.0)
+        {
+            return Err(at.invalid(&format!("variant[{i}].altitude_i_limit"), format!("{l} must be finite and ≥ 0")));
+        }
+        sigma_th.push(th);
+        airframe_texts.push(with_sigma_th(&base.scenario.airframe_path, &base.airframe_text, th, &v.name)?);
+    }
+    Ok((sigma_th, airframe_texts))
 }
 
 impl Campaign {
-    pub fn load(path: &Path) -> anyhow::Result<Self> {
+    pub fn load(path: &Path) -> Result<Self, CampaignError> {
         let text =
-            std::fs::read_to_string(path).with_context(|| format!("cannot read campaign file {}", path.display()))?;
-        let raw: CampaignToml = from_toml_str(path, &text).map_err(|e| anyhow::anyhow!("campaign {e}"))?;
-        let bad = |field: &str, msg: String| invalid(path, &text, field, msg);
-        let base_path = path.parent().unwrap_or(Path::new(".")).join(&raw.base);
-        let base = Scenario::load(&base_path).map_err(|e| bad("base", e.to_string()))?;
-        let base_text = std::fs::read_to_string(&base_path).with_context(|| base_path.display().to_string())?;
-        let airframe_text = std::fs::read_to_string(&base.airframe_path)
-            .with_context(|| format!("cannot read airframe {}", base.airframe_path.display()))?;
-        if !(raw.after_s.is_finite() && raw.after_s > 0.0) {
-            return Err(bad("after_s", format!("{} must be finite and > 0", raw.after_s)));
-        }
-        let g = raw.ground_truth;
-        for (f, v) in [
-            ("ground_truth.max_altitude_loss_m", g.max_altitude_loss_m),
-            ("ground_truth.max_tilt_deg", g.max_tilt_deg),
-            ("ground_truth.assess_window_s", g.assess_window_s),
-        ] {
-            if !(v.is_finite() && v > 0.0) {
-                return Err(bad(f, format!("{v} must be finite and > 0")));
-            }
-        }
-        if !(g.assess_delay_s.is_finite() && g.assess_delay_s >= 0.0) {
-            return Err(bad("ground_truth.assess_delay_s", format!("{} must be finite and ≥ 0", g.assess_delay_s)));
-        }
-        if let Some(w) = raw.expect.switch_within_s
-            && !(w.is_finite() && w > 0.0)
-        {
-            return Err(bad("expect.switch_within_s", format!("{w} must be finite and > 0")));
-        }
-        let n_rotors = base.airframe.n_rotors();
-        let sw = raw.sweep;
-        let rotor_sets: Vec<Vec<usize>> = match sw.rotors.clone().unwrap_or(Rotors::Named("none".into())) {
-            Rotors::Named(s) if s == "none" => vec![vec![]],
-            Rotors::Named(s) if s == "singles" => (1..=n_rotors).map(|i| vec![i]).collect(),
-            Rotors::Named(_) => (1..=n_rotors).flat_map(|i| (i + 1..=n_rotors).map(move |j| vec![i, j])).collect(),
-            Rotors::Sets(sets) => {
-                for set in &sets {
-                    if let Some(r) = set.iter().find(|&&r| r == 0 || r > n_rotors) {
-                        return Err(bad(
-                            "sweep.rotors",
-                            format!("rotor {r} outside 1..={n_rotors} ({} has {n_rotors})", base.airframe.name),
-                        ));
-                    }
-                    let mut s = set.clone();
-                    s.sort_unstable();
-                    s.dedup();
-                    if s.len() != set.len() {
-                        return Err(bad("sweep.rotors", format!("{set:?} names a rotor twice")));
-                    }
-                }
-                sets
-            }
-        };
-        let non_empty = |field: &str, len: usize| -> anyhow::Result<()> {
-            if len == 0 { Err(bad(field, "is empty: give at least one value or leave it out".into())) } else { Ok(()) }
-        };
-        non_empty("sweep.rotors", rotor_sets.len())?;
-        let any_rotor = rotor_sets.iter().any(|s| !s.is_empty());
-        let efficiency = sw.efficiency.map_or(vec![0.0], |a| a.0);
-        non_empty("sweep.efficiency", efficiency.len())?;
-        if let Some(e) = efficiency.iter().find(|e| !(0.0..=1.0).contains(*e)) {
-            return Err(bad("sweep.efficiency", format!("{e} outside [0, 1] (1 healthy, 0 failed)")));
-        }
-        if !any_rotor && efficiency.len() > 1 {
-            return Err(bad("sweep.efficiency", "has several values but no rotor fails (sweep.rotors)".into()));
-        }
-        let at_s = sw.at_s.map_or(vec![base.duration_s.min(5.0) / 2.0], |a| a.0);
-        non_empty("sweep.at_s", at_s.len())?;
-        if let Some(t) = at_s.iter().find(|t| !(t.is_finite() && **t >= 0.0)) {
-            return Err(bad("sweep.at_s", format!("{t} must be finite and ≥ 0")));
-        }
-        let payload = sw.payload_kg.map_or(vec![0.0], |a| a.0);
-        non_empty("sweep.payload_kg", payload.len())?;
-        let offsets = sw.payload_offset_m.unwrap_or_else(|| vec![[0.0; 3]]);
-        non_empty("sweep.payload_offset_m", offsets.len())?;
-        let winds = sw.wind_mps.unwrap_or_else(|| vec![[0.0; 3]]);
-        non_empty("sweep.wind_mps", winds.len())?;
-        let sensors: Vec<Option<SensorError>> = sw.sensor.map_or(vec![None], |v| v.into_iter().map(Some).collect());
-        non_empty("sweep.sensor", sensors.len())?;
-        let delays: Vec<Option<u32>> = sw.sensor_delay_cycles.map_or(vec![None], |v| v.into_iter().map(Some).collect());
-        non_empty("sweep.sensor_delay_cycles", delays.len())?;
-        let observers = sw.observer.unwrap_or_default();
-        let observer_ix: Vec<Option<usize>> =
-            if observers.is_empty() { vec![None] } else { (0..observers.len()).map(Some).collect() };
-        let seeds: Vec<u64> = match sw.seed {
-            None => vec![base.seed],
-            Some(a) => {
-                non_empty("sweep.seed", a.0.len())?;
-                a.0.iter()
-                    .map(|&s| {
-                        if s >= 0.0 && s.fract() == 0.0 && s <= 2f64.powi(53) {
-                            Ok(s as u64)
-                        } else {
-                            Err(bad("sweep.seed", format!("{s} is not a whole number ≥ 0")))
-                        }
-                    })
-                    .collect::<anyhow::Result<_>>()?
-            }
-        };
-        let flies = sw.fly.unwrap_or_else(|| vec![Fly::Monitor]);
-        non_empty("sweep.fly", flies.len())?;
-        let variants = if raw.variant.is_empty() {
-            vec![Variant { name: "shipped".into(), sigma_th: None, altitude_i_limit: None }]
-        } else {
-            raw.variant
-        };
-        for (i, v) in variants.iter().enumerate() {
-            let ok = !v.name.is_empty()
-                && v.name.len() <= 32
-                && v.name.chars().all(|c| c.is_ascii_alphanumeric() || c == '-' || c == '_');
-            if !ok {
-                return Err(bad(&format!("variant[{i}].name"), format!("`{}`: 1–32 letters, digits, - or _", v.name)));
-            }
-            if variants[..i].iter().any(|o| o.name == v.name) {
-                return Err(bad(&format!("variant[{i}].name"), format!("`{}` is used twice", v.name)));
-            }
-        }
-        let lengths = [
-            variants.len(),
-            flies.len(),
-            rotor_sets.len(),
-            efficiency.len(),
-            at_s.len(),
-            payload.len(),
-            offsets.len(),
-            winds.len(),
-            sensors.len(),
-            delays.len(),
-            observer_ix.len(),
-            seeds.len(),
-        ];
-        let total = lengths.iter().try_fold(1usize, |acc, &l| acc.checked_mul(l).filter(|&t| t <= MAX_CASES));
-        let Some(total) = total else {
-            return Err(bad("sweep", format!("the axes ({lengths:?} values) make more than {MAX_CASES} cases")));
-        };
-        // The key names every axis that varies, so that a case reads the same in every output.
-        let many = |l: usize| l > 1;
-        let mut cases = Vec::with_capacity(total);
-        // Each value of each axis is checked once, with every other axis at its first value:
-        // a scenario field depends on one axis alone, so that covers every case.
-        let mut check = Vec::new();
-        for (i0, (vi, v)) in variants.iter().enumerate().enumerate() {
-            for (i1, &fly) in flies.iter().enumerate() {
-                for (i2, rs) in rotor_sets.iter().enumerate() {
-                    for (i3, &eta) in efficiency.iter().enumerate() {
-                        for (i4, &t) in at_s.iter().enumerate() {
-                            for (i5, &p) in payload.iter().enumerate() {
-                                for (i6, off) in offsets.iter().enumerate() {
-                                    for (i7, w) in winds.iter().enumerate() {
-                                        for (i8, sen) in sensors.iter().enumerate() {
-                                            for (i9, &dl) in delays.iter().enumerate() {
-                                                for (i10, &ob) in observer_ix.iter().enumerate() {
-                                                    for (i11, &seed) in seeds.iter().enumerate() {
-                                                        let ix = [i0, i1, i2, i3, i4, i5, i6, i7, i8, i9, i10, i11];
-                                                        if ix.iter().filter(|&&i| i > 0).count() <= 1 {
-                                                            check.push(cases.len());
-                                                        }
-                                                        let mut key = vec![v.name.clone(), fly.name().to_string()];
-                                                        if rs.is_empty() {
-                                                            key.push("healthy".into());
-                                                        } else {
-                                                            let r: Vec<String> =
-                                                                rs.iter().map(|r| r.to_string()).collect();
-                                                            key.push(format!("r{}", r.join("+")));
-                                                            key.push(format!("eta{}", n(eta)));
-                                                        }
-                                                        key.push(format!("t{}", n(t)));
-                                                        if many(payload.len()) {
-                                                            key.push(format!("m{}", n(p)));
-                                                        }
-                                                        if many(offsets.len()) {
-                                                            key.push(format!("off{}", v3(off)));
-                                                        }
-                                                        if many(winds.len()) {
-                                                            key.push(format!("wind{}", v3(w)));
-                                                        }
-                                                        if let (true, Some(s)) = (many(sensors.len()), sen) {
-                                                            key.push(format!(
-                                                                "{:?}{}x{}",
-                                                                s.channel,
-                                                                n(s.bias),
-                                                                n(s.noise_scale)
-                                                            ));
-                                                        }
-                                                        if let (true, Some(d)) = (many(delays.len()), dl) {
-                                                            key.push(format!("delay{d}"));
-                                                        }
-                                                        if let (true, Some(o)) = (many(observer_ix.len()), ob) {
-                                                            key.push(format!("obs{o}"));
-                                                        }
-                                                        if many(seeds.len()) {
-                                                            key.push(format!("seed{seed}"));
-                                                        }
-                                                        cases.push(Case {
-                                                            index: cases.len(),
-                                                            key: key.join("/").to_lowercase(),
-                                                            variant: vi,
-                                                            fly,
-                                                            rotors: rs.clone(),
-                                                            efficiency: if rs.is_empty() { 1.0 } else { eta },
-                                                            at_s: t,
-                                                            payload_kg: p,
-                                                            payload_offset_m: *off,
-                                                            wind_mps: *w,
-                                                            sensor: *sen,
-                                                            sensor_delay_cycles: dl,
-                                                            observer: ob,
-                                                            seed,
-                                                        });
-                                                    }
-                                                }
-                                            }
-                                        }
-                                    }
-                                }
-                            }
-                        }
-                    }
-                }
-            }
-        }
+            std::fs::read_to_string(path).map_err(|source| CampaignError::Read { path: path.to_path_buf(), source })?;
+        let raw: CampaignToml = from_toml_str(path, &text)?;
+        let at = At { path, text: &text };
+        let base = Base::load(at, &raw.base)?;
+        check_judging(at, &raw)?;
+        let axes = Axes::resolve(at, raw.sweep, &base.scenario)?;
+        let variants = variants(at, raw.variant)?;
+        let (cases, check) = axes.expand(at, &variants)?;
+        let (sigma_th, airframe_texts) = variant_airframes(at, &base, &variants)?;
         let name = path.file_stem().map_or_else(|| "campaign".into(), |s| s.to_string_lossy().into_owned());
-        let mut sigma_th = Vec::new();
-        let mut airframe_texts = Vec::new();
-        for (i, v) in variants.iter().enumerate() {
-            let th = v.sigma_th.unwrap_or(base.airframe.sigma_th);
-            if let Some(x) = th.iter().find(|x| !(0.0..1.0).contains(*x)) {
-                return Err(bad(&format!("variant[{i}].sigma_th"), format!("{x} outside [0, 1)")));
-            }
-            if let Some(l) = v.altitude_i_limit
-                && !(l.is_finite() && l >= 0.0)
-            {
-                return Err(bad(&format!("variant[{i}].altitude_i_limit"), format!("{l} must be finite and ≥ 0")));
-            }
-            sigma_th.push(th);
-            airframe_texts.push(with_sigma_th(&base.airframe_path, &airframe_text, th)?);
-        }
-        let fingerprint = fnv1a(&[&text, &base_text, &airframe_text]);
-        let c = Campaign {
+        let fingerprint = fnv1a(&[&text, &base.text, &base.airframe_text]);
+        Ok(Campaign {
             name,
             path: path.to_path_buf(),
             base_as_written: raw.base.display().to_string(),
-            base_path,
-            base_text,
+            base_path: base.path,
+            base_text: base.text,
             description: raw.description,
             after_s: raw.after_s,
             variants,
-            observers,
-            ground_truth: g,
+            observers: axes.observers,
+            ground_truth: raw.ground_truth,
             expect: raw.expect,
             cases,
             check,
@@ -575,10 +464,8 @@ impl Campaign {
             airframe_texts,
             sigma_th,
             fingerprint,
-        };
-        Ok(c)
+        })
     }
-
     /// Write each variant's airframe under `dir/airframes/` and check that the cases load as
     /// scenarios: a bad value is refused before anything flies, at its axis in the campaign
     /// file. Returns early (Ok) once `cancel` is set.
@@ -600,13 +487,13 @@ impl Campaign {
             let text = self.scenario_text(c)?;
             if let Err(e) = Scenario::from_toml(&Self::case_path(dir, c), &text) {
                 let (field, msg) = match &e {
-                    hil_harness::config::scenario::ScenarioError::Invalid { field, message, .. } => (
+                    ScenarioError::Invalid { field, message, .. } => (
                         axis_of(field, c),
                         format!("case {} ({}): scenario field `{field}`: {message}", c.index, c.key),
                     ),
                     other => ("sweep", format!("case {} ({}): {other}", c.index, c.key)),
                 };
-                return Err(invalid(&self.path, &self.text, field, msg));
+                return Err(At { path: &self.path, text: &self.text }.invalid(field, msg).into());
             }
         }
         Ok(())
@@ -724,16 +611,17 @@ impl Campaign {
 }
 
 /// The airframe text with `sigma_th` set, comments kept; it must still load.
-fn with_sigma_th(path: &Path, text: &str, th: [f64; 3]) -> anyhow::Result<String> {
+fn with_sigma_th(path: &Path, text: &str, th: [f64; 3], variant: &str) -> Result<String, CampaignError> {
     let mut doc: toml_edit::DocumentMut =
-        text.parse().with_context(|| format!("airframe {}: not valid TOML", path.display()))?;
+        text.parse().map_err(|e| CampaignError::AirframeToml { path: path.to_path_buf(), source: Box::new(e) })?;
     let mut arr = toml_edit::Array::new();
     for v in th {
         arr.push(v);
     }
     doc["sigma_th"] = toml_edit::value(arr);
     let out = doc.to_string();
-    Airframe::from_toml(path, &out).context("the airframe with the variant's sigma_th does not load")?;
+    Airframe::from_toml(path, &out)
+        .map_err(|e| CampaignError::Airframe { variant: variant.to_string(), source: Box::new(e) })?;
     Ok(out)
 }
 
@@ -764,5 +652,85 @@ fn axis_of(field: &str, c: &Case) -> &'static str {
         f if f.starts_with("assess.") => "ground_truth",
         f if f.starts_with("duration_s") => "after_s",
         _ => "sweep",
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// A campaign file in a fresh folder whose base is the shipped PNPNPN rotor-failure scenario.
+    fn campaign(name: &str, body: &str) -> PathBuf {
+        let dir = std::env::temp_dir().join(format!("bench-campaign-spec-{}-{name}", std::process::id()));
+        std::fs::create_dir_all(&dir).expect("temp dir");
+        let base = Path::new(env!("CARGO_MANIFEST_DIR")).join("../../../configs/scenarios/hexa-rotor2-fail.toml");
+        let p = dir.join(format!("{name}.toml"));
+        std::fs::write(&p, format!("base = {:?}\n{body}", base.display().to_string())).expect("campaign file");
+        p
+    }
+
+    fn error(name: &str, body: &str) -> (PathBuf, CampaignError) {
+        let p = campaign(name, body);
+        let e = Campaign::load(&p).expect_err("refused");
+        remove(&p);
+        (p, e)
+    }
+
+    fn remove(p: &Path) {
+        std::fs::remove_dir_all(p.parent().expect("a folder")).ok();
+    }
+
+    #[test]
+    fn each_error_says_where_and_what() {
+        let missing = std::env::temp_dir().join("bench-campaign-spec-no-such-file.toml");
+        let e = Campaign::load(&missing).expect_err("refused");
+        assert!(matches!(e, CampaignError::Read { .. }), "{e:?}");
+        assert!(e.to_string().starts_with(&format!("cannot read campaign file {}: ", missing.display())), "{e}");
+
+        let (p, e) = error("unknown", "[sweep]\nrotor = \"singles\"\n");
+        assert!(matches!(e, CampaignError::Toml(_)), "{e:?}");
+        assert!(e.to_string().starts_with(&format!("campaign {}:3:1: unknown field `rotor`", p.display())), "{e}");
+
+        let (p, e) = error("rotor9", "[sweep]\nrotors = [[2], [9]]\n");
+        let CampaignError::Invalid { at, field, message } = &e else { panic!("{e:?}") };
+        assert_eq!((at.as_str(), field.as_str()), (format!("{}:3:10", p.display()).as_str(), "sweep.rotors"));
+        assert_eq!(message, "rotor 9 outside 1..=6 (hexa-du2015-pnpnpn has 6)");
+        assert_eq!(e.to_string(), format!("campaign {at}: field `sweep.rotors`: {message}"));
+
+        let p = campaign("nobase", "");
+        std::fs::write(&p, "base = \"no-such-scenario.toml\"\n").expect("campaign file");
+        let e = Campaign::load(&p).expect_err("refused");
+        remove(&p);
+        assert!(matches!(&e, CampaignError::Scenario { source, .. } if matches!(**source, ScenarioError::Read { .. })));
+        assert!(
+            e.to_string().starts_with(&format!("campaign {}:1:8: field `base`: cannot read scenario", p.display()))
+        );
+
+        let (_, e) = error("th", "[[variant]]\nname = \"x\"\nsigma_th = [0.8, 1.0, 0.4]\n");
+        assert!(matches!(&e, CampaignError::Invalid { field, .. } if field == "variant[0].sigma_th"), "{e:?}");
+    }
+
+    #[test]
+    fn cases_run_the_last_axis_fastest_and_check_each_value_once() {
+        let p = campaign("order", "[sweep]\nrotors = [[1], [2, 5]]\nefficiency = [0.0, 0.5]\nseed = [1, 2]\n");
+        let c = Campaign::load(&p).expect("loads");
+        remove(&p);
+        let keys: Vec<&str> = c.cases.iter().map(|c| c.key.as_str()).collect();
+        assert_eq!(
+            keys,
+            [
+                "shipped/monitor/r1/eta0/t2.5/seed1",
+                "shipped/monitor/r1/eta0/t2.5/seed2",
+                "shipped/monitor/r1/eta0.5/t2.5/seed1",
+                "shipped/monitor/r1/eta0.5/t2.5/seed2",
+                "shipped/monitor/r2+5/eta0/t2.5/seed1",
+                "shipped/monitor/r2+5/eta0/t2.5/seed2",
+                "shipped/monitor/r2+5/eta0.5/t2.5/seed1",
+                "shipped/monitor/r2+5/eta0.5/t2.5/seed2",
+            ]
+        );
+        assert!(c.cases.iter().enumerate().all(|(i, c)| c.index == i));
+        assert_eq!(c.check, [0, 1, 2, 4]);
+        assert_eq!((c.cases[7].rotors.as_slice(), c.cases[7].efficiency, c.cases[7].seed), (&[2, 5][..], 0.5, 2));
     }
 }
