@@ -96,7 +96,12 @@ fn long_functions(code: &str, max: usize) -> Vec<(String, usize)> {
     let mut out = Vec::new();
     for (i, l) in lines.iter().enumerate() {
         let t = l.trim_start();
-        let t = t.strip_prefix("pub ").or_else(|| t.strip_prefix("pub(crate) ")).unwrap_or(t);
+        // `pub`, `pub(crate)`, `pub(super)`, `pub(in …)`: any visibility.
+        let t = match t.strip_prefix("pub") {
+            Some(rest) if rest.starts_with('(') => rest.split_once(") ").map_or(t, |(_, r)| r),
+            Some(rest) if rest.starts_with(' ') => rest.trim_start(),
+            _ => t,
+        };
         let t = t.strip_prefix("const ").unwrap_or(t);
         let Some(sig) = t.strip_prefix("fn ") else { continue };
         let name: String = sig.chars().take_while(|c| c.is_alphanumeric() || *c == '_').collect();
@@ -168,6 +173,8 @@ fn the_checker_sees_a_back_arrow() {
     let long = format!("fn f() {{\n{}}}\n", "    let x = \"}\";\n".repeat(120));
     assert_eq!(long_functions(&long, MAX_FN_LINES), [("f".to_string(), 122)]);
     assert!(long_functions("fn g() {\n}\nfn h();\n", MAX_FN_LINES).is_empty());
+    let hidden = format!("pub(super) fn s() {{\n{}}}\n", "    x();\n".repeat(120));
+    assert_eq!(long_functions(&hidden, MAX_FN_LINES), [("s".to_string(), 122)]);
 }
 
 #[test]

@@ -71,14 +71,20 @@ fn grouped(cmd: &clap::Command) -> String {
     out
 }
 
-/// The help line: up to the first full stop or colon that ends a clause, so a group reads
-/// as a list (`bench help CMD` has the rest).
+/// The help line: the first line up to its first full stop outside parentheses, so a group
+/// reads as a list (`bench help CMD` has the rest).
 fn first_sentence(about: &str) -> &str {
     let one_line = about.lines().next().unwrap_or("");
-    match one_line.find(". ").or_else(|| one_line.find("; ")) {
-        Some(i) => &one_line[..i + 1],
-        None => one_line,
+    let mut depth = 0i32;
+    for (i, c) in one_line.char_indices() {
+        match c {
+            '(' => depth += 1,
+            ')' => depth -= 1,
+            '.' if depth == 0 && one_line[i + 1..].starts_with(' ') => return &one_line[..=i],
+            _ => {}
+        }
     }
+    one_line
 }
 
 pub fn completions(args: &CompletionsArgs) -> Result<ExitCode, CliError> {
@@ -122,5 +128,6 @@ mod tests {
     fn first_sentence_stops_at_the_first_full_stop() {
         assert_eq!(first_sentence("Send a fault. Then more."), "Send a fault.");
         assert_eq!(first_sentence("One line\nanother"), "One line");
+        assert_eq!(first_sentence("Figures (a; b. c) and CSV. More."), "Figures (a; b. c) and CSV.");
     }
 }

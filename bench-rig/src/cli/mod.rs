@@ -62,7 +62,7 @@ pub enum Command {
     /// A thrust stand's load cell for a virtual ESC: thrust and torque from the ESC's RPM on
     /// the bus, printed as `t_ms,thrust_n,torque_nm` lines to a serial port (or pty).
     LoadCellSim(crate::can::loadcell_sim::LoadCellSimArgs),
-    /// DroneCAN tools: `bench can decode` turns candump logs into JSON lines.
+    /// DroneCAN tools: decode candump logs; the nodes on a bus, their parameters, a restart.
     Can(crate::can::decode::CanArgs),
     // ---- analysis
     /// Draw a run's figures (states, measures and mode; rotor thrusts; latency) and export CSV.
