@@ -88,13 +88,28 @@ fn first_sentence(about: &str) -> &str {
 }
 
 pub fn completions(args: &CompletionsArgs) -> Result<ExitCode, CliError> {
-    clap_complete::generate(args.shell, &mut command(), "bench", &mut std::io::stdout());
-    Ok(ExitCode::SUCCESS)
+    // Into a buffer first: clap_complete panics when stdout is closed early (`| head`).
+    let mut buf = Vec::new();
+    clap_complete::generate(args.shell, &mut command(), "bench", &mut buf);
+    print_all(&buf)
 }
 
 pub fn man() -> Result<ExitCode, CliError> {
-    clap_mangen::Man::new(Cli::command()).render(&mut std::io::stdout()).map_err(anyhow::Error::from)?;
-    Ok(ExitCode::SUCCESS)
+    let mut buf = Vec::new();
+    clap_mangen::Man::new(Cli::command()).render(&mut buf).map_err(anyhow::Error::from)?;
+    print_all(&buf)
+}
+
+/// Writes `bytes` to stdout; a reader that stopped early (`| head`) is no failure.
+fn print_all(bytes: &[u8]) -> Result<ExitCode, CliError> {
+    use std::io::Write;
+    let mut out = std::io::stdout().lock();
+    match out.write_all(bytes).and_then(|()| out.flush()) {
+        Err(e) if e.kind() != std::io::ErrorKind::BrokenPipe => {
+            Err(anyhow::Error::from(e).context("writing to stdout").into())
+        }
+        _ => Ok(ExitCode::SUCCESS),
+    }
 }
 
 pub fn roles() -> Result<ExitCode, CliError> {
