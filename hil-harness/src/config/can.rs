@@ -295,6 +295,19 @@ fn node_ok(v: u8) -> bool {
     (1..=127).contains(&v)
 }
 
+/// A SocketCAN interface name, or the SITL bus `mcast:N` / `mcast:N:IFACE` (IFACE a name or
+/// an IPv4 address). Only the shape: whether the interface exists is checked where the bus is
+/// opened (`bench run` does it before any role starts).
+fn iface_shape_ok(s: &str) -> bool {
+    let name = |n: &str| {
+        !n.is_empty() && n.len() < 16 && n.bytes().all(|b| b.is_ascii_alphanumeric() || b == b'_' || b == b'-')
+    };
+    let Some(rest) = s.strip_prefix("mcast:") else { return name(s) };
+    let (bus, iface) = rest.split_once(':').map_or((rest, None), |(b, i)| (b, Some(i)));
+    let bus_ok = bus.len() == 1 && bus.as_bytes()[0].is_ascii_digit();
+    bus_ok && iface.is_none_or(|i| name(i) || i.parse::<std::net::Ipv4Addr>().is_ok())
+}
+
 impl CanToml {
     /// Resolves defaults against the airframe; errors are (field, message).
     pub(crate) fn resolve(self, airframe: &Airframe) -> Result<CanConfig, CanFieldError> {
@@ -322,11 +335,14 @@ impl CanToml {
 
     /// The interface, the rates and timeouts, the command limits and `[can.esc_sim]`.
     fn check_link(&self) -> Result<(), CanFieldError> {
-        let iface_ok = !self.iface.is_empty()
-            && self.iface.len() < 16
-            && self.iface.bytes().all(|b| b.is_ascii_alphanumeric() || b == b'_' || b == b'-');
-        if !iface_ok {
-            return bad("iface", format!("`{}` is not an interface name (1–15 letters, digits, _ or -)", self.iface));
+        if !iface_shape_ok(&self.iface) {
+            return bad(
+                "iface",
+                format!(
+                    "`{}` is not an interface name (1–15 letters, digits, _ or -) or the SITL bus mcast:N[:IFACE]",
+                    self.iface
+                ),
+            );
         }
         for (f, v) in [
             ("command_rate_hz", self.command_rate_hz),
@@ -448,6 +464,18 @@ impl CanConfig {
 
 #[cfg(test)]
 mod tests {
+
+    #[test]
+    fn iface_is_a_socketcan_name_or_the_sitl_bus() {
+        for ok in ["vcan0", "can0", "can_1-x", "mcast:0", "mcast:9:lo", "mcast:0:127.0.0.1"] {
+            assert!(super::iface_shape_ok(ok), "{ok}");
+        }
+        for bad in
+            ["", "a/b", "averyverylongname0", "mcast:", "mcast:12", "mcast:x", "mcast:0:", "mcast:0:a/b", "vcan0:"]
+        {
+            assert!(!super::iface_shape_ok(bad), "{bad}");
+        }
+    }
     use super::*;
 
     #[test]

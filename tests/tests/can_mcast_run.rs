@@ -1,0 +1,46 @@
+//! A whole CAN HIL flight on the SITL bus instead of vcan: `hexa-rotor2-fail-can` with
+//! `[can] iface = "mcast:0:lo"`, the bridge and esc-sim over UDP multicast inside a network
+//! namespace of the test's own. A machine without vcan (or UML) flies the CAN path so.
+
+use hil_tests::netns::NetNs;
+use hil_tests::{TempDir, bench_exe, edited_scenario, streams};
+
+#[test]
+fn the_can_scenario_flies_on_the_mcast_bus() {
+    let Some(ns) = NetNs::new() else { return };
+    let tmp = TempDir::new("can-mcast");
+    let f = edited_scenario(
+        tmp.path(),
+        "hexa-rotor2-fail-can.toml",
+        "s.toml",
+        &[("iface = \"vcan0\"", "iface = \"mcast:0:lo\"")],
+    );
+    let out_dir = tmp.path().join("run");
+    let out = ns
+        .command(bench_exe())
+        .args(["run", f.to_str().expect("utf8"), "--lockstep", "--out", out_dir.to_str().expect("utf8")])
+        .output()
+        .expect("bench runs");
+    let text = format!("{}\n{}", String::from_utf8_lossy(&out.stdout), String::from_utf8_lossy(&out.stderr));
+    assert!(out.status.success(), "{text}");
+    assert!(text.contains("expectations: 7 passed, 0 failed"), "{text}");
+    let log = std::fs::read_to_string(out_dir.join("can-bus.log")).expect("the bus capture");
+    assert!(log.lines().count() > 1000, "{} captured frames", log.lines().count());
+    let tel = &streams(&out_dir.join("run.mcap"))["/esc/telemetry"];
+    assert!(tel.len() > 100, "{} ESC telemetry messages recorded", tel.len());
+}
+
+#[test]
+fn a_bad_sitl_bus_in_a_scenario_is_named_with_its_place() {
+    let tmp = TempDir::new("can-mcast-bad");
+    let f = edited_scenario(
+        tmp.path(),
+        "hexa-rotor2-fail-can.toml",
+        "s.toml",
+        &[("iface = \"vcan0\"", "iface = \"mcast:12\"")],
+    );
+    let out = hil_tests::bench(["run", f.to_str().expect("utf8")]).output().expect("bench runs");
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert_eq!(out.status.code(), Some(2), "{err}");
+    assert!(err.contains("s.toml:") && err.contains("iface") && err.contains("mcast:12"), "{err}");
+}
