@@ -11,7 +11,7 @@ use std::time::{Duration, Instant};
 use dronecan::node::{LogMessage, NodeKind};
 use dronecan::{
     CanId, DEFAULT_TRANSFER_TIMEOUT_NS, Message, MessageKind, NodeStatus, OutgoingAny, Route, Transfer,
-    TransferReceiver,
+    TransferReceiver, Transmitter,
 };
 
 use crate::can::io::{BusFrame, CanBus};
@@ -48,6 +48,9 @@ pub struct NodeBus {
     bus: CanBus,
     pub local_id: u8,
     rx: TransferReceiver,
+    /// The cycle codec's transmitter, for our NodeStatus (its transfer-ID counter).
+    tx: Transmitter,
+    /// Transfer-ID counters of the node services, per (kind, destination; 0 for broadcasts).
     tids: HashMap<(NodeKind, u8), u8>,
     pub nodes: BTreeMap<u8, NodeSeen>,
     pub dna: Option<dna::Dna>,
@@ -63,6 +66,7 @@ impl NodeBus {
             bus,
             local_id,
             rx: TransferReceiver::new(DEFAULT_TRANSFER_TIMEOUT_NS),
+            tx: Transmitter::new(),
             tids: HashMap::new(),
             nodes: BTreeMap::new(),
             dna,
@@ -127,22 +131,12 @@ impl NodeBus {
             sub_mode: 0,
             vendor_specific_status_code: 0,
         };
-        let tid = self.next_tid_message(MessageKind::NodeStatus);
-        if let Ok(t) = dronecan::OutgoingTransfer::new(&Message::NodeStatus(status), PRIORITY, self.local_id, tid) {
+        if let Ok(t) = self.tx.encode(&Message::NodeStatus(status), PRIORITY, self.local_id) {
             for f in t.frames() {
                 self.send_frame(&f)?;
             }
         }
         Ok(())
-    }
-
-    fn next_tid_message(&mut self, kind: MessageKind) -> u8 {
-        // Messages share the map with services under a key no service uses.
-        let key = (NodeKind::LogMessage, kind.data_type_id() as u8);
-        let tid = self.tids.entry(key).or_insert(0);
-        let now = *tid;
-        *tid = (now + 1) % 32;
-        now
     }
 
     fn send_frame(&self, f: &dronecan::CanFrame) -> Result<(), RequestError> {
@@ -272,8 +266,12 @@ fn is_response(r: &Transfer, node: u8, kind: NodeKind, tid: u8) -> bool {
     source_node == node && data_type_id == kind.data_type_id() && r.transfer_id == tid && r.node_kind() == Some(kind)
 }
 
-/// A node's log message, on stderr with the node's ID (terminal-safe).
+/// Text a node sent, safe to print: control characters and escapes shown, not obeyed.
+pub fn terminal_safe(s: &str) -> String {
+    s.chars().flat_map(char::escape_debug).collect()
+}
+
+/// A node's log message, on stderr with the node's ID.
 pub fn print_log(node: u8, m: &LogMessage) {
-    let clean = |s: &str| s.chars().flat_map(char::escape_debug).collect::<String>();
-    eprintln!("node {node} {} [{}]: {}", m.level_name(), clean(&m.source), clean(&m.text));
+    eprintln!("node {node} {} [{}]: {}", m.level_name(), terminal_safe(&m.source), terminal_safe(&m.text));
 }

@@ -9,7 +9,7 @@ use clap::Args;
 use dronecan::node::{self, GetSetRequest, GetSetResponse, NodeInfo, NodeKind, ParamValue};
 use serde::Serialize;
 
-use super::{NodeBus, dna};
+use super::{NodeBus, dna, terminal_safe};
 use crate::can::io::CanBus;
 use crate::exit::CliError;
 
@@ -137,10 +137,6 @@ fn mode(m: u8) -> &'static str {
     }
 }
 
-fn clean(s: &str) -> String {
-    s.chars().flat_map(char::escape_debug).collect()
-}
-
 pub fn nodes(args: &NodesArgs) -> Result<ExitCode, CliError> {
     if !(args.listen_s.is_finite() && args.listen_s > 0.0 && args.listen_s <= 3600.0) {
         return Err(CliError::usage(anyhow::anyhow!("--listen-s {}: give 0 < s <= 3600", args.listen_s)));
@@ -162,7 +158,7 @@ pub fn nodes(args: &NodesArgs) -> Result<ExitCode, CliError> {
         let seen = &nb.nodes[&id];
         rows.push(NodeRow {
             node_id: id,
-            name: info.as_ref().map(|i| clean(&i.name)),
+            name: info.as_ref().map(|i| terminal_safe(&i.name)),
             software_version: info.as_ref().map(|i| format!("{}.{}", i.software_major, i.software_minor)),
             hardware_version: info.as_ref().map(|i| format!("{}.{}", i.hardware_major, i.hardware_minor)),
             unique_id: info.as_ref().map(|i| dna::hex(&i.unique_id)),
@@ -226,7 +222,7 @@ fn get_set(nb: &mut NodeBus, a: &ParamArgs, req: &GetSetRequest) -> Result<GetSe
 fn row(index: Option<u16>, r: GetSetResponse) -> ParamRow {
     ParamRow {
         index,
-        name: clean(&r.name),
+        name: terminal_safe(&r.name),
         value: r.value,
         default_value: r.default_value,
         min_value: r.min_value,
@@ -275,7 +271,11 @@ pub fn param(a: &ParamArgs) -> Result<ExitCode, CliError> {
             let by_name = GetSetRequest { index: 0, value: ParamValue::Empty, name: name.clone() };
             let r = get_set(&mut nb, a, &by_name)?;
             if r.name.is_empty() {
-                return Err(CliError::usage(anyhow::anyhow!("node {} has no parameter {:?}", a.node, clean(name))));
+                return Err(CliError::usage(anyhow::anyhow!(
+                    "node {} has no parameter {:?}",
+                    a.node,
+                    terminal_safe(name)
+                )));
             }
             let r = match value {
                 None => r,
