@@ -17,6 +17,8 @@ use dronecan::CanFrame;
 use nix::sys::socket::{ControlMessageOwned, MsgFlags, SockaddrIn, recvmsg, setsockopt, sockopt};
 use socket2::{Domain, Protocol, SockAddr, Socket, Type};
 
+pub use hil_harness::config::can::{DEFAULT_IFACE, Iface, McastUri, is_mcast, parse_uri};
+
 use super::io::{BusFrame, OtherKind};
 
 pub const PORT: u16 = 57732;
@@ -30,9 +32,6 @@ pub const FRAME_ERR: u32 = 1 << 29;
 const EXT_ID_MASK: u32 = 0x1FFF_FFFF;
 /// A CAN FD frame's data at most; anything longer is not a frame.
 const MAX_DATA: usize = 64;
-/// The interface of `mcast:N`.
-pub const DEFAULT_IFACE: &str = "lo";
-
 /// Why a datagram on the group is not a frame.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum BadPacket {
@@ -42,58 +41,6 @@ pub enum BadPacket {
     Crc,
     /// More data than a CAN FD frame, or more than 8 bytes without the CAN FD flag.
     Length,
-}
-
-/// Where `mcast:N[:IFACE]` points.
-#[derive(Debug, Clone, PartialEq, Eq)]
-pub struct McastUri {
-    pub bus: u8,
-    pub iface: Iface,
-}
-
-#[derive(Debug, Clone, PartialEq, Eq)]
-pub enum Iface {
-    Name(String),
-    Addr(Ipv4Addr),
-}
-
-impl McastUri {
-    pub fn group(&self) -> Ipv4Addr {
-        Ipv4Addr::new(239, 65, 82, self.bus)
-    }
-}
-
-/// Whether `iface` names the SITL bus rather than a SocketCAN interface.
-pub fn is_mcast(iface: &str) -> bool {
-    iface.starts_with("mcast:")
-}
-
-/// Parses `mcast:N` or `mcast:N:IFACE` (N one digit, IFACE an interface name or an IPv4
-/// address); the error says what is wrong, without the URI (the caller names it).
-pub fn parse_uri(uri: &str) -> Result<McastUri, String> {
-    let rest = uri.strip_prefix("mcast:").ok_or("it does not start with mcast:")?;
-    let (bus, iface) = match rest.split_once(':') {
-        Some((b, i)) => (b, Some(i)),
-        None => (rest, None),
-    };
-    let bus = match bus.as_bytes() {
-        [d @ b'0'..=b'9'] => d - b'0',
-        [] => return Err("no bus number (mcast:0 .. mcast:9)".into()),
-        _ => return Err(format!("bus `{bus}` is not one of 0..=9")),
-    };
-    let iface = match iface {
-        None => Iface::Name(DEFAULT_IFACE.into()),
-        Some("") => return Err("empty interface after the second colon".into()),
-        Some(i) => match i.parse::<Ipv4Addr>() {
-            Ok(a) if a.is_unspecified() || a.is_multicast() || a.is_broadcast() => {
-                return Err(format!("{a} is not an interface's address"));
-            }
-            Ok(a) => Iface::Addr(a),
-            Err(_) if i.len() >= 16 || i.contains(['/', ':']) => return Err(format!("`{i}` is not an interface name")),
-            Err(_) => Iface::Name(i.into()),
-        },
-    };
-    Ok(McastUri { bus, iface })
 }
 
 /// The IPv4 address of the interface `uri` names: where the send socket binds and where the
@@ -298,29 +245,6 @@ mod tests {
     fn crc_is_ccitt_false() {
         assert_eq!(crc16_ccitt(b"123456789"), 0x29B1);
         assert_eq!(crc16_ccitt(&[]), 0xFFFF);
-    }
-
-    #[test]
-    fn uris_parse_or_say_why() {
-        let lo = parse_uri("mcast:0").expect("mcast:0");
-        assert_eq!((lo.bus, lo.group()), (0, Ipv4Addr::new(239, 65, 82, 0)));
-        assert_eq!(lo.iface, Iface::Name("lo".into()));
-        assert_eq!(parse_uri("mcast:9:eth1").expect("name").iface, Iface::Name("eth1".into()));
-        assert_eq!(parse_uri("mcast:3:127.0.0.1").expect("addr").iface, Iface::Addr(Ipv4Addr::LOCALHOST));
-        for (bad, why) in [
-            ("mcast:", "no bus"),
-            ("mcast:12", "0..=9"),
-            ("mcast:x", "0..=9"),
-            ("mcast:-1", "0..=9"),
-            ("mcast:0:", "empty"),
-            ("mcast:0:0.0.0.0", "not an interface's address"),
-            ("mcast:0:a/b", "not an interface name"),
-            ("mcast:0:lo:1", "not an interface name"),
-            ("can0", "mcast:"),
-        ] {
-            let e = parse_uri(bad).expect_err(bad);
-            assert!(e.contains(why), "{bad}: {e}");
-        }
     }
 
     /// The bytes AM32's sys_can_transmit would send: magic, CRC over flags + ID + data,

@@ -1,6 +1,8 @@
 //! The scenario's `[can]` table: HIL over DroneCAN. The bridge, the virtual ESCs and the
 //! plant all read the same table, so the rotor ↔ ESC map and the curves agree.
 
+use std::net::Ipv4Addr;
+
 use serde::Deserialize;
 
 use crate::MAX_ROTORS;
@@ -295,17 +297,61 @@ fn node_ok(v: u8) -> bool {
     (1..=127).contains(&v)
 }
 
-/// A SocketCAN interface name, or the SITL bus `mcast:N` / `mcast:N:IFACE` (IFACE a name or
-/// an IPv4 address). Only the shape: whether the interface exists is checked where the bus is
-/// opened (`bench run` does it before any role starts).
-fn iface_shape_ok(s: &str) -> bool {
-    let name = |n: &str| {
-        !n.is_empty() && n.len() < 16 && n.bytes().all(|b| b.is_ascii_alphanumeric() || b == b'_' || b == b'-')
+// ---- the SITL bus `mcast:N[:IFACE]`, as a `[can] iface` and every `--iface` name it ----
+
+/// The interface of `mcast:N`.
+pub const DEFAULT_IFACE: &str = "lo";
+
+/// Where `mcast:N[:IFACE]` points.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct McastUri {
+    pub bus: u8,
+    pub iface: Iface,
+}
+
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub enum Iface {
+    Name(String),
+    Addr(Ipv4Addr),
+}
+
+impl McastUri {
+    pub fn group(&self) -> Ipv4Addr {
+        Ipv4Addr::new(239, 65, 82, self.bus)
+    }
+}
+
+/// Whether `iface` names the SITL bus rather than a SocketCAN interface.
+pub fn is_mcast(iface: &str) -> bool {
+    iface.starts_with("mcast:")
+}
+
+/// Parses `mcast:N` or `mcast:N:IFACE` (N one digit, IFACE an interface name or an IPv4
+/// address); the error says what is wrong, without the URI (the caller names it).
+pub fn parse_uri(uri: &str) -> Result<McastUri, String> {
+    let rest = uri.strip_prefix("mcast:").ok_or("it does not start with mcast:")?;
+    let (bus, iface) = match rest.split_once(':') {
+        Some((b, i)) => (b, Some(i)),
+        None => (rest, None),
     };
-    let Some(rest) = s.strip_prefix("mcast:") else { return name(s) };
-    let (bus, iface) = rest.split_once(':').map_or((rest, None), |(b, i)| (b, Some(i)));
-    let bus_ok = bus.len() == 1 && bus.as_bytes()[0].is_ascii_digit();
-    bus_ok && iface.is_none_or(|i| name(i) || i.parse::<std::net::Ipv4Addr>().is_ok())
+    let bus = match bus.as_bytes() {
+        [d @ b'0'..=b'9'] => d - b'0',
+        [] => return Err("no bus number (mcast:0 .. mcast:9)".into()),
+        _ => return Err(format!("bus `{bus}` is not one of 0..=9")),
+    };
+    let iface = match iface {
+        None => Iface::Name(DEFAULT_IFACE.into()),
+        Some("") => return Err("empty interface after the second colon".into()),
+        Some(i) => match i.parse::<Ipv4Addr>() {
+            Ok(a) if a.is_unspecified() || a.is_multicast() || a.is_broadcast() => {
+                return Err(format!("{a} is not an interface's address"));
+            }
+            Ok(a) => Iface::Addr(a),
+            Err(_) if i.len() >= 16 || i.contains(['/', ':']) => return Err(format!("`{i}` is not an interface name")),
+            Err(_) => Iface::Name(i.into()),
+        },
+    };
+    Ok(McastUri { bus, iface })
 }
 
 impl CanToml {
@@ -335,14 +381,17 @@ impl CanToml {
 
     /// The interface, the rates and timeouts, the command limits and `[can.esc_sim]`.
     fn check_link(&self) -> Result<(), CanFieldError> {
-        if !iface_shape_ok(&self.iface) {
-            return bad(
-                "iface",
-                format!(
-                    "`{}` is not an interface name (1–15 letters, digits, _ or -) or the SITL bus mcast:N[:IFACE]",
-                    self.iface
-                ),
-            );
+        if is_mcast(&self.iface) {
+            // Whether its interface exists is checked where the bus opens (`bench run` does it
+            // before any role starts).
+            if let Err(why) = parse_uri(&self.iface) {
+                return bad("iface", format!("`{}` is not a SITL bus mcast:N[:IFACE]: {why}", self.iface));
+            }
+        } else if !(!self.iface.is_empty()
+            && self.iface.len() < 16
+            && self.iface.bytes().all(|b| b.is_ascii_alphanumeric() || b == b'_' || b == b'-'))
+        {
+            return bad("iface", format!("`{}` is not an interface name (1–15 letters, digits, _ or -)", self.iface));
         }
         for (f, v) in [
             ("command_rate_hz", self.command_rate_hz),
@@ -466,14 +515,25 @@ impl CanConfig {
 mod tests {
 
     #[test]
-    fn iface_is_a_socketcan_name_or_the_sitl_bus() {
-        for ok in ["vcan0", "can0", "can_1-x", "mcast:0", "mcast:9:lo", "mcast:0:127.0.0.1"] {
-            assert!(super::iface_shape_ok(ok), "{ok}");
-        }
-        for bad in
-            ["", "a/b", "averyverylongname0", "mcast:", "mcast:12", "mcast:x", "mcast:0:", "mcast:0:a/b", "vcan0:"]
-        {
-            assert!(!super::iface_shape_ok(bad), "{bad}");
+    fn uris_parse_or_say_why() {
+        let lo = parse_uri("mcast:0").expect("mcast:0");
+        assert_eq!((lo.bus, lo.group()), (0, Ipv4Addr::new(239, 65, 82, 0)));
+        assert_eq!(lo.iface, Iface::Name("lo".into()));
+        assert_eq!(parse_uri("mcast:9:eth1").expect("name").iface, Iface::Name("eth1".into()));
+        assert_eq!(parse_uri("mcast:3:127.0.0.1").expect("addr").iface, Iface::Addr(Ipv4Addr::LOCALHOST));
+        for (bad, why) in [
+            ("mcast:", "no bus"),
+            ("mcast:12", "0..=9"),
+            ("mcast:x", "0..=9"),
+            ("mcast:-1", "0..=9"),
+            ("mcast:0:", "empty"),
+            ("mcast:0:0.0.0.0", "not an interface's address"),
+            ("mcast:0:a/b", "not an interface name"),
+            ("mcast:0:lo:1", "not an interface name"),
+            ("can0", "mcast:"),
+        ] {
+            let e = parse_uri(bad).expect_err(bad);
+            assert!(e.contains(why), "{bad}: {e}");
         }
     }
     use super::*;
