@@ -11,7 +11,7 @@ fn every_shipped_profile_loads_and_plans() {
     let dir = repo().join("configs/esc-tests");
     let mut kinds = Vec::new();
     for e in std::fs::read_dir(&dir).expect("configs/esc-tests").flatten() {
-        let p = Profile::load(&e.path()).unwrap_or_else(|err| panic!("{}: {err}", e.path().display()));
+        let p = Profile::load(&e.path(), None).unwrap_or_else(|err| panic!("{}: {err}", e.path().display()));
         kinds.push(p.kind());
         if p.kind() != "replay" {
             let can = p.scenario.can.as_ref().expect("can");

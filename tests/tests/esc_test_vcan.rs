@@ -511,7 +511,7 @@ mod vcan {
         let err = String::from_utf8_lossy(&r.stderr);
         assert_eq!(r.status.code(), Some(2), "{err}");
         assert_eq!(err.matches("refusing to spin motors: no --yes and stdin is not a terminal").count(), 1, "{err}");
-        assert!(err.contains("ESC 0 (node 20), peak command 90.0 %, 4.5 s"), "the plan is shown first: {err}");
+        assert!(err.contains("ESC 0, peak command 90.0 %, 4.5 s"), "the plan is shown first: {err}");
         assert!(sniff.recv().expect("sniff").is_none(), "nothing went on the bus");
         assert!(!d.join("run").exists(), "no run folder");
         let _ = std::fs::remove_dir_all(&d);

@@ -20,9 +20,11 @@ use hil_harness::{MAX_ROTORS, Scenario};
 use crate::can::interlock::{
     AnswerClock, EscTracker, Interlock, InterlockConfig, MAX_PASS_NS, State, StopReason, raw_command,
 };
-use crate::can::io::{BusFrame, CanBus, Capture, wait_any};
+use crate::can::io::wait_any;
+use crate::can::link::{EscLink, Heard};
+use crate::can::node::dna::{self, Dna};
 use crate::roles::{Clock, RoleArgs, RoleContext};
-use dronecan::{self, Message, NodeStatus, RawCommand, Receiver, Transmitter};
+use dronecan::{Message, NodeStatus, RawCommand};
 
 #[derive(Debug, Clone, Args)]
 pub struct CanBridgeArgs {
@@ -51,15 +53,13 @@ pub fn interlock_config(c: &CanConfig) -> InterlockConfig {
         zero_hold_ns: s_to_ns(c.zero_hold_s),
         command_timeout_ns: s_to_ns(c.command_timeout_s),
         telemetry_timeout_ns: s_to_ns(c.telemetry_timeout_s),
+        arm_hold_ns: s_to_ns(c.arm_hold_s),
     }
 }
 
 struct Bridge<'a> {
     can: &'a CanConfig,
-    bus: CanBus,
-    capture: Option<Capture>,
-    tx: Transmitter,
-    rx: Receiver,
+    link: EscLink,
     il: Interlock,
     tracker: EscTracker,
     tel: EscTelemetry,
@@ -67,15 +67,7 @@ struct Bridge<'a> {
     raw_len: usize,
     start_ns: u64,
     next_heartbeat_ns: u64,
-    tx_dropped: u64,
     foreign: u64,
-}
-
-/// Encodes `m` from `node` onto `bus`; how many of its frames the bus refused (the next
-/// command carries fresh values, so they are counted, not retried).
-pub fn send_message(bus: &CanBus, tx: &mut Transmitter, m: &Message, prio: u8, node: u8) -> u64 {
-    let Ok(t) = tx.encode(m, prio, node) else { return 1 };
-    t.frames().filter(|f| bus.send(f).is_err()).count() as u64
 }
 
 /// The RawCommand for the interlock's `output`: `motors[i]` at `output[i]`, every other index
@@ -106,47 +98,30 @@ pub fn node_status(il: &Interlock, uptime_ns: u64) -> Message {
 }
 
 impl Bridge<'_> {
+    /// The interlock's output, and the arming broadcasts with it.
     fn send_raw(&mut self, now: u64) {
+        self.link.arming(now, self.il.esc_armed());
         let Some(m) = raw_command_for(&self.can.motors, self.il.output(), self.raw_len) else { return };
-        self.tx_dropped += send_message(&self.bus, &mut self.tx, &m, PRIO_COMMAND, self.can.bridge_node_id);
+        self.link.send(&m, PRIO_COMMAND);
         self.il.sent(now);
     }
 
     fn heartbeat(&mut self, now: u64) {
         let m = node_status(&self.il, now - self.start_ns);
-        self.tx_dropped += send_message(&self.bus, &mut self.tx, &m, PRIO_HEARTBEAT, self.can.bridge_node_id);
+        self.link.send(&m, PRIO_HEARTBEAT);
     }
 
     /// Drains the socket; returns the rotors whose Status arrived.
     fn receive(&mut self, now: u64) -> anyhow::Result<u32> {
         let mut got = 0u32;
-        while let Some(r) = self.bus.recv()? {
-            if let Some(c) = self.capture.as_mut()
-                && let Err(e) = c.write(&r)
-            {
-                tracing::warn!(error = %e, "bus capture failed; not capturing any more");
-                self.capture = None;
-            }
-            let BusFrame::Extended(f) = r.frame else { continue };
-            if f.id() & 0x7F == u32::from(self.can.bridge_node_id) {
-                continue; // our own frame (captured, not decoded)
-            }
-            let Ok(Some(t)) = self.rx.push(&f, r.wall_ns) else { continue };
-            let node = t.id.source_node;
-            match t.message {
-                Message::NodeStatus(_) => {
-                    for (i, m) in self.can.motors.iter().enumerate() {
-                        if m.node_id == node {
-                            self.tracker.node_status(i, now);
-                        }
+        while let Some(h) = self.link.hear()? {
+            match h {
+                Heard::Node { slots } => {
+                    for i in (0..self.n).filter(|i| slots & (1 << i) != 0) {
+                        self.tracker.node_status(i, now);
                     }
                 }
-                Message::EscStatus(s) => {
-                    let Some(i) = self.can.rotor_of_esc(s.esc_index).filter(|&i| self.can.motors[i].node_id == node)
-                    else {
-                        self.foreign += 1;
-                        continue;
-                    };
+                Heard::Status { j: i, status: s, .. } => {
                     self.tracker.status(i, now);
                     self.il.answered();
                     self.tel.rpm[i] = f64::from(s.rpm);
@@ -157,14 +132,14 @@ impl Bridge<'_> {
                     self.tel.error_count[i] = s.error_count;
                     got |= 1 << i;
                 }
-                Message::RawCommand(_) | Message::RpmCommand(_) => {
+                Heard::ForeignCommand { node } => {
                     // Another node commands these ESCs: two masters on one bus.
                     if self.foreign == 0 {
-                        tracing::error!(node, "another node sends ESC commands on {}", self.bus.iface());
+                        tracing::error!(node, "another node sends ESC commands on {}", self.link.bus.iface());
                     }
                     self.foreign += 1;
                 }
-                Message::ArmingStatus(_) | Message::SafetyState(_) => {}
+                Heard::Other => {}
             }
         }
         Ok(got)
@@ -215,14 +190,15 @@ fn set_up(args: &CanBridgeArgs) -> anyhow::Result<SetUp> {
 
 pub fn can_bridge(args: &CanBridgeArgs) -> anyhow::Result<ExitCode> {
     let SetUp { scenario: s, can, node, commands, out } = set_up(args)?;
-    let mut br = Bridge::open(&can, s.airframe.n_rotors(), args.role.out.as_deref())?;
-    if args.role.clock == Clock::Lockstep {
+    let lockstep = args.role.clock == Clock::Lockstep;
+    let mut br = Bridge::open(&can, s.airframe.n_rotors(), args.role.out.as_deref(), lockstep)?;
+    if lockstep {
         br.tracker.count_running_time();
     }
     // The plant and the recorder: no telemetry may go out before both listen.
     out.wait_for_subscribers(2, Duration::from_secs(20))
         .context("can-bridge: the plant or the recorder never subscribed")?;
-    if !br.wait_for_escs()? {
+    if !br.wait_for_escs()? || !br.prearm(lockstep)? {
         return Ok(ExitCode::SUCCESS);
     }
     let control = node.control()?;
@@ -241,33 +217,55 @@ pub fn can_bridge(args: &CanBridgeArgs) -> anyhow::Result<ExitCode> {
 }
 
 impl<'a> Bridge<'a> {
-    /// Opens the CAN interface and the bus capture (in `out_dir`, when given).
-    fn open(can: &'a CanConfig, n: usize, out_dir: Option<&Path>) -> anyhow::Result<Self> {
-        let can_bus = CanBus::open(&can.iface, true).context("can-bridge")?;
-        let capture = match out_dir {
-            Some(dir) => {
-                let p = dir.join(CAPTURE_FILE);
-                Some(Capture::create(&p, &can.iface).with_context(|| format!("creating {}", p.display()))?)
-            }
-            None => None,
-        };
+    /// Opens the CAN interface, the bus capture (in `out_dir`, when given) and the DNA table.
+    /// Lockstep has no arm hold: the virtual ESCs step on every command, and the run must not
+    /// depend on when the wall clock ended a hold.
+    fn open(can: &'a CanConfig, n: usize, out_dir: Option<&Path>, lockstep: bool) -> anyhow::Result<Self> {
+        let dna = if can.dna { Some(Dna::open(&dna::default_table(), can.bridge_node_id, 1.0)?) } else { None };
+        let capture = out_dir.map(|d| d.join(CAPTURE_FILE));
+        let link =
+            EscLink::open(can, &can.motors, capture.as_deref().map(|p| (p, false)), dna).context("can-bridge")?;
+        let mut il_cfg = interlock_config(can);
+        if lockstep {
+            il_cfg.arm_hold_ns = 0;
+        }
         let now = bus::monotonic_ns();
         Ok(Bridge {
             can,
-            bus: can_bus,
-            capture,
-            tx: Transmitter::new(),
-            rx: Receiver::new(dronecan::DEFAULT_TRANSFER_TIMEOUT_NS),
-            il: Interlock::new(interlock_config(can), n),
+            link,
+            il: Interlock::new(il_cfg, n),
             tracker: EscTracker::new(n, s_to_ns(can.node_timeout_s), s_to_ns(can.status_timeout_s)),
             tel: EscTelemetry::default(),
             n,
             raw_len: can.motors.iter().map(|m| usize::from(m.esc_index) + 1).max().unwrap_or(0),
             start_ns: now,
             next_heartbeat_ns: now,
-            tx_dropped: 0,
             foreign: 0,
         })
+    }
+
+    /// Tells the ESCs armed at zero throttle for the arm hold, before the run starts (real
+    /// time; lockstep only tells them). False: a stop came first.
+    fn prearm(&mut self, lockstep: bool) -> anyhow::Result<bool> {
+        let period = Duration::from_nanos((1e9 / self.can.command_rate_hz) as u64);
+        loop {
+            let now = bus::monotonic_ns();
+            self.il.prearm(now);
+            if lockstep {
+                self.link.arming(now, self.il.esc_armed());
+                return Ok(true);
+            }
+            if self.il.arm_hold_done(now) {
+                return Ok(true);
+            }
+            if bus::stop_requested() {
+                return Ok(false);
+            }
+            self.receive(now)?;
+            self.send_raw(now);
+            self.heartbeat_if_due(now);
+            self.link.bus.wait_readable(period)?;
+        }
     }
 
     /// Our NodeStatus once a second, from start-up on.
@@ -301,7 +299,15 @@ impl<'a> Bridge<'a> {
                     .iter()
                     .enumerate()
                     .filter(|(i, _)| alive & (1 << i) == 0)
-                    .map(|(i, m)| format!("rotor {} (ESC {}, node {})", i + 1, m.esc_index, m.node_id))
+                    .map(|(i, m)| match self.link.map.node_of(i) {
+                        Some(node) => format!("rotor {} (ESC {}, node {node}: no NodeStatus)", i + 1, m.esc_index),
+                        None => format!(
+                            "rotor {} (ESC {}: no Status with this esc_index, no node {})",
+                            i + 1,
+                            m.esc_index,
+                            m.node_id
+                        ),
+                    })
                     .collect();
                 bail!(
                     "can-bridge: no NodeStatus on {} within {} s from {} (check wiring, bitrate and node IDs)",
@@ -310,7 +316,7 @@ impl<'a> Bridge<'a> {
                     missing.join(", ")
                 );
             }
-            self.bus.wait_readable(Duration::from_millis(20))?;
+            self.link.bus.wait_readable(Duration::from_millis(20))?;
         }
     }
 
@@ -319,19 +325,18 @@ impl<'a> Bridge<'a> {
     fn shut_down(mut self, r: Result<(), StopReason>) -> anyhow::Result<ExitCode> {
         // Our last frames come back through the socket (own-frame echo): capture them too.
         let until = bus::monotonic_ns() + 20_000_000;
-        while bus::monotonic_ns() < until && self.bus.wait_readable(Duration::from_millis(5))? {
+        while bus::monotonic_ns() < until && self.link.bus.wait_readable(Duration::from_millis(5))? {
             self.receive(bus::monotonic_ns())?;
         }
-        if let Some(c) = self.capture.as_mut() {
-            c.flush().context("writing the bus capture")?;
-        }
-        let st = self.rx.stats();
+        self.link.flush_capture()?;
+        let st = self.link.rx_stats();
         tracing::info!(
             transfers = st.transfers,
             rx_errors = st.errors(),
             refused = self.il.refused,
             clamped = self.il.clamped,
-            tx_dropped = self.tx_dropped,
+            tx_dropped = self.link.tx_dropped,
+            unexpected = self.link.map.unexpected,
             foreign = self.foreign,
             "can-bridge done"
         );
@@ -528,7 +533,7 @@ impl CommandLoop {
             deadline = deadline.min(w.clock.deadline(br.tracker.status_timeout_ns()) + 1);
         }
         let wait = Duration::from_nanos(deadline.saturating_sub(bus::monotonic_ns()).min(MAX_PASS_NS));
-        wait_any(&[br.bus.as_fd(), commands.wakeup_fd()], wait)?;
+        wait_any(&[br.link.bus.as_fd(), commands.wakeup_fd()], wait)?;
         Ok(())
     }
 }

@@ -52,6 +52,8 @@ pub struct InterlockConfig {
     pub zero_hold_ns: u64,
     pub command_timeout_ns: u64,
     pub telemetry_timeout_ns: u64,
+    /// Zero commands while the ESCs are told armed, before the first other one.
+    pub arm_hold_ns: u64,
 }
 
 /// Arming state machine, clamp and ramp limiter for `n` rotors.
@@ -63,6 +65,8 @@ pub struct Interlock {
     output: [f64; MAX_ROTORS],
     /// The arm request must drop before a disarmed bridge arms again.
     armed_seen_low: bool,
+    /// Since when the ESCs are told armed (ArmingStatus, SafetyState); `None`: disarmed.
+    esc_armed_since: Option<u64>,
     last_command_ns: Option<u64>,
     /// Send time of the oldest command that no ESC has answered yet.
     unanswered_since_ns: Option<u64>,
@@ -70,6 +74,8 @@ pub struct Interlock {
     pub refused: u64,
     /// Commands cut by the clamp.
     pub clamped: u64,
+    /// The configured one, or longer (see [`Interlock::telemetry_timeout_at_least`]).
+    telemetry_timeout_ns: u64,
 }
 
 impl Interlock {
@@ -80,10 +86,12 @@ impl Interlock {
             n: n.min(MAX_ROTORS),
             output: [0.0; MAX_ROTORS],
             armed_seen_low: true,
+            esc_armed_since: None,
             last_command_ns: None,
             unanswered_since_ns: None,
             refused: 0,
             clamped: 0,
+            telemetry_timeout_ns: cfg.telemetry_timeout_ns,
         }
     }
 
@@ -98,6 +106,24 @@ impl Interlock {
             State::ZeroHold { .. } => bridge_state::ZERO_HOLD,
             State::Stopped(_) => bridge_state::STOPPED,
         }
+    }
+
+    /// Tells the ESCs armed ahead of the controller's arm, so that the arm hold is over when
+    /// the first command comes (the bridge does it before the run starts).
+    pub fn prearm(&mut self, now: u64) {
+        if self.state == State::Disarmed && self.armed_seen_low {
+            self.esc_armed_since.get_or_insert(now);
+        }
+    }
+
+    /// Whether the ESCs are to be told armed: from the (pre-)arm on, until any trip.
+    pub fn esc_armed(&self) -> bool {
+        self.esc_armed_since.is_some() && matches!(self.state, State::Disarmed | State::Armed)
+    }
+
+    /// Whether the ESCs have been told armed at zero throttle for the arm hold.
+    pub fn arm_hold_done(&self, now: u64) -> bool {
+        self.esc_armed_since.is_some_and(|t| now >= t.saturating_add(self.cfg.arm_hold_ns))
     }
 
     /// Whether anything should go on the bus (zeros count).
@@ -133,6 +159,7 @@ impl Interlock {
                     self.armed_seen_low = true;
                 } else if self.armed_seen_low && all_online {
                     self.state = State::Armed;
+                    self.esc_armed_since.get_or_insert(now);
                 }
             }
             State::Armed if !arm => self.trip(now, StopReason::Disarm),
@@ -140,6 +167,10 @@ impl Interlock {
         }
         if self.state != State::Armed {
             self.refused += u64::from(demand.iter().any(|d| *d != 0.0));
+            self.output = [0.0; MAX_ROTORS];
+            return self.output();
+        }
+        if !self.arm_hold_done(now) {
             self.output = [0.0; MAX_ROTORS];
             return self.output();
         }
@@ -158,6 +189,7 @@ impl Interlock {
     /// Zero everything now; after the hold, stop (or disarm, for a disarm).
     pub fn trip(&mut self, now: u64, reason: StopReason) {
         self.output = [0.0; MAX_ROTORS];
+        self.esc_armed_since = None;
         match self.state {
             State::Stopped(_) => {}
             // A latching reason overrides a disarm in progress, never the other way round.
@@ -181,10 +213,16 @@ impl Interlock {
         if self.state == State::Armed {
             if self.last_command_ns.is_some_and(|t| now.saturating_sub(t) > self.cfg.command_timeout_ns) {
                 self.trip(now, StopReason::PeerLost);
-            } else if self.unanswered_since_ns.is_some_and(|t| now.saturating_sub(t) > self.cfg.telemetry_timeout_ns) {
+            } else if self.unanswered_since_ns.is_some_and(|t| now.saturating_sub(t) > self.telemetry_timeout_ns) {
                 self.trip(now, StopReason::TelemetryTimeout);
             }
         }
+    }
+
+    /// Raises the telemetry time-out to `ns` if it is shorter (ESCs whose Status period is
+    /// longer than the configured time-out; never below the configured one).
+    pub fn telemetry_timeout_at_least(&mut self, ns: u64) {
+        self.telemetry_timeout_ns = self.cfg.telemetry_timeout_ns.max(ns);
     }
 
     /// A RawCommand went out at `now`.
@@ -439,7 +477,33 @@ mod tests {
             zero_hold_ns: 500 * MS,
             command_timeout_ns: 200 * MS,
             telemetry_timeout_ns: 100 * MS,
+            arm_hold_ns: 0,
         }
+    }
+
+    #[test]
+    fn escs_are_told_armed_at_zero_throttle_for_the_hold_and_disarmed_by_any_trip() {
+        let mut il = Interlock::new(InterlockConfig { arm_hold_ns: 300 * MS, ..cfg() }, 1);
+        assert!(!il.esc_armed());
+        assert_eq!(il.command(0, &[0.5], true, true, 1.0), [0.0], "held at zero");
+        assert!(il.esc_armed() && !il.arm_hold_done(299 * MS));
+        assert_eq!(il.command(299 * MS, &[0.5], true, true, 1.0), [0.0]);
+        assert_eq!(il.command(300 * MS, &[0.5], true, true, 1.0), [0.5]);
+        il.trip(310 * MS, StopReason::Signal);
+        assert!(!il.esc_armed(), "disarmed with the zero hold");
+        // A pre-arm before the controller's arm: the hold is over when the first command comes.
+        let mut il = Interlock::new(InterlockConfig { arm_hold_ns: 300 * MS, ..cfg() }, 1);
+        il.prearm(0);
+        assert!(il.esc_armed() && il.state() == State::Disarmed);
+        assert_eq!(il.command(300 * MS, &[0.5], true, true, 1.0), [0.5]);
+        // A disarm tells the ESCs so, and the next arm holds again.
+        il.command(310 * MS, &[0.0], false, true, 1.0);
+        il.tick(900 * MS);
+        assert_eq!(il.state(), State::Disarmed);
+        assert!(!il.esc_armed());
+        il.command(901 * MS, &[0.0], false, true, 1.0);
+        assert_eq!(il.command(902 * MS, &[0.5], true, true, 1.0), [0.0]);
+        assert!(il.esc_armed());
     }
 
     #[test]

@@ -9,6 +9,7 @@ pub mod esc_sim;
 pub mod esc_test;
 pub mod interlock;
 pub mod io;
+pub mod link;
 pub mod loadcell;
 pub mod loadcell_sim;
 pub mod mcast;

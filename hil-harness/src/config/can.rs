@@ -119,6 +119,13 @@ fn d_max_rpm() -> f64 {
 fn d_ready_timeout() -> f64 {
     10.0
 }
+fn d_on() -> bool {
+    true
+}
+/// AM32 arms after about 1 s of zero input in its own time; 1.5 s leaves it room.
+fn d_arm_hold() -> f64 {
+    1.5
+}
 
 /// `[can.esc_sim]`: the virtual ESCs' motor, electrical and thermal model. The defaults are a
 /// 10" prop on a ~920 KV motor and a 4S pack: about 18 A per motor at full RPM.
@@ -245,6 +252,14 @@ pub(crate) struct CanToml {
     max_rpm: f64,
     #[serde(default = "d_ready_timeout")]
     ready_timeout_s: f64,
+    #[serde(default = "d_on")]
+    arming_status: bool,
+    #[serde(default = "d_on")]
+    safety_state: bool,
+    #[serde(default = "d_arm_hold")]
+    arm_hold_s: f64,
+    #[serde(default = "d_on")]
+    dna: bool,
     #[serde(default)]
     motor: Vec<MotorToml>,
 }
@@ -254,8 +269,12 @@ pub(crate) struct CanToml {
 pub struct CanMotor {
     /// Index into RawCommand.cmd and ESC Status.esc_index.
     pub esc_index: u8,
-    /// The node that sends this ESC's NodeStatus and Status.
+    /// The node that sends this ESC's NodeStatus and Status (esc-sim's node ID; with DNA the
+    /// ESC may have another: ESCs are found by `esc_index`).
     pub node_id: u8,
+    /// `node_id` was given in the table: a Status with this index from another node is not
+    /// this ESC.
+    pub node_pinned: bool,
     /// Thrust (N) → command (fraction of full scale, 0..1).
     pub thrust_to_command: Curve,
     /// Measured RPM → thrust (N).
@@ -280,6 +299,14 @@ pub struct CanConfig {
     pub spinup_s: f64,
     pub max_rpm: f64,
     pub ready_timeout_s: f64,
+    /// Broadcast `uavcan.equipment.safety.ArmingStatus` (AM32's `REQUIRE_ARMING`).
+    pub arming_status: bool,
+    /// Broadcast `ardupilot.indication.SafetyState` (AP_Periph with a safety switch).
+    pub safety_state: bool,
+    /// Armed at zero throttle this long before the first command (ESCs that arm only then).
+    pub arm_hold_s: f64,
+    /// Allocate node IDs to ESCs that ask (dynamic node ID allocation).
+    pub dna: bool,
     pub motors: Vec<CanMotor>,
 }
 
@@ -375,6 +402,10 @@ impl CanToml {
             spinup_s: self.spinup_s,
             max_rpm: self.max_rpm,
             ready_timeout_s: self.ready_timeout_s,
+            arming_status: self.arming_status,
+            safety_state: self.safety_state,
+            arm_hold_s: self.arm_hold_s,
+            dna: self.dna,
             motors,
         })
     }
@@ -413,6 +444,9 @@ impl CanToml {
         // The orchestrator gives a role 5 s after SIGTERM before it kills it.
         if !(0.0..=4.0).contains(&self.zero_hold_s) {
             return bad("zero_hold_s", format!("{} outside [0, 4] s", self.zero_hold_s));
+        }
+        if !(0.0..=10.0).contains(&self.arm_hold_s) {
+            return bad("arm_hold_s", format!("{} outside [0, 10] s", self.arm_hold_s));
         }
         if !(0.0..=30.0).contains(&self.spinup_s) {
             return bad("spinup_s", format!("{} outside [0, 30] s", self.spinup_s));
@@ -464,12 +498,14 @@ impl CanToml {
             Some(m) => CanMotor {
                 esc_index: m.esc_index,
                 node_id: m.node_id.unwrap_or(self.esc_node_id_base.saturating_add(m.esc_index)),
+                node_pinned: m.node_id.is_some(),
                 thrust_to_command: m.thrust_to_command.clone().unwrap_or(default_thrust_to_command),
                 rpm_to_thrust: m.rpm_to_thrust.clone().unwrap_or(default_rpm_to_thrust),
             },
             None => CanMotor {
                 esc_index: i as u8,
                 node_id: self.esc_node_id_base.saturating_add(i as u8),
+                node_pinned: false,
                 thrust_to_command: default_thrust_to_command,
                 rpm_to_thrust: default_rpm_to_thrust,
             },

@@ -7,19 +7,18 @@ use std::sync::Arc;
 use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
 use std::time::Duration;
 
-use anyhow::{Context, bail};
+use anyhow::bail;
 use hil_harness::MAX_ROTORS;
 use hil_harness::bus::monotonic_ns;
 use hil_harness::config::can::{CanConfig, CanMotor};
 
-use crate::can::bridge::{
-    CAPTURE_FILE, PRIO_COMMAND, PRIO_HEARTBEAT, interlock_config, node_status, raw_command_for, send_message,
-};
+use crate::can::bridge::{CAPTURE_FILE, PRIO_COMMAND, PRIO_HEARTBEAT, interlock_config, node_status, raw_command_for};
 use crate::can::esc_test::outputs::Outputs;
 use crate::can::esc_test::profile::{CutOffs, Plan};
+use crate::can::esc_test::report::BusNotes;
 use crate::can::interlock::{EscTracker, Interlock, State, StopReason, raw_command};
-use crate::can::io::{BusFrame, CanBus, Capture};
-use dronecan::{self, Message, Receiver, Transmitter};
+use crate::can::link::{EscLink, Heard, StatusPeriod};
+use crate::can::node::dna::Dna;
 
 /// One ESC Status of a tested ESC, as the test saw it.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -77,8 +76,11 @@ pub enum Ending {
 #[derive(Debug, Clone, Copy, Default)]
 struct Watch {
     last_status_ns: u64,
+    period: StatusPeriod,
     /// Since when |RPM − expected| has been beyond the band, s.
     out_of_band_since: Option<f64>,
+    /// Readings the ESC sent as NaN (bit per cut-off), each warned of once.
+    not_reported: u8,
 }
 
 /// The RPM a command should give: through the rotor's curves (command → thrust → RPM).
@@ -86,9 +88,13 @@ pub fn expected_rpm(m: &CanMotor, command: f64) -> f64 {
     m.rpm_to_thrust.inverse(m.thrust_to_command.inverse(command))
 }
 
-/// `a > b`, and a NaN reading counts as beyond any limit.
-fn above(a: f64, b: f64) -> bool {
-    a.is_nan() || b.is_nan() || a > b
+/// A reading against its limit: `Some(true)` beyond it (a NaN limit counts as beyond),
+/// `None` when the ESC does not report the reading (NaN).
+fn beyond(reading: f64, over: bool, limit: f64) -> Option<bool> {
+    if reading.is_nan() {
+        return None;
+    }
+    Some(limit.is_nan() || if over { reading > limit } else { reading < limit })
 }
 
 fn check(c: &CutOffs, m: &CanMotor, max_rpm: f64, s: &Sample, w: &mut Watch) -> Option<CutOff> {
@@ -96,17 +102,26 @@ fn check(c: &CutOffs, m: &CanMotor, max_rpm: f64, s: &Sample, w: &mut Watch) -> 
         Some(CutOff { name, esc: Some(s.esc), value, limit, unit, t_s: s.t, trigger_wall_ns: Some(s.wall_ns) })
     };
     let temp_c = s.temperature_k - 273.15;
-    if above(s.current, c.max_current_a) {
-        return fire("over-current", s.current, c.max_current_a, "A");
-    }
-    if above(temp_c, c.max_temperature_c) {
-        return fire("over-temperature", temp_c, c.max_temperature_c, "°C");
-    }
-    if above(c.min_voltage_v, s.voltage) {
-        return fire("under-voltage", s.voltage, c.min_voltage_v, "V");
+    let limits = [
+        ("over-current", "current", s.current, true, c.max_current_a, "A", c.require_current),
+        ("over-temperature", "temperature", temp_c, true, c.max_temperature_c, "°C", c.require_temperature),
+        ("under-voltage", "voltage", s.voltage, false, c.min_voltage_v, "V", c.require_voltage),
+    ];
+    for (k, (name, field, value, over, limit, unit, required)) in limits.into_iter().enumerate() {
+        match beyond(value, over, limit) {
+            Some(true) => return fire(name, value, limit, unit),
+            Some(false) => {}
+            None if required => return fire(name, value, limit, "(not reported; the profile requires it)"),
+            None => {
+                if w.not_reported & (1 << k) == 0 {
+                    w.not_reported |= 1 << k;
+                    eprintln!("esc-test: ESC {}: {field} not reported (NaN): its {name} cut-off is off", s.esc);
+                }
+            }
+        }
     }
     let err = (s.rpm - expected_rpm(m, s.command)).abs();
-    if above(err, c.rpm_band * max_rpm) {
+    if beyond(err, true, c.rpm_band * max_rpm) != Some(false) {
         let since = *w.out_of_band_since.get_or_insert(s.t);
         if s.t - since > c.rpm_band_s {
             return fire("rpm-not-following", err, c.rpm_band * max_rpm, "rpm off the expected");
@@ -141,44 +156,49 @@ pub struct Driver<'a> {
     can: &'a CanConfig,
     /// The tested ESCs' motors, in `--esc` order.
     motors: Vec<CanMotor>,
-    bus: CanBus,
-    capture: Capture,
-    tx: Transmitter,
-    rx: Receiver,
+    link: EscLink,
     il: Interlock,
     tracker: EscTracker,
     raw_len: usize,
     watch: Vec<Watch>,
     start_ns: u64,
     heartbeat_ns: u64,
-    pub tx_dropped: u64,
+    /// The ESCs' time over wall time (a SITL's `--speedup`): every time-out and the plan's
+    /// clock run at it.
+    speed: f64,
     /// A RawCommand other than zero went out and the interlock has not yet stopped.
     live: bool,
 }
 
 impl<'a> Driver<'a> {
-    pub fn open(can: &'a CanConfig, escs: &[u8], out: &std::path::Path) -> anyhow::Result<Self> {
-        let bus = CanBus::open(&can.iface, true)?;
-        let p = out.join(CAPTURE_FILE);
-        let capture = Capture::create(&p, &can.iface).with_context(|| format!("creating {}", p.display()))?;
+    pub fn open(
+        can: &'a CanConfig,
+        escs: &[u8],
+        out: &std::path::Path,
+        dna: Option<Dna>,
+        speed: f64,
+    ) -> anyhow::Result<Self> {
         let motors: Vec<CanMotor> =
             escs.iter().filter_map(|e| can.rotor_of_esc(*e).map(|i| can.motors[i].clone())).collect();
+        let link = EscLink::open(can, &motors, Some((&out.join(CAPTURE_FILE), true)), dna)?;
         let n = motors.len();
         let now = monotonic_ns();
+        let ns = |s: f64| (s / speed * 1e9) as u64;
+        let mut il_cfg = interlock_config(can);
+        (il_cfg.zero_hold_ns, il_cfg.command_timeout_ns) = (ns(can.zero_hold_s), ns(can.command_timeout_s));
+        (il_cfg.telemetry_timeout_ns, il_cfg.arm_hold_ns) = (ns(can.telemetry_timeout_s), ns(can.arm_hold_s));
+        il_cfg.ramp_per_s = can.ramp_per_s * speed;
         Ok(Driver {
             can,
-            bus,
-            capture,
-            tx: Transmitter::new(),
-            rx: Receiver::new(dronecan::DEFAULT_TRANSFER_TIMEOUT_NS),
-            il: Interlock::new(interlock_config(can), n),
-            tracker: EscTracker::new(n, (can.node_timeout_s * 1e9) as u64, (can.status_timeout_s * 1e9) as u64),
+            link,
+            il: Interlock::new(il_cfg, n),
+            tracker: EscTracker::new(n, ns(can.node_timeout_s), ns(can.status_timeout_s)),
             raw_len: can.motors.iter().map(|m| usize::from(m.esc_index) + 1).max().unwrap_or(0),
-            watch: vec![Watch { last_status_ns: now, out_of_band_since: None }; n],
+            watch: vec![Watch { last_status_ns: now, ..Watch::default() }; n],
             motors,
             start_ns: now,
             heartbeat_ns: now,
-            tx_dropped: 0,
+            speed,
             live: false,
         })
     }
@@ -187,11 +207,33 @@ impl<'a> Driver<'a> {
         &self.motors
     }
 
-    /// Zero for every ESC of the table, the tested ones at the interlock's output.
+    /// What the bus side counted and found, for the summary.
+    pub fn notes(&self) -> BusNotes {
+        BusNotes {
+            tx_dropped: self.link.tx_dropped,
+            unexpected_status: self.link.map.unexpected,
+            esc_nodes: (0..self.motors.len()).map(|j| (self.motors[j].esc_index, self.link.map.node_of(j))).collect(),
+            esc_speed: self.speed,
+        }
+    }
+
+    /// The ESCs' time since the test started, s.
+    fn t(&self, now: u64) -> f64 {
+        now.saturating_sub(self.start_ns) as f64 * 1e-9 * self.speed
+    }
+
+    /// Wall ns for `s` seconds of the ESCs' time.
+    fn esc_ns(&self, s: f64) -> u64 {
+        (s / self.speed * 1e9) as u64
+    }
+
+    /// Zero for every ESC of the table, the tested ones at the interlock's output; the
+    /// arming broadcasts with it.
     fn send_raw(&mut self, now: u64) {
         self.live = self.il.output().iter().any(|c| raw_command(*c) != 0);
+        self.link.arming(now, self.il.esc_armed());
         let Some(m) = raw_command_for(&self.motors, self.il.output(), self.raw_len) else { return };
-        self.tx_dropped += send_message(&self.bus, &mut self.tx, &m, PRIO_COMMAND, self.can.bridge_node_id);
+        self.link.send(&m, PRIO_COMMAND);
         self.il.sent(now);
     }
 
@@ -199,7 +241,7 @@ impl<'a> Driver<'a> {
         if now >= self.heartbeat_ns {
             self.heartbeat_ns += 1_000_000_000;
             let m = node_status(&self.il, now - self.start_ns);
-            self.tx_dropped += send_message(&self.bus, &mut self.tx, &m, PRIO_HEARTBEAT, self.can.bridge_node_id);
+            self.link.send(&m, PRIO_HEARTBEAT);
         }
     }
 
@@ -209,43 +251,39 @@ impl<'a> Driver<'a> {
         now: u64,
         mut on_status: impl FnMut(&mut Self, usize, dronecan::EscStatus, u64),
     ) -> anyhow::Result<()> {
-        while let Some(r) = self.bus.recv()? {
-            self.capture.write(&r).context("writing the bus capture")?;
-            let BusFrame::Extended(f) = r.frame else { continue };
-            if f.id() & 0x7F == u32::from(self.can.bridge_node_id) {
-                continue;
-            }
-            let Ok(Some(t)) = self.rx.push(&f, r.wall_ns) else { continue };
-            let node = t.id.source_node;
-            match t.message {
-                Message::NodeStatus(_) => {
-                    for j in 0..self.motors.len() {
-                        if self.motors[j].node_id == node {
-                            self.tracker.node_status(j, now);
-                        }
+        while let Some(h) = self.link.hear()? {
+            match h {
+                Heard::Node { slots } => {
+                    for j in (0..self.motors.len()).filter(|j| slots & (1 << j) != 0) {
+                        self.tracker.node_status(j, now);
                     }
                 }
-                Message::EscStatus(s) => {
-                    if let Some(j) = self.motors.iter().position(|m| m.esc_index == s.esc_index && m.node_id == node) {
-                        self.tracker.status(j, now);
-                        self.il.answered();
-                        self.watch[j].last_status_ns = now;
-                        on_status(self, j, s, r.wall_ns);
-                    }
+                Heard::Status { j, status, wall_ns } => {
+                    self.tracker.status(j, now);
+                    self.il.answered();
+                    let running = self.il.output().get(j).is_some_and(|c| *c > 0.0);
+                    self.watch[j].period.status(now, running);
+                    self.watch[j].last_status_ns = now;
+                    let slowest = self.watch.iter().map(|w| w.period.timeout(0, running)).max().unwrap_or(0);
+                    self.il.telemetry_timeout_at_least(slowest);
+                    on_status(self, j, status, wall_ns);
                 }
-                Message::RawCommand(_) | Message::RpmCommand(_) => {
-                    bail!("another node ({node}) sends ESC commands on {}: two masters on one bus", self.bus.iface())
+                Heard::ForeignCommand { node } => {
+                    bail!(
+                        "another node ({node}) sends ESC commands on {}: two masters on one bus",
+                        self.link.bus.iface()
+                    )
                 }
-                // Arming broadcasts of another node: not the ESCs' telemetry.
-                Message::ArmingStatus(_) | Message::SafetyState(_) => {}
+                Heard::Other => {}
             }
         }
         Ok(())
     }
 
-    /// Until every tested ESC's node has sent NodeStatus (false: a stop came first).
+    /// Until every tested ESC has a node and that node has sent NodeStatus (false: a stop
+    /// came first).
     pub fn wait_for_escs(&mut self, controls: &Controls) -> anyhow::Result<bool> {
-        let deadline = self.start_ns + (self.can.ready_timeout_s * 1e9) as u64;
+        let deadline = self.start_ns + self.esc_ns(self.can.ready_timeout_s);
         loop {
             let now = monotonic_ns();
             self.receive(now, |_, _, _, _| {})?;
@@ -257,23 +295,94 @@ impl<'a> Driver<'a> {
             }
             self.heartbeat_if_due(now);
             if now > deadline {
-                let alive = self.tracker.nodes_alive(now);
-                let missing: Vec<String> = self
-                    .motors
-                    .iter()
-                    .enumerate()
-                    .filter(|(j, _)| alive & (1 << j) == 0)
-                    .map(|(_, m)| format!("ESC {} (node {})", m.esc_index, m.node_id))
-                    .collect();
-                bail!(
-                    "no NodeStatus on {} within {} s from {} (check wiring, power, bitrate and node IDs)",
-                    self.can.iface,
-                    self.can.ready_timeout_s,
-                    missing.join(", ")
-                );
+                bail!("{}", self.not_ready(now));
             }
-            self.bus.wait_readable(Duration::from_millis(20))?;
+            self.link.bus.wait_readable(Duration::from_millis(20))?;
         }
+    }
+
+    /// Why the ESCs are not ready: which have no node, which node is silent, what was heard.
+    fn not_ready(&self, now: u64) -> String {
+        let alive = self.tracker.nodes_alive(now);
+        let missing: Vec<String> = (0..self.motors.len())
+            .filter(|j| alive & (1 << j) == 0)
+            .map(|j| match self.link.map.node_of(j) {
+                Some(n) => format!("ESC {} (node {n}: no NodeStatus)", self.motors[j].esc_index),
+                None => format!("ESC {} (no Status with this esc_index)", self.motors[j].esc_index),
+            })
+            .collect();
+        let heard: Vec<String> = self
+            .link
+            .sv
+            .nodes
+            .iter()
+            .map(|(id, n)| match n.esc_index {
+                Some(e) => format!("node {id} (ESC {e})"),
+                None => format!("node {id}"),
+            })
+            .collect();
+        let heard = if heard.is_empty() { "no node".to_string() } else { heard.join(", ") };
+        format!(
+            "not ready on {} within {} s: {}; heard {heard} (check wiring, power, bitrate, ESC indices and node IDs; `bench can nodes` lists the nodes)",
+            self.can.iface,
+            self.can.ready_timeout_s,
+            missing.join(", ")
+        )
+    }
+
+    /// Tells the ESCs armed at zero throttle for the arm hold (ESCs that arm only so), then
+    /// the plan may start. The hold is counted on the wall clock at `--esc-speed` and on each
+    /// ESC's own NodeStatus uptime (a SITL slower than its `--speedup` holds longer). False: a
+    /// stop came first.
+    pub fn arm(&mut self, controls: &Controls) -> anyhow::Result<bool> {
+        let n = self.motors.len();
+        let period = (1e9 / self.can.command_rate_hz) as u64;
+        // Uptime ticks in whole seconds: one more than the hold guarantees all of it.
+        let need_s = self.can.arm_hold_s.ceil() as u32 + u32::from(self.can.arm_hold_s > 0.0);
+        let mut start: Vec<Option<u32>> = (0..n).map(|j| self.uptime(j)).collect();
+        let mut next_send = monotonic_ns();
+        loop {
+            let now = monotonic_ns();
+            self.il.prearm(now);
+            let mut esc_time_ok = true;
+            for (j, s) in start.iter_mut().enumerate() {
+                let u = self.uptime(j);
+                if let (Some(u0), Some(u)) = (*s, u) {
+                    // An uptime that fell: it rebooted, and counts again.
+                    esc_time_ok &= u >= u0 && u - u0 >= need_s;
+                    if u < u0 {
+                        *s = Some(u);
+                    }
+                } else {
+                    *s = s.or(u);
+                }
+            }
+            if self.il.arm_hold_done(now) && esc_time_ok {
+                return Ok(true);
+            }
+            if controls.stop.load(Ordering::Relaxed) {
+                self.il.trip(now, StopReason::Signal);
+                self.send_raw(now);
+                return Ok(false);
+            }
+            self.receive(now, |_, _, _, _| {})?;
+            if now >= next_send {
+                let alive = self.tracker.all_nodes_alive(now);
+                self.il.update(now, &[0.0; MAX_ROTORS][..n], false, alive, 0.0);
+                self.send_raw(now);
+                next_send = (next_send + period).max(now);
+            }
+            self.heartbeat_if_due(now);
+            self.link
+                .bus
+                .wait_readable(Duration::from_nanos(next_send.saturating_sub(monotonic_ns()).min(20_000_000)))?;
+        }
+    }
+
+    /// The uptime ESC j's node last reported, s.
+    fn uptime(&self, j: usize) -> Option<u32> {
+        let node = self.link.map.node_of(j)?;
+        self.link.sv.nodes.get(&node).map(|n| n.status.uptime_sec)
     }
 
     /// Runs the plan to its end, a cut-off or a signal; every ending goes through the zero
@@ -304,12 +413,12 @@ impl<'a> Driver<'a> {
         self.start_ns = monotonic_ns();
         out.start(self.start_ns);
         for w in &mut self.watch {
-            *w = Watch { last_status_ns: self.start_ns, out_of_band_since: None };
+            (w.last_status_ns, w.out_of_band_since) = (self.start_ns, None);
         }
         let mut p = Pass { period: (1e9 / rate_hz) as u64, next_tick: self.start_ns, last_tick: None, ending: None };
         loop {
             let now = monotonic_ns();
-            let t = now.saturating_sub(self.start_ns) as f64 * 1e-9;
+            let t = self.t(now);
             if p.ending.is_none() && controls.stop.load(Ordering::Relaxed) {
                 self.il.trip(now, StopReason::Signal);
                 p.ending = Some(Ending::Signal);
@@ -337,10 +446,10 @@ impl<'a> Driver<'a> {
         }
         // Our last frames come back through the socket: capture them too.
         let until = monotonic_ns() + 20_000_000;
-        while monotonic_ns() < until && self.bus.wait_readable(Duration::from_millis(5))? {
+        while monotonic_ns() < until && self.link.bus.wait_readable(Duration::from_millis(5))? {
             self.receive(monotonic_ns(), |_, _, _, _| {})?;
         }
-        self.capture.flush().context("writing the bus capture")?;
+        self.link.flush_capture()?;
         Ok(p.ending.unwrap_or(Ending::Completed))
     }
 
@@ -354,11 +463,10 @@ impl<'a> Driver<'a> {
         out: &mut Outputs,
     ) -> anyhow::Result<Option<CutOff>> {
         let mut fired: Option<CutOff> = None;
-        let start = self.start_ns;
         let max_rpm = self.can.max_rpm;
         self.receive(now, |d, j, s, wall_ns| {
             let sample = Sample {
-                t: monotonic_ns().saturating_sub(start) as f64 * 1e-9,
+                t: d.t(monotonic_ns()),
                 j,
                 esc: s.esc_index,
                 command: d.il.output().get(j).copied().unwrap_or(0.0),
@@ -407,7 +515,7 @@ impl<'a> Driver<'a> {
                 }
             }
         }
-        let dt = p.last_tick.map_or(0.0, |l| now.saturating_sub(l) as f64 * 1e-9);
+        let dt = p.last_tick.map_or(0.0, |l| now.saturating_sub(l) as f64 * 1e-9 * self.speed);
         p.last_tick = Some(now);
         let alive = self.tracker.all_nodes_alive(now);
         self.il.command(now, &demand[..n], p.ending.is_none(), alive, dt);
@@ -438,30 +546,36 @@ impl<'a> Driver<'a> {
     fn wait_for_next(&self, p: &Pass, cut: &CutOffs, controls: &Controls) -> anyhow::Result<()> {
         let mut deadline = p.next_tick;
         if p.ending.is_none() {
-            let loss_ns = (cut.telemetry_loss_s * 1e9) as u64;
-            for w in &self.watch {
-                deadline = deadline.min(w.last_status_ns + loss_ns + 1);
+            for j in 0..self.watch.len() {
+                deadline = deadline.min(self.watch[j].last_status_ns + self.loss_ns(j, cut) + 1);
             }
             if let Some(d) = &controls.deadman {
                 deadline = deadline.min(d.load(Ordering::Relaxed) + DEADMAN_TIMEOUT_NS + 1);
             }
         }
         let wait = deadline.saturating_sub(monotonic_ns()).min(20_000_000);
-        self.bus.wait_readable(Duration::from_nanos(wait))?;
+        self.link.bus.wait_readable(Duration::from_nanos(wait))?;
         Ok(())
+    }
+
+    /// ESC j's telemetry-loss time-out, wall ns: three of its Status periods in the state it
+    /// is in, never below the profile's.
+    fn loss_ns(&self, j: usize, cut: &CutOffs) -> u64 {
+        let running = self.il.output().get(j).is_some_and(|c| *c > 0.0);
+        self.watch[j].period.timeout(self.esc_ns(cut.telemetry_loss_s), running)
     }
 
     /// The cut-offs that are timeouts: telemetry loss per ESC, the dead-man.
     fn timeouts(&mut self, now: u64, t: f64, cut: &CutOffs, controls: &Controls) -> Option<Ending> {
-        let loss_ns = (cut.telemetry_loss_s * 1e9) as u64;
-        for (j, w) in self.watch.iter().enumerate() {
-            let silent = now.saturating_sub(w.last_status_ns);
+        for j in 0..self.watch.len() {
+            let silent = now.saturating_sub(self.watch[j].last_status_ns);
+            let loss_ns = self.loss_ns(j, cut);
             if silent > loss_ns {
                 let c = CutOff {
                     name: "telemetry-loss",
                     esc: Some(self.motors[j].esc_index),
-                    value: silent as f64 * 1e-9,
-                    limit: cut.telemetry_loss_s,
+                    value: silent as f64 * 1e-9 * self.speed,
+                    limit: loss_ns as f64 * 1e-9 * self.speed,
                     unit: "s without Status",
                     t_s: t,
                     trigger_wall_ns: None,
@@ -492,14 +606,14 @@ impl<'a> Driver<'a> {
     fn emergency_zero(&mut self) {
         let now = monotonic_ns();
         self.il.trip(now, StopReason::CutOff);
-        let until = now + (self.can.zero_hold_s * 1e9) as u64;
+        let until = now + self.esc_ns(self.can.zero_hold_s);
         let period = Duration::from_nanos((1e9 / self.can.command_rate_hz) as u64);
         while monotonic_ns() < until {
             self.send_raw(monotonic_ns());
             std::thread::sleep(period);
         }
         self.live = false;
-        let _ = self.capture.flush();
+        let _ = self.link.flush_capture();
     }
 }
 
@@ -523,7 +637,7 @@ mod tests {
         let thrust_to_command =
             Curve::try_from(rpm_to_thrust.points().iter().map(|p| [p[1], p[0] / 10_000.0]).collect::<Vec<_>>())
                 .expect("curve");
-        CanMotor { esc_index: 0, node_id: 20, thrust_to_command, rpm_to_thrust }
+        CanMotor { esc_index: 0, node_id: 20, node_pinned: false, thrust_to_command, rpm_to_thrust }
     }
 
     fn sample(t: f64, command: f64, rpm: f64) -> Sample {
@@ -543,8 +657,12 @@ mod tests {
         let hot = Sample { current: 41.0, ..sample(1.0, 0.5, 5000.0) };
         let f = check(&c, &motor(), 10_000.0, &hot, &mut w).expect("fires");
         assert_eq!((f.name, f.value, f.limit, f.trigger_wall_ns), ("over-current", 41.0, 40.0, Some(7)));
-        let nan = Sample { voltage: f64::NAN, ..sample(1.0, 0.5, 5000.0) };
-        assert_eq!(check(&c, &motor(), 10_000.0, &nan, &mut w).expect("fires").name, "under-voltage");
+        // Not reported: that cut-off is off (warned of once), unless the profile requires it.
+        let nan = Sample { voltage: f64::NAN, temperature_k: f64::NAN, ..sample(1.0, 0.5, 5000.0) };
+        assert_eq!(check(&c, &motor(), 10_000.0, &nan, &mut w), None);
+        assert_eq!(w.not_reported, 0b110);
+        let strict = CutOffs { require_temperature: true, ..CutOffs::default() };
+        assert_eq!(check(&strict, &motor(), 10_000.0, &nan, &mut w).expect("fires").name, "over-temperature");
         let t = Sample { temperature_k: 273.15 + 91.0, ..sample(1.0, 0.5, 5000.0) };
         assert_eq!(check(&c, &motor(), 10_000.0, &t, &mut w).expect("fires").name, "over-temperature");
     }

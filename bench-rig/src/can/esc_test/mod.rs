@@ -9,7 +9,7 @@ pub mod figures;
 pub mod fit;
 pub mod outputs;
 pub mod profile;
-mod report;
+pub mod report;
 mod setup;
 
 use std::io::{BufRead, IsTerminal, Write};
@@ -36,6 +36,19 @@ pub struct EscTestArgs {
     /// the default route's interface). Default: the profile's scenario's `[can] iface`.
     #[arg(long)]
     pub iface: Option<String>,
+    /// The scenario whose `[can]` table maps and limits the ESCs, instead of the profile's.
+    #[arg(long, value_name = "FILE")]
+    pub scenario: Option<PathBuf>,
+    /// The ESCs' time over wall time: a SITL's --speedup (0.25: the plan and every time-out
+    /// run four times as long; times in the outputs are the ESCs').
+    #[arg(long, default_value_t = 1.0, value_parser = crate::can::node::tools::parse_speed)]
+    pub esc_speed: f64,
+    /// Do not allocate node IDs to ESCs that ask (another allocator runs on the bus).
+    #[arg(long)]
+    pub no_dna: bool,
+    /// The allocation table (default: $XDG_STATE_HOME/hil-bench/dna.json).
+    #[arg(long, value_name = "FILE")]
+    pub dna_table: Option<PathBuf>,
     /// ESC index to test; repeatable (default: the profile's `escs`).
     #[arg(long = "esc", value_name = "I")]
     pub escs: Vec<u8>,
@@ -99,7 +112,7 @@ fn deadman_thread() -> Arc<AtomicU64> {
 }
 
 pub fn run(args: &EscTestArgs) -> Result<ExitCode, CliError> {
-    let setup = Setup::check(args)?;
+    let mut setup = Setup::check(args)?;
     if !confirm(args, &setup.announce(args.deadman))? {
         eprintln!("esc-test: not confirmed; nothing spun");
         return Ok(ExitCode::from(2));
@@ -117,9 +130,9 @@ pub fn run(args: &EscTestArgs) -> Result<ExitCode, CliError> {
         Some(c) => Some(crate::can::loadcell::LoadCell::open(c).map_err(usage)?),
         None => None,
     };
-    let mut driver = Driver::open(&setup.can, &profile.escs, &out).map_err(usage)?;
-    if !driver.wait_for_escs(&controls)? {
-        eprintln!("esc-test: interrupted before the ESCs were online; nothing spun");
+    let mut driver = Driver::open(&setup.can, &profile.escs, &out, setup.dna.take(), args.esc_speed).map_err(usage)?;
+    if !driver.wait_for_escs(&controls)? || !driver.arm(&controls)? {
+        eprintln!("esc-test: interrupted before the ESCs were armed; nothing spun");
         return Ok(ExitCode::from(130));
     }
     let mut outputs = Outputs::create(
@@ -137,7 +150,7 @@ pub fn run(args: &EscTestArgs) -> Result<ExitCode, CliError> {
     // Everything recorded so far is written, whatever the ending.
     let settled = outputs.finish();
     let ending = ending?;
-    let report = Report::new(ending, settled?, &outputs, args.fit, run_start_wall_ns, driver.tx_dropped);
+    let report = Report::new(ending, settled?, &outputs, args.fit, run_start_wall_ns, driver.notes());
     drop(driver);
     report.write_summary(&setup, &outputs, &out)?;
     report.finish(args, &outputs, &out)

@@ -102,8 +102,14 @@ pub struct CutOffs {
     pub rpm_band: f64,
     /// ... for longer than this: stalled or desynchronised.
     pub rpm_band_s: f64,
-    /// No ESC Status from a tested ESC for this long.
+    /// No ESC Status from a tested ESC for this long (or three of its Status periods, if
+    /// longer).
     pub telemetry_loss_s: f64,
+    /// An ESC that does not report the field (NaN, as UDRAL says for unknown values) is cut
+    /// off; otherwise its cut-off is off, with a warning.
+    pub require_current: bool,
+    pub require_temperature: bool,
+    pub require_voltage: bool,
 }
 
 impl Default for CutOffs {
@@ -115,6 +121,9 @@ impl Default for CutOffs {
             rpm_band: 0.25,
             rpm_band_s: 0.5,
             telemetry_loss_s: 0.25,
+            require_current: false,
+            require_temperature: false,
+            require_voltage: false,
         }
     }
 }
@@ -234,17 +243,25 @@ fn in_range(v: f64, lo: f64, hi: f64) -> bool {
 }
 
 impl Profile {
-    pub fn load(path: &Path) -> Result<Self, ProfileError> {
+    /// `scenario`: instead of the profile's (`bench esc-test --scenario`).
+    pub fn load(path: &Path, scenario: Option<&Path>) -> Result<Self, ProfileError> {
         let text =
             std::fs::read_to_string(path).map_err(|source| ProfileError::Read { path: path.to_path_buf(), source })?;
-        Self::from_toml(path, &text)
+        Self::from_toml(path, &text, scenario)
     }
 
-    pub fn from_toml(path: &Path, text: &str) -> Result<Self, ProfileError> {
-        let raw: ProfileToml = from_toml_str(path, text)?;
+    pub fn from_toml(path: &Path, text: &str, scenario: Option<&Path>) -> Result<Self, ProfileError> {
+        let mut raw: ProfileToml = from_toml_str(path, text)?;
         let bad = |field: &str, message: String| invalid(path, text, field, message);
         let base = path.parent().unwrap_or(Path::new("."));
-        let scenario = Scenario::load(&base.join(&raw.scenario)).map_err(|e| ProfileError::Scenario {
+        let scenario_path = match scenario {
+            Some(s) => {
+                raw.scenario = s.display().to_string();
+                s.to_path_buf()
+            }
+            None => base.join(&raw.scenario),
+        };
+        let scenario = Scenario::load(&scenario_path).map_err(|e| ProfileError::Scenario {
             path: path.to_path_buf(),
             scenario: raw.scenario.clone(),
             source: Box::new(e),

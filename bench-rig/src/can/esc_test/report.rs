@@ -22,7 +22,20 @@ pub(super) struct Report {
     /// A fit that fails still leaves the summary and figures behind; it fails the run after.
     fit_error: Option<anyhow::Error>,
     run_start_wall_ns: u64,
-    tx_dropped: u64,
+    bus: BusNotes,
+}
+
+/// What the bus side of the test counted and found.
+#[derive(Debug, Clone, Default, serde::Serialize)]
+pub struct BusNotes {
+    /// Frames the bus refused.
+    pub tx_dropped: u64,
+    /// Status messages from an unexpected node or index (each named once on stderr).
+    pub unexpected_status: u64,
+    /// The node each tested ESC turned out to be, by `esc_index`.
+    pub esc_nodes: Vec<(u8, Option<u8>)>,
+    /// `--esc-speed`: the ESCs' time over wall time.
+    pub esc_speed: f64,
 }
 
 impl Report {
@@ -33,7 +46,7 @@ impl Report {
         outputs: &Outputs,
         want_fit: bool,
         run_start_wall_ns: u64,
-        tx_dropped: u64,
+        bus: BusNotes,
     ) -> Self {
         let steps = outputs.steps();
         let fits = match (&ending, want_fit) {
@@ -45,7 +58,7 @@ impl Report {
             Some(Err(e)) => (None, Some(e)),
             None => (None, None),
         };
-        Report { ending, settled, steps, fits, fit_error, run_start_wall_ns, tx_dropped }
+        Report { ending, settled, steps, fits, fit_error, run_start_wall_ns, bus }
     }
 
     pub fn write_summary(&self, setup: &Setup, outputs: &Outputs, out: &Path) -> Result<(), CliError> {
@@ -92,7 +105,10 @@ impl Report {
                 "rpm_to_thrust": m.rpm_to_thrust.points(),
             })).collect::<Vec<_>>()),
             "fit_error": self.fit_error.as_ref().map(|e| format!("{e:#}")),
-            "tx_dropped": self.tx_dropped,
+            "tx_dropped": self.bus.tx_dropped,
+            "unexpected_status": self.bus.unexpected_status,
+            "esc_nodes": self.bus.esc_nodes.iter().map(|(e, n)| json!({"esc": e, "node": n})).collect::<Vec<_>>(),
+            "esc_speed": self.bus.esc_speed,
         })
     }
 

@@ -6,6 +6,7 @@ use hil_harness::config::can::CanConfig;
 
 use super::{EscTestArgs, usage};
 use crate::can::esc_test::profile::{Plan, Profile, Test};
+use crate::can::node::dna::Dna;
 use crate::exit::CliError;
 
 /// A test that passed every check: what the rest of the run reads.
@@ -15,12 +16,14 @@ pub(super) struct Setup {
     pub can: CanConfig,
     pub plan: Plan,
     pub peak: f64,
+    /// The allocator's table, unless `[can] dna = false` or `--no-dna`.
+    pub dna: Option<Dna>,
 }
 
 impl Setup {
     /// Bad input is a usage error (exit 2): nothing is opened before all of it is checked.
     pub fn check(args: &EscTestArgs) -> Result<Self, CliError> {
-        let mut profile = Profile::load(&args.profile).map_err(usage)?;
+        let mut profile = Profile::load(&args.profile, args.scenario.as_deref()).map_err(usage)?;
         let mut can = profile.scenario.can.clone().context("no [can] table")?;
         if let Some(i) = &args.iface {
             can.iface.clone_from(i);
@@ -49,7 +52,13 @@ impl Setup {
                 profile.scenario.path.display()
             )));
         }
-        Ok(Setup { profile, can, plan, peak })
+        let dna = if can.dna && !args.no_dna {
+            let path = args.dna_table.clone().unwrap_or_else(crate::can::node::dna::default_table);
+            Some(Dna::open(&path, can.bridge_node_id, args.esc_speed).map_err(usage)?)
+        } else {
+            None
+        };
+        Ok(Setup { profile, can, plan, peak, dna })
     }
 
     /// Prints the plan and its cut-offs; returns the plan's line for the confirmation.
@@ -60,7 +69,7 @@ impl Setup {
             .iter()
             .map(|e| {
                 let m = &can.motors[can.rotor_of_esc(*e).unwrap_or(0)];
-                format!("ESC {e} (node {})", m.node_id)
+                if m.node_pinned { format!("ESC {e} (node {})", m.node_id) } else { format!("ESC {e}") }
             })
             .collect();
         let c = &profile.cutoff;

@@ -40,7 +40,7 @@ pub struct NodeBusArgs {
     pub json: bool,
 }
 
-fn parse_speed(s: &str) -> Result<f64, String> {
+pub fn parse_speed(s: &str) -> Result<f64, String> {
     match s.parse::<f64>() {
         Ok(v) if v.is_finite() && (0.01..=100.0).contains(&v) => Ok(v),
         _ => Err(format!("{s:?}: give a number in 0.01..=100")),
@@ -143,19 +143,19 @@ pub fn nodes(args: &NodesArgs) -> Result<ExitCode, CliError> {
     }
     let mut nb = args.bus.open()?;
     nb.listen(args.bus.scaled(Duration::from_secs_f64(args.listen_s))).map_err(fail)?;
-    let ids: Vec<u8> = nb.nodes.keys().copied().filter(|&id| id != nb.local_id).collect();
+    let ids: Vec<u8> = nb.sv.nodes.keys().copied().filter(|&id| id != nb.sv.local_id).collect();
     let mut rows = Vec::new();
     for id in ids {
         let info = nb
             .request(id, NodeKind::GetNodeInfo, &[], args.bus.request_timeout(), 3)
             .ok()
             .and_then(|p| NodeInfo::decode(&p).ok());
-        if let (Some(i), Some(d)) = (&info, nb.dna.as_mut())
+        if let (Some(i), Some(d)) = (&info, nb.sv.dna.as_mut())
             && let Some(note) = d.check_node(id, &i.unique_id, &i.name)
         {
             eprintln!("{note}");
         }
-        let seen = &nb.nodes[&id];
+        let seen = &nb.sv.nodes[&id];
         rows.push(NodeRow {
             node_id: id,
             name: info.as_ref().map(|i| terminal_safe(&i.name)),
@@ -338,7 +338,7 @@ fn print_params(rows: &[ParamRow], json: bool) -> Result<(), CliError> {
 pub fn restart(a: &RestartArgs) -> Result<ExitCode, CliError> {
     let mut nb = a.bus.open()?;
     nb.listen(a.bus.scaled(Duration::from_millis(1500))).map_err(fail)?;
-    let before = nb.nodes.get(&a.node).map(|n| (n.status.uptime_sec, n.last_ns));
+    let before = nb.sv.nodes.get(&a.node).map(|n| (n.status.uptime_sec, n.last_ns));
     let tid = nb.send_request(a.node, NodeKind::RestartNode, &node::restart_request()).map_err(fail)?;
     let deadline = std::time::Instant::now() + 5 * a.bus.request_timeout();
     while std::time::Instant::now() < deadline {
@@ -352,7 +352,7 @@ pub fn restart(a: &RestartArgs) -> Result<ExitCode, CliError> {
             eprintln!("node {}: refused to restart", a.node);
             return Ok(ExitCode::from(1));
         }
-        let now = nb.nodes.get(&a.node).map(|n| (n.status.uptime_sec, n.last_ns));
+        let now = nb.sv.nodes.get(&a.node).map(|n| (n.status.uptime_sec, n.last_ns));
         if let (Some((up0, _)), Some((up1, seen))) = (before, now)
             && up1 < up0
             && before.is_some_and(|(_, t0)| seen > t0)
@@ -361,7 +361,7 @@ pub fn restart(a: &RestartArgs) -> Result<ExitCode, CliError> {
             return Ok(ExitCode::SUCCESS);
         }
     }
-    let silent = before.is_some() && nb.nodes.get(&a.node).map(|n| n.last_ns) == before.map(|b| b.1);
+    let silent = before.is_some() && nb.sv.nodes.get(&a.node).map(|n| n.last_ns) == before.map(|b| b.1);
     if silent {
         println!("node {}: restarting (no response; its NodeStatus stopped)", a.node);
         return Ok(ExitCode::SUCCESS);

@@ -1,0 +1,378 @@
+//! The bench's side of an ESC bus, shared by the bridge and esc-test: the socket and its
+//! capture, the cycle codec, the node services (DNA, log messages), the ESCs found by their
+//! `esc_index` ([`EscMap`]) and the arming broadcasts.
+
+use std::collections::BTreeSet;
+use std::path::Path;
+
+use anyhow::Context;
+use dronecan::{
+    ArmingStatus, CanFrame, CanId, EscStatus, Message, MessageKind, Receiver, Route, SafetyState, Transmitter,
+};
+use hil_harness::config::can::{CanConfig, CanMotor};
+
+use crate::can::io::{BusFrame, CanBus, Capture};
+use crate::can::node::{Services, dna::Dna};
+
+/// Arming broadcasts are repeated at 10 Hz (as ArduPilot does), and sent at once on a change.
+const ARMING_PERIOD_NS: u64 = 100_000_000;
+const PRIO_ARMING: u8 = 20;
+
+/// One tested ESC: found by its `esc_index`; its node is learned from its first Status (or,
+/// until one comes, its configured node's NodeStatus: esc-sim in lockstep reports only when
+/// commanded).
+#[derive(Debug, Clone)]
+struct Slot {
+    esc_index: u8,
+    configured: u8,
+    pinned: bool,
+    node: Option<u8>,
+    /// Learned from a Status, not only from the configured node's NodeStatus.
+    confirmed: bool,
+}
+
+/// Which node is which ESC. A Status from an index no ESC has, from a second node with an
+/// index already taken, or from another node than a pinned one is named once and counted.
+#[derive(Debug, Clone)]
+pub struct EscMap {
+    slots: Vec<Slot>,
+    /// Indices of the whole `[[can.motor]]` table (esc-test tests a subset).
+    known: BTreeSet<u8>,
+    named: BTreeSet<(u8, u8)>,
+    pub unexpected: u64,
+}
+
+impl EscMap {
+    pub fn new(tested: &[CanMotor], table: &[CanMotor]) -> Self {
+        let slots = tested
+            .iter()
+            .map(|m| Slot {
+                esc_index: m.esc_index,
+                configured: m.node_id,
+                pinned: m.node_pinned,
+                node: None,
+                confirmed: false,
+            })
+            .collect();
+        Self { slots, known: table.iter().map(|m| m.esc_index).collect(), named: BTreeSet::new(), unexpected: 0 }
+    }
+
+    fn name_once(&mut self, node: u8, esc_index: u8, why: &str) {
+        self.unexpected += 1;
+        if self.named.insert((node, esc_index)) {
+            tracing::warn!("ESC Status from node {node} with esc_index {esc_index}: {why}; ignored (counted)");
+        }
+    }
+
+    /// The slot a Status belongs to.
+    pub fn status(&mut self, node: u8, esc_index: u8) -> Option<usize> {
+        let Some(j) = self.slots.iter().position(|s| s.esc_index == esc_index) else {
+            if !self.known.contains(&esc_index) {
+                self.name_once(node, esc_index, "no [[can.motor]] has this index");
+            }
+            return None;
+        };
+        let s = &self.slots[j];
+        if s.pinned && node != s.configured {
+            let why = format!("ESC {esc_index} is pinned to node {}", s.configured);
+            self.name_once(node, esc_index, &why);
+            return None;
+        }
+        match (s.node, s.confirmed) {
+            (Some(n), true) if n != node => {
+                let why = format!("node {n} reports ESC {esc_index} too");
+                self.name_once(node, esc_index, &why);
+                None
+            }
+            (Some(n), true) if n == node => Some(j),
+            _ => {
+                // A node is one ESC here: drop its provisional binding elsewhere.
+                for o in &mut self.slots {
+                    if o.node == Some(node) && !o.confirmed {
+                        o.node = None;
+                    }
+                }
+                if self.slots[j].node != Some(node) {
+                    tracing::info!("ESC {esc_index} is node {node}");
+                }
+                self.slots[j].node = Some(node);
+                self.slots[j].confirmed = true;
+                Some(j)
+            }
+        }
+    }
+
+    /// The slots whose node `node` is (a NodeStatus); binds an unbound slot configured so.
+    pub fn node_status(&mut self, node: u8) -> u32 {
+        let taken = self.slots.iter().any(|s| s.node == Some(node));
+        let mut m = 0;
+        for (j, s) in self.slots.iter_mut().enumerate() {
+            if s.node.is_none() && !taken && s.configured == node {
+                s.node = Some(node);
+            }
+            if s.node == Some(node) {
+                m |= 1 << j;
+            }
+        }
+        m
+    }
+
+    pub fn node_of(&self, j: usize) -> Option<u8> {
+        self.slots.get(j).and_then(|s| s.node)
+    }
+
+    pub fn esc_index(&self, j: usize) -> u8 {
+        self.slots[j].esc_index
+    }
+}
+
+/// An ESC's observed Status period, idle and running (Sapog: 1 Hz idle, 10 Hz running), for
+/// time-outs that follow each ESC rather than one number for all.
+#[derive(Debug, Clone, Copy, Default)]
+pub struct StatusPeriod {
+    last_ns: Option<u64>,
+    idle_ns: u64,
+    running_ns: u64,
+}
+
+impl StatusPeriod {
+    /// A Status at `now`; `running`: the ESC was commanded above zero.
+    pub fn status(&mut self, now: u64, running: bool) {
+        if let Some(l) = self.last_ns {
+            let dt = now.saturating_sub(l);
+            let e = if running { &mut self.running_ns } else { &mut self.idle_ns };
+            *e = if *e == 0 { dt } else { (*e * 3 + dt) / 4 };
+        }
+        self.last_ns = Some(now);
+    }
+
+    /// Three periods of the state the ESC is in (until a running one is seen, the longer of
+    /// both), never below `floor`.
+    pub fn timeout(&self, floor: u64, running: bool) -> u64 {
+        let p = if running && self.running_ns > 0 { self.running_ns } else { self.idle_ns.max(self.running_ns) };
+        floor.max(p.saturating_mul(3))
+    }
+}
+
+/// What a frame from the bus told.
+#[derive(Debug, Clone, Copy)]
+pub enum Heard {
+    /// A NodeStatus from the node of these slots (bit j for slot j; may be 0).
+    Node {
+        slots: u32,
+    },
+    Status {
+        j: usize,
+        status: EscStatus,
+        wall_ns: u64,
+    },
+    /// RawCommand or RPMCommand from another node: a second master on the bus.
+    ForeignCommand {
+        node: u8,
+    },
+    /// Anything else (service traffic, other messages, our own echo).
+    Other,
+}
+
+#[derive(Debug)]
+pub struct EscLink {
+    pub bus: CanBus,
+    capture: Option<Capture>,
+    /// A failed capture write is an error (esc-test) rather than a warning (the bridge).
+    capture_strict: bool,
+    tx: Transmitter,
+    rx: Receiver,
+    pub sv: Services,
+    pub map: EscMap,
+    local_id: u8,
+    arming_status: bool,
+    safety_state: bool,
+    next_arming_ns: u64,
+    last_armed: Option<bool>,
+    out: Vec<CanFrame>,
+    /// Frames the bus refused (the next command carries fresh values: counted, not retried).
+    pub tx_dropped: u64,
+}
+
+impl EscLink {
+    /// Opens the bus, the capture (`capture`: its file, and whether its failure is an error)
+    /// and, with `[can] dna`, the allocator's table `dna`.
+    pub fn open(
+        can: &CanConfig,
+        tested: &[CanMotor],
+        capture: Option<(&Path, bool)>,
+        dna: Option<Dna>,
+    ) -> anyhow::Result<Self> {
+        let bus = CanBus::open(&can.iface, true)?;
+        let (capture, capture_strict) = match capture {
+            Some((p, strict)) => {
+                (Some(Capture::create(p, &can.iface).with_context(|| format!("creating {}", p.display()))?), strict)
+            }
+            None => (None, false),
+        };
+        Ok(Self {
+            bus,
+            capture,
+            capture_strict,
+            tx: Transmitter::new(),
+            rx: Receiver::new(dronecan::DEFAULT_TRANSFER_TIMEOUT_NS),
+            sv: Services::new(can.bridge_node_id, dna.filter(|_| can.dna)),
+            map: EscMap::new(tested, &can.motors),
+            local_id: can.bridge_node_id,
+            arming_status: can.arming_status,
+            safety_state: can.safety_state,
+            next_arming_ns: 0,
+            last_armed: None,
+            out: Vec::new(),
+            tx_dropped: 0,
+        })
+    }
+
+    pub fn rx_stats(&self) -> &dronecan::RxStats {
+        self.rx.stats()
+    }
+
+    /// Encodes `m` as ours and sends it.
+    pub fn send(&mut self, m: &Message, prio: u8) {
+        let Ok(t) = self.tx.encode(m, prio, self.local_id) else {
+            self.tx_dropped += 1;
+            return;
+        };
+        self.tx_dropped += t.frames().filter(|f| self.bus.send(f).is_err()).count() as u64;
+    }
+
+    /// ArmingStatus and SafetyState (those configured) when due or when `armed` changed.
+    pub fn arming(&mut self, now: u64, armed: bool) {
+        if now < self.next_arming_ns && self.last_armed == Some(armed) {
+            return;
+        }
+        self.next_arming_ns = now.saturating_add(ARMING_PERIOD_NS);
+        self.last_armed = Some(armed);
+        if self.arming_status {
+            let status = if armed { ArmingStatus::FULLY_ARMED } else { ArmingStatus::DISARMED };
+            self.send(&Message::ArmingStatus(ArmingStatus { status }), PRIO_ARMING);
+        }
+        if self.safety_state {
+            let status = if armed { SafetyState::SAFETY_OFF } else { SafetyState::SAFETY_ON };
+            self.send(&Message::SafetyState(SafetyState { status }), PRIO_ARMING);
+        }
+    }
+
+    /// The next frame's news; `None` once the socket is drained.
+    pub fn hear(&mut self) -> anyhow::Result<Option<Heard>> {
+        let Some(r) = self.bus.recv()? else { return Ok(None) };
+        if let Some(c) = self.capture.as_mut()
+            && let Err(e) = c.write(&r)
+        {
+            if self.capture_strict {
+                return Err(e).context("writing the bus capture");
+            }
+            tracing::warn!(error = %e, "bus capture failed; not capturing any more");
+            self.capture = None;
+        }
+        let BusFrame::Extended(f) = r.frame else { return Ok(Some(Heard::Other)) };
+        if f.id() & 0x7F == u32::from(self.local_id) {
+            return Ok(Some(Heard::Other)); // our own frame (captured, not decoded)
+        }
+        let cycle = CanId::from_can_id(f.id())
+            .is_ok_and(|id| id.route == Route::Broadcast && MessageKind::from_data_type_id(id.data_type_id).is_some());
+        if !cycle {
+            self.sv.push(&f, r.wall_ns, &mut self.out);
+            for f in self.out.drain(..) {
+                self.tx_dropped += u64::from(self.bus.send(&f).is_err());
+            }
+            return Ok(Some(Heard::Other));
+        }
+        let Ok(Some(t)) = self.rx.push(&f, r.wall_ns) else { return Ok(Some(Heard::Other)) };
+        let node = t.id.source_node;
+        Ok(Some(match t.message {
+            Message::NodeStatus(s) => {
+                self.sv.node_status(node, s, r.wall_ns);
+                Heard::Node { slots: self.map.node_status(node) }
+            }
+            Message::EscStatus(status) => {
+                self.sv.esc_status(node, status.esc_index);
+                match self.map.status(node, status.esc_index) {
+                    Some(j) => Heard::Status { j, status, wall_ns: r.wall_ns },
+                    None => Heard::Other,
+                }
+            }
+            Message::RawCommand(_) | Message::RpmCommand(_) => Heard::ForeignCommand { node },
+            Message::ArmingStatus(_) | Message::SafetyState(_) => Heard::Other,
+        }))
+    }
+
+    pub fn flush_capture(&mut self) -> anyhow::Result<()> {
+        if let Some(c) = self.capture.as_mut() {
+            c.flush().context("writing the bus capture")?;
+        }
+        Ok(())
+    }
+
+    /// The slots not yet bound to a node, as "ESC i" for a message.
+    pub fn unbound(&self, n: usize) -> Vec<String> {
+        (0..n).filter(|&j| self.map.node_of(j).is_none()).map(|j| format!("ESC {}", self.map.esc_index(j))).collect()
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use hil_harness::config::can::Curve;
+
+    fn motor(esc_index: u8, node_id: u8, node_pinned: bool) -> CanMotor {
+        let c = Curve::sampled(1.0, 3, |x| x);
+        CanMotor { esc_index, node_id, node_pinned, thrust_to_command: c.clone(), rpm_to_thrust: c }
+    }
+
+    #[test]
+    fn escs_are_found_by_index_whatever_node_they_are() {
+        let table = [motor(0, 20, false), motor(1, 21, false), motor(2, 22, true)];
+        let mut m = EscMap::new(&table, &table);
+        // An allocated ESC 0 at node 125; a NodeStatus first binds nothing.
+        assert_eq!(m.node_status(125), 0);
+        assert_eq!(m.status(125, 0), Some(0));
+        assert_eq!(m.node_status(125), 0b001);
+        // esc-sim in lockstep: its configured node's NodeStatus binds it until a Status says.
+        assert_eq!(m.node_status(21), 0b010);
+        assert_eq!(m.status(21, 1), Some(1));
+        // A second node with index 0, a pinned ESC from the wrong node, an unknown index.
+        assert_eq!(m.status(30, 0), None);
+        assert_eq!(m.status(31, 2), None);
+        assert_eq!(m.status(32, 7), None);
+        assert_eq!(m.status(32, 7), None);
+        assert_eq!(m.unexpected, 4);
+        assert_eq!(m.named.len(), 3, "each named once");
+        assert_eq!(m.status(22, 2), Some(2));
+    }
+
+    #[test]
+    fn time_outs_follow_the_status_period_of_each_state() {
+        const MS: u64 = 1_000_000;
+        let mut p = StatusPeriod::default();
+        assert_eq!(p.timeout(250 * MS, false), 250 * MS, "nothing seen: the configured one");
+        for k in 0..4 {
+            p.status(k * 1000 * MS, false);
+        }
+        assert_eq!(p.timeout(250 * MS, false), 3000 * MS, "1 Hz idle");
+        assert_eq!(p.timeout(250 * MS, true), 3000 * MS, "running not seen yet: the idle one");
+        for k in 1..=40 {
+            p.status(3000 * MS + k * 100 * MS, true);
+        }
+        let t = p.timeout(250 * MS, true);
+        assert!((300 * MS..=320 * MS).contains(&t), "10 Hz running: {t}");
+        assert_eq!(p.timeout(250 * MS, false), 3000 * MS);
+        assert_eq!(p.timeout(900 * MS, true), 900 * MS, "never below the configured one");
+    }
+
+    #[test]
+    fn a_status_overrides_a_binding_by_configured_node() {
+        let table = [motor(0, 20, false), motor(3, 23, false)];
+        let mut m = EscMap::new(&table, &table);
+        // The allocator gave node 20 to ESC 3.
+        assert_eq!(m.node_status(20), 0b01);
+        assert_eq!(m.status(20, 3), Some(1));
+        assert_eq!(m.node_of(0), None, "node 20 is ESC 3, not ESC 0");
+        assert_eq!(m.status(40, 0), Some(0));
+    }
+}
