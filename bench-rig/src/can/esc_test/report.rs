@@ -159,13 +159,14 @@ fn print_steps(steps: &[StepRow]) {
     println!("esc  command      rpm  current_a  power_w  temp_c  thrust_n  g/W");
     for s in steps {
         println!(
-            "{:>3}  {:>7.3}  {:>7.0}  {:>9.2}  {:>7.1}  {:>6.1}  {:>8.3}  {}",
+            "{:>3}  {:>7.3}  {:>7.0}  {:>9.2}  {:>7.1}  {:>6}  {:>8.3}  {}",
             s.esc,
             s.command,
             s.rpm,
             s.current_a,
             s.power_w,
-            s.temperature_c,
+            // NaN: the ESC does not report it.
+            if s.temperature_c.is_nan() { "n/a".to_string() } else { format!("{:.1}", s.temperature_c) },
             s.thrust_n,
             s.efficiency_g_per_w.map_or("-".into(), |e| format!("{e:.2}"))
         );
