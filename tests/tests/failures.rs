@@ -59,11 +59,15 @@ fn fail_run(tag: &str, clock: &str, target: &str, sig: &str, dir: &Path) -> (Opt
     let t = Instant::now();
     // A role told to stop leaves at its next receive, also while its samples keep coming
     // (lockstep): an observer once flew on for seconds after its SIGTERM.
-    let left =
-        sig != "-TERM" || target == "orchestrator" || hil_tests::wait_until(Duration::from_secs(1), || !alive(pid));
+    let stop = !matches!(sig, "-9" | "-STOP");
+    let left = !stop || target == "orchestrator" || hil_tests::wait_until(Duration::from_secs(1), || !alive(pid));
     let out = child.wait();
     assert!(left, "{clock} {target} {sig}: the role was still running 1 s after the signal");
     let took = t.elapsed();
+    // Every ending but the orchestrator's own death takes the run out of the registry.
+    let entry = Path::new(hil_harness::bus::DEFAULT_ROOT).join("runs").join(format!("{id}.json"));
+    let kept = (target, sig) != ("orchestrator", "-9") && entry.exists();
+    assert!(!kept, "{clock} {target} {sig}: {} left", entry.display());
     if sig == "-STOP" {
         let _ = Command::new("kill").args(["-CONT", &pid.to_string()]).status();
     }
@@ -71,8 +75,9 @@ fn fail_run(tag: &str, clock: &str, target: &str, sig: &str, dir: &Path) -> (Opt
 }
 
 /// The whole matrix: every role × {kill -9, SIGSTOP, SIGTERM} and the orchestrator ×
-/// {kill -9, SIGTERM}, in real time and in lockstep, one case after another (in parallel a
-/// loaded 2-core machine would stall real-time roles past the hang bound).
+/// {kill -9, SIGTERM, SIGHUP, SIGQUIT}, in real time and in lockstep, one case after another
+/// (in parallel a loaded 2-core machine would stall real-time roles past the hang bound).
+/// SIGHUP and SIGQUIT to a role are one case each: they take the SIGTERM path.
 #[test]
 fn the_failure_matrix() {
     let mut cases = Vec::new();
@@ -82,9 +87,12 @@ fn the_failure_matrix() {
                 cases.push((clock, role, sig));
             }
         }
-        cases.push((clock, "orchestrator", "-9"));
-        cases.push((clock, "orchestrator", "-TERM"));
+        for sig in ["-9", "-TERM", "-HUP", "-QUIT"] {
+            cases.push((clock, "orchestrator", sig));
+        }
     }
+    cases.push(("--realtime", "plant", "-HUP"));
+    cases.push(("--lockstep", "observer", "-QUIT"));
     for (clock, target, sig) in cases {
         let case = format!("{clock} {target} {sig}");
         let tmp = TempDir::new("matrix");
@@ -96,10 +104,12 @@ fn the_failure_matrix() {
                 let r = bench_output(&["recover", tmp.path().to_str().expect("utf8")], LIMIT);
                 assert!(r.status.success(), "{case}: {}", text(&r.stderr));
             }
-            ("orchestrator", _) => {
+            ("orchestrator", sig) => {
+                let named = format!("interrupted (SIG{})", &sig[1..]);
                 assert_eq!(code, Some(130), "{case}: {err}");
-                assert!(err.contains("interrupted"), "{case}: {err}");
-                assert!(summary(tmp.path())["ended"].as_str().expect("ended").starts_with("interrupted"));
+                assert!(err.contains(&named), "{case}: {err}");
+                let s = summary(tmp.path());
+                assert!(s["ended"].as_str().expect("ended").starts_with(&named), "{case}: {s}");
             }
             (role, sig) => {
                 let named = match sig {

@@ -16,7 +16,7 @@ use hil_harness::wire::Role;
 
 use super::capture::{Capture, Live, Taps};
 use super::spawn::{Launch, Onlooker, RoleProc, clock_arg, roles_of, terminate};
-use super::supervise::{Ending, Outcome, Supervisor};
+use super::supervise::{Ending, Outcome, Supervisor, interrupt_cause};
 use crate::exit::CliError;
 use crate::registry::{RunEntry, register, registry_dir};
 use crate::roles::Clock;
@@ -141,20 +141,22 @@ pub fn resolve_scenario(arg: Option<&str>) -> anyhow::Result<PathBuf> {
     bail!("no scenario `{name}`: give a TOML path or the name of a file in configs/scenarios/")
 }
 
-/// SIGINT and SIGTERM, held back from `bench run`'s start until its node's stop handler is in
-/// place: one in between (a campaign killed as this run starts, a quick Ctrl-C) would end the
-/// process by default with the run's files half made. Held, it is taken when released.
+/// The stop signals (SIGINT, SIGTERM, SIGHUP, SIGQUIT), held back from `bench run`'s start
+/// until its node's stop handler is in place: one in between (a campaign killed as this run
+/// starts, a quick Ctrl-C) would end the process by default with the run's files half made.
+/// Held, it is taken when released.
 fn stop_signals() -> nix::sys::signal::SigSet {
     let mut s = nix::sys::signal::SigSet::empty();
-    s.add(nix::sys::signal::Signal::SIGINT);
-    s.add(nix::sys::signal::Signal::SIGTERM);
+    for sig in bus::STOP_SIGNALS.iter().filter_map(|&(n, _)| nix::sys::signal::Signal::try_from(n).ok()) {
+        s.add(sig);
+    }
     s
 }
 
 fn hold_stop_signals(hold: bool) -> anyhow::Result<()> {
     use nix::sys::signal::{SigmaskHow, pthread_sigmask};
     let how = if hold { SigmaskHow::SIG_BLOCK } else { SigmaskHow::SIG_UNBLOCK };
-    pthread_sigmask(how, Some(&stop_signals()), None).context("SIGINT/SIGTERM mask")
+    pthread_sigmask(how, Some(&stop_signals()), None).context("stop signal mask")
 }
 
 pub fn run(args: &RunArgs) -> Result<ExitCode, CliError> {
@@ -179,7 +181,7 @@ pub fn run(args: &RunArgs) -> Result<ExitCode, CliError> {
         Ok(v) => v,
         // A stop before the run began: the start-up was undone, nothing flew.
         Err(e) if bus::stop_requested() => {
-            eprintln!("interrupted (SIGINT/SIGTERM) while starting: {}", crate::exit::error_line(&e));
+            eprintln!("interrupted ({}) while starting: {}", interrupt_cause(), crate::exit::error_line(&e));
             return Ok(ExitCode::from(130));
         }
         Err(e) => return Err(e.into()),

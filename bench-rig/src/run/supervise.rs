@@ -23,10 +23,15 @@ use bench_record::summary::{Latency, latency_of};
 #[derive(Debug, Clone, PartialEq)]
 pub(super) enum Ending {
     Completed,
-    /// SIGINT or SIGTERM to the orchestrator: exit 130.
+    /// A stop signal (SIGINT, SIGTERM, SIGHUP, SIGQUIT) to the orchestrator: exit 130.
     Interrupted(String),
     /// A role died, hung or left early: exit 1.
     Failed(String),
+}
+
+/// The stop signal that interrupted the run, by name, for its ending.
+pub(super) fn interrupt_cause() -> &'static str {
+    bus::stop_signal().unwrap_or("stop requested")
 }
 
 impl Ending {
@@ -274,7 +279,8 @@ impl Supervisor<'_> {
             return Ok(Some(Ending::Completed));
         }
         if bus::stop_requested() {
-            let m = format!("interrupted (SIGINT/SIGTERM) after {} cycles", pairing.trace.cycles());
+            let cause = interrupt_cause();
+            let m = format!("interrupted ({cause}) after {} cycles", pairing.trace.cycles());
             return Ok(Some(Ending::Interrupted(m)));
         }
         if let Some(e) = p.early_exit.take()

@@ -1,8 +1,8 @@
-//! The run's ready/start/stop handshake, and the process-wide stop flag that SIGINT and
-//! SIGTERM set.
+//! The run's ready/start/stop handshake, and the process-wide stop flag that the stop
+//! signals ([`STOP_SIGNALS`]) set.
 
 use core::time::Duration;
-use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::atomic::{AtomicBool, AtomicUsize, Ordering};
 use std::sync::{Arc, LazyLock, OnceLock};
 use std::time::Instant;
 
@@ -26,8 +26,25 @@ pub enum HandshakeError {
 }
 
 static STOP: LazyLock<Arc<AtomicBool>> = LazyLock::new(|| Arc::new(AtomicBool::new(false)));
+/// The last stop signal's number (0: none), to name it in the run's ending.
+static LAST_SIGNAL: LazyLock<Arc<AtomicUsize>> = LazyLock::new(|| Arc::new(AtomicUsize::new(0)));
 
-/// True once SIGINT/SIGTERM arrived (after [`RoleNode::create`]) or [`request_stop`] was
+/// The signals that stop a run like Ctrl-C. SIGHUP (a closed terminal or ssh session) would
+/// otherwise kill the process with nothing written; iceoryx2 takes SIGQUIT and ignores it.
+pub const STOP_SIGNALS: [(i32, &str); 4] = [
+    (signal_hook::consts::SIGINT, "SIGINT"),
+    (signal_hook::consts::SIGTERM, "SIGTERM"),
+    (signal_hook::consts::SIGHUP, "SIGHUP"),
+    (signal_hook::consts::SIGQUIT, "SIGQUIT"),
+];
+
+/// The stop signal that arrived last, by name; `None` before any (or for [`request_stop`]).
+pub fn stop_signal() -> Option<&'static str> {
+    let n = LAST_SIGNAL.load(Ordering::Relaxed);
+    STOP_SIGNALS.iter().find(|(s, _)| usize::try_from(*s).is_ok_and(|s| s == n)).map(|(_, name)| *name)
+}
+
+/// True once a stop signal arrived (after [`RoleNode::create`]) or [`request_stop`] was
 /// called. Sticky and lock-free: poll it in spinning loops.
 pub fn stop_requested() -> bool {
     STOP.load(Ordering::Relaxed)
@@ -48,13 +65,15 @@ pub(super) fn install_stop_handler(role: Role, node: &Node<Ipc>) -> Result<(), N
     stop_on_signals().map_err(|source| NodeError::Signal { role, source })
 }
 
-/// SIGINT and SIGTERM set [`stop_requested`] instead of ending the process: for a process
-/// with no node (`bench load-cell-sim`, a stand-alone esc-sim) that still ends cleanly.
-/// Installed once per process.
+/// The stop signals ([`STOP_SIGNALS`]) set [`stop_requested`] instead of ending the process:
+/// for a process with no node (`bench load-cell-sim`, a stand-alone esc-sim) that still ends
+/// cleanly. Installed once per process.
 pub fn stop_on_signals() -> std::io::Result<()> {
     static INSTALLED: OnceLock<Result<(), std::io::ErrorKind>> = OnceLock::new();
     let result = INSTALLED.get_or_init(|| {
-        for sig in [signal_hook::consts::SIGINT, signal_hook::consts::SIGTERM] {
+        for (sig, _) in STOP_SIGNALS {
+            let n = usize::try_from(sig).unwrap_or(0);
+            signal_hook::flag::register_usize(sig, Arc::clone(&LAST_SIGNAL), n).map_err(|e| e.kind())?;
             signal_hook::flag::register(sig, Arc::clone(&STOP)).map_err(|e| e.kind())?;
         }
         Ok(())

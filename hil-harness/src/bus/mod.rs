@@ -44,7 +44,7 @@
 //! loop {
 //!     match est_sub.recv(wait, Duration::from_secs(2)) {
 //!         Ok(est) => { /* compute, publish */ if est.header.is_final() { break } }
-//!         Err(RecvError::Stopped { .. }) => break,         // SIGINT/SIGTERM or STOP
+//!         Err(RecvError::Stopped { .. }) => break,         // a stop signal or STOP
 //!         Err(e @ RecvError::Timeout { .. }) => return Err(e), // peer silent
 //!         Err(e) => return Err(e),
 //!     }
@@ -65,7 +65,9 @@ pub use cleanup::{
 pub use config::{
     BusConfig, ConfigError, DEFAULT_ROOT, MAX_ROOT_PLUS_PREFIX, MAX_RUN_ID_LEN, RUN_ID_ENV, parse_run_id,
 };
-pub use control::{ControlChannel, HandshakeError, request_stop, stop_on_signals, stop_requested};
+pub use control::{
+    ControlChannel, HandshakeError, STOP_SIGNALS, request_stop, stop_on_signals, stop_requested, stop_signal,
+};
 pub use live::{LIVE_BUFFER, LIVE_MAX_SUBSCRIBERS, LivePublisher, LiveSubscriber};
 pub use ports::{
     Backpressure, NodeError, PortError, PublishError, RecvError, RoleNode, SERVICE_MAX_BUFFER, SERVICE_MAX_NODES,
@@ -99,7 +101,8 @@ pub enum BusError {
 }
 
 impl BusError {
-    /// SIGINT/SIGTERM or a STOP ended a wait: leave, it is not a failure.
+    /// A stop signal (SIGINT, SIGTERM, SIGHUP, SIGQUIT) or a STOP ended a wait: leave, it is
+    /// not a failure.
     pub fn is_stop(&self) -> bool {
         matches!(self, BusError::Recv(e) | BusError::Handshake(HandshakeError::Recv(e)) if e.is_stop())
     }
