@@ -44,3 +44,35 @@ fn a_bad_sitl_bus_in_a_scenario_is_named_with_its_place() {
     assert_eq!(out.status.code(), Some(2), "{err}");
     assert!(err.contains("s.toml:") && err.contains("iface") && err.contains("mcast:12"), "{err}");
 }
+
+/// Real-time HIL with ESCs that report at 10 Hz, as Sapog does while running: the plant
+/// carries each rotor's RPM forward with the motor model between two Status messages (held
+/// flat, the flight lost altitude and its safety margin before the failure). The rotor-failure
+/// scenario's expectations hold, and the failed rotor's silence is named as stale.
+#[test]
+fn a_real_time_flight_with_10_hz_escs_meets_the_rotor_failure_expectations() {
+    let Some(ns) = NetNs::new() else { return };
+    let tmp = TempDir::new("can-mcast-10hz");
+    let f = edited_scenario(
+        tmp.path(),
+        "hexa-rotor2-fail-can.toml",
+        "s.toml",
+        &[
+            ("iface = \"vcan0\"", "iface = \"mcast:0:lo\""),
+            ("time_constant_s = 0.02", "time_constant_s = 0.02\nstatus_rate_hz = 10.0"),
+        ],
+    );
+    let out_dir = tmp.path().join("run");
+    let out = ns
+        .command(bench_exe())
+        .args(["run", f.to_str().expect("utf8"), "--realtime", "--out", out_dir.to_str().expect("utf8")])
+        .output()
+        .expect("bench runs");
+    let text = format!("{}\n{}", String::from_utf8_lossy(&out.stdout), String::from_utf8_lossy(&out.stderr));
+    assert!(out.status.success(), "{text}");
+    assert!(text.contains("expectations: 7 passed, 0 failed"), "{text}");
+    let tel = &streams(&out_dir.join("run.mcap"))["/esc/telemetry"];
+    // About 10 Status per rotor a second: most telemetry samples carry no fresh one.
+    let fresh = tel.iter().filter(|(_, v)| v["fresh"][0] == true).count();
+    assert!(fresh > 60 && fresh < tel.len() / 4, "{fresh} of {} samples with a fresh rotor-1 Status", tel.len());
+}

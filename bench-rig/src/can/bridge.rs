@@ -370,6 +370,8 @@ struct CommandLoop {
     last: Option<(SampleHeader, u64)>,
     last_send_ns: Option<u64>,
     latest: ([f64; MAX_ROTORS], bool),
+    /// Real time: the rotors whose Status arrived since the last publish (their `fresh` bits).
+    fresh_since_publish: u32,
     signalled: bool,
 }
 
@@ -384,6 +386,7 @@ impl CommandLoop {
             last: None,
             last_send_ns: None,
             latest: ([0.0; MAX_ROTORS], false),
+            fresh_since_publish: 0,
             signalled: false,
         }
     }
@@ -506,6 +509,7 @@ impl CommandLoop {
         got: u32,
         now: u64,
     ) -> anyhow::Result<()> {
+        self.fresh_since_publish |= got;
         if now < self.next_send {
             return Ok(());
         }
@@ -519,7 +523,8 @@ impl CommandLoop {
             self.last_send_ns = Some(now);
             br.send_raw(now);
             if let (false, Some((h, seq))) = (self.lockstep, self.last) {
-                br.publish(out, h, seq, got, now)?;
+                br.publish(out, h, seq, self.fresh_since_publish, now)?;
+                self.fresh_since_publish = 0;
             }
         }
         self.next_send = self.next_send.saturating_add(self.period).max(now);

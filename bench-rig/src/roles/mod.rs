@@ -7,6 +7,7 @@ mod fault_injector;
 mod monitor;
 mod observer;
 mod plant;
+mod rpm_estimate;
 
 pub use fault_injector::fault_injector;
 pub use monitor::monitor;

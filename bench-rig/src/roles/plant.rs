@@ -17,6 +17,7 @@ use hil_harness::wire::{
 use monitor::Mode;
 use sim_plant::{PlantLoop, PlantOutput};
 
+use super::rpm_estimate::RpmEstimate;
 use super::{Clock, PEER_TIMEOUT, PLANT_SUBSCRIBERS, PlantTiming, READY_TIMEOUT, RoleArgs, RoleContext, next};
 
 /// `bench plant`: plant + flight controller, the cycle clock.
@@ -31,7 +32,7 @@ pub fn plant(args: &RoleArgs) -> anyhow::Result<ExitCode> {
             let commands = node.publisher::<EscCommand>(Backpressure::default())?;
             // can-bridge, the recorder, and esc-sim for its cycle clock.
             commands.wait_for_subscribers(2 + usize::from(can.esc_sim.is_some()), READY_TIMEOUT)?;
-            Some(EscPorts { telemetry, commands, seq: 0 })
+            Some(EscPorts { telemetry, commands, seq: 0, estimate: RpmEstimate::default() })
         }
         None => None,
     };
@@ -44,8 +45,7 @@ pub fn plant(args: &RoleArgs) -> anyhow::Result<ExitCode> {
         let timing = plant_loop(args, s, &verdicts, &faults, &out, esc)?;
         if let Some(dir) = &args.out {
             let f = dir.join("plant-timing.json");
-            std::fs::write(&f, serde_json::to_vec_pretty(&timing)?)
-                .with_context(|| format!("writing {}", f.display()))?;
+            bench_record::folder::write_new(&f, &serde_json::to_vec_pretty(&timing)?)?;
         }
         Ok(())
     })();
@@ -57,6 +57,8 @@ struct EscPorts {
     telemetry: bus::TopicSubscriber<EscTelemetry>,
     commands: bus::TopicPublisher<EscCommand>,
     seq: u64,
+    /// Real time: each rotor's RPM between its Status messages.
+    estimate: RpmEstimate,
 }
 
 impl EscPorts {
@@ -90,21 +92,35 @@ impl EscPorts {
                 }
             },
             Clock::Realtime => {
-                if let Some(t) = self.telemetry.recv_latest()? {
+                // Every sample since the last cycle, for the rotors whose Status came in any.
+                let mut fresh = 0;
+                while let Some(t) = self.telemetry.try_recv()? {
+                    fresh |= t.fresh;
                     *last = t;
                 }
+                last.fresh = fresh;
             }
         }
         self.seq += 1;
         let mut f = sim_plant::allocation::Thrusts::zeros();
+        let now = bus::monotonic_ns();
         for i in 0..n {
+            let k = s.airframe.rotors[i].max_thrust_n;
+            let rpm = match clock {
+                Clock::Lockstep => last.rpm[i],
+                Clock::Realtime => {
+                    let target = can.motors[i].rpm_to_thrust.inverse(c.thrust_n[i].clamp(0.0, k));
+                    let fresh = last.fresh & (1 << i) != 0;
+                    self.estimate.step(can, i, fresh, last.rpm[i], target, 1.0 / f64::from(s.rate_hz), now)
+                }
+            };
             // An offline ESC gives no thrust: the bench assumes the worst. An online one is
             // believed: the airframe flies on the reported RPM, so a wrong ESC (esc_wrong) flies
             // its scaled thrust (bounded by [0, K]), a stuck one a frozen thrust, a stalled one
             // none. No cross-check here: catching lying telemetry is the monitor's and the
             // esc-test cut-offs' job, and these faults exist to show what they do.
             if last.online & (1 << i) != 0 {
-                f[i] = can.thrust_from_rpm(i, last.rpm[i], s.airframe.rotors[i].max_thrust_n);
+                f[i] = can.thrust_from_rpm(i, rpm, k);
             }
         }
         Ok(f)

@@ -261,6 +261,8 @@ pub(crate) struct CanToml {
     #[serde(default = "d_on")]
     dna: bool,
     #[serde(default)]
+    rpm_time_constant_s: Option<f64>,
+    #[serde(default)]
     motor: Vec<MotorToml>,
 }
 
@@ -307,6 +309,9 @@ pub struct CanConfig {
     pub arm_hold_s: f64,
     /// Allocate node IDs to ESCs that ask (dynamic node ID allocation).
     pub dna: bool,
+    /// The motors' RPM time constant, s: real-time HIL carries an RPM forward with it between
+    /// two Status messages. Default: `[can.esc_sim]`'s, else 0.05.
+    pub rpm_time_constant_s: f64,
     pub motors: Vec<CanMotor>,
 }
 
@@ -406,6 +411,7 @@ impl CanToml {
             safety_state: self.safety_state,
             arm_hold_s: self.arm_hold_s,
             dna: self.dna,
+            rpm_time_constant_s: self.rpm_time_constant_s.or(self.esc_sim.map(|p| p.time_constant_s)).unwrap_or(0.05),
             motors,
         })
     }
@@ -444,6 +450,11 @@ impl CanToml {
         // The orchestrator gives a role 5 s after SIGTERM before it kills it.
         if !(0.0..=4.0).contains(&self.zero_hold_s) {
             return bad("zero_hold_s", format!("{} outside [0, 4] s", self.zero_hold_s));
+        }
+        if let Some(t) = self.rpm_time_constant_s
+            && !(t > 0.0 && t <= 2.0)
+        {
+            return bad("rpm_time_constant_s", format!("{t} outside (0, 2] s"));
         }
         if !(0.0..=10.0).contains(&self.arm_hold_s) {
             return bad("arm_hold_s", format!("{} outside [0, 10] s", self.arm_hold_s));
