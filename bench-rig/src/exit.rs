@@ -42,7 +42,9 @@ pub fn error_line(e: &anyhow::Error) -> String {
 
 impl From<anyhow::Error> for CliError {
     fn from(error: anyhow::Error) -> Self {
-        CliError { error, usage: false }
+        // A file in the way (the bench never overwrites one) is the user's to move: bad input.
+        let usage = error.chain().any(|c| c.is::<bench_record::folder::Exists>());
+        CliError { error, usage }
     }
 }
 

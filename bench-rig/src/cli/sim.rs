@@ -36,6 +36,9 @@ pub struct SimArgs {
     /// Also write a run folder (run.mcap, summary.json) laid out as `bench run` writes it.
     #[arg(long, value_name = "DIR")]
     pub out: Option<PathBuf>,
+    /// As `bench run --overwrite`: an --out folder's earlier run is renamed to <name>.<UTC time>.old.
+    #[arg(long, requires = "out")]
+    pub overwrite: bool,
 }
 
 /// Apply the command-line overrides shared by `sim` and `run`.
@@ -108,7 +111,7 @@ pub fn run(args: &SimArgs) -> Result<ExitCode, CliError> {
     };
     let mut recorder = match &args.out {
         Some(dir) => {
-            std::fs::create_dir_all(dir).with_context(|| format!("cannot create run folder {}", dir.display()))?;
+            crate::run::orchestrator::run_folder(Some(dir), PathBuf::new, args.overwrite)?;
             let mut rec = Recorder::create(&dir.join("run.mcap"), &scenario, &RunInfo::now("sim", "sim", &scenario))?;
             // The fault timeline as the fault injector publishes it, end marker included.
             for (cycle, kind) in scenario.fault_schedule() {
@@ -162,8 +165,8 @@ pub fn run(args: &SimArgs) -> Result<ExitCode, CliError> {
     }
     if let (Some(rec), Some(dir)) = (recorder, &args.out) {
         rec.finish()?;
-        std::fs::write(dir.join("summary.json"), serde_json::to_vec_pretty(&summary).map_err(anyhow::Error::from)?)
-            .with_context(|| format!("writing {}", dir.join("summary.json").display()))?;
+        let json = serde_json::to_vec_pretty(&summary).map_err(anyhow::Error::from)?;
+        bench_record::folder::write_new(&dir.join("summary.json"), &json)?;
     }
     if args.json {
         println!("{}", serde_json::to_string_pretty(&summary).map_err(anyhow::Error::from)?);

@@ -3,7 +3,6 @@
 //! latency, and shuts everything down on the scenario's end, Ctrl-C or a dead role.
 //! The role processes are in `spawn`, the taps in `capture`, the supervision loop in `supervise`.
 
-use std::fs::File;
 use std::path::{Path, PathBuf};
 use std::process::ExitCode;
 use std::time::{Duration, Instant};
@@ -45,9 +44,13 @@ pub struct RunArgs {
     /// Print the summary as JSON.
     #[arg(long)]
     pub json: bool,
-    /// Run folder; default runs/<timestamp>-<scenario>/.
+    /// Run folder; default runs/<timestamp>-<scenario>/. One that holds a run is refused.
     #[arg(long, value_name = "DIR")]
     pub out: Option<PathBuf>,
+    /// Run in an --out folder that holds a run: its files are first renamed to
+    /// <name>.<UTC time>.old (nothing is deleted or overwritten).
+    #[arg(long, requires = "out")]
+    pub overwrite: bool,
     /// Wait strategy of the roles: block, yield, spin, spin-then-block:<µs> or paced:<µs>.
     /// Default: yield (the chain's core never idles: the best of block, yield and paced at
     /// 1 kHz and in lockstep, README "Wait strategy"); block for a scenario with `[can]` and with
@@ -173,9 +176,8 @@ pub fn run(args: &RunArgs) -> Result<ExitCode, CliError> {
     check_chain(args, &path, &scenario)?;
     check_listeners(args)?;
     let cpu = chain_cpu(args.cpu.as_deref()).map_err(|e| CliError::usage(anyhow::anyhow!(e)))?;
-    let out =
-        args.out.clone().unwrap_or_else(|| PathBuf::from("runs").join(format!("{}-{}", timestamp(), scenario.name)));
-    std::fs::create_dir_all(&out).with_context(|| format!("cannot create run folder {}", out.display()))?;
+    let default = || PathBuf::from("runs").join(format!("{}-{}", timestamp(), scenario.name));
+    let out = run_folder(args.out.as_deref(), default, args.overwrite)?;
     let mut console = Console::Off;
     let (r, ending) = match orchestrate(args, &path, &scenario, clock, cpu, &out, &mut console) {
         Ok(v) => v,
@@ -187,6 +189,37 @@ pub fn run(args: &RunArgs) -> Result<ExitCode, CliError> {
         Err(e) => return Err(e.into()),
     };
     report(args, &r, ending, &out, &mut console)
+}
+
+/// The run folder, created: `out`, or a fresh `default()` (`-2`, `-3`, … appended while one
+/// holds a run). An `out` that holds a run is refused (exit 2) unless `overwrite`, which first
+/// moves its files aside under a dated name (`bench_record::folder`).
+pub fn run_folder(out: Option<&Path>, default: impl Fn() -> PathBuf, overwrite: bool) -> Result<PathBuf, CliError> {
+    use bench_record::folder;
+    let dir = match out {
+        Some(d) => d.to_owned(),
+        None => {
+            let base = default();
+            let mut names =
+                (1..1000).map(|n| if n == 1 { base.clone() } else { PathBuf::from(format!("{}-{n}", base.display())) });
+            names.find(|d| folder::holds_run(d).is_none()).unwrap_or(base)
+        }
+    };
+    std::fs::create_dir_all(&dir).with_context(|| format!("cannot create run folder {}", dir.display()))?;
+    let Some(held) = folder::holds_run(&dir) else { return Ok(dir) };
+    if !overwrite {
+        let name = held.file_name().map_or_else(String::new, |n| n.to_string_lossy().into_owned());
+        return Err(CliError::usage(anyhow::anyhow!(
+            "--out {}: the folder already holds a run ({name}); give a new folder, or --overwrite to keep its files under a dated name",
+            dir.display()
+        )));
+    }
+    let stamp = bench_record::time::utc_file_stamp(bench_record::time::utc_now_ns());
+    let moved = folder::move_aside(&dir, &stamp).with_context(|| format!("--overwrite {}", dir.display()))?;
+    let names: Vec<String> =
+        moved.iter().filter_map(|(_, to)| to.file_name().map(|n| n.to_string_lossy().into_owned())).collect();
+    eprintln!("--overwrite: the earlier run's files in {} are now {}", dir.display(), names.join(", "));
+    Ok(dir)
 }
 
 /// The scenario `bench run` names, with its overrides applied and checked.
@@ -262,8 +295,10 @@ fn report(
     out: &Path,
     console: &mut Console,
 ) -> Result<ExitCode, CliError> {
-    std::fs::write(out.join("summary.json"), serde_json::to_vec_pretty(r).map_err(anyhow::Error::from)?)
-        .with_context(|| format!("writing {}", out.join("summary.json").display()))?;
+    bench_record::folder::write_new(
+        &out.join("summary.json"),
+        &serde_json::to_vec_pretty(r).map_err(anyhow::Error::from)?,
+    )?;
     // The console shows summary.json until the operator closes it; then ours follows.
     console.finish();
     let log = out.join("roles.log");
@@ -397,7 +432,7 @@ fn spawn_all(launch: &Launch, info: &RunInfo, console: &mut Console) -> anyhow::
     let roles = roles_of(launch.s);
     // The console draws on this terminal: the roles' messages go to a file meanwhile.
     let role_log = match launch.args.watch {
-        true => Some(File::create(launch.out.join("roles.log")).context("creating roles.log")?),
+        true => Some(bench_record::folder::create_new(&launch.out.join("roles.log"))?),
         false => None,
     };
     if launch.args.watch {

@@ -97,6 +97,8 @@ fn run_case(
             &cpu.to_string(),
             "--run-id",
             &run_id(case),
+            // A case cut short and flown again (`--resume`) finds its earlier, partial run.
+            "--overwrite",
             "--out",
         ])
         .arg(&case_dir)

@@ -1,6 +1,7 @@
 //! The bench's recording, shared by the recorder (`bench run`), the live onlookers (console,
 //! Foxglove, Zenoh) and the CAN tools, so that all of them carry the same channels:
 //!
+//! - [`folder`]: run folders created, never clobbered (new files only, no symlink followed);
 //! - [`channels`]: the channel table, each sample's JSON body and schema, the run's clock;
 //! - [`wellknown`]: Foxglove well-known channels (FrameTransform, SceneUpdate, Log);
 //! - [`record`]: the MCAP writer, reader and recovery of a truncated file;
@@ -8,6 +9,7 @@
 //! - [`time`]: the one UTC wall clock and its calendar forms.
 
 pub mod channels;
+pub mod folder;
 pub mod record;
 pub mod summary;
 pub mod time;

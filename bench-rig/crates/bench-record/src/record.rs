@@ -103,7 +103,8 @@ impl Recorder {
     /// Starts `path` with every channel announced, the scenario and airframe files attached
     /// (as read now: the command line's overrides are in the metadata) and the metadata.
     pub fn create(path: &Path, s: &Scenario, info: &RunInfo) -> anyhow::Result<Self> {
-        let file = File::create(path).with_context(|| format!("cannot create recording {}", path.display()))?;
+        // New only: never a planted symlink, never an earlier run's recording.
+        let file = crate::folder::create_new(path)?;
         let mut writer = mcap::WriteOptions::new()
             .profile("")
             .library(format!("hil-bench {VERSION}"))
@@ -291,7 +292,8 @@ pub struct Recovery {
 
 /// Rewrites a recording whose writer died (no summary, a half-written last chunk) as a
 /// complete MCAP file with every message, attachment and metadata record that reached the
-/// disk. The original is kept beside it as `<name>.truncated`. A complete file is left as it is.
+/// disk. The original is kept beside it as `<name>.truncated`, which must not exist yet
+/// ([`crate::folder::Exists`]). A complete file is left as it is.
 pub fn recover(path: &Path) -> anyhow::Result<Recovery> {
     let bytes = std::fs::read(path).with_context(|| format!("cannot read recording {}", path.display()))?;
     // A file with its summary section is complete: its statistics count the messages.
@@ -301,12 +303,24 @@ pub fn recover(path: &Path) -> anyhow::Result<Recovery> {
     let embedded = embedded_of(&bytes).with_context(|| format!("{} is not an MCAP file", path.display()))?;
     let stream = mcap::MessageStream::new_with_options(&bytes, mcap::read::Options::IgnoreEndMagic.into())
         .with_context(|| format!("{} is not an MCAP file", path.display()))?;
+    let kept = path.with_extension("mcap.truncated");
+    if kept.symlink_metadata().is_ok() {
+        let hint = "move it away first: recover keeps the original under that name and never overwrites";
+        return Err(crate::folder::Exists { path: kept, hint }.into());
+    }
     let tmp = path.with_extension("mcap.recovering");
+    // Ours, left by a recovery that failed (a symlink there is removed, not followed).
+    match std::fs::remove_file(&tmp) {
+        Err(e) if e.kind() != std::io::ErrorKind::NotFound => {
+            return Err(anyhow::Error::from(e).context(format!("cannot remove {}", tmp.display())));
+        }
+        _ => {}
+    }
     let mut w = mcap::WriteOptions::new()
         .profile("")
         .library(format!("hil-bench {VERSION} (recovered)"))
         .compression(Some(mcap::Compression::Lz4))
-        .create(BufWriter::new(File::create(&tmp).with_context(|| format!("cannot create {}", tmp.display()))?))?;
+        .create(BufWriter::new(crate::folder::create_new(&tmp)?))?;
     for a in &embedded.attachments {
         w.attach(&mcap::Attachment {
             log_time: a.log_time,
@@ -327,8 +341,8 @@ pub fn recover(path: &Path) -> anyhow::Result<Recovery> {
     }
     w.finish()?;
     drop(w);
-    let kept = path.with_extension("mcap.truncated");
-    std::fs::rename(path, &kept).with_context(|| format!("cannot keep the original as {}", kept.display()))?;
+    crate::folder::rename_noreplace(path, &kept)
+        .with_context(|| format!("cannot keep the original as {}", kept.display()))?;
     std::fs::rename(&tmp, path).with_context(|| format!("cannot write {}", path.display()))?;
     Ok(Recovery { messages, was_truncated: true })
 }

@@ -28,6 +28,12 @@ pub fn timestamp() -> String {
     format!("{y:04}{m:02}{d:02}-{hh:02}{mm:02}{ss:02}")
 }
 
+/// A file-name form of ISO 8601 UTC (no colons), to the second: `2026-12-23T18-40-00Z`.
+pub fn utc_file_stamp(ns: u64) -> String {
+    let (y, m, d, hh, mm, ss) = civil(ns / 1_000_000_000);
+    format!("{y:04}-{m:02}-{d:02}T{hh:02}-{mm:02}-{ss:02}Z")
+}
+
 /// ISO 8601 UTC of `ns` since the epoch, to the millisecond: `2026-12-16T20:30:12.123Z`.
 pub fn utc_iso8601(ns: u64) -> String {
     let (y, m, d, hh, mm, ss) = civil(ns / 1_000_000_000);
