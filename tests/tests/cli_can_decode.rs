@@ -129,3 +129,37 @@ fn long_and_binary_lines_are_quoted_short_and_counted() {
     assert!(err.contains("1004 lines") && err.contains("3 bad lines"), "{err}");
     assert_eq!(text(&out.stdout).lines().count(), 1001);
 }
+
+/// AM32's SITL (firmware we did not write) asking for a node ID, and our allocator's answers,
+/// as the bus capture of an esc-test holds them: anonymous requests and broadcast answers
+/// decode with their unique-ID parts, and the capture's `#` note of a bad SITL packet is no
+/// error.
+#[test]
+fn node_service_frames_decode_with_their_route_and_fields() {
+    let log = "\
+# (1798050620.492185) mcast:0:lo BadPacket(Short) frame id 0 len 0
+(1798050620.492305) mcast:0:lo 1837E100#018A31E17E672AC0
+(1798050620.492380) mcast:0:lo 1E000164#008A31E17E672AC0
+(1798050621.254701) mcast:0:lo 18523900#00C288E84DE47BC1
+(1798050621.254818) mcast:0:lo 1E000164#3FA8008A31E17E81
+(1798050621.254825) mcast:0:lo 1E000164#672AC288E84DE421
+(1798050621.254831) mcast:0:lo 1E000164#7B41
+(1798050621.426735) mcast:0:lo 18DD5D00#00AD7654ABC2
+(1798050621.428338) mcast:0:lo 1E000164#58F5FA8A31E17E82
+(1798050621.428351) mcast:0:lo 1E000164#672AC288E84DE422
+(1798050621.428359) mcast:0:lo 1E000164#7BAD7654AB42
+";
+    let out = bench_stdin(&["can", "decode"], log);
+    assert!(out.status.success(), "{}{}", text(&out.stdout), text(&out.stderr));
+    let rows: Vec<serde_json::Value> =
+        text(&out.stdout).lines().map(|l| serde_json::from_str(l).expect("a JSON line")).collect();
+    assert_eq!(rows.len(), 6, "{rows:?}");
+    let routes: Vec<&str> = rows.iter().map(|r| r["route"].as_str().expect("route")).collect();
+    assert_eq!(routes, ["anonymous", "broadcast", "anonymous", "broadcast", "anonymous", "broadcast"]);
+    assert!(rows.iter().all(|r| r["type"] == "uavcan.protocol.dynamic_node_id.Allocation"));
+    assert_eq!(rows[0]["fields"]["first_part_of_unique_id"], true);
+    assert_eq!(rows[0]["fields"]["unique_id"], serde_json::json!([0x8A, 0x31, 0xE1, 0x7E, 0x67, 0x2A]));
+    let last = &rows[5]["fields"];
+    assert_eq!((last["node_id"].as_u64(), last["unique_id"].as_array().map(Vec::len)), (Some(125), Some(16)));
+    assert!(text(&out.stderr).contains(" 0 bad lines"), "{}", text(&out.stderr));
+}

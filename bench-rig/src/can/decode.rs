@@ -9,7 +9,7 @@ use clap::{Args, Subcommand};
 use serde::Serialize;
 
 use crate::exit::CliError;
-use dronecan::{DecodedLog, LogDecoder, LoggedTransfer, Message};
+use dronecan::{DecodedLog, LogDecoder, LoggedNode, LoggedTransfer, Message, Route};
 
 #[derive(Debug, Args)]
 pub struct CanArgs {
@@ -79,6 +79,44 @@ impl<'a> From<&'a LoggedTransfer> for TransferJson<'a> {
 }
 
 /// The JSON lines of a decoded log (what `bench can decode` prints on stdout).
+/// A node-service transfer as a line of `bench can decode`: the cycle's keys, plus its route
+/// (broadcast, anonymous, request or response) and the node it is for.
+#[derive(Debug, Serialize)]
+pub struct NodeJson<'a> {
+    #[serde(rename = "type")]
+    pub type_name: &'static str,
+    pub route: &'static str,
+    pub source_node: u8,
+    pub destination_node: Option<u8>,
+    pub transfer_id: u8,
+    pub priority: u8,
+    pub line: usize,
+    pub timestamp_ns: Option<u64>,
+    pub fields: &'a serde_json::Value,
+}
+
+impl<'a> From<&'a LoggedNode> for NodeJson<'a> {
+    fn from(t: &'a LoggedNode) -> Self {
+        let (route, destination_node) = match t.route {
+            Route::Broadcast => ("broadcast", None),
+            Route::Anonymous { .. } => ("anonymous", None),
+            Route::Request { destination } => ("request", Some(destination)),
+            Route::Response { destination } => ("response", Some(destination)),
+        };
+        NodeJson {
+            type_name: t.type_name,
+            route,
+            source_node: t.source_node,
+            destination_node,
+            transfer_id: t.transfer_id,
+            priority: t.priority,
+            line: t.line,
+            timestamp_ns: t.timestamp_ns,
+            fields: &t.fields,
+        }
+    }
+}
+
 pub fn json_lines(d: &DecodedLog) -> Result<String, serde_json::Error> {
     let mut out = String::new();
     for t in &d.transfers {
@@ -139,7 +177,14 @@ fn decode_stream(name: &str, mut input: Box<dyn BufRead>, args: &DecodeArgs) -> 
                     return Ok(ExitCode::SUCCESS);
                 }
             }
-            Ok(None) => {}
+            Ok(None) => {
+                if let Some(n) = d.take_node() {
+                    let json = serde_json::to_string(&NodeJson::from(&n)).map_err(anyhow::Error::from)?;
+                    if writeln!(stdout, "{json}").is_err() {
+                        return Ok(ExitCode::SUCCESS);
+                    }
+                }
+            }
             Err(e) => {
                 bad += 1;
                 let _ = writeln!(stderr, "{name}:{line_no}: {e}");

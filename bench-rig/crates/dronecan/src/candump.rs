@@ -7,9 +7,11 @@ use serde::Serialize;
 use thiserror::Error;
 
 use super::errors::{RxError, SessionKey};
-use super::frame::{CAN_EXT_ID_MASK, CanFrame, MessageId, TailByte};
+use super::frame::{CAN_EXT_ID_MASK, CanFrame, CanId, MessageId, Route, TailByte};
 use super::messages::{Message, MessageKind};
+use super::node::{NodeKind, fields_json};
 use super::reassembly::{Receiver, RxStats};
+use super::transfer::TransferReceiver;
 
 /// What is wrong with a candump line.
 #[derive(Debug, Clone, PartialEq, Eq, Error, Serialize)]
@@ -146,6 +148,27 @@ pub struct LoggedTransfer {
     pub fields: Message,
 }
 
+/// A node-service transfer in a log: allocation, log message, or a service request or
+/// response.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct LoggedNode {
+    pub line: usize,
+    pub timestamp_ns: Option<u64>,
+    pub type_name: &'static str,
+    pub route: Route,
+    pub priority: u8,
+    pub source_node: u8,
+    pub transfer_id: u8,
+    pub fields: serde_json::Value,
+}
+
+/// The node-service kind of a frame, if it is one (broadcasts of the cycle's types are not).
+fn node_kind_of(f: &CanFrame) -> Option<NodeKind> {
+    let id = CanId::from_can_id(f.id()).ok()?;
+    let anonymous = matches!(id.route, Route::Anonymous { .. });
+    NodeKind::find(id.is_service(), anonymous, id.data_type_id)
+}
+
 /// Why a log line gave no transfer.
 #[derive(Debug, Clone, PartialEq, Eq, Error, Serialize)]
 pub enum LogError {
@@ -153,6 +176,9 @@ pub enum LogError {
     Parse(#[from] CandumpError),
     #[error(transparent)]
     Rx(#[from] RxError),
+    /// A node-service frame that does not complete or decode.
+    #[error("{0}")]
+    Node(String),
 }
 
 /// Everything decoded from a log.
@@ -185,6 +211,10 @@ impl DecodedLog {
 #[derive(Debug)]
 pub struct LogDecoder {
     rx: Receiver,
+    /// Node-service transfers (anonymous, service, Allocation and LogMessage frames), and
+    /// the last one completed for [`LogDecoder::take_node`].
+    services: TransferReceiver,
+    node: Option<LoggedNode>,
     clock: u64,
     /// Per source seen so far: the transfer ID it was in the middle of when the log began,
     /// until its first start of transfer. One entry per (data type, node), so bounded.
@@ -194,7 +224,14 @@ pub struct LogDecoder {
 
 impl LogDecoder {
     pub fn new(timeout_ns: u64) -> Self {
-        LogDecoder { rx: Receiver::new(timeout_ns), clock: 0, joined: HashMap::new(), joined_frames: 0 }
+        LogDecoder {
+            rx: Receiver::new(timeout_ns),
+            services: TransferReceiver::new(timeout_ns),
+            node: None,
+            clock: 0,
+            joined: HashMap::new(),
+            joined_frames: 0,
+        }
     }
 
     /// Whether `frame` belongs to the transfer its source was in the middle of when the log
@@ -223,12 +260,17 @@ impl LogDecoder {
     /// One line (1-based `line_no`): a completed transfer, nothing yet, or what is wrong with
     /// it. Blank lines give nothing.
     pub fn line(&mut self, line_no: usize, line: &str) -> Result<Option<LoggedTransfer>, LogError> {
-        if line.trim().is_empty() {
+        // Our captures note bad SITL packets as `#` comments.
+        if line.trim().is_empty() || line.trim_start().starts_with('#') {
             return Ok(None);
         }
         let parsed = parse_candump_line(line)?;
         if let Some(ts) = parsed.timestamp_ns {
             self.clock = ts;
+        }
+        if let Some(kind) = node_kind_of(&parsed.frame) {
+            self.node_frame(line_no, parsed.timestamp_ns, kind, &parsed.frame)?;
+            return Ok(None);
         }
         if self.began_mid_transfer(&parsed.frame) {
             self.joined_frames += 1;
@@ -247,6 +289,29 @@ impl LogDecoder {
 
     pub fn stats(&self) -> RxStats {
         *self.rx.stats()
+    }
+
+    /// The node-service transfer the last line completed, if any.
+    pub fn take_node(&mut self) -> Option<LoggedNode> {
+        self.node.take()
+    }
+
+    fn node_frame(&mut self, line: usize, ts: Option<u64>, kind: NodeKind, f: &CanFrame) -> Result<(), LogError> {
+        let t = self.services.push(f, self.clock).map_err(|e| LogError::Node(e.to_string()))?;
+        let Some(t) = t else { return Ok(()) };
+        let request = matches!(t.id.route, Route::Request { .. });
+        let fields = fields_json(kind, request, &t.payload).map_err(|e| LogError::Node(e.to_string()))?;
+        self.node = Some(LoggedNode {
+            line,
+            timestamp_ns: ts,
+            type_name: kind.full_name(),
+            route: t.id.route,
+            priority: t.id.priority,
+            source_node: t.id.source_node,
+            transfer_id: t.transfer_id,
+            fields,
+        });
+        Ok(())
     }
 }
 

@@ -27,8 +27,8 @@ mod transfer;
 
 pub use bits::{MAX_PAYLOAD_LEN, Payload, f16_from_f32, f32_from_f16};
 pub use candump::{
-    CandumpError, CandumpLine, DecodedLog, LogDecoder, LogError, LoggedTransfer, decode_log, format_candump,
-    parse_candump_line,
+    CandumpError, CandumpLine, DecodedLog, LogDecoder, LogError, LoggedNode, LoggedTransfer, decode_log,
+    format_candump, parse_candump_line,
 };
 pub use errors::{DecodeError, EncodeError, FrameError, RxError, SessionKey};
 pub use frame::{

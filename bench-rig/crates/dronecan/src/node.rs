@@ -477,3 +477,27 @@ pub fn execute_opcode_ok(payload: &[u8]) -> Result<bool, DecodeError> {
     r.get(48)?;
     Ok(r.get(1)? == 1)
 }
+
+/// A node-service transfer's fields as JSON, for `bench can decode`: `request` picks the
+/// request or the response layout of a service.
+pub fn fields_json(kind: NodeKind, request: bool, payload: &[u8]) -> Result<serde_json::Value, DecodeError> {
+    use serde_json::{json, to_value};
+    let name = kind.full_name();
+    let v = match (kind, request) {
+        (NodeKind::Allocation, _) => to_value(Allocation::decode(payload)?),
+        (NodeKind::LogMessage, _) => to_value(LogMessage::decode(payload)?),
+        (NodeKind::GetNodeInfo, true) => Ok(json!({})),
+        (NodeKind::GetNodeInfo, false) => to_value(NodeInfo::decode(payload)?),
+        (NodeKind::ParamGetSet, true) => to_value(GetSetRequest::decode(payload)?),
+        (NodeKind::ParamGetSet, false) => to_value(GetSetResponse::decode(payload)?),
+        (NodeKind::ParamExecuteOpcode, true) => {
+            let mut r = BitReader::new(payload, name);
+            let opcode = r.get(8)?;
+            Ok(json!({ "opcode": opcode, "argument": r.get(48)? }))
+        }
+        (NodeKind::ParamExecuteOpcode, false) => Ok(json!({ "ok": execute_opcode_ok(payload)? })),
+        (NodeKind::RestartNode, true) => Ok(json!({ "magic_number": BitReader::new(payload, name).get(40)? })),
+        (NodeKind::RestartNode, false) => Ok(json!({ "ok": restart_response_ok(payload)? })),
+    };
+    Ok(v.unwrap_or(serde_json::Value::Null))
+}
