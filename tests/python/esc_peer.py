@@ -8,9 +8,11 @@ behaves as firmware others wrote does:
                   allocation, and drives its motor only while SafetyState says SAFETY_OFF (255);
                   Status at 50 Hz with a temperature.
 
-The motor is first order: RPM → command × --rpm-at-full with a 50-ms time constant. It prints
+Both take RawCommand and RPMCommand (a speed the ESC holds itself). The motor is first
+order: RPM → command × --rpm-at-full (or the commanded RPM) with a 50-ms time constant. It prints
 `node N` once allocated, `safety off at T` and `spinning at T` (T: seconds since start) the
-first time each happens, and runs until --timeout or SIGTERM.
+first time each happens (and `rpm command at T` for the first RPMCommand), and runs until
+--timeout or SIGTERM.
 
 usage: esc_peer.py --style sapog|periph [--uri mcast:0:lo] [--esc-index 0] [--node-id 50]
                    [--rpm-at-full 10000] [--timeout 120]
@@ -102,6 +104,16 @@ def main():
             state["cmd"] = max(0, c[args.esc_index]) / 8191.0
             state["cmd_at"] = time.monotonic()
 
+    def on_rpm(e):
+        # RPMCommand: the ESC closes the speed loop; here the target RPM directly.
+        r = list(e.message.rpm)
+        if len(r) > args.esc_index:
+            state["cmd"] = max(0, r[args.esc_index]) / args.rpm_at_full
+            state["cmd_at"] = time.monotonic()
+            state["rpm_commands"] = state.get("rpm_commands", 0) + 1
+            if state["rpm_commands"] == 1:
+                print("rpm command at %.3f" % (time.monotonic() - start), flush=True)
+
     def on_safety(e):
         off = e.message.status == 255
         if off and not state["safety_off"]:
@@ -109,6 +121,7 @@ def main():
         state["safety_off"] = off
 
     node.add_handler(dronecan.uavcan.equipment.esc.RawCommand, on_raw)
+    node.add_handler(dronecan.uavcan.equipment.esc.RPMCommand, on_rpm)
     node.add_handler(dronecan.ardupilot.indication.SafetyState, on_safety)
     stop = []
     signal.signal(signal.SIGTERM, lambda *_: stop.append(1))

@@ -76,3 +76,28 @@ fn a_real_time_flight_with_10_hz_escs_meets_the_rotor_failure_expectations() {
     let fresh = tel.iter().filter(|(_, v)| v["fresh"][0] == true).count();
     assert!(fresh > 60 && fresh < tel.len() / 4, "{fresh} of {} samples with a fresh rotor-1 Status", tel.len());
 }
+
+/// `[can] command = "rpm"`: the bridge sends RPMCommand and esc-sim takes it; the scenario
+/// flies as with RawCommand.
+#[test]
+fn the_can_scenario_flies_on_rpm_commands() {
+    let Some(ns) = NetNs::new() else { return };
+    let tmp = TempDir::new("can-mcast-rpm");
+    let f = edited_scenario(
+        tmp.path(),
+        "hexa-rotor2-fail-can.toml",
+        "s.toml",
+        &[("iface = \"vcan0\"", "iface = \"mcast:0:lo\""), ("spinup_s = 1.0", "spinup_s = 1.0\ncommand = \"rpm\"")],
+    );
+    let out_dir = tmp.path().join("run");
+    let out = ns
+        .command(bench_exe())
+        .args(["run", f.to_str().expect("utf8"), "--lockstep", "--out", out_dir.to_str().expect("utf8")])
+        .output()
+        .expect("bench runs");
+    let text = format!("{}\n{}", String::from_utf8_lossy(&out.stdout), String::from_utf8_lossy(&out.stderr));
+    assert!(out.status.success() && text.contains("expectations: 7 passed, 0 failed"), "{text}");
+    let log = std::fs::read_to_string(out_dir.join("can-bus.log")).expect("the bus capture");
+    // RPMCommand is data type 1031 (0x407), RawCommand 1030 (0x406), priority 8, from node 100.
+    assert!(log.contains(" 08040764#") && !log.contains(" 08040664#"), "RPMCommand only");
+}

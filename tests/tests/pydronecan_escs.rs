@@ -135,3 +135,31 @@ fn without_safety_state_an_ap_periph_like_esc_never_spins_and_the_rpm_cut_off_en
     assert_eq!(peer.at("spinning"), None, "{}", peer.said());
     assert_eq!(peer.at("safety off"), None, "{}", peer.said());
 }
+
+/// `[can] command = "rpm"`: the bench sends RPMCommand (decoded by pydronecan's own types)
+/// with the speed each step stands for, and the ESC holds it.
+#[test]
+fn an_esc_that_closes_the_speed_loop_is_driven_by_rpm_command() {
+    let Some(ns) = NetNs::new() else { return };
+    let dir = TempDir::new("py-rpm");
+    let Some(peer) = Peer::start(&ns, dir.path(), &["--style", "sapog"]) else { return };
+    let scenario = hil_tests::edited_scenario(
+        dir.path(),
+        "hexa-rotor2-fail-can.toml",
+        "rpm.toml",
+        &[("spinup_s = 1.0", "spinup_s = 1.0\ncommand = \"rpm\"")],
+    );
+    let o = esc_test(&ns, dir.path(), &["--scenario", scenario.to_str().expect("path")]);
+    assert!(o.status.success(), "{}\npeer:\n{}", text(&o), peer.said());
+    assert!(peer.at("rpm command").is_some(), "{}", peer.said());
+    let s = summary(dir.path());
+    let steps = s["steps"].as_array().expect("steps");
+    // Default curves: command ∝ RPM, 10,000 rpm at full scale.
+    for r in steps {
+        let (c, rpm) = (r["command"].as_f64().expect("command"), r["rpm"].as_f64().expect("rpm"));
+        assert!((rpm - c * 10_000.0).abs() < 100.0, "{r}");
+    }
+    let d = Command::new(bench_exe()).args(["can", "decode"]).arg(dir.path().join("run/can-bus.log")).output();
+    let d = String::from_utf8_lossy(&d.expect("decode").stdout).into_owned();
+    assert!(d.contains("\"uavcan.equipment.esc.RPMCommand\"") && !d.contains("\"uavcan.equipment.esc.RawCommand\""));
+}

@@ -13,7 +13,7 @@ use std::time::Duration;
 use anyhow::{Context, bail};
 use clap::Args;
 use hil_harness::bus::{self, Backpressure, RoleNode, SubscriberOptions};
-use hil_harness::config::can::{CanConfig, CanMotor};
+use hil_harness::config::can::{CanConfig, CanMotor, CommandMode};
 use hil_harness::wire::{EscCommand, EscTelemetry, HEADER_FINAL, HEADER_PREROLL, Role, SampleHeader, control_kind};
 use hil_harness::{MAX_ROTORS, Scenario};
 
@@ -24,7 +24,9 @@ use crate::can::io::wait_any;
 use crate::can::link::{EscLink, Heard};
 use crate::can::node::dna::{self, Dna};
 use crate::roles::{Clock, RoleArgs, RoleContext};
-use dronecan::{Message, NodeStatus, RawCommand};
+use dronecan::{Message, NodeStatus, RawCommand, RpmCommand};
+
+use crate::can::esc_test::driver::expected_rpm;
 
 #[derive(Debug, Clone, Args)]
 pub struct CanBridgeArgs {
@@ -70,14 +72,30 @@ struct Bridge<'a> {
     foreign: u64,
 }
 
-/// The RawCommand for the interlock's `output`: `motors[i]` at `output[i]`, every other index
-/// of the first `len` zero.
-pub fn raw_command_for(motors: &[CanMotor], output: &[f64], len: usize) -> Option<Message> {
-    let mut cmd = [0i16; RawCommand::MAX_LEN];
-    for (i, m) in motors.iter().enumerate() {
-        cmd[usize::from(m.esc_index)] = raw_command(output.get(i).copied().unwrap_or(0.0));
+/// The command for the interlock's `output`: `motors[i]` at `output[i]`, every other index
+/// of the first `len` zero. `Rpm` sends the speed the fraction stands for, through the
+/// motor's curves (as esc-test expects it back).
+pub fn command_for(mode: CommandMode, motors: &[CanMotor], output: &[f64], len: usize) -> Option<Message> {
+    let len = len.min(RawCommand::MAX_LEN);
+    match mode {
+        CommandMode::Raw => {
+            let mut cmd = [0i16; RawCommand::MAX_LEN];
+            for (i, m) in motors.iter().enumerate() {
+                cmd[usize::from(m.esc_index)] = raw_command(output.get(i).copied().unwrap_or(0.0));
+            }
+            RawCommand::new(&cmd[..len]).ok().map(Message::RawCommand)
+        }
+        CommandMode::Rpm => {
+            let mut rpm = [0i32; RawCommand::MAX_LEN];
+            for (i, m) in motors.iter().enumerate() {
+                let f = output.get(i).copied().unwrap_or(0.0);
+                // A zero command is a stop, not the curve's RPM at zero.
+                let r = if f > 0.0 { expected_rpm(m, f) } else { 0.0 };
+                rpm[usize::from(m.esc_index)] = r.round().clamp(0.0, f64::from(1 << 17) - 1.0) as i32;
+            }
+            RpmCommand::new(&rpm[..len]).ok().map(Message::RpmCommand)
+        }
     }
-    RawCommand::new(&cmd[..len.min(RawCommand::MAX_LEN)]).ok().map(Message::RawCommand)
 }
 
 /// The bridge's NodeStatus: HEALTH_ERROR after a latched stop other than the end or a signal.
@@ -101,7 +119,7 @@ impl Bridge<'_> {
     /// The interlock's output, and the arming broadcasts with it.
     fn send_raw(&mut self, now: u64) {
         self.link.arming(now, self.il.esc_armed());
-        let Some(m) = raw_command_for(&self.can.motors, self.il.output(), self.raw_len) else { return };
+        let Some(m) = command_for(self.can.command, &self.can.motors, self.il.output(), self.raw_len) else { return };
         self.link.send(&m, PRIO_COMMAND);
         self.il.sent(now);
     }

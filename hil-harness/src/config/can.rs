@@ -261,9 +261,21 @@ pub(crate) struct CanToml {
     #[serde(default = "d_on")]
     dna: bool,
     #[serde(default)]
+    command: CommandMode,
+    #[serde(default)]
     rpm_time_constant_s: Option<f64>,
     #[serde(default)]
     motor: Vec<MotorToml>,
+}
+
+/// What the bench commands: a fraction of full scale (`RawCommand`, what most ESCs take), or
+/// a speed (`RPMCommand`, for ESCs that close the speed loop themselves).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Deserialize, Default)]
+#[serde(rename_all = "lowercase")]
+pub enum CommandMode {
+    #[default]
+    Raw,
+    Rpm,
 }
 
 /// One rotor's ESC.
@@ -309,6 +321,8 @@ pub struct CanConfig {
     pub arm_hold_s: f64,
     /// Allocate node IDs to ESCs that ask (dynamic node ID allocation).
     pub dna: bool,
+    /// `command = "raw"` or `"rpm"`.
+    pub command: CommandMode,
     /// The motors' RPM time constant, s: real-time HIL carries an RPM forward with it between
     /// two Status messages. Default: `[can.esc_sim]`'s, else 0.05.
     pub rpm_time_constant_s: f64,
@@ -411,6 +425,7 @@ impl CanToml {
             safety_state: self.safety_state,
             arm_hold_s: self.arm_hold_s,
             dna: self.dna,
+            command: self.command,
             rpm_time_constant_s: self.rpm_time_constant_s.or(self.esc_sim.map(|p| p.time_constant_s)).unwrap_or(0.05),
             motors,
         })

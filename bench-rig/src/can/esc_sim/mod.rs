@@ -311,11 +311,23 @@ impl Escs {
             let BusFrame::Extended(f) = r.frame else { continue };
             if let Ok(Some(t)) = self.rx.push(&f, r.wall_ns)
                 && !self.own.contains(&t.id.source_node)
-                && let Message::RawCommand(cmd) = t.message
+                && matches!(t.message, Message::RawCommand(_) | Message::RpmCommand(_))
             {
                 for m in &mut self.motors {
-                    if let Some(&c) = cmd.cmd().get(usize::from(m.esc_index)) {
-                        m.command = f64::from(c.max(0)) / 8191.0;
+                    let i = usize::from(m.esc_index);
+                    // The model is command ∝ RPM: a speed command is its fraction of max_rpm.
+                    match &t.message {
+                        Message::RawCommand(c) => {
+                            if let Some(&c) = c.cmd().get(i) {
+                                m.command = f64::from(c.max(0)) / 8191.0;
+                            }
+                        }
+                        Message::RpmCommand(c) => {
+                            if let Some(&r) = c.rpm().get(i) {
+                                m.command = f64::from(r.max(0)) / m.max_rpm;
+                            }
+                        }
+                        _ => {}
                     }
                 }
                 commanded = true;

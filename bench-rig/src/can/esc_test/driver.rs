@@ -12,7 +12,7 @@ use hil_harness::MAX_ROTORS;
 use hil_harness::bus::monotonic_ns;
 use hil_harness::config::can::{CanConfig, CanMotor};
 
-use crate::can::bridge::{CAPTURE_FILE, PRIO_COMMAND, PRIO_HEARTBEAT, interlock_config, node_status, raw_command_for};
+use crate::can::bridge::{CAPTURE_FILE, PRIO_COMMAND, PRIO_HEARTBEAT, command_for, interlock_config, node_status};
 use crate::can::esc_test::outputs::Outputs;
 use crate::can::esc_test::profile::{CutOffs, Plan};
 use crate::can::esc_test::report::BusNotes;
@@ -232,7 +232,7 @@ impl<'a> Driver<'a> {
     fn send_raw(&mut self, now: u64) {
         self.live = self.il.output().iter().any(|c| raw_command(*c) != 0);
         self.link.arming(now, self.il.esc_armed());
-        let Some(m) = raw_command_for(&self.motors, self.il.output(), self.raw_len) else { return };
+        let Some(m) = command_for(self.can.command, &self.motors, self.il.output(), self.raw_len) else { return };
         self.link.send(&m, PRIO_COMMAND);
         self.il.sent(now);
     }
