@@ -44,8 +44,9 @@ struct AirframeToml {
     mass_kg: Positive,
     #[serde(default = "default_gravity")]
     gravity_mps2: Positive,
+    #[serde(deserialize_with = "crate::config::exact")]
     inertia_kgm2: [Positive; 3],
-    #[serde(default = "default_sigma_th")]
+    #[serde(default = "default_sigma_th", deserialize_with = "crate::config::exact")]
     sigma_th: [Threshold; 3],
     rotor: Vec<RotorToml>,
 }
@@ -110,8 +111,8 @@ pub enum AirframeError {
 
 impl Airframe {
     pub fn load(path: &Path) -> Result<Self, AirframeError> {
-        let text =
-            std::fs::read_to_string(path).map_err(|source| AirframeError::Read { path: path.to_path_buf(), source })?;
+        let text = crate::config::read_config(path)
+            .map_err(|source| AirframeError::Read { path: path.to_path_buf(), source })?;
         Self::from_toml(path, &text)
     }
 
@@ -244,6 +245,40 @@ torque_ratio_m = 0.1
         let t = HEXA.replace("inertia_kgm2", "sigma_th = [0.4, 1.0, 0.4]\ninertia_kgm2");
         let e = parse(&t).expect_err("σ_th = 1").to_string();
         assert!(e.contains("[0, 1)"), "{e}");
+    }
+
+    #[test]
+    fn arrays_too_long_are_refused_like_too_short_ones() {
+        for (from, to, at) in [
+            ("[0.0411, 0.0478, 0.0599]", "[0.0411, 0.0478, 0.0599, 0.07]", "x.toml:5:16"),
+            ("[0.0411, 0.0478, 0.0599]", "[0.0411, 0.0478, 0.0599, \"junk\", {a=1}]", "x.toml:5:16"),
+            ("[0.0411, 0.0478, 0.0599]", "[0.0411, 0.0478]", "x.toml:5:16"),
+            ("inertia_kgm2", "sigma_th = [0.4, 0.4, 0.4, 0.4]\ninertia_kgm2", "x.toml:5:12"),
+        ] {
+            let e = parse(&HEXA.replace(from, to)).expect_err(to).to_string();
+            assert!(e.contains(at) && e.contains("3 expected"), "{to}: {e}");
+        }
+        let million = format!("[{}]", vec!["1.0"; 1_000_000].join(","));
+        let e = parse(&HEXA.replace("[0.0411, 0.0478, 0.0599]", &million)).expect_err("10^6").to_string();
+        assert!(e.contains("x.toml:5:16") && e.contains("1000000 items given, 3 expected"), "{e}");
+    }
+
+    #[test]
+    fn no_rotor_is_refused_at_its_place() {
+        let t = format!("{}rotor = []\n", &HEXA[..HEXA.find("[[rotor]]").expect("rotor")]);
+        let e = parse(&t).expect_err("no rotor").to_string();
+        assert!(e.contains("x.toml:6:9") && e.contains("0 rotors given"), "{e}");
+    }
+
+    #[test]
+    fn a_file_without_end_is_refused_before_parsing() {
+        let e = Airframe::load(Path::new("/dev/zero")).expect_err("/dev/zero").to_string();
+        assert!(e.contains("/dev/zero") && e.contains("larger than 1024 KiB"), "{e}");
+        let big = std::env::temp_dir().join(format!("hil-big-airframe-{}.toml", std::process::id()));
+        std::fs::write(&big, format!("{HEXA}{}", "# padding\n".repeat(110_000))).expect("write");
+        let e = Airframe::load(&big).expect_err("over 1 MiB").to_string();
+        std::fs::remove_file(&big).ok();
+        assert!(e.contains("larger than 1024 KiB"), "{e}");
     }
 
     #[test]

@@ -99,8 +99,8 @@ pub struct Budgets {
 
 impl Budgets {
     pub fn load(path: &Path) -> Result<Self, BudgetError> {
-        let text =
-            std::fs::read_to_string(path).map_err(|source| BudgetError::Read { path: path.to_path_buf(), source })?;
+        let text = crate::config::read_config(path)
+            .map_err(|source| BudgetError::Read { path: path.to_path_buf(), source })?;
         Self::parse(path, &text)
     }
 

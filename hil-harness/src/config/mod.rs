@@ -32,6 +32,88 @@ pub fn line_col(text: &str, offset: usize) -> (usize, usize) {
     (line, column)
 }
 
+/// The largest config or campaign file read: the shipped ones are a few KB, and a file with
+/// no end (`/dev/zero`) must not be read until memory runs out.
+pub const MAX_CONFIG_BYTES: u64 = 1 << 20;
+
+/// Reads a config file as UTF-8, refusing one over [`MAX_CONFIG_BYTES`] before it is parsed
+/// (the error is the loader's `Read`, which names the file).
+pub fn read_config(path: &Path) -> std::io::Result<String> {
+    use std::io::Read;
+    let mut text = String::new();
+    let file = std::fs::File::open(path)?;
+    file.take(MAX_CONFIG_BYTES + 1).read_to_string(&mut text)?;
+    if text.len() as u64 > MAX_CONFIG_BYTES {
+        let msg = format!("larger than {} KiB, the limit of a config file", MAX_CONFIG_BYTES / 1024);
+        return Err(std::io::Error::new(std::io::ErrorKind::InvalidData, msg));
+    }
+    Ok(text)
+}
+
+/// Exactly `N` items, for `#[serde(deserialize_with = "exact")]`: serde's own arrays stop
+/// after `N` and drop the rest silently, so too many would be cut where too few are refused.
+pub fn exact<'de, D, T, const N: usize>(d: D) -> Result<[T; N], D::Error>
+where
+    D: serde::Deserializer<'de>,
+    T: serde::Deserialize<'de>,
+{
+    serde::Deserialize::deserialize(d).map(|Exactly(a)| a)
+}
+
+/// [`exact`] for an optional array (with `#[serde(default)]`).
+pub fn exact_opt<'de, D, T, const N: usize>(d: D) -> Result<Option<[T; N]>, D::Error>
+where
+    D: serde::Deserializer<'de>,
+    T: serde::Deserialize<'de>,
+{
+    let v: Option<Exactly<T, N>> = serde::Deserialize::deserialize(d)?;
+    Ok(v.map(|Exactly(a)| a))
+}
+
+/// [`exact`] for each array of an optional list (with `#[serde(default)]`).
+pub fn exact_each<'de, D, T, const N: usize>(d: D) -> Result<Option<Vec<[T; N]>>, D::Error>
+where
+    D: serde::Deserializer<'de>,
+    T: serde::Deserialize<'de>,
+{
+    let v: Option<Vec<Exactly<T, N>>> = serde::Deserialize::deserialize(d)?;
+    Ok(v.map(|v| v.into_iter().map(|Exactly(a)| a).collect()))
+}
+
+/// An array of exactly `N` items; more or fewer is an error that counts them.
+struct Exactly<T, const N: usize>([T; N]);
+
+impl<'de, T: serde::Deserialize<'de>, const N: usize> serde::Deserialize<'de> for Exactly<T, N> {
+    fn deserialize<D: serde::Deserializer<'de>>(d: D) -> Result<Self, D::Error> {
+        struct Items<T, const N: usize>(std::marker::PhantomData<T>);
+        impl<'de, T: serde::Deserialize<'de>, const N: usize> serde::de::Visitor<'de> for Items<T, N> {
+            type Value = Exactly<T, N>;
+            fn expecting(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+                write!(f, "an array of {N} items")
+            }
+            fn visit_seq<A: serde::de::SeqAccess<'de>>(self, mut seq: A) -> Result<Self::Value, A::Error> {
+                let mut items = Vec::with_capacity(N);
+                while items.len() < N {
+                    match seq.next_element::<T>()? {
+                        Some(v) => items.push(v),
+                        None => break,
+                    }
+                }
+                let mut n = items.len();
+                // Counted, not kept: the rest may be a million items or of any type.
+                while seq.next_element::<serde::de::IgnoredAny>()?.is_some() {
+                    n += 1;
+                }
+                match items.try_into() {
+                    Ok(a) if n == N => Ok(Exactly(a)),
+                    _ => Err(serde::de::Error::custom(format!("{n} items given, {N} expected"))),
+                }
+            }
+        }
+        d.deserialize_seq(Items(std::marker::PhantomData))
+    }
+}
+
 /// A TOML parse or schema error, located in its file.
 #[derive(Debug, Clone, PartialEq, Eq)]
 pub struct TomlError {
@@ -73,11 +155,11 @@ pub fn locate(path: &Path, text: &str, field: &str) -> String {
             None => (part, None),
         };
         let Some((_, mut value)) = table.iter().find(|(k, _)| k.get_ref().as_ref() == key) else { break };
-        if let (Some(i), DeValue::Array(items)) = (index, value.get_ref()) {
-            match items.get(i).or(items.last()) {
-                Some(v) => value = v,
-                None => break,
-            }
+        // Past the end: the last item; of an empty array (`rotor = []`), the array itself.
+        if let (Some(i), DeValue::Array(items)) = (index, value.get_ref())
+            && let Some(v) = items.get(i).or(items.last())
+        {
+            value = v;
         }
         offset = Some(value.span().start);
         match value.get_ref() {

@@ -7,7 +7,7 @@ use std::path::{Path, PathBuf};
 
 use anyhow::Context;
 use hil_harness::config::scenario::SensorChannel;
-use hil_harness::config::{TomlError, from_toml_str};
+use hil_harness::config::{TomlError, from_toml_str, read_config};
 use hil_harness::{Airframe, AirframeError, Scenario, ScenarioError};
 use serde::de::{self, Deserializer, MapAccess, SeqAccess, Visitor};
 use serde::{Deserialize, Serialize};
@@ -190,6 +190,7 @@ impl Fly {
 pub struct Variant {
     pub name: String,
     /// σ_th for M1, M2, M3 (default: the airframe's).
+    #[serde(default, deserialize_with = "hil_harness::config::exact_opt")]
     pub sigma_th: Option<[f64; 3]>,
     /// `[controller] altitude_i_limit`, m/s² (default: the base scenario's).
     pub altitude_i_limit: Option<f64>,
@@ -354,9 +355,8 @@ impl Base {
             base: path.clone(),
             source: Box::new(e),
         })?;
-        let text =
-            std::fs::read_to_string(&path).map_err(|source| CampaignError::ReadBase { path: path.clone(), source })?;
-        let airframe_text = std::fs::read_to_string(&scenario.airframe_path)
+        let text = read_config(&path).map_err(|source| CampaignError::ReadBase { path: path.clone(), source })?;
+        let airframe_text = read_config(&scenario.airframe_path)
             .map_err(|source| CampaignError::ReadAirframe { path: scenario.airframe_path.clone(), source })?;
         Ok(Base { scenario, path, text, airframe_text })
     }
@@ -433,8 +433,7 @@ fn variant_airframes(at: At, base: &Base, variants: &[Variant]) -> Result<(Vec<[
 
 impl Campaign {
     pub fn load(path: &Path) -> Result<Self, CampaignError> {
-        let text =
-            std::fs::read_to_string(path).map_err(|source| CampaignError::Read { path: path.to_path_buf(), source })?;
+        let text = read_config(path).map_err(|source| CampaignError::Read { path: path.to_path_buf(), source })?;
         let raw: CampaignToml = from_toml_str(path, &text)?;
         let at = At { path, text: &text };
         let base = Base::load(at, &raw.base)?;
@@ -708,6 +707,22 @@ mod tests {
 
         let (_, e) = error("th", "[[variant]]\nname = \"x\"\nsigma_th = [0.8, 1.0, 0.4]\n");
         assert!(matches!(&e, CampaignError::Invalid { field, .. } if field == "variant[0].sigma_th"), "{e:?}");
+    }
+
+    #[test]
+    fn arrays_too_long_and_files_too_big_are_refused() {
+        for (body, at) in [
+            ("[[variant]]\nname = \"x\"\nsigma_th = [0.4, 0.4, 0.4, 0.4]\n", ":4:12"),
+            ("[sweep]\nwind_mps = [[0.0, 0.0, 0.0], [1.0, 0.0, 0.0, 2.0]]\n", ":3:30"),
+            ("[sweep]\npayload_offset_m = [[0.0, 0.0, 0.0, 0.0]]\n", ":3:21"),
+        ] {
+            let (p, e) = error("long", body);
+            let want = format!("campaign {}{at}: 4 items given, 3 expected", p.display());
+            assert!(e.to_string().starts_with(&want), "{body}: {e}");
+        }
+        let (p, e) = error("big", &"# padding\n".repeat(110_000));
+        assert!(matches!(e, CampaignError::Read { .. }), "{e:?}");
+        assert!(e.to_string().contains(&format!("{}: larger than 1024 KiB", p.display())), "{e}");
     }
 
     #[test]

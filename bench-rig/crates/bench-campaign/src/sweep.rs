@@ -13,7 +13,9 @@ pub(crate) struct SweepToml {
     efficiency: Option<Axis>,
     at_s: Option<Axis>,
     payload_kg: Option<Axis>,
+    #[serde(default, deserialize_with = "hil_harness::config::exact_each")]
     payload_offset_m: Option<Vec<[f64; 3]>>,
+    #[serde(default, deserialize_with = "hil_harness::config::exact_each")]
     wind_mps: Option<Vec<[f64; 3]>>,
     sensor: Option<Vec<SensorError>>,
     sensor_delay_cycles: Option<Vec<u32>>,

@@ -31,7 +31,7 @@ pub enum FaultKind {
     /// Attach (or detach) a point payload at `offset_m` from the CoG, body frame.
     Payload {
         mass_kg: f64,
-        #[serde(default)]
+        #[serde(default, deserialize_with = "crate::config::exact")]
         offset_m: [f64; 3],
         #[serde(default = "yes")]
         attach: bool,
@@ -45,6 +45,7 @@ pub enum FaultKind {
     },
     /// Wind: mean velocity (NED, m/s) plus gusts of 1σ `gust_mps` with time constant `gust_tau_s`.
     Wind {
+        #[serde(deserialize_with = "crate::config::exact")]
         velocity_mps: [f64; 3],
         #[serde(default)]
         gust_mps: f64,
@@ -105,9 +106,9 @@ pub enum FaultKind {
     },
     /// A constant external wrench: force (body frame, N) and torque (body, N·m).
     Disturbance {
-        #[serde(default)]
+        #[serde(default, deserialize_with = "crate::config::exact")]
         force_n: [f64; 3],
-        #[serde(default)]
+        #[serde(default, deserialize_with = "crate::config::exact")]
         torque_nm: [f64; 3],
     },
 }

@@ -123,8 +123,8 @@ impl ScenarioError {
 
 impl Scenario {
     pub fn load(path: &Path) -> Result<Self, ScenarioError> {
-        let text =
-            std::fs::read_to_string(path).map_err(|source| ScenarioError::Read { path: path.to_path_buf(), source })?;
+        let text = crate::config::read_config(path)
+            .map_err(|source| ScenarioError::Read { path: path.to_path_buf(), source })?;
         Self::from_toml(path, &text)
     }
 

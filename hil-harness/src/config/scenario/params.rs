@@ -29,6 +29,7 @@ pub struct PlantParams {
     pub drag_n_per_mps: f64,
     /// Rotational drag per body axis, N·m per rad/s. Yaw damping (rotor drag) bounds the
     /// spin of a vehicle that has given up yaw.
+    #[serde(deserialize_with = "crate::config::exact")]
     pub rotational_drag_nm_per_radps: [f64; 3],
     /// Vertical speed at ground contact above which a touchdown counts as a crash, m/s.
     pub crash_speed_mps: f64,
@@ -61,6 +62,7 @@ pub struct SensorParams {
     /// Gyro noise, rad/s.
     pub noise_rate_radps: f64,
     /// Bias on [altitude m, roll rad, pitch rad, yaw rad].
+    #[serde(deserialize_with = "crate::config::exact")]
     pub bias: [f64; 4],
     /// Delay of every measurement, in plant cycles.
     pub delay_cycles: u32,
@@ -163,6 +165,7 @@ pub struct ObserverParams {
     /// Process noise on the accelerations (model error), m/s²/√s and rad/s²/√s.
     pub q_accel: f64,
     /// Bias added to the estimate d̂ (the Figure 8a study), input-space units.
+    #[serde(deserialize_with = "crate::config::exact")]
     pub bias: [f64; 4],
     /// Delay of the published estimate, s (Figure 8c).
     pub delay_s: f64,

@@ -137,3 +137,28 @@ fn overrides_set_allocation_and_seed() {
     s.apply_overrides(Some("pinv"), None);
     assert_eq!((s.controller.allocation, s.seed), (Allocation::Pinv, 7));
 }
+
+#[test]
+fn arrays_too_long_are_refused_with_their_place() {
+    for (extra, at, expected) in [
+        ("[sensors]\nbias = [0.0, 0.0, 0.0, 0.0, 0.1]\n", "test.toml:14:8", "5 items given, 4 expected"),
+        ("[observer]\nbias = [0.0, 0.0, 0.0, 0.0, 0.1]\n", "test.toml:14:8", "5 items given, 4 expected"),
+        (
+            "[plant]\nrotational_drag_nm_per_radps = [0.0, 0.0, 0.0, 0.0]\n",
+            "test.toml:14:32",
+            "4 items given, 3 expected",
+        ),
+    ] {
+        let e = parse(&format!("{OK}{extra}")).expect_err(extra).to_string();
+        assert!(e.contains(at) && e.contains(expected), "{extra}: {e}");
+    }
+    for fault in [
+        "kind = \"wind\"\nvelocity_mps = [1.0, 0.0, 0.0, 9.0]",
+        "kind = \"payload\"\nmass_kg = 0.1\noffset_m = [0.0, 0.0, 0.0, 1.0]",
+        "kind = \"disturbance\"\nforce_n = [0.0, 0.0, 1.0, 1.0]",
+        "kind = \"disturbance\"\ntorque_nm = [0.0, 0.0, 1.0, 1.0]",
+    ] {
+        let e = parse(&format!("{OK}[[fault]]\nat_s = 1.0\n{fault}\n")).expect_err(fault).to_string();
+        assert!(e.contains("test.toml:") && e.contains("4 items given, 3 expected"), "{fault}: {e}");
+    }
+}
