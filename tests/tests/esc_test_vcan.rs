@@ -32,10 +32,14 @@ fn dir(tag: &str) -> PathBuf {
     d
 }
 
-/// The shipped hexa-rotor2-fail-can scenario in `d`, airframe path made absolute.
+/// The shipped hexa-rotor2-fail-can scenario in `d`, airframe path made absolute, without the
+/// arm hold: esc-sim arms at once, and its faults are timed from its start (the hold is
+/// tested against AM32, which needs it: am32_esc_test.rs).
 fn scenario(d: &Path) -> PathBuf {
     let p = d.join("hexa-rotor2-fail-can.toml");
-    std::fs::write(&p, hil_tests::scenario_text("hexa-rotor2-fail-can.toml")).expect("write scenario");
+    let text = hil_tests::scenario_text("hexa-rotor2-fail-can.toml");
+    assert!(text.contains("spinup_s = 1.0\n"), "the scenario's [can] table has no spinup_s to edit");
+    std::fs::write(&p, text.replace("spinup_s = 1.0\n", "spinup_s = 1.0\narm_hold_s = 0.0\n")).expect("write scenario");
     p
 }
 
