@@ -282,6 +282,19 @@ fn bad_campaigns_and_arguments_are_refused_with_their_place() {
         assert_eq!(out.status.code(), Some(2), "{err}");
         assert!(err.contains(want), "wanted `{want}` in {err}");
     }
+    // A broken baseline is said before any case flies, not after the whole campaign.
+    let broken = d.path().join("broken.json");
+    std::fs::write(&broken, "{\"cases\": [").expect("baseline");
+    let o = d.path().join("o-baseline");
+    for update in [false, true] {
+        let mut a = vec!["campaign", s(&c), "--out", s(&o), "--baseline", s(&broken)];
+        a.extend(update.then_some("--update-baseline"));
+        let out = bench_output(&a, LIMIT);
+        let err = String::from_utf8_lossy(&out.stderr);
+        assert_eq!(out.status.code(), Some(2), "{err}");
+        assert!(err.contains(&format!("baseline {}: not a campaign summary.json", broken.display())), "{err}");
+        assert!(!o.exists(), "a case flew: {err}");
+    }
     // A folder that already holds a campaign is not overwritten.
     let o = d.path().join("twice");
     assert!(bench_output(&["campaign", s(&c), "--out", s(&o)], LIMIT).status.success());

@@ -445,6 +445,11 @@ fn bad_zenoh_arguments_exit_2_naming_them() {
     for (args, says) in [
         (vec!["run", f, "--zenoh", "7447"], "--listen `7447`: not a Zenoh endpoint"),
         (vec!["run", f, "--zenoh", &taken], "cannot listen there"),
+        // Zenoh parses these; they would fail in the gateway of a run already flying.
+        (vec!["run", f, "--zenoh", "tcp/127.0.0.1:notaport"], "`tcp/127.0.0.1:notaport`: port `notaport`"),
+        (vec!["run", f, "--zenoh", "tcp/300.1.1.1:7447"], "`tcp/300.1.1.1:7447`: `300.1.1.1` is not an IP"),
+        (vec!["run", f, "--zenoh", "udp/127.0.0.1:7447"], "`udp/127.0.0.1:7447`: protocol `udp` is not built in"),
+        (vec!["run", f, "--zenoh", "bogus/endpoint"], "`bogus/endpoint`: protocol `bogus` is not built in"),
         (vec!["run", f, "--zenoh", "tcp/127.0.0.1:7447", "--rig", "a/b"], "--rig `a/b`"),
         (
             vec!["run", f, "--zenoh", "tcp/127.0.0.1:7447", "--zenoh-config", "/nonexistent.json5"],

@@ -174,10 +174,45 @@ pub fn default_rig() -> String {
     if check_rig(&name).is_ok() { name } else { "rig".into() }
 }
 
+/// The Zenoh links this build has (the zenoh crate's features).
+#[cfg(not(feature = "zenoh-tls"))]
+const LINKS: [&str; 1] = ["tcp"];
+#[cfg(feature = "zenoh-tls")]
+const LINKS: [&str; 2] = ["tcp", "tls"];
+
 /// An endpoint as Zenoh reads it (`tcp/HOST:PORT`), checked before any session opens.
+/// Zenoh's own parse takes any `proto/address`; a port that is no number, an IPv4 address
+/// out of range or a link not built in (only TCP is) would fail later, in the gateway of a
+/// run already flying.
 fn check_endpoint(flag: &str, e: &str) -> anyhow::Result<()> {
-    e.parse::<zenoh::config::EndPoint>()
+    let ep = e
+        .parse::<zenoh::config::EndPoint>()
         .map_err(|err| anyhow::anyhow!("{flag} `{e}`: not a Zenoh endpoint such as {DEFAULT_LISTEN} ({err})"))?;
+    let proto = ep.protocol().as_str().to_owned();
+    if !LINKS.contains(&proto.as_str()) {
+        let links = LINKS.map(|l| format!("{l}/HOST:PORT")).join(" or ");
+        bail!("{flag} `{e}`: protocol `{proto}` is not built in; {links} only, such as {DEFAULT_LISTEN}");
+    }
+    check_tcp_address(ep.address().as_str()).map_err(|why| anyhow::anyhow!("{flag} `{e}`: {why}"))
+}
+
+/// `HOST:PORT` with an IP address or a host name, and a port number.
+fn check_tcp_address(a: &str) -> Result<(), String> {
+    if a.parse::<std::net::SocketAddr>().is_ok() {
+        return Ok(());
+    }
+    let Some((host, port)) = a.rsplit_once(':') else { return Err(format!("`{a}` has no port (HOST:PORT)")) };
+    if port.parse::<u16>().is_err() {
+        return Err(format!("port `{port}` is not a number from 0 to 65535"));
+    }
+    let numeric = host.bytes().all(|b| b.is_ascii_digit() || b == b'.');
+    if host.starts_with('[') || (numeric && !host.is_empty()) {
+        return Err(format!("`{host}` is not an IP address"));
+    }
+    let name = |l: &str| !l.is_empty() && l.bytes().all(|b| b.is_ascii_alphanumeric() || b == b'-');
+    if host.len() > 253 || !host.split('.').all(name) {
+        return Err(format!("`{host}` is not a host name or an IP address"));
+    }
     Ok(())
 }
 
@@ -267,5 +302,31 @@ mod reason_tests {
         let e = "Unable to connect to any of [Single(tcp/10.77.0.1:7447)]!  at /root/.cargo/registry/src/zenoh-1.10.2/src/net/runtime/orchestrator.rs:447.";
         assert_eq!(reason(e), "Unable to connect to any of [Single(tcp/10.77.0.1:7447)]!");
         assert_eq!(reason("no location"), "no location");
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::check_endpoint;
+
+    #[test]
+    fn endpoints_are_checked_to_the_port() {
+        for ok in ["tcp/127.0.0.1:7447", "tcp/[::1]:7447", "tcp/0.0.0.0:0", "tcp/localhost:7447", "tcp/rig-1.lab:7447"]
+        {
+            check_endpoint("--listen", ok).unwrap_or_else(|e| panic!("{ok}: {e:#}"));
+        }
+        for (bad, says) in [
+            ("tcp/127.0.0.1:notaport", "port `notaport` is not a number"),
+            ("tcp/127.0.0.1:65536", "port `65536`"),
+            ("tcp/300.1.1.1:7447", "`300.1.1.1` is not an IP address"),
+            ("tcp/[::g]:7447", "`[::g]` is not an IP address"),
+            ("tcp/127.0.0.1", "has no port"),
+            ("tcp/a_b:7447", "`a_b` is not a host name"),
+            ("udp/127.0.0.1:7447", "protocol `udp` is not built in"),
+            ("bogus/endpoint", "protocol `bogus` is not built in"),
+        ] {
+            let e = check_endpoint("--listen", bad).expect_err(bad).to_string();
+            assert!(e.starts_with(&format!("--listen `{bad}`: ")) && e.contains(says), "{bad}: {e}");
+        }
     }
 }

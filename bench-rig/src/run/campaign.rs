@@ -193,9 +193,7 @@ fn finish(
         }
     }
     if let Some(b) = baseline {
-        let text = std::fs::read_to_string(b).with_context(|| format!("cannot read baseline {}", b.display()))?;
-        let old: CampaignSummary = serde_json::from_str(&text)
-            .with_context(|| format!("baseline {}: not a campaign summary.json", b.display()))?;
+        let old = read_baseline(b)?;
         let changes = compare(&summary.cases, &old.cases, summary.complete);
         let failing = changes.iter().filter(|c| c.fails).count();
         // To stderr under --json, so that stdout stays one JSON document.
@@ -218,6 +216,25 @@ fn finish(
     Ok(if failed || changed { ExitCode::from(1) } else { ExitCode::SUCCESS })
 }
 
+/// The baseline's campaign summary; bad input (exit 2).
+fn read_baseline(b: &Path) -> Result<CampaignSummary, CliError> {
+    let text = std::fs::read_to_string(b)
+        .with_context(|| format!("cannot read baseline {}", b.display()))
+        .map_err(CliError::usage)?;
+    serde_json::from_str(&text)
+        .with_context(|| format!("baseline {}: not a campaign summary.json", b.display()))
+        .map_err(CliError::usage)
+}
+
+/// `--baseline` read before anything flies: a broken one said after a whole campaign wastes
+/// it. One that `--update-baseline` will create need not exist yet.
+fn check_baseline(baseline: Option<&Path>, update: bool) -> Result<(), CliError> {
+    match baseline {
+        Some(b) if !update || b.exists() => read_baseline(b).map(|_| ()),
+        _ => Ok(()),
+    }
+}
+
 pub fn run(args: &CampaignArgs) -> Result<ExitCode, CliError> {
     if let Some(CampaignCmd::Merge(m)) = &args.cmd {
         return merge(m);
@@ -231,6 +248,7 @@ pub fn run(args: &CampaignArgs) -> Result<ExitCode, CliError> {
     if a.jobs == Some(0) {
         return Err(CliError::usage(anyhow::anyhow!("--jobs: must be at least 1")));
     }
+    check_baseline(a.baseline.as_deref(), a.update_baseline)?;
     let jobs = a.jobs.unwrap_or_else(|| std::thread::available_parallelism().map_or(1, |n| n.get()));
     let resumed = match &a.resume {
         Some(dir) => Some(read_folder(dir).map_err(CliError::usage)?),
@@ -436,6 +454,7 @@ fn report(
 }
 
 fn merge(m: &MergeArgs) -> Result<ExitCode, CliError> {
+    check_baseline(m.baseline.as_deref(), false)?;
     let mut meta: Option<Meta> = None;
     let mut all = Vec::new();
     let mut shards = Vec::new();
