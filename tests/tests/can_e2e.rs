@@ -250,6 +250,8 @@ mod vcan {
 
     /// `bench inject` of the new ESC faults on a running CAN bench reaches esc-sim: rotor 1's
     /// ESC heats up (thermal runaway) and rotor 4's telemetry freezes (stuck), in run.mcap.
+    /// The ESCs report RPM with noise: a steady hover can hold a live rotor's RPM constant to
+    /// the unit, and only a stuck ESC repeats its reading whatever the motor does.
     #[test]
     fn bench_inject_thermal_runaway_and_stuck_telemetry_reach_esc_sim() {
         if !vcan() {
@@ -261,7 +263,7 @@ mod vcan {
         let toml = format!(
             "airframe = {af:?}\nduration_s = 4.0\nrate_hz = 250\n[initial]\naltitude_m = 1.0\n[observer]\nq_torque = 1.0\n\
              [can]\niface = \"vcan0\"\nstatus_timeout_s = 0.3\ntelemetry_timeout_s = 1.0\ncommand_timeout_s = 2.0\n\
-             zero_hold_s = 0.5\nspinup_s = 0.5\n[can.esc_sim]\n"
+             zero_hold_s = 0.5\nspinup_s = 0.5\n[can.esc_sim]\nrpm_noise = 20.0\n"
         );
         std::fs::write(&f, toml).expect("write scenario");
         let id = run_id("caninj");
