@@ -5,6 +5,8 @@
 use hil_harness::MAX_ROTORS;
 use hil_harness::wire::bridge_state;
 
+use crate::can::link::StatusPeriod;
+
 /// Why the bridge zeroes its commands.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum StopReason {
@@ -248,6 +250,8 @@ pub struct EscTracker {
     n: usize,
     node_timeout_ns: u64,
     status_timeout_ns: u64,
+    /// Real time: each ESC's observed Status period; its online time-out follows it.
+    periods: [StatusPeriod; MAX_ROTORS],
     last_node_status: [Option<u64>; MAX_ROTORS],
     last_status: [Option<u64>; MAX_ROTORS],
     /// Gave no Status within the timeout when it was waited for: not waited for again until
@@ -273,6 +277,7 @@ impl EscTracker {
             n: n.min(MAX_ROTORS),
             node_timeout_ns,
             status_timeout_ns,
+            periods: [StatusPeriod::default(); MAX_ROTORS],
             last_node_status: [None; MAX_ROTORS],
             last_status: [None; MAX_ROTORS],
             silent: 0,
@@ -312,6 +317,7 @@ impl EscTracker {
 
     pub fn status(&mut self, rotor: usize, now: u64) {
         if rotor < self.n {
+            self.periods[rotor].status(now, true);
             self.last_status[rotor] = Some(self.t(now));
             self.silent &= !(1 << rotor);
         }
@@ -337,7 +343,7 @@ impl EscTracker {
     pub fn online(&self, now: u64) -> u32 {
         let t = self.t(now);
         let status = (0..self.n)
-            .filter(|&i| Self::fresh(self.last_status[i], t, self.status_timeout_ns))
+            .filter(|&i| Self::fresh(self.last_status[i], t, self.status_timeout_of(i)))
             .fold(0, |m, i| m | 1 << i);
         self.nodes_alive(now) & status
     }
@@ -359,6 +365,15 @@ impl EscTracker {
     /// A wait for `missing` timed out: stop waiting for them until they report again.
     pub fn mark_silent(&mut self, missing: u32) {
         self.silent |= missing & self.all();
+    }
+
+    /// Rotor i's status time-out: in real time three of its observed Status periods if that
+    /// is longer (a 10-Hz ESC); in lockstep the configured one (each command is answered).
+    fn status_timeout_of(&self, i: usize) -> u64 {
+        match self.pass {
+            Some(_) => self.status_timeout_ns,
+            None => self.periods[i].timeout(self.status_timeout_ns, true),
+        }
     }
 
     pub fn status_timeout_ns(&self) -> u64 {
@@ -468,6 +483,27 @@ mod tests {
         // A rotor that answers again is online again.
         t.status(1, now + MS);
         assert_eq!(t.online_in_answer(0b111, now + MS), 0b111);
+    }
+
+    #[test]
+    fn in_real_time_an_esc_is_online_for_three_of_its_status_periods() {
+        let (mut rt, mut lock) = (EscTracker::new(1, 3000 * MS, 100 * MS), EscTracker::new(1, 3000 * MS, 100 * MS));
+        lock.count_running_time();
+        for t in [&mut rt, &mut lock] {
+            for k in 0..5 {
+                t.pass(k * 100 * MS);
+                t.node_status(0, k * 100 * MS);
+                t.status(0, k * 100 * MS);
+            }
+        }
+        // 10 Hz: 150 ms after the last Status a real-time ESC is online, gone after 300 ms.
+        assert_eq!(rt.online(550 * MS), 1);
+        assert_eq!(rt.online(701 * MS), 0);
+        // Lockstep keeps the configured time-out (the answer to each command is waited for).
+        for k in 1..=8 {
+            lock.pass(400 * MS + k * 20 * MS);
+        }
+        assert_eq!(lock.online(560 * MS), 0);
     }
 
     fn cfg() -> InterlockConfig {
