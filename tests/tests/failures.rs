@@ -17,8 +17,10 @@ const LIMIT: Duration = Duration::from_secs(120);
 const REGISTERED: Duration = Duration::from_secs(20);
 const ROLES: [&str; 4] = ["plant", "observer", "monitor", "fault-injector"];
 /// From the signal to the orchestrator's exit. The run stops at the 100-ms hang bound (real
-/// time) or 1 s (lockstep); the rest is the roles' shutdown and the recorder's finish.
-const STOPPED_WITHIN: Duration = Duration::from_secs(6);
+/// time) or 1 s (lockstep); the rest is the roles' shutdown and the recorder's finish. Under
+/// the 5-s SIGKILL grace and the 5-s give-up of a blocked delivery: a role that waits either
+/// out fails the case (a lockstep plant blocked on a full tap did, 4 runs in 10, at 5.2 s).
+const STOPPED_WITHIN: Duration = Duration::from_secs(3);
 
 fn text(b: &[u8]) -> String {
     String::from_utf8_lossy(b).into_owned()
@@ -98,6 +100,8 @@ fn the_failure_matrix() {
         let tmp = TempDir::new("matrix");
         let (code, err, took) = fail_run("mtx", clock, target, sig, tmp.path());
         assert!(took < STOPPED_WITHIN, "{case}: stopped after {took:?}: {err}");
+        // Every role left on its SIGTERM; none was killed after the grace.
+        assert!(!err.contains("after SIGTERM; killed"), "{case}: {err}");
         let mcap = tmp.path().join("run.mcap");
         match (target, sig) {
             ("orchestrator", "-9") => {

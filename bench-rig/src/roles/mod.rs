@@ -183,7 +183,7 @@ impl RoleContext {
     }
 
     /// Runs the role's work and turns its ending into the process exit: a stop request
-    /// (SIGINT/SIGTERM) is not a failure; any other error is, named with the role.
+    /// (a stop signal) is not a failure; any other error is, named with the role.
     pub fn finish(&self, r: anyhow::Result<()>) -> anyhow::Result<ExitCode> {
         let role = self.role;
         match r {
@@ -192,8 +192,8 @@ impl RoleContext {
                 if e.chain().any(|c| {
                     c.downcast_ref::<RecvError>().is_some_and(RecvError::is_stop)
                         || c.downcast_ref::<BusError>().is_some_and(BusError::is_stop)
-                        // iceoryx2 gives up a blocked delivery on the termination signal
-                        // (SendError::InternalError): a stop, not a failure.
+                        // A blocked delivery given up on a stop signal (by iceoryx2 as
+                        // SendError::InternalError, or by our backpressure handler): a stop.
                         || (c.downcast_ref::<hil_harness::bus::PublishError>().is_some() && bus::stop_requested())
                 }) =>
             {

@@ -256,6 +256,8 @@ pub(super) fn terminate(procs: &mut [RoleProc]) {
     // Roles honour SIGTERM at once; the grace covers the bridge's zero-throttle hold.
     let _ = wait_all_exit(procs, Duration::from_secs(5));
     for p in procs.iter_mut().filter(|p| p.status.is_none()) {
+        // Said: a role that needs this is a bug (its ESCs got no zero from it).
+        eprintln!("role {} (pid {}) still running 5 s after SIGTERM; killed", p.role, p.child.id());
         let _ = p.child.kill();
         p.status = p.child.wait().ok();
     }

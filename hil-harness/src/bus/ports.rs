@@ -217,7 +217,12 @@ impl RoleNode {
             Backpressure::Block { give_up_after } => builder
                 .backpressure_strategy(BackpressureStrategy::RetryUntilDelivered)
                 .set_backpressure_handler(move |info: &BackpressureInfo| {
-                    if info.elapsed_time >= give_up_after {
+                    // A role told to stop leaves, whatever the reader does: a full queue whose
+                    // reader has stopped (the orchestrator's taps once the run ends) held a
+                    // lockstep plant past the 5-s SIGKILL grace. iceoryx2's own give-up on
+                    // SIGTERM misses SIGHUP and SIGQUIT, and the SIGCONT that follows each
+                    // SIGTERM (spawn.rs) replaces the signal it checks.
+                    if info.elapsed_time >= give_up_after || stop_requested() {
                         BackpressureAction::DiscardDataAndFail
                     } else {
                         BackpressureAction::Retry
