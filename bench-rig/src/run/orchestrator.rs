@@ -553,3 +553,24 @@ fn remove_run_files_once_alone(b: &BusConfig) -> Result<usize, bus::CleanupError
         }
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn the_default_folder_moves_on_past_one_that_holds_a_run() {
+        let base = std::env::temp_dir().join(format!("hil-default-out-{}", std::process::id()));
+        let next = PathBuf::from(format!("{}-2", base.display()));
+        let _ = (std::fs::remove_dir_all(&base), std::fs::remove_dir_all(&next));
+        let first = run_folder(None, || base.clone(), false).expect("created");
+        assert_eq!(first, base);
+        // An empty folder is no run: used again.
+        assert_eq!(run_folder(None, || base.clone(), false).expect("again"), base);
+        std::fs::write(base.join("summary.json"), b"{}").expect("write");
+        assert_eq!(run_folder(None, || base.clone(), false).expect("the next name"), next);
+        let e = run_folder(Some(&base), || base.clone(), false).expect_err("--out holds a run");
+        assert_eq!(e.exit_code(), 2);
+        let _ = (std::fs::remove_dir_all(&base), std::fs::remove_dir_all(&next));
+    }
+}
