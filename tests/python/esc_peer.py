@@ -17,7 +17,8 @@ first time each happens (and `rpm command at T` for the first RPMCommand), and r
 usage: esc_peer.py --style sapog|periph [--uri mcast:0:lo] [--esc-index 0] [--node-id 50]
                    [--rpm-at-full 10000] [--timeout 120]
 
-On `mcast:` run it only inside a network namespace with a `224.0.0.0/4 dev lo` route.
+--uri is `mcast:N[:IFACE]` or a SocketCAN interface (vcan0). On `mcast:` run it only inside a
+network namespace with a `224.0.0.0/4 dev lo` route.
 """
 import argparse
 import math
@@ -81,6 +82,16 @@ class Allocator:
         return self.node_id
 
 
+def make_node(uri):
+    """mcast: through make_node; a SocketCAN interface through pydronecan's own SocketCAN
+    driver (make_node would pick python-can, whose 4.6 fails on send)."""
+    if uri.startswith("mcast:"):
+        return dronecan.make_node(uri, node_id=None, node_status_interval=1.0)
+    from dronecan.driver.socketcan import SocketCAN
+
+    return dronecan.node.Node(SocketCAN(uri), node_id=None, node_status_interval=1.0)
+
+
 def main():
     ap = argparse.ArgumentParser()
     ap.add_argument("--style", choices=["sapog", "periph"], required=True)
@@ -92,7 +103,7 @@ def main():
     ap.add_argument("--timeout", type=float, default=120.0)
     args = ap.parse_args()
     sapog = args.style == "sapog"
-    node = dronecan.make_node(args.uri, node_id=None, node_status_interval=1.0)
+    node = make_node(args.uri)
     uid = os.urandom(16)
     dna = Allocator(node, uid, 0 if sapog else args.node_id)
     start = time.monotonic()
@@ -127,7 +138,12 @@ def main():
     signal.signal(signal.SIGTERM, lambda *_: stop.append(1))
     last_step = last_status = time.monotonic()
     while not stop and time.monotonic() - start < args.timeout:
-        node.spin(0.005)
+        try:
+            node.spin(0.005)
+        except transport.TransferError as e:
+            # A frame lost (a slow guest's socket overflowed): drop that transfer, as firmware
+            # does; pydronecan raises it out of spin().
+            print("dropped a transfer:", e, file=sys.stderr, flush=True)
         now = time.monotonic()
         if node.node_id is None:
             got = dna.poll()

@@ -5,6 +5,8 @@
 //!   is mapped by its index (3 here), not by a node ID.
 //! - AP_Periph-like: drives its motor only after SafetyState says SAFETY_OFF; with the
 //!   scenario's `safety_state = false` it never spins and the RPM cut-off ends the test.
+//! - `command = "rpm"`: driven by RPMCommand.
+//! Each runs on both buses: `mcast::` in a network namespace of its own, `vcan::` on vcan0.
 
 use std::fs::File;
 use std::path::{Path, PathBuf};
@@ -14,14 +16,43 @@ use std::time::{Duration, Instant};
 use hil_tests::netns::NetNs;
 use hil_tests::{TempDir, bench_exe, repo};
 
-const BUS: &str = "mcast:0:lo";
+/// Where the test runs: the SITL bus in a network namespace of its own, or vcan0 (under UML
+/// where the kernel has no vcan).
+enum Bus {
+    Mcast(NetNs),
+    Vcan,
+}
+
+impl Bus {
+    fn mcast() -> Option<Self> {
+        NetNs::new().map(Bus::Mcast)
+    }
+
+    fn vcan() -> Option<Self> {
+        hil_tests::vcan_gate("vcan0").then_some(Bus::Vcan)
+    }
+
+    fn iface(&self) -> &'static str {
+        match self {
+            Bus::Mcast(_) => "mcast:0:lo",
+            Bus::Vcan => "vcan0",
+        }
+    }
+
+    fn command(&self, program: impl AsRef<std::ffi::OsStr>) -> Command {
+        match self {
+            Bus::Mcast(ns) => ns.command(program),
+            Bus::Vcan => Command::new(program),
+        }
+    }
+}
 
 /// The peer, killed on drop; what it printed is in `dir/peer.out`.
 struct Peer(Child, PathBuf);
 
 impl Peer {
-    fn start(ns: &NetNs, dir: &Path, args: &[&str]) -> Option<Self> {
-        let probe = ns.command("python3").args(["-c", "import dronecan"]).output();
+    fn start(bus: &Bus, dir: &Path, args: &[&str]) -> Option<Self> {
+        let probe = bus.command("python3").args(["-c", "import dronecan"]).output();
         if !probe.is_ok_and(|o| o.status.success()) {
             hil_harness::testkit::skip(
                 "python3 with dronecan is missing (tools/test installs tools/py-requirements.txt into target/py-venv)",
@@ -29,8 +60,8 @@ impl Peer {
             return None;
         }
         let out = dir.join("peer.out");
-        let mut c = ns.command("python3");
-        c.arg(repo().join("tests/python/esc_peer.py")).args(["--uri", BUS, "--timeout", "120"]).args(args);
+        let mut c = bus.command("python3");
+        c.arg(repo().join("tests/python/esc_peer.py")).args(["--uri", bus.iface(), "--timeout", "120"]).args(args);
         c.stdout(File::create(&out).expect("log")).stderr(File::create(dir.join("peer.err")).expect("log"));
         Some(Peer(c.spawn().expect("python3 starts"), out))
     }
@@ -53,10 +84,27 @@ impl Drop for Peer {
     }
 }
 
-fn esc_test(ns: &NetNs, dir: &Path, more: &[&str]) -> Output {
-    let mut c: Command = ns.command(bench_exe());
-    c.arg("esc-test").arg(repo().join("configs/esc-tests/step.toml"));
-    c.args(["--iface", BUS, "--yes", "--dna-table"]).arg(dir.join("dna.json"));
+/// The shipped step profile; on vcan at 50 Hz commands, as esc_test_vcan.rs runs, so that a
+/// one-CPU UML guest keeps both the bench and the Python ESC on time.
+fn profile(bus: &Bus, dir: &Path) -> PathBuf {
+    let shipped = repo().join("configs/esc-tests/step.toml");
+    if let Bus::Mcast(_) = bus {
+        return shipped;
+    }
+    let text = std::fs::read_to_string(&shipped).expect("step profile");
+    let from = "scenario = \"../scenarios/hexa-rotor2-fail-can.toml\"";
+    assert!(text.contains(from), "the step profile names its scenario");
+    let scenario = repo().join("configs/scenarios/hexa-rotor2-fail-can.toml");
+    let to = format!("scenario = {:?}\ncommand_rate_hz = 50.0", scenario.display().to_string());
+    let p = dir.join("step.toml");
+    std::fs::write(&p, text.replace(from, &to)).expect("profile");
+    p
+}
+
+fn esc_test(bus: &Bus, dir: &Path, more: &[&str]) -> Output {
+    let mut c: Command = bus.command(bench_exe());
+    c.arg("esc-test").arg(profile(bus, dir));
+    c.args(["--iface", bus.iface(), "--yes", "--dna-table"]).arg(dir.join("dna.json"));
     c.arg("--out").arg(dir.join("run")).args(more);
     let start = Instant::now();
     let o = c.output().expect("bench runs");
@@ -78,12 +126,10 @@ fn summary(dir: &Path) -> serde_json::Value {
     serde_json::from_str(&t).expect("JSON")
 }
 
-#[test]
-fn a_sapog_like_esc_is_allocated_mapped_by_index_and_completes_without_a_temperature() {
-    let Some(ns) = NetNs::new() else { return };
+fn a_sapog_like_esc_is_allocated_mapped_by_index_and_completes_without_a_temperature(bus: &Bus) {
     let dir = TempDir::new("py-sapog");
-    let Some(peer) = Peer::start(&ns, dir.path(), &["--style", "sapog", "--esc-index", "3"]) else { return };
-    let o = esc_test(&ns, dir.path(), &["--esc", "3"]);
+    let Some(peer) = Peer::start(bus, dir.path(), &["--style", "sapog", "--esc-index", "3"]) else { return };
+    let o = esc_test(bus, dir.path(), &["--esc", "3"]);
     assert!(o.status.success(), "{}\npeer:\n{}", text(&o), peer.said());
     let err = String::from_utf8_lossy(&o.stderr);
     assert!(err.contains("a free ID (it asked for any)"), "{err}");
@@ -105,30 +151,26 @@ fn a_sapog_like_esc_is_allocated_mapped_by_index_and_completes_without_a_tempera
     assert!(rpm.len() == 9 && rpm.windows(2).all(|w| w[1] > w[0]), "{rpm:?}");
 }
 
-#[test]
-fn an_ap_periph_like_esc_spins_only_after_safety_state() {
-    let Some(ns) = NetNs::new() else { return };
+fn an_ap_periph_like_esc_spins_only_after_safety_state(bus: &Bus) {
     let dir = TempDir::new("py-periph");
-    let Some(peer) = Peer::start(&ns, dir.path(), &["--style", "periph", "--node-id", "50"]) else { return };
-    let o = esc_test(&ns, dir.path(), &[]);
+    let Some(peer) = Peer::start(bus, dir.path(), &["--style", "periph", "--node-id", "50"]) else { return };
+    let o = esc_test(bus, dir.path(), &[]);
     assert!(o.status.success(), "{}\npeer:\n{}", text(&o), peer.said());
     assert!(String::from_utf8_lossy(&o.stderr).contains("is node 50 (the ID it asked for)"), "{}", text(&o));
     let (off, spun) = (peer.at("safety off"), peer.at("spinning"));
     assert!(off.is_some() && spun.is_some() && spun > off, "safety off at {off:?}, spinning at {spun:?}");
 }
 
-#[test]
-fn without_safety_state_an_ap_periph_like_esc_never_spins_and_the_rpm_cut_off_ends_the_test() {
-    let Some(ns) = NetNs::new() else { return };
+fn without_safety_state_an_ap_periph_like_esc_never_spins_and_the_rpm_cut_off_ends_the_test(bus: &Bus) {
     let dir = TempDir::new("py-periph-safe");
-    let Some(peer) = Peer::start(&ns, dir.path(), &["--style", "periph"]) else { return };
+    let Some(peer) = Peer::start(bus, dir.path(), &["--style", "periph"]) else { return };
     let scenario = hil_tests::edited_scenario(
         dir.path(),
         "hexa-rotor2-fail-can.toml",
         "no-safety-state.toml",
         &[("spinup_s = 1.0", "spinup_s = 1.0\nsafety_state = false")],
     );
-    let o = esc_test(&ns, dir.path(), &["--scenario", scenario.to_str().expect("path")]);
+    let o = esc_test(bus, dir.path(), &["--scenario", scenario.to_str().expect("path")]);
     assert_eq!(o.status.code(), Some(1), "{}\npeer:\n{}", text(&o), peer.said());
     assert!(String::from_utf8_lossy(&o.stderr).contains("cut-off rpm-not-following: ESC 0"), "{}", text(&o));
     std::thread::sleep(Duration::from_millis(300));
@@ -138,18 +180,16 @@ fn without_safety_state_an_ap_periph_like_esc_never_spins_and_the_rpm_cut_off_en
 
 /// `[can] command = "rpm"`: the bench sends RPMCommand (decoded by pydronecan's own types)
 /// with the speed each step stands for, and the ESC holds it.
-#[test]
-fn an_esc_that_closes_the_speed_loop_is_driven_by_rpm_command() {
-    let Some(ns) = NetNs::new() else { return };
+fn an_esc_that_closes_the_speed_loop_is_driven_by_rpm_command(bus: &Bus) {
     let dir = TempDir::new("py-rpm");
-    let Some(peer) = Peer::start(&ns, dir.path(), &["--style", "sapog"]) else { return };
+    let Some(peer) = Peer::start(bus, dir.path(), &["--style", "sapog"]) else { return };
     let scenario = hil_tests::edited_scenario(
         dir.path(),
         "hexa-rotor2-fail-can.toml",
         "rpm.toml",
         &[("spinup_s = 1.0", "spinup_s = 1.0\ncommand = \"rpm\"")],
     );
-    let o = esc_test(&ns, dir.path(), &["--scenario", scenario.to_str().expect("path")]);
+    let o = esc_test(bus, dir.path(), &["--scenario", scenario.to_str().expect("path")]);
     assert!(o.status.success(), "{}\npeer:\n{}", text(&o), peer.said());
     assert!(peer.at("rpm command").is_some(), "{}", peer.said());
     let s = summary(dir.path());
@@ -163,3 +203,23 @@ fn an_esc_that_closes_the_speed_loop_is_driven_by_rpm_command() {
     let d = String::from_utf8_lossy(&d.expect("decode").stdout).into_owned();
     assert!(d.contains("\"uavcan.equipment.esc.RPMCommand\"") && !d.contains("\"uavcan.equipment.esc.RawCommand\""));
 }
+
+/// Each check on the SITL bus in a namespace, and on vcan (`tools/test` runs `vcan::` under
+/// UML where the kernel has no vcan).
+macro_rules! on_both_buses {
+    ($($name:ident),* $(,)?) => {
+        mod mcast {
+            $(#[test] fn $name() { if let Some(b) = super::Bus::mcast() { super::$name(&b) } })*
+        }
+        mod vcan {
+            $(#[test] fn $name() { if let Some(b) = super::Bus::vcan() { super::$name(&b) } })*
+        }
+    };
+}
+
+on_both_buses!(
+    a_sapog_like_esc_is_allocated_mapped_by_index_and_completes_without_a_temperature,
+    an_ap_periph_like_esc_spins_only_after_safety_state,
+    without_safety_state_an_ap_periph_like_esc_never_spins_and_the_rpm_cut_off_ends_the_test,
+    an_esc_that_closes_the_speed_loop_is_driven_by_rpm_command,
+);
