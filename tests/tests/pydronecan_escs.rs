@@ -1,12 +1,12 @@
 //! `bench esc-test` against ESCs written with pydronecan (tests/python/esc_peer.py) that
-//! behave as Sapog and AP_Periph do, on `mcast:0:lo` in a network namespace of the test's own:
+//! behave as Sapog and AP_Periph do. Each check runs on both buses: `mcast::` on `mcast:0:lo`
+//! in a network namespace of its own, `vcan::` on vcan0.
 //! - Sapog-like: asks for any node ID, reports temperature NaN, 10 Hz running and 1 Hz idle,
 //!   a start duty. The step profile completes with "temperature not reported", and the ESC
 //!   is mapped by its index (3 here), not by a node ID.
 //! - AP_Periph-like: drives its motor only after SafetyState says SAFETY_OFF; with the
 //!   scenario's `safety_state = false` it never spins and the RPM cut-off ends the test.
 //! - `command = "rpm"`: driven by RPMCommand.
-//! Each runs on both buses: `mcast::` in a network namespace of its own, `vcan::` on vcan0.
 
 use std::fs::File;
 use std::path::{Path, PathBuf};
