@@ -123,3 +123,32 @@ fn bad_arguments_are_refused_before_anything_spins() {
         assert!(err.contains(want), "{extra:?}: expected `{want}` in {err}");
     }
 }
+
+/// `--out` on a folder that holds an earlier test (or a symlink planted as one of its files)
+/// is refused with exit 2 naming the file, before anything is asked or goes on the bus, and
+/// the file is left as it was.
+#[test]
+fn an_out_folder_with_an_earlier_test_is_refused_and_left_alone() {
+    let step = repo().join("configs/esc-tests/step.toml");
+    let tmp = hil_tests::TempDir::new("esc-test-out");
+    let old = tmp.path().join("esc-test.csv");
+    std::fs::write(&old, "t_s,esc\n0.1,0\n").expect("an earlier test's CSV");
+    let target = tmp.path().join("someone-elses.json");
+    std::fs::write(&target, "{}").expect("a file");
+    let planted = tmp.path().join("planted");
+    std::fs::create_dir_all(&planted).expect("dir");
+    std::os::unix::fs::symlink(&target, planted.join("summary.json")).expect("symlink");
+    for (dir, named) in [(tmp.path(), "esc-test.csv"), (planted.as_path(), "summary.json")] {
+        let args = ["esc-test", step.to_str().expect("utf8"), "--yes", "--iface", "mcast:0", "--out"];
+        let mut args: Vec<&str> = args.to_vec();
+        args.push(dir.to_str().expect("utf8"));
+        let out = bench_output(&args, Duration::from_secs(30));
+        let err = String::from_utf8_lossy(&out.stderr);
+        assert_eq!(out.status.code(), Some(2), "{err}");
+        assert!(err.contains(named) && err.contains("already exists"), "{err}");
+        assert!(!err.contains("Type yes") && !err.contains("esc-test: step test"), "refused before the plan: {err}");
+    }
+    assert_eq!(std::fs::read_to_string(&old).expect("kept"), "t_s,esc\n0.1,0\n");
+    assert_eq!(std::fs::read_to_string(&target).expect("kept"), "{}");
+    assert!(!tmp.path().join("can-bus.log").exists(), "nothing was opened on the bus");
+}

@@ -74,6 +74,10 @@ pub struct EscTestArgs {
     pub watch: bool,
 }
 
+/// The files of a test in its folder (and a run's summary): any of them there, the folder
+/// holds an earlier test.
+const ESC_TEST_FILES: [&str; 4] = ["esc-test.csv", "summary.json", "run.mcap", crate::can::bridge::CAPTURE_FILE];
+
 fn usage(e: impl Into<anyhow::Error>) -> CliError {
     CliError::usage(e.into())
 }
@@ -113,16 +117,21 @@ fn deadman_thread() -> Arc<AtomicU64> {
 
 pub fn run(args: &EscTestArgs) -> Result<ExitCode, CliError> {
     let mut setup = Setup::check(args)?;
-    if !confirm(args, &setup.announce(args.deadman))? {
-        eprintln!("esc-test: not confirmed; nothing spun");
-        return Ok(ExitCode::from(2));
-    }
-    let controls = Controls { stop: stop_on_signals()?, deadman: args.deadman.then(deadman_thread) };
     let stamp = bench_record::time::timestamp();
     let out = args
         .out
         .clone()
         .unwrap_or_else(|| PathBuf::from("runs").join(format!("{stamp}-esc-test-{}", setup.profile.name)));
+    // Never over an earlier test's (or run's) files: refused before anything is asked or spun.
+    if let Some(held) = ESC_TEST_FILES.iter().map(|f| out.join(f)).find(|p| p.symlink_metadata().is_ok()) {
+        let hint = "give another --out (esc-test never writes over an earlier test)";
+        return Err(usage(bench_record::folder::Exists { path: held, hint }));
+    }
+    if !confirm(args, &setup.announce(args.deadman))? {
+        eprintln!("esc-test: not confirmed; nothing spun");
+        return Ok(ExitCode::from(2));
+    }
+    let controls = Controls { stop: stop_on_signals()?, deadman: args.deadman.then(deadman_thread) };
     std::fs::create_dir_all(&out).with_context(|| format!("cannot create run folder {}", out.display()))?;
 
     let profile = &setup.profile;
