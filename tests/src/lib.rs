@@ -218,6 +218,16 @@ pub fn assert_metrics_consistent(v: &serde_json::Value, cycles: u64) {
 }
 
 /// Runs `bench ARGS` to the end under a [`Watched`] with `limit`.
+/// A finished process's status, stdout and stderr, for an assertion's message.
+pub fn output_text(o: &Output) -> String {
+    format!(
+        "status {}\nstdout:\n{}\nstderr:\n{}",
+        o.status,
+        String::from_utf8_lossy(&o.stdout),
+        String::from_utf8_lossy(&o.stderr)
+    )
+}
+
 pub fn bench_output(args: &[&str], limit: Duration) -> Output {
     Watched::spawn(bench(args), limit).wait()
 }

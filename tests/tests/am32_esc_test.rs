@@ -8,7 +8,7 @@
 //! at `--esc-speed` a little below the SITL's `--speedup`, which this VM holds (about 0.22).
 
 use std::path::{Path, PathBuf};
-use std::process::{Command, Output, Stdio};
+use std::process::{Command, Stdio};
 use std::sync::Mutex;
 use std::time::{Duration, Instant};
 
@@ -30,14 +30,7 @@ fn esc_test(ns: &NetNs, dir: &Path, profile: &Path, out: &Path) -> Command {
     c
 }
 
-fn text(o: &Output) -> String {
-    format!(
-        "status {}\nstdout:\n{}\nstderr:\n{}",
-        o.status,
-        String::from_utf8_lossy(&o.stdout),
-        String::from_utf8_lossy(&o.stderr)
-    )
-}
+use hil_tests::output_text as text;
 
 /// The capture's messages of one type, decoded by `bench can decode`.
 fn captured(run: &Path, type_name: &str) -> Vec<serde_json::Value> {

@@ -23,14 +23,7 @@ fn node_tool(ns: &NetNs, dir: &Path, args: &[&str]) -> Output {
     c.output().expect("bench runs")
 }
 
-fn text(o: &Output) -> String {
-    format!(
-        "status {}\nstdout:\n{}\nstderr:\n{}",
-        o.status,
-        String::from_utf8_lossy(&o.stdout),
-        String::from_utf8_lossy(&o.stderr)
-    )
-}
+use hil_tests::output_text as text;
 
 /// Runs the tool until it succeeds and `ok` holds of its output (a rebooting ESC misses some
 /// requests), for at most `within`.

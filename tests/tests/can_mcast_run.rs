@@ -2,28 +2,34 @@
 //! `[can] iface = "mcast:0:lo"`, the bridge and esc-sim over UDP multicast inside a network
 //! namespace of the test's own. A machine without vcan (or UML) flies the CAN path so.
 
+use std::path::PathBuf;
+
 use hil_tests::netns::NetNs;
 use hil_tests::{TempDir, bench_exe, edited_scenario, streams};
 
-#[test]
-fn the_can_scenario_flies_on_the_mcast_bus() {
-    let Some(ns) = NetNs::new() else { return };
-    let tmp = TempDir::new("can-mcast");
-    let f = edited_scenario(
-        tmp.path(),
-        "hexa-rotor2-fail-can.toml",
-        "s.toml",
-        &[("iface = \"vcan0\"", "iface = \"mcast:0:lo\"")],
-    );
+/// `hexa-rotor2-fail-can` on `mcast:0:lo` with `edits`, flown in `ns` with `clock`; asserts
+/// it passed all 7 expectations and returns its run folder.
+fn fly(ns: &NetNs, tmp: &TempDir, edits: &[(&str, &str)], clock: &str) -> PathBuf {
+    let mut all = vec![("iface = \"vcan0\"", "iface = \"mcast:0:lo\"")];
+    all.extend_from_slice(edits);
+    let f = edited_scenario(tmp.path(), "hexa-rotor2-fail-can.toml", "s.toml", &all);
     let out_dir = tmp.path().join("run");
     let out = ns
         .command(bench_exe())
-        .args(["run", f.to_str().expect("utf8"), "--lockstep", "--out", out_dir.to_str().expect("utf8")])
+        .args(["run", f.to_str().expect("utf8"), clock, "--out", out_dir.to_str().expect("utf8")])
         .output()
         .expect("bench runs");
     let text = format!("{}\n{}", String::from_utf8_lossy(&out.stdout), String::from_utf8_lossy(&out.stderr));
     assert!(out.status.success(), "{text}");
     assert!(text.contains("expectations: 7 passed, 0 failed"), "{text}");
+    out_dir
+}
+
+#[test]
+fn the_can_scenario_flies_on_the_mcast_bus() {
+    let Some(ns) = NetNs::new() else { return };
+    let tmp = TempDir::new("can-mcast");
+    let out_dir = fly(&ns, &tmp, &[], "--lockstep");
     let log = std::fs::read_to_string(out_dir.join("can-bus.log")).expect("the bus capture");
     assert!(log.lines().count() > 1000, "{} captured frames", log.lines().count());
     let tel = &streams(&out_dir.join("run.mcap"))["/esc/telemetry"];
@@ -53,24 +59,8 @@ fn a_bad_sitl_bus_in_a_scenario_is_named_with_its_place() {
 fn a_real_time_flight_with_10_hz_escs_meets_the_rotor_failure_expectations() {
     let Some(ns) = NetNs::new() else { return };
     let tmp = TempDir::new("can-mcast-10hz");
-    let f = edited_scenario(
-        tmp.path(),
-        "hexa-rotor2-fail-can.toml",
-        "s.toml",
-        &[
-            ("iface = \"vcan0\"", "iface = \"mcast:0:lo\""),
-            ("time_constant_s = 0.02", "time_constant_s = 0.02\nstatus_rate_hz = 10.0"),
-        ],
-    );
-    let out_dir = tmp.path().join("run");
-    let out = ns
-        .command(bench_exe())
-        .args(["run", f.to_str().expect("utf8"), "--realtime", "--out", out_dir.to_str().expect("utf8")])
-        .output()
-        .expect("bench runs");
-    let text = format!("{}\n{}", String::from_utf8_lossy(&out.stdout), String::from_utf8_lossy(&out.stderr));
-    assert!(out.status.success(), "{text}");
-    assert!(text.contains("expectations: 7 passed, 0 failed"), "{text}");
+    let edit = ("time_constant_s = 0.02", "time_constant_s = 0.02\nstatus_rate_hz = 10.0");
+    let out_dir = fly(&ns, &tmp, &[edit], "--realtime");
     let tel = &streams(&out_dir.join("run.mcap"))["/esc/telemetry"];
     // About 10 Status per rotor a second: most telemetry samples carry no fresh one.
     let fresh = tel.iter().filter(|(_, v)| v["fresh"][0] == true).count();
@@ -83,20 +73,7 @@ fn a_real_time_flight_with_10_hz_escs_meets_the_rotor_failure_expectations() {
 fn the_can_scenario_flies_on_rpm_commands() {
     let Some(ns) = NetNs::new() else { return };
     let tmp = TempDir::new("can-mcast-rpm");
-    let f = edited_scenario(
-        tmp.path(),
-        "hexa-rotor2-fail-can.toml",
-        "s.toml",
-        &[("iface = \"vcan0\"", "iface = \"mcast:0:lo\""), ("spinup_s = 1.0", "spinup_s = 1.0\ncommand = \"rpm\"")],
-    );
-    let out_dir = tmp.path().join("run");
-    let out = ns
-        .command(bench_exe())
-        .args(["run", f.to_str().expect("utf8"), "--lockstep", "--out", out_dir.to_str().expect("utf8")])
-        .output()
-        .expect("bench runs");
-    let text = format!("{}\n{}", String::from_utf8_lossy(&out.stdout), String::from_utf8_lossy(&out.stderr));
-    assert!(out.status.success() && text.contains("expectations: 7 passed, 0 failed"), "{text}");
+    let out_dir = fly(&ns, &tmp, &[("spinup_s = 1.0", "spinup_s = 1.0\ncommand = \"rpm\"")], "--lockstep");
     let log = std::fs::read_to_string(out_dir.join("can-bus.log")).expect("the bus capture");
     // RPMCommand is data type 1031 (0x407), RawCommand 1030 (0x406), priority 8, from node 100.
     assert!(log.contains(" 08040764#") && !log.contains(" 08040664#"), "RPMCommand only");

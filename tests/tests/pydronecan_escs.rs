@@ -112,14 +112,7 @@ fn esc_test(bus: &Bus, dir: &Path, more: &[&str]) -> Output {
     o
 }
 
-fn text(o: &Output) -> String {
-    format!(
-        "{}\nstdout:\n{}\nstderr:\n{}",
-        o.status,
-        String::from_utf8_lossy(&o.stdout),
-        String::from_utf8_lossy(&o.stderr)
-    )
-}
+use hil_tests::output_text as text;
 
 fn summary(dir: &Path) -> serde_json::Value {
     let t = std::fs::read_to_string(dir.join("run/summary.json")).expect("summary.json");
