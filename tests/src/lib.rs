@@ -15,7 +15,8 @@ pub mod foxglove;
 pub mod netns;
 pub mod tmux;
 
-/// The `bench` binary cargo built next to this test (`cargo test --workspace` builds it).
+/// The `bench` binary cargo built next to this test (`tools/test` builds it first: `cargo test`
+/// alone builds only its test harness, and would leave an old binary in place).
 pub fn bench_exe() -> PathBuf {
     let exe = std::env::current_exe().expect("test exe");
     let dir = exe.parent().and_then(Path::parent).expect("target dir");
