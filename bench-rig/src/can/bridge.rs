@@ -26,8 +26,6 @@ use crate::can::node::dna::{self, Dna};
 use crate::roles::{Clock, RoleArgs, RoleContext};
 use dronecan::{Message, NodeStatus, RawCommand, RpmCommand};
 
-use crate::can::esc_test::driver::expected_rpm;
-
 #[derive(Debug, Clone, Args)]
 pub struct CanBridgeArgs {
     #[command(flatten)]
@@ -90,7 +88,7 @@ pub fn command_for(mode: CommandMode, motors: &[CanMotor], output: &[f64], len: 
             for (i, m) in motors.iter().enumerate() {
                 let f = output.get(i).copied().unwrap_or(0.0);
                 // A zero command is a stop, not the curve's RPM at zero.
-                let r = if f > 0.0 { expected_rpm(m, f) } else { 0.0 };
+                let r = if f > 0.0 { m.rpm_for_command(f) } else { 0.0 };
                 rpm[usize::from(m.esc_index)] = r.round().clamp(0.0, f64::from(1 << 17) - 1.0) as i32;
             }
             RpmCommand::new(&rpm[..len]).ok().map(Message::RpmCommand)
@@ -140,7 +138,8 @@ impl Bridge<'_> {
                     }
                 }
                 Heard::Status { j: i, status: s, .. } => {
-                    self.tracker.status(i, now);
+                    let running = self.il.output().get(i).is_some_and(|c| *c > 0.0);
+                    self.tracker.status(i, now, running);
                     self.il.answered();
                     self.tel.rpm[i] = f64::from(s.rpm);
                     self.tel.voltage[i] = f64::from(s.voltage);

@@ -315,9 +315,11 @@ impl EscTracker {
         }
     }
 
-    pub fn status(&mut self, rotor: usize, now: u64) {
+    /// A Status of `rotor` at `now`; `running`: it was commanded above zero (its period is
+    /// kept apart from the idle one).
+    pub fn status(&mut self, rotor: usize, now: u64, running: bool) {
         if rotor < self.n {
-            self.periods[rotor].status(now, true);
+            self.periods[rotor].status(now, running);
             self.last_status[rotor] = Some(self.t(now));
             self.silent &= !(1 << rotor);
         }
@@ -374,6 +376,11 @@ impl EscTracker {
             Some(_) => self.status_timeout_ns,
             None => self.periods[i].timeout(self.status_timeout_ns, true),
         }
+    }
+
+    /// Rotor i's observed Status periods.
+    pub fn period(&self, i: usize) -> &StatusPeriod {
+        &self.periods[i]
     }
 
     pub fn status_timeout_ns(&self) -> u64 {
@@ -447,8 +454,8 @@ mod tests {
             t.pass(1000 * MS);
             t.node_status(0, 1000 * MS);
             t.node_status(1, 1000 * MS);
-            t.status(0, 1000 * MS);
-            t.status(1, 1000 * MS);
+            t.status(0, 1000 * MS, true);
+            t.status(1, 1000 * MS, true);
         }
         // The whole guest stood still for 4 s, then a pass: 25 ms of it count in lockstep.
         for t in [&mut wall, &mut lock] {
@@ -474,14 +481,14 @@ mod tests {
             t.node_status(i, 0);
         }
         // Command at 1000 ms: rotors 0 and 2 answer at once, rotor 1 never does.
-        t.status(0, 1000 * MS + 200_000);
-        t.status(2, 1000 * MS + 300_000);
+        t.status(0, 1000 * MS + 200_000, true);
+        t.status(2, 1000 * MS + 300_000, true);
         let now = 1000 * MS + 100 * MS + 400_000; // the wait for rotor 1 timed out
         t.mark_silent(0b010);
         assert_eq!(t.online(now), 0, "by the wall clock alone every Status is too old");
         assert_eq!(t.online_in_answer(0b101, now), 0b101);
         // A rotor that answers again is online again.
-        t.status(1, now + MS);
+        t.status(1, now + MS, true);
         assert_eq!(t.online_in_answer(0b111, now + MS), 0b111);
     }
 
@@ -493,7 +500,7 @@ mod tests {
             for k in 0..5 {
                 t.pass(k * 100 * MS);
                 t.node_status(0, k * 100 * MS);
-                t.status(0, k * 100 * MS);
+                t.status(0, k * 100 * MS, true);
             }
         }
         // 10 Hz: 150 ms after the last Status a real-time ESC is online, gone after 300 ms.
@@ -654,14 +661,14 @@ mod tests {
         t.node_status(1, 0);
         assert!(t.all_nodes_alive(MS));
         assert_eq!(t.online(MS), 0, "no Status yet");
-        t.status(0, MS);
-        t.status(1, MS);
+        t.status(0, MS, true);
+        t.status(1, MS, true);
         assert_eq!(t.online(2 * MS), 0b11);
         assert_eq!(t.online(102 * MS), 0, "Status timeout");
         assert_eq!(t.nodes_alive(3001 * MS), 0, "NodeStatus timeout (3 s)");
         t.mark_silent(0b10);
         assert_eq!(t.expected(MS), 0b01);
-        t.status(1, 5 * MS);
+        t.status(1, 5 * MS, true);
         assert_eq!(t.expected(5 * MS), 0b11);
     }
 }

@@ -120,10 +120,6 @@ impl EscMap {
     pub fn node_of(&self, j: usize) -> Option<u8> {
         self.slots.get(j).and_then(|s| s.node)
     }
-
-    pub fn esc_index(&self, j: usize) -> u8 {
-        self.slots[j].esc_index
-    }
 }
 
 /// An ESC's observed Status period, idle and running (Sapog: 1 Hz idle, 10 Hz running), for
@@ -307,11 +303,6 @@ impl EscLink {
             c.flush().context("writing the bus capture")?;
         }
         Ok(())
-    }
-
-    /// The slots not yet bound to a node, as "ESC i" for a message.
-    pub fn unbound(&self, n: usize) -> Vec<String> {
-        (0..n).filter(|&j| self.map.node_of(j).is_none()).map(|j| format!("ESC {}", self.map.esc_index(j))).collect()
     }
 }
 

@@ -561,6 +561,13 @@ impl CanToml {
     }
 }
 
+impl CanMotor {
+    /// The RPM a command should give: through the rotor's curves (command → thrust → RPM).
+    pub fn rpm_for_command(&self, command: f64) -> f64 {
+        self.rpm_to_thrust.inverse(self.thrust_to_command.inverse(command))
+    }
+}
+
 impl CanConfig {
     /// Thrust (N) of rotor `i` at a measured RPM, within [0, max].
     pub fn thrust_from_rpm(&self, i: usize, rpm: f64, max_thrust_n: f64) -> f64 {

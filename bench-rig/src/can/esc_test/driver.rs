@@ -17,7 +17,7 @@ use crate::can::esc_test::outputs::Outputs;
 use crate::can::esc_test::profile::{CutOffs, Plan};
 use crate::can::esc_test::report::BusNotes;
 use crate::can::interlock::{EscTracker, Interlock, State, StopReason, raw_command};
-use crate::can::link::{EscLink, Heard, StatusPeriod};
+use crate::can::link::{EscLink, Heard};
 use crate::can::node::dna::Dna;
 
 /// One ESC Status of a tested ESC, as the test saw it.
@@ -76,16 +76,10 @@ pub enum Ending {
 #[derive(Debug, Clone, Copy, Default)]
 struct Watch {
     last_status_ns: u64,
-    period: StatusPeriod,
     /// Since when |RPM − expected| has been beyond the band, s.
     out_of_band_since: Option<f64>,
     /// Readings the ESC sent as NaN (bit per cut-off), each warned of once.
     not_reported: u8,
-}
-
-/// The RPM a command should give: through the rotor's curves (command → thrust → RPM).
-pub fn expected_rpm(m: &CanMotor, command: f64) -> f64 {
-    m.rpm_to_thrust.inverse(m.thrust_to_command.inverse(command))
 }
 
 /// A reading against its limit: `Some(true)` beyond it (a NaN limit counts as beyond),
@@ -120,7 +114,7 @@ fn check(c: &CutOffs, m: &CanMotor, max_rpm: f64, s: &Sample, w: &mut Watch) -> 
             }
         }
     }
-    let err = (s.rpm - expected_rpm(m, s.command)).abs();
+    let err = (s.rpm - m.rpm_for_command(s.command)).abs();
     if beyond(err, true, c.rpm_band * max_rpm) != Some(false) {
         let since = *w.out_of_band_since.get_or_insert(s.t);
         if s.t - since > c.rpm_band_s {
@@ -259,12 +253,12 @@ impl<'a> Driver<'a> {
                     }
                 }
                 Heard::Status { j, status, wall_ns } => {
-                    self.tracker.status(j, now);
-                    self.il.answered();
                     let running = self.il.output().get(j).is_some_and(|c| *c > 0.0);
-                    self.watch[j].period.status(now, running);
+                    self.tracker.status(j, now, running);
+                    self.il.answered();
                     self.watch[j].last_status_ns = now;
-                    let slowest = self.watch.iter().map(|w| w.period.timeout(0, running)).max().unwrap_or(0);
+                    let slowest =
+                        (0..self.motors.len()).map(|k| self.tracker.period(k).timeout(0, running)).max().unwrap_or(0);
                     self.il.telemetry_timeout_at_least(slowest);
                     on_status(self, j, status, wall_ns);
                 }
@@ -562,7 +556,7 @@ impl<'a> Driver<'a> {
     /// is in, never below the profile's.
     fn loss_ns(&self, j: usize, cut: &CutOffs) -> u64 {
         let running = self.il.output().get(j).is_some_and(|c| *c > 0.0);
-        self.watch[j].period.timeout(self.esc_ns(cut.telemetry_loss_s), running)
+        self.tracker.period(j).timeout(self.esc_ns(cut.telemetry_loss_s), running)
     }
 
     /// The cut-offs that are timeouts: telemetry loss per ESC, the dead-man.
@@ -646,7 +640,7 @@ mod tests {
 
     #[test]
     fn expected_rpm_goes_through_both_curves() {
-        assert!((expected_rpm(&motor(), 0.5) - 5000.0).abs() < 1.0);
+        assert!((motor().rpm_for_command(0.5) - 5000.0).abs() < 1.0);
     }
 
     #[test]
