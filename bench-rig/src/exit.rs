@@ -26,10 +26,11 @@ impl std::fmt::Display for CliError {
 
 /// An error and its causes on one line, each said once: many errors (ours, io, iceoryx2)
 /// already quote their source in their own message, so a cause already shown is skipped.
+/// Terminal-safe: errors quote file names, tokens, frames and peers' answers (input).
 pub fn error_line(e: &anyhow::Error) -> String {
     let mut out = String::new();
     for cause in e.chain() {
-        let msg = cause.to_string();
+        let msg = terminal_safe(&cause.to_string());
         if !out.contains(&msg) {
             if !out.is_empty() {
                 out.push_str(": ");
@@ -38,6 +39,29 @@ pub fn error_line(e: &anyhow::Error) -> String {
         }
     }
     out
+}
+
+/// Text from input (a file, a CAN frame, a node's name, an argument) as a terminal may show
+/// it: control characters (C0, DEL, C1: escape sequences, bells, carriage returns) and the
+/// invisible bidi and format controls are written as `\u{1b}`, `\n`, …, so no input can
+/// recolour, retitle or rewrite the screen, or reorder what it shows. Everything else, quotes
+/// included, is left as it is.
+pub fn terminal_safe(s: &str) -> String {
+    let mut out = String::with_capacity(s.len());
+    for c in s.chars() {
+        if c.is_control() || is_format_control(c) {
+            out.extend(c.escape_default());
+        } else {
+            out.push(c);
+        }
+    }
+    out
+}
+
+/// Unicode's bidi embeddings, overrides, isolates and marks, and the zero-width characters:
+/// shown as they are they reorder or hide what follows ("Trojan Source").
+fn is_format_control(c: char) -> bool {
+    matches!(c, '\u{061c}' | '\u{200b}'..='\u{200f}' | '\u{202a}'..='\u{202e}' | '\u{2060}'..='\u{2069}' | '\u{feff}')
 }
 
 impl From<anyhow::Error> for CliError {
@@ -77,4 +101,18 @@ pub fn cancel_on_ctrl_c() -> std::sync::Arc<std::sync::atomic::AtomicBool> {
         tracing::warn!("cannot install the Ctrl-C handler: {e}");
     }
     cancel
+}
+
+#[cfg(test)]
+mod tests {
+    use super::terminal_safe;
+
+    #[test]
+    fn terminal_safe_escapes_every_control_and_keeps_the_rest() {
+        assert_eq!(terminal_safe("\u{1b}]0;pwned\u{7}"), "\\u{1b}]0;pwned\\u{7}");
+        assert_eq!(terminal_safe("a\nb\rc\td"), "a\\nb\\rc\\td");
+        assert_eq!(terminal_safe("\u{9b}31m \u{7f}"), "\\u{9b}31m \\u{7f}");
+        assert_eq!(terminal_safe("x\u{202e}y\u{2066}"), "x\\u{202e}y\\u{2066}");
+        assert_eq!(terminal_safe("CAN ID 'G0' \"é\" 30°"), "CAN ID 'G0' \"é\" 30°");
+    }
 }

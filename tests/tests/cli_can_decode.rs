@@ -104,6 +104,32 @@ fn a_missing_file_is_bad_input() {
     assert!(text(&out.stderr).contains("/nonexistent/bus.log"));
 }
 
+/// Nothing the input holds reaches the terminal raw (issue 27, item 4): a bad CAN ID's error
+/// quoted the ID's bytes unescaped, so an OSC title, a CSI colour, a C1 CSI or a bidi
+/// override in a capture (or in a file name) acted on the terminal.
+#[test]
+fn no_input_byte_reaches_the_terminal_unescaped() {
+    let hostile = ["\u{1b}]0;pwned\u{7}", "\u{1b}[31m", "\u{9b}2J", "\u{202e}", "\r"];
+    let input: String = hostile.iter().map(|h| format!("0004G60A{h}#C0\n{h}123#00\n")).collect();
+    let out = bench_stdin(&["can", "decode"], &input);
+    assert_eq!(out.status.code(), Some(1));
+    let err = text(&out.stderr);
+    // Two bad IDs for each but the carriage return, which is white space to the parser.
+    assert_eq!(err.lines().filter(|l| l.contains("is not hexadecimal")).count(), 8, "{err}");
+    assert!(err.contains("CAN ID '0004G60A\\u{1b}]0;pwned\\u{7}' is not hexadecimal"), "{err}");
+    let dir = std::env::temp_dir().join(format!("bench-can-decode-esc-{}", std::process::id()));
+    let missing = dir.join("\u{1b}]0;pwned\u{7}bus.log");
+    let named = bench_output(&["can", "decode", missing.to_str().expect("utf8")], LIMIT);
+    assert_eq!(named.status.code(), Some(2));
+    let named_err = text(&named.stderr);
+    assert!(named_err.contains("\\u{1b}]0;pwned\\u{7}bus.log"), "{named_err}");
+    for (what, bytes) in [("decode", &out.stderr), ("a missing file", &named.stderr)] {
+        let raw = text(bytes);
+        let bad: Vec<char> = raw.chars().filter(|&c| (c.is_control() && c != '\n') || c == '\u{202e}').collect();
+        assert!(bad.is_empty(), "{what}: raw control characters {bad:?} on stderr: {raw:?}");
+    }
+}
+
 /// A huge line, raw binary and many lines stream through: the error quotes at most 80 bytes,
 /// escaped, and every bad line is counted.
 #[test]

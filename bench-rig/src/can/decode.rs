@@ -8,7 +8,7 @@ use anyhow::Context;
 use clap::{Args, Subcommand};
 use serde::Serialize;
 
-use crate::exit::CliError;
+use crate::exit::{CliError, terminal_safe};
 use dronecan::{DecodedLog, LogDecoder, LoggedNode, LoggedTransfer, Message, Route};
 
 #[derive(Debug, Args)]
@@ -148,7 +148,7 @@ fn decode(args: &DecodeArgs) -> Result<ExitCode, CliError> {
             let f = std::fs::File::open(p)
                 .with_context(|| format!("cannot read candump log {}", p.display()))
                 .map_err(CliError::usage)?;
-            (p.display().to_string(), Box::new(std::io::BufReader::new(f)))
+            (terminal_safe(&p.display().to_string()), Box::new(std::io::BufReader::new(f)))
         }
     };
     decode_stream(&name, input, args)
@@ -167,7 +167,8 @@ fn decode_stream(name: &str, mut input: Box<dyn BufRead>, args: &DecodeArgs) -> 
             Err(format!("line of {len} bytes, longer than {MAX_LINE}: {}", quote(&buf, len)))
         } else {
             d.line(line_no, &String::from_utf8_lossy(&buf))
-                .map_err(|e| format!("{}: {}", shorten(&e.to_string()), quote(&buf, len)))
+                // The error quotes the token it choked on: raw input, escaped like the quote.
+                .map_err(|e| format!("{}: {}", terminal_safe(&shorten(&e.to_string())), quote(&buf, len)))
         };
         match result {
             Ok(Some(t)) => {

@@ -38,7 +38,11 @@ pub fn runs(z: &ZenohArgs, rig: Option<&str>) -> Result<Vec<RunInfo>, CliError> 
         if let Ok(sample) = r.result() {
             match serde_json::from_slice::<RunInfo>(&sample.payload().to_bytes()) {
                 Ok(info) => out.push(info),
-                Err(e) => eprintln!("ignoring an answer on {} that is not a run: {e}", sample.key_expr()),
+                Err(e) => eprintln!(
+                    "ignoring an answer on {} that is not a run: {}",
+                    crate::exit::terminal_safe(sample.key_expr().as_str()),
+                    crate::exit::terminal_safe(&e.to_string())
+                ),
             }
         }
     }

@@ -116,10 +116,8 @@ impl Services {
     }
 }
 
-/// Text a node sent, safe to print: control characters and escapes shown, not obeyed.
-pub fn terminal_safe(s: &str) -> String {
-    s.chars().flat_map(char::escape_debug).collect()
-}
+/// Text a node sent, safe to print (one escape for every input the bench shows).
+pub use crate::exit::terminal_safe;
 
 /// A node's log message, on stderr with the node's ID.
 pub fn print_log(node: u8, m: &LogMessage) {
