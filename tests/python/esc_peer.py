@@ -15,7 +15,7 @@ first time each happens (and `rpm command at T` for the first RPMCommand), and r
 --timeout or SIGTERM.
 
 usage: esc_peer.py --style sapog|periph [--uri mcast:0:lo] [--esc-index 0] [--node-id 50]
-                   [--rpm-at-full 10000] [--timeout 120]
+                   [--rpm-at-full 10000] [--timeout 120] [--uid HEX32]
 
 --uri is `mcast:N[:IFACE]` or a SocketCAN interface (vcan0). On `mcast:` run it only inside a
 network namespace with a `224.0.0.0/4 dev lo` route.
@@ -101,10 +101,14 @@ def main():
     ap.add_argument("--rpm-at-full", type=float, default=10000.0)
     ap.add_argument("--start-duty", type=float, default=0.05)
     ap.add_argument("--timeout", type=float, default=120.0)
+    ap.add_argument("--uid", help="unique ID, 32 hex digits (default: random)")
     args = ap.parse_args()
     sapog = args.style == "sapog"
     node = make_node(args.uri)
-    uid = os.urandom(16)
+    uid = bytes.fromhex(args.uid) if args.uid else os.urandom(16)
+    # What GetNodeInfo answers (pydronecan's node serves it): as a real ESC names itself.
+    node.node_info.name = "org.hil.esc_peer." + args.style
+    node.node_info.hardware_version.unique_id = list(uid)
     dna = Allocator(node, uid, 0 if sapog else args.node_id)
     start = time.monotonic()
     state = {"cmd": 0.0, "cmd_at": 0.0, "safety_off": False, "rpm": 0.0, "spun": False}

@@ -59,12 +59,30 @@ fn a_bad_sitl_bus_in_a_scenario_is_named_with_its_place() {
 fn a_real_time_flight_with_10_hz_escs_meets_the_rotor_failure_expectations() {
     let Some(ns) = NetNs::new() else { return };
     let tmp = TempDir::new("can-mcast-10hz");
-    let edit = ("time_constant_s = 0.02", "time_constant_s = 0.02\nstatus_rate_hz = 10.0");
+    // Sapog-like: 10 Hz and no temperature sensor (NaN in every Status).
+    let edit = ("time_constant_s = 0.02", "time_constant_s = 0.02\nstatus_rate_hz = 10.0\ntemperature_sensor = false");
     let out_dir = fly(&ns, &tmp, &[edit], "--realtime");
-    let tel = &streams(&out_dir.join("run.mcap"))["/esc/telemetry"];
+    let rec = streams(&out_dir.join("run.mcap"));
+    let tel = &rec["/esc/telemetry"];
     // About 10 Status per rotor a second: most telemetry samples carry no fresh one.
     let fresh = tel.iter().filter(|(_, v)| v["fresh"][0] == true).count();
     assert!(fresh > 60 && fresh < tel.len() / 4, "{fresh} of {} samples with a fresh rotor-1 Status", tel.len());
+    // The NaN temperature is null with its reason, never a number; the rest is data.
+    let (_, last) = tel.last().expect("telemetry");
+    assert!(last["temperature_k"].as_array().is_some_and(|a| a.len() == 6 && a.iter().all(|v| v.is_null())), "{last}");
+    assert!(last["rpm"][0].is_number() && last["current_a"][0].is_number(), "{last}");
+    let why = last["not_reported"].as_array().cloned().unwrap_or_default();
+    assert!(
+        why.iter().any(|e| e["rotor"] == 1
+            && e["field"] == "temperature_k"
+            && e["reason"].as_str().is_some_and(|r| r.contains("NaN"))),
+        "{last}"
+    );
+    let said = rec["/log"]
+        .iter()
+        .filter(|(_, l)| l["message"].as_str().is_some_and(|m| m.contains("temperature_k n/a")))
+        .count();
+    assert_eq!(said, 6, "one n/a line per rotor in /log");
 }
 
 /// `[can] command = "rpm"`: the bridge sends RPMCommand and esc-sim takes it; the scenario

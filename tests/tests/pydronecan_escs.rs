@@ -85,25 +85,33 @@ impl Drop for Peer {
 }
 
 /// The shipped step profile; on vcan at 50 Hz commands, as esc_test_vcan.rs runs, so that a
-/// one-CPU UML guest keeps both the bench and the Python ESC on time.
-fn profile(bus: &Bus, dir: &Path) -> PathBuf {
+/// one-CPU UML guest keeps both the bench and the Python ESC on time. `scenario`: another
+/// scenario than the shipped one.
+fn profile(bus: &Bus, dir: &Path, scenario: Option<&Path>) -> PathBuf {
     let shipped = repo().join("configs/esc-tests/step.toml");
-    if let Bus::Mcast(_) = bus {
+    if let (Bus::Mcast(_), None) = (bus, scenario) {
         return shipped;
     }
     let text = std::fs::read_to_string(&shipped).expect("step profile");
     let from = "scenario = \"../scenarios/hexa-rotor2-fail-can.toml\"";
     assert!(text.contains(from), "the step profile names its scenario");
-    let scenario = repo().join("configs/scenarios/hexa-rotor2-fail-can.toml");
-    let to = format!("scenario = {:?}\ncommand_rate_hz = 50.0", scenario.display().to_string());
+    let default = repo().join("configs/scenarios/hexa-rotor2-fail-can.toml");
+    let mut to = format!("scenario = {:?}", scenario.unwrap_or(&default).display().to_string());
+    if let Bus::Vcan = bus {
+        to.push_str("\ncommand_rate_hz = 50.0");
+    }
     let p = dir.join("step.toml");
     std::fs::write(&p, text.replace(from, &to)).expect("profile");
     p
 }
 
 fn esc_test(bus: &Bus, dir: &Path, more: &[&str]) -> Output {
+    esc_test_on(bus, dir, None, more)
+}
+
+fn esc_test_on(bus: &Bus, dir: &Path, scenario: Option<&Path>, more: &[&str]) -> Output {
     let mut c: Command = bus.command(bench_exe());
-    c.arg("esc-test").arg(profile(bus, dir));
+    c.arg("esc-test").arg(profile(bus, dir, scenario));
     c.args(["--iface", bus.iface(), "--yes", "--dna-table"]).arg(dir.join("dna.json"));
     c.arg("--out").arg(dir.join("run")).args(more);
     let start = Instant::now();
@@ -142,6 +150,43 @@ fn a_sapog_like_esc_is_allocated_mapped_by_index_and_completes_without_a_tempera
     let rpm: Vec<f64> =
         s["steps"].as_array().expect("steps").iter().map(|r| r["rpm"].as_f64().unwrap_or(0.0)).collect();
     assert!(rpm.len() == 9 && rpm.windows(2).all(|w| w[1] > w[0]), "{rpm:?}");
+}
+
+/// `[[can.motor]] unique_id`: ESC 3 is the node with that unique ID (its GetNodeInfo answer),
+/// whatever node ID the allocator gave it; pinned to another unique ID, its Status is named and
+/// the test never starts.
+fn an_esc_pinned_by_unique_id_is_the_node_that_has_it(bus: &Bus) {
+    const UID: &str = "0123456789abcdef00112233445566ff";
+    let dir = TempDir::new("py-uid");
+    let Some(peer) = Peer::start(bus, dir.path(), &["--style", "sapog", "--esc-index", "3", "--uid", UID]) else {
+        return;
+    };
+    let pinned = |uid: &str, file: &str| {
+        let motors: String = (0..6)
+            .map(|i| {
+                let pin = if i == 3 { format!("\nunique_id = \"{uid}\"") } else { String::new() };
+                format!("[[can.motor]]\nesc_index = {i}{pin}\n\n")
+            })
+            .collect();
+        let edits =
+            [("spinup_s = 1.0", "spinup_s = 1.0\nready_timeout_s = 4.0"), ("[[fault]]", &format!("{motors}[[fault]]"))];
+        hil_tests::edited_scenario(dir.path(), "hexa-rotor2-fail-can.toml", file, &edits)
+    };
+    let o = esc_test_on(bus, dir.path(), Some(&pinned(UID, "pinned.toml")), &["--esc", "3"]);
+    assert!(o.status.success(), "{}\npeer:\n{}", text(&o), peer.said());
+    assert!(text(&o).contains(&format!("ESC 3 (unique ID {UID})")), "{}", text(&o));
+    let node = peer.said().lines().find_map(|l| l.strip_prefix("node ").map(str::to_string)).expect("a node ID");
+    let s = summary(dir.path());
+    assert_eq!(s["esc_nodes"][0]["node"].to_string(), node, "{s}");
+    // Pinned to another unique ID: named once with both IDs, and no test.
+    let other = "ffeeddccbbaa99887766554433221100";
+    std::fs::remove_dir_all(dir.path().join("run")).expect("fresh --out");
+    let o = esc_test_on(bus, dir.path(), Some(&pinned(other, "other.toml")), &["--esc", "3"]);
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert!(!o.status.success(), "{}", text(&o));
+    let named = format!("ESC 3 is pinned to unique ID {other}, node {node} is {UID}");
+    assert_eq!(err.matches(&named).count(), 1, "{err}");
+    assert!(err.contains(&format!("no node with unique ID {other}")), "{err}");
 }
 
 fn an_ap_periph_like_esc_spins_only_after_safety_state(bus: &Bus) {
@@ -213,6 +258,7 @@ macro_rules! on_both_buses {
 on_both_buses!(
     a_sapog_like_esc_is_allocated_mapped_by_index_and_completes_without_a_temperature,
     an_ap_periph_like_esc_spins_only_after_safety_state,
+    an_esc_pinned_by_unique_id_is_the_node_that_has_it,
     without_safety_state_an_ap_periph_like_esc_never_spins_and_the_rpm_cut_off_ends_the_test,
     an_esc_that_closes_the_speed_loop_is_driven_by_rpm_command,
 );

@@ -68,6 +68,8 @@ struct Bridge<'a> {
     start_ns: u64,
     next_heartbeat_ns: u64,
     foreign: u64,
+    /// Per field of [`EscTelemetry::fields`], the rotors already named as not reporting it.
+    unreported: [u32; 4],
 }
 
 /// The command for the interlock's `output`: `motors[i]` at `output[i]`, every other index
@@ -122,6 +124,18 @@ impl Bridge<'_> {
         self.il.sent(now);
     }
 
+    /// Names once each field an ESC does not report (NaN): it is recorded as null and shown
+    /// as n/a, never as a number.
+    fn warn_unreported(&mut self, i: usize) {
+        let bit = 1u32 << i;
+        for (k, (field, _, mask)) in self.tel.fields().into_iter().enumerate() {
+            if mask & bit == 0 && self.unreported[k] & bit == 0 {
+                self.unreported[k] |= bit;
+                tracing::warn!("ESC of rotor {} does not report {field} (NaN): recorded as null, shown as n/a", i + 1);
+            }
+        }
+    }
+
     fn heartbeat(&mut self, now: u64) {
         let m = node_status(&self.il, now - self.start_ns);
         self.link.send(&m, PRIO_HEARTBEAT);
@@ -141,12 +155,11 @@ impl Bridge<'_> {
                     let running = self.il.output().get(i).is_some_and(|c| *c > 0.0);
                     self.tracker.status(i, now, running);
                     self.il.answered();
-                    self.tel.rpm[i] = f64::from(s.rpm);
-                    self.tel.voltage[i] = f64::from(s.voltage);
-                    self.tel.current[i] = f64::from(s.current);
                     // Kelvin, as DroneCAN carries it: one unit from the bus to the recording.
-                    self.tel.temperature[i] = f64::from(s.temperature);
+                    let (v, a, k) = (f64::from(s.voltage), f64::from(s.current), f64::from(s.temperature));
+                    self.tel.set_status(i, f64::from(s.rpm), v, a, k);
                     self.tel.error_count[i] = s.error_count;
+                    self.warn_unreported(i);
                     got |= 1 << i;
                 }
                 Heard::ForeignCommand { node } => {
@@ -258,6 +271,7 @@ impl<'a> Bridge<'a> {
             start_ns: now,
             next_heartbeat_ns: now,
             foreign: 0,
+            unreported: [0; 4],
         })
     }
 

@@ -2,14 +2,15 @@
 //! capture, the cycle codec, the node services (DNA, log messages), the ESCs found by their
 //! `esc_index` ([`EscMap`]) and the arming broadcasts.
 
-use std::collections::BTreeSet;
+use std::collections::{BTreeMap, BTreeSet};
 use std::path::Path;
 
 use anyhow::Context;
+use dronecan::node::{NodeInfo, NodeKind};
 use dronecan::{
-    ArmingStatus, CanFrame, CanId, EscStatus, Message, MessageKind, Receiver, Route, SafetyState, Transmitter,
+    ArmingStatus, CanFrame, CanId, EscStatus, Message, MessageKind, Receiver, Route, SafetyState, Transfer, Transmitter,
 };
-use hil_harness::config::can::{CanConfig, CanMotor};
+use hil_harness::config::can::{CanConfig, CanMotor, UniqueId};
 
 use crate::can::io::{BusFrame, CanBus, Capture};
 use crate::can::node::{Services, dna::Dna};
@@ -17,6 +18,8 @@ use crate::can::node::{Services, dna::Dna};
 /// Arming broadcasts are repeated at 10 Hz (as ArduPilot does), and sent at once on a change.
 const ARMING_PERIOD_NS: u64 = 100_000_000;
 const PRIO_ARMING: u8 = 20;
+/// A node whose unique ID a pinned ESC needs is asked (GetNodeInfo) at most this often.
+const ASK_PERIOD_NS: u64 = 500_000_000;
 
 /// One tested ESC: found by its `esc_index`; its node is learned from its first Status (or,
 /// until one comes, its configured node's NodeStatus: esc-sim in lockstep reports only when
@@ -26,13 +29,15 @@ struct Slot {
     esc_index: u8,
     configured: u8,
     pinned: bool,
+    unique_id: Option<UniqueId>,
     node: Option<u8>,
     /// Learned from a Status, not only from the configured node's NodeStatus.
     confirmed: bool,
 }
 
 /// Which node is which ESC. A Status from an index no ESC has, from a second node with an
-/// index already taken, or from another node than a pinned one is named once and counted.
+/// index already taken, or from another node than a pinned one (by node or unique ID) is
+/// named once and counted. A unique-ID pin waits for the node's GetNodeInfo answer.
 #[derive(Debug, Clone)]
 pub struct EscMap {
     slots: Vec<Slot>,
@@ -40,6 +45,10 @@ pub struct EscMap {
     known: BTreeSet<u8>,
     named: BTreeSet<(u8, u8)>,
     pub unexpected: u64,
+    /// Unique IDs the nodes gave (GetNodeInfo).
+    unique_ids: BTreeMap<u8, UniqueId>,
+    /// Nodes whose unique ID a pinned ESC waits for.
+    pub ask: BTreeSet<u8>,
 }
 
 impl EscMap {
@@ -50,11 +59,19 @@ impl EscMap {
                 esc_index: m.esc_index,
                 configured: m.node_id,
                 pinned: m.node_pinned,
+                unique_id: m.unique_id,
                 node: None,
                 confirmed: false,
             })
             .collect();
-        Self { slots, known: table.iter().map(|m| m.esc_index).collect(), named: BTreeSet::new(), unexpected: 0 }
+        Self {
+            slots,
+            known: table.iter().map(|m| m.esc_index).collect(),
+            named: BTreeSet::new(),
+            unexpected: 0,
+            unique_ids: BTreeMap::new(),
+            ask: BTreeSet::new(),
+        }
     }
 
     fn name_once(&mut self, node: u8, esc_index: u8, why: &str) {
@@ -77,6 +94,20 @@ impl EscMap {
             let why = format!("ESC {esc_index} is pinned to node {}", s.configured);
             self.name_once(node, esc_index, &why);
             return None;
+        }
+        if let Some(want) = s.unique_id {
+            match self.unique_ids.get(&node) {
+                None => {
+                    self.ask.insert(node);
+                    return None;
+                }
+                Some(&u) if u != want => {
+                    let why = format!("ESC {esc_index} is pinned to unique ID {want}, node {node} is {u}");
+                    self.name_once(node, esc_index, &why);
+                    return None;
+                }
+                Some(_) => {}
+            }
         }
         match (s.node, s.confirmed) {
             (Some(n), true) if n != node => {
@@ -106,8 +137,10 @@ impl EscMap {
     pub fn node_status(&mut self, node: u8) -> u32 {
         let taken = self.slots.iter().any(|s| s.node == Some(node));
         let mut m = 0;
+        let uid = self.unique_ids.get(&node).copied();
         for (j, s) in self.slots.iter_mut().enumerate() {
-            if s.node.is_none() && !taken && s.configured == node {
+            let may = s.unique_id.is_none_or(|u| Some(u) == uid);
+            if s.node.is_none() && !taken && s.configured == node && may {
                 s.node = Some(node);
             }
             if s.node == Some(node) {
@@ -115,6 +148,18 @@ impl EscMap {
             }
         }
         m
+    }
+
+    /// A node's unique ID (its GetNodeInfo answer); a pinned ESC bound to it before, on
+    /// another unique ID (a node ID reused after a swap), is unbound.
+    pub fn node_info(&mut self, node: u8, unique_id: UniqueId) {
+        self.ask.remove(&node);
+        self.unique_ids.insert(node, unique_id);
+        for s in &mut self.slots {
+            if s.node == Some(node) && s.unique_id.is_some_and(|u| u != unique_id) {
+                (s.node, s.confirmed) = (None, false);
+            }
+        }
     }
 
     pub fn node_of(&self, j: usize) -> Option<u8> {
@@ -186,6 +231,8 @@ pub struct EscLink {
     next_arming_ns: u64,
     last_armed: Option<bool>,
     out: Vec<CanFrame>,
+    /// When each node was last asked its unique ID.
+    asked: BTreeMap<u8, u64>,
     /// Frames the bus refused (the next command carries fresh values: counted, not retried).
     pub tx_dropped: u64,
 }
@@ -220,6 +267,7 @@ impl EscLink {
             next_arming_ns: 0,
             last_armed: None,
             out: Vec::new(),
+            asked: BTreeMap::new(),
             tx_dropped: 0,
         })
     }
@@ -273,10 +321,10 @@ impl EscLink {
         let cycle = CanId::from_can_id(f.id())
             .is_ok_and(|id| id.route == Route::Broadcast && MessageKind::from_data_type_id(id.data_type_id).is_some());
         if !cycle {
-            self.sv.push(&f, r.wall_ns, &mut self.out);
-            for f in self.out.drain(..) {
-                self.tx_dropped += u64::from(self.bus.send(&f).is_err());
+            if let Some(t) = self.sv.push(&f, r.wall_ns, &mut self.out) {
+                self.node_info(&t);
             }
+            self.send_out();
             return Ok(Some(Heard::Other));
         }
         let Ok(Some(t)) = self.rx.push(&f, r.wall_ns) else { return Ok(Some(Heard::Other)) };
@@ -290,12 +338,43 @@ impl EscLink {
                 self.sv.esc_status(node, status.esc_index);
                 match self.map.status(node, status.esc_index) {
                     Some(j) => Heard::Status { j, status, wall_ns: r.wall_ns },
-                    None => Heard::Other,
+                    None => {
+                        self.ask_unique_ids(r.wall_ns);
+                        Heard::Other
+                    }
                 }
             }
             Message::RawCommand(_) | Message::RpmCommand(_) => Heard::ForeignCommand { node },
             Message::ArmingStatus(_) | Message::SafetyState(_) => Heard::Other,
         }))
+    }
+
+    fn send_out(&mut self) {
+        for f in self.out.drain(..) {
+            self.tx_dropped += u64::from(self.bus.send(&f).is_err());
+        }
+    }
+
+    /// A GetNodeInfo answer to us: the node's unique ID, for the ESCs pinned to one.
+    fn node_info(&mut self, t: &Transfer) {
+        let to_us = t.id.route == Route::Response { destination: self.local_id };
+        if to_us
+            && t.node_kind() == Some(NodeKind::GetNodeInfo)
+            && let Ok(i) = NodeInfo::decode(&t.payload)
+        {
+            self.map.node_info(t.id.source_node, UniqueId(i.unique_id));
+        }
+    }
+
+    /// Asks the nodes whose unique ID a pinned ESC waits for (each at most every 0.5 s).
+    fn ask_unique_ids(&mut self, now: u64) {
+        let due = |t: Option<&u64>| t.is_none_or(|&t| now >= t.saturating_add(ASK_PERIOD_NS));
+        let nodes: Vec<u8> = self.map.ask.iter().copied().filter(|n| due(self.asked.get(n))).collect();
+        for n in nodes {
+            self.asked.insert(n, now);
+            self.sv.frames(NodeKind::GetNodeInfo, Route::Request { destination: n }, Vec::new(), &mut self.out);
+        }
+        self.send_out();
     }
 
     pub fn flush_capture(&mut self) -> anyhow::Result<()> {
@@ -313,7 +392,28 @@ mod tests {
 
     fn motor(esc_index: u8, node_id: u8, node_pinned: bool) -> CanMotor {
         let c = Curve::sampled(1.0, 3, |x| x);
-        CanMotor { esc_index, node_id, node_pinned, thrust_to_command: c.clone(), rpm_to_thrust: c }
+        CanMotor { esc_index, node_id, node_pinned, unique_id: None, thrust_to_command: c.clone(), rpm_to_thrust: c }
+    }
+
+    #[test]
+    fn an_esc_pinned_to_a_unique_id_is_the_node_that_has_it() {
+        let (a, b) = (UniqueId([0xaa; 16]), UniqueId([0xbb; 16]));
+        let table = [CanMotor { unique_id: Some(a), ..motor(0, 20, false) }, motor(1, 21, false)];
+        let mut m = EscMap::new(&table, &table);
+        // Unknown yet: the node is to be asked, its Status neither taken nor counted.
+        assert_eq!(m.node_status(20), 0, "no binding by configured node before the unique ID is known");
+        assert_eq!(m.status(40, 0), None);
+        assert_eq!((m.ask.iter().copied().collect::<Vec<_>>(), m.unexpected), (vec![40], 0));
+        m.node_info(40, b);
+        assert_eq!(m.status(40, 0), None, "another unique ID");
+        assert_eq!(m.unexpected, 1);
+        m.node_info(41, a);
+        assert_eq!(m.status(41, 0), Some(0));
+        assert_eq!(m.node_of(0), Some(41));
+        // The node's ID goes to other hardware (a swap): the binding goes with it.
+        m.node_info(41, b);
+        assert_eq!(m.node_of(0), None);
+        assert_eq!(m.status(1, 1), Some(1), "unpinned ESCs are found by index as before");
     }
 
     #[test]

@@ -158,6 +158,8 @@ pub struct EscSimParams {
     pub thermal_capacitance_j_per_k: f64,
     /// Ambient (and start) temperature, K.
     pub ambient_k: f64,
+    /// false: temperature is sent as NaN, as by an ESC without a sensor (old Sapog).
+    pub temperature_sensor: bool,
 }
 
 impl Default for EscSimParams {
@@ -176,6 +178,7 @@ impl Default for EscSimParams {
             thermal_resistance_k_per_w: 2.0,
             thermal_capacitance_j_per_k: 20.0,
             ambient_k: 298.15,
+            temperature_sensor: true,
         }
     }
 }
@@ -216,6 +219,7 @@ impl EscSimParams {
 struct MotorToml {
     esc_index: u8,
     node_id: Option<u8>,
+    unique_id: Option<UniqueId>,
     thrust_to_command: Option<Curve>,
     rpm_to_thrust: Option<Curve>,
 }
@@ -278,6 +282,39 @@ pub enum CommandMode {
     Rpm,
 }
 
+/// A DroneCAN node's 16-byte unique ID, written as 32 hex digits (as `bench can nodes`
+/// shows it).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, PartialOrd, Ord, Hash)]
+pub struct UniqueId(pub [u8; 16]);
+
+impl UniqueId {
+    pub fn parse(s: &str) -> Option<Self> {
+        if s.len() != 32 || !s.is_ascii() {
+            return None;
+        }
+        let mut out = [0u8; 16];
+        for (i, b) in out.iter_mut().enumerate() {
+            *b = u8::from_str_radix(&s[2 * i..2 * i + 2], 16).ok()?;
+        }
+        Some(Self(out))
+    }
+}
+
+impl std::fmt::Display for UniqueId {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        self.0.iter().try_for_each(|b| write!(f, "{b:02x}"))
+    }
+}
+
+impl<'de> Deserialize<'de> for UniqueId {
+    fn deserialize<D: serde::Deserializer<'de>>(d: D) -> Result<Self, D::Error> {
+        let s = String::deserialize(d)?;
+        Self::parse(&s).ok_or_else(|| {
+            serde::de::Error::custom(format!("{s:?} is not 32 hex digits (a unique ID as `bench can nodes` shows it)"))
+        })
+    }
+}
+
 /// One rotor's ESC.
 #[derive(Debug, Clone, PartialEq)]
 pub struct CanMotor {
@@ -289,6 +326,9 @@ pub struct CanMotor {
     /// `node_id` was given in the table: a Status with this index from another node is not
     /// this ESC.
     pub node_pinned: bool,
+    /// `unique_id` was given: only the node with this unique ID (GetNodeInfo) is this ESC,
+    /// whatever node ID an allocator gave it.
+    pub unique_id: Option<UniqueId>,
     /// Thrust (N) → command (fraction of full scale, 0..1).
     pub thrust_to_command: Curve,
     /// Measured RPM → thrust (N).
@@ -525,6 +565,7 @@ impl CanToml {
                 esc_index: m.esc_index,
                 node_id: m.node_id.unwrap_or(self.esc_node_id_base.saturating_add(m.esc_index)),
                 node_pinned: m.node_id.is_some(),
+                unique_id: m.unique_id,
                 thrust_to_command: m.thrust_to_command.clone().unwrap_or(default_thrust_to_command),
                 rpm_to_thrust: m.rpm_to_thrust.clone().unwrap_or(default_rpm_to_thrust),
             },
@@ -532,6 +573,7 @@ impl CanToml {
                 esc_index: i as u8,
                 node_id: self.esc_node_id_base.saturating_add(i as u8),
                 node_pinned: false,
+                unique_id: None,
                 thrust_to_command: default_thrust_to_command,
                 rpm_to_thrust: default_rpm_to_thrust,
             },

@@ -45,9 +45,13 @@ pub mod bridge_state {
 }
 
 /// can-bridge → plant: ESC Status of every rotor (index = rotor), as of `header.t_pub_ns`.
+///
+/// v4: a value is data only where its `*_reported` bit is set. Real ESCs send NaN for what
+/// they do not measure (UDRAL's "unknown"); that is carried as 0.0 with the bit clear, so no
+/// NaN reaches the plant or the recording as a number. Use [`EscTelemetry::set_status`].
 #[repr(C)]
 #[derive(Debug, Clone, Copy, Default, PartialEq, serde::Serialize, bytemuck::Pod, bytemuck::Zeroable)]
-#[cfg_attr(feature = "bus", derive(ZeroCopySend), type_name("hil/EscTelemetry/v3"))]
+#[cfg_attr(feature = "bus", derive(ZeroCopySend), type_name("hil/EscTelemetry/v4"))]
 pub struct EscTelemetry {
     pub header: SampleHeader,
     pub rpm: [f64; MAX_ROTORS],
@@ -66,12 +70,52 @@ pub struct EscTelemetry {
     /// `bridge_state::*` code.
     pub bridge_state: u32,
     pub n_rotors: u32,
+    /// Bit i set: rotor i's ESC has sent a Status (rpm, an integer field, is then always data).
+    pub rpm_reported: u32,
+    /// Bit i set: rotor i's last Status carried a voltage (not NaN); likewise below.
+    pub voltage_reported: u32,
+    pub current_reported: u32,
+    pub temperature_reported: u32,
 }
-const _: () = assert!(size_of::<EscTelemetry>() == 344 && align_of::<EscTelemetry>() == 8);
+const _: () = assert!(size_of::<EscTelemetry>() == 360 && align_of::<EscTelemetry>() == 8);
+
+impl EscTelemetry {
+    /// Rotor `i`'s Status: each float field is data if finite, else "not reported" (0.0 with
+    /// its bit clear). `temperature_k` in K, as DroneCAN carries it.
+    pub fn set_status(&mut self, i: usize, rpm: f64, voltage: f64, current: f64, temperature_k: f64) {
+        if i >= MAX_ROTORS {
+            return;
+        }
+        let bit = 1u32 << i;
+        let put = |v: f64, slot: &mut f64, mask: &mut u32| {
+            *slot = if v.is_finite() { v } else { 0.0 };
+            *mask = if v.is_finite() { *mask | bit } else { *mask & !bit };
+        };
+        put(rpm, &mut self.rpm[i], &mut self.rpm_reported);
+        put(voltage, &mut self.voltage[i], &mut self.voltage_reported);
+        put(current, &mut self.current[i], &mut self.current_reported);
+        put(temperature_k, &mut self.temperature[i], &mut self.temperature_reported);
+    }
+
+    /// The four per-rotor fields with their masks, as the recording names them.
+    pub fn fields(&self) -> [(&'static str, &[f64; MAX_ROTORS], u32); 4] {
+        [
+            ("rpm", &self.rpm, self.rpm_reported),
+            ("voltage_v", &self.voltage, self.voltage_reported),
+            ("current_a", &self.current, self.current_reported),
+            ("temperature_k", &self.temperature, self.temperature_reported),
+        ]
+    }
+
+    /// Rotor `i`'s value of a field, `None` where not reported.
+    pub fn reported(value: &[f64; MAX_ROTORS], mask: u32, i: usize) -> Option<f64> {
+        (i < MAX_ROTORS && mask & (1 << i) != 0).then(|| value[i])
+    }
+}
 
 impl Topic for EscTelemetry {
     const SERVICE: &'static str = "hil/esc/telemetry";
-    const TYPE_NAME: &'static str = "hil/EscTelemetry/v3";
+    const TYPE_NAME: &'static str = "hil/EscTelemetry/v4";
     impl_header!();
     fn is_finite(&self) -> bool {
         finite(&self.rpm) && finite(&self.voltage) && finite(&self.current) && finite(&self.temperature)

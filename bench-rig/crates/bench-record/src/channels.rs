@@ -379,6 +379,32 @@ struct VerdictJson<'a> {
     sigma: &'a [f64; 3],
 }
 
+/// A telemetry field of the first `n` rotors, `null` where the ESC did not report it.
+fn reported(t: &EscTelemetry, field: &str, n: usize) -> Vec<Option<f64>> {
+    let Some((_, v, mask)) = t.fields().into_iter().find(|f| f.0 == field) else { return vec![None; n] };
+    (0..n).map(|i| EscTelemetry::reported(v, mask, i)).collect()
+}
+
+/// Why each `null` of [`reported`] is one: no Status yet (`field` "all"), or NaN in the
+/// ESC's Status.
+fn not_reported(t: &EscTelemetry, n: usize) -> Vec<serde_json::Value> {
+    let mut out = Vec::new();
+    for i in 0..n {
+        if t.rpm_reported & (1 << i) == 0 {
+            out.push(json!({"rotor": i + 1, "field": "all", "reason": NO_STATUS}));
+            continue;
+        }
+        for (field, _, _) in t.fields().into_iter().filter(|f| f.2 & (1 << i) == 0) {
+            out.push(json!({"rotor": i + 1, "field": field, "reason": NOT_MEASURED}));
+        }
+    }
+    out
+}
+
+/// `not_reported` reasons.
+pub const NO_STATUS: &str = "no Status from this ESC yet";
+pub const NOT_MEASURED: &str = "NaN in the ESC's Status (not measured)";
+
 fn bits(mask: u32, n: usize) -> Vec<bool> {
     (0..n).map(|i| mask & (1 << i) != 0).collect()
 }
@@ -496,10 +522,11 @@ impl Recordable for EscTelemetry {
         write_json(
             &json!({
                 "header": header(&self.header),
-                "rpm": &self.rpm[..n],
-                "voltage_v": &self.voltage[..n],
-                "current_a": &self.current[..n],
-                "temperature_k": &self.temperature[..n],
+                "rpm": reported(self, "rpm", n),
+                "voltage_v": reported(self, "voltage_v", n),
+                "current_a": reported(self, "current_a", n),
+                "temperature_k": reported(self, "temperature_k", n),
+                "not_reported": not_reported(self, n),
                 "error_count": &self.error_count[..n],
                 "command_seq": self.command_seq,
                 "online": bits(self.online, n),
@@ -707,6 +734,28 @@ mod tests {
         // A bad rotor count never indexes past the arrays.
         conforms(&EscTelemetry::default(), 8);
         let _ = encode(&EscTelemetry::default(), 99);
+    }
+
+    #[test]
+    fn unreported_esc_values_are_null_with_their_reason() {
+        let mut t = EscTelemetry { n_rotors: 3, ..Default::default() };
+        t.set_status(0, 4100.0, 16.2, 3.5, f64::NAN); // Sapog without a sensor
+        t.set_status(1, 4000.0, f64::NAN, 3.0, 310.0);
+        conforms(&t, 3);
+        let b: Value = serde_json::from_slice(&encode(&t, 3)).expect("json");
+        assert_eq!(b["rpm"], json!([4100.0, 4000.0, null]));
+        assert_eq!(b["temperature_k"], json!([null, 310.0, null]));
+        assert_eq!(b["voltage_v"], json!([16.2, null, null]));
+        let why = |r: u64, f: &str| {
+            b["not_reported"].as_array().into_iter().flatten().find(|e| e["rotor"] == r && e["field"] == f).cloned()
+        };
+        assert_eq!(why(1, "temperature_k").map(|e| e["reason"].clone()), Some(json!(NOT_MEASURED)));
+        assert_eq!(why(2, "voltage_v").map(|e| e["reason"].clone()), Some(json!(NOT_MEASURED)));
+        assert_eq!(why(3, "all").map(|e| e["reason"].clone()), Some(json!(NO_STATUS)));
+        assert_eq!(b["not_reported"].as_array().map(Vec::len), Some(3), "{b}");
+        // A later Status that carries the value makes it data again.
+        t.set_status(0, 4200.0, 16.2, 3.5, 300.0);
+        assert_eq!(EscTelemetry::reported(&t.temperature, t.temperature_reported, 0), Some(300.0));
     }
 
     /// The per-cycle bodies serialise directly; their text must stay what a `Value` writes

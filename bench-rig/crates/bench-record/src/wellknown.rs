@@ -225,6 +225,8 @@ pub struct Narrator {
     efficiency: [f64; MAX_ROTORS],
     online: Option<u32>,
     bridge: Option<u32>,
+    /// Per field of `EscTelemetry::fields`, the rotors already said to send it as NaN.
+    unreported: [u32; 4],
 }
 
 /// Operator faults queue here until they apply; a flood beyond this drops the oldest.
@@ -240,6 +242,7 @@ impl Narrator {
             efficiency: [1.0; MAX_ROTORS],
             online: None,
             bridge: None,
+            unreported: [0; 4],
         }
     }
 
@@ -332,6 +335,22 @@ impl Narrator {
             }
         }
         self.online = Some(t.online);
+        for (k, (field, _, mask)) in t.fields().into_iter().enumerate() {
+            // Said once per rotor and field, from its first Status without it.
+            let new = t.rpm_reported
+                & !mask
+                & !self.unreported[k]
+                & 1u32.checked_shl(self.n_rotors as u32).map_or(u32::MAX, |b| b - 1);
+            self.unreported[k] |= new;
+            for i in (0..self.n_rotors).filter(|i| new & (1 << i) != 0) {
+                out.push(LogLine {
+                    t_sim_ns: at,
+                    level: Level::Warning,
+                    name: "can-bridge",
+                    message: format!("ESC of rotor {}: {field} n/a (NaN in its Status: not measured)", i + 1),
+                });
+            }
+        }
         if self.bridge != Some(t.bridge_state) {
             let now = bridge_state_name(t.bridge_state);
             let level = if matches!(now, "ZERO_HOLD" | "STOPPED") { Level::Warning } else { Level::Info };
@@ -449,6 +468,13 @@ mod tests {
         t.online = 0b01;
         n.esc_telemetry(&t, &mut esc);
         assert_eq!(esc.last().map(|l| l.message.as_str()), Some("ESC of rotor 2 OFFLINE"));
+        // A field an ESC sends as NaN is said once, as n/a.
+        t.set_status(0, 3000.0, 16.0, 2.0, f64::NAN);
+        esc.clear();
+        n.esc_telemetry(&t, &mut esc);
+        n.esc_telemetry(&t, &mut esc);
+        let said: Vec<_> = esc.iter().map(|l| l.message.as_str()).collect();
+        assert_eq!(said, ["ESC of rotor 1: temperature_k n/a (NaN in its Status: not measured)"]);
     }
 
     #[test]

@@ -125,6 +125,8 @@ pub struct Motor {
     pub stalled: bool,
     pub wrong: WrongTelemetry,
     pub stuck: bool,
+    /// Reports its temperature (else NaN, as an ESC without a sensor).
+    sensor: bool,
     /// The last Status sent: what a stuck ESC keeps sending.
     last: Option<EscStatus>,
     rng: Pcg64Mcg,
@@ -147,6 +149,7 @@ impl Motor {
             stalled: false,
             wrong: WrongTelemetry::TRUE,
             stuck: false,
+            sensor: p.temperature_sensor,
             last: None,
             rng: Pcg64Mcg::seed_from_u64(p.seed ^ (u64::from(esc_index) << 32)),
         }
@@ -214,7 +217,7 @@ impl Motor {
             error_count: 0,
             voltage: voltage as f32,
             current: (self.current_a * w.current_scale + w.current_bias) as f32,
-            temperature: self.temperature_k as f32,
+            temperature: if self.sensor { self.temperature_k as f32 } else { f32::NAN },
             rpm: ((self.rpm + noise) * w.rpm_scale + w.rpm_bias).round().clamp(0.0, 131_071.0) as i32,
             power_rating_pct: (self.command.clamp(0.0, 1.0) * 100.0).round() as u8,
             esc_index: self.esc_index,

@@ -302,7 +302,10 @@ impl<'a> Driver<'a> {
             .filter(|j| alive & (1 << j) == 0)
             .map(|j| match self.link.map.node_of(j) {
                 Some(n) => format!("ESC {} (node {n}: no NodeStatus)", self.motors[j].esc_index),
-                None => format!("ESC {} (no Status with this esc_index)", self.motors[j].esc_index),
+                None => match self.motors[j].unique_id {
+                    Some(u) => format!("ESC {} (no node with unique ID {u} sent its Status)", self.motors[j].esc_index),
+                    None => format!("ESC {} (no Status with this esc_index)", self.motors[j].esc_index),
+                },
             })
             .collect();
         let heard: Vec<String> = self
@@ -631,7 +634,7 @@ mod tests {
         let thrust_to_command =
             Curve::try_from(rpm_to_thrust.points().iter().map(|p| [p[1], p[0] / 10_000.0]).collect::<Vec<_>>())
                 .expect("curve");
-        CanMotor { esc_index: 0, node_id: 20, node_pinned: false, thrust_to_command, rpm_to_thrust }
+        CanMotor { esc_index: 0, node_id: 20, node_pinned: false, unique_id: None, thrust_to_command, rpm_to_thrust }
     }
 
     fn sample(t: f64, command: f64, rpm: f64) -> Sample {

@@ -318,10 +318,7 @@ impl Outputs {
                 t_pub_ns: hil_harness::bus::monotonic_ns(),
                 ..SampleHeader::new(self.seq, (s.t * 1e9) as u64)
             };
-            t.rpm[i] = s.rpm;
-            t.voltage[i] = s.voltage;
-            t.current[i] = s.current;
-            t.temperature[i] = s.temperature_k;
+            t.set_status(i, s.rpm, s.voltage, s.current, s.temperature_k);
             t.command_seq = self.seq;
             t.fresh = 1 << i;
             t.online |= 1 << i;

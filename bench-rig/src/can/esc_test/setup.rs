@@ -69,7 +69,12 @@ impl Setup {
             .iter()
             .map(|e| {
                 let m = &can.motors[can.rotor_of_esc(*e).unwrap_or(0)];
-                if m.node_pinned { format!("ESC {e} (node {})", m.node_id) } else { format!("ESC {e}") }
+                match (m.node_pinned, m.unique_id) {
+                    (true, Some(u)) => format!("ESC {e} (node {}, unique ID {u})", m.node_id),
+                    (true, None) => format!("ESC {e} (node {})", m.node_id),
+                    (false, Some(u)) => format!("ESC {e} (unique ID {u})"),
+                    (false, None) => format!("ESC {e}"),
+                }
             })
             .collect();
         let c = &profile.cutoff;

@@ -32,19 +32,12 @@ struct TableFile {
     nodes: Vec<TableEntry>,
 }
 
-pub fn hex(uid: &[u8]) -> String {
-    uid.iter().map(|b| format!("{b:02x}")).collect()
+pub fn hex(uid: &UniqueId) -> String {
+    hil_harness::config::can::UniqueId(*uid).to_string()
 }
 
 fn parse_uid(s: &str) -> Option<UniqueId> {
-    if s.len() != 32 || !s.is_ascii() {
-        return None;
-    }
-    let mut out = [0u8; 16];
-    for (i, b) in out.iter_mut().enumerate() {
-        *b = u8::from_str_radix(&s[2 * i..2 * i + 2], 16).ok()?;
-    }
-    Some(out)
+    hil_harness::config::can::UniqueId::parse(s).map(|u| u.0)
 }
 
 /// Where the table lives by default.

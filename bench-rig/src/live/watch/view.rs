@@ -1,7 +1,7 @@
 //! Draws the [`Model`] and the [`Ui`]: header, safety gauges, mode history, strip charts,
 //! rotors, fault log and the keys; the final summary once the run has ended.
 
-use hil_harness::wire::{Mode, bridge_state, verdict_model_valid};
+use hil_harness::wire::{EscTelemetry, Mode, bridge_state, verdict_model_valid};
 use ratatui::Frame;
 use ratatui::layout::{Constraint, Layout, Rect};
 use ratatui::style::{Color, Modifier, Style};
@@ -247,6 +247,14 @@ fn draw_charts(f: &mut Frame, area: Rect, m: &Model) {
     );
 }
 
+/// A reading, or "n/a" where the ESC does not report it.
+fn or_na(v: Option<f64>, width: usize, decimals: usize) -> String {
+    match v {
+        Some(v) => format!("{v:width$.decimals$}"),
+        None => format!("{:>width$}", "n/a"),
+    }
+}
+
 fn thrust_bar(frac: f64, width: usize) -> String {
     let n = ((frac.clamp(0.0, 1.0) * width as f64).round() as usize).min(width);
     format!("{}{}", "█".repeat(n), "·".repeat(width - n))
@@ -275,9 +283,9 @@ fn draw_rotors(f: &mut Frame, area: Rect, m: &Model, ui: &Ui) {
         if let Some(t) = esc {
             let online = t.online & (1 << r) != 0;
             cells.extend([
-                Cell::from(format!("{:6.0}", t.rpm[r])),
-                Cell::from(format!("{:5.1}", t.current[r])),
-                Cell::from(format!("{:5.1}", t.temperature[r])),
+                Cell::from(or_na(EscTelemetry::reported(&t.rpm, t.rpm_reported, r), 6, 0)),
+                Cell::from(or_na(EscTelemetry::reported(&t.current, t.current_reported, r), 5, 1)),
+                Cell::from(or_na(EscTelemetry::reported(&t.temperature, t.temperature_reported, r), 5, 1)),
                 Cell::from(Span::styled(
                     if online { "online" } else { "OFFLINE" },
                     if online { Style::new() } else { Style::new().fg(Color::Red) },
@@ -498,12 +506,15 @@ mod tests {
             bridge_state: bridge_state::ARMED,
             ..Default::default()
         };
-        tel.rpm[0] = 5230.0;
+        tel.set_status(0, 5230.0, 16.0, 2.5, f64::NAN);
         m.on_esc(&tel);
         let s = screen(&m, &ui, 160, 50);
         for want in ["rpm", "A", " K ", "5230", "OFFLINE", "CAN bridge armed"] {
             assert!(s.contains(want), "no `{want}` in\n{s}");
         }
+        // Rotor 1 reports no temperature (NaN): n/a, never a number.
+        let row = s.lines().find(|l| l.contains("5230")).unwrap_or_default();
+        assert!(row.contains("2.5") && row.contains("n/a"), "{row}");
         m.end("completed");
         let s = screen(&m, &ui, 120, 40);
         assert!(s.contains("waiting for"), "{s}");

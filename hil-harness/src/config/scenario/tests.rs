@@ -62,6 +62,24 @@ fn esc_faults_parse_with_defaults_and_need_a_can_table() {
 }
 
 #[test]
+fn a_motor_pinned_by_unique_id_takes_32_hex_digits_and_names_a_bad_one() {
+    let motors = |uid: &str| {
+        (0..6)
+            .map(|i| format!("[[can.motor]]\nesc_index = {i}\n{}\n", if i == 2 { uid } else { "" }))
+            .collect::<String>()
+    };
+    let good = motors("unique_id = \"0123456789ABCDEF0123456789abcdef\"");
+    let c = parse(&format!("{OK}\n[can]\niface = \"vcan0\"\n{good}")).expect("valid").can.expect("[can]");
+    assert_eq!(c.motors[2].unique_id.map(|u| u.to_string()).as_deref(), Some("0123456789abcdef0123456789abcdef"));
+    assert_eq!(c.motors[1].unique_id, None);
+    let text = format!("{OK}\n[can]\niface = \"vcan0\"\n{}", motors("unique_id = \"0123\\u001b[31m\""));
+    let e = parse(&text).expect_err("short").to_string();
+    let line = text.lines().position(|l| l.starts_with("unique_id")).expect("the line") + 1;
+    assert!(e.contains(&format!(":{line}:")) && e.contains("32 hex digits"), "{e}");
+    assert!(!e.contains('\u{1b}'), "the escape is shown, not sent: {e}");
+}
+
+#[test]
 fn can_table_resolves_defaults_per_rotor() {
     let s = parse(&format!("{OK}\n[can]\niface = \"vcan0\"\n[can.esc_sim]\n")).expect("valid");
     let c = s.can.expect("[can]");

@@ -189,6 +189,23 @@ pub(crate) fn esc_telemetry_schema(n: usize) -> Value {
             ("voltage_v", per_esc("Supply voltage, V")),
             ("current_a", per_esc("Current, A")),
             ("temperature_k", per_esc("ESC temperature, K (as DroneCAN carries it)")),
+            (
+                "not_reported",
+                json!({
+                    "type": "array",
+                    "description": "Why a value above is null: the rotor (1 first), the field (\"all\": no Status yet) and the reason",
+                    "items": {
+                        "type": "object",
+                        "properties": {
+                            "rotor": {"type": "integer", "minimum": 1},
+                            "field": {"enum": ["all", "rpm", "voltage_v", "current_a", "temperature_k"]},
+                            "reason": {"type": "string"},
+                        },
+                        "required": ["rotor", "field", "reason"],
+                        "additionalProperties": false,
+                    },
+                }),
+            ),
             ("error_count", array(json!({"type": "integer", "minimum": 0}), n, "DroneCAN error count per ESC")),
             ("command_seq", integer("EscCommand seq of the last command sent before this telemetry was complete")),
             ("online", array(json!({"type": "boolean"}), n, "The ESC node is alive and its Status within the timeout")),
