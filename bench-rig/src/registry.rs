@@ -58,7 +58,6 @@ pub fn register(file: &Path, entry: &RunEntry) -> anyhow::Result<()> {
     Ok(())
 }
 
-/// Runs whose orchestrator is alive (stale registry entries are removed).
 /// The benches running on this host, from the registry `bench run` keeps under the root
 /// path. Another user's benches are not readable: that is a clear error, not "none running".
 pub fn running() -> Result<Vec<RunEntry>, CliError> {
@@ -82,8 +81,11 @@ pub fn running() -> Result<Vec<RunEntry>, CliError> {
             }
             Err(_) => continue,
         };
+        if p.extension().is_none_or(|x| x != "json") {
+            continue;
+        }
         let Ok(entry) = serde_json::from_slice::<RunEntry>(&bytes) else { continue };
-        if PathBuf::from(format!("/proc/{}", entry.pid)).exists() {
+        if orchestrator_alive(&entry) {
             out.push(entry);
         } else {
             std::fs::remove_file(&p).ok();
@@ -91,6 +93,63 @@ pub fn running() -> Result<Vec<RunEntry>, CliError> {
     }
     out.sort_by(|a, b| a.run_id.cmp(&b.run_id));
     Ok(out)
+}
+
+/// Removes the entries of runs whose orchestrator is gone (a `kill -9`, a power cut), and
+/// the half-written `<id>.json.new` of one killed while it registered. `bench run` calls it
+/// at start, so a dead run is never listed. Returns the run ids removed.
+pub fn sweep_dead() -> Vec<String> {
+    let mut gone = Vec::new();
+    for e in std::fs::read_dir(registry_dir()).into_iter().flatten().flatten() {
+        let p = e.path();
+        let name = e.file_name().to_string_lossy().into_owned();
+        let Some(id) = name.strip_suffix(".json").or_else(|| name.strip_suffix(".json.new")) else { continue };
+        let entry = std::fs::read(&p).ok().and_then(|b| serde_json::from_slice::<RunEntry>(&b).ok());
+        let dead = match entry {
+            Some(entry) => !orchestrator_alive(&entry),
+            // Unreadable: another user's (left alone), or cut short by a kill mid-write.
+            None => e.metadata().is_ok_and(|m| is_own(&m) && m.modified().is_ok_and(older_than_a_minute)),
+        };
+        if dead && std::fs::remove_file(&p).is_ok() {
+            gone.push(id.to_owned());
+        }
+    }
+    gone
+}
+
+fn is_own(m: &std::fs::Metadata) -> bool {
+    std::os::unix::fs::MetadataExt::uid(m) == rustix::process::geteuid().as_raw()
+}
+
+fn older_than_a_minute(t: std::time::SystemTime) -> bool {
+    t.elapsed().is_ok_and(|d| d > std::time::Duration::from_secs(60))
+}
+
+/// The run's orchestrator still runs: its pid exists and was not taken by a later process (a
+/// pid is reused once its owner is gone, and a process that started after the run did is not
+/// its orchestrator).
+fn orchestrator_alive(entry: &RunEntry) -> bool {
+    match process_start_utc_ns(entry.pid) {
+        None => false,
+        // Two seconds of slack: /proc gives boot time in seconds and start times in ticks.
+        Some(start) => entry.started_utc_ns == 0 || start <= entry.started_utc_ns.saturating_add(2_000_000_000),
+    }
+}
+
+/// When process `pid` started, ns since the Unix epoch (from /proc); None if it is gone.
+fn process_start_utc_ns(pid: u32) -> Option<u64> {
+    // USER_HZ, the unit of /proc's start times: 100 on every Linux architecture's ABI.
+    const TICKS_PER_S: u64 = 100;
+    let stat = std::fs::read_to_string(format!("/proc/{pid}/stat")).ok()?;
+    // Field 22 (starttime) counts from after the command name, which may hold spaces.
+    let after_name = &stat[stat.rfind(')')? + 1..];
+    let ticks: u64 = after_name.split_whitespace().nth(19)?.parse().ok()?;
+    let boot_s: u64 = std::fs::read_to_string("/proc/stat")
+        .ok()?
+        .lines()
+        .find_map(|l| l.strip_prefix("btime "))
+        .and_then(|v| v.trim().parse().ok())?;
+    Some(boot_s * 1_000_000_000 + ticks * (1_000_000_000 / TICKS_PER_S))
 }
 
 /// "permission denied: bench run X is owned by root".
@@ -134,4 +193,26 @@ pub fn pick_run(run: Option<&str>) -> Result<RunEntry, CliError> {
             }
         },
     })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn entry(pid: u32, started_utc_ns: u64) -> RunEntry {
+        serde_json::from_value(serde_json::json!({"run_id": "t", "pid": pid, "scenario": "x", "out": "/x",
+            "started_utc_ns": started_utc_ns, "n_rotors": 6, "roles": []}))
+        .expect("entry")
+    }
+
+    #[test]
+    fn an_orchestrator_is_alive_only_if_its_pid_is_the_process_that_started_the_run() {
+        let now = bench_record::time::utc_now_ns();
+        assert!(orchestrator_alive(&entry(std::process::id(), now)));
+        // The pid is this test now, which started long after a run of 1970: reused.
+        assert!(!orchestrator_alive(&entry(std::process::id(), 1_000_000_000)));
+        assert!(!orchestrator_alive(&entry(u32::MAX, now)));
+        let started = process_start_utc_ns(std::process::id()).expect("this process");
+        assert!(started <= now && now - started < 600_000_000_000, "{started} vs {now}");
+    }
 }

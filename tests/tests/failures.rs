@@ -164,6 +164,33 @@ fn the_roles_die_with_a_killed_orchestrator() {
     assert!(tmp.path().join("run.mcap.truncated").exists());
     let again = bench_output(&["recover", tmp.path().to_str().expect("utf8")], LIMIT);
     assert!(text(&again.stdout).contains("complete"), "{}", text(&again.stdout));
+    the_next_run_sweeps_the_dead_entry(&id);
+}
+
+/// A `kill -9`'d orchestrator cannot remove its registry entry (issue 27, item 11): the next
+/// `bench run` does, and so it does an entry whose pid a later process took and a
+/// half-written `.json.new`.
+fn the_next_run_sweeps_the_dead_entry(killed: &str) {
+    let runs = Path::new(hil_harness::bus::DEFAULT_ROOT).join("runs");
+    let reused = runs.join(format!("{}.json", run_id("reuse")));
+    // This test's own pid, said to be a run's from 1970: alive, but started after that run.
+    let entry = serde_json::json!({"run_id": run_id("reuse"), "pid": std::process::id(), "scenario": "x",
+        "out": "/nonexistent", "started_utc_ns": 1_000_000_000u64, "n_rotors": 6, "roles": []});
+    std::fs::write(&reused, entry.to_string()).expect("plant an entry");
+    let half = runs.join(format!("{}.json.new", run_id("half")));
+    std::fs::write(&half, b"{\"run_id\": \"ha").expect("plant a half entry");
+    let ok = Command::new("touch").args(["-d", "2 minutes ago"]).arg(&half).status().expect("touch");
+    assert!(ok.success());
+    let tmp = TempDir::new("sweep");
+    let id = run_id("swp");
+    // 50 cycles: too short for the scenario's expectations (exit 1), long enough to start.
+    let out = start(&id, tmp.path(), "--lockstep", "0.05").wait();
+    assert!(tmp.path().join("summary.json").exists(), "{:?}: {}", out.status, text(&out.stderr));
+    for f in [runs.join(format!("{killed}.json")), reused, half] {
+        let kept = f.exists();
+        let _ = std::fs::remove_file(&f);
+        assert!(!kept, "{} survived the next bench run", f.display());
+    }
 }
 
 #[test]

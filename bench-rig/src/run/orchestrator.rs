@@ -452,6 +452,10 @@ fn claim_run(args: &RunArgs) -> anyhow::Result<(String, BusConfig)> {
     for gone in bus::sweep_dead_runs(bus::DEFAULT_ROOT).unwrap_or_default() {
         tracing::info!(run = gone, "removed resources of a dead run");
     }
+    // And the registry entries an orchestrator killed with -9 could not remove.
+    for gone in crate::registry::sweep_dead() {
+        tracing::info!(run = gone, "removed the registry entry of a dead run");
+    }
     let run_id = args.run_id.clone().unwrap_or_else(|| BusConfig::new_run_id("run"));
     let b = BusConfig::for_run(&run_id)?;
     // Dead runs were swept above: a file with this run's prefix now is another run's or
