@@ -161,18 +161,19 @@ fn an_esc_pinned_by_unique_id_is_the_node_that_has_it(bus: &Bus) {
     let Some(peer) = Peer::start(bus, dir.path(), &["--style", "sapog", "--esc-index", "3", "--uid", UID]) else {
         return;
     };
-    let pinned = |uid: &str, file: &str| {
+    // `ready_s`: how long esc-test waits for the ESC (allocation included) before it gives up.
+    let pinned = |uid: &str, file: &str, ready_s: f64| {
         let motors: String = (0..6)
             .map(|i| {
                 let pin = if i == 3 { format!("\nunique_id = \"{uid}\"") } else { String::new() };
                 format!("[[can.motor]]\nesc_index = {i}{pin}\n\n")
             })
             .collect();
-        let edits =
-            [("spinup_s = 1.0", "spinup_s = 1.0\nready_timeout_s = 4.0"), ("[[fault]]", &format!("{motors}[[fault]]"))];
+        let ready = format!("spinup_s = 1.0\nready_timeout_s = {ready_s}");
+        let edits = [("spinup_s = 1.0", ready.as_str()), ("[[fault]]", &format!("{motors}[[fault]]"))];
         hil_tests::edited_scenario(dir.path(), "hexa-rotor2-fail-can.toml", file, &edits)
     };
-    let o = esc_test_on(bus, dir.path(), Some(&pinned(UID, "pinned.toml")), &["--esc", "3"]);
+    let o = esc_test_on(bus, dir.path(), Some(&pinned(UID, "pinned.toml", 10.0)), &["--esc", "3"]);
     assert!(o.status.success(), "{}\npeer:\n{}", text(&o), peer.said());
     assert!(text(&o).contains(&format!("ESC 3 (unique ID {UID})")), "{}", text(&o));
     let node = peer.said().lines().find_map(|l| l.strip_prefix("node ").map(str::to_string)).expect("a node ID");
@@ -181,7 +182,7 @@ fn an_esc_pinned_by_unique_id_is_the_node_that_has_it(bus: &Bus) {
     // Pinned to another unique ID: named once with both IDs, and no test.
     let other = "ffeeddccbbaa99887766554433221100";
     std::fs::remove_dir_all(dir.path().join("run")).expect("fresh --out");
-    let o = esc_test_on(bus, dir.path(), Some(&pinned(other, "other.toml")), &["--esc", "3"]);
+    let o = esc_test_on(bus, dir.path(), Some(&pinned(other, "other.toml", 4.0)), &["--esc", "3"]);
     let err = String::from_utf8_lossy(&o.stderr);
     assert!(!o.status.success(), "{}", text(&o));
     let named = format!("ESC 3 is pinned to unique ID {other}, node {node} is {UID}");
