@@ -193,6 +193,35 @@ fn the_next_run_sweeps_the_dead_entry(killed: &str) {
     }
 }
 
+/// A run killed whole (orchestrator and roles at once, a CI job cancelled) whose nodes lost
+/// their details files: the next run's sweep cleans them with iceoryx2's process-wide config,
+/// which printed "No config file was loaded" on stderr (issue 27, item 20). Now quiet, and
+/// the dead run is gone.
+#[test]
+fn sweeping_a_dead_run_prints_no_iceoryx2_warning() {
+    let tmp = TempDir::new("quiet");
+    let id = run_id("qui");
+    let child = start(&id, tmp.path(), "--realtime", "30").files_may_stay();
+    let _ = role_pid(&id, "monitor", REGISTERED);
+    std::thread::sleep(Duration::from_millis(500));
+    // Its own process group: every process of the run at once.
+    let ok = Command::new("kill").args(["-9", "--", &format!("-{}", child.pid())]).status().expect("kill");
+    assert!(ok.success());
+    let _ = child.wait();
+    let details: Vec<_> =
+        run_files(&id).into_iter().filter(|f| f.to_string_lossy().ends_with("node.details")).collect();
+    assert!(!details.is_empty(), "no node details of the killed run: {:?}", run_files(&id));
+    for f in &details {
+        std::fs::remove_file(f).expect("remove a node's details");
+    }
+    let next = TempDir::new("quiet2");
+    let out = start(&run_id("qu2"), next.path(), "--lockstep", "0.05").wait();
+    let err = text(&out.stderr);
+    assert!(next.path().join("summary.json").exists(), "{:?}: {err}", out.status);
+    assert!(!err.contains("No config file was loaded") && !err.contains("[W]"), "{err}");
+    assert!(run_files(&id).is_empty(), "the dead run was not swept: {:?}", run_files(&id));
+}
+
 #[test]
 fn a_run_longer_than_the_limit_is_refused_at_load() {
     let tmp = TempDir::new("toolong");

@@ -185,6 +185,7 @@ pub struct RawPort<const N: usize, const M: usize> {
 }
 
 pub fn raw_node(b: &BusConfig) -> anyhow::Result<Node<ipc::Service>> {
+    b.make_process_wide();
     NodeBuilder::new().config(b.config()).create::<ipc::Service>().context("raw chain: node")
 }
 

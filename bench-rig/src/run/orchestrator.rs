@@ -447,6 +447,10 @@ fn spawn_all(launch: &Launch, info: &RunInfo, console: &mut Console) -> anyhow::
 
 /// The run's id and bus, its files not yet made.
 fn claim_run(args: &RunArgs) -> anyhow::Result<(String, BusConfig)> {
+    let run_id = args.run_id.clone().unwrap_or_else(|| BusConfig::new_run_id("run"));
+    let b = BusConfig::for_run(&run_id)?;
+    // Before the sweep: cleaning a dead node up can need iceoryx2's process-wide config.
+    b.make_process_wide();
     // Runs killed with -9 leave their shm behind; each run has its own prefix, so they never
     // collide, and this removes what they left.
     for gone in bus::sweep_dead_runs(bus::DEFAULT_ROOT).unwrap_or_default() {
@@ -456,8 +460,6 @@ fn claim_run(args: &RunArgs) -> anyhow::Result<(String, BusConfig)> {
     for gone in crate::registry::sweep_dead() {
         tracing::info!(run = gone, "removed the registry entry of a dead run");
     }
-    let run_id = args.run_id.clone().unwrap_or_else(|| BusConfig::new_run_id("run"));
-    let b = BusConfig::for_run(&run_id)?;
     // Dead runs were swept above: a file with this run's prefix now is another run's or
     // someone else's (pre-created to hijack it). Never adopt it.
     if let Some(f) = bus::run_files(&b).first() {

@@ -38,6 +38,8 @@ pub struct CleanupReport {
 /// Removes the shm, sockets and files of every dead node of the run (`kill -9`, crash).
 /// Safe while other nodes of the run are alive. Run it at start-up and after a role died.
 pub fn cleanup_dead_nodes(bus: &BusConfig) -> Result<CleanupReport, CleanupError> {
+    // A dead node without details is cleaned with iceoryx2's process-wide config.
+    bus.make_process_wide();
     let mut report = CleanupReport::default();
     Node::<Ipc>::list(bus.config(), |state| {
         match state {

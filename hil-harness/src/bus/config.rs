@@ -3,7 +3,7 @@
 use std::sync::atomic::{AtomicU32, Ordering};
 
 use iceoryx2::config::Config;
-use iceoryx2::prelude::{FileName, Path, SemanticString};
+use iceoryx2::prelude::{FileName, FilePath, Path, SemanticString};
 
 use super::monotonic_ns;
 
@@ -99,6 +99,42 @@ impl BusConfig {
         }
         let hex: String = bits.iter().map(|b| format!("{b:02x}")).collect();
         format!("{tag}{hex}")
+    }
+
+    /// Makes this run's config iceoryx2's process-wide one. iceoryx2 0.10 falls back to that
+    /// where a dead node left no details (its clean-up, which node creation runs too) and,
+    /// having none loaded, warns on stderr "No config file was loaded". Loaded from an
+    /// unnamed file (O_TMPFILE: nothing left behind): quiet, and that clean-up looks under the
+    /// run's root and prefix instead of iceoryx2's defaults. The first call in a process wins;
+    /// false if it could not be done (only the warning is then left).
+    pub fn make_process_wide(&self) -> bool {
+        static DONE: std::sync::OnceLock<bool> = std::sync::OnceLock::new();
+        *DONE.get_or_init(|| match self.load_process_wide() {
+            Ok(()) => true,
+            Err(e) => {
+                tracing::debug!(error = %e, "iceoryx2's process-wide config not set");
+                false
+            }
+        })
+    }
+
+    fn load_process_wide(&self) -> Result<(), String> {
+        use std::io::Write;
+        use std::os::fd::AsRawFd;
+        use std::os::unix::fs::OpenOptionsExt;
+        let text = toml::to_string(&self.config).map_err(|e| e.to_string())?;
+        let mut f = std::fs::OpenOptions::new()
+            .read(true)
+            .write(true)
+            .mode(0o600)
+            .custom_flags(libc::O_TMPFILE)
+            .open(std::env::temp_dir())
+            .map_err(|e| format!("O_TMPFILE in {}: {e}", std::env::temp_dir().display()))?;
+        f.write_all(text.as_bytes()).map_err(|e| e.to_string())?;
+        let path = format!("/proc/self/fd/{}", f.as_raw_fd());
+        let path = FilePath::new(path.as_bytes()).map_err(|e| format!("{path}: {e:?}"))?;
+        Config::setup_global_config_from_file(&path).map_err(|e| format!("{e:?}"))?;
+        Ok(())
     }
 
     pub fn run_id(&self) -> &str {

@@ -151,6 +151,16 @@ mod tests {
         assert_eq!(bus.config().global.root_path().as_bytes(), b"/tmp/x/");
     }
 
+    /// iceoryx2's own fallback (its defaults, and a warning on stderr) is never used: the
+    /// first run config of the process is (another test's, if it made a node first).
+    #[test]
+    fn a_run_config_is_iceoryx2s_process_wide_one() {
+        let bus = BusConfig::for_run_in("pw1", "/tmp/x").unwrap_or_else(|e| panic!("{e}"));
+        assert!(bus.make_process_wide());
+        let global = iceoryx2::config::Config::global_config();
+        assert!(global.global.prefix.as_bytes().starts_with(b"hil_"), "{:?}", global.global.prefix);
+    }
+
     #[test]
     fn wait_strategy_parses() {
         assert_eq!("block".parse(), Ok(WaitStrategy::Block));

@@ -146,6 +146,7 @@ impl RoleNode {
     /// resources of dead nodes of this run, and installs the stop handler.
     pub fn create(bus: &BusConfig, role: Role) -> Result<Self, NodeError> {
         let name = NodeName::new(role.as_str()).map_err(|_| NodeError::InvalidName { value: role.to_string() })?;
+        bus.make_process_wide();
         let node = NodeBuilder::new()
             .config(bus.config())
             .name(&name)
