@@ -5,7 +5,7 @@
 use std::path::Path;
 use std::time::Duration;
 
-use hil_tests::{TempDir, Watched, bench, bench_output, run_id, scenario};
+use hil_tests::{TempDir, Watched, bench, bench_exe, bench_output, is_root, run_id, scenario, skip};
 
 const LIMIT: Duration = Duration::from_secs(120);
 const RUN_FILES: [&str; 3] = ["run.mcap", "summary.json", "plant-timing.json"];
@@ -112,4 +112,29 @@ fn recover_never_overwrites_a_kept_original() {
     let out = bench_output(&["recover", d], LIMIT);
     assert!(out.status.success() && text(&out.stdout).contains("recovered"), "{}", text(&out.stderr));
     assert_eq!(std::fs::read(&kept).expect("kept"), cut);
+}
+
+/// A read-only `--out` (a read-only mount: root writes through any mode bits) is exit 2, said
+/// before any shared memory exists; each try left a `…global_mgmt` in /dev/shm (issue 27,
+/// item 10). The watchdog checks that no file of the run is left.
+#[test]
+fn a_read_only_out_folder_is_refused_before_any_shared_memory() {
+    if !is_root() {
+        skip("a read-only bind mount needs root (unshare --mount)");
+        return;
+    }
+    let tmp = TempDir::new("rofolder");
+    let (id, f) = (run_id("rof"), scenario("hexa-rotor2-fail.toml"));
+    let d = tmp.path().to_str().expect("utf8");
+    // A private mount namespace: the read-only bind of the folder is seen by this bench only.
+    let script = r#"mount --bind "$1" "$1" && mount -o remount,ro,bind "$1" && shift && exec "$@""#;
+    let mut cmd = std::process::Command::new("unshare");
+    cmd.args(["--mount", "sh", "-c", script, "sh", d]).arg(bench_exe());
+    cmd.args(["run", f.to_str().expect("utf8"), "--lockstep", "--duration-s", "1", "--run-id", &id, "--out", d]);
+    cmd.stdout(std::process::Stdio::piped()).stderr(std::process::Stdio::piped());
+    let out = Watched::spawn(cmd, LIMIT).run(&id).wait();
+    let err = text(&out.stderr);
+    assert_eq!(out.status.code(), Some(2), "{err}");
+    assert!(err.contains("cannot write there") && err.contains("Read-only file system"), "{err}");
+    assert_eq!(names(tmp.path(), ""), Vec::<String>::new());
 }

@@ -206,6 +206,9 @@ pub fn run_folder(out: Option<&Path>, default: impl Fn() -> PathBuf, overwrite: 
         }
     };
     std::fs::create_dir_all(&dir).with_context(|| format!("cannot create run folder {}", dir.display()))?;
+    // Before any shared memory exists: a run that cannot record never starts.
+    folder::check_writable(&dir)
+        .map_err(|e| CliError::usage(anyhow::anyhow!("run folder {}: cannot write there: {e}", dir.display())))?;
     let Some(held) = folder::holds_run(&dir) else { return Ok(dir) };
     if !overwrite {
         let name = held.file_name().map_or_else(String::new, |n| n.to_string_lossy().into_owned());
@@ -357,6 +360,8 @@ fn orchestrate(
     // The recorder's bursts (and onlookers' extra work beside it) stay off the chain's CPU.
     let side_cpu = crate::onlooker::keep_off_cpu(cpu);
     let (run_id, b) = claim_run(args)?;
+    // Declared before the node, so dropped after it: an error on the way out leaves no shm.
+    let mut files = RemovedOnError { bus: &b, armed: true };
     let node = RoleNode::create(&b, Role::Orchestrator)?;
     // The stop handler exists with the node; a signal held since the start is taken now.
     hold_stop_signals(false)?;
@@ -414,9 +419,27 @@ fn orchestrate(
     if let Err(e) = remove_run_files_once_alone(&b) {
         tracing::warn!(error = %e, "shared memory of the run not fully removed");
     }
+    // Removed above, once every role was out.
+    files.armed = false;
     let (outcome, ending) = result?;
     messages?;
     Ok((summarise(&launch, outcome, vm_floor, &ending), ending))
+}
+
+/// The run's shared memory, removed if the start-up fails after the first node: without it a
+/// failed start (a recording that cannot be made) left its `…global_mgmt` in /dev/shm.
+struct RemovedOnError<'a> {
+    bus: &'a BusConfig,
+    armed: bool,
+}
+
+impl Drop for RemovedOnError<'_> {
+    fn drop(&mut self) {
+        // Refused while a node lives (roles already started): the last role out removes it.
+        if self.armed {
+            let _ = remove_run_files_once_alone(self.bus);
+        }
+    }
 }
 
 /// A run's processes, up and in the registry.

@@ -82,6 +82,16 @@ pub fn create_new(path: &Path) -> anyhow::Result<File> {
     }
 }
 
+/// Whether files can be made in `dir`, found by making one (a read-only mount, an immutable
+/// folder or another user's says so only when tried, and root passes every mode check): a
+/// hidden probe, created new and removed at once.
+pub fn check_writable(dir: &Path) -> std::io::Result<()> {
+    let probe = dir.join(format!(".bench-write-check-{}", std::process::id()));
+    let f = std::fs::OpenOptions::new().write(true).create_new(true).custom_flags(libc::O_NOFOLLOW).open(&probe)?;
+    drop(f);
+    std::fs::remove_file(&probe)
+}
+
 /// Writes `bytes` to `path` as a new file ([`create_new`]).
 pub fn write_new(path: &Path, bytes: &[u8]) -> anyhow::Result<()> {
     use std::io::Write;
