@@ -61,6 +61,8 @@ pub fn register(file: &Path, entry: &RunEntry) -> anyhow::Result<()> {
 /// The benches running on this host, from the registry `bench run` keeps under the root
 /// path. Another user's benches are not readable: that is a clear error, not "none running".
 pub fn running() -> Result<Vec<RunEntry>, CliError> {
+    // A root another user made or loosened may hold entries planted to mislead (exit 2).
+    bus::check_root(bus::DEFAULT_ROOT).map_err(|e| CliError::usage(e.into()))?;
     let mut out = Vec::new();
     let reg = registry_dir();
     let dir = match std::fs::read_dir(&reg) {
@@ -155,22 +157,8 @@ fn process_start_utc_ns(pid: u32) -> Option<u64> {
 /// "permission denied: bench run X is owned by root".
 fn not_yours(what: &str, path: &Path) -> CliError {
     use std::os::unix::fs::MetadataExt;
-    let owner = std::fs::metadata(path).map_or_else(|_| "another user".into(), |m| user_name(m.uid()));
+    let owner = std::fs::metadata(path).map_or_else(|_| "another user".into(), |m| bus::user_name(m.uid()));
     CliError::usage(anyhow::anyhow!("permission denied: {what} is owned by {owner}; run this as {owner}"))
-}
-
-/// The login name of `uid` from /etc/passwd, else `uid N`.
-fn user_name(uid: u32) -> String {
-    std::fs::read_to_string("/etc/passwd")
-        .ok()
-        .and_then(|p| {
-            p.lines().find_map(|l| {
-                let mut f = l.split(':');
-                let name = f.next()?;
-                (f.nth(1)?.parse::<u32>().ok()? == uid).then(|| name.to_owned())
-            })
-        })
-        .unwrap_or_else(|| format!("uid {uid}"))
 }
 
 /// The running bench `run` names, or the only one running.

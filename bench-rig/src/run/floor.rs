@@ -384,6 +384,7 @@ pub fn floor(args: &FloorArgs) -> Result<ExitCode, CliError> {
         crate::run::orchestrator::chain_cpu(args.cpu.as_deref()).map_err(|e| CliError::usage(anyhow::anyhow!(e)))?;
     let run_id = args.run_id.clone().unwrap_or_else(|| BusConfig::new_run_id("floor"));
     BusConfig::for_run(&run_id).map_err(|e| CliError::usage(anyhow::anyhow!("--run-id {run_id:?}: {e}")))?;
+    bus::secure_root(bus::DEFAULT_ROOT).map_err(|e| CliError::usage(e.into()))?;
     let pace = if args.lockstep { Pace::Lockstep } else { Pace::Timer { spin_us: args.spin_us } };
     let Some(f) = measure(&run_id, args.rate_hz, args.duration_s, cpu, args.wait, pace)? else {
         eprintln!("bench floor: stopped before the first cycle");

@@ -175,6 +175,8 @@ pub fn run(args: &RunArgs) -> Result<ExitCode, CliError> {
     let clock = if args.realtime { Clock::Realtime } else { Clock::Lockstep };
     check_chain(args, &path, &scenario)?;
     check_listeners(args)?;
+    // Before anything is made there: a root someone else made or loosened is not used.
+    bus::secure_root(bus::DEFAULT_ROOT).map_err(|e| CliError::usage(e.into()))?;
     let cpu = chain_cpu(args.cpu.as_deref()).map_err(|e| CliError::usage(anyhow::anyhow!(e)))?;
     let default = || PathBuf::from("runs").join(format!("{}-{}", timestamp(), scenario.name));
     let out = run_folder(args.out.as_deref(), default, args.overwrite)?;

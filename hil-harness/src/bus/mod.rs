@@ -56,6 +56,7 @@ mod config;
 mod control;
 mod live;
 mod ports;
+mod root;
 mod wait;
 
 pub use cleanup::{
@@ -73,6 +74,7 @@ pub use ports::{
     Backpressure, NodeError, PortError, PublishError, RecvError, RoleNode, SERVICE_MAX_BUFFER, SERVICE_MAX_NODES,
     SubscriberOptions, TopicPublisher, TopicSubscriber, TopicTap,
 };
+pub use root::{RootError, check_root, secure_root, user_name};
 pub use wait::{AffinityError, WaitStrategy, current_cpu, pin_to_cpu, sleep_until};
 
 /// The iceoryx2 service flavour every role uses (inter-process, single-threaded ports).
