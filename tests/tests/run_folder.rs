@@ -5,9 +5,10 @@
 use std::path::Path;
 use std::time::Duration;
 
-use hil_tests::{TempDir, Watched, bench, bench_exe, bench_output, is_root, run_id, scenario, skip};
+use hil_tests::{TempDir, Watched, bench, bench_exe, bench_output, is_root, role_pid, run_id, scenario, signal, skip};
 
 const LIMIT: Duration = Duration::from_secs(120);
+const REGISTERED: Duration = Duration::from_secs(20);
 const RUN_FILES: [&str; 3] = ["run.mcap", "summary.json", "plant-timing.json"];
 
 fn text(b: &[u8]) -> String {
@@ -137,4 +138,32 @@ fn a_read_only_out_folder_is_refused_before_any_shared_memory() {
     assert_eq!(out.status.code(), Some(2), "{err}");
     assert!(err.contains("cannot write there") && err.contains("Read-only file system"), "{err}");
     assert_eq!(names(tmp.path(), ""), Vec::<String>::new());
+}
+
+/// `bench recover` on a live run's folder renamed the recording under the orchestrator, which
+/// wrote on into `run.mcap.truncated` (issue 27, item 6). The orchestrator holds a lock on its
+/// folder: recover (and `--overwrite`) refuse it with exit 2 and touch nothing; the run flies on
+/// and ends with a complete recording.
+#[test]
+fn recover_refuses_a_live_runs_folder() {
+    let tmp = TempDir::new("recoverlive");
+    let (id, f) = (run_id("rlv"), scenario("hexa-rotor2-fail.toml"));
+    let d = tmp.path().to_str().expect("utf8");
+    let args = ["run", f.to_str().expect("utf8"), "--realtime", "--duration-s", "30", "--run-id", &id, "--out", d];
+    let child = Watched::spawn(bench(args), LIMIT).run(&id);
+    let _ = role_pid(&id, "monitor", REGISTERED);
+    std::thread::sleep(Duration::from_millis(700));
+    let out = bench_output(&["recover", d], LIMIT);
+    let err = text(&out.stderr);
+    assert_eq!(out.status.code(), Some(2), "{err}");
+    assert!(err.contains("the folder of a live run") && err.contains("not recovering"), "{err}");
+    let again = ["run", f.to_str().expect("utf8"), "--lockstep", "--out", d, "--overwrite"];
+    let overwrite = bench_output(&again, LIMIT);
+    assert_eq!(overwrite.status.code(), Some(2), "{}", text(&overwrite.stderr));
+    signal("-TERM", child.pid());
+    let out = child.wait();
+    assert_eq!(out.status.code(), Some(130), "{}", text(&out.stderr));
+    assert_eq!(names(tmp.path(), "run.mcap"), ["run.mcap"], "the recording was moved under the run");
+    let whole = bench_output(&["recover", d], LIMIT);
+    assert!(text(&whole.stdout).contains("complete"), "{}", text(&whole.stderr));
 }

@@ -123,6 +123,13 @@ fn recover(args: &RecoverArgs) -> Result<ExitCode, CliError> {
     if !path.exists() {
         return Err(CliError::usage(anyhow::anyhow!("{}: no such recording", path.display())));
     }
+    // A live run's recording is still being written: never renamed under it.
+    let dir = path.parent().filter(|p| !p.as_os_str().is_empty()).unwrap_or(std::path::Path::new("."));
+    let _lock = bench_record::folder::lock(dir).map_err(|e| {
+        let live = e.downcast_ref::<bench_record::folder::InUse>().is_some();
+        let e = e.context(format!("{}: not recovering", path.display()));
+        if live { CliError::usage(e) } else { CliError::from(e) }
+    })?;
     let r = bench_record::record::recover(&path)?;
     if r.was_truncated {
         println!("{}: recovered {} messages; the original is {}.truncated", path.display(), r.messages, path.display());

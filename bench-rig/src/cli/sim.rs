@@ -109,9 +109,11 @@ pub fn run(args: &SimArgs) -> Result<ExitCode, CliError> {
         }
         None => None,
     };
+    // The run folder's lock, held while the recording is written.
+    let mut _folder_lock = None;
     let mut recorder = match &args.out {
         Some(dir) => {
-            crate::run::orchestrator::run_folder(Some(dir), PathBuf::new, args.overwrite)?;
+            _folder_lock = Some(crate::run::orchestrator::run_folder(Some(dir), PathBuf::new, args.overwrite)?.1);
             let mut rec = Recorder::create(&dir.join("run.mcap"), &scenario, &RunInfo::now("sim", "sim", &scenario))?;
             // The fault timeline as the fault injector publishes it, end marker included.
             for (cycle, kind) in scenario.fault_schedule() {

@@ -179,7 +179,8 @@ pub fn run(args: &RunArgs) -> Result<ExitCode, CliError> {
     bus::secure_root(bus::DEFAULT_ROOT).map_err(|e| CliError::usage(e.into()))?;
     let cpu = chain_cpu(args.cpu.as_deref()).map_err(|e| CliError::usage(anyhow::anyhow!(e)))?;
     let default = || PathBuf::from("runs").join(format!("{}-{}", timestamp(), scenario.name));
-    let out = run_folder(args.out.as_deref(), default, args.overwrite)?;
+    // Held to the end: `bench recover` refuses a folder whose lock is held.
+    let (out, _lock) = run_folder(args.out.as_deref(), default, args.overwrite)?;
     let mut console = Console::Off;
     let (r, ending) = match orchestrate(args, &path, &scenario, clock, cpu, &out, &mut console) {
         Ok(v) => v,
@@ -193,10 +194,15 @@ pub fn run(args: &RunArgs) -> Result<ExitCode, CliError> {
     report(args, &r, ending, &out, &mut console)
 }
 
-/// The run folder, created: `out`, or a fresh `default()` (`-2`, `-3`, … appended while one
-/// holds a run). An `out` that holds a run is refused (exit 2) unless `overwrite`, which first
-/// moves its files aside under a dated name (`bench_record::folder`).
-pub fn run_folder(out: Option<&Path>, default: impl Fn() -> PathBuf, overwrite: bool) -> Result<PathBuf, CliError> {
+/// The run folder, created and locked for this run (the lock goes with the handle): `out`, or
+/// a fresh `default()` (`-2`, `-3`, … appended while one holds a run). An `out` that holds a
+/// run is refused (exit 2) unless `overwrite`, which first moves its files aside under a
+/// dated name (`bench_record::folder`); one a live run holds is refused either way.
+pub fn run_folder(
+    out: Option<&Path>,
+    default: impl Fn() -> PathBuf,
+    overwrite: bool,
+) -> Result<(PathBuf, std::fs::File), CliError> {
     use bench_record::folder;
     let dir = match out {
         Some(d) => d.to_owned(),
@@ -211,7 +217,8 @@ pub fn run_folder(out: Option<&Path>, default: impl Fn() -> PathBuf, overwrite: 
     // Before any shared memory exists: a run that cannot record never starts.
     folder::check_writable(&dir)
         .map_err(|e| CliError::usage(anyhow::anyhow!("run folder {}: cannot write there: {e}", dir.display())))?;
-    let Some(held) = folder::holds_run(&dir) else { return Ok(dir) };
+    let lock = folder::lock(&dir).map_err(|e| CliError::usage(e.context(format!("--out {}", dir.display()))))?;
+    let Some(held) = folder::holds_run(&dir) else { return Ok((dir, lock)) };
     if !overwrite {
         let name = held.file_name().map_or_else(String::new, |n| n.to_string_lossy().into_owned());
         return Err(CliError::usage(anyhow::anyhow!(
@@ -224,7 +231,7 @@ pub fn run_folder(out: Option<&Path>, default: impl Fn() -> PathBuf, overwrite: 
     let names: Vec<String> =
         moved.iter().filter_map(|(_, to)| to.file_name().map(|n| n.to_string_lossy().into_owned())).collect();
     eprintln!("--overwrite: the earlier run's files in {} are now {}", dir.display(), names.join(", "));
-    Ok(dir)
+    Ok((dir, lock))
 }
 
 /// The scenario `bench run` names, with its overrides applied and checked.
@@ -594,12 +601,15 @@ mod tests {
         let base = std::env::temp_dir().join(format!("hil-default-out-{}", std::process::id()));
         let next = PathBuf::from(format!("{}-2", base.display()));
         let _ = (std::fs::remove_dir_all(&base), std::fs::remove_dir_all(&next));
-        let first = run_folder(None, || base.clone(), false).expect("created");
+        let (first, lock) = run_folder(None, || base.clone(), false).expect("created");
         assert_eq!(first, base);
+        // Taken by a live run: refused.
+        assert_eq!(run_folder(Some(&base), || base.clone(), false).expect_err("locked").exit_code(), 2);
+        drop(lock);
         // An empty folder is no run: used again.
-        assert_eq!(run_folder(None, || base.clone(), false).expect("again"), base);
+        assert_eq!(run_folder(None, || base.clone(), false).expect("again").0, base);
         std::fs::write(base.join("summary.json"), b"{}").expect("write");
-        assert_eq!(run_folder(None, || base.clone(), false).expect("the next name"), next);
+        assert_eq!(run_folder(None, || base.clone(), false).expect("the next name").0, next);
         let e = run_folder(Some(&base), || base.clone(), false).expect_err("--out holds a run");
         assert_eq!(e.exit_code(), 2);
         let _ = (std::fs::remove_dir_all(&base), std::fs::remove_dir_all(&next));

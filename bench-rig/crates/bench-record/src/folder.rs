@@ -92,6 +92,39 @@ pub fn check_writable(dir: &Path) -> std::io::Result<()> {
     std::fs::remove_file(&probe)
 }
 
+/// A run folder in use: the process recording into it holds this lock on the folder.
+#[derive(Debug)]
+pub struct InUse {
+    pub dir: PathBuf,
+}
+
+impl std::fmt::Display for InUse {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        write!(
+            f,
+            "{} is the folder of a live run, which is still recording there; wait until it ends",
+            self.dir.display()
+        )
+    }
+}
+
+impl std::error::Error for InUse {}
+
+/// Takes the run folder `dir` for this process: an exclusive `flock` on the folder itself,
+/// held while the returned handle lives and dropped by the kernel when the process dies (a
+/// `kill -9` too), so a live run's folder is never recovered or moved aside under it.
+/// [`InUse`] if another process holds it.
+pub fn lock(dir: &Path) -> anyhow::Result<File> {
+    let f = File::open(dir).map_err(|e| anyhow::Error::from(e).context(format!("cannot open {}", dir.display())))?;
+    match f.try_lock() {
+        Ok(()) => Ok(f),
+        Err(std::fs::TryLockError::WouldBlock) => Err(InUse { dir: dir.to_owned() }.into()),
+        Err(std::fs::TryLockError::Error(e)) => {
+            Err(anyhow::Error::from(e).context(format!("cannot lock {}", dir.display())))
+        }
+    }
+}
+
 /// Writes `bytes` to `path` as a new file ([`create_new`]).
 pub fn write_new(path: &Path, bytes: &[u8]) -> anyhow::Result<()> {
     use std::io::Write;
@@ -126,6 +159,17 @@ mod tests {
         assert!(write_new(&d.join("dangling"), b"run").is_err());
         assert!(!present(&d.join("nowhere")));
         assert_eq!(std::fs::read(&target).expect("target"), b"keep me");
+        std::fs::remove_dir_all(&d).ok();
+    }
+
+    #[test]
+    fn a_locked_folder_is_in_use_until_its_lock_goes() {
+        let d = tmp("lock");
+        let held = lock(&d).expect("first");
+        let e = lock(&d).expect_err("held");
+        assert!(e.downcast_ref::<InUse>().is_some(), "{e:#}");
+        drop(held);
+        lock(&d).expect("free again");
         std::fs::remove_dir_all(&d).ok();
     }
 
