@@ -97,7 +97,8 @@ fn recover_never_overwrites_a_kept_original() {
     // A recording cut short, as a crash leaves it, beside an original an earlier recover kept.
     let mcap = dir.join("run.mcap");
     let whole = std::fs::read(&mcap).expect("run.mcap");
-    let cut = &whole[..whole.len() / 2];
+    // Past the first chunks, which a slow start may fill with no message at all.
+    let cut = &whole[..whole.len() * 9 / 10];
     std::fs::write(&mcap, cut).expect("cut");
     let kept = dir.join("run.mcap.truncated");
     std::fs::write(&kept, b"the first crash").expect("kept");

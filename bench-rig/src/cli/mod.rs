@@ -130,13 +130,37 @@ fn recover(args: &RecoverArgs) -> Result<ExitCode, CliError> {
         let e = e.context(format!("{}: not recovering", path.display()));
         if live { CliError::usage(e) } else { CliError::from(e) }
     })?;
-    let r = bench_record::record::recover(&path)?;
-    if r.was_truncated {
-        println!("{}: recovered {} messages; the original is {}.truncated", path.display(), r.messages, path.display());
-    } else {
-        println!("{}: complete ({} messages), left as it is", path.display(), r.messages);
+    let r = bench_record::record::recover(&path).map_err(|e| {
+        let not_mcap = matches!(e.downcast_ref(), Some(bench_record::record::Unrecoverable::NotMcap { .. }));
+        if not_mcap { CliError::usage(e) } else { CliError::from(e) }
+    })?;
+    let shown = path.display();
+    if !r.was_truncated {
+        println!("{shown}: complete ({} messages, {} chunks, each checked), left as it is", r.messages, r.chunks);
+        return Ok(ExitCode::SUCCESS);
     }
-    Ok(ExitCode::SUCCESS)
+    println!("{shown}: recovered {} messages from {} chunks; the original is {shown}.truncated", r.messages, r.chunks);
+    if let Some((at, why)) = &r.cut {
+        eprintln!("{shown}: the original stops at byte {at}: {why}");
+    }
+    for l in r.lost.iter().take(20) {
+        let span = match (l.log_time, r.run_start_ns) {
+            ((0, 0), _) => String::new(),
+            ((a, b), Some(t0)) if a >= t0 && b >= a => {
+                format!(", t = {:.2}..{:.2} s", (a - t0) as f64 * 1e-9, (b - t0) as f64 * 1e-9)
+            }
+            ((a, b), _) => format!(", log time {a}..{b} ns"),
+        };
+        eprintln!("{shown}: lost at byte {}{span}: {}", l.offset, crate::exit::terminal_safe(&l.why));
+    }
+    if r.lost.len() > 20 {
+        eprintln!("{shown}: … {} more lost", r.lost.len() - 20);
+    }
+    if r.orphaned > 0 {
+        eprintln!("{shown}: {} messages left out: their channel was lost", r.orphaned);
+    }
+    // A crash's cut tail is what recover is for; a damaged chunk is data lost, said by the code.
+    Ok(if r.lost.is_empty() { ExitCode::SUCCESS } else { ExitCode::from(1) })
 }
 
 pub fn run(cli: Cli) -> Result<ExitCode, CliError> {
