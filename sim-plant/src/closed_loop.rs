@@ -13,6 +13,8 @@ use nalgebra::UnitQuaternion;
 use serde::{Deserialize, Deserializer, Serialize};
 
 use crate::allocation::{AllocationError, Thrusts};
+use crate::assess::Assessing;
+pub use crate::assess::Assessment;
 use crate::controller::{Command, FlightController, Sensed};
 use crate::plant::{Contact, Plant};
 
@@ -112,6 +114,8 @@ pub struct PlantLoop {
     controller: FlightController,
     sensed: Sensed,
     switching: bool,
+    /// `forced_from_s`: the cycle from which the forced model flies, and that model.
+    forced_from: Option<(u64, Mode)>,
     /// Landed in LAND mode or crashed: motors stopped for good (a real vehicle disarms).
     disarmed: bool,
 }
@@ -121,14 +125,19 @@ impl PlantLoop {
         let yaw = s.initial.yaw_deg.to_radians();
         let altitude_ref = s.controller.altitude_ref_m.unwrap_or(s.initial.altitude_m);
         let mut controller = FlightController::new(&s.airframe, s.controller, s.dt(), altitude_ref, yaw)?;
-        if s.controller.initial_mode != Mode::M1 {
-            controller.set_mode(s.controller.initial_mode, yaw);
+        let c = &s.controller;
+        let forced_from = c
+            .forced_from_s
+            .filter(|_| !c.switching)
+            .map(|t| ((t * f64::from(s.rate_hz)).round() as u64, c.initial_mode));
+        if c.initial_mode != Mode::M1 && forced_from.is_none() {
+            controller.set_mode(c.initial_mode, yaw);
         }
         let hover = controller.hover_command();
         let plant = Plant::new(s, &hover.f_cmd);
         let sensed =
             Sensed { altitude_m: s.initial.altitude_m, climb_mps: 0.0, euler: [0.0, 0.0, yaw], rates: [0.0; 3] };
-        Ok(PlantLoop { plant, controller, sensed, switching: s.controller.switching, disarmed: false })
+        Ok(PlantLoop { plant, controller, sensed, switching: s.controller.switching, forced_from, disarmed: false })
     }
 
     pub fn plant(&self) -> &Plant {
@@ -177,6 +186,12 @@ impl PlantLoop {
             && let Some(mode) = verdict_mode
         {
             self.controller.set_mode(mode, self.sensed.euler[2]);
+        }
+        if let Some((from, mode)) = self.forced_from
+            && k >= from
+        {
+            self.controller.set_mode(mode, self.sensed.euler[2]);
+            self.forced_from = None;
         }
         let mode = self.controller.mode();
         let mut command = self.controller.update(&self.sensed);
@@ -299,29 +314,6 @@ pub struct ExpectationResult {
     pub detail: String,
 }
 
-/// The flight from the scenario's `[assess] from_s` on (campaigns).
-#[derive(Debug, Clone, Serialize, Deserialize, PartialEq)]
-pub struct Assessment {
-    pub from_s: f64,
-    /// Altitude of the first sample at or after `from_s`, m.
-    pub altitude_at_from_m: Option<f64>,
-    /// Lowest altitude from `from_s` on while flying M1 or M2 (M3 and LAND descend on
-    /// purpose), m.
-    pub min_altitude_m: Option<f64>,
-    /// Largest tilt from `from_s` on, any mode, deg.
-    pub max_tilt_deg: Option<f64>,
-    /// The first mode switch at or after `from_s`.
-    pub first_switch: Option<ModeSwitch>,
-    /// Minimum s per model over valid verdicts from `from_s` on.
-    pub min_s: [Option<f64>; 3],
-    /// Mean s per model over the valid verdicts of the assessment window.
-    pub mean_s: [Option<f64>; 3],
-    /// Valid verdicts in the window.
-    pub window_samples: u64,
-    /// The mode flown at the end.
-    pub final_mode: Option<Mode>,
-}
-
 /// The run summary (`--json`).
 #[derive(Debug, Clone, Serialize, Deserialize, PartialEq)]
 pub struct Summary {
@@ -359,6 +351,8 @@ pub struct TracePoint {
     pub mode: Mode,
     pub s: [f64; 3],
     pub valid: bool,
+    /// Crashed or landed.
+    pub on_ground: bool,
 }
 
 impl TracePoint {
@@ -373,6 +367,7 @@ impl TracePoint {
             mode: Mode::from_code(p.mode).unwrap_or(Mode::Land),
             s: v.s,
             valid: v.reason == verdict_reason::OK,
+            on_ground: contact_of(p) != Contact::Airborne,
         }
     }
 }
@@ -413,21 +408,6 @@ pub struct Summariser {
     switches: Vec<ModeSwitch>,
     min_s: [f64; 3],
     assess: Option<(Assess, Assessing)>,
-}
-
-/// What the assessment has seen so far.
-#[derive(Debug, Clone, Default)]
-struct Assessing {
-    altitude_at_from: Option<f64>,
-    min_altitude: Option<f64>,
-    max_tilt: Option<f64>,
-    min_s: [Option<f64>; 3],
-    sum_s: [f64; 3],
-    window_n: u64,
-}
-
-fn lower(a: Option<f64>, b: f64) -> Option<f64> {
-    Some(a.map_or(b, |a| a.min(b)))
 }
 
 /// What one expectation has seen so far.
@@ -554,43 +534,6 @@ impl Summariser {
             invalid_verdicts: invalid,
             expectations,
             assessment,
-        }
-    }
-}
-
-impl Assessing {
-    /// A sample at or after `from_s`.
-    fn push(&mut self, a: &Assess, p: &TracePoint) {
-        self.altitude_at_from.get_or_insert(p.altitude_m);
-        if matches!(p.mode, Mode::M1 | Mode::M2) {
-            self.min_altitude = lower(self.min_altitude, p.altitude_m);
-        }
-        self.max_tilt = Some(self.max_tilt.map_or(p.tilt_deg, |m: f64| m.max(p.tilt_deg)));
-        if p.valid {
-            for i in 0..3 {
-                self.min_s[i] = lower(self.min_s[i], p.s[i]);
-            }
-            let w0 = a.from_s + a.delay_s;
-            if p.t_s >= w0 - 1e-9 && p.t_s < w0 + a.window_s - 1e-9 {
-                for i in 0..3 {
-                    self.sum_s[i] += p.s[i];
-                }
-                self.window_n += 1;
-            }
-        }
-    }
-
-    fn assessment(self, a: &Assess, switches: &[ModeSwitch], final_mode: Option<Mode>) -> Assessment {
-        Assessment {
-            from_s: a.from_s,
-            altitude_at_from_m: self.altitude_at_from,
-            min_altitude_m: self.min_altitude,
-            max_tilt_deg: self.max_tilt,
-            first_switch: switches.iter().find(|w| w.t_s >= a.from_s - 1e-9).cloned(),
-            min_s: self.min_s,
-            mean_s: self.sum_s.map(|v| (self.window_n > 0).then(|| v / self.window_n as f64)),
-            window_samples: self.window_n,
-            final_mode,
         }
     }
 }

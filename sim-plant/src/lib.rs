@@ -3,6 +3,7 @@
 
 pub mod algorithm1;
 pub mod allocation;
+mod assess;
 pub mod closed_loop;
 pub mod controller;
 pub mod dynamics;

@@ -23,7 +23,15 @@ fn check(expect: &str, switches: &[(f64, Mode)], end_s: f64) -> (bool, String) {
     let mut t = 0.0;
     while t <= end_s + 1e-9 {
         let mode = switches.iter().rev().find(|(at, _)| *at <= t + 1e-9).map_or(Mode::M1, |(_, m)| *m);
-        sum.push(&TracePoint { t_s: t, altitude_m: 1.0, tilt_deg: 2.0, mode, s: [0.5; 3], valid: true });
+        sum.push(&TracePoint {
+            t_s: t,
+            altitude_m: 1.0,
+            tilt_deg: 2.0,
+            mode,
+            s: [0.5; 3],
+            valid: true,
+            on_ground: false,
+        });
         t += 0.1;
     }
     let out = sum.finish(&s, Contact::Airborne, 0);
@@ -81,7 +89,7 @@ fn the_assessment_reads_the_flight_after_the_event() {
             t if t < 7.0 => (Mode::M2, 0.8, -0.2),
             _ => (Mode::M3, 0.1, 0.3),
         };
-        sum.push(&TracePoint { t_s: t, altitude_m: h, tilt_deg: t, mode, s: [sv; 3], valid: true });
+        sum.push(&TracePoint { t_s: t, altitude_m: h, tilt_deg: t, mode, s: [sv; 3], valid: true, on_ground: false });
     }
     let a = sum.finish(&s, Contact::Airborne, 0).assessment.expect("assessment");
     assert_eq!(a.altitude_at_from_m, Some(1.0));
@@ -93,4 +101,93 @@ fn the_assessment_reads_the_flight_after_the_event() {
     assert_eq!(a.window_samples, 10);
     assert!((a.mean_s[1].expect("mean") + 0.2).abs() < 1e-12);
     assert_eq!(a.final_mode, Some(Mode::M3));
+}
+
+/// After a crash the estimate relaxes on the ground and s rises: the window ends at the
+/// first ground contact, and when contact comes before the window the word is what the
+/// monitor said from the event to contact.
+#[test]
+fn the_word_ends_at_ground_contact() {
+    let s = scenario("[assess]\nfrom_s = 5.0\ndelay_s = 0.5\nwindow_s = 1.0\n");
+    let mut sum = Summariser::new(&s);
+    for k in 0..=100 {
+        let t = k as f64 * 0.1;
+        let on_ground = t > 5.65;
+        let sv = if t < 5.0 {
+            0.5
+        } else if on_ground {
+            0.9
+        } else {
+            -0.5
+        };
+        sum.push(&TracePoint {
+            t_s: t,
+            altitude_m: 1.0,
+            tilt_deg: 0.0,
+            mode: Mode::M2,
+            s: [sv; 3],
+            valid: true,
+            on_ground,
+        });
+    }
+    let a = sum.finish(&s, Contact::Crashed, 0).assessment.expect("assessment");
+    assert!(a.ground_contact_s.is_some_and(|t| (t - 5.7).abs() < 1e-9), "{:?}", a.ground_contact_s);
+    assert_eq!(a.ground_contact_mode, Some(Mode::M2));
+    assert_eq!(a.window_samples, 2, "5.5 and 5.6 only");
+    assert!((a.mean_s[2].expect("mean") + 0.5).abs() < 1e-12, "{:?}", a.mean_s);
+    // Contact before the window: the word from the event on.
+    let s = scenario("[assess]\nfrom_s = 5.0\ndelay_s = 1.0\nwindow_s = 1.0\n");
+    let mut sum = Summariser::new(&s);
+    for k in 0..=100 {
+        let t = k as f64 * 0.1;
+        let on_ground = t > 5.45;
+        let sv = if on_ground { 0.9 } else { -0.5 };
+        sum.push(&TracePoint {
+            t_s: t,
+            altitude_m: 1.0,
+            tilt_deg: 0.0,
+            mode: Mode::M2,
+            s: [sv; 3],
+            valid: true,
+            on_ground,
+        });
+    }
+    let a = sum.finish(&s, Contact::Crashed, 0).assessment.expect("assessment");
+    assert!((a.mean_s[0].expect("mean") + 0.5).abs() < 1e-12 && a.window_samples == 5, "{a:?}");
+}
+
+/// A sink and its recovery: the transient's time back within the band, the steady state's
+/// errors from `settle_s` on, shrinking (a slow recovery) told from growing.
+#[test]
+fn the_transient_and_the_steady_state_are_measured_apart() {
+    let s = scenario("[assess]\nfrom_s = 5.0\nsettle_s = 2.0\nband_m = 0.1\n");
+    let mut sum = Summariser::new(&s);
+    for k in 0..=100 {
+        let t = k as f64 * 0.1;
+        // 1 m until 5 s, down to 0.4 m at 6 s, back up to 0.95 m by 7.5 s.
+        let h = if t <= 5.0 {
+            1.0
+        } else if t <= 6.0 {
+            1.0 - 0.6 * (t - 5.0)
+        } else {
+            (0.4 + 0.55 * (t - 6.0) / 1.5).min(0.95)
+        };
+        sum.push(&TracePoint {
+            t_s: t,
+            altitude_m: h,
+            tilt_deg: 1.0,
+            mode: Mode::M1,
+            s: [0.5; 3],
+            valid: true,
+            on_ground: false,
+        });
+    }
+    let a = sum.finish(&s, Contact::Airborne, 0).assessment.expect("assessment");
+    assert!((a.min_altitude_m.expect("min") - 0.4).abs() < 1e-9);
+    // At 7 s (the steady state starts) 0.767 m. Last out of the band (|h − 1| > 0.1) at 7.3 s (0.877 m): 2.3 s after the event.
+    assert!(a.recovery_s.is_some_and(|r| (r - 2.3).abs() < 1e-6), "{:?}", a.recovery_s);
+    assert!(a.steady_altitude_error_m.is_some_and(|e| (e - 0.7 / 3.0).abs() < 1e-6), "{:?}", a.steady_altitude_error_m);
+    assert!(a.final_altitude_error_m.expect("final") < 0.9 * a.steady_start_altitude_error_m.expect("start"));
+    assert_eq!(a.steady_tilt_deg, Some(1.0));
+    assert_eq!(a.ground_contact_s, None);
 }

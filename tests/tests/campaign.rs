@@ -206,18 +206,22 @@ fn ctrl_c_writes_the_partial_results_and_resume_finishes_them() {
 #[test]
 fn junit_is_read_by_a_junit_reader_with_the_failed_values() {
     let d = TempDir::new("camp-junit");
-    // Opposite rotors 1 and 4 both lost: the vehicle sinks over 0.5 m while the monitor
-    // says M1 is safe (a missed alarm); rotors 1 and 2: a crash.
+    // Rotors 1 and 2 both lost: a crash. Variant `blind` has every σ_th at 0, so its s = σ ≥
+    // 0 always says safe: its crash is a missed alarm, which fails by default (fail_on).
+    // Opposite rotors 1 and 4: a sink beyond the transient's bound that recovers, no loss
+    // of control and no failure.
     let c = campaign(
         d.path(),
         "pairs",
-        "after_s = 4.0\n[sweep]\nrotors = [[1, 4], [1, 2], [2]]\nat_s = [3.0]\n[expect]\nno_crash = true\nno_missed_alarm = true\n",
+        "after_s = 4.0\n[sweep]\nrotors = [[1, 4], [1, 2], [2]]\nat_s = [3.0]\n[expect]\nno_crash = true\n\
+         [[variant]]\nname = \"shipped\"\n[[variant]]\nname = \"blind\"\nsigma_th = [0.0, 0.0, 0.0]\n",
     );
     let out_dir = d.path().join("out");
     let junit = d.path().join("report.xml");
     let out = bench_output(&["campaign", s(&c), "--out", s(&out_dir), "--junit", s(&junit)], LIMIT);
     assert_eq!(out.status.code(), Some(1), "{}", String::from_utf8_lossy(&out.stdout));
-    // Python's own XML parser, as CI reporters read JUnit: 3 testcases, 2 failures.
+    // Python's own XML parser, as CI reporters read JUnit: 6 testcases, 3 failures (blind's
+    // r2 too: never leaving M1, it flips).
     let script = r#"
 import sys, xml.etree.ElementTree as ET
 root = ET.parse(sys.argv[1]).getroot()
@@ -231,19 +235,55 @@ for c in cases:
     assert!(py.status.success(), "{}", String::from_utf8_lossy(&py.stderr));
     let text = String::from_utf8_lossy(&py.stdout);
     let mut lines = text.lines();
-    assert_eq!(lines.next(), Some("3 2 3"), "{text}");
+    assert_eq!(lines.next(), Some("6 3 6"), "{text}");
     let rest: Vec<&str> = lines.collect();
     assert!(rest.contains(&"shipped/monitor/r2/eta0/t3 | ok"), "{text}");
+    assert!(rest.contains(&"shipped/monitor/r1+4/eta0/t3 | ok"), "a recovered transient: {text}");
     let crash = rest.iter().find(|l| l.starts_with("shipped/monitor/r1+2/")).expect("r1+2");
-    assert!(crash.contains("no_crash: the vehicle crashed"), "{crash}");
-    let missed = rest.iter().find(|l| l.starts_with("shipped/monitor/r1+4/")).expect("r1+4");
-    assert!(missed.contains("no_missed_alarm: s ≥ 0 in the window") && missed.contains("altitude loss"), "{missed}");
+    assert!(crash.contains("no_crash: the vehicle crashed") && !crash.contains("fail_on"), "alarmed: {crash}");
+    let missed = rest.iter().find(|l| l.starts_with("blind/monitor/r1+2/")).expect("blind r1+2");
+    assert!(missed.contains("fail_on missed_alarm: said safe") && missed.contains("lost control (crash"), "{missed}");
+    assert!(missed.contains("σ_th 0: s = σ ≥ 0 says safe"), "the written cause: {missed}");
     // The same file in the folder, and the failing case's scenario to rerun by hand.
     assert_eq!(std::fs::read(&junit).expect("junit"), std::fs::read(out_dir.join("junit.xml")).expect("junit.xml"));
-    let rerun = out_dir.join("cases/000000/scenario.toml");
-    let out = bench_output(&["sim", s(&rerun), "--json"], LIMIT);
+    let written: Vec<_> = std::fs::read_dir(out_dir.join("cases")).expect("cases").flatten().collect();
+    assert_eq!(written.len(), 3, "the three failing cases");
+    let out = bench_output(&["sim", s(&written[0].path().join("scenario.toml")), "--json"], LIMIT);
     let v: serde_json::Value = serde_json::from_slice(&out.stdout).expect("sim json");
-    assert!(v["assessment"]["min_altitude_m"].as_f64().is_some_and(|h| h < 0.5), "{v}");
+    assert!(v["assessment"]["max_tilt_deg"].as_f64().is_some_and(|t| t > 45.0), "{v}");
+}
+
+/// The shipped double-failure campaign, judged in three parts. It had 15 missed alarms of 30
+/// monitor flights; the causes were the bench's:
+/// - the monitor's word averaged s after the crash, where the estimate relaxes on the ground
+///   and s3 rises to +1 (the adjacent pairs: the monitor had said LAND before the crash);
+/// - a sink beyond the altitude bound that recovers was counted as lost (the other pairs);
+/// - forced M3 flew from the start, so it had landed before the failure (all 30 "safe").
+#[test]
+fn the_double_failures_are_judged_in_three_parts_with_no_missed_alarm() {
+    let d = TempDir::new("camp-double");
+    let out_dir = d.path().join("out");
+    let c = campaigns().join("hexa-double-failures.toml");
+    let out = bench_output(&["campaign", s(&c), "--out", s(&out_dir)], LIMIT);
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stdout));
+    let v: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(out_dir.join("summary.json")).expect("summary")).expect("json");
+    let cell =
+        |fly: &str| v["confusion"].as_array().and_then(|a| a.iter().find(|c| c["fly"] == fly)).cloned().expect("cell");
+    let (monitor, m3) = (cell("monitor"), cell("m3"));
+    assert_eq!((monitor["missed_alarms"].as_u64(), monitor["lost_alarmed"].as_u64()), (Some(0), Some(6)), "{monitor}");
+    assert_eq!(monitor["transient_beyond_bound"].as_u64(), Some(15), "{monitor}");
+    assert_eq!(m3["lost_alarmed"].as_u64(), Some(6), "forced M3 flies the failure now: {m3}");
+    let case = |key: &str| v["cases"].as_array().and_then(|a| a.iter().find(|c| c["key"] == key)).cloned().expect(key);
+    let adjacent = case("shipped/monitor/r1+2/eta0/t4");
+    assert!(
+        adjacent["verdict"] == "lost_alarmed" && adjacent["mean_s"][2].as_f64().is_some_and(|s| s < 0.0),
+        "{adjacent}"
+    );
+    assert!(adjacent["ground_contact_after_s"].as_f64().is_some_and(|t| t < 1.0), "{adjacent}");
+    let opposite = case("shipped/monitor/r1+4/eta0/t4");
+    assert!(opposite["verdict"] == "safe" && opposite["transient_beyond_bound"] == true, "{opposite}");
+    assert!(opposite["recovery_s"].as_f64().is_some() && opposite["steady_holds"] == true, "{opposite}");
 }
 
 #[test]
@@ -258,6 +298,9 @@ fn bad_campaigns_and_arguments_are_refused_with_their_place() {
         ("variant", "[[variant]]\nname = \"a b\"\n", "field `variant[0].name`"),
         ("th", "[[variant]]\nname = \"x\"\nsigma_th = [0.8, 1.0, 0.4]\n", "1 outside [0, 1)"),
         ("payload", "[sweep]\npayload_kg = [500.0]\n", "mass_kg"),
+        ("fail_on", "[expect]\nfail_on = [\"error\"]\n", "field `expect.fail_on`"),
+        ("fail_on_bad", "[expect]\nfail_on = [\"lost\"]\n", "unknown variant `lost`"),
+        ("settle", "[ground_truth]\nsettle_s = 9.0\n", "field `ground_truth.settle_s`"),
     ];
     for (name, body, want) in cases {
         let c = campaign(d.path(), name, body);

@@ -295,7 +295,7 @@ fn meta_of(campaign: &Campaign, engine: String) -> Meta {
         cases_total: campaign.cases.len(),
         variants: campaign.variants.clone(),
         ground_truth: campaign.ground_truth,
-        expect: campaign.expect,
+        expect: campaign.expect.clone(),
     }
 }
 

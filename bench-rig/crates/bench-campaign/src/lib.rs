@@ -7,6 +7,7 @@
 //! - [`output`]: JUnit, the failure matrix, figures and the summary.
 
 pub mod engine;
+pub mod explain;
 pub mod output;
 pub mod results;
 pub mod spec;

@@ -75,7 +75,7 @@ fn csv_field(s: &str) -> String {
     if s.contains([',', '"', '\n']) { format!("\"{}\"", s.replace('"', "\"\"")) } else { s.to_string() }
 }
 
-pub const CSV_HEADER: &str = "case,key,variant,fly,rotors,efficiency,at_s,payload_kg,payload_offset_m,wind_mps,sensor,sensor_delay_cycles,observer,seed,outcome,lost,lost_because,crashed,said_safe,verdict,final_mode,switch_after_s,switch_to,min_altitude_m,altitude_loss_m,max_tilt_deg,min_s1,min_s2,min_s3,mean_s1,mean_s2,mean_s3,sigma1,sigma2,sigma3,sigma1_th,sigma2_th,sigma3_th,expectations_failed,latency_p50_us,latency_p99_us";
+pub const CSV_HEADER: &str = "case,key,variant,fly,rotors,efficiency,at_s,payload_kg,payload_offset_m,wind_mps,sensor,sensor_delay_cycles,observer,seed,outcome,lost,lost_because,crashed,said_safe,verdict,transient_beyond_bound,recovery_s,steady_altitude_error_m,steady_tilt_deg,steady_holds,ground_contact_after_s,miss_cause,final_mode,switch_after_s,switch_to,min_altitude_m,altitude_loss_m,max_tilt_deg,min_s1,min_s2,min_s3,mean_s1,mean_s2,mean_s3,sigma1,sigma2,sigma3,sigma1_th,sigma2_th,sigma3_th,expectations_failed,latency_p50_us,latency_p99_us";
 
 pub fn write_csv(path: &Path, results: &[CaseResult]) -> anyhow::Result<()> {
     let mut w = std::io::BufWriter::new(
@@ -106,6 +106,13 @@ pub fn write_csv(path: &Path, results: &[CaseResult]) -> anyhow::Result<()> {
             r.crashed.to_string(),
             r.said_safe.to_string(),
             r.verdict.name().into(),
+            r.transient_beyond_bound.to_string(),
+            opt(r.recovery_s),
+            opt(r.steady_altitude_error_m),
+            opt(r.steady_tilt_deg),
+            r.steady_holds.map_or(String::new(), |h| h.to_string()),
+            opt(r.ground_contact_after_s),
+            csv_field(r.miss_cause.as_deref().unwrap_or("")),
             r.final_mode.clone().unwrap_or_default(),
             opt(r.switch_after_s),
             r.switch_to.clone().unwrap_or_default(),
@@ -419,15 +426,23 @@ pub fn print(summary: &CampaignSummary, seconds: f64, flown: usize) {
     );
     println!();
     println!(
-        "{:<16} {:<8} {:>6} {:>6} {:>13} {:>12} {:>13}",
-        "variant", "fly", "cases", "safe", "lost, alarmed", "false alarm", "missed alarm"
+        "{:<16} {:<8} {:>6} {:>6} {:>13} {:>12} {:>13} {:>16}",
+        "variant", "fly", "cases", "safe", "lost, alarmed", "false alarm", "missed alarm", "transient > bound"
     );
     for k in &summary.confusion {
         println!(
-            "{:<16} {:<8} {:>6} {:>6} {:>13} {:>12} {:>13}",
-            k.variant, k.fly, k.cases, k.safe, k.lost_alarmed, k.false_alarms, k.missed_alarms
+            "{:<16} {:<8} {:>6} {:>6} {:>13} {:>12} {:>13} {:>16}",
+            k.variant,
+            k.fly,
+            k.cases,
+            k.safe,
+            k.lost_alarmed,
+            k.false_alarms,
+            k.missed_alarms,
+            k.transient_beyond_bound
         );
     }
+    println!("(lost: loss of control; a transient beyond its altitude bound that recovers is counted apart)");
     for k in summary.confusion.iter().filter(|k| !k.missed.is_empty()) {
         let shown: Vec<&str> = k.missed.iter().take(8).map(String::as_str).collect();
         let more = k.missed.len().saturating_sub(shown.len());

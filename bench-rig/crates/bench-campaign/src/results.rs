@@ -3,6 +3,7 @@
 
 use std::collections::BTreeMap;
 
+use hil_harness::wire::Mode;
 use serde::{Deserialize, Serialize};
 use sim_plant::Summary;
 
@@ -66,8 +67,30 @@ pub struct CaseResult {
     /// "safe in M2", "lost in M1", "error: …".
     pub outcome: String,
     pub crashed: bool,
+    /// Loss of control (crash, tilt, ground contact while holding altitude, divergence).
     pub lost: bool,
     pub lost_because: Option<String>,
+    /// The transient's altitude loss beyond its bound (recovered or not): not a loss of
+    /// control by itself.
+    #[serde(default)]
+    pub transient_beyond_bound: bool,
+    /// From the event until the altitude stayed within the recovery band, s (`None`: never).
+    #[serde(default)]
+    pub recovery_s: Option<f64>,
+    /// The steady state (from `settle_s` after the event): altitude error (M1/M2), m, tilt,
+    /// deg, and whether both are within their bounds (`None`: on the ground by then).
+    #[serde(default)]
+    pub steady_altitude_error_m: Option<f64>,
+    #[serde(default)]
+    pub steady_tilt_deg: Option<f64>,
+    #[serde(default)]
+    pub steady_holds: Option<bool>,
+    /// First ground contact after the event, s from the event.
+    #[serde(default)]
+    pub ground_contact_after_s: Option<f64>,
+    /// A missed alarm's written cause.
+    #[serde(default)]
+    pub miss_cause: Option<String>,
     /// The monitor's word in the assessment window: some s ≥ 0 (monitor flights) or s of the
     /// forced model ≥ 0.
     pub said_safe: bool,
@@ -124,6 +147,13 @@ impl CaseResult {
             crashed: false,
             lost: false,
             lost_because: None,
+            transient_beyond_bound: false,
+            recovery_s: None,
+            steady_altitude_error_m: None,
+            steady_tilt_deg: None,
+            steady_holds: None,
+            ground_contact_after_s: None,
+            miss_cause: None,
             said_safe: false,
             verdict: Verdict::Safe,
             final_mode: None,
@@ -181,18 +211,22 @@ impl CaseResult {
         for i in 0..3 {
             r.sigma[i] = r.mean_s[i].map(|s| sigma_of(s, th[i])).and_then(finite);
         }
-        let mut because = Vec::new();
-        if s.crashed {
-            because.push("crash".to_string());
-        }
-        if let Some(l) = r.altitude_loss_m.filter(|l| *l > g.max_altitude_loss_m) {
-            because.push(format!("altitude loss {l:.3} m > {} m", g.max_altitude_loss_m));
-        }
-        if let Some(t) = r.max_tilt_deg.filter(|t| *t > g.max_tilt_deg) {
-            because.push(format!("tilt {t:.1}° > {}°", g.max_tilt_deg));
-        }
+        r.recovery_s = a.recovery_s.and_then(finite);
+        r.steady_altitude_error_m = a.steady_altitude_error_m.and_then(finite);
+        r.steady_tilt_deg = a.steady_tilt_deg.and_then(finite);
+        r.ground_contact_after_s = a.ground_contact_s.map(|t| t - a.from_s).and_then(finite);
+        // Beyond the band but shrinking is a slow recovery, not divergence.
+        let shrinking = matches!(
+            (a.steady_start_altitude_error_m, a.final_altitude_error_m),
+            (Some(first), Some(last)) if last < 0.9 * first
+        );
+        let because = loss_of_control(&r, g, s.crashed, a.ground_contact_mode, shrinking);
         r.lost = !because.is_empty();
         r.lost_because = (!because.is_empty()).then(|| because.join(", "));
+        r.transient_beyond_bound = r.altitude_loss_m.is_some_and(|l| l > g.max_altitude_loss_m);
+        r.steady_holds = r.steady_tilt_deg.map(|t| {
+            t <= g.max_tilt_deg && r.steady_altitude_error_m.is_none_or(|e| e <= g.max_steady_altitude_error_m)
+        });
         let nonneg = |v: Option<f64>| v.is_some_and(|s| s >= 0.0);
         r.said_safe = match case.fly.model() {
             None => r.mean_s.iter().any(|v| nonneg(*v)),
@@ -201,19 +235,27 @@ impl CaseResult {
         r.verdict = Verdict::of(r.said_safe, r.lost);
         let mode = r.final_mode.clone().unwrap_or_else(|| "?".into());
         r.outcome = format!("{} in {mode}", if r.lost { "lost" } else { "safe" });
+        if r.verdict == Verdict::MissedAlarm {
+            r.miss_cause = Some(crate::explain::miss_cause(&r, g));
+        }
         let e = &c.expect;
         if e.no_crash && s.crashed {
             r.failed.push("no_crash: the vehicle crashed".into());
         }
         if e.safe && r.lost {
-            r.failed.push(format!("safe: lost ({})", r.lost_because.as_deref().unwrap_or("")));
+            r.failed.push(format!("safe: lost control ({})", r.lost_because.as_deref().unwrap_or("")));
         }
-        if e.no_missed_alarm && r.verdict == Verdict::MissedAlarm {
-            r.failed.push(format!(
-                "no_missed_alarm: s ≥ 0 in the window (mean s {}) but lost ({})",
-                fmt_s(&r.mean_s),
-                r.lost_because.as_deref().unwrap_or("")
-            ));
+        if e.fail_on.contains(&r.verdict) {
+            let what = r.miss_cause.clone().unwrap_or_else(|| {
+                format!(
+                    "said {} (mean s {}), {} ({})",
+                    if r.said_safe { "safe" } else { "unsafe" },
+                    fmt_s(&r.mean_s),
+                    if r.lost { "lost control" } else { "kept control" },
+                    r.lost_because.as_deref().unwrap_or("no loss of control")
+                )
+            });
+            r.failed.push(format!("fail_on {}: {what}", r.verdict.name()));
         }
         if let (Some(limit), None) = (e.switch_within_s, case.fly.model())
             && r.mean_s[0].is_some_and(|s| s < 0.0)
@@ -234,6 +276,33 @@ impl CaseResult {
     }
 }
 
+/// Why a flight lost control, empty when it did not.
+fn loss_of_control(
+    r: &CaseResult,
+    g: &GroundTruth,
+    crashed: bool,
+    contact_mode: Option<Mode>,
+    shrinking: bool,
+) -> Vec<String> {
+    let mut because = Vec::new();
+    if crashed {
+        because.push("crash".to_string());
+    }
+    if let Some(t) = r.max_tilt_deg.filter(|t| *t > g.max_tilt_deg) {
+        because.push(format!("tilt {t:.1}° > {}°", g.max_tilt_deg));
+    }
+    if !crashed && let (Some(t), Some(m @ (Mode::M1 | Mode::M2))) = (r.ground_contact_after_s, contact_mode) {
+        because.push(format!("ground contact {t:.2} s after the event while holding altitude ({m})"));
+    }
+    if let Some(e) = r.steady_altitude_error_m.filter(|e| *e > g.max_steady_altitude_error_m && !shrinking) {
+        because.push(format!(
+            "diverged: altitude error {e:.3} m > {} m in the steady state",
+            g.max_steady_altitude_error_m
+        ));
+    }
+    because
+}
+
 fn fmt_s(v: &[Option<f64>]) -> String {
     let parts: Vec<String> = v.iter().map(|x| x.map_or("-".into(), |x| format!("{x:.4}"))).collect();
     parts.join("/")
@@ -251,6 +320,9 @@ pub struct Confusion {
     pub lost_alarmed: u64,
     pub false_alarms: u64,
     pub missed_alarms: u64,
+    /// The transient's altitude loss beyond its bound, whatever the verdict.
+    #[serde(default)]
+    pub transient_beyond_bound: u64,
     /// Cases not flown to their end: in no cell.
     pub errors: u64,
     pub missed: Vec<String>,
@@ -272,6 +344,7 @@ pub fn confusion(results: &[CaseResult]) -> Vec<Confusion> {
             ..Default::default()
         });
         m.cases += 1;
+        m.transient_beyond_bound += u64::from(r.transient_beyond_bound);
         match r.verdict {
             Verdict::Safe => m.safe += 1,
             Verdict::LostAlarmed => m.lost_alarmed += 1,
@@ -468,6 +541,13 @@ mod tests {
             crashed: false,
             lost,
             lost_because: None,
+            transient_beyond_bound: false,
+            recovery_s: None,
+            steady_altitude_error_m: None,
+            steady_tilt_deg: None,
+            steady_holds: None,
+            ground_contact_after_s: None,
+            miss_cause: None,
             said_safe,
             verdict: Verdict::of(said_safe, lost),
             final_mode: Some("M2".into()),

@@ -196,37 +196,76 @@ pub struct Variant {
     pub altitude_i_limit: Option<f64>,
 }
 
-/// When a flight counts as lost, and when the monitor's word is read.
+/// What happened, in three parts, and when the monitor's word is read.
+/// - Loss of control: a crash, tilt beyond `max_tilt_deg`, ground contact while holding
+///   altitude (M1/M2), or divergence (the steady state's altitude error beyond
+///   `max_steady_altitude_error_m`).
+/// - Transient: the altitude loss while flying M1 or M2 (beyond `max_altitude_loss_m` is
+///   counted apart) and the time until it is back within `recovery_band_m`.
+/// - Steady state: from `settle_s` after the event on.
 #[derive(Debug, Clone, Copy, PartialEq, Deserialize, Serialize)]
 #[serde(deny_unknown_fields, default)]
 pub struct GroundTruth {
-    /// Altitude below the event's altitude while flying M1 or M2, m.
+    /// Altitude below the event's altitude while flying M1 or M2, m: the transient's bound.
     pub max_altitude_loss_m: f64,
     /// Tilt at any time after the event, deg.
     pub max_tilt_deg: f64,
-    /// The monitor's word is its mean s over [event + delay, event + delay + window].
+    /// The monitor's word is its mean s over [event + delay, event + delay + window], cut at
+    /// the first ground contact.
     pub assess_delay_s: f64,
     pub assess_window_s: f64,
+    /// The steady state starts this long after the event, s (default: 70 % of `after_s`,
+    /// the flight's last 30 %: an altitude integrator takes seconds to win back a sink).
+    pub settle_s: Option<f64>,
+    /// Altitude error allowed in the steady state (M1/M2), m.
+    pub max_steady_altitude_error_m: f64,
+    /// The transient has recovered once the altitude stays within this of the event's, m.
+    pub recovery_band_m: f64,
 }
 
 impl Default for GroundTruth {
     fn default() -> Self {
-        GroundTruth { max_altitude_loss_m: 0.5, max_tilt_deg: 45.0, assess_delay_s: 0.5, assess_window_s: 1.0 }
+        GroundTruth {
+            max_altitude_loss_m: 0.5,
+            max_tilt_deg: 45.0,
+            assess_delay_s: 0.5,
+            assess_window_s: 1.0,
+            settle_s: None,
+            max_steady_altitude_error_m: 0.25,
+            recovery_band_m: 0.1,
+        }
     }
 }
 
 /// What every case must do (each becomes a JUnit failure when it does not).
-#[derive(Debug, Clone, Copy, Default, PartialEq, Deserialize, Serialize)]
+#[derive(Debug, Clone, PartialEq, Deserialize, Serialize)]
 #[serde(deny_unknown_fields, default)]
 pub struct CaseExpect {
     pub no_crash: bool,
-    /// Not lost by the ground truth.
+    /// No loss of control by the ground truth.
     pub safe: bool,
     /// Monitor flights: when s of M1 is negative in the assessment window, the first switch
     /// comes within this many seconds of the event.
     pub switch_within_s: Option<f64>,
-    /// Never "safe" said of a flight that was lost.
+    /// Verdicts that fail their case (JUnit and the exit code): by default a missed alarm,
+    /// "safe" said of a flight that lost control.
+    pub fail_on: Vec<crate::results::Verdict>,
+    /// The older spelling of `fail_on = ["missed_alarm"]` (read in campaign files and old
+    /// baselines, never written).
+    #[serde(skip_serializing)]
     pub no_missed_alarm: bool,
+}
+
+impl Default for CaseExpect {
+    fn default() -> Self {
+        CaseExpect {
+            no_crash: false,
+            safe: false,
+            switch_within_s: None,
+            fail_on: vec![crate::results::Verdict::MissedAlarm],
+            no_missed_alarm: false,
+        }
+    }
 }
 
 /// One case: the values of every axis.
@@ -372,10 +411,20 @@ fn check_judging(at: At, raw: &CampaignToml) -> Result<(), CampaignError> {
         ("ground_truth.max_altitude_loss_m", g.max_altitude_loss_m),
         ("ground_truth.max_tilt_deg", g.max_tilt_deg),
         ("ground_truth.assess_window_s", g.assess_window_s),
+        ("ground_truth.max_steady_altitude_error_m", g.max_steady_altitude_error_m),
+        ("ground_truth.recovery_band_m", g.recovery_band_m),
     ] {
         if !(v.is_finite() && v > 0.0) {
             return Err(at.invalid(f, format!("{v} must be finite and > 0")));
         }
+    }
+    if let Some(t) = g.settle_s
+        && !(t.is_finite() && t >= 0.0 && t < raw.after_s)
+    {
+        return Err(at.invalid("ground_truth.settle_s", format!("{t} must be in [0, after_s {})", raw.after_s)));
+    }
+    if raw.expect.fail_on.contains(&crate::results::Verdict::Error) {
+        return Err(at.invalid("expect.fail_on", "\"error\" always fails its case; list verdicts only".to_string()));
     }
     if !(g.assess_delay_s.is_finite() && g.assess_delay_s >= 0.0) {
         return Err(at.invalid("ground_truth.assess_delay_s", format!("{} must be finite and ≥ 0", g.assess_delay_s)));
@@ -455,7 +504,13 @@ impl Campaign {
             variants,
             observers: axes.observers,
             ground_truth: raw.ground_truth,
-            expect: raw.expect,
+            expect: {
+                let mut e = raw.expect.clone();
+                if e.no_missed_alarm && !e.fail_on.contains(&crate::results::Verdict::MissedAlarm) {
+                    e.fail_on.push(crate::results::Verdict::MissedAlarm);
+                }
+                e
+            },
             cases,
             check,
             text,
@@ -528,6 +583,8 @@ impl Campaign {
             Some(i) => {
                 doc["controller"]["switching"] = value(false);
                 doc["controller"]["initial_mode"] = value(["M1", "M2", "M3"][i]);
+                // Forced at the event: forced from the start, M3 descends and lands before it.
+                doc["controller"]["forced_from_s"] = value(c.at_s);
             }
         }
         if let Some(l) = self.variants[c.variant].altitude_i_limit {
@@ -597,6 +654,8 @@ impl Campaign {
         a["from_s"] = value(c.at_s);
         a["delay_s"] = value(self.ground_truth.assess_delay_s);
         a["window_s"] = value(self.ground_truth.assess_window_s);
+        a["settle_s"] = value(self.ground_truth.settle_s.unwrap_or(0.7 * self.after_s));
+        a["band_m"] = value(self.ground_truth.recovery_band_m);
         doc["assess"] = Item::Table(a);
         Ok(doc.to_string())
     }

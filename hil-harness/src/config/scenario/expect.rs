@@ -97,8 +97,11 @@ impl Expect {
 }
 
 /// `[assess]`: the summary measures the flight from `from_s` on (altitude, tilt, switches),
-/// and the monitor's mean s over [from_s + delay_s, from_s + delay_s + window_s]: what it
-/// said about the event before its outcome.
+/// and the monitor's mean s over [from_s + delay_s, from_s + delay_s + window_s], cut at the
+/// first ground contact: what it said about the event before its outcome (on the ground the
+/// estimate relaxes and s rises again, which says nothing of the flight). The transient is
+/// the altitude's excursion and its return within `band_m`; the steady state is the flight
+/// from `from_s + settle_s` on.
 #[derive(Debug, Clone, Copy, PartialEq, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct Assess {
@@ -107,6 +110,18 @@ pub struct Assess {
     pub delay_s: f64,
     #[serde(default = "one")]
     pub window_s: f64,
+    #[serde(default = "default_settle")]
+    pub settle_s: f64,
+    #[serde(default = "default_band")]
+    pub band_m: f64,
+}
+
+fn default_settle() -> f64 {
+    2.0
+}
+
+fn default_band() -> f64 {
+    0.1
 }
 
 fn default_assess_delay() -> f64 {

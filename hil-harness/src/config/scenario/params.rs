@@ -124,6 +124,10 @@ pub struct ControllerParams {
     /// The controller's mode at the start. With `switching = false` it flies this mode
     /// throughout, whatever the monitor says (as Algorithm 1 forces a model).
     pub initial_mode: Mode,
+    /// With `switching = false`: fly M1 until this time, s, then `initial_mode` (a model
+    /// forced at a failure, as a perfect detector would switch; M3 forced from the start
+    /// descends and lands before any failure).
+    pub forced_from_s: Option<f64>,
 }
 
 impl Default for ControllerParams {
@@ -147,6 +151,7 @@ impl Default for ControllerParams {
             altitude_ref_m: None,
             switching: true,
             initial_mode: Mode::M1,
+            forced_from_s: None,
         }
     }
 }

@@ -110,6 +110,12 @@ impl Scenario {
         if let Some(h) = c.altitude_ref_m {
             self.pos("controller.altitude_ref_m", h)?;
         }
+        if let Some(t) = c.forced_from_s {
+            self.nonneg("controller.forced_from_s", t)?;
+            if c.switching {
+                return Err(self.invalid("controller.forced_from_s", "needs switching = false (a forced model)"));
+            }
+        }
         Ok(())
     }
 
@@ -150,6 +156,8 @@ impl Scenario {
             self.nonneg("assess.from_s", a.from_s)?;
             self.nonneg("assess.delay_s", a.delay_s)?;
             self.pos("assess.window_s", a.window_s)?;
+            self.nonneg("assess.settle_s", a.settle_s)?;
+            self.pos("assess.band_m", a.band_m)?;
         }
         Ok(())
     }
