@@ -52,6 +52,13 @@ fn json_has_the_documented_fields_and_consistent_counts() {
     assert!(bins.iter().all(|b| b["stable"].as_u64() <= b["total"].as_u64()));
     assert!(v["sigma_th"].is_f64() && v["seconds"].is_f64());
     assert_eq!(v["interrupted"], false);
+    // Definition 2, every point flown: the sup lies in the bin that decided Algorithm 1's
+    // value (its upper edge open, but for the closed top bin), at a point of the grid.
+    let (th, d2) = (v["sigma_th"].as_f64().expect("σ_th"), &v["definition2"]);
+    let sup = d2["sigma_th"].as_f64().expect("definition2");
+    let below_edge = sup < th || (th == 1.0 && sup == 1.0);
+    assert!(below_edge && sup >= th - 0.1 - 1e-9 && d2["complete"] == true, "{d2} against {th}");
+    assert!(d2["index"].as_u64().is_some_and(|i| i < 625) && d2["d"].as_array().is_some_and(|d| d.len() == 4), "{d2}");
 }
 
 #[test]
@@ -102,6 +109,12 @@ fn deciding_stops_at_the_bin_that_decides() {
     assert_eq!(decide["walk"], "decide");
     assert_eq!(decide["sigma_th"], table["sigma_th"]);
     assert_eq!(decide["sigma_th"], 0.8, "the shipped σ1,th of the PNPNPN hexacopter");
+    // Definition 2 from the table: an unstable point in [0.7, 0.8); deciding flies fewer
+    // points, so its value is only a lower bound.
+    let sup = table["definition2"]["sigma_th"].as_f64().expect("definition2");
+    assert!((0.7..0.8).contains(&sup) && table["definition2"]["complete"] == true, "{}", table["definition2"]);
+    assert_eq!(decide["definition2"]["complete"], false);
+    assert!(decide["definition2"]["sigma_th"].as_f64().is_some_and(|s| s <= sup));
     let (d, t) = (decide["simulated"].as_u64().expect("d"), table["simulated"].as_u64().expect("t"));
     assert!(d * 4 < t, "decide simulated {d} of the table's {t}");
     let out = bench(&["threshold", "--airframe", &f, "--nd", "11"]);

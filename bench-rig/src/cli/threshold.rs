@@ -127,6 +127,8 @@ struct JsonReport<'a> {
     criterion: StabilityCriterion,
     bins: Vec<JsonBin>,
     sigma_th: Option<f64>,
+    /// Definition 2: sup σ over the points judged unstable, and where it lies.
+    definition2: Option<JsonDefinition2>,
     points: usize,
     simulated: u64,
     sigma_zero: u64,
@@ -135,6 +137,22 @@ struct JsonReport<'a> {
     interrupted: bool,
     seconds: f64,
     written: bool,
+}
+
+#[derive(Debug, Serialize)]
+struct JsonDefinition2 {
+    sigma_th: f64,
+    /// Grid index and the lumped disturbance d = [thrust N, τx, τy, τz N·m] of that point.
+    index: usize,
+    d: [f64; 4],
+    /// Every point with σ > 0 judged (`--table`); else a lower bound from the points flown.
+    complete: bool,
+}
+
+fn definition2_json(grid: &Grid, setup: &ThresholdSetup, run: &ThresholdRun) -> Option<JsonDefinition2> {
+    let (index, sigma_th, complete) = run.definition2()?;
+    let d = grid.disturbance(index, &setup.base.airframe);
+    Some(JsonDefinition2 { sigma_th, index, d: [d[0], d[1], d[2], d[3]], complete })
 }
 
 fn usage(e: impl Into<anyhow::Error>) -> CliError {
@@ -270,6 +288,17 @@ fn print_table(args: &ThresholdArgs, setup: &ThresholdSetup, run: &ThresholdRun,
         Some(th) if th < 1.0 => println!("σ{n},th = {}  (Algorithm 1, Δσ = {})", fmt_edge(th), args.dsigma),
         Some(th) => println!("σ{n},th = {}: even the top bin has an unstable point; no usable threshold", fmt_edge(th)),
         None => println!("σ{n},th: not determined (interrupted before Algorithm 1 could stop)"),
+    }
+    if let Some((i, sup, complete)) = run.definition2() {
+        let d = run.grid.disturbance(i, &setup.base.airframe);
+        println!(
+            "σ{n},th = {sup:.4} by Definition 2 (sup σ over the unstable points{}), at d = [{:.3} N, {:.3}, {:.3}, {:.3} N·m]",
+            if complete { "" } else { " flown: a lower bound; --table flies them all" },
+            d[0],
+            d[1],
+            d[2],
+            d[3]
+        );
     }
     let reasons: Vec<String> = run.unstable_reasons().iter().map(|(u, c)| format!("{} {c}", u.name())).collect();
     if !reasons.is_empty() {
@@ -479,6 +508,7 @@ fn json_report<'a>(
         criterion: setup.criterion,
         bins,
         sigma_th: run.sigma_th,
+        definition2: definition2_json(grid, setup, run),
         points: run.points.len(),
         simulated: run.simulated,
         sigma_zero: run.bins.iter().map(|b| b.sigma_zero).sum(),

@@ -112,6 +112,20 @@ pub fn threshold_from_bins(bins: &[BinTally], dsigma: f64) -> Option<f64> {
     Some(bin_edge(last as i64 + 1, dsigma))
 }
 
+/// Definition 2: σ_th = sup{σ(d) : d ∉ S}, the largest σ of a point judged unstable, with
+/// the point's index; `None` when no point was judged unstable. On a grid this is a lower
+/// bound of the true sup (the grid may miss the worst d), and Algorithm 1's binned value is
+/// the upper edge of its bin.
+pub fn definition2(points: impl IntoIterator<Item = (usize, f64, bool)>) -> Option<(usize, f64)> {
+    points.into_iter().filter(|&(_, sigma, unstable)| unstable && !sigma.is_nan()).fold(
+        None,
+        |best: Option<(usize, f64)>, (i, sigma, _)| match best {
+            Some((_, b)) if b >= sigma => best,
+            _ => Some((i, sigma)),
+        },
+    )
+}
+
 /// Algorithm 1 on (σ, stable) data: bin, then apply the stopping rule.
 pub fn algorithm1(data: impl IntoIterator<Item = (f64, bool)>, dsigma: f64) -> (Vec<BinTally>, f64) {
     let mut bins = empty_bins(dsigma);
@@ -156,6 +170,20 @@ mod tests {
         assert_eq!(bin_of(f64::NAN, 0.1), 9);
         assert_eq!(bin_of(0.05, 0.3), 3);
         assert_eq!(bin_of(0.1, 0.3), 2);
+    }
+
+    /// A grid whose sup is known by construction: unstable points at σ 0, 0.12, 0.37 (index
+    /// 4) and 0.37 again later (index 6: the first is kept), stable ones above and between.
+    #[test]
+    fn definition2_is_the_largest_sigma_of_an_unstable_point() {
+        let pts = [(0.95, true), (0.6, true), (0.12, false), (0.0, false), (0.37, false), (0.5, true), (0.37, false)];
+        let data = pts.iter().enumerate().map(|(i, &(s, stable))| (i, s, !stable));
+        assert_eq!(definition2(data), Some((4, 0.37)));
+        // Algorithm 1 on the same points: the bin [0.3, 0.4) holds the first unstable point
+        // from the top, so its value is the bin's upper edge, 0.4 ≥ the sup.
+        let (_, th) = algorithm1(pts.iter().copied(), 0.1);
+        assert_eq!(th, 0.4);
+        assert_eq!(definition2([(0, 0.9, false), (1, f64::NAN, true)]), None, "no unstable point");
     }
 
     #[test]

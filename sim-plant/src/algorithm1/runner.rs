@@ -56,6 +56,17 @@ impl ThresholdRun {
         Unstable::ALL.iter().copied().zip(counts).filter(|(_, c)| *c > 0).collect()
     }
 
+    /// Definition 2 over the points judged so far: (grid index, σ) of the unstable point with
+    /// the largest σ, and whether every point with σ > 0 was judged (else a lower bound).
+    pub fn definition2(&self) -> Option<(usize, f64, bool)> {
+        let judged =
+            self.points.iter().enumerate().map(|(i, p)| (i, p.sigma, matches!(p.outcome, Outcome::Unstable(_))));
+        let complete = !self.interrupted
+            && self.simulated == self.to_simulate
+            && self.points.iter().all(|p| p.outcome != Outcome::Skipped);
+        super::binning::definition2(judged).map(|(i, s)| (i, s, complete))
+    }
+
     /// Total plant cycles simulated.
     pub fn cycles(&self) -> u64 {
         self.points.iter().map(|p| u64::from(p.cycles)).sum()
