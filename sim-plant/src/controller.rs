@@ -178,6 +178,10 @@ impl FlightController {
         let a = match p.allocation {
             Allocation::Pinv => self.allocator.pseudo_inverse(self.mode, &u),
             Allocation::Qp => self.allocator.qp(self.mode, &u),
+            Allocation::PinvQp => {
+                let a = self.allocator.pseudo_inverse(self.mode, &u);
+                if a.saturated { self.allocator.qp(self.mode, &u) } else { a }
+            }
         };
         Command { u_demand: u, f_cmd: a.f, u_cmd: self.allocator.wrench(&a.f), saturated: a.saturated }
     }

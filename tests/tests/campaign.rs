@@ -404,3 +404,52 @@ fn the_run_engine_survives_the_failure_matrix() {
     assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
     assert_eq!(summary(&stop)["cases_done"], 6);
 }
+
+/// What nothing was tuned for: the octocopter climbing and the Qball-like quadrotor, partial
+/// failures (η 0.1–0.4) with and without wind. No missed alarm in either; the Qball's 16
+/// false alarms are monitor flights that said no model was safe and landed.
+#[test]
+fn the_untuned_campaigns_give_no_missed_alarm() {
+    let d = TempDir::new("camp-untuned");
+    for (name, lost) in [("untuned-octo", 0), ("untuned-qball", 8)] {
+        let out_dir = d.path().join(name);
+        let c = campaigns().join(format!("{name}.toml"));
+        let out = bench_output(&["campaign", s(&c), "--out", s(&out_dir)], LIMIT);
+        assert!(out.status.success(), "{name}: {}", String::from_utf8_lossy(&out.stdout));
+        let v: serde_json::Value =
+            serde_json::from_str(&std::fs::read_to_string(out_dir.join("summary.json")).expect("summary"))
+                .expect("json");
+        let monitor = v["confusion"].as_array().and_then(|a| a.iter().find(|c| c["fly"] == "monitor")).expect("cell");
+        assert_eq!(
+            (monitor["missed_alarms"].as_u64(), monitor["lost_alarmed"].as_u64()),
+            (Some(0), Some(lost)),
+            "{name}: {monitor}"
+        );
+    }
+}
+
+/// The octocopter with rotors 1 and 2 at 10 % during its climb: the seed's pseudo-inverse
+/// clips per rotor and sinks to the ground in M1, which s1 > 0 said could climb; with the QP on its
+/// saturated cycles (`pinv-qp`, what octo-climb.toml flies) it climbs on to 2 m.
+#[test]
+fn the_pseudo_inverse_loses_authority_the_qp_on_saturation_finds() {
+    let d = TempDir::new("camp-pinvqp");
+    let pair = "[[fault]]\nat_s = 1.0\nkind = \"rotor\"\nrotor = 1\nefficiency = 0.1\n\n[[fault]]\nat_s = 1.0\nkind = \"rotor\"\nrotor = 2\nefficiency = 0.1\n";
+    let f = hil_tests::edited_scenario(
+        d.path(),
+        "octo-climb.toml",
+        "pair.toml",
+        &[("[[fault]]\nat_s = 1.0\nkind = \"rotor\"\nrotor = 1\nefficiency = 0.25\n", pair)],
+    );
+    let fly = |allocation: &str| {
+        let out = bench_output(&["sim", s(&f), "--allocation", allocation, "--json"], LIMIT);
+        let v: serde_json::Value = serde_json::from_slice(&out.stdout).expect("sim json");
+        let switched = v["mode_switches"].as_array().is_none_or(|a| !a.is_empty());
+        (v["final"]["altitude_m"].as_f64().expect("altitude"), switched)
+    };
+    // The monitor never left M1 while it sank: the measure said M1 could hold.
+    let (pinv, switched) = fly("pinv");
+    assert!(pinv < 0.1 && !switched, "pinv: altitude {pinv} m at the end, a mode switch: {switched}");
+    let (fixed, _) = fly("pinv-qp");
+    assert!((fixed - 2.0).abs() < 0.1, "pinv-qp: altitude {fixed} m at the end");
+}

@@ -27,8 +27,8 @@ pub struct SimArgs {
     /// Write every cycle to this CSV file.
     #[arg(long, value_name = "FILE")]
     pub csv: Option<PathBuf>,
-    /// Override the scenario's control allocation: pinv (seed eq. 2) or qp (clarabel).
-    #[arg(long, value_parser = ["pinv", "qp"])]
+    /// Override the scenario's control allocation: pinv (seed eq. 2), qp (clarabel) or pinv-qp (the QP where pinv saturates).
+    #[arg(long, value_parser = ["pinv", "qp", "pinv-qp"])]
     pub allocation: Option<String>,
     /// Override the scenario's seed.
     #[arg(long)]

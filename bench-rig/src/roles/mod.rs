@@ -62,7 +62,7 @@ pub struct RoleArgs {
     /// Pin this process to a CPU.
     #[arg(long)]
     pub cpu: Option<usize>,
-    #[arg(long, value_parser = ["pinv", "qp"])]
+    #[arg(long, value_parser = ["pinv", "qp", "pinv-qp"])]
     pub allocation: Option<String>,
     #[arg(long)]
     pub seed: Option<u64>,

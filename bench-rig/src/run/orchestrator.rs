@@ -61,7 +61,7 @@ pub struct RunArgs {
     /// so the chain's wake-ups stay on one core (see README, Performance).
     #[arg(long)]
     pub cpu: Option<String>,
-    #[arg(long, value_parser = ["pinv", "qp"])]
+    #[arg(long, value_parser = ["pinv", "qp", "pinv-qp"])]
     pub allocation: Option<String>,
     #[arg(long)]
     pub seed: Option<u64>,

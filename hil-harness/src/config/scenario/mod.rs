@@ -222,7 +222,7 @@ impl Scenario {
     /// The `--allocation` and `--seed` overrides of `bench sim`, `bench run` and the roles.
     pub fn apply_overrides(&mut self, allocation: Option<&str>, seed: Option<u64>) {
         if let Some(a) = allocation {
-            self.controller.allocation = if a == "qp" { Allocation::Qp } else { Allocation::Pinv };
+            self.controller.allocation = Allocation::parse(a).unwrap_or_default();
         }
         if let Some(seed) = seed {
             self.seed = seed;

@@ -83,13 +83,28 @@ impl Default for SensorParams {
 
 /// Control allocation method.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Deserialize, Default)]
-#[serde(rename_all = "lowercase")]
+#[serde(rename_all = "kebab-case")]
 pub enum Allocation {
     /// Pseudo-inverse with clipping (seed eq. 2).
     #[default]
     Pinv,
     /// Box-constrained weighted least squares solved with clarabel.
     Qp,
+    /// The pseudo-inverse, and the QP on the cycles where it saturates: clipping loses
+    /// authority the attainable set (and so the measure) counts; the QP finds it.
+    PinvQp,
+}
+
+impl Allocation {
+    /// The `--allocation` value, as the scenario file spells it.
+    pub fn parse(s: &str) -> Option<Self> {
+        match s {
+            "pinv" => Some(Self::Pinv),
+            "qp" => Some(Self::Qp),
+            "pinv-qp" => Some(Self::PinvQp),
+            _ => None,
+        }
+    }
 }
 
 /// Cascaded PID gains. Angular gains are in (rad/s²) per unit error and get multiplied by
