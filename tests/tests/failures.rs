@@ -58,6 +58,11 @@ fn fail_run(tag: &str, clock: &str, target: &str, sig: &str, dir: &Path) -> (Opt
     std::thread::sleep(Duration::from_millis(1500));
     let pid = if target == "orchestrator" { child.pid() } else { role_pid(&id, target, REGISTERED) };
     signal(sig, pid);
+    if (target, sig) == ("orchestrator", "-STOP") {
+        // Stopped past either clock's hang bound, then continued: timed from the SIGCONT.
+        std::thread::sleep(Duration::from_secs(2));
+        signal("-CONT", pid);
+    }
     let t = Instant::now();
     // A role told to stop leaves at its next receive, also while its samples keep coming
     // (lockstep): an observer once flew on for seconds after its SIGTERM.
@@ -77,7 +82,8 @@ fn fail_run(tag: &str, clock: &str, target: &str, sig: &str, dir: &Path) -> (Opt
 }
 
 /// The whole matrix: every role × {kill -9, SIGSTOP, SIGTERM} and the orchestrator ×
-/// {kill -9, SIGTERM, SIGHUP, SIGQUIT}, in real time and in lockstep, one case after another
+/// {kill -9, SIGSTOP then SIGCONT, SIGTERM, SIGHUP, SIGQUIT}, in real time and in lockstep, one
+/// case after another
 /// (in parallel a loaded 2-core machine would stall real-time roles past the hang bound).
 /// SIGHUP and SIGQUIT to a role are one case each: they take the SIGTERM path.
 #[test]
@@ -89,7 +95,7 @@ fn the_failure_matrix() {
                 cases.push((clock, role, sig));
             }
         }
-        for sig in ["-9", "-TERM", "-HUP", "-QUIT"] {
+        for sig in ["-9", "-STOP", "-TERM", "-HUP", "-QUIT"] {
             cases.push((clock, "orchestrator", sig));
         }
     }
@@ -107,6 +113,15 @@ fn the_failure_matrix() {
             ("orchestrator", "-9") => {
                 let r = bench_output(&["recover", tmp.path().to_str().expect("utf8")], LIMIT);
                 assert!(r.status.success(), "{case}: {}", text(&r.stderr));
+            }
+            ("orchestrator", "-STOP") => {
+                // Named as the orchestrator's stop, not blamed on the role found behind after it
+                // (issue 27, item 13); ended within the hang bound of the SIGCONT (the bound above).
+                let named = "orchestrator stopped (SIGSTOP) for";
+                assert_eq!(code, Some(1), "{case}: {err}");
+                assert!(err.contains(named) && !err.contains("role "), "{case}: {err}");
+                let s = summary(tmp.path());
+                assert!(s["ended"].as_str().expect("ended").starts_with(named), "{case}: {s}");
             }
             ("orchestrator", sig) => {
                 let named = format!("interrupted (SIG{})", &sig[1..]);

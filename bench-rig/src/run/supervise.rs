@@ -221,6 +221,9 @@ impl Supervisor<'_> {
         let ending = loop {
             let most = drain(&mut self.cap, &mut pairing, &mut progress)?;
             pairing.pair();
+            if let Some(e) = self.self_stopped(last_pass + pause, &progress) {
+                break e;
+            }
             if let Some(e) = self.ended(&pairing, &mut progress)? {
                 break e;
             }
@@ -298,6 +301,21 @@ impl Supervisor<'_> {
             }
         }
         Ok(failed.map(Ending::Failed))
+    }
+
+    /// The orchestrator itself was stopped (SIGSTOP, then SIGCONT) for the hang bound past the
+    /// pass `due`: the run went unsupervised (in real time the plant held up on its full tap,
+    /// so the flight froze), and the role found behind once it ran again is not to blame. A
+    /// stall of the machine (no SIGCONT) is flown through, as before.
+    fn self_stopped(&self, due: Instant, p: &Progress) -> Option<Ending> {
+        let late = Instant::now().saturating_duration_since(due);
+        (bus::take_continued() && late >= self.hang).then(|| {
+            Ending::Failed(format!(
+                "orchestrator stopped (SIGSTOP) for {} ms at cycle {}: the run went unsupervised",
+                late.as_millis(),
+                p.cycle()
+            ))
+        })
     }
 
     /// A role that hangs: stopped, behind its input (real time), or the whole chain without

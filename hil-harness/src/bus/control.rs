@@ -29,6 +29,16 @@ static STOP: LazyLock<Arc<AtomicBool>> = LazyLock::new(|| Arc::new(AtomicBool::n
 /// The last stop signal's number (0: none), to name it in the run's ending.
 static LAST_SIGNAL: LazyLock<Arc<AtomicUsize>> = LazyLock::new(|| Arc::new(AtomicUsize::new(0)));
 
+/// Set by SIGCONT: the process was stopped (SIGSTOP, SIGTSTP) and runs again.
+static CONTINUED: LazyLock<Arc<AtomicBool>> = LazyLock::new(|| Arc::new(AtomicBool::new(false)));
+
+/// Whether a SIGCONT arrived since the last call (after [`RoleNode::create`] or
+/// [`stop_on_signals`]): a gap in a loop's time with it was a stop of this process, not a
+/// stall of the machine.
+pub fn take_continued() -> bool {
+    CONTINUED.swap(false, Ordering::Relaxed)
+}
+
 /// The signals that stop a run like Ctrl-C. SIGHUP (a closed terminal or ssh session) would
 /// otherwise kill the process with nothing written; iceoryx2 takes SIGQUIT and ignores it.
 pub const STOP_SIGNALS: [(i32, &str); 4] = [
@@ -76,6 +86,7 @@ pub fn stop_on_signals() -> std::io::Result<()> {
             signal_hook::flag::register_usize(sig, Arc::clone(&LAST_SIGNAL), n).map_err(|e| e.kind())?;
             signal_hook::flag::register(sig, Arc::clone(&STOP)).map_err(|e| e.kind())?;
         }
+        signal_hook::flag::register(signal_hook::consts::SIGCONT, Arc::clone(&CONTINUED)).map_err(|e| e.kind())?;
         Ok(())
     });
     result.map_err(std::io::Error::from)

@@ -68,6 +68,7 @@ pub use config::{
 };
 pub use control::{
     ControlChannel, HandshakeError, STOP_SIGNALS, request_stop, stop_on_signals, stop_requested, stop_signal,
+    take_continued,
 };
 pub use live::{LIVE_BUFFER, LIVE_MAX_SUBSCRIBERS, LivePublisher, LiveSubscriber};
 pub use ports::{
