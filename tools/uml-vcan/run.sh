@@ -71,7 +71,8 @@ trap 'exit 143' TERM
 {
   IFS=, read -r -a tmpfs_dirs <<<"$TMPFS"
   for t in "${tmpfs_dirs[@]}"; do
-    printf '%q mkdir -p %q && %q mount -t tmpfs tmpfs %q || { echo "uml-vcan guest: cannot mount a tmpfs on %q" >&2; exit 125; }\n' \
+    # mode=0700: a tmpfs is 1777 by default, which the bench refuses as its root (owner only).
+    printf '%q mkdir -p %q && %q mount -t tmpfs -o mode=0700 tmpfs %q || { echo "uml-vcan guest: cannot mount a tmpfs on %q" >&2; exit 125; }\n' \
       "$D/busybox" "$t" "$D/busybox" "$t" "$t"
   done
   export -p
