@@ -3,11 +3,13 @@
 //!
 //! - [`spec`]: the campaign file and its cases (the `[sweep]` expanded in `sweep`);
 //! - [`engine`]: the two engines (`sim` in this process, `run` as real `bench run`s);
+//! - `judging`: the ground truth and `[expect]` (re-exported by [`spec`]);
 //! - [`results`]: a case's verdict, confusion matrices, the baseline comparison;
 //! - [`output`]: JUnit, the failure matrix, figures and the summary.
 
 pub mod engine;
 pub mod explain;
+mod judging;
 pub mod output;
 pub mod results;
 pub mod spec;

@@ -11,9 +11,8 @@
 //!   of the sample; a fault's is its apply cycle's, so Foxglove shows it where it happened.
 
 use hil_harness::wire::{
-    DisturbanceEstimate, EscCommand, EscTelemetry, FaultCommand, HEADER_FINAL, HEADER_PREROLL, Mode, PLANT_CRASHED,
-    PLANT_ESC_IN_LOOP, PLANT_LANDED, PlantSample, Role, SafetyVerdict, SampleHeader, Topic, bridge_state, fault_kind,
-    verdict_model_valid, verdict_reason,
+    DisturbanceEstimate, EscCommand, EscTelemetry, FaultCommand, HEADER_FINAL, HEADER_PREROLL, PLANT_CRASHED,
+    PLANT_ESC_IN_LOOP, PLANT_LANDED, PlantSample, SafetyVerdict, SampleHeader, Topic, verdict_model_valid,
 };
 use hil_harness::{Airframe, MAX_ROTORS};
 use serde::Serialize;
@@ -21,7 +20,10 @@ use serde_json::{Value, json};
 
 use crate::wellknown::{self, Every, LogLine, Narrator};
 
+mod names;
 mod schemas;
+use names::role_name;
+pub use names::{MODE_NAMES, bridge_state_name, describe_fault, fault_name, mode_name, reason_name};
 use schemas::{esc_command_schema, esc_telemetry_schema, estimate_schema, fault_schema, plant_schema, verdict_schema};
 
 /// Schema encoding of every channel.
@@ -200,115 +202,6 @@ fn rotors(n_rotors: usize) -> usize {
     n_rotors.min(MAX_ROTORS)
 }
 
-/// Mode names on the wire: the mode, or `INVALID` (code 0, an undecided verdict).
-pub const MODE_NAMES: [&str; 6] = ["INVALID", "M1", "M2", "M3", "LAND", "UNKNOWN"];
-
-pub fn mode_name(code: u32) -> &'static str {
-    match Mode::from_code(code) {
-        Some(m) => m.name(),
-        None if code == 0 => "INVALID",
-        None => "UNKNOWN",
-    }
-}
-
-const REASON_NAMES: [&str; 7] =
-    ["OK", "STALE_ESTIMATE", "NAN_INPUT", "ESTIMATE_INVALID", "DWELL_HOLD", "NO_SAFE_MODEL", "UNKNOWN"];
-
-pub fn reason_name(code: u32) -> &'static str {
-    match code {
-        verdict_reason::OK => "OK",
-        verdict_reason::STALE_ESTIMATE => "STALE_ESTIMATE",
-        verdict_reason::NAN_INPUT => "NAN_INPUT",
-        verdict_reason::ESTIMATE_INVALID => "ESTIMATE_INVALID",
-        verdict_reason::DWELL_HOLD => "DWELL_HOLD",
-        verdict_reason::NO_SAFE_MODEL => "NO_SAFE_MODEL",
-        _ => "UNKNOWN",
-    }
-}
-
-/// Fault kind names; `NONE` is the end-of-timeline marker.
-const FAULT_NAMES: [&str; 13] = [
-    "NONE",
-    "ROTOR",
-    "PAYLOAD",
-    "BATTERY",
-    "WIND",
-    "SENSOR",
-    "DISTURBANCE",
-    "ESC_NOISE",
-    "ESC_THERMAL",
-    "ESC_STALL",
-    "ESC_WRONG",
-    "ESC_STUCK",
-    "UNKNOWN",
-];
-
-pub fn fault_name(code: u32) -> &'static str {
-    match code {
-        0 => "NONE",
-        fault_kind::ROTOR => "ROTOR",
-        fault_kind::PAYLOAD => "PAYLOAD",
-        fault_kind::BATTERY => "BATTERY",
-        fault_kind::WIND => "WIND",
-        fault_kind::SENSOR => "SENSOR",
-        fault_kind::DISTURBANCE => "DISTURBANCE",
-        fault_kind::ESC_NOISE => "ESC_NOISE",
-        fault_kind::ESC_THERMAL => "ESC_THERMAL",
-        fault_kind::ESC_STALL => "ESC_STALL",
-        fault_kind::ESC_WRONG => "ESC_WRONG",
-        fault_kind::ESC_STUCK => "ESC_STUCK",
-        _ => "UNKNOWN",
-    }
-}
-
-const BRIDGE_NAMES: [&str; 5] = ["DISARMED", "ARMED", "ZERO_HOLD", "STOPPED", "UNKNOWN"];
-
-pub fn bridge_state_name(code: u32) -> &'static str {
-    match code {
-        bridge_state::DISARMED => "DISARMED",
-        bridge_state::ARMED => "ARMED",
-        bridge_state::ZERO_HOLD => "ZERO_HOLD",
-        bridge_state::STOPPED => "STOPPED",
-        _ => "UNKNOWN",
-    }
-}
-
-fn role_name(code: u32) -> &'static str {
-    Role::try_from(code).map_or("unknown", Role::as_str)
-}
-
-/// A human line for a fault command, e.g. `rotor 2 efficiency 0`.
-pub fn describe_fault(f: &FaultCommand) -> String {
-    let v = &f.values;
-    match f.kind {
-        0 => "end of the fault timeline".into(),
-        fault_kind::ROTOR => format!("rotor {} efficiency {}", f.index, v[0]),
-        fault_kind::PAYLOAD if f.index != 0 => {
-            format!("payload {} kg attached at [{}, {}, {}] m", v[0], v[1], v[2], v[3])
-        }
-        fault_kind::PAYLOAD => format!("payload {} kg detached", v[0]),
-        fault_kind::BATTERY => format!("battery drain {}/s down to {}", v[0], v[1]),
-        fault_kind::WIND => format!("wind [{}, {}, {}] m/s NED, gusts {} m/s (τ {} s)", v[0], v[1], v[2], v[3], v[4]),
-        fault_kind::SENSOR => {
-            let ch = ["altitude", "roll", "pitch", "yaw"].get(f.index as usize).copied().unwrap_or("unknown");
-            format!("sensor {ch} bias {} noise ×{}", v[0], v[1])
-        }
-        fault_kind::DISTURBANCE => {
-            format!("disturbance force [{}, {}, {}] N, torque [{}, {}, {}] N·m", v[0], v[1], v[2], v[3], v[4], v[5])
-        }
-        fault_kind::ESC_NOISE => format!("rotor {} ESC RPM noise σ {} rpm", f.index, v[0]),
-        fault_kind::ESC_THERMAL => format!("rotor {} ESC thermal runaway, {} W extra heat", f.index, v[0]),
-        fault_kind::ESC_STALL => format!("rotor {} motor stall {}", f.index, if v[0] != 0.0 { "on" } else { "off" }),
-        fault_kind::ESC_WRONG => {
-            format!("rotor {} ESC telemetry wrong: RPM ×{} {:+}, current ×{} {:+} A", f.index, v[0], v[1], v[2], v[3])
-        }
-        fault_kind::ESC_STUCK => {
-            format!("rotor {} ESC telemetry {}", f.index, if v[0] != 0.0 { "stuck" } else { "live" })
-        }
-        k => format!("unknown fault kind {k}"),
-    }
-}
-
 #[derive(Serialize)]
 struct HeaderJson {
     cycle: u64,
@@ -379,10 +272,10 @@ struct VerdictJson<'a> {
     sigma: &'a [f64; 3],
 }
 
-/// A telemetry field of the first `n` rotors, `null` where the ESC did not report it.
-fn reported(t: &EscTelemetry, field: &str, n: usize) -> Vec<Option<f64>> {
-    let Some((_, v, mask)) = t.fields().into_iter().find(|f| f.0 == field) else { return vec![None; n] };
-    (0..n).map(|i| EscTelemetry::reported(v, mask, i)).collect()
+/// Each telemetry field of the first `n` rotors (in [`EscTelemetry::fields`] order), `null`
+/// where the ESC did not report it.
+fn reported(t: &EscTelemetry, n: usize) -> [Vec<Option<f64>>; 4] {
+    t.fields().map(|(_, v, mask)| (0..n).map(|i| EscTelemetry::reported(v, mask, i)).collect())
 }
 
 /// Why each `null` of [`reported`] is one: no Status yet (`field` "all"), or NaN in the
@@ -519,13 +412,14 @@ impl Recordable for EscTelemetry {
     const CHANNEL: Channel = Channel::EscTelemetry;
     fn write_body(&self, n_rotors: usize, out: &mut Vec<u8>) {
         let n = rotors(n_rotors);
+        let [rpm, voltage, current, temperature] = reported(self, n);
         write_json(
             &json!({
                 "header": header(&self.header),
-                "rpm": reported(self, "rpm", n),
-                "voltage_v": reported(self, "voltage_v", n),
-                "current_a": reported(self, "current_a", n),
-                "temperature_k": reported(self, "temperature_k", n),
+                "rpm": rpm,
+                "voltage_v": voltage,
+                "current_a": current,
+                "temperature_k": temperature,
                 "not_reported": not_reported(self, n),
                 "error_count": &self.error_count[..n],
                 "command_seq": self.command_seq,
@@ -641,7 +535,9 @@ impl RunStream {
 
 #[cfg(test)]
 mod tests {
+    use super::names::{BRIDGE_NAMES, FAULT_NAMES, REASON_NAMES};
     use super::*;
+    use hil_harness::wire::{Mode, verdict_reason};
 
     /// Checks `v` against the subset of JSON Schema the channels use (type, enum, required,
     /// additionalProperties, items with min/maxItems); returns the first mismatch.

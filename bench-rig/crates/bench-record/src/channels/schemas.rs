@@ -4,7 +4,7 @@
 use hil_harness::wire::Role;
 use serde_json::{Map, Value, json};
 
-use super::{BRIDGE_NAMES, FAULT_NAMES, MODE_NAMES, REASON_NAMES};
+use super::names::{BRIDGE_NAMES, FAULT_NAMES, MODE_NAMES, REASON_NAMES};
 
 fn integer(desc: &str) -> Value {
     json!({"type": "integer", "minimum": 0, "description": desc})
