@@ -126,10 +126,7 @@ impl PlantLoop {
         let altitude_ref = s.controller.altitude_ref_m.unwrap_or(s.initial.altitude_m);
         let mut controller = FlightController::new(&s.airframe, s.controller, s.dt(), altitude_ref, yaw)?;
         let c = &s.controller;
-        let forced_from = c
-            .forced_from_s
-            .filter(|_| !c.switching)
-            .map(|t| ((t * f64::from(s.rate_hz)).round() as u64, c.initial_mode));
+        let forced_from = c.forced_from_s.filter(|_| !c.switching).map(|t| (s.cycle_at(t), c.initial_mode));
         if c.initial_mode != Mode::M1 && forced_from.is_none() {
             controller.set_mode(c.initial_mode, yaw);
         }

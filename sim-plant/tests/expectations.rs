@@ -103,15 +103,27 @@ fn the_assessment_reads_the_flight_after_the_event() {
     assert_eq!(a.final_mode, Some(Mode::M3));
 }
 
+/// The assessment of `assess` over 0, 0.1, … 10 s, each sample from `at(t)`.
+fn assessed(assess: &str, contact: Contact, at: impl Fn(f64) -> TracePoint) -> sim_plant::closed_loop::Assessment {
+    let s = scenario(assess);
+    let mut sum = Summariser::new(&s);
+    for k in 0..=100 {
+        sum.push(&at(k as f64 * 0.1));
+    }
+    sum.finish(&s, contact, 0).assessment.expect("assessment")
+}
+
+/// A hover sample of `mode` at `t`.
+fn sample(t: f64, mode: Mode, altitude_m: f64, s: f64, on_ground: bool) -> TracePoint {
+    TracePoint { t_s: t, altitude_m, tilt_deg: 1.0, mode, s: [s; 3], valid: true, on_ground }
+}
+
 /// After a crash the estimate relaxes on the ground and s rises: the window ends at the
 /// first ground contact, and when contact comes before the window the word is what the
 /// monitor said from the event to contact.
 #[test]
 fn the_word_ends_at_ground_contact() {
-    let s = scenario("[assess]\nfrom_s = 5.0\ndelay_s = 0.5\nwindow_s = 1.0\n");
-    let mut sum = Summariser::new(&s);
-    for k in 0..=100 {
-        let t = k as f64 * 0.1;
+    let a = assessed("[assess]\nfrom_s = 5.0\ndelay_s = 0.5\nwindow_s = 1.0\n", Contact::Crashed, |t| {
         let on_ground = t > 5.65;
         let sv = if t < 5.0 {
             0.5
@@ -120,39 +132,17 @@ fn the_word_ends_at_ground_contact() {
         } else {
             -0.5
         };
-        sum.push(&TracePoint {
-            t_s: t,
-            altitude_m: 1.0,
-            tilt_deg: 0.0,
-            mode: Mode::M2,
-            s: [sv; 3],
-            valid: true,
-            on_ground,
-        });
-    }
-    let a = sum.finish(&s, Contact::Crashed, 0).assessment.expect("assessment");
+        sample(t, Mode::M2, 1.0, sv, on_ground)
+    });
     assert!(a.ground_contact_s.is_some_and(|t| (t - 5.7).abs() < 1e-9), "{:?}", a.ground_contact_s);
     assert_eq!(a.ground_contact_mode, Some(Mode::M2));
     assert_eq!(a.window_samples, 2, "5.5 and 5.6 only");
     assert!((a.mean_s[2].expect("mean") + 0.5).abs() < 1e-12, "{:?}", a.mean_s);
     // Contact before the window: the word from the event on.
-    let s = scenario("[assess]\nfrom_s = 5.0\ndelay_s = 1.0\nwindow_s = 1.0\n");
-    let mut sum = Summariser::new(&s);
-    for k in 0..=100 {
-        let t = k as f64 * 0.1;
+    let a = assessed("[assess]\nfrom_s = 5.0\ndelay_s = 1.0\nwindow_s = 1.0\n", Contact::Crashed, |t| {
         let on_ground = t > 5.45;
-        let sv = if on_ground { 0.9 } else { -0.5 };
-        sum.push(&TracePoint {
-            t_s: t,
-            altitude_m: 1.0,
-            tilt_deg: 0.0,
-            mode: Mode::M2,
-            s: [sv; 3],
-            valid: true,
-            on_ground,
-        });
-    }
-    let a = sum.finish(&s, Contact::Crashed, 0).assessment.expect("assessment");
+        sample(t, Mode::M2, 1.0, if on_ground { 0.9 } else { -0.5 }, on_ground)
+    });
     assert!((a.mean_s[0].expect("mean") + 0.5).abs() < 1e-12 && a.window_samples == 5, "{a:?}");
 }
 
@@ -160,10 +150,7 @@ fn the_word_ends_at_ground_contact() {
 /// errors from `settle_s` on, shrinking (a slow recovery) told from growing.
 #[test]
 fn the_transient_and_the_steady_state_are_measured_apart() {
-    let s = scenario("[assess]\nfrom_s = 5.0\nsettle_s = 2.0\nband_m = 0.1\n");
-    let mut sum = Summariser::new(&s);
-    for k in 0..=100 {
-        let t = k as f64 * 0.1;
+    let a = assessed("[assess]\nfrom_s = 5.0\nsettle_s = 2.0\nband_m = 0.1\n", Contact::Airborne, |t| {
         // 1 m until 5 s, down to 0.4 m at 6 s, back up to 0.95 m by 7.5 s.
         let h = if t <= 5.0 {
             1.0
@@ -172,17 +159,8 @@ fn the_transient_and_the_steady_state_are_measured_apart() {
         } else {
             (0.4 + 0.55 * (t - 6.0) / 1.5).min(0.95)
         };
-        sum.push(&TracePoint {
-            t_s: t,
-            altitude_m: h,
-            tilt_deg: 1.0,
-            mode: Mode::M1,
-            s: [0.5; 3],
-            valid: true,
-            on_ground: false,
-        });
-    }
-    let a = sum.finish(&s, Contact::Airborne, 0).assessment.expect("assessment");
+        sample(t, Mode::M1, h, 0.5, false)
+    });
     assert!((a.min_altitude_m.expect("min") - 0.4).abs() < 1e-9);
     // At 7 s (the steady state starts) 0.767 m. Last out of the band (|h − 1| > 0.1) at 7.3 s (0.877 m): 2.3 s after the event.
     assert!(a.recovery_s.is_some_and(|r| (r - 2.3).abs() < 1e-6), "{:?}", a.recovery_s);

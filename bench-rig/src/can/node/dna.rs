@@ -36,10 +36,6 @@ pub fn hex(uid: &UniqueId) -> String {
     hil_harness::config::can::UniqueId(*uid).to_string()
 }
 
-fn parse_uid(s: &str) -> Option<UniqueId> {
-    hil_harness::config::can::UniqueId::parse(s).map(|u| u.0)
-}
-
 /// Where the table lives by default.
 pub fn default_table() -> PathBuf {
     let state = std::env::var_os("XDG_STATE_HOME")
@@ -75,7 +71,7 @@ impl Dna {
         let mut table = Vec::new();
         let mut names = BTreeMap::new();
         for (i, e) in file.nodes.iter().enumerate() {
-            let uid = parse_uid(&e.unique_id).with_context(|| {
+            let uid = hil_harness::config::can::UniqueId::parse(&e.unique_id).map(|u| u.0).with_context(|| {
                 format!("DNA table {}: nodes[{i}].unique_id {:?} is not 32 hex digits", path.display(), e.unique_id)
             })?;
             if !(1..=dronecan::allocator::MAX_ALLOCATED_ID).contains(&e.node_id) {
