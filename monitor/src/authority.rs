@@ -226,6 +226,31 @@ impl<const N: usize> AttainableSet<N> {
         if rho.abs() <= self.rho_tol { 0.0 } else { rho }
     }
 
+    /// The largest first component (the thrust of M1 and M2) of a point of Ω whose other
+    /// components are d's: how much thrust is left at the torques d asks for. `None` when no
+    /// thrust reaches those torques, or Ω is flat. Each facet pair bounds the thrust to an
+    /// interval; Ω is their intersection. Allocation-free.
+    pub fn max_thrust_at(&self, d: &SVector<f64, N>) -> Option<f64> {
+        if self.n_complement > 0 || !d.iter().all(|v| v.is_finite()) {
+            return None;
+        }
+        let (mut lo, mut hi) = (f64::NEG_INFINITY, f64::INFINITY);
+        for (xi, hw) in self.normals[..self.n_facets].iter().zip(&self.half_widths) {
+            // ξ·(u − c) = ξ₀ t + b with t = u₀ − c₀.
+            let b: f64 = (1..N).map(|i| xi[i] * (d[i] - self.center[i])).sum();
+            if xi[0].abs() <= 1e-12 {
+                if b.abs() > hw + self.rho_tol {
+                    return None;
+                }
+                continue;
+            }
+            let (a, z) = ((-hw - b) / xi[0], (hw - b) / xi[0]);
+            lo = lo.max(a.min(z));
+            hi = hi.min(a.max(z));
+        }
+        (hi >= lo - self.rho_tol && hi.is_finite()).then(|| self.center[0] + hi)
+    }
+
     /// ρ(u_c, ∂Ω), the largest ACAI (Lemma 1).
     pub fn rho_max(&self) -> f64 {
         self.rho_max

@@ -6,6 +6,7 @@ use nalgebra::Matrix2;
 use crate::authority::{Authority, Model, ModelAuthority, acai_lower_bound, doc_from_rho, safety_measure};
 use crate::modes::{Mode, ModeFilter, select_mode};
 use crate::observer::Estimate;
+use crate::transient::{SinkModel, SinkPredictor, sink_margin};
 
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct MonitorSettings {
@@ -21,6 +22,12 @@ pub struct MonitorSettings {
     pub stale_after_cycles: u64,
     /// Before this cycle the monitor reports but does not switch (observer settling).
     pub arm_at_cycle: u64,
+    /// Beyond the seed ([`crate::transient`]): the altitude loop the predicted sink is
+    /// computed for, the sink bound, m, and whether Table 1 also needs each holding mode's
+    /// sink within it (off by default, so the seed's framework flies as published).
+    pub sink_model: SinkModel,
+    pub sink_bound_m: f64,
+    pub switch_on_sink: bool,
 }
 
 impl MonitorSettings {
@@ -36,6 +43,9 @@ impl MonitorSettings {
             upgrade_margin: m.upgrade_margin,
             stale_after_cycles: cycles(m.stale_after_s).max(1) + cycles(s.observer.delay_s),
             arm_at_cycle: cycles(m.arm_after_s),
+            sink_model: SinkModel::for_scenario(s),
+            sink_bound_m: m.sink_bound_m,
+            switch_on_sink: m.switch_on_sink,
         }
     }
 }
@@ -64,7 +74,9 @@ pub struct Verdict {
     /// Confidence lower bounds of ρ and s.
     pub rho_lower: [f64; 3],
     pub s_lower: [f64; 3],
-    /// Table 1 on this cycle's s alone.
+    /// The predicted sink of M1 and M2 at d̂, m (beyond the seed; not on the wire).
+    pub sink_m: [f64; 2],
+    /// Table 1 on this cycle's s alone (and the sink, with `switch_on_sink`).
     pub wanted: Mode,
     /// The dwell-filtered mode the controller should fly. Invalid verdicts hold the last mode.
     pub mode: Mode,
@@ -74,6 +86,7 @@ pub struct Verdict {
 pub struct SafetyMonitor {
     authority: Authority,
     settings: MonitorSettings,
+    sink: SinkPredictor,
     filter: ModeFilter,
     invalid: u64,
 }
@@ -88,7 +101,7 @@ impl Verdict {
 impl SafetyMonitor {
     pub fn new(authority: Authority, settings: MonitorSettings) -> Self {
         let filter = ModeFilter::with_confirmation(Mode::M1, settings.min_dwell_cycles, settings.confirm_cycles);
-        SafetyMonitor { authority, settings, filter, invalid: 0 }
+        SafetyMonitor { authority, sink: SinkPredictor::new(settings.sink_model), settings, filter, invalid: 0 }
     }
 
     /// The monitor a scenario configures: nominal Ω (the fault is unknown to it).
@@ -137,6 +150,7 @@ impl SafetyMonitor {
                 models: [nan; 3],
                 rho_lower: [f64::NAN; 3],
                 s_lower: [f64::NAN; 3],
+                sink_m: [f64::NAN; 2],
                 wanted: self.filter.mode(),
                 mode: self.filter.mode(),
             };
@@ -153,7 +167,13 @@ impl SafetyMonitor {
             let i = m.index();
             safety_measure(doc_from_rho(rho_lower[i], models[i].rho_max), self.settings.sigma_th[i])
         });
-        let s = [models[0].s, models[1].s, models[2].s];
+        let sink_m = self.sink.predict(&self.authority, &est.d_hat, models[0].rho);
+        let mut s = [models[0].s, models[1].s, models[2].s];
+        if self.settings.switch_on_sink {
+            for (s, sink) in s.iter_mut().zip(sink_m) {
+                *s = s.min(sink_margin(sink, self.settings.sink_bound_m));
+            }
+        }
         let wanted = select_mode(s);
         let upgrade = select_mode(s.map(|v| v - self.settings.upgrade_margin));
         let mode = if now >= self.settings.arm_at_cycle {
@@ -161,7 +181,7 @@ impl SafetyMonitor {
         } else {
             self.filter.mode()
         };
-        Verdict { cycle: now, validity, models, rho_lower, s_lower, wanted, mode }
+        Verdict { cycle: now, validity, models, rho_lower, s_lower, sink_m, wanted, mode }
     }
 }
 
@@ -193,6 +213,17 @@ mod tests {
             upgrade_margin: 0.0,
             stale_after_cycles: 5,
             arm_at_cycle: 0,
+            sink_model: crate::transient::SinkModel {
+                mass_kg: 1.535,
+                gravity_mps2: 9.8,
+                kp: 6.0,
+                ki: 5.0,
+                kd: 5.0,
+                i_limit: 6.0,
+                max_collective_n: 36.75,
+            },
+            sink_bound_m: 0.5,
+            switch_on_sink: false,
         }
     }
 
@@ -234,5 +265,26 @@ mod tests {
         let v = m.step_aged(30, 6, &est(30, Vector4::new(15.0, 0.0, 0.0, 0.0)));
         assert_eq!((v.validity, v.cycle), (Validity::Stale, 30));
         assert_eq!(m.step_aged(31, 5, &est(31, Vector4::new(15.0, 0.0, 0.0, 0.0))).validity, Validity::Valid);
+    }
+
+    /// Two opposite rotors lost in hover: d̂₁ = 1.5 m g, no torque. s1 says M1 can hold
+    /// (σ1 0.6); the predicted sink is 0.60 m, beyond a 0.5-m bound. Only with the flag
+    /// does Table 1 hear of it, and then neither M1 nor M2 keeps the bound: M3.
+    #[test]
+    fn the_predicted_sink_switches_only_behind_its_flag() {
+        let d = est(0, Vector4::new(1.5 * 1.535 * 9.8, 0.0, 0.0, 0.0));
+        let v = SafetyMonitor::new(hexa(), settings()).step(0, &d);
+        assert!(v.models[0].s > 0.0 && (v.sink_m[0] - 0.596).abs() < 0.01 && v.sink_m[0] == v.sink_m[1], "{v:?}");
+        assert_eq!((v.wanted, v.mode), (Mode::M1, Mode::M1));
+        let on = MonitorSettings { switch_on_sink: true, ..settings() };
+        let v = SafetyMonitor::new(hexa(), on).step(0, &d);
+        assert_eq!((v.wanted, v.mode), (Mode::M3, Mode::M3));
+        assert!(v.models[0].s > 0.0, "the seed's s is reported as it is: {v:?}");
+        let v = SafetyMonitor::new(hexa(), MonitorSettings { sink_bound_m: 1.0, ..on }).step(0, &d);
+        assert_eq!(v.wanted, Mode::M1, "within a 1-m bound");
+        // An invalid estimate has no sink either.
+        let mut bad = d;
+        bad.d_hat[0] = f64::NAN;
+        assert!(SafetyMonitor::new(hexa(), on).step(0, &bad).sink_m.iter().all(|s| s.is_nan()));
     }
 }

@@ -49,6 +49,10 @@ pub struct Assessment {
     pub steady_start_altitude_error_m: Option<f64>,
     #[serde(default)]
     pub final_altitude_error_m: Option<f64>,
+    /// Beyond the seed: the mean predicted sink of M1 and M2 over the window (valid verdicts
+    /// with a prediction; none from `bench run`, whose verdict samples do not carry it), m.
+    #[serde(default)]
+    pub mean_sink_m: [Option<f64>; 2],
 }
 
 /// What the assessment has seen so far.
@@ -71,6 +75,11 @@ pub(crate) struct Assessing {
     steady_tilt: Option<f64>,
     steady_start_err: Option<f64>,
     last_err: Option<f64>,
+    /// The predicted sink summed as s is (window, and from the event to contact).
+    sum_sink: [f64; 2],
+    sink_n: [u64; 2],
+    pre_sum_sink: [f64; 2],
+    pre_sink_n: [u64; 2],
 }
 
 fn lower(a: Option<f64>, b: f64) -> Option<f64> {
@@ -117,7 +126,8 @@ impl Assessing {
     /// What the monitor said: s in the window, and from the event on (until ground contact).
     fn add_word(&mut self, a: &Assess, p: &TracePoint) {
         let w0 = a.from_s + a.delay_s;
-        if p.t_s >= w0 - 1e-9 && p.t_s < w0 + a.window_s - 1e-9 {
+        let in_window = p.t_s >= w0 - 1e-9 && p.t_s < w0 + a.window_s - 1e-9;
+        if in_window {
             for i in 0..3 {
                 self.sum_s[i] += p.s[i];
             }
@@ -127,15 +137,22 @@ impl Assessing {
             self.pre_sum_s[i] += p.s[i];
         }
         self.pre_n += 1;
+        for (i, sink) in p.sink_m.iter().enumerate().filter(|(_, v)| v.is_finite()) {
+            if in_window {
+                self.sum_sink[i] += sink;
+                self.sink_n[i] += 1;
+            }
+            self.pre_sum_sink[i] += sink;
+            self.pre_sink_n[i] += 1;
+        }
     }
 
     pub(crate) fn assessment(self, a: &Assess, switches: &[ModeSwitch], final_mode: Option<Mode>) -> Assessment {
         // Ground contact before the window: the word is what it said from the event to contact.
-        let (sum, n) = if self.window_n == 0 && self.contact.is_some() {
-            (self.pre_sum_s, self.pre_n)
-        } else {
-            (self.sum_s, self.window_n)
-        };
+        let before_window = self.window_n == 0 && self.contact.is_some();
+        let (sum, n) = if before_window { (self.pre_sum_s, self.pre_n) } else { (self.sum_s, self.window_n) };
+        let (sink_sum, sink_n) =
+            if before_window { (self.pre_sum_sink, self.pre_sink_n) } else { (self.sum_sink, self.sink_n) };
         let recovery_s = match (self.last_out_s, self.out_now) {
             (_, true) => None,
             (Some(t), false) => Some(t - a.from_s),
@@ -158,6 +175,7 @@ impl Assessing {
             steady_tilt_deg: self.steady_tilt,
             steady_start_altitude_error_m: self.steady_start_err,
             final_altitude_error_m: self.last_err,
+            mean_sink_m: [0, 1].map(|i| (sink_n[i] > 0).then(|| sink_sum[i] / sink_n[i] as f64)),
         }
     }
 }

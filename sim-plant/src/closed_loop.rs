@@ -350,6 +350,9 @@ pub struct TracePoint {
     pub valid: bool,
     /// Crashed or landed.
     pub on_ground: bool,
+    /// The predicted sink of M1 and M2, m (beyond the seed): not on the wire, so NaN from
+    /// bus samples; the in-process loop fills it in.
+    pub sink_m: [f64; 2],
 }
 
 impl TracePoint {
@@ -365,6 +368,7 @@ impl TracePoint {
             s: v.s,
             valid: v.reason == verdict_reason::OK,
             on_ground: contact_of(p) != Contact::Airborne,
+            sink_m: [f64::NAN; 2],
         }
     }
 }
@@ -686,7 +690,7 @@ pub fn run_scenario(s: &Scenario, mut each: impl FnMut(&CycleRecord)) -> Result<
         let r = sim.step();
         each(&r);
         let (p, _, v) = cycle_samples(s, &r);
-        summary.push(&TracePoint::of(&p, &v));
+        summary.push(&TracePoint { sink_m: r.verdict.sink_m, ..TracePoint::of(&p, &v) });
         contact = contact_of(&p);
         invalid += u64::from(v.reason != verdict_reason::OK);
     }

@@ -31,6 +31,7 @@ fn check(expect: &str, switches: &[(f64, Mode)], end_s: f64) -> (bool, String) {
             s: [0.5; 3],
             valid: true,
             on_ground: false,
+            sink_m: [f64::NAN; 2],
         });
         t += 0.1;
     }
@@ -89,7 +90,16 @@ fn the_assessment_reads_the_flight_after_the_event() {
             t if t < 7.0 => (Mode::M2, 0.8, -0.2),
             _ => (Mode::M3, 0.1, 0.3),
         };
-        sum.push(&TracePoint { t_s: t, altitude_m: h, tilt_deg: t, mode, s: [sv; 3], valid: true, on_ground: false });
+        sum.push(&TracePoint {
+            t_s: t,
+            altitude_m: h,
+            tilt_deg: t,
+            mode,
+            s: [sv; 3],
+            valid: true,
+            on_ground: false,
+            sink_m: [f64::NAN; 2],
+        });
     }
     let a = sum.finish(&s, Contact::Airborne, 0).assessment.expect("assessment");
     assert_eq!(a.altitude_at_from_m, Some(1.0));
@@ -115,7 +125,7 @@ fn assessed(assess: &str, contact: Contact, at: impl Fn(f64) -> TracePoint) -> s
 
 /// A hover sample of `mode` at `t`.
 fn sample(t: f64, mode: Mode, altitude_m: f64, s: f64, on_ground: bool) -> TracePoint {
-    TracePoint { t_s: t, altitude_m, tilt_deg: 1.0, mode, s: [s; 3], valid: true, on_ground }
+    TracePoint { t_s: t, altitude_m, tilt_deg: 1.0, mode, s: [s; 3], valid: true, on_ground, sink_m: [f64::NAN; 2] }
 }
 
 /// After a crash the estimate relaxes on the ground and s rises: the window ends at the

@@ -222,6 +222,12 @@ pub struct MonitorParams {
     pub arm_after_s: f64,
     /// Switching back to a more capable mode needs its s above this margin.
     pub upgrade_margin: f64,
+    /// Beyond the seed: the altitude bound the predicted sink is judged against, m
+    /// (monitor::transient; campaigns write their ground truth's `max_altitude_loss_m`).
+    pub sink_bound_m: f64,
+    /// Table 1 also needs a holding mode's predicted sink within `sink_bound_m`. Off by
+    /// default, so the seed's framework flies as published.
+    pub switch_on_sink: bool,
 }
 
 impl Default for MonitorParams {
@@ -233,6 +239,8 @@ impl Default for MonitorParams {
             stale_after_s: 0.05,
             arm_after_s: 1.0,
             upgrade_margin: 0.1,
+            sink_bound_m: 0.5,
+            switch_on_sink: false,
         }
     }
 }
