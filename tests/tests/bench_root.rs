@@ -67,3 +67,71 @@ fn a_bad_bench_root_is_refused_with_what_to_fix() {
     assert!(matches!(code, Some(0 | 1)), "{err}");
     assert!(err.contains("root mode 700"), "{err}");
 }
+
+/// Another local user racing for a run's shared memory gets no handle on it (issue 27, item 1).
+/// iceoryx2 0.10 made each run's global management segment 0666 for some milliseconds before
+/// the bench narrowed it, and a read-write handle taken then outlives the chmod.
+/// tests/python/shm_racer.py, run as `nobody`, opens every new or re-moded `hil_` file in
+/// /dev/shm read-write the moment inotify tells it; 50 runs must give it nothing. A planted
+/// 20-ms 0666 window first shows the racer would see one.
+#[test]
+fn another_user_racing_for_a_runs_shared_memory_gets_no_handle() {
+    use std::io::{BufRead, BufReader};
+    use std::os::unix::fs::{OpenOptionsExt, PermissionsExt};
+    if !is_root() {
+        skip("running the racer as nobody needs root (setpriv)");
+        return;
+    }
+    let tag = run_id("race");
+    // The racer's folder must be readable by nobody (the project tree may not be).
+    let dir = std::env::temp_dir().join(format!("hil-racer-{tag}"));
+    let _ = std::fs::remove_dir_all(&dir);
+    std::fs::create_dir(&dir).expect("racer folder");
+    std::fs::set_permissions(&dir, std::fs::Permissions::from_mode(0o755)).expect("chmod");
+    let script = dir.join("shm_racer.py");
+    std::fs::copy(hil_tests::repo().join("tests/python/shm_racer.py"), &script).expect("copy racer");
+    std::fs::set_permissions(&script, std::fs::Permissions::from_mode(0o644)).expect("chmod");
+    let mut racer = Command::new("setpriv")
+        .args(["--reuid=65534", "--regid=65534", "--clear-groups", "/usr/bin/python3"])
+        .arg(&script)
+        .arg(format!("hil_{tag}"))
+        .stdin(Stdio::piped())
+        .stdout(Stdio::piped())
+        .spawn()
+        .expect("setpriv python3");
+    let mut lines = BufReader::new(racer.stdout.take().expect("stdout")).lines();
+    assert_eq!(lines.next().and_then(Result::ok).as_deref(), Some("ready"), "the racer did not start");
+
+    // The control: a 0666 window of 20 ms on a file of ours.
+    let control = std::path::PathBuf::from(format!("/dev/shm/hil_{tag}control"));
+    let f = std::fs::OpenOptions::new().write(true).create_new(true).mode(0o200).open(&control).expect("control");
+    std::thread::sleep(Duration::from_millis(5));
+    f.set_permissions(std::fs::Permissions::from_mode(0o666)).expect("open the window");
+    std::thread::sleep(Duration::from_millis(20));
+    f.set_permissions(std::fs::Permissions::from_mode(0o600)).expect("close the window");
+    let got = lines.next().and_then(Result::ok).unwrap_or_default();
+    let _ = std::fs::remove_file(&control);
+    assert!(got.starts_with(&format!("GOT hil_{tag}control")), "the racer missed a 20-ms window: {got:?}");
+
+    let f = scenario("hexa-rotor2-fail.toml");
+    let out = dir.join("out");
+    for n in 0..50 {
+        let id = format!("{tag}n{n}");
+        let o = out.join(&id);
+        let run = ["run", f.to_str().expect("utf8"), "--lockstep", "--duration-s", "0.05", "--run-id", &id, "--out"];
+        let r = hil_tests::bench_output(&[&run[..], &[o.to_str().expect("utf8")]].concat(), LIMIT);
+        // 50 cycles: too short for the scenario's expectations (exit 1), long enough to fly.
+        assert!(matches!(r.status.code(), Some(0 | 1)), "run {n}: {}", String::from_utf8_lossy(&r.stderr));
+        assert!(o.join("summary.json").is_file(), "run {n} left no summary: {}", String::from_utf8_lossy(&r.stderr));
+    }
+    drop(racer.stdin.take());
+    let rest: Vec<String> = lines.map_while(Result::ok).collect();
+    let _ = racer.wait();
+    let _ = std::fs::remove_dir_all(&dir);
+    let handles: Vec<&String> = rest.iter().filter(|l| l.starts_with("GOT") && !l.contains("control")).collect();
+    let first: Vec<_> = handles.iter().take(3).collect();
+    assert!(handles.is_empty(), "nobody got {} handles on runs' shared memory, first {first:?}", handles.len());
+    let events = rest.last().and_then(|l| l.strip_prefix("done ")).and_then(|n| n.parse::<u32>().ok());
+    // Each run creates its files under its prefix: the racer saw them (and was refused).
+    assert!(events.is_some_and(|n| n >= 50), "the racer saw too little: {rest:?}");
+}

@@ -282,7 +282,7 @@ fn a_bad_run_id_is_refused_before_anything_is_made() {
 }
 
 /// Every file of a running bench, in /dev/shm and under the root path, is owner-only:
-/// iceoryx2 creates its management segment 0666, and the orchestrator narrows it.
+/// bus::Ipc never opens its global management segment to others (bench_root.rs races for it).
 #[test]
 fn a_running_bench_shares_memory_with_its_owner_only() {
     use std::os::unix::fs::PermissionsExt;

@@ -12,7 +12,7 @@ use std::time::{Duration, Instant};
 
 use anyhow::Context;
 use hdrhistogram::Histogram;
-use hil_harness::bus::{self, BusConfig, SERVICE_MAX_BUFFER};
+use hil_harness::bus::{self, BusConfig, Ipc, SERVICE_MAX_BUFFER};
 use hil_harness::wire::{DisturbanceEstimate, PlantSample, Role, SafetyVerdict};
 use iceoryx2::prelude::*;
 use serde::{Deserialize, Serialize};
@@ -178,19 +178,19 @@ impl Stamp {
 /// notifier on `output`, with no bench code in between.
 #[derive(Debug)]
 pub struct RawPort<const N: usize, const M: usize> {
-    sub: iceoryx2::port::subscriber::Subscriber<ipc::Service, Raw<N>, ()>,
-    listener: iceoryx2::port::listener::Listener<ipc::Service>,
-    publisher: iceoryx2::port::publisher::Publisher<ipc::Service, Raw<M>, ()>,
-    notifier: iceoryx2::port::notifier::Notifier<ipc::Service>,
+    sub: iceoryx2::port::subscriber::Subscriber<Ipc, Raw<N>, ()>,
+    listener: iceoryx2::port::listener::Listener<Ipc>,
+    publisher: iceoryx2::port::publisher::Publisher<Ipc, Raw<M>, ()>,
+    notifier: iceoryx2::port::notifier::Notifier<Ipc>,
 }
 
-pub fn raw_node(b: &BusConfig) -> anyhow::Result<Node<ipc::Service>> {
+pub fn raw_node(b: &BusConfig) -> anyhow::Result<Node<Ipc>> {
     b.make_process_wide();
-    NodeBuilder::new().config(b.config()).create::<ipc::Service>().context("raw chain: node")
+    NodeBuilder::new().config(b.config()).create::<Ipc>().context("raw chain: node")
 }
 
 impl<const N: usize, const M: usize> RawPort<N, M> {
-    pub fn open(node: &Node<ipc::Service>, input: &str, output: &str) -> anyhow::Result<Self> {
+    pub fn open(node: &Node<Ipc>, input: &str, output: &str) -> anyhow::Result<Self> {
         let name = |s: &str| ServiceName::new(s).with_context(|| format!("service name {s}"));
         // Queues as deep as the bench's roles': a stalled hop delays replies, never drops one.
         let ps_in = node

@@ -171,9 +171,10 @@ fn remove_prefixed(prefix: &str, dir: &std::path::Path, only_empty: bool) -> Res
     Ok(removed)
 }
 
-/// Makes every file of the run owner-only (0600). iceoryx2 0.10 creates its global management
-/// segment 0666 with a hard-coded `enable_global_access(true)`; call this once the first node
-/// exists. Returns the files changed.
+/// Makes every file of the run owner-only (0600); call this once the first node exists.
+/// [`super::Ipc`] already creates them so (iceoryx2's own `ipc::Service` made the global
+/// management segment 0666); this stays as a second line for any file iceoryx2 adds. Returns
+/// the files changed.
 pub fn restrict_run_files(bus: &BusConfig) -> Result<usize, CleanupError> {
     use std::os::unix::fs::PermissionsExt;
     let mut changed = 0;

@@ -56,7 +56,9 @@ mod config;
 mod control;
 mod live;
 mod ports;
+mod reserve;
 mod root;
+mod service;
 mod wait;
 
 pub use cleanup::{
@@ -75,11 +77,13 @@ pub use ports::{
     Backpressure, NodeError, PortError, PublishError, RecvError, RoleNode, SERVICE_MAX_BUFFER, SERVICE_MAX_NODES,
     SubscriberOptions, TopicPublisher, TopicSubscriber, TopicTap,
 };
+pub use reserve::{Bytes, Room, ShmError, ShmReservation, allocate, check_shm_room, expected_shm_bytes, name_unnamed};
 pub use root::{RootError, check_root, secure_root, user_name};
 pub use wait::{AffinityError, WaitStrategy, current_cpu, pin_to_cpu, sleep_until};
 
-/// The iceoryx2 service flavour every role uses (inter-process, single-threaded ports).
-pub type Ipc = iceoryx2::service::ipc::Service;
+/// The iceoryx2 service flavour every role uses: inter-process, single-threaded ports, and no
+/// file another user can open, not even for a moment (see [`service`]).
+pub type Ipc = service::Service;
 
 /// Any bus error, for callers that mix operations (a role's set-up, a test). Each operation
 /// returns its own small enum; this only wraps them.
