@@ -116,15 +116,17 @@ impl Dna {
     /// what the node reports: a node ID given to another unique ID, or a changed unique ID.
     pub fn check_node(&mut self, node_id: u8, unique_id: &UniqueId, name: &str) -> Option<String> {
         let table = self.allocator.table();
+        // The name comes off the bus: shown escaped, kept as given.
+        let shown = crate::exit::terminal_safe(name);
         let owner = table.iter().find(|(_, id)| **id == node_id).map(|(u, _)| *u);
         let note = match (owner, table.get(unique_id)) {
             (Some(u), _) if u != *unique_id => Some(format!(
-                "DNA conflict: node {node_id} ({name}) reports unique ID {}, but the table gave {node_id} to {} (a static ID, or a node that changed its unique ID)",
+                "DNA conflict: node {node_id} ({shown}) reports unique ID {}, but the table gave {node_id} to {} (a static ID, or a node that changed its unique ID)",
                 hex(unique_id),
                 hex(&u)
             )),
             (None, Some(&other)) => Some(format!(
-                "DNA: unique ID {} ({name}) was node {other} in the table, now it is node {node_id} (set by hand or by another allocator)",
+                "DNA: unique ID {} ({shown}) was node {other} in the table, now it is node {node_id} (set by hand or by another allocator)",
                 hex(unique_id)
             )),
             _ => None,
@@ -163,5 +165,25 @@ impl Dna {
             .with_context(|| format!("writing {}", tmp.display()))?;
         std::fs::rename(&tmp, &self.path)
             .with_context(|| format!("renaming {} to {}", tmp.display(), self.path.display()))
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// A node's name is the node's to choose: what reaches the terminal is escaped.
+    #[test]
+    fn a_conflict_note_shows_the_nodes_name_escaped() {
+        let dir = std::env::temp_dir().join(format!("hil-dna-esc-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).expect("temp dir");
+        let path = dir.join("dna.json");
+        let owner = "00112233445566778899aabbccddeeff";
+        std::fs::write(&path, format!(r#"{{"nodes": [{{"unique_id": "{owner}", "node_id": 5}}]}}"#)).expect("table");
+        let mut dna = Dna::open(&path, 127, 1.0).expect("table loads");
+        let note = dna.check_node(5, &[0xab; 16], "esc\x1b]0;owned\x07\x1b[2J").expect("a conflict");
+        let _ = std::fs::remove_dir_all(&dir);
+        assert!(!note.chars().any(char::is_control), "{note:?}");
+        assert!(note.contains(r"esc\u{1b}]0;owned\u{7}\u{1b}[2J"), "{note}");
     }
 }
