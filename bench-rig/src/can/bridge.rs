@@ -3,7 +3,8 @@
 //! candump capture of the bus in the run folder.
 //!
 //! Lockstep: each EscCommand goes out at once, and the telemetry that answers it is published
-//! when every ESC expected to answer has sent a Status (or `status_timeout_s` passed).
+//! when esc-sim has ended its answer (`bench.EscSimAnswered`, with `[can.esc_sim]`), else when
+//! every ESC expected to answer has sent a Status (or `status_timeout_s` passed).
 //! Real time: the latest command goes out at `command_rate_hz`, telemetry with it.
 
 use std::path::Path;
@@ -18,13 +19,13 @@ use hil_harness::wire::{EscCommand, EscTelemetry, HEADER_FINAL, HEADER_PREROLL, 
 use hil_harness::{MAX_ROTORS, Scenario};
 
 use crate::can::interlock::{
-    AnswerClock, EscTracker, Interlock, InterlockConfig, MAX_PASS_NS, State, StopReason, raw_command,
+    Answer, AnswerClock, EscTracker, Interlock, InterlockConfig, MAX_PASS_NS, State, StopReason, raw_command,
 };
 use crate::can::io::wait_any;
 use crate::can::link::{EscLink, Heard};
 use crate::can::node::dna::{self, Dna};
 use crate::roles::{Clock, RoleArgs, RoleContext};
-use dronecan::{Message, NodeStatus, RawCommand, RpmCommand};
+use dronecan::{EscSimAnswered, Message, NodeStatus, RawCommand, RpmCommand};
 
 #[derive(Debug, Clone, Args)]
 pub struct CanBridgeArgs {
@@ -41,6 +42,9 @@ pub const CAPTURE_FILE: &str = "can-bus.log";
 /// Priorities: commands first, then Status, heartbeats last (DroneCAN convention).
 pub const PRIO_COMMAND: u8 = 8;
 pub const PRIO_HEARTBEAT: u8 = 24;
+/// Lockstep: how long a full transmit queue is waited out before a frame counts as lost (the
+/// lockstep hang bound: by then the run has ended anyway).
+pub const LOCKSTEP_SEND_WAIT: Duration = Duration::from_secs(1);
 
 fn s_to_ns(s: f64) -> u64 {
     (s * 1e9) as u64
@@ -70,6 +74,8 @@ struct Bridge<'a> {
     foreign: u64,
     /// Per field of [`EscTelemetry::fields`], the rotors already named as not reporting it.
     unreported: [u32; 4],
+    /// esc-sim's ends of answers heard since the last pass took them.
+    answers: Vec<EscSimAnswered>,
 }
 
 /// The command for the interlock's `output`: `motors[i]` at `output[i]`, every other index
@@ -116,12 +122,14 @@ pub fn node_status(il: &Interlock, uptime_ns: u64) -> Message {
 }
 
 impl Bridge<'_> {
-    /// The interlock's output, and the arming broadcasts with it.
-    fn send_raw(&mut self, now: u64) {
+    /// The interlock's output, and the arming broadcasts with it; the command's transfer ID
+    /// when it went out whole.
+    fn send_raw(&mut self, now: u64) -> Option<u8> {
         self.link.arming(now, self.il.esc_armed());
-        let Some(m) = command_for(self.can.command, &self.can.motors, self.il.output(), self.raw_len) else { return };
-        self.link.send(&m, PRIO_COMMAND);
+        let m = command_for(self.can.command, &self.can.motors, self.il.output(), self.raw_len)?;
+        let tid = self.link.send(&m, PRIO_COMMAND);
         self.il.sent(now);
+        tid
     }
 
     /// Names once each field an ESC does not report (NaN): it is recorded as null and shown
@@ -169,24 +177,27 @@ impl Bridge<'_> {
                     }
                     self.foreign += 1;
                 }
+                Heard::Answered(a) => self.answers.push(a),
                 Heard::Other => {}
             }
         }
         Ok(got)
     }
 
+    /// The telemetry answering command `seq`: `fresh` the rotors whose Status came, `online`
+    /// those flown on.
     fn publish(
         &mut self,
         out: &bus::TopicPublisher<EscTelemetry>,
         header: SampleHeader,
         seq: u64,
         fresh: u32,
-        now: u64,
+        online: u32,
     ) -> anyhow::Result<()> {
         self.tel.header = SampleHeader { flags: header.flags & (HEADER_PREROLL | HEADER_FINAL), ..header };
         self.tel.command_seq = seq;
         self.tel.fresh = fresh;
-        self.tel.online = self.tracker.online_in_answer(fresh, now);
+        self.tel.online = online;
         self.tel.bridge_state = self.il.state_code();
         self.tel.n_rotors = self.n as u32;
         let mut t = self.tel;
@@ -235,7 +246,7 @@ pub fn can_bridge(args: &CanBridgeArgs) -> anyhow::Result<ExitCode> {
     control.announce_ready()?;
     tracing::info!(iface = can.iface, escs = br.n, "can-bridge armed for commands");
 
-    let mut cl = CommandLoop::new(args.role.clock == Clock::Lockstep, s.rate_hz, can.command_rate_hz);
+    let mut cl = CommandLoop::new(lockstep, can.esc_sim.is_some(), s.rate_hz, can.command_rate_hz);
     let r = loop {
         let now = bus::monotonic_ns();
         if let Some(r) = cl.iteration(&mut br, &control, &commands, &out, now)? {
@@ -253,11 +264,13 @@ impl<'a> Bridge<'a> {
     fn open(can: &'a CanConfig, n: usize, out_dir: Option<&Path>, lockstep: bool) -> anyhow::Result<Self> {
         let dna = if can.dna { Some(Dna::open(&dna::default_table(), can.bridge_node_id, 1.0)?) } else { None };
         let capture = out_dir.map(|d| d.join(CAPTURE_FILE));
-        let link =
+        let mut link =
             EscLink::open(can, &can.motors, capture.as_deref().map(|p| (p, false)), dna).context("can-bridge")?;
         let mut il_cfg = interlock_config(can);
         if lockstep {
             il_cfg.arm_hold_ns = 0;
+            // Every command goes out: a lost one would go unanswered.
+            link.send_wait = Some(LOCKSTEP_SEND_WAIT);
         }
         let now = bus::monotonic_ns();
         Ok(Bridge {
@@ -272,6 +285,7 @@ impl<'a> Bridge<'a> {
             next_heartbeat_ns: now,
             foreign: 0,
             unreported: [0; 4],
+            answers: Vec::new(),
         })
     }
 
@@ -386,14 +400,23 @@ impl<'a> Bridge<'a> {
 struct Waiting {
     header: SampleHeader,
     seq: u64,
+    /// The command's transfer ID, which esc-sim's end of answer names.
+    tid: Option<u8>,
     clock: AnswerClock,
     expected: u32,
     got: u32,
+    /// Said once that esc-sim is slow to answer.
+    warned: bool,
 }
 
 /// The state of the command loop, from arming to the stop.
 struct CommandLoop {
     lockstep: bool,
+    /// Lockstep with `[can.esc_sim]`: esc-sim ends each answer, and that end (not a time-out)
+    /// tells which ESCs gave no Status.
+    sim_answers: bool,
+    /// With `sim_answers`: the rotors the last answer had silent (named when the set grows).
+    silent: u32,
     dt_cycle: f64,
     period: u64,
     next_send: u64,
@@ -407,9 +430,11 @@ struct CommandLoop {
 }
 
 impl CommandLoop {
-    fn new(lockstep: bool, rate_hz: u32, command_rate_hz: f64) -> Self {
+    fn new(lockstep: bool, sim_answers: bool, rate_hz: u32, command_rate_hz: f64) -> Self {
         CommandLoop {
             lockstep,
+            sim_answers: lockstep && sim_answers,
+            silent: 0,
             dt_cycle: 1.0 / f64::from(rate_hz),
             period: (1e9 / command_rate_hz) as u64,
             next_send: bus::monotonic_ns(),
@@ -487,24 +512,36 @@ impl CommandLoop {
         }
         self.last = Some((c.header, c.seq));
         if self.lockstep {
-            br.send_raw(now);
+            let tid = br.send_raw(now);
+            if tid.is_none() && self.sim_answers {
+                tracing::error!(
+                    seq = c.seq,
+                    "ESC command not sent on {}: esc-sim cannot answer it",
+                    br.link.bus.iface()
+                );
+                br.il.trip(now, StopReason::FrameLost);
+            }
             if let Some(w) = self.waiting.take() {
                 // A new command before the old one was answered: answer it as it stands.
-                br.publish(out, w.header, w.seq, w.got, now)?;
+                let online = br.tracker.online_in_answer(w.got, now);
+                br.publish(out, w.header, w.seq, w.got, online)?;
             }
             self.waiting = Some(Waiting {
                 header: c.header,
                 seq: c.seq,
+                tid,
                 clock: AnswerClock::new(now),
                 expected: br.tracker.expected(now),
                 got: 0,
+                warned: false,
             });
         }
         Ok(())
     }
 
-    /// Lockstep: publishes the telemetry of the waiting command once every expected ESC has
-    /// answered it (`got`: the rotors whose Status just arrived) or the status timeout passed.
+    /// Lockstep: publishes the telemetry of the waiting command (`got`: the rotors whose
+    /// Status just arrived) once it is answered: see [`CommandLoop::sim_answer`] and
+    /// [`timed_answer`].
     fn collect_answer(
         &mut self,
         br: &mut Bridge<'_>,
@@ -512,25 +549,83 @@ impl CommandLoop {
         got: u32,
         now: u64,
     ) -> anyhow::Result<()> {
+        let answers = std::mem::take(&mut br.answers);
         let Some(w) = self.waiting.as_mut() else { return Ok(()) };
         w.got |= got;
-        let missing = w.expected & !w.got;
-        let timed_out = w.clock.pass(now) > br.tracker.status_timeout_ns();
-        if missing == 0 || timed_out {
-            if missing != 0 {
-                tracing::warn!(missing = format!("{missing:#b}"), "ESC Status timeout: rotors offline");
-                br.tracker.mark_silent(missing);
-            }
-            let (h, seq, fresh) = (w.header, w.seq, w.got);
-            self.waiting = None;
-            br.publish(out, h, seq, fresh, now)?;
-            if h.is_final() {
-                br.il.trip(now, StopReason::EndOfRun);
-            }
+        let waited = w.clock.pass(now);
+        let answer = if self.sim_answers {
+            self.sim_answer(br, &answers, waited, now)
+        } else {
+            self.waiting.as_ref().and_then(|w| timed_answer(br, w, waited, now))
+        };
+        let Some((fresh, online)) = answer else { return Ok(()) };
+        let Some(w) = self.waiting.take() else { return Ok(()) };
+        br.publish(out, w.header, w.seq, fresh, online)?;
+        if w.header.is_final() {
+            br.il.trip(now, StopReason::EndOfRun);
         }
         Ok(())
     }
 
+    /// With virtual ESCs: the answer is complete when esc-sim's end of it for this command has
+    /// come (its Status frames come before it, from one socket, in order). An ESC whose Status
+    /// did not come before it is silent: offline in this answer. No clock decides, so the
+    /// answer is the same however the processes were scheduled; a stalled esc-sim is a hang of
+    /// the run (the supervisor's hang bound), never a silent ESC. (fresh, online) when complete.
+    fn sim_answer(
+        &mut self,
+        br: &mut Bridge<'_>,
+        answers: &[EscSimAnswered],
+        waited: u64,
+        now: u64,
+    ) -> Option<(u32, u32)> {
+        let w = self.waiting.as_mut()?;
+        let Some(a) = answers.iter().find(|a| Some(a.command_transfer_id) == w.tid) else {
+            if waited > br.tracker.status_timeout_ns() && !w.warned {
+                w.warned = true;
+                let ms = waited / 1_000_000;
+                tracing::warn!(
+                    seq = w.seq,
+                    "no answer from esc-sim after {ms} ms: waiting (lockstep has no Status time-out)"
+                );
+            }
+            return None;
+        };
+        let a = Answer::judge(br.can.motors.iter().map(|m| m.esc_index), a.answered, w.got);
+        if a.lost != 0 {
+            let lost = format!("{:#b}", a.lost);
+            tracing::error!(
+                seq = w.seq,
+                lost,
+                "ESC Status lost on {}: esc-sim sent it, the bridge never got it",
+                br.link.bus.iface()
+            );
+            br.il.trip(now, StopReason::FrameLost);
+        }
+        if a.silent & !self.silent != 0 {
+            let missing = format!("{:#b}", a.silent);
+            tracing::warn!(missing, seq = w.seq, "ESC Status missing from esc-sim's answer: rotors offline");
+        }
+        self.silent = a.silent;
+        Some((a.fresh, a.fresh))
+    }
+}
+
+/// Without virtual ESCs: the answer is complete once every expected ESC has answered, or after
+/// `status_timeout_s` of the bridge's running time (`waited`), the missing ones then silent.
+fn timed_answer(br: &mut Bridge<'_>, w: &Waiting, waited: u64, now: u64) -> Option<(u32, u32)> {
+    let missing = w.expected & !w.got;
+    if missing != 0 && waited <= br.tracker.status_timeout_ns() {
+        return None;
+    }
+    if missing != 0 {
+        tracing::warn!(missing = format!("{missing:#b}"), "ESC Status timeout: rotors offline");
+        br.tracker.mark_silent(missing);
+    }
+    Some((w.got, br.tracker.online_in_answer(w.got, now)))
+}
+
+impl CommandLoop {
     /// At the command rate: real time sends the latest command (and publishes the telemetry
     /// with it); lockstep sends on each command and here only keeps the zero hold going.
     fn send_at_rate(
@@ -554,7 +649,8 @@ impl CommandLoop {
             self.last_send_ns = Some(now);
             br.send_raw(now);
             if let (false, Some((h, seq))) = (self.lockstep, self.last) {
-                br.publish(out, h, seq, self.fresh_since_publish, now)?;
+                let fresh = self.fresh_since_publish;
+                br.publish(out, h, seq, fresh, br.tracker.online_in_answer(fresh, now))?;
                 self.fresh_since_publish = 0;
             }
         }

@@ -22,6 +22,9 @@ pub enum StopReason {
     Disarm,
     /// A `bench esc-test` cut-off (over-current, telemetry loss, ...) or its dead-man.
     CutOff,
+    /// Lockstep with virtual ESCs: a command could not be sent, or a Status esc-sim says it
+    /// sent never came. The run could not repeat itself past it.
+    FrameLost,
 }
 
 impl StopReason {
@@ -388,6 +391,33 @@ impl EscTracker {
     }
 }
 
+/// esc-sim's answer to one lockstep command (`bench.EscSimAnswered`) against the Status that
+/// came before it: what the ESCs sent decides, never how long it took.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct Answer {
+    /// Rotors whose Status came: the online ones in the answer.
+    pub fresh: u32,
+    /// Rotors esc-sim says gave no Status: silent ESCs, offline.
+    pub silent: u32,
+    /// Rotors esc-sim says answered whose Status never came: a frame lost on the bus.
+    pub lost: u32,
+}
+
+impl Answer {
+    /// `esc_index`: rotor j's ESC index, in rotor order; `answered`: esc-sim's bit per ESC
+    /// index; `got`: a bit per rotor whose Status came.
+    pub fn judge(esc_index: impl IntoIterator<Item = u8>, answered: u32, got: u32) -> Self {
+        let (mut all, mut said) = (0u32, 0u32);
+        for (j, e) in esc_index.into_iter().enumerate().take(MAX_ROTORS) {
+            all |= 1 << j;
+            if answered.checked_shr(u32::from(e)).is_some_and(|a| a & 1 != 0) {
+                said |= 1 << j;
+            }
+        }
+        Answer { fresh: got & all, silent: all & !got & !said, lost: said & !got }
+    }
+}
+
 /// The longest a bridge pass sleeps (its wait is capped at this).
 pub const MAX_PASS_NS: u64 = 20_000_000;
 
@@ -651,6 +681,19 @@ mod tests {
         il.trip(3 * MS, StopReason::Disarm);
         il.tick(2000 * MS);
         assert_eq!(il.state(), State::Stopped(StopReason::Signal));
+    }
+
+    #[test]
+    fn an_answer_is_judged_by_what_came_before_its_end() {
+        // Rotors 1..=3 on ESC indices 2, 0, 5; esc-sim: ESCs 0 and 5 answered, 2 is silent.
+        let idx = [2, 0, 5];
+        let a = Answer::judge(idx, 0b10_0001, 0b110);
+        assert_eq!(a, Answer { fresh: 0b110, silent: 0b001, lost: 0 });
+        // ESC 5's Status never came although esc-sim sent it: lost, not silent.
+        assert_eq!(Answer::judge(idx, 0b10_0001, 0b010), Answer { fresh: 0b010, silent: 0b001, lost: 0b100 });
+        // Every one answered; an index beyond 31 bits is no panic.
+        assert_eq!(Answer::judge(idx, 0b10_0101, 0b111), Answer { fresh: 0b111, silent: 0, lost: 0 });
+        assert_eq!(Answer::judge([40], u32::MAX, 0), Answer { fresh: 0, silent: 1, lost: 0 });
     }
 
     #[test]

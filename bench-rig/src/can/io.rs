@@ -205,6 +205,22 @@ impl CanBus {
         }
     }
 
+    /// As [`CanBus::send`], but a full transmit queue is waited out for up to `within`: a
+    /// lockstep run needs every frame (a lost Status would make a healthy ESC silent in some
+    /// runs only). Still [`CanIoError::TxFull`] after that.
+    pub fn send_waiting(&self, frame: &CanFrame, within: Duration) -> Result<(), CanIoError> {
+        let until = std::time::Instant::now() + within;
+        loop {
+            match self.send(frame) {
+                Err(CanIoError::TxFull { .. }) if std::time::Instant::now() < until => {
+                    // POLLOUT says nothing of a full interface queue (ENOBUFS): retry soon.
+                    std::thread::sleep(Duration::from_millis(1));
+                }
+                r => return r,
+            }
+        }
+    }
+
     /// Next received frame, or `None` when the queue is empty. Never blocks.
     pub fn recv(&self) -> Result<Option<Received>, CanIoError> {
         let r = match &self.sock {

@@ -4,11 +4,13 @@
 
 use std::collections::{BTreeMap, BTreeSet};
 use std::path::Path;
+use std::time::Duration;
 
 use anyhow::Context;
 use dronecan::node::{NodeInfo, NodeKind};
 use dronecan::{
-    ArmingStatus, CanFrame, CanId, EscStatus, Message, MessageKind, Receiver, Route, SafetyState, Transfer, Transmitter,
+    ArmingStatus, CanFrame, CanId, EscSimAnswered, EscStatus, Message, MessageKind, Receiver, Route, SafetyState,
+    Transfer, Transmitter,
 };
 use hil_harness::config::can::{CanConfig, CanMotor, UniqueId};
 
@@ -211,6 +213,8 @@ pub enum Heard {
     ForeignCommand {
         node: u8,
     },
+    /// esc-sim's end of its answer to one command (lockstep).
+    Answered(EscSimAnswered),
     /// Anything else (service traffic, other messages, our own echo).
     Other,
 }
@@ -235,6 +239,8 @@ pub struct EscLink {
     asked: BTreeMap<u8, u64>,
     /// Frames the bus refused (the next command carries fresh values: counted, not retried).
     pub tx_dropped: u64,
+    /// Lockstep: a full transmit queue is waited out this long before a frame is dropped.
+    pub send_wait: Option<Duration>,
 }
 
 impl EscLink {
@@ -269,6 +275,7 @@ impl EscLink {
             out: Vec::new(),
             asked: BTreeMap::new(),
             tx_dropped: 0,
+            send_wait: None,
         })
     }
 
@@ -276,13 +283,19 @@ impl EscLink {
         self.rx.stats()
     }
 
-    /// Encodes `m` as ours and sends it.
-    pub fn send(&mut self, m: &Message, prio: u8) {
+    /// Encodes `m` as ours and sends it; its transfer ID when every frame went out.
+    pub fn send(&mut self, m: &Message, prio: u8) -> Option<u8> {
         let Ok(t) = self.tx.encode(m, prio, self.local_id) else {
             self.tx_dropped += 1;
-            return;
+            return None;
         };
-        self.tx_dropped += t.frames().filter(|f| self.bus.send(f).is_err()).count() as u64;
+        let bus = &self.bus;
+        let dropped = match self.send_wait {
+            Some(d) => t.frames().filter(|f| bus.send_waiting(f, d).is_err()).count(),
+            None => t.frames().filter(|f| bus.send(f).is_err()).count(),
+        };
+        self.tx_dropped += dropped as u64;
+        (dropped == 0).then_some(t.transfer_id)
     }
 
     /// ArmingStatus and SafetyState (those configured) when due or when `armed` changed.
@@ -346,6 +359,7 @@ impl EscLink {
             }
             Message::RawCommand(_) | Message::RpmCommand(_) => Heard::ForeignCommand { node },
             Message::ArmingStatus(_) | Message::SafetyState(_) => Heard::Other,
+            Message::EscSimAnswered(a) => Heard::Answered(a),
         }))
     }
 

@@ -35,6 +35,8 @@ pub use frame::{
     CanFrame, CanId, Crc16, FRAME_PAYLOAD, MAX_NODE_ID, MAX_PRIORITY, MessageId, OutgoingTransfer, Route, TailByte,
     TransferFrames, Transmitter,
 };
-pub use messages::{ArmingStatus, EscStatus, Message, MessageKind, NodeStatus, RawCommand, RpmCommand, SafetyState};
+pub use messages::{
+    ArmingStatus, EscSimAnswered, EscStatus, Message, MessageKind, NodeStatus, RawCommand, RpmCommand, SafetyState,
+};
 pub use reassembly::{DEFAULT_TRANSFER_TIMEOUT_NS, ReceivedTransfer, Receiver, RxStats};
 pub use transfer::{MAX_TRANSFER_LEN, OutgoingAny, SendError, Transfer, TransferError, TransferReceiver, signature_of};

@@ -1,5 +1,6 @@
-//! The DroneCAN message types the bench uses (RawCommand, ESC Status, NodeStatus): data type
-//! IDs and signatures, and each type's encoding and decoding.
+//! The DroneCAN message types the bench uses (RawCommand, ESC Status, NodeStatus, and the
+//! bench's own `bench.EscSimAnswered`): data type IDs and signatures, and each type's encoding
+//! and decoding.
 
 use serde::{Deserialize, Serialize};
 
@@ -15,11 +16,19 @@ pub enum MessageKind {
     RpmCommand,
     ArmingStatus,
     SafetyState,
+    EscSimAnswered,
 }
 
 impl MessageKind {
-    pub const ALL: [MessageKind; 6] =
-        [Self::RawCommand, Self::EscStatus, Self::NodeStatus, Self::RpmCommand, Self::ArmingStatus, Self::SafetyState];
+    pub const ALL: [MessageKind; 7] = [
+        Self::RawCommand,
+        Self::EscStatus,
+        Self::NodeStatus,
+        Self::RpmCommand,
+        Self::ArmingStatus,
+        Self::SafetyState,
+        Self::EscSimAnswered,
+    ];
 
     pub const fn data_type_id(self) -> u16 {
         match self {
@@ -29,6 +38,7 @@ impl MessageKind {
             Self::RpmCommand => 1031,
             Self::ArmingStatus => 1100,
             Self::SafetyState => 20000,
+            Self::EscSimAnswered => EscSimAnswered::DATA_TYPE_ID,
         }
     }
 
@@ -41,6 +51,7 @@ impl MessageKind {
             Self::RpmCommand => 0xCE0F_9F62_1CF7_E70B,
             Self::ArmingStatus => 0x8700_F375_556A_8003,
             Self::SafetyState => 0xE965_701A_95A1_A6A1,
+            Self::EscSimAnswered => 0x2DB2_D119_87A6_85B9,
         }
     }
 
@@ -52,6 +63,7 @@ impl MessageKind {
             Self::RpmCommand => "uavcan.equipment.esc.RPMCommand",
             Self::ArmingStatus => "uavcan.equipment.safety.ArmingStatus",
             Self::SafetyState => "ardupilot.indication.SafetyState",
+            Self::EscSimAnswered => "bench.EscSimAnswered",
         }
     }
 
@@ -62,6 +74,7 @@ impl MessageKind {
             Self::NodeStatus => 7,
             Self::RpmCommand => MAX_PAYLOAD_LEN,
             Self::ArmingStatus | Self::SafetyState => 1,
+            Self::EscSimAnswered => 4,
         }
     }
 
@@ -193,9 +206,7 @@ impl EscStatus {
     }
 
     pub fn decode(payload: &[u8]) -> Result<Self, DecodeError> {
-        if payload.len() != Self::LEN {
-            return Err(DecodeError::WrongLength { type_name: Self::NAME, expected: Self::LEN, got: payload.len() });
-        }
+        fixed_len(Self::NAME, Self::LEN, payload)?;
         Ok(Self {
             error_count: get_bits(payload, 0, 32) as u32,
             voltage: f32_from_f16(get_bits(payload, 32, 16) as u16),
@@ -249,9 +260,7 @@ impl NodeStatus {
     }
 
     pub fn decode(payload: &[u8]) -> Result<Self, DecodeError> {
-        if payload.len() != Self::LEN {
-            return Err(DecodeError::WrongLength { type_name: Self::NAME, expected: Self::LEN, got: payload.len() });
-        }
+        fixed_len(Self::NAME, Self::LEN, payload)?;
         Ok(Self {
             uptime_sec: get_bits(payload, 0, 32) as u32,
             health: get_bits(payload, 32, 2) as u8,
@@ -272,6 +281,7 @@ pub enum Message {
     RpmCommand(RpmCommand),
     ArmingStatus(ArmingStatus),
     SafetyState(SafetyState),
+    EscSimAnswered(EscSimAnswered),
 }
 
 impl Message {
@@ -283,6 +293,7 @@ impl Message {
             Self::RpmCommand(_) => MessageKind::RpmCommand,
             Self::ArmingStatus(_) => MessageKind::ArmingStatus,
             Self::SafetyState(_) => MessageKind::SafetyState,
+            Self::EscSimAnswered(_) => MessageKind::EscSimAnswered,
         }
     }
 
@@ -294,6 +305,7 @@ impl Message {
             Self::RpmCommand(m) => Ok(m.encode()),
             Self::ArmingStatus(m) => Ok(one_byte(m.status)),
             Self::SafetyState(m) => Ok(one_byte(m.status)),
+            Self::EscSimAnswered(m) => m.encode(),
         }
     }
 
@@ -305,6 +317,7 @@ impl Message {
             MessageKind::RpmCommand => Self::RpmCommand(RpmCommand::decode(payload)?),
             MessageKind::ArmingStatus => Self::ArmingStatus(ArmingStatus { status: status_byte(kind, payload)? }),
             MessageKind::SafetyState => Self::SafetyState(SafetyState { status: status_byte(kind, payload)? }),
+            MessageKind::EscSimAnswered => Self::EscSimAnswered(EscSimAnswered::decode(payload)?),
         })
     }
 }
@@ -413,6 +426,51 @@ impl SafetyState {
     pub const SAFETY_OFF: u8 = 255;
 }
 
+/// `bench.EscSimAnswered`, the bench's own message (a vendor-specific data type ID): esc-sim in
+/// lockstep ends its answer to each command with it, after the Status of every ESC that
+/// answered, so that the bridge knows which ESCs did not from the bus alone, never from a
+/// clock. DSDL (the signature is pydronecan's for it):
+///
+/// ```text
+/// uint5 command_transfer_id   # of the RawCommand or RPMCommand answered
+/// uint20 answered             # bit i: ESC index i sent its Status before this
+/// ```
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct EscSimAnswered {
+    pub command_transfer_id: u8,
+    pub answered: u32,
+}
+
+impl EscSimAnswered {
+    pub const DATA_TYPE_ID: u16 = 20990;
+    const NAME: &'static str = MessageKind::EscSimAnswered.full_name();
+    const LEN: usize = 4;
+
+    pub fn encode(&self) -> Result<Payload, EncodeError> {
+        let tid = check_range(Self::NAME, "command_transfer_id", self.command_transfer_id.into(), 5, false)?;
+        let answered = check_range(Self::NAME, "answered", self.answered.into(), 20, false)?;
+        let mut buf = [0u8; MAX_PAYLOAD_LEN];
+        put_bits(&mut buf, 0, 5, tid);
+        put_bits(&mut buf, 5, 20, answered);
+        Ok(Payload::from_bits(buf, 25))
+    }
+
+    pub fn decode(payload: &[u8]) -> Result<Self, DecodeError> {
+        fixed_len(Self::NAME, Self::LEN, payload)?;
+        Ok(Self { command_transfer_id: get_bits(payload, 0, 5) as u8, answered: get_bits(payload, 5, 20) as u32 })
+    }
+}
+
+/// A fixed-size message's payload is `expected` bytes long.
+fn fixed_len(type_name: &'static str, expected: usize, payload: &[u8]) -> Result<(), DecodeError> {
+    if payload.len() == expected {
+        Ok(())
+    } else {
+        Err(DecodeError::WrongLength { type_name, expected, got: payload.len() })
+    }
+}
+
 fn one_byte(b: u8) -> Payload {
     let mut buf = [0u8; MAX_PAYLOAD_LEN];
     buf[0] = b;
@@ -473,6 +531,25 @@ mod tests {
         assert!(serde_json::from_str::<RawCommand>(r#"{"cmd":[9000]}"#).is_err());
         let s = esc_status();
         assert_eq!(serde_json::from_str::<EscStatus>(&serde_json::to_string(&s).unwrap()).unwrap(), s);
+    }
+
+    /// Frames pydronecan makes from the DSDL in [`EscSimAnswered`]'s documentation.
+    #[test]
+    fn esc_sim_answered_encodes_as_pydronecan_does() {
+        for (tid, answered, want) in
+            [(17, 0b11_1101, "1051FE14#89E80000C3"), (31, (1 << 20) - 1, "1051FE14#FFFFFF80C3")]
+        {
+            let m = Message::EscSimAnswered(EscSimAnswered { command_transfer_id: tid, answered });
+            let t = crate::frame::OutgoingTransfer::new(&m, 16, 20, 3).unwrap();
+            let frames: Vec<String> = t.frames().map(|f| f.to_string()).collect();
+            assert_eq!(frames, [want]);
+            assert_eq!(Message::decode(MessageKind::EscSimAnswered, t.payload.as_bytes()).unwrap(), m);
+        }
+        let m = EscSimAnswered { command_transfer_id: 32, answered: 0 };
+        assert!(matches!(m.encode(), Err(EncodeError::OutOfRange { field: "command_transfer_id", .. })));
+        let m = EscSimAnswered { command_transfer_id: 0, answered: 1 << 20 };
+        assert!(matches!(m.encode(), Err(EncodeError::OutOfRange { field: "answered", .. })));
+        assert!(matches!(EscSimAnswered::decode(&[0; 3]), Err(DecodeError::WrongLength { expected: 4, .. })));
     }
 
     proptest! {

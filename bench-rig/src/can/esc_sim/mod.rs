@@ -4,7 +4,9 @@
 //! first-order ESC temperature. Faults: stop responding, a capped maximum RPM (degraded
 //! motor), noisy RPM, thermal runaway, stall, wrong and stuck telemetry; set at start-up with
 //! `--fault` and live through the run's fault commands (rotor and esc_* faults), so the
-//! fault injector fails a motor on the far side of the real CAN path.
+//! fault injector fails a motor on the far side of the real CAN path. In lockstep each answer
+//! ends with `bench.EscSimAnswered`, so the bridge tells a silent ESC from a slow one by what
+//! is on the bus, not by a clock.
 
 use std::path::PathBuf;
 use std::process::ExitCode;
@@ -20,10 +22,15 @@ use hil_harness::wire::{EscCommand, FaultCommand, HEADER_FINAL, HEADER_PREROLL, 
 
 use crate::can::io::{BusFrame, CanBus};
 use crate::roles::Clock;
-use dronecan::{self, Message, NodeStatus, Receiver, Transmitter};
+use dronecan::{self, EscSimAnswered, Message, NodeStatus, Receiver, Transmitter};
 
 mod motor;
 
+/// The node esc-sim's ends of answers come from: none of its ESCs (a silent ESC sends nothing),
+/// and outside the range a DNA allocator gives (1..=125).
+pub const ANSWER_NODE: u8 = 126;
+/// Priority of the end of an answer: just after the Status it follows.
+const PRIO_ANSWERED: u8 = 17;
 pub use motor::{EscFault, Motor, RUNAWAY_HEAT_W, WrongTelemetry, pack_voltage, parse_fault, rotor_fault};
 
 #[derive(Debug, Clone, Args)]
@@ -340,7 +347,9 @@ impl Escs {
                         follow_cycle(l, &mut self.cycle)?;
                     }
                     apply_due(&mut self.pending, self.cycle, &mut self.motors, self.scenario.as_ref(), self.p.max_rpm);
-                    self.step_and_report(self.p.dt_s)?;
+                    let answered = self.step_and_report(self.p.dt_s)?;
+                    let end = Message::EscSimAnswered(EscSimAnswered { command_transfer_id: t.transfer_id, answered });
+                    send(&self.bus, &mut self.tx, &end, PRIO_ANSWERED, ANSWER_NODE, true)?;
                 }
             }
         }
@@ -360,19 +369,23 @@ impl Escs {
     }
 
     /// Steps every motor by `dt_s`; each ESC that is not silent sends its Status, at the
-    /// voltage of the pack they all draw from.
-    fn step_and_report(&mut self, dt_s: f64) -> anyhow::Result<()> {
+    /// voltage of the pack they all draw from. A bit per ESC index that sent one.
+    fn step_and_report(&mut self, dt_s: f64) -> anyhow::Result<u32> {
         for m in &mut self.motors {
             m.step(dt_s, &self.p.model);
         }
         let v = pack_voltage(&self.p.model, self.motors.iter().map(|m| m.current_a));
+        let lockstep = self.p.clock == Clock::Lockstep;
+        let mut answered = 0u32;
         for m in &mut self.motors {
             if !m.silent {
                 let s = Message::EscStatus(m.status(v));
-                send(&self.bus, &mut self.tx, &s, 16, m.node_id)?;
+                send(&self.bus, &mut self.tx, &s, 16, m.node_id, lockstep)?;
+                // ESC indices 0..20, as RawCommand has them (the message's 20 bits).
+                answered |= 1u32.checked_shl(u32::from(m.esc_index)).unwrap_or(0) & 0xF_FFFF;
             }
         }
-        Ok(())
+        Ok(answered)
     }
 
     /// Each ESC that is not silent sends its NodeStatus.
@@ -386,18 +399,20 @@ impl Escs {
                 sub_mode: 0,
                 vendor_specific_status_code: 0,
             });
-            send(&self.bus, &mut self.tx, &ns, 24, m.node_id)?;
+            send(&self.bus, &mut self.tx, &ns, 24, m.node_id, false)?;
         }
         Ok(())
     }
 }
 
 /// Encodes `m` from `node` and puts its frames on the bus; a frame the bus refuses is logged
-/// and dropped.
-fn send(bus_can: &CanBus, tx: &mut Transmitter, m: &Message, prio: u8, node: u8) -> anyhow::Result<()> {
+/// and dropped (`wait`: after waiting out a full queue, as lockstep answers need every frame).
+fn send(bus_can: &CanBus, tx: &mut Transmitter, m: &Message, prio: u8, node: u8, wait: bool) -> anyhow::Result<()> {
     let t = tx.encode(m, prio, node)?;
     for f in t.frames() {
-        if let Err(e) = bus_can.send(&f) {
+        let sent =
+            if wait { bus_can.send_waiting(&f, crate::can::bridge::LOCKSTEP_SEND_WAIT) } else { bus_can.send(&f) };
+        if let Err(e) = sent {
             tracing::warn!(error = %e, "esc-sim: frame dropped");
         }
     }

@@ -268,7 +268,8 @@ impl<'a> Driver<'a> {
                         self.link.bus.iface()
                     )
                 }
-                Heard::Other => {}
+                // esc-sim's lockstep ends of answers: esc-test runs in real time.
+                Heard::Answered(_) | Heard::Other => {}
             }
         }
         Ok(())
