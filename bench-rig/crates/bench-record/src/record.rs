@@ -209,17 +209,69 @@ pub struct Recorded {
     pub body: Value,
 }
 
+/// Every message of a recording in file order, read as the file streams by: one chunk in
+/// memory at a time, so a reader that keeps what it needs takes bounded memory for a flight of
+/// any length (`bench report`).
+pub struct Messages {
+    path: PathBuf,
+    reader: mcap::io::MessageReader<std::io::BufReader<File>>,
+    /// Messages yielded so far, to say where a corrupt one was.
+    count: u64,
+}
+
+impl std::fmt::Debug for Messages {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("Messages").field("path", &self.path).field("count", &self.count).finish()
+    }
+}
+
+/// A recording, opened to stream its messages ([`Messages`]).
+pub fn messages(path: &Path) -> anyhow::Result<Messages> {
+    let (file, len) = open(path)?;
+    // No record is longer than the file: a damaged length is an error, not an allocation.
+    let options = mcap::sans_io::LinearReaderOptions::default().with_record_length_limit(len);
+    let reader = mcap::io::MessageReader::new_with_options(std::io::BufReader::new(file), options);
+    Ok(Messages { path: path.to_path_buf(), reader, count: 0 })
+}
+
+fn open(path: &Path) -> anyhow::Result<(File, usize)> {
+    let cannot = || format!("cannot read recording {}", path.display());
+    let file = File::open(path).with_context(cannot)?;
+    let len = file.metadata().with_context(cannot)?.len();
+    Ok((file, usize::try_from(len).unwrap_or(usize::MAX)))
+}
+
+impl Iterator for Messages {
+    type Item = anyhow::Result<mcap::Message<'static>>;
+
+    fn next(&mut self) -> Option<Self::Item> {
+        let m = self.reader.next()?;
+        let at = self.count;
+        self.count += 1;
+        Some(m.with_context(|| format!("corrupt message in {} (after {at} messages)", self.path.display())))
+    }
+}
+
+impl Messages {
+    /// A message's JSON body.
+    pub fn body(&self, m: &mcap::Message) -> anyhow::Result<Value> {
+        serde_json::from_slice(&m.data).with_context(|| {
+            format!("bad JSON in {} (message {} on {})", self.path.display(), self.count, m.channel.topic)
+        })
+    }
+}
+
 /// Read every message of a recording in file order.
 pub fn read(path: &Path) -> anyhow::Result<Vec<Recorded>> {
-    let bytes = std::fs::read(path).with_context(|| format!("cannot read recording {}", path.display()))?;
+    let mut stream = messages(path)?;
     let mut out = Vec::new();
-    for m in mcap::MessageStream::new(&bytes).with_context(|| format!("{} is not an MCAP file", path.display()))? {
-        let m = m.with_context(|| format!("corrupt message in {}", path.display()))?;
+    while let Some(m) = stream.next() {
+        let m = m?;
         out.push(Recorded {
+            body: stream.body(&m)?,
             topic: m.channel.topic.clone(),
             log_time: m.log_time,
             publish_time: m.publish_time,
-            body: serde_json::from_slice(&m.data).with_context(|| format!("bad JSON in {}", path.display()))?,
         });
     }
     Ok(out)
@@ -241,29 +293,47 @@ pub struct Attachment {
     pub data: Vec<u8>,
 }
 
-/// The metadata and attachments of a recording, complete or truncated.
+/// The metadata and attachments of a recording, complete or truncated, read as the file
+/// streams by (chunks are framed, not inflated).
 pub fn embedded(path: &Path) -> anyhow::Result<Embedded> {
-    let bytes = std::fs::read(path).with_context(|| format!("cannot read recording {}", path.display()))?;
-    embedded_of(&bytes).with_context(|| format!("{} is not an MCAP file", path.display()))
+    let (mut file, len) = open(path)?;
+    embedded_of(&mut file, len).with_context(|| format!("cannot read recording {}", path.display()))
 }
 
-fn embedded_of(bytes: &[u8]) -> anyhow::Result<Embedded> {
+fn embedded_of(file: &mut impl std::io::Read, len: usize) -> std::io::Result<Embedded> {
+    use mcap::sans_io::{LinearReadEvent, LinearReader, LinearReaderOptions};
     let mut c = Embedded::default();
-    // Attachments and metadata are top-level records; a truncated tail ends the scan.
-    for r in mcap::read::LinearReader::new_with_options(bytes, mcap::read::Options::IgnoreEndMagic.into())?
-        .map_while(Result::ok)
-    {
-        match r {
-            mcap::records::Record::Metadata(m) => {
+    let options =
+        LinearReaderOptions::default().with_record_length_limit(len).with_skip_end_magic(true).with_emit_chunks(true);
+    let mut reader = LinearReader::new_with_options(options);
+    // Attachments and metadata are top-level records; a truncated tail or a damaged record
+    // ends the scan.
+    while let Some(Ok(event)) = reader.next_event() {
+        let (opcode, data) = match event {
+            LinearReadEvent::ReadRequest(need) => {
+                let n = loop {
+                    match file.read(reader.insert(need)) {
+                        Err(e) if e.kind() == std::io::ErrorKind::Interrupted => {}
+                        r => break r?,
+                    }
+                };
+                reader.notify_read(n);
+                continue;
+            }
+            LinearReadEvent::Record { opcode, data } => (opcode, data),
+        };
+        match mcap::parse_record(opcode, data) {
+            Ok(mcap::records::Record::Metadata(m)) => {
                 c.metadata.insert(m.name, m.metadata);
             }
-            mcap::records::Record::Attachment { header, data, .. } => c.attachments.push(Attachment {
+            Ok(mcap::records::Record::Attachment { header, data, .. }) => c.attachments.push(Attachment {
                 name: header.name,
                 media_type: header.media_type,
                 log_time: header.log_time,
                 data: data.into_owned(),
             }),
-            _ => {}
+            Ok(_) => {}
+            Err(_) => break,
         }
     }
     Ok(c)
