@@ -1,12 +1,16 @@
 //! The plot kit of the bench's figures (`bench report`, campaigns, esc-test): time panels with
 //! a legend strip, mode bands and fault markers over plotters' SVG backend, and PNG export
-//! with a vendored font, so figures have text on any machine.
+//! with a vendored font, so figures have text on any machine. [`envelope`] thins a long trace
+//! as it streams in without losing its extremes.
 
 use std::path::{Path, PathBuf};
 
 use anyhow::Context;
 use plotters::coord::Shift;
 use plotters::prelude::*;
+
+pub mod envelope;
+pub use envelope::Envelope;
 
 /// A fault at its apply time, with its description.
 #[derive(Debug, Clone)]
