@@ -1,6 +1,7 @@
 //! `bench report` streams its recording (issue 27, item 19): its peak memory does not grow
 //! with the flight. It took about 14 KB a cycle before (4.4 GB for 308,891 cycles), all the
-//! recording's messages held at once.
+//! recording's messages held at once. The streaming reader caps a record's length at the
+//! file's, so a damaged one is an error where mcap's reader panicked.
 
 use std::process::Stdio;
 use std::time::{Duration, Instant};
@@ -89,4 +90,26 @@ fn report_memory_does_not_grow_with_the_flight() {
         long / 1024,
         4 * N
     );
+}
+
+/// A record whose length field is damaged (bytes 9–16, the header record's, set to 0xff) is
+/// an error that names the file, not a panic in mcap's reader (exit 101 before: the length
+/// overflowed a slice index in linear_reader.rs), and leaves no partial CSV behind.
+#[test]
+fn a_damaged_record_length_is_an_error_not_a_panic() {
+    let tmp = TempDir::new("report-damaged");
+    let dir = tmp.path().join("run");
+    let f = scenario("octo-climb.toml");
+    let out = bench_output(&["sim", f.to_str().expect("utf8"), "--out", dir.to_str().expect("utf8")], LIMIT);
+    assert!(out.status.success(), "bench sim: {}", String::from_utf8_lossy(&out.stderr));
+    let mcap = dir.join("run.mcap");
+    let mut bytes = std::fs::read(&mcap).expect("run.mcap");
+    bytes[9..17].fill(0xff);
+    std::fs::write(&mcap, &bytes).expect("damaged");
+    let out = bench_output(&["report", dir.to_str().expect("utf8")], LIMIT);
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert_eq!(out.status.code(), Some(1), "{stderr}");
+    assert!(stderr.contains("corrupt message in") && stderr.contains("run.mcap"), "{stderr}");
+    let left: Vec<_> = std::fs::read_dir(&dir).expect("dir").flatten().map(|e| e.file_name()).collect();
+    assert_eq!(left.len(), 2, "only run.mcap and summary.json: {left:?}");
 }
