@@ -58,6 +58,14 @@ pub fn terminal_safe(s: &str) -> String {
     out
 }
 
+/// A config's odd values (loaded as given), one line each on stderr: said by the command that
+/// loads the file for its user, not by the roles that load it again.
+pub fn warn_config(warnings: &[hil_harness::config::ranges::Warning]) {
+    for w in warnings {
+        eprintln!("warning: {}", terminal_safe(&w.to_string()));
+    }
+}
+
 /// Unicode's bidi embeddings, overrides, isolates and marks, and the zero-width characters:
 /// shown as they are they reorder or hide what follows ("Trojan Source").
 fn is_format_control(c: char) -> bool {

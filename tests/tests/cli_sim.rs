@@ -145,3 +145,30 @@ fn a_forced_model_flies_throughout_and_the_assessment_reads_it() {
     );
     std::fs::remove_dir_all(&d).ok();
 }
+
+/// Issue 27, item 15: a value outside the usual span of a lab vehicle loads with one warning
+/// that names it; 10,001 faults (a generated file gone wrong) are refused at the first one too
+/// many. Both with the file's line and column.
+#[test]
+fn odd_values_warn_and_too_many_faults_are_refused_at_their_line() {
+    let d = tmp("ranges");
+    let airframe = scenarios().join("../airframes/hexa-du2015-pnpnpn.toml");
+    let base = format!("airframe = {:?}\nduration_s = 0.2\n", airframe.display().to_string());
+    let odd = d.join("odd.toml");
+    std::fs::write(&odd, format!("{base}[initial]\naltitude_m = 800.0\n")).expect("write");
+    let out = bench(&["sim", odd.to_str().expect("utf8")]);
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(out.status.success(), "{err}");
+    let warnings: Vec<&str> = err.lines().filter(|l| l.starts_with("warning:")).collect();
+    assert_eq!(warnings.len(), 1, "{err}");
+    assert!(warnings[0].contains("odd.toml:4:14: field `initial.altitude_m`: 800 m is outside the usual"), "{err}");
+    let many = d.join("many.toml");
+    let fault = "[[fault]]\nat_s = 0.1\nkind = \"rotor\"\nrotor = 1\nefficiency = 1.0\n";
+    std::fs::write(&many, format!("{base}{}", fault.repeat(10_001))).expect("write");
+    let out = bench(&["sim", many.to_str().expect("utf8")]);
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert_eq!(out.status.code(), Some(2), "{err}");
+    // The faults start at line 3, five lines each: the 10,001st at 3 + 5 · 10,000.
+    assert!(err.contains("many.toml:50003:1: field `fault[10000]`: 10001 [[fault]] tables"), "{err}");
+    std::fs::remove_dir_all(&d).ok();
+}

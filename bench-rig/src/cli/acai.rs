@@ -106,6 +106,7 @@ pub fn evaluate(
 pub fn run(args: &AcaiArgs) -> Result<ExitCode, CliError> {
     let models = parse_models(&args.model).map_err(|e| CliError::usage(anyhow::anyhow!(e)))?;
     let airframe = Airframe::load(&args.airframe).map_err(|e| CliError::usage(e.into()))?;
+    crate::exit::warn_config(&airframe.warnings);
     let d = args.d.unwrap_or_else(|| airframe.hover_disturbance());
     let rows = evaluate(&airframe, &d, &models, &args.efficiency).map_err(CliError::usage)?;
     if args.json {

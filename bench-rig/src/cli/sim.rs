@@ -97,6 +97,7 @@ pub fn csv_row(r: &CycleRecord, n: usize) -> String {
 pub fn run(args: &SimArgs) -> Result<ExitCode, CliError> {
     let path = resolve_scenario(Some(&args.scenario)).map_err(CliError::usage)?;
     let mut scenario = Scenario::load(&path).map_err(|e| CliError::usage(e.into()))?;
+    crate::exit::warn_config(&scenario.warnings);
     scenario.apply_overrides(args.allocation.as_deref(), args.seed);
     let n = scenario.airframe.n_rotors();
     let mut csv = match &args.csv {

@@ -183,12 +183,15 @@ fn flagged(e: ThresholdError) -> anyhow::Error {
 /// The setup, grid and Δσ from the arguments; every error here is bad input.
 pub fn prepare(args: &ThresholdArgs) -> Result<(ThresholdSetup, Grid), CliError> {
     let airframe = Airframe::load(&args.airframe).map_err(usage)?;
+    crate::exit::warn_config(&airframe.warnings);
     if !(args.dsigma > 0.0 && args.dsigma <= 1.0) {
         return Err(usage(flagged(ThresholdError::Dsigma(args.dsigma))));
     }
     let mut base = match &args.scenario {
         Some(p) => {
             let mut s = Scenario::load(p).map_err(usage)?;
+            // Its own airframe's are not this run's: --airframe replaces it.
+            crate::exit::warn_config(&s.warnings.iter().filter(|w| w.file == "scenario").cloned().collect::<Vec<_>>());
             s.airframe = airframe.clone();
             s.airframe_path = args.airframe.clone();
             s

@@ -6,6 +6,7 @@ use nalgebra::SMatrix;
 use serde::Deserialize;
 
 use crate::MAX_ROTORS;
+use crate::config::ranges::{self, Checks, Warning};
 use crate::config::{Positive, Threshold, TomlError, from_toml_str};
 
 /// Rotor spin direction seen from above.
@@ -59,6 +60,43 @@ fn default_sigma_th() -> [Threshold; 3] {
     [Threshold(0.4); 3]
 }
 
+/// The ranges of [`ranges`], and what no rigid body or rotor set can be: the first refusal as
+/// (field, why), else the warnings.
+fn check(raw: &AirframeToml) -> Result<Checks, (String, String)> {
+    let mut c = Checks::default();
+    c.check("mass_kg", raw.mass_kg.0, ranges::MASS_KG)?;
+    c.check("gravity_mps2", raw.gravity_mps2.0, ranges::GRAVITY_MPS2)?;
+    let j = raw.inertia_kgm2.map(|p| p.0);
+    for (i, v) in j.iter().enumerate() {
+        c.check(&format!("inertia_kgm2[{i}]"), *v, ranges::INERTIA_KGM2)?;
+    }
+    // A rigid body's principal moments: each at most the sum of the other two (1 % left for
+    // rounding; a flat body has J_z = J_x + J_y).
+    for i in 0..3 {
+        let others = j[(i + 1) % 3] + j[(i + 2) % 3];
+        if j[i] > 1.01 * others {
+            let m = format!("{} kg·m² exceeds the other two moments' sum {others} kg·m²: no rigid body has it", j[i]);
+            return Err((format!("inertia_kgm2[{i}]"), m));
+        }
+    }
+    for (i, r) in raw.rotor.iter().enumerate() {
+        let f = |k: &str| format!("rotor[{i}].{k}");
+        c.check(&f("angle_deg"), r.angle_deg.0, ranges::ANGLE_DEG)?;
+        c.check(&f("arm_m"), r.arm_m.0, ranges::ARM_M)?;
+        c.check(&f("max_thrust_n"), r.max_thrust_n.0, ranges::MAX_THRUST_N)?;
+        c.check(&f("torque_ratio_m"), r.torque_ratio_m.0, ranges::TORQUE_RATIO_M)?;
+    }
+    let thrust: f64 = raw.rotor.iter().map(|r| r.max_thrust_n.0).sum();
+    let weight = raw.mass_kg.0 * raw.gravity_mps2.0;
+    if thrust < weight {
+        c.warn(
+            "rotor",
+            format!("the rotors' total thrust {thrust:.3} N is below the weight {weight:.3} N: it cannot hover"),
+        );
+    }
+    Ok(c)
+}
+
 /// One propulsor, in the body frame (x forward, y right, z down).
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct Rotor {
@@ -96,6 +134,8 @@ pub struct Airframe {
     /// Safety thresholds σ_th for M1, M2, M3.
     pub sigma_th: [f64; 3],
     pub rotors: Vec<Rotor>,
+    /// Values that loaded but are odd for a lab vehicle (the loader prints nothing).
+    pub warnings: Vec<Warning>,
 }
 
 #[derive(Debug, thiserror::Error)]
@@ -107,6 +147,9 @@ pub enum AirframeError {
     /// `at`: "path:line:column" of the first rotor too many (or of the file).
     #[error("airframe {at}: field `rotor`: {count} rotors given, 1 to {MAX_ROTORS} supported")]
     RotorCount { path: PathBuf, at: String, count: usize },
+    /// A value outside its physical range; `at` as for `RotorCount`.
+    #[error("airframe {at}: field `{field}`: {message}")]
+    Invalid { at: String, field: String, message: String },
 }
 
 impl Airframe {
@@ -123,6 +166,11 @@ impl Airframe {
             let at = crate::config::locate(path, text, &format!("rotor[{MAX_ROTORS}]"));
             return Err(AirframeError::RotorCount { path: path.to_path_buf(), at, count: raw.rotor.len() });
         }
+        let checks = check(&raw).map_err(|(field, message)| AirframeError::Invalid {
+            at: crate::config::locate(path, text, &field),
+            field,
+            message,
+        })?;
         Ok(Airframe {
             name: raw.name,
             mass_kg: raw.mass_kg.0,
@@ -140,6 +188,7 @@ impl Airframe {
                     torque_ratio_m: r.torque_ratio_m.0,
                 })
                 .collect(),
+            warnings: checks.located("airframe", path, text),
         })
     }
 
@@ -288,5 +337,51 @@ torque_ratio_m = 0.1
         let e = parse(&nine).expect_err("nine rotors").to_string();
         // HEXA's rotor table starts on line 6 and has 6 lines: the ninth is at line 54.
         assert!(e.contains("x.toml:54:1") && e.contains("9 rotors given"), "{e}");
+    }
+
+    /// Issue 27, item 15: a mass of 1e-300 kg was accepted (the vehicle fell at once, 498
+    /// invalid verdicts). Refused at its line and column, as every value out of its range is.
+    #[test]
+    fn values_no_multicopter_has_are_refused_at_their_place() {
+        for (from, to, at) in [
+            (
+                "mass_kg = 1.535",
+                "mass_kg = 1e-300",
+                "x.toml:3:11: field `mass_kg`: 1e-300 kg is outside 0.001 to 1000 kg",
+            ),
+            ("gravity_mps2 = 9.80", "gravity_mps2 = 1e300", "x.toml:4:16: field `gravity_mps2`"),
+            ("0.0478", "1e30", "x.toml:5:25: field `inertia_kgm2[1]`"),
+            ("arm_m = 0.275", "arm_m = 1e-300", "x.toml:8:9: field `rotor[0].arm_m`"),
+            ("angle_deg = 90.0", "angle_deg = 1e300", "x.toml:7:13: field `rotor[0].angle_deg`"),
+            ("max_thrust_n = 6.125", "max_thrust_n = 1e300", "x.toml:10:16: field `rotor[0].max_thrust_n`"),
+            // J_z above J_x + J_y: no rigid body.
+            ("0.0599", "0.2", "x.toml:5:33: field `inertia_kgm2[2]`: 0.2 kg·m² exceeds"),
+        ] {
+            let e = parse(&HEXA.replace(from, to)).expect_err(to).to_string();
+            assert!(e.contains(at), "{to}: {e}");
+        }
+    }
+
+    #[test]
+    fn odd_values_load_with_a_warning_naming_the_field() {
+        let six = HEXA.to_string() + &HEXA[HEXA.find("[[rotor]]").expect("rotor")..].repeat(5);
+        assert_eq!(parse(&six).expect("valid").warnings, []);
+        let a = parse(&six.replace("mass_kg = 1.535", "mass_kg = 4.0")).expect("too heavy to hover");
+        let w: Vec<String> = a.warnings.iter().map(|w| w.to_string()).collect();
+        assert_eq!(w.len(), 1, "{w:?}");
+        assert!(
+            w[0].starts_with("airframe x.toml:")
+                && w[0].contains("field `rotor`: the rotors' total thrust 36.750 N is below the weight 39.200 N"),
+            "{w:?}"
+        );
+        let a = parse(
+            &six.replace("mass_kg = 1.535", "mass_kg = 0.01").replace("max_thrust_n = 6.125", "max_thrust_n = 0.1"),
+        )
+        .expect("a 10-g quad");
+        assert_eq!(a.warnings.len(), 1, "{:?}", a.warnings);
+        assert_eq!(
+            a.warnings[0].to_string(),
+            "airframe x.toml:3:11: field `mass_kg`: 0.01 kg is outside the usual 0.02 to 50 kg; loaded as given"
+        );
     }
 }

@@ -6,19 +6,29 @@ use std::net::Ipv4Addr;
 use serde::Deserialize;
 
 use crate::MAX_ROTORS;
+use crate::config::Exactly;
 use crate::config::airframe::Airframe;
+use crate::config::ranges::{self, Checks, MAX_CURVE_POINTS, Range};
 
 /// A piecewise-linear curve through `(x, y)` points, x strictly increasing, y not
 /// decreasing. Outside the points it holds the end values.
 #[derive(Debug, Clone, PartialEq, Deserialize)]
-#[serde(try_from = "Vec<[f64; 2]>")]
+#[serde(try_from = "Vec<Exactly<f64, 2>>")]
 pub struct Curve(Vec<[f64; 2]>);
+
+/// Each point exactly `[x, y]`: serde's own pairs dropped a third number silently.
+impl TryFrom<Vec<Exactly<f64, 2>>> for Curve {
+    type Error = String;
+    fn try_from(points: Vec<Exactly<f64, 2>>) -> Result<Self, String> {
+        Curve::try_from(points.into_iter().map(|Exactly(p)| p).collect::<Vec<_>>())
+    }
+}
 
 impl TryFrom<Vec<[f64; 2]>> for Curve {
     type Error = String;
     fn try_from(points: Vec<[f64; 2]>) -> Result<Self, String> {
-        if points.len() < 2 {
-            return Err(format!("a curve needs at least 2 [x, y] points, got {}", points.len()));
+        if !(2..=MAX_CURVE_POINTS).contains(&points.len()) {
+            return Err(format!("a curve needs 2 to {MAX_CURVE_POINTS} [x, y] points, got {}", points.len()));
         }
         for (i, p) in points.iter().enumerate() {
             if !(p[0].is_finite() && p[1].is_finite()) {
@@ -184,33 +194,35 @@ impl Default for EscSimParams {
 }
 
 impl EscSimParams {
-    /// The checks of a `[can.esc_sim]` table: the first bad field and why.
+    /// Each value with its range (`config::ranges`).
+    fn ranges(&self) -> [(&'static str, f64, Range); 12] {
+        [
+            ("time_constant_s", self.time_constant_s, ranges::MOTOR_TIME_CONSTANT_S),
+            ("status_rate_hz", self.status_rate_hz, ranges::STATUS_RATE_HZ),
+            ("rpm_noise", self.rpm_noise, ranges::RPM_NOISE),
+            ("idle_current_a", self.idle_current_a, ranges::CURRENT_A),
+            ("full_current_a", self.full_current_a, ranges::CURRENT_A),
+            ("stall_current_a", self.stall_current_a, ranges::CURRENT_A),
+            ("pack_voltage_v", self.pack_voltage_v, ranges::PACK_VOLTAGE_V),
+            ("pack_resistance_ohm", self.pack_resistance_ohm, ranges::RESISTANCE_OHM),
+            ("loss_resistance_ohm", self.loss_resistance_ohm, ranges::RESISTANCE_OHM),
+            ("thermal_resistance_k_per_w", self.thermal_resistance_k_per_w, ranges::THERMAL_RESISTANCE),
+            ("thermal_capacitance_j_per_k", self.thermal_capacitance_j_per_k, ranges::THERMAL_CAPACITANCE),
+            ("ambient_k", self.ambient_k, ranges::AMBIENT_K),
+        ]
+    }
+
+    /// The checks of a `[can.esc_sim]` table (or esc-sim's flags): the first bad field and why.
     pub fn validate(&self) -> Result<(), (&'static str, String)> {
-        for (f, v) in [
-            ("time_constant_s", self.time_constant_s),
-            ("status_rate_hz", self.status_rate_hz),
-            ("pack_voltage_v", self.pack_voltage_v),
-            ("thermal_resistance_k_per_w", self.thermal_resistance_k_per_w),
-            ("thermal_capacitance_j_per_k", self.thermal_capacitance_j_per_k),
-            ("ambient_k", self.ambient_k),
-        ] {
-            if !(v.is_finite() && v > 0.0) {
-                return Err((f, format!("must be finite and > 0, got {v}")));
-            }
-        }
-        for (f, v) in [
-            ("rpm_noise", self.rpm_noise),
-            ("idle_current_a", self.idle_current_a),
-            ("full_current_a", self.full_current_a),
-            ("stall_current_a", self.stall_current_a),
-            ("pack_resistance_ohm", self.pack_resistance_ohm),
-            ("loss_resistance_ohm", self.loss_resistance_ohm),
-        ] {
-            if !(v.is_finite() && v >= 0.0) {
-                return Err((f, format!("must be finite and ≥ 0, got {v}")));
-            }
+        for (f, v, r) in self.ranges() {
+            r.check(v).map_err(|m| (f, m))?;
         }
         Ok(())
+    }
+
+    /// The odd values of a valid table, as (field, warning).
+    fn warnings(&self) -> impl Iterator<Item = (&'static str, String)> {
+        self.ranges().into_iter().filter_map(|(f, v, r)| r.check(v).ok().flatten().map(|w| (f, w)))
     }
 }
 
@@ -441,9 +453,13 @@ pub fn parse_uri(uri: &str) -> Result<McastUri, String> {
 }
 
 impl CanToml {
-    /// Resolves defaults against the airframe; errors are (field, message).
-    pub(crate) fn resolve(self, airframe: &Airframe) -> Result<CanConfig, CanFieldError> {
+    /// Resolves defaults against the airframe; errors are (field, message), odd values go to
+    /// `checks`.
+    pub(crate) fn resolve(self, airframe: &Airframe, checks: &mut Checks) -> Result<CanConfig, CanFieldError> {
         self.check_link()?;
+        for (f, w) in self.esc_sim.iter().flat_map(EscSimParams::warnings) {
+            checks.warn(&format!("can.esc_sim.{f}"), w);
+        }
         let motors = self.resolve_motors(airframe)?;
         debug_assert!(motors.len() <= MAX_ROTORS);
         Ok(CanConfig {
@@ -485,19 +501,19 @@ impl CanToml {
         {
             return bad("iface", format!("`{}` is not an interface name (1–15 letters, digits, _ or -)", self.iface));
         }
-        for (f, v) in [
-            ("command_rate_hz", self.command_rate_hz),
-            ("node_timeout_s", self.node_timeout_s),
-            ("status_timeout_s", self.status_timeout_s),
-            ("telemetry_timeout_s", self.telemetry_timeout_s),
-            ("command_timeout_s", self.command_timeout_s),
-            ("ramp_per_s", self.ramp_per_s),
-            ("max_rpm", self.max_rpm),
-            ("ready_timeout_s", self.ready_timeout_s),
+        for (f, v, r) in [
+            ("command_rate_hz", self.command_rate_hz, ranges::STATUS_RATE_HZ),
+            ("node_timeout_s", self.node_timeout_s, ranges::TIMEOUT_S),
+            ("status_timeout_s", self.status_timeout_s, ranges::TIMEOUT_S),
+            ("telemetry_timeout_s", self.telemetry_timeout_s, ranges::TIMEOUT_S),
+            ("command_timeout_s", self.command_timeout_s, ranges::TIMEOUT_S),
+            ("ramp_per_s", self.ramp_per_s, ranges::RAMP_PER_S),
+            ("ready_timeout_s", self.ready_timeout_s, ranges::TIMEOUT_S),
         ] {
-            if !(v.is_finite() && v > 0.0) {
-                return bad(f, format!("must be finite and > 0, got {v}"));
-            }
+            r.check(v).or_else(|m| bad(f, m))?;
+        }
+        if !(self.max_rpm.is_finite() && self.max_rpm > 0.0) {
+            return bad("max_rpm", format!("must be finite and > 0, got {}", self.max_rpm));
         }
         if !(1.0..=2000.0).contains(&self.command_rate_hz) {
             return bad("command_rate_hz", format!("{} outside 1..=2000", self.command_rate_hz));

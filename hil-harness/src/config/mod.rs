@@ -4,6 +4,7 @@
 pub mod airframe;
 pub mod budgets;
 pub mod can;
+pub mod ranges;
 pub mod scenario;
 
 use std::fmt;
@@ -81,7 +82,7 @@ where
 }
 
 /// An array of exactly `N` items; more or fewer is an error that counts them.
-struct Exactly<T, const N: usize>([T; N]);
+pub(crate) struct Exactly<T, const N: usize>(pub(crate) [T; N]);
 
 impl<'de, T: serde::Deserialize<'de>, const N: usize> serde::Deserialize<'de> for Exactly<T, N> {
     fn deserialize<D: serde::Deserializer<'de>>(d: D) -> Result<Self, D::Error> {

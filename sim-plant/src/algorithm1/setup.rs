@@ -69,6 +69,7 @@ pub fn default_base(airframe: Airframe, airframe_path: std::path::PathBuf, rate_
         expect: Vec::new(),
         can: None,
         assess: None,
+        warnings: Vec::new(),
     }
 }
 

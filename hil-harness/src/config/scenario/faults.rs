@@ -5,6 +5,7 @@ use serde::Deserialize;
 
 use super::{one, yes};
 use crate::config::Finite;
+use crate::config::ranges::{GUST_TAU_S, num};
 
 /// A channel of the measured outputs.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Deserialize, serde::Serialize)]
@@ -172,11 +173,6 @@ pub mod fault_limits {
     pub const CURRENT_BIAS_A: f64 = 1000.0;
 }
 
-/// A number as a person would write it: 1e30, not thirty-one digits.
-fn num(v: f64) -> String {
-    if v.abs() >= 1e6 { format!("{v:e}") } else { format!("{v}") }
-}
-
 /// A fault's bad field and why.
 type FieldError = (&'static str, String);
 
@@ -202,10 +198,7 @@ pub fn validate_fault(kind: &FaultKind, n_rotors: usize) -> Result<(), (&'static
             within3("velocity_mps", &velocity_mps, lim::WIND_MPS)?;
             nonneg("gust_mps", gust_mps)?;
             at_most("gust_mps", gust_mps, lim::WIND_MPS)?;
-            if !(gust_tau_s.is_finite() && gust_tau_s > 0.0) {
-                return Err(("gust_tau_s", format!("must be finite and > 0, got {gust_tau_s}")));
-            }
-            Ok(())
+            GUST_TAU_S.check(gust_tau_s).map(|_| ()).map_err(|m| ("gust_tau_s", m))
         }
         FaultKind::Sensor { bias, noise_scale, .. } => {
             if !bias.is_finite() {

@@ -16,6 +16,7 @@ use std::path::{Path, PathBuf};
 use serde::Deserialize;
 
 use crate::config::airframe::{Airframe, AirframeError};
+use crate::config::ranges::Warning;
 use crate::config::{Positive, TomlError, from_toml_str};
 
 use expect::ExpectTable;
@@ -94,6 +95,9 @@ pub struct Scenario {
     pub can: Option<crate::config::can::CanConfig>,
     /// `[assess]`: what happened after an event, for campaigns (the summary's `assessment`).
     pub assess: Option<Assess>,
+    /// Values that loaded but are odd for a lab vehicle, the airframe's first (the loader
+    /// prints nothing: the command that loads the file for its user says them).
+    pub warnings: Vec<Warning>,
 }
 
 #[derive(Debug, thiserror::Error)]
@@ -161,15 +165,17 @@ impl Scenario {
             airframe: raw.airframe.clone(),
             source: Box::new(e),
         })?;
+        let mut checks = crate::config::ranges::Checks::default();
         let can = match raw.can {
-            Some(c) => Some(c.resolve(&airframe).map_err(|(field, message)| {
+            Some(c) => Some(c.resolve(&airframe, &mut checks).map_err(|(field, message)| {
                 let field = format!("can.{}", field.trim_start_matches("can."));
                 ScenarioError::Invalid { path: path.to_path_buf(), at: String::new(), field, message }.located(text)
             })?),
             None => None,
         };
         let name = path.file_stem().map_or_else(|| "scenario".into(), |s| s.to_string_lossy().into_owned());
-        let s = Scenario {
+        let mut s = Scenario {
+            warnings: airframe.warnings.clone(),
             name,
             path: path.to_path_buf(),
             airframe_path,
@@ -188,7 +194,8 @@ impl Scenario {
             can,
             assess: raw.assess,
         };
-        s.validate().map_err(|e| e.located(text))?;
+        s.validate(&mut checks).map_err(|e| e.located(text))?;
+        s.warnings.extend(checks.located("scenario", path, text));
         Ok(s)
     }
 

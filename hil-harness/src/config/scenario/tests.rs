@@ -180,3 +180,117 @@ fn arrays_too_long_are_refused_with_their_place() {
         assert!(e.contains("test.toml:") && e.contains("4 items given, 3 expected"), "{fault}: {e}");
     }
 }
+
+/// Issue 27, item 15: values no multicopter has were accepted (`altitude_m = 1e300` flew,
+/// `duration_s = 1e-300` was a run of 0 cycles, 100,000 faults loaded). Each is refused at
+/// its line and column.
+#[test]
+fn values_physics_cannot_take_are_refused_at_their_place() {
+    for (text, at, says) in [
+        (format!("{OK}[initial]\naltitude_m = 1e300\n"), "test.toml:14:14: field `initial.altitude_m`", "1e300 m"),
+        (OK.replace("duration_s = 2.0", "duration_s = 1e-300"), "test.toml:3:14: field `duration_s`", "one cycle"),
+        (format!("{OK}[plant]\ncrash_tilt_deg = 1e9\n"), "test.toml:14:18: field `plant.crash_tilt_deg`", "1e9 deg"),
+        (
+            format!("{OK}[monitor]\nstale_after_s = 1e300\n"),
+            "test.toml:14:17: field `monitor.stale_after_s`",
+            "outside",
+        ),
+        (OK.replace("t_s = 1.5", "t_s = nan"), "test.toml:11:7: field `expect[0].t_s`", "finite"),
+    ] {
+        let e = parse(&text).expect_err(at).to_string();
+        assert!(e.contains(at) && e.contains(says), "{at}: {e}");
+    }
+    // 10,000 faults load; the one after is refused at its table (each appended one is 5
+    // lines from line 13 on: the 10,000th appended starts at 13 + 5 · 9,999).
+    let fault = "[[fault]]\nat_s = 1.0\nkind = \"rotor\"\nrotor = 1\nefficiency = 1.0\n";
+    assert_eq!(parse(&format!("{OK}{}", fault.repeat(9_999))).expect("10,000 faults").faults.len(), 10_000);
+    let e = parse(&format!("{OK}{}", fault.repeat(10_000))).expect_err("10,001").to_string();
+    assert!(e.contains("test.toml:50008:1: field `fault[10000]`: 10001 [[fault]] tables"), "{e}");
+    let e = parse(&format!("{OK}{}", fault.repeat(100_000))).expect_err("100,001").to_string();
+    assert!(e.contains("more than the limit of 10000"), "{e}");
+}
+
+#[test]
+fn odd_values_load_with_a_warning_naming_the_field() {
+    let s = parse(OK).expect("valid");
+    assert!(s.warnings.is_empty(), "{:?}", s.warnings);
+    let s = parse(&format!("{OK}[initial]\naltitude_m = 800.0\n")).expect("800 m loads");
+    let w: Vec<String> = s.warnings.iter().map(|w| w.to_string()).collect();
+    assert_eq!(w.len(), 1, "{w:?}");
+    assert!(
+        w[0].starts_with("scenario ") && w[0].contains("test.toml:14:14: field `initial.altitude_m`: 800 m"),
+        "{w:?}"
+    );
+    let s = parse(&OK.replace("at_s = 1.0", "at_s = 3.0")).expect("a fault after the end loads");
+    assert!(
+        s.warnings.iter().any(|w| w.field == "fault[0].at_s" && w.message.contains("never applies")),
+        "{:?}",
+        s.warnings
+    );
+    let s = parse(&format!("{OK}[can]\niface = \"vcan0\"\n[can.esc_sim]\nambient_k = 200.0\n")).expect("-73 °C");
+    assert!(s.warnings.iter().any(|w| w.field == "can.esc_sim.ambient_k"), "{:?}", s.warnings);
+}
+
+/// A Crazyflie-sized quad (J_z = 2.2e-5 kg·m²): the default yaw drag damps at 1364/s, which
+/// a 1-kHz step follows and a 250-Hz one cannot (its rates would grow without bound).
+#[test]
+fn damping_the_step_cannot_follow_is_refused() {
+    let rotor = |a: f64| {
+        format!(
+            "[[rotor]]\nangle_deg = {a}\narm_m = 0.046\nspin = \"ccw\"\nmax_thrust_n = 0.16\ntorque_ratio_m = 0.005\n"
+        )
+    };
+    let cf = format!(
+        "name = \"cf\"\nmass_kg = 0.027\ninertia_kgm2 = [1.4e-5, 1.4e-5, 2.2e-5]\n{}",
+        [45.0, 135.0, 225.0, 315.0].map(rotor).concat()
+    );
+    let load =
+        |text: &str| Scenario::from_toml_with_airframe(&dir().join("test.toml"), text, Path::new("cf.toml"), &cf);
+    let s = load(OK).expect("at 1 kHz");
+    assert!(s.warnings.is_empty(), "{:?}", s.warnings);
+    let e = load(&OK.replace("duration_s = 2.0", "duration_s = 2.0\nrate_hz = 250")).expect_err("250 Hz").to_string();
+    assert!(e.contains("field `plant.rotational_drag_nm_per_radps[2]`: 0.03 N·m/(rad/s) over the airframe's moment of inertia 2.2e-5 kg·m² damps at 1364 1/s"), "{e}");
+    assert!(e.contains("raise rate_hz"), "{e}");
+    let text = format!("{}[plant]\nrotational_drag_nm_per_radps = [0.002, 0.002, 0.06]\n", OK);
+    let e = load(&text).expect_err("twice the drag at 1 kHz").to_string();
+    assert!(e.contains("test.toml:14:47: field `plant.rotational_drag_nm_per_radps[2]`"), "{e}");
+}
+
+#[test]
+fn curves_take_pairs_and_at_most_256_points() {
+    let motors = |curve: &str| {
+        (0..6).map(|i| format!("[[can.motor]]\nesc_index = {i}\nrpm_to_thrust = {curve}\n")).collect::<String>()
+    };
+    let e = parse(&format!("{OK}[can]\niface = \"vcan0\"\n{}", motors("[[0.0, 0.0, 7.0], [1.0, 1.0]]")))
+        .expect_err("three numbers")
+        .to_string();
+    assert!(e.contains("3 items given, 2 expected"), "{e}");
+    let many: Vec<String> = (0..257).map(|i| format!("[{i}.0, {i}.0]")).collect();
+    let e = parse(&format!("{OK}[can]\niface = \"vcan0\"\n{}", motors(&format!("[{}]", many.join(", ")))))
+        .expect_err("257 points")
+        .to_string();
+    assert!(e.contains("2 to 256") && e.contains("got 257"), "{e}");
+}
+
+/// Every shipped airframe and scenario loads without a warning: the usual spans are a lab's.
+#[test]
+fn shipped_configs_load_without_warnings() {
+    let root = Path::new(env!("CARGO_MANIFEST_DIR")).join("../configs");
+    let mut n = 0;
+    for sub in ["airframes", "scenarios", "scenarios/fig8"] {
+        for e in std::fs::read_dir(root.join(sub)).expect("configs").flatten() {
+            let p = e.path();
+            if p.extension().is_none_or(|x| x != "toml") {
+                continue;
+            }
+            let w = if sub == "airframes" {
+                Airframe::load(&p).expect("airframe").warnings
+            } else {
+                Scenario::load(&p).unwrap_or_else(|e| panic!("{e}")).warnings
+            };
+            assert!(w.is_empty(), "{}: {w:?}", p.display());
+            n += 1;
+        }
+    }
+    assert!(n >= 20, "{n} files");
+}
