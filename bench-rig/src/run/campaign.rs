@@ -263,6 +263,7 @@ pub fn run(args: &CampaignArgs) -> Result<ExitCode, CliError> {
     let (dir, mut have) = folder(a, resumed, &meta, &campaign.name)?;
     std::fs::create_dir_all(&dir).with_context(|| format!("cannot create {}", dir.display()))?;
     campaign.prepare(&dir, &cancel).map_err(CliError::usage)?;
+    crate::exit::warn_config(&campaign.warnings);
     if cancel.load(Ordering::SeqCst) {
         eprintln!("interrupted while checking the cases; nothing flown");
         return Ok(ExitCode::from(130));

@@ -238,6 +238,7 @@ pub fn run_folder(
 fn load_scenario(args: &RunArgs) -> Result<(PathBuf, Scenario), CliError> {
     let path = resolve_scenario(args.scenario.as_deref()).map_err(CliError::usage)?;
     let mut scenario = Scenario::load(&path).map_err(|e| CliError::usage(e.into()))?;
+    crate::exit::warn_config(&scenario.warnings);
     scenario.apply_overrides(args.allocation.as_deref(), args.seed);
     if let Some(r) = args.rate_hz {
         if !(250..=10_000).contains(&r) {

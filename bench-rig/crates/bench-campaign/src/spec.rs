@@ -6,6 +6,7 @@ use std::fmt;
 use std::path::{Path, PathBuf};
 
 use anyhow::Context;
+use hil_harness::config::ranges::{Checks, Warning};
 use hil_harness::config::scenario::SensorChannel;
 use hil_harness::config::{TomlError, from_toml_str, read_config};
 use hil_harness::{Airframe, AirframeError, Scenario, ScenarioError};
@@ -243,6 +244,9 @@ pub struct Campaign {
     /// FNV-1a of the campaign, base scenario and airframe texts: a resumed or merged folder
     /// must come from the same campaign.
     pub fingerprint: String,
+    /// Values that loaded but are odd: the base scenario's and airframe's, the campaign's own,
+    /// and (after `prepare`) the cases', each named at its axis.
+    pub warnings: Vec<Warning>,
 }
 
 fn fnv1a(parts: &[&str]) -> String {
@@ -300,6 +304,13 @@ impl At<'_> {
         }
     }
 
+    /// A case's warning, at the campaign axis behind it.
+    pub fn warning(self, axis: &str, w: &Warning) -> Warning {
+        let at = hil_harness::config::locate(self.path, self.text, axis);
+        let message = format!("scenario field `{}`: {}", w.field, w.message);
+        Warning { file: "campaign", at, field: axis.to_string(), message }
+    }
+
     /// An axis given as an empty list.
     pub fn non_empty(self, field: &str, len: usize) -> Result<(), CampaignError> {
         if len == 0 { Err(self.invalid(field, "is empty: give at least one value or leave it out")) } else { Ok(()) }
@@ -330,38 +341,32 @@ impl Base {
     }
 }
 
-/// `after_s`, `[ground_truth]` and `[expect]`: the numbers every case is judged with.
-fn check_judging(at: At, raw: &CampaignToml) -> Result<(), CampaignError> {
-    if !(raw.after_s.is_finite() && raw.after_s > 0.0) {
-        return Err(at.invalid("after_s", format!("{} must be finite and > 0", raw.after_s)));
-    }
+/// `after_s`, `[ground_truth]` and `[expect]`: the numbers every case is judged with, each in
+/// its range (`hil_harness::config::ranges`); odd ones go to `c`.
+fn check_judging(at: At, raw: &CampaignToml, c: &mut Checks) -> Result<(), CampaignError> {
+    use hil_harness::config::ranges as r;
     let g = raw.ground_truth;
-    for (f, v) in [
-        ("ground_truth.max_altitude_loss_m", g.max_altitude_loss_m),
-        ("ground_truth.max_tilt_deg", g.max_tilt_deg),
-        ("ground_truth.assess_window_s", g.assess_window_s),
-        ("ground_truth.max_steady_altitude_error_m", g.max_steady_altitude_error_m),
-        ("ground_truth.recovery_band_m", g.recovery_band_m),
-    ] {
-        if !(v.is_finite() && v > 0.0) {
-            return Err(at.invalid(f, format!("{v} must be finite and > 0")));
-        }
+    let mut values = vec![
+        ("after_s", raw.after_s, r::SPAN_S),
+        ("ground_truth.max_altitude_loss_m", g.max_altitude_loss_m, r::ALTITUDE_ERROR_M),
+        ("ground_truth.max_tilt_deg", g.max_tilt_deg, r::TILT_DEG),
+        ("ground_truth.assess_delay_s", g.assess_delay_s, r::TIME_S),
+        ("ground_truth.assess_window_s", g.assess_window_s, r::SPAN_S),
+        ("ground_truth.max_steady_altitude_error_m", g.max_steady_altitude_error_m, r::ALTITUDE_ERROR_M),
+        ("ground_truth.recovery_band_m", g.recovery_band_m, r::BAND_M),
+    ];
+    values.extend(g.settle_s.map(|t| ("ground_truth.settle_s", t, r::TIME_S)));
+    values.extend(raw.expect.switch_within_s.map(|w| ("expect.switch_within_s", w, r::SPAN_S)));
+    for (f, v, range) in values {
+        c.check(f, v, range).map_err(|(f, m)| at.invalid(&f, m))?;
     }
     if let Some(t) = g.settle_s
-        && !(t.is_finite() && t >= 0.0 && t < raw.after_s)
+        && t >= raw.after_s
     {
         return Err(at.invalid("ground_truth.settle_s", format!("{t} must be in [0, after_s {})", raw.after_s)));
     }
     if raw.expect.fail_on.contains(&crate::results::Verdict::Error) {
         return Err(at.invalid("expect.fail_on", "\"error\" always fails its case; list verdicts only".to_string()));
-    }
-    if !(g.assess_delay_s.is_finite() && g.assess_delay_s >= 0.0) {
-        return Err(at.invalid("ground_truth.assess_delay_s", format!("{} must be finite and ≥ 0", g.assess_delay_s)));
-    }
-    if let Some(w) = raw.expect.switch_within_s
-        && !(w.is_finite() && w > 0.0)
-    {
-        return Err(at.invalid("expect.switch_within_s", format!("{w} must be finite and > 0")));
     }
     Ok(())
 }
@@ -398,10 +403,9 @@ fn variant_airframes(at: At, base: &Base, variants: &[Variant]) -> Result<(Vec<[
         if let Some(x) = th.iter().find(|x| !(0.0..1.0).contains(*x)) {
             return Err(at.invalid(&format!("variant[{i}].sigma_th"), format!("{x} outside [0, 1)")));
         }
-        if let Some(l) = v.altitude_i_limit
-            && !(l.is_finite() && l >= 0.0)
-        {
-            return Err(at.invalid(&format!("variant[{i}].altitude_i_limit"), format!("{l} must be finite and ≥ 0")));
+        if let Some(l) = v.altitude_i_limit {
+            let field = format!("variant[{i}].altitude_i_limit");
+            hil_harness::config::ranges::ALTITUDE_I_LIMIT.check(l).map_err(|m| at.invalid(&field, m))?;
         }
         sigma_th.push(th);
         airframe_texts.push(with_sigma_th(&base.scenario.airframe_path, &base.airframe_text, th, &v.name)?);
@@ -412,17 +416,26 @@ fn variant_airframes(at: At, base: &Base, variants: &[Variant]) -> Result<(Vec<[
 impl Campaign {
     pub fn load(path: &Path) -> Result<Self, CampaignError> {
         let text = read_config(path).map_err(|source| CampaignError::Read { path: path.to_path_buf(), source })?;
+        Self::from_toml(path, text)
+    }
+
+    /// Parse a campaign read from `path` (its `base` is relative to that path).
+    pub fn from_toml(path: &Path, text: String) -> Result<Self, CampaignError> {
         let raw: CampaignToml = from_toml_str(path, &text)?;
         let at = At { path, text: &text };
         let base = Base::load(at, &raw.base)?;
-        check_judging(at, &raw)?;
+        let mut checks = Checks::default();
+        check_judging(at, &raw, &mut checks)?;
         let axes = Axes::resolve(at, raw.sweep, &base.scenario)?;
         let variants = variants(at, raw.variant)?;
         let (cases, check) = axes.expand(at, &variants)?;
         let (sigma_th, airframe_texts) = variant_airframes(at, &base, &variants)?;
         let name = path.file_stem().map_or_else(|| "campaign".into(), |s| s.to_string_lossy().into_owned());
         let fingerprint = fnv1a(&[&text, &base.text, &base.airframe_text]);
+        let mut warnings = base.scenario.warnings.clone();
+        warnings.extend(checks.located("campaign", path, &text));
         Ok(Campaign {
+            warnings,
             name,
             path: path.to_path_buf(),
             base_as_written: raw.base.display().to_string(),
@@ -462,23 +475,36 @@ impl Campaign {
             std::fs::write(&p, text).with_context(|| format!("cannot write {}", p.display()))?;
             self.airframes.push(p);
         }
+        let mut found = Vec::new();
         for &i in &self.check {
             if cancel.load(std::sync::atomic::Ordering::Relaxed) {
                 return Ok(());
             }
             let c = &self.cases[i];
             let text = self.scenario_text(c)?;
-            if let Err(e) = Scenario::from_toml(&Self::case_path(dir, c), &text) {
-                let (field, msg) = match &e {
-                    ScenarioError::Invalid { field, message, .. } => (
-                        axis_of(field, c),
-                        format!("case {} ({}): scenario field `{field}`: {message}", c.index, c.key),
-                    ),
-                    other => ("sweep", format!("case {} ({}): {other}", c.index, c.key)),
-                };
-                return Err(At { path: &self.path, text: &self.text }.invalid(field, msg).into());
+            let at = At { path: &self.path, text: &self.text };
+            match Scenario::from_toml(&Self::case_path(dir, c), &text) {
+                Ok(s) => {
+                    for w in s.warnings.into_iter().filter(|w| w.file == "scenario") {
+                        let said = |o: &Warning| o.message == w.message && (o.field == w.field || o.file == "campaign");
+                        if !self.warnings.iter().chain(&found).any(said) {
+                            found.push(at.warning(axis_of(&w.field, c), &w));
+                        }
+                    }
+                }
+                Err(e) => {
+                    let (field, msg) = match &e {
+                        ScenarioError::Invalid { field, message, .. } => (
+                            axis_of(field, c),
+                            format!("case {} ({}): scenario field `{field}`: {message}", c.index, c.key),
+                        ),
+                        other => ("sweep", format!("case {} ({}): {other}", c.index, c.key)),
+                    };
+                    return Err(at.invalid(field, msg).into());
+                }
             }
         }
+        self.warnings.extend(found);
         Ok(())
     }
 
@@ -735,5 +761,47 @@ mod tests {
         assert!(c.cases.iter().enumerate().all(|(i, c)| c.index == i));
         assert_eq!(c.check, [0, 1, 2, 4]);
         assert_eq!((c.cases[7].rotors.as_slice(), c.cases[7].efficiency, c.cases[7].seed), (&[2, 5][..], 0.5, 2));
+    }
+
+    /// Issue 27, item 15: the campaign's own numbers have ranges too, refused at their place;
+    /// a case's odd value is a warning named at the axis that made it.
+    #[test]
+    fn campaign_values_out_of_range_are_refused_and_odd_ones_named_at_their_axis() {
+        for (body, at) in [
+            ("after_s = 1e300\n", ":2:11: field `after_s`: 1e300 s is outside"),
+            ("[ground_truth]\nmax_tilt_deg = 1e9\n", ":3:16: field `ground_truth.max_tilt_deg`"),
+            ("[ground_truth]\nrecovery_band_m = nan\n", ":3:19: field `ground_truth.recovery_band_m`: must be a finite"),
+        ] {
+            let (p, e) = error("range", body);
+            assert!(e.to_string().starts_with(&format!("campaign {}{at}", p.display())), "{body}: {e}");
+        }
+        let p = campaign("odd", "[[sweep.observer]]\nq_thrust = 500.0\n");
+        let mut c = Campaign::load(&p).expect("loads");
+        assert!(c.warnings.is_empty(), "{:?}", c.warnings);
+        let dir = p.parent().expect("dir").join("out");
+        c.prepare(&dir, &std::sync::atomic::AtomicBool::new(false)).expect("prepared");
+        remove(&p);
+        let w: Vec<String> = c.warnings.iter().map(|w| w.to_string()).collect();
+        assert_eq!(w.len(), 1, "{w:?}");
+        let want = format!("campaign {}:2:1: field `sweep.observer`: scenario field `observer.q_thrust`: 500 is outside the usual", p.display());
+        assert!(w[0].starts_with(&want), "{w:?}");
+    }
+
+    #[test]
+    fn shipped_campaigns_load_without_warnings() {
+        let dir = Path::new(env!("CARGO_MANIFEST_DIR")).join("../../../configs/campaigns");
+        let out = std::env::temp_dir().join(format!("bench-campaign-spec-{}-shipped", std::process::id()));
+        let mut n = 0;
+        for e in std::fs::read_dir(&dir).expect("campaigns").flatten() {
+            let p = e.path();
+            if p.extension().is_some_and(|x| x == "toml") {
+                let mut c = Campaign::load(&p).unwrap_or_else(|e| panic!("{e}"));
+                c.prepare(&out.join(&c.name), &std::sync::atomic::AtomicBool::new(false)).expect("prepared");
+                assert!(c.warnings.is_empty(), "{}: {:?}", p.display(), c.warnings);
+                n += 1;
+            }
+        }
+        std::fs::remove_dir_all(&out).ok();
+        assert!(n >= 5, "{n} campaigns");
     }
 }
