@@ -12,6 +12,7 @@ pub use hil_harness::testkit::*;
 
 pub mod am32;
 pub mod foxglove;
+pub mod mountns;
 pub mod netns;
 pub mod tmux;
 

@@ -132,7 +132,9 @@ fn recover(args: &RecoverArgs) -> Result<ExitCode, CliError> {
     })?;
     let r = bench_record::record::recover(&path).map_err(|e| {
         let not_mcap = matches!(e.downcast_ref(), Some(bench_record::record::Unrecoverable::NotMcap { .. }));
-        if not_mcap { CliError::usage(e) } else { CliError::from(e) }
+        // Refused before anything was written, like a file in the way.
+        let no_room = e.downcast_ref::<bench_record::room::NoRoom>().is_some();
+        if not_mcap || no_room { CliError::usage(e) } else { CliError::from(e) }
     })?;
     let shown = path.display();
     if !r.was_truncated {

@@ -181,6 +181,10 @@ pub fn run(args: &RunArgs) -> Result<ExitCode, CliError> {
     let default = || PathBuf::from("runs").join(format!("{}-{}", timestamp(), scenario.name));
     // Held to the end: `bench recover` refuses a folder whose lock is held.
     let (out, _lock) = run_folder(args.out.as_deref(), default, args.overwrite)?;
+    check_room(&out, &scenario)?;
+    // Taken now, so a disk that fills during the run still has room for it.
+    let summary_file = bench_record::folder::Reserved::new(&out.join("summary.json"), SUMMARY_ROOM)
+        .map_err(|e| CliError::usage(e.context("no room for the run's summary")))?;
     let mut console = Console::Off;
     let (r, ending) = match orchestrate(args, &path, &scenario, clock, cpu, &out, &mut console) {
         Ok(v) => v,
@@ -191,7 +195,22 @@ pub fn run(args: &RunArgs) -> Result<ExitCode, CliError> {
         }
         Err(e) => return Err(e.into()),
     };
-    report(args, &r, ending, &out, &mut console)
+    report(args, &r, ending, (&out, summary_file), &mut console)
+}
+
+/// Room taken for summary.json at the start (a summary is a few KiB).
+const SUMMARY_ROOM: u64 = 256 << 10;
+
+/// Room for the run, checked before anything is made: its recording on the folder's disk and
+/// its shared memory in /dev/shm (exit 2 without; a warning where the size is a guess).
+fn check_room(out: &Path, s: &Scenario) -> Result<(), CliError> {
+    match bench_record::room::check_run(out, s) {
+        Ok(Some(warning)) => eprintln!("warning: {warning}"),
+        Ok(None) => {}
+        Err(e) => return Err(CliError::usage(e.into())),
+    }
+    bus::check_shm_room(bus::expected_shm_bytes(s.can.is_some())).map_err(|e| CliError::usage(e.into()))?;
+    Ok(())
 }
 
 /// The run folder, created and locked for this run (the lock goes with the handle): `out`, or
@@ -300,25 +319,37 @@ fn check_listeners(args: &RunArgs) -> Result<(), CliError> {
     Ok(())
 }
 
-/// Writes summary.json, prints the summary, and gives the exit code of how the run ended.
+/// Writes summary.json (into the room taken for it), prints the summary, and gives the exit
+/// code of how the run ended. A summary that cannot be written is said on stderr and printed
+/// on stdout instead.
 fn report(
     args: &RunArgs,
     r: &RunSummary,
     ending: Ending,
-    out: &Path,
+    (out, summary_file): (&Path, bench_record::folder::Reserved),
     console: &mut Console,
 ) -> Result<ExitCode, CliError> {
-    bench_record::folder::write_new(
-        &out.join("summary.json"),
-        &serde_json::to_vec_pretty(r).map_err(anyhow::Error::from)?,
-    )?;
+    let path = out.join("summary.json");
+    let json = serde_json::to_vec_pretty(r).map_err(anyhow::Error::from)?;
+    let written = match summary_file.write(&json) {
+        Ok(()) => true,
+        Err(e) if e.downcast_ref::<bench_record::folder::Exists>().is_some() => return Err(e.into()),
+        Err(e) => {
+            eprintln!("error: no summary: {}; it follows on stdout", crate::exit::error_line(&e));
+            false
+        }
+    };
+    let summary_at = match written {
+        true => format!("summary in {}", path.display()),
+        false => format!("no summary: {} could not be written", path.display()),
+    };
     // The console shows summary.json until the operator closes it; then ours follows.
     console.finish();
     let log = out.join("roles.log");
     if std::fs::metadata(&log).is_ok_and(|m| m.len() > 0) {
         eprintln!("the roles' messages while the console ran are in {}", log.display());
     }
-    if args.json {
+    if args.json || !written {
         println!("{}", serde_json::to_string_pretty(r).map_err(anyhow::Error::from)?);
     } else if ending == Ending::Completed {
         crate::run::summary::print_summary(&r.summary);
@@ -327,12 +358,10 @@ fn report(
     match ending {
         Ending::Completed => Ok(if r.summary.passed() { ExitCode::SUCCESS } else { ExitCode::from(1) }),
         Ending::Interrupted(m) => {
-            eprintln!("{m}; summary in {}", out.join("summary.json").display());
+            eprintln!("{m}; {summary_at}");
             Ok(ExitCode::from(130))
         }
-        Ending::Failed(m) => {
-            Err(anyhow::anyhow!("{m}; stopping the run (summary in {})", out.join("summary.json").display()).into())
-        }
+        Ending::Failed(m) => Err(anyhow::anyhow!("{m}; stopping the run ({summary_at})").into()),
     }
 }
 
@@ -372,6 +401,7 @@ fn orchestrate(
     let (run_id, b) = claim_run(args)?;
     // Declared before the node, so dropped after it: an error on the way out leaves no shm.
     let mut files = RemovedOnError { bus: &b, armed: true };
+    let mut shm = bus::ShmReservation::new(&b);
     let node = RoleNode::create(&b, Role::Orchestrator)?;
     // The stop handler exists with the node; a signal held since the start is taken now.
     hold_stop_signals(false)?;
@@ -409,6 +439,7 @@ fn orchestrate(
         cap: Capture { taps: &taps, rec: &mut recorder, live: &mut live },
         hang: hang_of(args, clock),
         console,
+        shm: &mut shm,
     }
     .run(&mut || {
         if clock == Clock::Realtime {
@@ -416,6 +447,15 @@ fn orchestrate(
         }
     });
     let vm_floor = probe.and_then(StallProbe::finish);
+    // The start's check is only as good as its estimate: a run past it is said.
+    let expected = bus::expected_shm_bytes(s.can.is_some());
+    if shm.reserved() > expected {
+        tracing::warn!(
+            reserved = shm.reserved(),
+            expected,
+            "the run's shared memory is more than bus::expected_shm_bytes"
+        );
+    }
     terminate(&mut procs);
     for o in &mut onlookers {
         o.stop();
@@ -431,9 +471,27 @@ fn orchestrate(
     }
     // Removed above, once every role was out.
     files.armed = false;
-    let (outcome, ending) = result?;
-    messages?;
+    let (outcome, mut ending) = result?;
+    if let Err(e) = messages {
+        closing_failed(&e, &mut ending, out);
+    }
     Ok((summarise(&launch, outcome, vm_floor, &ending), ending))
+}
+
+/// The recording could not be closed (the disk filled at the end, say): a run that completed
+/// fails with it, an interrupted one says it too. A failed run says nothing more: its ending
+/// names the failure (a recording that could not be written is one).
+fn closing_failed(e: &anyhow::Error, ending: &mut Ending, out: &Path) {
+    let m = format!(
+        "{} as the run ended: the recording lacks its index (bench recover {} rewrites it)",
+        crate::exit::error_line(e),
+        out.display()
+    );
+    match ending {
+        Ending::Completed => *ending = Ending::Failed(m),
+        Ending::Interrupted(_) => eprintln!("error: {m}"),
+        Ending::Failed(_) => {}
+    }
 }
 
 /// The run's shared memory, removed if the start-up fails after the first node: without it a

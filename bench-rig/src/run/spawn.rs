@@ -206,6 +206,13 @@ pub(crate) fn describe(status: &ExitStatus) -> String {
     use std::os::unix::process::ExitStatusExt;
     match (status.code(), status.signal()) {
         (Some(c), _) => format!("exit status {c}"),
+        // What a full /dev/shm does to a process that touches a page of a segment not yet
+        // reserved (bus::ShmReservation leaves only a new segment's first moments to it).
+        (None, Some(s)) if s == nix::libc::SIGBUS => {
+            let room = hil_harness::bus::Room::of(std::path::Path::new(hil_harness::bus::SHM_DIR));
+            let room = room.map_or_else(|_| String::new(), |r| format!(": /dev/shm has {r}"));
+            format!("killed by signal {s}, SIGBUS: a page of its shared memory could not be had{room}")
+        }
         (None, Some(s)) => format!("killed by signal {s}"),
         _ => "unknown status".into(),
     }

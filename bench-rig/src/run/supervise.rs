@@ -17,6 +17,7 @@ use super::capture::{Capture, TAP_BUFFER};
 use super::console::Console;
 use super::spawn::{Onlooker, RoleProc, describe, is_stopped, reap, reap_exited, wait_all_exit};
 use crate::roles::Clock;
+use bench_record::record::WriteFailed;
 use bench_record::summary::{Latency, latency_of};
 
 /// How a run ended.
@@ -208,19 +209,37 @@ pub(super) struct Supervisor<'a> {
     pub(super) cap: Capture<'a>,
     pub(super) hang: Duration,
     pub(super) console: &'a mut Console,
+    /// The run's segments in /dev/shm, given their pages before the start and as they come.
+    pub(super) shm: &'a mut bus::ShmReservation,
 }
+
+/// How often segments made after the start (an onlooker that joins) get their pages.
+const SHM_RESERVE_EVERY: Duration = Duration::from_secs(1);
 
 impl Supervisor<'_> {
     /// Starts the run once every role is ready (`on_start` at cycle 0) and supervises it to
     /// its end.
     pub(super) fn run(mut self, on_start: &mut dyn FnMut()) -> anyhow::Result<(Outcome, Ending)> {
-        let start = self.start(on_start)?;
         let mut pairing = Pairing::new(self.s)?;
+        let start = match self.start(on_start)? {
+            Ok(t) => t,
+            // Nothing flew; the summary says why.
+            Err(ending) => return Ok((pairing.outcome(f64::MIN_POSITIVE), ending)),
+        };
         let mut progress = Progress::new();
         let (mut last_pass, mut pause) = (Instant::now(), Duration::ZERO);
         let ending = loop {
-            let most = drain(&mut self.cap, &mut pairing, &mut progress)?;
+            let most = match drain(&mut self.cap, &mut pairing, &mut progress) {
+                Ok(most) => most,
+                Err(e) => match e.downcast_ref::<WriteFailed>() {
+                    Some(w) => break Ending::Failed(write_failed(&e, w, progress.cycle())),
+                    None => return Err(e),
+                },
+            };
             pairing.pair();
+            if let Err(e) = self.shm.poll(SHM_RESERVE_EVERY) {
+                break Ending::Failed(format!("at cycle {}: {e}", progress.cycle()));
+            }
             if let Some(e) = self.self_stopped(last_pass + pause, &progress) {
                 break e;
             }
@@ -251,8 +270,9 @@ impl Supervisor<'_> {
         Ok((outcome, Ending::Completed))
     }
 
-    /// Waits for every role's ready, then starts cycle 0; returns when it did.
-    fn start(&mut self, on_start: &mut dyn FnMut()) -> anyhow::Result<Instant> {
+    /// Waits for every role's ready, then starts cycle 0; returns when it did, or the ending
+    /// of a run that cannot start (its shared memory has no room).
+    fn start(&mut self, on_start: &mut dyn FnMut()) -> anyhow::Result<Result<Instant, Ending>> {
         let check_children = |procs: &mut [RoleProc]| -> anyhow::Result<()> {
             match reap_exited(procs)? {
                 Some(failed) => bail!("{failed}; stopping the run"),
@@ -269,10 +289,17 @@ impl Supervisor<'_> {
         // publisher even if this process is held up before its first pass; unattached, lockstep
         // samples past the tap's 1,024 were dropped (a CI run lost 18,501 cycles so).
         self.cap.taps.attach()?;
+        // Every segment of the run exists now: given its pages, a full /dev/shm fails here,
+        // not with a SIGBUS in flight.
+        if let Err(e) = self.shm.reserve_new() {
+            return Ok(Err(Ending::Failed(format!(
+                "before the start: {e}; nothing flew, and the run's shared memory is removed"
+            ))));
+        }
         self.console.start();
         self.control.broadcast_start(self.s.cycles())?;
         on_start();
-        Ok(Instant::now())
+        Ok(Ok(Instant::now()))
     }
 
     /// The end by the final verdict, a stop signal, or a role that exited; `None` while the
@@ -380,6 +407,20 @@ impl Supervisor<'_> {
             None
         }
     }
+}
+
+/// The ending of a run whose recording could not be written at `cycle`: the file and why,
+/// what of the flight it keeps (the recorder cut it back to its last flush), and the room left.
+fn write_failed(e: &anyhow::Error, w: &WriteFailed, cycle: u64) -> String {
+    let dir = w.path.parent().unwrap_or(std::path::Path::new("."));
+    let room = bus::Room::of(dir).map_or_else(|_| String::new(), |r| format!("; the disk has {r}"));
+    format!(
+        "recording stopped at cycle {cycle}: {}; {} keeps the flight up to its last flush, at most {} ms before (bench recover {} rewrites it, given room for a copy){room}",
+        crate::exit::error_line(e),
+        w.path.display(),
+        bench_record::record::FLUSH_EVERY.as_millis(),
+        dir.display()
+    )
 }
 
 #[cfg(test)]

@@ -132,9 +132,70 @@ pub fn write_new(path: &Path, bytes: &[u8]) -> anyhow::Result<()> {
     f.write_all(bytes).map_err(|e| anyhow::Error::from(e).context(format!("writing {}", path.display())))
 }
 
+/// A file written at a run's end whose room is taken at its start: an unnamed file (O_TMPFILE)
+/// in the folder, `room` bytes allocated, named only once written ([`Reserved::write`]). A disk
+/// that fills during the run still has room for it, and a run killed before leaves nothing.
+#[derive(Debug)]
+pub struct Reserved {
+    path: PathBuf,
+    /// None where the file system has no O_TMPFILE: then it is written as any new file.
+    file: Option<File>,
+}
+
+impl Reserved {
+    /// Takes `room` bytes in `path`'s folder for `path`. An error only if the disk has no room
+    /// for them.
+    pub fn new(path: &Path, room: u64) -> anyhow::Result<Self> {
+        let dir = path.parent().filter(|p| !p.as_os_str().is_empty()).unwrap_or(Path::new("."));
+        let file = std::fs::OpenOptions::new().write(true).mode(0o666).custom_flags(libc::O_TMPFILE).open(dir);
+        let Ok(file) = file else { return Ok(Reserved { path: path.to_owned(), file: None }) };
+        match hil_harness::bus::allocate(&file, room) {
+            Ok(()) => Ok(Reserved { path: path.to_owned(), file: Some(file) }),
+            Err(e) if e.raw_os_error() == Some(libc::ENOSPC) => {
+                anyhow::bail!("{}: its disk has no room left for {room} bytes", path.display())
+            }
+            // No fallocate on that file system: no room taken, as without O_TMPFILE.
+            Err(_) => Ok(Reserved { path: path.to_owned(), file: None }),
+        }
+    }
+
+    /// Writes `bytes` into the room taken and gives the file its name, new only ([`Exists`]
+    /// if something is there, a symlink included).
+    pub fn write(self, bytes: &[u8]) -> anyhow::Result<()> {
+        use std::io::Write;
+        let Some(mut f) = self.file else { return write_new(&self.path, bytes) };
+        let writing = |e: std::io::Error| anyhow::Error::from(e).context(format!("writing {}", self.path.display()));
+        f.write_all(bytes).map_err(writing)?;
+        f.set_len(bytes.len() as u64).map_err(writing)?;
+        match hil_harness::bus::name_unnamed(&f, &self.path) {
+            Ok(()) => Ok(()),
+            Err(e) if e.kind() == std::io::ErrorKind::AlreadyExists => {
+                Err(Exists { path: self.path, hint: "the bench writes a run's files only as new files" }.into())
+            }
+            Err(e) => Err(anyhow::Error::from(e).context(format!("cannot create {}", self.path.display()))),
+        }
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn a_reserved_file_is_named_only_once_written() {
+        let d = tmp("reserved");
+        let path = d.join("summary.json");
+        let r = Reserved::new(&path, 64 << 10).expect("reserved");
+        assert!(!present(&path));
+        r.write(b"{}").expect("written");
+        assert_eq!(std::fs::read(&path).expect("read"), b"{}");
+        // Never over something already there.
+        let again = Reserved::new(&path, 1024).expect("reserved");
+        let e = again.write(b"[]").expect_err("exists");
+        assert!(e.downcast_ref::<Exists>().is_some(), "{e:#}");
+        assert_eq!(std::fs::read(&path).expect("read"), b"{}");
+        std::fs::remove_dir_all(&d).ok();
+    }
 
     fn tmp(tag: &str) -> PathBuf {
         let d = std::env::temp_dir().join(format!("hil-folder-{tag}-{}", std::process::id()));

@@ -6,6 +6,7 @@
 //! - [`wellknown`]: Foxglove well-known channels (FrameTransform, SceneUpdate, Log);
 //! - [`record`]: the MCAP writer and reader;
 //! - [`recover`]: a truncated or damaged recording rewritten from what checks out;
+//! - [`room`]: room on disk for a run's recording (and a recovered copy), checked before;
 //! - [`summary`]: what every run summary shares (the monitor-path latency);
 //! - [`time`]: the one UTC wall clock and its calendar forms.
 
@@ -13,6 +14,7 @@ pub mod channels;
 pub mod folder;
 pub mod record;
 pub mod recover;
+pub mod room;
 pub mod summary;
 pub mod time;
 pub mod wellknown;

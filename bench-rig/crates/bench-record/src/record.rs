@@ -54,7 +54,12 @@ fn shell_word(a: &str) -> String {
 
 pub struct Recorder {
     path: PathBuf,
-    writer: mcap::Writer<BufWriter<File>>,
+    /// None once a write failed: nothing more goes to the file.
+    writer: Option<mcap::Writer<BufWriter<File>>>,
+    /// The file again (one open file, one length) and its length at the last flush: a record
+    /// boundary, where a failed write cuts it back to.
+    file: File,
+    flushed: u64,
     /// MCAP channel id per [`Channel`], in [`Channel::ALL`] order.
     ids: [u16; 9],
     stream: RunStream,
@@ -62,6 +67,20 @@ pub struct Recorder {
     sequence: u32,
     messages: u64,
     last_flush: std::time::Instant,
+}
+
+/// The recording could not be written (a full disk, an I/O error): the run must stop. The file
+/// keeps what was flushed before (`bench recover` rewrites it). Found as the context of the
+/// error ([`anyhow::Error::downcast_ref`]).
+#[derive(Debug)]
+pub struct WriteFailed {
+    pub path: PathBuf,
+}
+
+impl std::fmt::Display for WriteFailed {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        write!(f, "cannot write {}", self.path.display())
+    }
 }
 
 /// A closed chunk reaches the file at least this often, so a recorder killed mid-run loses
@@ -105,6 +124,7 @@ impl Recorder {
     pub fn create(path: &Path, s: &Scenario, info: &RunInfo) -> anyhow::Result<Self> {
         // New only: never a planted symlink, never an earlier run's recording.
         let file = crate::folder::create_new(path)?;
+        let again = file.try_clone().with_context(|| format!("{}", path.display()))?;
         let mut writer = mcap::WriteOptions::new()
             .profile("")
             .library(format!("hil-bench {VERSION}"))
@@ -134,9 +154,12 @@ impl Recorder {
             })?;
         }
         writer.write_metadata(&mcap::records::Metadata { name: METADATA.into(), metadata: metadata(s, info) })?;
+        writer.flush().with_context(|| WriteFailed { path: path.to_owned() })?;
         Ok(Recorder {
             path: path.to_path_buf(),
-            writer,
+            writer: Some(writer),
+            flushed: again.metadata().with_context(|| format!("{}", path.display()))?.len(),
+            file: again,
             ids,
             stream: RunStream::new(&s.airframe, info.time),
             out: Vec::new(),
@@ -146,26 +169,45 @@ impl Recorder {
         })
     }
 
-    /// Writes what the stream made of the last sample.
+    /// Writes what the stream made of the last sample; a failure stops the recording
+    /// ([`Self::cut_back`]).
     fn write_out(&mut self) -> anyhow::Result<()> {
+        let written = self.write_pending();
+        if written.is_err() {
+            self.cut_back();
+        }
+        written.with_context(|| WriteFailed { path: self.path.clone() })
+    }
+
+    fn write_pending(&mut self) -> anyhow::Result<()> {
+        let w = self.writer.as_mut().context("it stopped at an earlier failure")?;
         for m in self.out.drain(..) {
             self.sequence = self.sequence.wrapping_add(1);
-            self.writer.write_to_known_channel(
-                &mcap::records::MessageHeader {
-                    channel_id: self.ids[m.channel as usize],
-                    sequence: self.sequence,
-                    log_time: m.log_time_ns,
-                    publish_time: m.publish_time_ns,
-                },
-                &m.data,
-            )?;
+            let header = mcap::records::MessageHeader {
+                channel_id: self.ids[m.channel as usize],
+                sequence: self.sequence,
+                log_time: m.log_time_ns,
+                publish_time: m.publish_time_ns,
+            };
+            w.write_to_known_channel(&header, &m.data)?;
             self.messages += 1;
         }
         if self.messages >= 256 && self.last_flush.elapsed() >= FLUSH_EVERY {
-            self.writer.flush().with_context(|| format!("writing {}", self.path.display()))?;
+            w.flush()?;
+            self.flushed = self.file.metadata()?.len();
             self.last_flush = std::time::Instant::now();
         }
         Ok(())
+    }
+
+    /// After a failed write: the writer let go without writing another byte (its buffers are
+    /// dropped), and the file cut back to its last flush, a record boundary, so that all it
+    /// keeps reads (`bench recover` finds it cut there, as by a crash).
+    fn cut_back(&mut self) {
+        if let Some(w) = self.writer.take() {
+            drop(w.into_inner().into_parts());
+        }
+        let _ = self.file.set_len(self.flushed);
     }
 
     pub fn plant(&mut self, s: &PlantSample) -> anyhow::Result<()> {
@@ -195,7 +237,14 @@ impl Recorder {
 
     /// Write the summary section and close the file. Readable afterwards.
     pub fn finish(mut self) -> anyhow::Result<u64> {
-        self.writer.finish().with_context(|| format!("finishing {}", self.path.display()))?;
+        let finished = match self.writer.as_mut() {
+            Some(w) => w.finish().map(|_| ()).map_err(anyhow::Error::from),
+            None => Err(anyhow::anyhow!("it stopped at byte {} after a failed write", self.flushed)),
+        };
+        if finished.is_err() {
+            self.cut_back();
+        }
+        finished.with_context(|| WriteFailed { path: self.path.clone() })?;
         Ok(self.messages)
     }
 }

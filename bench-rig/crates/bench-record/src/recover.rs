@@ -367,26 +367,44 @@ pub fn recover(path: &Path) -> anyhow::Result<Recovery> {
         let why = checked.cut.map_or_else(|| "every chunk was damaged".into(), |(at, w)| format!("at byte {at}: {w}"));
         return Err(Unrecoverable::Empty { path: path.to_owned(), why }.into());
     }
+    // The copy is written beside the original: a disk without room for it is said before.
+    crate::room::check_copy(path, bytes.len() as u64)?;
     let mut out = Out { tmp: Some(&tmp), writer: None };
     let written = quietly(|| salvage(&bytes, &mut out)).and_then(|rec| {
-        if let Some(w) = out.writer.as_mut() {
+        if let Some(mut w) = out.writer.take() {
             w.finish()?;
+            // On the disk before the names change: a crash then leaves one whole file or the other.
+            w.into_inner().into_inner().map_err(std::io::IntoInnerError::into_error)?.sync_all()?;
         }
         Ok(rec)
     });
     drop(out);
-    let mut rec = match written {
-        Ok(rec) => rec,
-        Err(e) => {
-            let _ = std::fs::remove_file(&tmp);
-            return Err(e.context(format!("writing {}", tmp.display())));
-        }
-    };
-    crate::folder::rename_noreplace(path, &kept)
-        .with_context(|| format!("cannot keep the original as {}", kept.display()))?;
-    std::fs::rename(&tmp, path).with_context(|| format!("cannot write {}", path.display()))?;
+    let mut rec = written.map_err(|e| {
+        let _ = std::fs::remove_file(&tmp);
+        e.context(format!("writing {} (removed again; {} is left as it is)", tmp.display(), path.display()))
+    })?;
+    swap_in(path, &kept, &tmp)?;
     rec.was_truncated = true;
     Ok(rec)
+}
+
+/// The original renamed to `kept`, then the copy `tmp` to the original's name. A step that
+/// fails undoes the ones before and removes the copy: the original is never lost.
+fn swap_in(path: &Path, kept: &Path, tmp: &Path) -> anyhow::Result<()> {
+    if let Err(e) = crate::folder::rename_noreplace(path, kept) {
+        let _ = std::fs::remove_file(tmp);
+        return Err(anyhow::Error::from(e).context(format!("cannot keep the original as {}", kept.display())));
+    }
+    if let Err(e) = std::fs::rename(tmp, path) {
+        let back = crate::folder::rename_noreplace(kept, path);
+        let _ = std::fs::remove_file(tmp);
+        let left = match back {
+            Ok(()) => format!("{} is left as it was", path.display()),
+            Err(_) => format!("the original is {}", kept.display()),
+        };
+        return Err(anyhow::Error::from(e).context(format!("cannot write {} ({left})", path.display())));
+    }
+    Ok(())
 }
 
 /// Runs `f` with the panic hook silenced: a panic in a parser is caught and reported as a
