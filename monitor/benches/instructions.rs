@@ -54,19 +54,34 @@ fn observer_step(mut obs: DisturbanceObserver) -> Estimate {
     black_box(obs.step(black_box(&m)))
 }
 
-fn setup_monitor() -> SafetyMonitor {
+/// Leaked, so the measured call is `step()` alone, without dropping the monitor (and its
+/// predicted sink's tables) after it.
+fn setup_monitor() -> &'static mut SafetyMonitor {
     let s = scenario();
     let auth = Authority::new(&s.airframe, &[1.0; MAX_ROTORS]).expect("authority");
     // Armed from cycle 0, so the measured step runs the mode filter too.
-    SafetyMonitor::new(auth, MonitorSettings { arm_at_cycle: 0, ..MonitorSettings::for_scenario(&s) })
+    Box::leak(Box::new(SafetyMonitor::new(
+        auth,
+        MonitorSettings { arm_at_cycle: 0, ..MonitorSettings::for_scenario(&s) },
+    )))
 }
 
 #[library_benchmark(config = limit("monitor_step"))]
 #[bench::hexa(setup_monitor())]
-fn monitor_step(mut mon: SafetyMonitor) -> Verdict {
+fn monitor_step(mon: &'static mut SafetyMonitor) -> Verdict {
     let e = Estimate { cycle: 1, d_hat: Vector4::new(20.0, -1.1, 0.65, -0.5), p_dd: Matrix4::identity() * 1e-3 };
     black_box(mon.step(1, black_box(&e)))
 }
 
-library_benchmark_group!(name = per_cycle, benchmarks = [authority, observer_step, monitor_step]);
+// As the criterion bench: Ω clamps the altitude loop's thrust, so the predicted sink is
+// simulated (the step's slowest path).
+#[library_benchmark(config = limit("monitor_step_clamped"))]
+#[bench::hexa(setup_monitor())]
+fn monitor_step_clamped(mon: &'static mut SafetyMonitor) -> Verdict {
+    let d = Vector4::new(1.5 * 1.535 * 9.8, 0.0, 0.0, 1.325);
+    let e = Estimate { cycle: 1, d_hat: d, p_dd: Matrix4::identity() * 1e-3 };
+    black_box(mon.step(1, black_box(&e)))
+}
+
+library_benchmark_group!(name = per_cycle, benchmarks = [authority, observer_step, monitor_step, monitor_step_clamped]);
 main!(library_benchmark_groups = per_cycle);

@@ -1,4 +1,6 @@
-//! `observer_step` (one Kalman predict + update) and `monitor_step` (estimate → verdict).
+//! `observer_step` (one Kalman predict + update), `monitor_step` (estimate → verdict) and
+//! `monitor_step_clamped` (the same where Ω clamps the altitude loop, so the predicted sink
+//! is simulated: the step's slowest path).
 
 use std::hint::black_box;
 use std::path::Path;
@@ -37,6 +39,16 @@ fn bench(c: &mut Criterion) {
         b.iter(|| {
             k += 1;
             let e = Estimate { cycle: k, ..est };
+            black_box(mon.step(k, black_box(&e)))
+        })
+    });
+    // Two opposite rotors' d̂₁ = 1.5 m g at τz = 1.325 N·m: M1 has 23.5 N left, the loop
+    // asks for 24.6 N.
+    let clamped = Estimate { d_hat: Vector4::new(1.5 * s.airframe.weight_n(), 0.0, 0.0, 1.325), ..est };
+    c.bench_function("monitor_step_clamped", |b| {
+        b.iter(|| {
+            k += 1;
+            let e = Estimate { cycle: k, ..clamped };
             black_box(mon.step(k, black_box(&e)))
         })
     });

@@ -226,29 +226,30 @@ impl<const N: usize> AttainableSet<N> {
         if rho.abs() <= self.rho_tol { 0.0 } else { rho }
     }
 
-    /// The largest first component (the thrust of M1 and M2) of a point of Ω whose other
-    /// components are d's: how much thrust is left at the torques d asks for. `None` when no
-    /// thrust reaches those torques, or Ω is flat. Each facet pair bounds the thrust to an
-    /// interval; Ω is their intersection. Allocation-free.
-    pub fn max_thrust_at(&self, d: &SVector<f64, N>) -> Option<f64> {
-        if self.n_complement > 0 || !d.iter().all(|v| v.is_finite()) {
-            return None;
-        }
-        let (mut lo, mut hi) = (f64::NEG_INFINITY, f64::INFINITY);
+    /// Ω's reach along its first axis (thrust, M1 and M2), precomputed from its facets for
+    /// [`ThrustReach::max_thrust_at`]. Allocates: build it once, query it each cycle.
+    pub fn thrust_reach(&self) -> ThrustReach<N> {
+        let mut r = ThrustReach {
+            g: Vec::new(),
+            lo_hi: Vec::new(),
+            torque_only: Vec::new(),
+            center: self.center,
+            flat: self.n_complement > 0,
+            tol: self.rho_tol,
+        };
         for (xi, hw) in self.normals[..self.n_facets].iter().zip(&self.half_widths) {
-            // ξ·(u − c) = ξ₀ t + b with t = u₀ − c₀.
-            let b: f64 = (1..N).map(|i| xi[i] * (d[i] - self.center[i])).sum();
             if xi[0].abs() <= 1e-12 {
-                if b.abs() > hw + self.rho_tol {
-                    return None;
-                }
+                r.torque_only.push((*xi, *hw));
                 continue;
             }
-            let (a, z) = ((-hw - b) / xi[0], (hw - b) / xi[0]);
-            lo = lo.max(a.min(z));
-            hi = hi.min(a.max(z));
+            // |ξ·(u − c)| ≤ hw reads u₀ ∈ c₀ + g·c ∓ hw/|ξ₀| − g·d, with g = ξ/ξ₀, g₀ = 0.
+            let mut g = xi / xi[0];
+            g[0] = 0.0;
+            let (mid, half) = (self.center[0] + g.dot(&self.center), hw / xi[0].abs());
+            r.g.push(g);
+            r.lo_hi.push((mid - half, mid + half));
         }
-        (hi >= lo - self.rho_tol && hi.is_finite()).then(|| self.center[0] + hi)
+        r
     }
 
     /// ρ(u_c, ∂Ω), the largest ACAI (Lemma 1).
@@ -324,6 +325,39 @@ pub enum ExteriorError {
     NonFinite,
     #[error("clarabel did not solve the distance QP: {0}")]
     Solver(String),
+}
+
+/// Each facet pair of Ω bounds the thrust to an interval at given torques; the pairs with no
+/// thrust component bound the torques alone ([`AttainableSet::thrust_reach`]).
+#[derive(Debug, Clone)]
+pub struct ThrustReach<const N: usize> {
+    g: Vec<SVector<f64, N>>,
+    lo_hi: Vec<(f64, f64)>,
+    torque_only: Vec<(SVector<f64, N>, f64)>,
+    center: SVector<f64, N>,
+    flat: bool,
+    tol: f64,
+}
+
+impl<const N: usize> ThrustReach<N> {
+    /// The largest first component (the thrust of M1 and M2) of a point of Ω whose other
+    /// components are d's: how much thrust is left at the torques d asks for. `None` when no
+    /// thrust reaches those torques, or Ω is flat. Allocation-free.
+    pub fn max_thrust_at(&self, d: &SVector<f64, N>) -> Option<f64> {
+        if self.flat || !d.iter().all(|v| v.is_finite()) {
+            return None;
+        }
+        let (mut lo, mut hi) = (f64::NEG_INFINITY, f64::INFINITY);
+        for (g, (l, h)) in self.g.iter().zip(&self.lo_hi) {
+            let t = g.dot(d);
+            lo = lo.max(l - t);
+            hi = hi.min(h - t);
+        }
+        let x = d - self.center;
+        let torques_reached =
+            self.torque_only.iter().all(|(xi, hw)| (xi.dot(&x) - xi[0] * x[0]).abs() <= hw + self.tol);
+        (hi >= lo - self.tol && hi.is_finite() && torques_reached).then_some(hi)
+    }
 }
 
 /// σ from ρ and ρ_max (eq. 9–10). Lemma 1 bounds σ by 1; the `min` only absorbs rounding.

@@ -101,7 +101,8 @@ impl Verdict {
 impl SafetyMonitor {
     pub fn new(authority: Authority, settings: MonitorSettings) -> Self {
         let filter = ModeFilter::with_confirmation(Mode::M1, settings.min_dwell_cycles, settings.confirm_cycles);
-        SafetyMonitor { authority, sink: SinkPredictor::new(settings.sink_model), settings, filter, invalid: 0 }
+        let sink = SinkPredictor::new(settings.sink_model, &authority);
+        SafetyMonitor { authority, sink, settings, filter, invalid: 0 }
     }
 
     /// The monitor a scenario configures: nominal Ω (the fault is unknown to it).
@@ -111,6 +112,7 @@ impl SafetyMonitor {
 
     /// Replace Ω, e.g. after an operator declares a known rotor fault.
     pub fn set_authority(&mut self, authority: Authority) {
+        self.sink = SinkPredictor::new(self.settings.sink_model, &authority);
         self.authority = authority;
     }
 
@@ -167,7 +169,7 @@ impl SafetyMonitor {
             let i = m.index();
             safety_measure(doc_from_rho(rho_lower[i], models[i].rho_max), self.settings.sigma_th[i])
         });
-        let sink_m = self.sink.predict(&self.authority, &est.d_hat, models[0].rho);
+        let sink_m = self.sink.predict(&est.d_hat, models[0].rho);
         let mut s = [models[0].s, models[1].s, models[2].s];
         if self.settings.switch_on_sink {
             for (s, sink) in s.iter_mut().zip(sink_m) {

@@ -14,7 +14,7 @@
 //! - u is the flight controller's altitude law (sim-plant's controller: PID on the error, the
 //!   derivative on the climb rate, the integrator clamped and frozen while the collective is
 //!   out of reach), clamped to the largest thrust Ω gives at d̂'s torques
-//!   ([`AttainableSet::max_thrust_at`](crate::AttainableSet::max_thrust_at));
+//!   ([`ThrustReach::max_thrust_at`]);
 //! - no tilt, motor lag or noise; the peak is the first minimum.
 //!
 //! The controller does not use d̂, so the observer's detection and convergence time does not
@@ -24,7 +24,7 @@ use hil_harness::Scenario;
 use hil_harness::wire::Model;
 use nalgebra::Vector4;
 
-use crate::authority::{Authority, select_entries};
+use crate::authority::{Authority, ThrustReach, select_entries};
 
 /// What the prediction needs of the vehicle and of its altitude loop.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -60,9 +60,9 @@ impl SinkModel {
     }
 }
 
-/// The prediction's step and horizon, s, and the sink it stops at (the vehicle cannot hold
-/// altitude at all), m.
-pub const SINK_STEP_S: f64 = 0.002;
+/// The prediction's step and horizon, s (10 ms: within 0.4 % of 1 ms for the shipped loop),
+/// and the sink it stops at (the vehicle cannot hold altitude at all), m.
+pub const SINK_STEP_S: f64 = 0.01;
 pub const SINK_HORIZON_S: f64 = 10.0;
 pub const SINK_CAP_M: f64 = 10.0;
 
@@ -75,8 +75,9 @@ pub struct Sink {
 }
 
 /// The peak altitude sink after the lumped thrust disturbance steps from m g to `d_thrust`
-/// (N), with the thrust clamped to `max_thrust` (N; `None`: d's torques are out of Ω, and the
-/// sink is [`SINK_CAP_M`]). No deficit (d₁ ≤ m g) is no sink; NaN in, NaN out.
+/// (N), with the thrust clamped to `max_thrust` (N). When that is below d₁ (or `None`: d's
+/// torques are out of Ω) the vehicle cannot hold altitude and the sink is [`SINK_CAP_M`]. No
+/// deficit (d₁ ≤ m g) is no sink; NaN in, NaN out.
 pub fn predicted_sink(m: &SinkModel, d_thrust: f64, max_thrust: Option<f64>) -> Sink {
     let w = m.weight_n();
     if d_thrust.is_nan() {
@@ -85,30 +86,41 @@ pub fn predicted_sink(m: &SinkModel, d_thrust: f64, max_thrust: Option<f64>) -> 
     if d_thrust <= w {
         return Sink { sink_m: 0.0, peak_command_n: w };
     }
-    let Some(top) = max_thrust.filter(|t| !t.is_nan()).map(|t| t.min(m.max_collective_n)) else {
+    // No thrust at d's torques, or less than d₁ at the trim: it cannot hold altitude at all.
+    let Some(top) = max_thrust.map(|t| t.min(m.max_collective_n)).filter(|t| *t >= d_thrust) else {
         return Sink { sink_m: SINK_CAP_M, peak_command_n: f64::INFINITY };
     };
     let (dt, g) = (SINK_STEP_S, m.gravity_mps2);
-    let (mut h, mut v, mut i, mut peak) = (0.0, 0.0, 0.0, w);
+    // (d₁/g) ḧ = u − d₁: the acceleration per newton of thrust beyond d₁.
+    let per_newton = g / d_thrust;
+    let (mut h, mut v, mut i, mut peak, mut v_min) = (0.0, 0.0, 0.0, w, 0.0_f64);
     let mut frozen = false;
     for _ in 0..(SINK_HORIZON_S / dt) as usize {
         let e = -h;
-        if !frozen {
-            i = (i + m.ki * e * dt).clamp(-m.i_limit, m.i_limit);
-        }
+        let i_dot = if frozen { 0.0 } else { m.ki * e };
+        i = (i + i_dot * dt).clamp(-m.i_limit, m.i_limit);
         let raw = m.mass_kg * (g + m.kp * e + i - m.kd * v);
         frozen = !(0.0..=m.max_collective_n).contains(&raw);
         peak = peak.max(raw);
-        v += g * (raw.clamp(0.0, top) - d_thrust) / d_thrust * dt;
+        let a = per_newton * (raw.clamp(0.0, top) - d_thrust);
+        v += a * dt;
         h += v * dt;
-        if v >= 0.0 {
+        v_min = v_min.min(v);
+        // Stopped, or within 0.1 % of it (an integrator at its limit creeps to an offset).
+        if v >= 0.0 || v > 1e-3 * v_min {
+            break;
+        }
+        // At the clamp and still asking for more, the command stays there until the vehicle
+        // stops: the rest of the sink is v²/2a (a slow, saturated recovery in one step).
+        if raw >= top && a > 0.0 && m.kp * -v + i_dot >= m.kd * a {
+            h -= v * v / (2.0 * a);
             break;
         }
         if -h >= SINK_CAP_M {
-            return Sink { sink_m: SINK_CAP_M, peak_command_n: peak };
+            break;
         }
     }
-    Sink { sink_m: -h, peak_command_n: peak }
+    Sink { sink_m: (-h).min(SINK_CAP_M), peak_command_n: peak }
 }
 
 /// The companion's margin: 1 − sink/bound, safe when ≥ 0 (as s is).
@@ -122,22 +134,26 @@ const TABLE_STEP: f64 = 0.01;
 
 /// [`predicted_sink`] per cycle. Unclamped by Ω, the sink depends on d̂₁ alone, so it is
 /// tabulated once (with the peak collective) and interpolated; the simulation runs only when
-/// Ω clamps the thrust the loop asks for, or beyond the table.
+/// Ω clamps the thrust the loop asks for, or beyond the table. Built once (it allocates), for
+/// one Ω.
 #[derive(Debug, Clone)]
 pub struct SinkPredictor {
     model: SinkModel,
-    sink: [f64; TABLE_N],
-    peak: [f64; TABLE_N],
+    /// (sink, peak collective) at d̂₁ = m g (1 + k · TABLE_STEP).
+    table: Vec<(f64, f64)>,
+    reach1: ThrustReach<4>,
+    reach2: ThrustReach<3>,
 }
 
 impl SinkPredictor {
-    pub fn new(model: SinkModel) -> Self {
-        let (mut sink, mut peak) = ([0.0; TABLE_N], [0.0; TABLE_N]);
-        for k in 0..TABLE_N {
-            let p = predicted_sink(&model, model.weight_n() * (1.0 + k as f64 * TABLE_STEP), Some(f64::INFINITY));
-            (sink[k], peak[k]) = (p.sink_m, p.peak_command_n);
-        }
-        SinkPredictor { model, sink, peak }
+    pub fn new(model: SinkModel, auth: &Authority) -> Self {
+        let table = (0..TABLE_N)
+            .map(|k| {
+                let p = predicted_sink(&model, model.weight_n() * (1.0 + k as f64 * TABLE_STEP), Some(f64::INFINITY));
+                (p.sink_m, p.peak_command_n)
+            })
+            .collect();
+        SinkPredictor { model, table, reach1: auth.m1.thrust_reach(), reach2: auth.m2.thrust_reach() }
     }
 
     pub fn model(&self) -> &SinkModel {
@@ -151,14 +167,14 @@ impl SinkPredictor {
             return None;
         }
         let (k, f) = (x as usize, x.fract());
-        let sink_m = self.sink[k] + f * (self.sink[k + 1] - self.sink[k]);
-        Some(Sink { sink_m, peak_command_n: self.peak[k].max(self.peak[k + 1]) })
+        let ((s0, p0), (s1, p1)) = (self.table[k], self.table[k + 1]);
+        Some(Sink { sink_m: s0 + f * (s1 - s0), peak_command_n: p0.max(p1) })
     }
 
     /// The predicted sink of M1 and M2 at d̂, with ρ1(d̂) (a ball of radius ρ1 around d̂ is
     /// in Ω1, so a peak within it needs no facet walk). M2 gives up yaw and may have more
     /// thrust left.
-    pub fn predict(&self, auth: &Authority, d: &Vector4<f64>, rho1: f64) -> [f64; 2] {
+    pub fn predict(&self, d: &Vector4<f64>, rho1: f64) -> [f64; 2] {
         if d[0].is_nan() {
             return [f64::NAN; 2];
         }
@@ -176,14 +192,14 @@ impl SinkPredictor {
             (Some(s), Some(t)) if s.peak_command_n <= t => s.sink_m,
             _ => predicted_sink(&self.model, d[0], t).sink_m,
         };
-        let t1 = auth.m1.max_thrust_at(d);
+        let t1 = self.reach1.max_thrust_at(d);
         // Ω2 is Ω1 with τz free: its thrust reaches at least as far.
         if let (Some(s), Some(t)) = (free, t1)
             && s.peak_command_n <= t
         {
             return [s.sink_m; 2];
         }
-        [with(t1), with(auth.m2.max_thrust_at(&select_entries(d, Model::M2.rows())))]
+        [with(t1), with(self.reach2.max_thrust_at(&select_entries(d, Model::M2.rows())))]
     }
 }
 
@@ -245,10 +261,9 @@ mod tests {
     fn the_shipped_loop_predicts_the_measured_sinks() {
         let (auth, m) = hexa();
         let w = m.mass_kg * m.gravity_mps2;
-        let p = SinkPredictor::new(m);
-        let at = |x: f64| {
-            p.predict(&auth, &Vector4::new(x * w, 0.0, 0.0, 0.0), auth.m1.acai(&Vector4::new(x * w, 0.0, 0.0, 0.0)))
-        };
+        let p = SinkPredictor::new(m, &auth);
+        let at =
+            |x: f64| p.predict(&Vector4::new(x * w, 0.0, 0.0, 0.0), auth.m1.acai(&Vector4::new(x * w, 0.0, 0.0, 0.0)));
         let [s1, s2] = at(1.5);
         assert!((s1 - 0.596).abs() < 0.01 && s1 == s2, "{s1} {s2}");
         assert!((at(1.2)[0] - 0.231).abs() < 0.01, "{:?}", at(1.2));
@@ -265,17 +280,42 @@ mod tests {
     #[test]
     fn omega_clamps_the_thrust_and_m2_keeps_more() {
         let (auth, m) = hexa();
+        let w = m.mass_kg * m.gravity_mps2;
         let d = Vector4::new(20.0, 0.0, 0.0, 0.5);
-        assert!((auth.m1.max_thrust_at(&d).expect("reachable") - 31.75).abs() < 1e-9);
-        assert!((auth.m2.max_thrust_at(&Vector3::new(20.0, 0.0, 0.0)).expect("reachable") - 36.75).abs() < 1e-9);
+        assert!((auth.m1.thrust_reach().max_thrust_at(&d).expect("reachable") - 31.75).abs() < 1e-9);
+        assert!(
+            (auth.m2.thrust_reach().max_thrust_at(&Vector3::new(20.0, 0.0, 0.0)).expect("reachable") - 36.75).abs()
+                < 1e-9
+        );
         // A roll torque beyond what the rotors can make: no thrust reaches it.
-        assert_eq!(auth.m1.max_thrust_at(&Vector4::new(20.0, 5.0, 0.0, 0.0)), None);
-        // d₁ = 2.2 m g beyond the table; clamped at 31.75 N the loop sinks deeper than at 36.75.
-        let p = SinkPredictor::new(m);
-        let d = Vector4::new(2.2 * m.mass_kg * m.gravity_mps2, 0.0, 0.0, 2.0);
-        let [s1, s2] = p.predict(&auth, &d, auth.m1.acai(&d));
-        assert!(s1 > s2 && s2 > 0.0, "{s1} {s2}");
+        assert_eq!(auth.m1.thrust_reach().max_thrust_at(&Vector4::new(20.0, 5.0, 0.0, 0.0)), None);
+        // d₁ = 1.5 m g asks for a 24.6-N peak; at τz = 1.325 N·m M1 has 23.5 N: it recovers
+        // later and deeper (0.81 m), while M2 flies the unclamped 0.60 m.
+        let p = SinkPredictor::new(m, &auth);
+        let d = Vector4::new(1.5 * w, 0.0, 0.0, 1.325);
+        let [s1, s2] = p.predict(&d, auth.m1.acai(&d));
+        assert!((s1 - 0.81).abs() < 0.01 && (s2 - 0.596).abs() < 0.01, "{s1} {s2}");
+        // Less thrust than d₁ at the trim (τz = 2: 16.75 N): no hold at all, the cap.
+        let d = Vector4::new(1.5 * w, 0.0, 0.0, 2.0);
+        assert_eq!(p.predict(&d, auth.m1.acai(&d))[0], SINK_CAP_M);
+        // Beyond the table (d₁ = 2.2 m g) the simulation runs: M2 at ΣK as the table would.
+        let d = Vector4::new(2.2 * w, 0.0, 0.0, 0.0);
         let free = predicted_sink(&m, d[0], Some(f64::INFINITY)).sink_m;
-        assert!((s2 - free).abs() < 1e-12, "M2 has ΣK: {s2} against {free}");
+        let [s1, s2] = p.predict(&d, auth.m1.acai(&d));
+        assert!((s1 - free).abs() < 1e-9 && (s2 - free).abs() < 1e-9, "{s1} {s2} against {free}");
+    }
+
+    /// The facet walk's thrust is Ω's edge along the thrust axis: ρ is 0 there and positive
+    /// just below, for torques all round.
+    #[test]
+    fn the_thrust_left_is_on_omegas_boundary() {
+        let (auth, _) = hexa();
+        for k in 0..12 {
+            let a = f64::from(k) * 0.5;
+            let d = Vector4::new(15.0, 0.8 * a.cos(), 0.8 * a.sin(), 0.3 * (2.0 * a).sin());
+            let t = auth.m1.thrust_reach().max_thrust_at(&d).expect("reachable");
+            let at = |u: f64| auth.m1.acai(&Vector4::new(u, d[1], d[2], d[3]));
+            assert!(at(t).abs() < 1e-9 && at(t - 0.01) > 0.0 && at(t + 0.01) < 0.0, "{d:?}: {t}");
+        }
     }
 }
