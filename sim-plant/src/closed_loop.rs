@@ -116,7 +116,9 @@ pub struct PlantLoop {
     switching: bool,
     /// `forced_from_s`: the cycle from which the forced model flies, and that model.
     forced_from: Option<(u64, Mode)>,
-    /// Landed in LAND mode or crashed: motors stopped for good (a real vehicle disarms).
+    /// Landed in M3 or LAND (both descend to land) or crashed: motors stopped for good (a real
+    /// vehicle disarms). Without it a monitor that landed in M3 took off again once d̂
+    /// relaxed on the ground.
     disarmed: bool,
 }
 
@@ -204,7 +206,7 @@ impl PlantLoop {
             None => self.plant.step(&command.f_cmd),
         };
         let contact = self.plant.contact();
-        if (mode == Mode::Land && contact != Contact::Airborne) || contact == Contact::Crashed {
+        if (matches!(mode, Mode::M3 | Mode::Land) && contact != Contact::Airborne) || contact == Contact::Crashed {
             self.disarmed = true;
         }
         let b = &self.plant.body;

@@ -30,13 +30,15 @@ fn summary(dir: &Path) -> serde_json::Value {
     serde_json::from_str(&text).expect("json")
 }
 
-/// The cases with the run engine's latency left out, which the sim engine has not.
+/// The cases with the run engine's latency left out, which the sim engine has not, and the
+/// predicted sink, which only the sim engine has (bench run's verdict samples do not carry it).
 fn cases_without_latency(v: &serde_json::Value) -> Vec<serde_json::Value> {
     let mut cases = v["cases"].as_array().expect("cases").clone();
     for c in &mut cases {
         let o = c.as_object_mut().expect("case");
-        o.remove("latency_p50_us");
-        o.remove("latency_p99_us");
+        for k in ["latency_p50_us", "latency_p99_us", "sink_m", "sink_said_within"] {
+            o.remove(k);
+        }
     }
     cases
 }
@@ -75,8 +77,13 @@ fn sim_and_run_engines_give_the_same_case_results() {
     assert_eq!(a["cases_done"], 4);
     assert_eq!(b["engine"], "run");
     assert_eq!(cases_without_latency(&a), cases_without_latency(&b), "the engines disagree");
-    // The run engine measured the monitor path of every case; the sim engine has none.
+    // The run engine measured the monitor path of every case; the sim engine has none. The
+    // predicted sink is the other way round.
+    for c in a["cases"].as_array().expect("cases") {
+        assert!(c["sink_m"][0].as_f64().is_some() && c["sink_said_within"].is_boolean(), "{c}");
+    }
     for c in b["cases"].as_array().expect("cases") {
+        assert!(c["sink_m"][0].is_null() && c["sink_said_within"].is_null(), "{c}");
         assert!(c["latency_p50_us"].as_f64().is_some_and(|l| l > 0.0), "{c}");
         assert!(c["latency_p99_us"].as_f64() >= c["latency_p50_us"].as_f64(), "{c}");
     }
@@ -284,6 +291,51 @@ fn the_double_failures_are_judged_in_three_parts_with_no_missed_alarm() {
     let opposite = case("shipped/monitor/r1+4/eta0/t4");
     assert!(opposite["verdict"] == "safe" && opposite["transient_beyond_bound"] == true, "{opposite}");
     assert!(opposite["recovery_s"].as_f64().is_some() && opposite["steady_holds"] == true, "{opposite}");
+    // Beyond the seed, the predicted sink's own matrices: it says beyond the bound for each of
+    // the 15 transients beyond it and for none of the others; with s it misses no loss of
+    // control either, and alarms on the 9 transients that recovered.
+    let companion = v["companion"].as_array().and_then(|a| a.iter().find(|c| c["fly"] == "monitor")).expect("cell");
+    let cells = |k: &str| {
+        let c = &companion[k];
+        (c["caught"].as_u64(), c["missed"].as_u64(), c["false_alarms"].as_u64(), c["quiet"].as_u64())
+    };
+    assert_eq!(companion["cases"].as_u64(), Some(30), "{companion}");
+    assert_eq!(cells("transient"), (Some(15), Some(0), Some(0), Some(15)), "{companion}");
+    assert_eq!(cells("s_alone"), (Some(6), Some(0), Some(0), Some(24)), "{companion}");
+    assert_eq!(cells("s_and_sink"), (Some(6), Some(0), Some(9), Some(15)), "{companion}");
+    assert!(opposite["sink_said_within"] == false && opposite["sink_m"][0].as_f64().is_some_and(|s| s > 0.5));
+    let csv = std::fs::read_to_string(out_dir.join("campaign.csv")).expect("campaign.csv");
+    assert!(csv.lines().next().is_some_and(|h| h.ends_with(",sink1_m,sink2_m,sink_said_within")), "{csv}");
+}
+
+/// `switch_on_sink` (a variant's, default off): the monitor also needs a holding mode's
+/// predicted sink within the bound. Rotors 1+4 at η 0: the seed's framework stays in M1 and
+/// the vehicle sinks 0.59 m and recovers; with the flag the prediction passes 0.5 m about
+/// 0.9 s after the failure and the monitor descends in M3 and lands. The bench fault this
+/// found: a vehicle that touched down in M3 was not disarmed, so once d̂ relaxed on the ground
+/// the monitor flew M1 again, took off, and "diverged" (a missed alarm).
+#[test]
+fn the_monitor_switches_on_the_predicted_sink_only_behind_its_flag() {
+    let d = TempDir::new("camp-sink-flag");
+    let c = campaign(
+        d.path(),
+        "flag",
+        "after_s = 4.0\n[sweep]\nrotors = [[1, 4]]\nat_s = [3.0]\n\
+         [[variant]]\nname = \"seed\"\n[[variant]]\nname = \"sink\"\nswitch_on_sink = true\n",
+    );
+    let out_dir = d.path().join("out");
+    let out = bench_output(&["campaign", s(&c), "--out", s(&out_dir)], LIMIT);
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stdout));
+    let v = summary(&out_dir);
+    let case = |key: &str| v["cases"].as_array().and_then(|a| a.iter().find(|c| c["key"] == key)).cloned().expect(key);
+    let (seed, sink) = (case("seed/monitor/r1+4/eta0/t3"), case("sink/monitor/r1+4/eta0/t3"));
+    assert!(seed["switch_to"].is_null() && seed["final_mode"] == "M1", "{seed}");
+    assert!(seed["transient_beyond_bound"] == true && seed["verdict"] == "safe", "{seed}");
+    assert_eq!(sink["switch_to"], "M3", "{sink}");
+    assert!(sink["switch_after_s"].as_f64().is_some_and(|t| t > 0.5 && t < 1.5), "{sink}");
+    // Landed in M3 and stayed down: no loss of control, and the descent is no transient.
+    assert!(sink["outcome"] == "safe in M3" && sink["verdict"] == "safe", "{sink}");
+    assert!(sink["ground_contact_after_s"].as_f64().is_some() && sink["transient_beyond_bound"] == false, "{sink}");
 }
 
 #[test]

@@ -14,7 +14,7 @@ pub const GROUPS: &[(&str, &[&str])] = &[
     ("Fly", &["run", "sim", "acai", "threshold"]),
     ("Watch and drive", &["watch", "foxglove", "inject", "list", "gateway", "record"]),
     ("CAN and motors", &["esc-test", "esc-sim", "load-cell-sim", "can"]),
-    ("Analysis", &["report", "recover", "campaign"]),
+    ("Analysis", &["report", "recover", "campaign", "explain"]),
     ("CI", &["budgets", "floor"]),
     ("Shell", &["completions", "man", "help"]),
 ];

@@ -3,6 +3,7 @@
 pub mod acai;
 pub mod args;
 pub mod budgets;
+pub mod explain;
 pub mod help;
 pub mod inject;
 pub mod sim;
@@ -74,6 +75,10 @@ pub enum Command {
     /// and thresholds; each case judged against the ground truth; JUnit, failure matrix,
     /// confusion matrices, baseline comparison, shards (`bench campaign merge`).
     Campaign(crate::run::campaign::CampaignArgs),
+    /// One case of a campaign's output folder flown again and analysed: d̂ against the true
+    /// disturbance, ρ and σ per model, the allocation per rotor, yaw rate, tilt, altitude, the
+    /// modes and the written cause, as explain.md, explain.json and a figure.
+    Explain(explain::ExplainArgs),
     // ---- CI
     /// Check criterion results against configs/budgets.toml; non-zero exit on any excess.
     Budgets(budgets::BudgetsArgs),
@@ -202,6 +207,7 @@ fn dispatch(cli: Cli) -> Result<ExitCode, CliError> {
         Command::FaultInjector(args) => Ok(crate::roles::fault_injector(&args)?),
         Command::Threshold(args) => threshold::run(&args),
         Command::Campaign(args) => crate::run::campaign::run(&args),
+        Command::Explain(args) => explain::run(&args),
         Command::CanBridge(args) => Ok(crate::can::bridge::can_bridge(&args)?),
         Command::EscSim(args) => Ok(crate::can::esc_sim::esc_sim(&args)?),
         Command::EscTest(args) => crate::can::esc_test::run(&args),

@@ -17,7 +17,7 @@ use indicatif::{ProgressBar, ProgressStyle};
 use crate::exit::CliError;
 use bench_campaign::engine;
 use bench_campaign::output::{self, CampaignSummary, Meta};
-use bench_campaign::results::{CaseResult, compare};
+use bench_campaign::results::{CaseResult, Verdict, compare};
 use bench_campaign::spec::{self, Campaign};
 
 #[derive(Debug, Args)]
@@ -107,13 +107,16 @@ const META_FILE: &str = "campaign.json";
 const CASES_FILE: &str = "cases.jsonl";
 
 #[derive(Debug, serde::Serialize, serde::Deserialize)]
-struct FolderMeta {
+pub(crate) struct FolderMeta {
     #[serde(flatten)]
-    meta: Meta,
-    shard: Option<(usize, usize)>,
+    pub meta: Meta,
+    pub shard: Option<(usize, usize)>,
+    /// The campaign file, absolute: `bench explain` rebuilds a case's scenario from it.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub campaign_file: Option<PathBuf>,
 }
 
-fn read_folder(dir: &Path) -> anyhow::Result<(FolderMeta, Vec<CaseResult>)> {
+pub(crate) fn read_folder(dir: &Path) -> anyhow::Result<(FolderMeta, Vec<CaseResult>)> {
     let mp = dir.join(META_FILE);
     let text = std::fs::read_to_string(&mp)
         .with_context(|| format!("{} is not a campaign folder: cannot read {}", dir.display(), mp.display()))?;
@@ -268,7 +271,7 @@ pub fn run(args: &CampaignArgs) -> Result<ExitCode, CliError> {
         eprintln!("interrupted while checking the cases; nothing flown");
         return Ok(ExitCode::from(130));
     }
-    let fm = FolderMeta { meta: meta.clone(), shard: a.shard };
+    let fm = FolderMeta { meta: meta.clone(), shard: a.shard, campaign_file: std::fs::canonicalize(path).ok() };
     std::fs::write(dir.join(META_FILE), serde_json::to_vec_pretty(&fm).map_err(anyhow::Error::from)?)
         .with_context(|| format!("cannot write {}", dir.join(META_FILE).display()))?;
     let (todo, in_shard) = todo_list(&campaign, &mut have, a.shard);
@@ -282,7 +285,32 @@ pub fn run(args: &CampaignArgs) -> Result<ExitCode, CliError> {
         dir.display()
     );
     let flight = fly(&campaign, &todo, &dir, &meta.engine, jobs, &cancel)?;
+    explain_missed(&campaign, &flight.new, &dir);
     report(a, path, &dir, &meta, have, flight, cancel.load(Ordering::SeqCst))
+}
+
+/// At most this many missed alarms of one run are analysed as they are flown; `bench explain`
+/// does the others.
+const MAX_EXPLAINED: usize = 20;
+
+/// Each missed alarm just flown is flown again in this process and analysed into its case
+/// folder (explain.md, .json, the figure): a failed case says why where it is written.
+fn explain_missed(campaign: &Campaign, new: &[CaseResult], dir: &Path) {
+    let missed: Vec<&CaseResult> = new.iter().filter(|r| r.verdict == Verdict::MissedAlarm).collect();
+    for r in missed.iter().take(MAX_EXPLAINED) {
+        let Some(case) = campaign.cases.get(r.index) else { continue };
+        match engine::explain_case(campaign, case, Some(r), dir) {
+            Ok((_, files)) => eprintln!("missed alarm {} ({}): analysed in {}", r.index, r.key, files[0].display()),
+            Err(e) => eprintln!("missed alarm {} ({}): not analysed: {e:#}", r.index, r.key),
+        }
+    }
+    if missed.len() > MAX_EXPLAINED {
+        eprintln!(
+            "{} more missed alarms not analysed: `bench explain {} CASE` for each",
+            missed.len() - MAX_EXPLAINED,
+            dir.display()
+        );
+    }
 }
 
 /// What a campaign's outputs say about it.
@@ -457,6 +485,7 @@ fn report(
 fn merge(m: &MergeArgs) -> Result<ExitCode, CliError> {
     check_baseline(m.baseline.as_deref(), false)?;
     let mut meta: Option<Meta> = None;
+    let mut campaign_file = None;
     let mut all = Vec::new();
     let mut shards = Vec::new();
     for d in &m.dirs {
@@ -479,6 +508,7 @@ fn merge(m: &MergeArgs) -> Result<ExitCode, CliError> {
             Some(_) => {}
         }
         shards.push(fm.shard);
+        campaign_file = campaign_file.or(fm.campaign_file);
         all.extend(results);
     }
     let meta = meta.context("no folders")?;
@@ -508,7 +538,7 @@ fn merge(m: &MergeArgs) -> Result<ExitCode, CliError> {
         );
     }
     std::fs::create_dir_all(&m.out).with_context(|| format!("cannot create {}", m.out.display()))?;
-    let fm = FolderMeta { meta: meta.clone(), shard: None };
+    let fm = FolderMeta { meta: meta.clone(), shard: None, campaign_file };
     std::fs::write(m.out.join(META_FILE), serde_json::to_vec_pretty(&fm).map_err(anyhow::Error::from)?)
         .context("campaign.json")?;
     let mut text = String::new();

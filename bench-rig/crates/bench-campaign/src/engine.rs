@@ -23,6 +23,19 @@ pub fn write_case(c: &Campaign, case: &Case, dir: &Path) -> anyhow::Result<std::
     Ok(p)
 }
 
+/// The case flown again and analysed into its folder (`explain.md`, `.json`, the figure),
+/// from the scenario file `write_case` writes: what `bench explain` reruns too.
+pub fn explain_case(
+    c: &Campaign,
+    case: &Case,
+    result: Option<&CaseResult>,
+    dir: &Path,
+) -> anyhow::Result<(crate::explain::Analysis, Vec<std::path::PathBuf>)> {
+    let p = write_case(c, case, dir)?;
+    let s = hil_harness::Scenario::load(&p)?;
+    crate::explain::write(&s, result, p.parent().context("case dir")?)
+}
+
 /// One case in this process, through the same summariser as `bench sim`.
 pub fn sim_case(c: &Campaign, case: &Case, dir: &Path) -> anyhow::Result<CaseResult> {
     let s = c.scenario(case, dir)?;

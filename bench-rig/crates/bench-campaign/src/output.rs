@@ -44,6 +44,9 @@ pub struct CampaignSummary {
     pub complete: bool,
     pub counts: Counts,
     pub confusion: Vec<Confusion>,
+    /// Beyond the seed: the predicted sink's matrices (crate::companion).
+    #[serde(default)]
+    pub companion: Vec<crate::companion::CompanionConfusion>,
     pub thresholds: Vec<ThresholdScan>,
     pub cases: Vec<CaseResult>,
 }
@@ -62,6 +65,7 @@ pub fn summarise(meta: &Meta, results: &[CaseResult]) -> CampaignSummary {
             errors: count(&|r| r.verdict == Verdict::Error),
         },
         confusion: confusion(results),
+        companion: crate::companion::confusion(results),
         thresholds: threshold_scan(results),
         cases: results.to_vec(),
     }
@@ -75,7 +79,7 @@ fn csv_field(s: &str) -> String {
     if s.contains([',', '"', '\n']) { format!("\"{}\"", s.replace('"', "\"\"")) } else { s.to_string() }
 }
 
-pub const CSV_HEADER: &str = "case,key,variant,fly,rotors,efficiency,at_s,payload_kg,payload_offset_m,wind_mps,sensor,sensor_delay_cycles,observer,seed,outcome,lost,lost_because,crashed,said_safe,verdict,transient_beyond_bound,recovery_s,steady_altitude_error_m,steady_tilt_deg,steady_holds,ground_contact_after_s,miss_cause,final_mode,switch_after_s,switch_to,min_altitude_m,altitude_loss_m,max_tilt_deg,min_s1,min_s2,min_s3,mean_s1,mean_s2,mean_s3,sigma1,sigma2,sigma3,sigma1_th,sigma2_th,sigma3_th,expectations_failed,latency_p50_us,latency_p99_us";
+pub const CSV_HEADER: &str = "case,key,variant,fly,rotors,efficiency,at_s,payload_kg,payload_offset_m,wind_mps,sensor,sensor_delay_cycles,observer,seed,outcome,lost,lost_because,crashed,said_safe,verdict,transient_beyond_bound,recovery_s,steady_altitude_error_m,steady_tilt_deg,steady_holds,ground_contact_after_s,miss_cause,final_mode,switch_after_s,switch_to,min_altitude_m,altitude_loss_m,max_tilt_deg,min_s1,min_s2,min_s3,mean_s1,mean_s2,mean_s3,sigma1,sigma2,sigma3,sigma1_th,sigma2_th,sigma3_th,expectations_failed,latency_p50_us,latency_p99_us,sink1_m,sink2_m,sink_said_within";
 
 pub fn write_csv(path: &Path, results: &[CaseResult]) -> anyhow::Result<()> {
     let mut w = std::io::BufWriter::new(
@@ -134,6 +138,9 @@ pub fn write_csv(path: &Path, results: &[CaseResult]) -> anyhow::Result<()> {
             csv_field(&r.failed.join("; ")),
             opt(r.latency_p50_us),
             opt(r.latency_p99_us),
+            opt(r.sink_m[0]),
+            opt(r.sink_m[1]),
+            r.sink_said_within.map_or(String::new(), |w| w.to_string()),
         ];
         writeln!(w, "{}", row.join(","))?;
     }
@@ -454,6 +461,7 @@ pub fn print(summary: &CampaignSummary, seconds: f64, flown: usize) {
             if more > 0 { format!(" … and {more} more") } else { String::new() }
         );
     }
+    crate::companion::print(&summary.companion, m.ground_truth.max_altitude_loss_m);
     if !summary.thresholds.is_empty() {
         println!();
         println!("forced flights, every τ = 0, 0.05, … 0.95 judged as σ_th (said safe: σ ≥ τ in the window):");

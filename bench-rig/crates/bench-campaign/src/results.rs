@@ -91,6 +91,13 @@ pub struct CaseResult {
     /// A missed alarm's written cause.
     #[serde(default)]
     pub miss_cause: Option<String>,
+    /// Beyond the seed: the mean predicted sink of M1 and M2 in the window, m
+    /// (monitor::transient; none from the run engine), and its word: the altitude stays
+    /// within `max_altitude_loss_m` (see [`crate::companion`]).
+    #[serde(default)]
+    pub sink_m: [Option<f64>; 2],
+    #[serde(default)]
+    pub sink_said_within: Option<bool>,
     /// The monitor's word in the assessment window: some s ≥ 0 (monitor flights) or s of the
     /// forced model ≥ 0.
     pub said_safe: bool,
@@ -154,6 +161,8 @@ impl CaseResult {
             steady_holds: None,
             ground_contact_after_s: None,
             miss_cause: None,
+            sink_m: [None; 2],
+            sink_said_within: None,
             said_safe: false,
             verdict: Verdict::Safe,
             final_mode: None,
@@ -233,6 +242,8 @@ impl CaseResult {
             Some(i) => nonneg(r.mean_s[i]),
         };
         r.verdict = Verdict::of(r.said_safe, r.lost);
+        r.sink_m = a.mean_sink_m.map(|v| v.and_then(finite));
+        r.sink_said_within = crate::companion::word(case.fly, r.sink_m, g.max_altitude_loss_m);
         let mode = r.final_mode.clone().unwrap_or_else(|| "?".into());
         r.outcome = format!("{} in {mode}", if r.lost { "lost" } else { "safe" });
         if r.verdict == Verdict::MissedAlarm {
@@ -548,6 +559,8 @@ mod tests {
             steady_holds: None,
             ground_contact_after_s: None,
             miss_cause: None,
+            sink_m: [None; 2],
+            sink_said_within: None,
             said_safe,
             verdict: Verdict::of(said_safe, lost),
             final_mode: Some("M2".into()),

@@ -196,6 +196,10 @@ pub struct Variant {
     pub sigma_th: Option<[f64; 3]>,
     /// `[controller] altitude_i_limit`, m/s² (default: the base scenario's).
     pub altitude_i_limit: Option<f64>,
+    /// `[monitor] switch_on_sink`: beyond the seed, the monitor also switches on the
+    /// predicted sink (default off: the seed's framework).
+    #[serde(default, skip_serializing_if = "std::ops::Not::not")]
+    pub switch_on_sink: bool,
 }
 
 /// One case: the values of every axis.
@@ -374,7 +378,7 @@ fn check_judging(at: At, raw: &CampaignToml, c: &mut Checks) -> Result<(), Campa
 /// The variants (one named `shipped` when the file has none), their names checked.
 fn variants(at: At, given: Vec<Variant>) -> Result<Vec<Variant>, CampaignError> {
     let variants = if given.is_empty() {
-        vec![Variant { name: "shipped".into(), sigma_th: None, altitude_i_limit: None }]
+        vec![Variant { name: "shipped".into(), sigma_th: None, altitude_i_limit: None, switch_on_sink: false }]
     } else {
         given
     };
@@ -527,43 +531,7 @@ impl Campaign {
         doc["airframe"] = value(self.airframes[c.variant].display().to_string());
         doc["duration_s"] = value(c.at_s + self.after_s);
         doc["seed"] = value(i64::try_from(c.seed).context("seed above 2^63")?);
-        let table = |doc: &mut DocumentMut, k: &str| {
-            if !doc.contains_table(k) {
-                doc[k] = Item::Table(Table::new());
-            }
-        };
-        table(&mut doc, "controller");
-        match c.fly.model() {
-            None => doc["controller"]["switching"] = value(true),
-            Some(i) => {
-                doc["controller"]["switching"] = value(false);
-                doc["controller"]["initial_mode"] = value(["M1", "M2", "M3"][i]);
-                // Forced at the event: forced from the start, M3 descends and lands before it.
-                doc["controller"]["forced_from_s"] = value(c.at_s);
-            }
-        }
-        if let Some(l) = self.variants[c.variant].altitude_i_limit {
-            doc["controller"]["altitude_i_limit"] = value(l);
-        }
-        if let Some(d) = c.sensor_delay_cycles {
-            table(&mut doc, "sensors");
-            doc["sensors"]["delay_cycles"] = value(i64::from(d));
-        }
-        if let Some(o) = c.observer {
-            table(&mut doc, "observer");
-            let t = self.observers[o];
-            for (k, v) in [
-                ("q_thrust", t.q_thrust),
-                ("q_torque", t.q_torque),
-                ("q_accel", t.q_accel),
-                ("sigma_p", t.sigma_p),
-                ("sigma_rate", t.sigma_rate),
-            ] {
-                if let Some(v) = v {
-                    doc["observer"][k] = value(v);
-                }
-            }
-        }
+        self.write_settings(&mut doc, c);
         let mut faults = ArrayOfTables::new();
         let mut fault = |at: f64, kind: &str, fill: &dyn Fn(&mut Table)| {
             let mut t = Table::new();
@@ -615,6 +583,54 @@ impl Campaign {
         Ok(doc.to_string())
     }
 
+    /// The case's `[controller]`, `[monitor]`, `[sensors]` and `[observer]` settings.
+    fn write_settings(&self, doc: &mut toml_edit::DocumentMut, c: &Case) {
+        use toml_edit::{DocumentMut, Item, Table, value};
+        let table = |doc: &mut DocumentMut, k: &str| {
+            if !doc.contains_table(k) {
+                doc[k] = Item::Table(Table::new());
+            }
+        };
+        table(doc, "controller");
+        match c.fly.model() {
+            None => doc["controller"]["switching"] = value(true),
+            Some(i) => {
+                doc["controller"]["switching"] = value(false);
+                doc["controller"]["initial_mode"] = value(["M1", "M2", "M3"][i]);
+                // Forced at the event: forced from the start, M3 descends and lands before it.
+                doc["controller"]["forced_from_s"] = value(c.at_s);
+            }
+        }
+        if let Some(l) = self.variants[c.variant].altitude_i_limit {
+            doc["controller"]["altitude_i_limit"] = value(l);
+        }
+        // The predicted sink is judged against the transient's bound.
+        table(doc, "monitor");
+        doc["monitor"]["sink_bound_m"] = value(self.ground_truth.max_altitude_loss_m);
+        if self.variants[c.variant].switch_on_sink {
+            doc["monitor"]["switch_on_sink"] = value(true);
+        }
+        if let Some(d) = c.sensor_delay_cycles {
+            table(doc, "sensors");
+            doc["sensors"]["delay_cycles"] = value(i64::from(d));
+        }
+        if let Some(o) = c.observer {
+            table(doc, "observer");
+            let t = self.observers[o];
+            for (k, v) in [
+                ("q_thrust", t.q_thrust),
+                ("q_torque", t.q_torque),
+                ("q_accel", t.q_accel),
+                ("sigma_p", t.sigma_p),
+                ("sigma_rate", t.sigma_rate),
+            ] {
+                if let Some(v) = v {
+                    doc["observer"][k] = value(v);
+                }
+            }
+        }
+    }
+
     /// The case as a loaded scenario, as the run engine's roles load it from its file.
     pub fn scenario(&self, c: &Case, dir: &Path) -> anyhow::Result<Scenario> {
         let text = self.scenario_text(c)?;
@@ -661,7 +677,8 @@ fn axis_of(field: &str, c: &Case) -> &'static str {
         }
         f if f.starts_with("sensors.") => "sweep.sensor_delay_cycles",
         f if f.starts_with("observer.") => "sweep.observer",
-        f if f.starts_with("controller.") => "variant",
+        f if f.starts_with("controller.") || f == "monitor.switch_on_sink" => "variant",
+        f if f.starts_with("monitor.sink_bound_m") => "ground_truth.max_altitude_loss_m",
         f if f.starts_with("assess.") => "ground_truth",
         f if f.starts_with("duration_s") => "after_s",
         _ => "sweep",
@@ -770,7 +787,10 @@ mod tests {
         for (body, at) in [
             ("after_s = 1e300\n", ":2:11: field `after_s`: 1e300 s is outside"),
             ("[ground_truth]\nmax_tilt_deg = 1e9\n", ":3:16: field `ground_truth.max_tilt_deg`"),
-            ("[ground_truth]\nrecovery_band_m = nan\n", ":3:19: field `ground_truth.recovery_band_m`: must be a finite"),
+            (
+                "[ground_truth]\nrecovery_band_m = nan\n",
+                ":3:19: field `ground_truth.recovery_band_m`: must be a finite",
+            ),
         ] {
             let (p, e) = error("range", body);
             assert!(e.to_string().starts_with(&format!("campaign {}{at}", p.display())), "{body}: {e}");
@@ -783,7 +803,10 @@ mod tests {
         remove(&p);
         let w: Vec<String> = c.warnings.iter().map(|w| w.to_string()).collect();
         assert_eq!(w.len(), 1, "{w:?}");
-        let want = format!("campaign {}:2:1: field `sweep.observer`: scenario field `observer.q_thrust`: 500 is outside the usual", p.display());
+        let want = format!(
+            "campaign {}:2:1: field `sweep.observer`: scenario field `observer.q_thrust`: 500 is outside the usual",
+            p.display()
+        );
         assert!(w[0].starts_with(&want), "{w:?}");
     }
 
