@@ -164,7 +164,10 @@ fn recover(args: &RecoverArgs) -> Result<ExitCode, CliError> {
         eprintln!("{shown}: … {} more lost", r.lost.len() - 20);
     }
     if r.orphaned > 0 {
-        eprintln!("{shown}: {} messages left out: their channel was lost", r.orphaned);
+        eprintln!(
+            "{shown}: {} messages left out: on a lost channel, or not JSON (the first is named above)",
+            r.orphaned
+        );
     }
     // A crash's cut tail is what recover is for; a damaged chunk is data lost, said by the code.
     Ok(if r.lost.is_empty() { ExitCode::SUCCESS } else { ExitCode::from(1) })

@@ -66,7 +66,7 @@ pub struct Recovery {
     pub chunks: u64,
     /// Chunks or records that were damaged and left out.
     pub lost: Vec<Lost>,
-    /// Messages left out because their channel (or its schema) was lost.
+    /// Messages left out: their channel (or its schema) was lost, or their body is not JSON.
     pub orphaned: u64,
     /// The run's start (UTC ns, from the metadata `bench`), to say lost spans in run time.
     pub run_start_ns: Option<u64>,
@@ -253,6 +253,13 @@ fn keep(
             let Some(channel) = ch.channels.get(&header.channel_id).cloned() else {
                 return Ok(Err(format!("a message on channel {}, which was lost", header.channel_id)));
             };
+            // A body the readers cannot parse is damage no CRC covered (a record outside any
+            // chunk, or a chunk without a CRC): left out, so that what is written reads.
+            if channel.message_encoding == crate::channels::MESSAGE_ENCODING
+                && serde_json::from_slice::<serde_json::Value>(&data).is_err()
+            {
+                return Ok(Err(format!("a message on {} whose body is not JSON", channel.topic)));
+            }
             let m = mcap::Message {
                 channel,
                 sequence: header.sequence,
