@@ -67,9 +67,7 @@ fn check(raw: &AirframeToml) -> Result<Checks, (String, String)> {
     c.check("mass_kg", raw.mass_kg.0, ranges::MASS_KG)?;
     c.check("gravity_mps2", raw.gravity_mps2.0, ranges::GRAVITY_MPS2)?;
     let j = raw.inertia_kgm2.map(|p| p.0);
-    for (i, v) in j.iter().enumerate() {
-        c.check(&format!("inertia_kgm2[{i}]"), *v, ranges::INERTIA_KGM2)?;
-    }
+    c.check_each("inertia_kgm2", &j, |_| ranges::INERTIA_KGM2)?;
     // A rigid body's principal moments: each at most the sum of the other two (1 % left for
     // rounding; a flat body has J_z = J_x + J_y).
     for i in 0..3 {

@@ -268,6 +268,16 @@ impl Checks {
         }
     }
 
+    /// Each item of the array `field` against its range (`range(i)`), named `field[i]`.
+    pub fn check_each(
+        &mut self,
+        field: &str,
+        v: &[f64],
+        range: impl Fn(usize) -> Range,
+    ) -> Result<(), (String, String)> {
+        v.iter().enumerate().try_for_each(|(i, x)| self.check(&format!("{field}[{i}]"), *x, range(i)))
+    }
+
     pub fn warn(&mut self, field: &str, message: impl Into<String>) {
         self.warnings.push((field.to_string(), message.into()));
     }

@@ -68,9 +68,7 @@ impl Scenario {
         let p = &self.plant;
         c.check("plant.motor_time_constant_s", p.motor_time_constant_s, r::MOTOR_TIME_CONSTANT_S)?;
         c.check("plant.drag_n_per_mps", p.drag_n_per_mps, r::DRAG_N_PER_MPS)?;
-        for (i, v) in p.rotational_drag_nm_per_radps.iter().enumerate() {
-            c.check(&format!("plant.rotational_drag_nm_per_radps[{i}]"), *v, r::ROTATIONAL_DRAG)?;
-        }
+        c.check_each("plant.rotational_drag_nm_per_radps", &p.rotational_drag_nm_per_radps, |_| r::ROTATIONAL_DRAG)?;
         c.check("plant.crash_speed_mps", p.crash_speed_mps, r::CRASH_SPEED_MPS)?;
         c.check("plant.crash_tilt_deg", p.crash_tilt_deg, r::TILT_DEG)?;
         // Drag over mass (inertia) is a decay rate the step must follow.
@@ -103,10 +101,7 @@ impl Scenario {
         c.check("sensors.noise_vertical_speed_mps", s.noise_vertical_speed_mps, r::NOISE_SPEED_MPS)?;
         c.check("sensors.noise_angle_rad", s.noise_angle_rad, r::NOISE_ANGLE_RAD)?;
         c.check("sensors.noise_rate_radps", s.noise_rate_radps, r::NOISE_RATE_RADPS)?;
-        for (i, v) in s.bias.iter().enumerate() {
-            let range = if i == 0 { r::BIAS_ALTITUDE_M } else { r::BIAS_ANGLE_RAD };
-            c.check(&format!("sensors.bias[{i}]"), *v, range)?;
-        }
+        c.check_each("sensors.bias", &s.bias, |i| if i == 0 { r::BIAS_ALTITUDE_M } else { r::BIAS_ANGLE_RAD })?;
         c.check("sensors.delay_cycles", f64::from(s.delay_cycles), r::DELAY_CYCLES)
     }
 
@@ -150,10 +145,7 @@ impl Scenario {
         c.check("observer.q_thrust", o.q_thrust, r::PROCESS_NOISE)?;
         c.check("observer.q_torque", o.q_torque, r::PROCESS_NOISE)?;
         c.check("observer.q_accel", o.q_accel, r::PROCESS_NOISE)?;
-        for (i, v) in o.bias.iter().enumerate() {
-            let range = if i == 0 { r::ESTIMATE_BIAS_N } else { r::ESTIMATE_BIAS_NM };
-            c.check(&format!("observer.bias[{i}]"), *v, range)?;
-        }
+        c.check_each("observer.bias", &o.bias, |i| if i == 0 { r::ESTIMATE_BIAS_N } else { r::ESTIMATE_BIAS_NM })?;
         c.check("observer.delay_s", o.delay_s, r::OBSERVER_DELAY_S)?;
         if o.delay_s * f64::from(self.rate_hz) > 4096.0 {
             return bad("observer.delay_s", "more than 4096 cycles");
