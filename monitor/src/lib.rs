@@ -11,7 +11,8 @@ pub mod transient;
 pub mod wire;
 
 pub use authority::{
-    AttainableSet, Authority, AuthorityError, ModelAuthority, ThrustReach, acai_lower_bound, doc_from_rho, safety_measure,
+    AttainableSet, Authority, AuthorityError, ModelAuthority, ThrustReach, acai_lower_bound, doc_from_rho,
+    safety_measure,
 };
 pub use hil_harness::wire::{Mode, Model};
 pub use modes::{ModeFilter, select_mode};

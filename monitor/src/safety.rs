@@ -190,20 +190,11 @@ impl SafetyMonitor {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use hil_harness::MAX_ROTORS;
-    use nalgebra::{Matrix4, SMatrix, Vector4};
+    use nalgebra::{Matrix4, Vector4};
 
+    /// The PNPNPN hexacopter of the seed.
     fn hexa() -> Authority {
-        // PNPNPN hexacopter of the seed.
-        let mut b = SMatrix::<f64, 4, MAX_ROTORS>::zeros();
-        for j in 0..6 {
-            let phi = (60.0 * j as f64).to_radians();
-            let w = if j % 2 == 0 { 0.1 } else { -0.1 };
-            b.set_column(j, &Vector4::new(1.0, -0.275 * phi.sin(), 0.275 * phi.cos(), w));
-        }
-        let mut k = [0.0; MAX_ROTORS];
-        k[..6].fill(6.125);
-        Authority::from_matrix(&b, &k, &[1.0; MAX_ROTORS], 6).expect("authority")
+        crate::transient::tests::hexa().0
     }
 
     fn settings() -> MonitorSettings {
@@ -215,15 +206,7 @@ mod tests {
             upgrade_margin: 0.0,
             stale_after_cycles: 5,
             arm_at_cycle: 0,
-            sink_model: crate::transient::SinkModel {
-                mass_kg: 1.535,
-                gravity_mps2: 9.8,
-                kp: 6.0,
-                ki: 5.0,
-                kd: 5.0,
-                i_limit: 6.0,
-                max_collective_n: 36.75,
-            },
+            sink_model: crate::transient::tests::hexa().1,
             sink_bound_m: 0.5,
             switch_on_sink: false,
         }

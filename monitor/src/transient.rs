@@ -204,14 +204,14 @@ impl SinkPredictor {
 }
 
 #[cfg(test)]
-mod tests {
+pub(crate) mod tests {
     use super::*;
     use hil_harness::MAX_ROTORS;
     use nalgebra::{SMatrix, Vector3};
 
     /// The PNPNPN hexacopter of the seed (m 1.535 kg, K 6.125 N, k_μ 0.1 m) and the default
-    /// altitude loop (kp 6, ki 5, kd 5, integrator limit 6 m/s²).
-    fn hexa() -> (Authority, SinkModel) {
+    /// altitude loop (kp 6, ki 5, kd 5, integrator limit 6 m/s²); the monitor's tests fly it too.
+    pub(crate) fn hexa() -> (Authority, SinkModel) {
         let mut b = SMatrix::<f64, 4, MAX_ROTORS>::zeros();
         for j in 0..6 {
             let phi = (60.0 * j as f64).to_radians();

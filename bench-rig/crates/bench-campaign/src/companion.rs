@@ -7,11 +7,9 @@
 //! purpose and has no word; nor has the run engine, whose verdict samples do not carry the
 //! prediction.
 
-use std::collections::BTreeMap;
-
 use serde::{Deserialize, Serialize};
 
-use crate::results::{CaseResult, Verdict};
+use crate::results::{CaseResult, Verdict, per_flight};
 use crate::spec::Fly;
 
 /// The companion's word for one case: within the bound (`None`: no prediction for it).
@@ -74,19 +72,11 @@ pub struct CompanionConfusion {
 
 /// One matrix per (variant, fly) with a word, in case order.
 pub fn confusion(results: &[CaseResult]) -> Vec<CompanionConfusion> {
-    let mut order: Vec<(String, String)> = Vec::new();
-    let mut by: BTreeMap<(String, String), CompanionConfusion> = BTreeMap::new();
-    for r in results.iter().filter(|r| r.verdict != Verdict::Error) {
-        let Some(within) = r.sink_said_within else { continue };
-        let k = (r.variant.clone(), r.fly.clone());
-        if !by.contains_key(&k) {
-            order.push(k.clone());
-        }
-        let m = by.entry(k).or_insert_with(|| CompanionConfusion {
-            variant: r.variant.clone(),
-            fly: r.fly.clone(),
-            ..Default::default()
-        });
+    let with_word = results.iter().filter(|r| r.verdict != Verdict::Error && r.sink_said_within.is_some());
+    let new =
+        |r: &CaseResult| CompanionConfusion { variant: r.variant.clone(), fly: r.fly.clone(), ..Default::default() };
+    per_flight(with_word, new, |m, r| {
+        let within = r.sink_said_within.unwrap_or(true);
         m.cases += 1;
         m.transient.add(!within, r.transient_beyond_bound);
         m.loss.add(!within, r.lost);
@@ -97,8 +87,7 @@ pub fn confusion(results: &[CaseResult]) -> Vec<CompanionConfusion> {
             (false, false) => m.transient_false_alarms.push(r.key.clone()),
             _ => {}
         }
-    }
-    order.into_iter().filter_map(|k| by.remove(&k)).collect()
+    })
 }
 
 /// The companion's table on stdout, after the seed's.

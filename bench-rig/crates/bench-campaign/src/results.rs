@@ -340,20 +340,29 @@ pub struct Confusion {
     pub false_alarm_cases: Vec<String>,
 }
 
-/// One matrix per (variant, fly), in case order.
-pub fn confusion(results: &[CaseResult]) -> Vec<Confusion> {
+/// One `T` per (variant, fly) of `results`, in case order: made by `new` from its first case,
+/// then `add`ed every case.
+pub(crate) fn per_flight<'a, T>(
+    results: impl Iterator<Item = &'a CaseResult>,
+    new: impl Fn(&CaseResult) -> T,
+    mut add: impl FnMut(&mut T, &CaseResult),
+) -> Vec<T> {
     let mut order: Vec<(String, String)> = Vec::new();
-    let mut by: BTreeMap<(String, String), Confusion> = BTreeMap::new();
+    let mut by: BTreeMap<(String, String), T> = BTreeMap::new();
     for r in results {
         let k = (r.variant.clone(), r.fly.clone());
         if !by.contains_key(&k) {
             order.push(k.clone());
         }
-        let m = by.entry(k).or_insert_with(|| Confusion {
-            variant: r.variant.clone(),
-            fly: r.fly.clone(),
-            ..Default::default()
-        });
+        add(by.entry(k).or_insert_with(|| new(r)), r);
+    }
+    order.into_iter().filter_map(|k| by.remove(&k)).collect()
+}
+
+/// One matrix per (variant, fly), in case order.
+pub fn confusion(results: &[CaseResult]) -> Vec<Confusion> {
+    let new = |r: &CaseResult| Confusion { variant: r.variant.clone(), fly: r.fly.clone(), ..Default::default() };
+    per_flight(results.iter(), new, |m, r| {
         m.cases += 1;
         m.transient_beyond_bound += u64::from(r.transient_beyond_bound);
         match r.verdict {
@@ -369,8 +378,7 @@ pub fn confusion(results: &[CaseResult]) -> Vec<Confusion> {
             }
             Verdict::Error => m.errors += 1,
         }
-    }
-    order.into_iter().filter_map(|k| by.remove(&k)).collect()
+    })
 }
 
 /// For one forced model, the errors a threshold τ would make: "safe" is σ ≥ τ.
