@@ -171,5 +171,6 @@ fn every_inject_kind_applies_on_a_running_bench() {
     assert!(misses <= 6000 && t["late_verdicts"].as_u64().is_some(), "{t}");
     // Real time: the wall clock covers the flight (a run cannot finish early).
     let wall = v["wall_s"].as_f64().expect("wall_s");
-    assert!(wall >= 6.0, "6 s of flight in {wall} s of wall time");
+    // Cycle 0 at 0 s, cycle 5999 at 5.999 s: the run's wall clock spans at least that.
+    assert!(wall >= 5.999, "6000 cycles at 1 kHz in {wall} s of wall time");
 }

@@ -297,9 +297,12 @@ impl Supervisor<'_> {
             ))));
         }
         self.console.start();
+        // The wall clock starts before START goes out: no role can fly before it, so a
+        // real-time flight's wall time is never shorter than its cycles.
+        let t0 = Instant::now();
         self.control.broadcast_start(self.s.cycles())?;
         on_start();
-        Ok(Ok(Instant::now()))
+        Ok(Ok(t0))
     }
 
     /// The end by the final verdict, a stop signal, or a role that exited; `None` while the
