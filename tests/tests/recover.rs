@@ -261,7 +261,11 @@ impl Rng {
 /// records swapped, repeated, dropped or spliced, garbage between records.
 fn damage(m: &mut Vec<u8>, rng: &mut Rng) {
     let recs = records(m);
-    let (off, _, len) = recs.get(rng.below(recs.len())).copied().unwrap_or((8, 0, 0));
+    let Some(&(off, _, len)) = recs.get(rng.below(recs.len())) else {
+        // Nothing but the magic is left (cut, or its records dropped): garbage after it.
+        m.extend((0..1 + rng.below(64)).map(|_| rng.next() as u8));
+        return;
+    };
     let at = |rng: &mut Rng, m: &Vec<u8>| rng.below(m.len());
     let huge = [u64::MAX, 1 << 40, u32::MAX as u64, 0, 1, 9, m.len() as u64];
     match rng.below(12) {
