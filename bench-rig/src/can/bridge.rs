@@ -14,18 +14,18 @@ use std::time::Duration;
 use anyhow::{Context, bail};
 use clap::Args;
 use hil_harness::bus::{self, Backpressure, RoleNode, SubscriberOptions};
-use hil_harness::config::can::{CanConfig, CanMotor, CommandMode};
+use hil_harness::config::can::CanConfig;
 use hil_harness::wire::{EscCommand, EscTelemetry, HEADER_FINAL, HEADER_PREROLL, Role, SampleHeader, control_kind};
 use hil_harness::{MAX_ROTORS, Scenario};
 
 use crate::can::interlock::{
-    Answer, AnswerClock, EscTracker, Interlock, InterlockConfig, MAX_PASS_NS, State, StopReason, raw_command,
+    Answer, AnswerClock, EscTracker, Interlock, InterlockConfig, MAX_PASS_NS, State, StopReason,
 };
 use crate::can::io::wait_any;
 use crate::can::link::{EscLink, Heard};
 use crate::can::node::dna::{self, Dna};
 use crate::roles::{Clock, RoleArgs, RoleContext};
-use dronecan::{EscSimAnswered, Message, NodeStatus, RawCommand, RpmCommand};
+use dronecan::{EscSimAnswered, NodeStatus};
 
 #[derive(Debug, Clone, Args)]
 pub struct CanBridgeArgs {
@@ -39,9 +39,6 @@ pub struct CanBridgeArgs {
 
 /// File name of the bus capture in the run folder.
 pub const CAPTURE_FILE: &str = "can-bus.log";
-/// Priorities: commands first, then Status, heartbeats last (DroneCAN convention).
-pub const PRIO_COMMAND: u8 = 8;
-pub const PRIO_HEARTBEAT: u8 = 24;
 /// Lockstep: how long a full transmit queue is waited out before a frame counts as lost (the
 /// lockstep hang bound: by then the run has ended anyway).
 pub const LOCKSTEP_SEND_WAIT: Duration = Duration::from_secs(1);
@@ -78,47 +75,21 @@ struct Bridge<'a> {
     answers: Vec<EscSimAnswered>,
 }
 
-/// The command for the interlock's `output`: `motors[i]` at `output[i]`, every other index
-/// of the first `len` zero. `Rpm` sends the speed the fraction stands for, through the
-/// motor's curves (as esc-test expects it back).
-pub fn command_for(mode: CommandMode, motors: &[CanMotor], output: &[f64], len: usize) -> Option<Message> {
-    let len = len.min(RawCommand::MAX_LEN);
-    match mode {
-        CommandMode::Raw => {
-            let mut cmd = [0i16; RawCommand::MAX_LEN];
-            for (i, m) in motors.iter().enumerate() {
-                cmd[usize::from(m.esc_index)] = raw_command(output.get(i).copied().unwrap_or(0.0));
-            }
-            RawCommand::new(&cmd[..len]).ok().map(Message::RawCommand)
-        }
-        CommandMode::Rpm => {
-            let mut rpm = [0i32; RawCommand::MAX_LEN];
-            for (i, m) in motors.iter().enumerate() {
-                let f = output.get(i).copied().unwrap_or(0.0);
-                // A zero command is a stop, not the curve's RPM at zero.
-                let r = if f > 0.0 { m.rpm_for_command(f) } else { 0.0 };
-                rpm[usize::from(m.esc_index)] = r.round().clamp(0.0, f64::from(1 << 17) - 1.0) as i32;
-            }
-            RpmCommand::new(&rpm[..len]).ok().map(Message::RpmCommand)
-        }
-    }
-}
-
 /// The bridge's NodeStatus: HEALTH_ERROR after a latched stop other than the end or a signal.
-pub fn node_status(il: &Interlock, uptime_ns: u64) -> Message {
+pub fn node_status(il: &Interlock, uptime_ns: u64) -> NodeStatus {
     let health = match il.state() {
         State::Stopped(r) if r.latches() && r != StopReason::EndOfRun && r != StopReason::Signal => {
             NodeStatus::HEALTH_ERROR
         }
         _ => NodeStatus::HEALTH_OK,
     };
-    Message::NodeStatus(NodeStatus {
+    NodeStatus {
         uptime_sec: (uptime_ns / 1_000_000_000) as u32,
         health,
         mode: NodeStatus::MODE_OPERATIONAL,
         sub_mode: 0,
         vendor_specific_status_code: il.state_code() as u16,
-    })
+    }
 }
 
 impl Bridge<'_> {
@@ -126,8 +97,7 @@ impl Bridge<'_> {
     /// when it went out whole.
     fn send_raw(&mut self, now: u64) -> Option<u8> {
         self.link.arming(now, self.il.esc_armed());
-        let m = command_for(self.can.command, &self.can.motors, self.il.output(), self.raw_len)?;
-        let tid = self.link.send(&m, PRIO_COMMAND);
+        let tid = self.link.send_command(self.can.command, &self.can.motors, self.il.output(), self.raw_len)?;
         self.il.sent(now);
         tid
     }
@@ -145,8 +115,7 @@ impl Bridge<'_> {
     }
 
     fn heartbeat(&mut self, now: u64) {
-        let m = node_status(&self.il, now - self.start_ns);
-        self.link.send(&m, PRIO_HEARTBEAT);
+        self.link.heartbeat(node_status(&self.il, now - self.start_ns));
     }
 
     /// Drains the socket; returns the rotors whose Status arrived.

@@ -9,17 +9,22 @@ use std::time::Duration;
 use anyhow::Context;
 use dronecan::node::{NodeInfo, NodeKind};
 use dronecan::{
-    ArmingStatus, CanFrame, CanId, EscSimAnswered, EscStatus, Message, MessageKind, Receiver, Route, SafetyState,
-    Transfer, Transmitter,
+    ArmingStatus, CanFrame, CanId, EscSimAnswered, EscStatus, Message, MessageKind, RawCommand, Receiver, Route,
+    RpmCommand, SafetyState, Transfer, Transmitter,
 };
-use hil_harness::config::can::{CanConfig, CanMotor, UniqueId};
+use hil_harness::config::can::{CanConfig, CanMotor, CommandMode, Protocol, UniqueId};
 
+use crate::can::cyphal::CyphalSide;
+use crate::can::interlock::raw_command;
 use crate::can::io::{BusFrame, CanBus, Capture};
 use crate::can::node::{Services, dna::Dna};
 
 /// Arming broadcasts are repeated at 10 Hz (as ArduPilot does), and sent at once on a change.
 const ARMING_PERIOD_NS: u64 = 100_000_000;
 const PRIO_ARMING: u8 = 20;
+/// DroneCAN priorities of the command and of our NodeStatus.
+pub const PRIO_COMMAND: u8 = 8;
+pub const PRIO_HEARTBEAT: u8 = 24;
 /// A node whose unique ID a pinned ESC needs is asked (GetNodeInfo) at most this often.
 const ASK_PERIOD_NS: u64 = 500_000_000;
 
@@ -219,6 +224,32 @@ pub enum Heard {
     Other,
 }
 
+/// The command for the interlock's `output`: `motors[i]` at `output[i]`, every other index
+/// of the first `len` zero. `Rpm` sends the speed the fraction stands for, through the
+/// motor's curves (as esc-test expects it back).
+pub fn command_for(mode: CommandMode, motors: &[CanMotor], output: &[f64], len: usize) -> Option<Message> {
+    let len = len.min(RawCommand::MAX_LEN);
+    match mode {
+        CommandMode::Raw => {
+            let mut cmd = [0i16; RawCommand::MAX_LEN];
+            for (i, m) in motors.iter().enumerate() {
+                cmd[usize::from(m.esc_index)] = raw_command(output.get(i).copied().unwrap_or(0.0));
+            }
+            RawCommand::new(&cmd[..len]).ok().map(Message::RawCommand)
+        }
+        CommandMode::Rpm => {
+            let mut rpm = [0i32; RawCommand::MAX_LEN];
+            for (i, m) in motors.iter().enumerate() {
+                let f = output.get(i).copied().unwrap_or(0.0);
+                // A zero command is a stop, not the curve's RPM at zero.
+                let r = if f > 0.0 { m.rpm_for_command(f) } else { 0.0 };
+                rpm[usize::from(m.esc_index)] = r.round().clamp(0.0, f64::from(1 << 17) - 1.0) as i32;
+            }
+            RpmCommand::new(&rpm[..len]).ok().map(Message::RpmCommand)
+        }
+    }
+}
+
 #[derive(Debug)]
 pub struct EscLink {
     pub bus: CanBus,
@@ -241,6 +272,9 @@ pub struct EscLink {
     pub tx_dropped: u64,
     /// Lockstep: a full transmit queue is waited out this long before a frame is dropped.
     pub send_wait: Option<Duration>,
+    /// `[can] protocol = "cyphal"`: the UDRAL side, in place of DroneCAN's messages.
+    cyphal: Option<CyphalSide>,
+    cy_out: Vec<cyphal::Frame>,
 }
 
 impl EscLink {
@@ -259,6 +293,11 @@ impl EscLink {
             }
             None => (None, false),
         };
+        let cyphal_side = can.protocol == Protocol::Cyphal;
+        let (dna, cyphal) = match cyphal_side {
+            true => (None, Some(CyphalSide::new(can, tested, dna)?)),
+            false => (dna, None),
+        };
         Ok(Self {
             bus,
             capture,
@@ -266,6 +305,8 @@ impl EscLink {
             tx: Transmitter::new(),
             rx: Receiver::new(dronecan::DEFAULT_TRANSFER_TIMEOUT_NS),
             sv: Services::new(can.bridge_node_id, dna.filter(|_| can.dna)),
+            cyphal,
+            cy_out: Vec::new(),
             map: EscMap::new(tested, &can.motors),
             local_id: can.bridge_node_id,
             arming_status: can.arming_status,
@@ -300,6 +341,11 @@ impl EscLink {
 
     /// ArmingStatus and SafetyState (those configured) when due or when `armed` changed.
     pub fn arming(&mut self, now: u64, armed: bool) {
+        if let Some(c) = self.cyphal.as_mut() {
+            c.readiness(now, armed, &mut self.cy_out);
+            self.send_cyphal();
+            return;
+        }
         if now < self.next_arming_ns && self.last_armed == Some(armed) {
             return;
         }
@@ -328,6 +374,15 @@ impl EscLink {
             self.capture = None;
         }
         let BusFrame::Extended(f) = r.frame else { return Ok(Some(Heard::Other)) };
+        if let Some(c) = self.cyphal.as_mut() {
+            let Some(cf) = cyphal::Frame::new(f.id(), f.data()) else { return Ok(Some(Heard::Other)) };
+            let h = c.hear(&cf, r.wall_ns, &mut self.map, &mut self.cy_out);
+            if matches!(h, Heard::Other) && !self.map.ask.is_empty() {
+                self.ask_unique_ids(r.wall_ns);
+            }
+            self.send_cyphal();
+            return Ok(Some(h));
+        }
         if f.id() & 0x7F == u32::from(self.local_id) {
             return Ok(Some(Heard::Other)); // our own frame (captured, not decoded)
         }
@@ -386,9 +441,74 @@ impl EscLink {
         let nodes: Vec<u8> = self.map.ask.iter().copied().filter(|n| due(self.asked.get(n))).collect();
         for n in nodes {
             self.asked.insert(n, now);
-            self.sv.frames(NodeKind::GetNodeInfo, Route::Request { destination: n }, Vec::new(), &mut self.out);
+            match self.cyphal.as_mut() {
+                Some(c) => c.ask_info(n, &mut self.cy_out),
+                None => {
+                    self.sv.frames(NodeKind::GetNodeInfo, Route::Request { destination: n }, Vec::new(), &mut self.out);
+                }
+            }
         }
         self.send_out();
+        self.send_cyphal();
+    }
+
+    /// The command for the interlock's `output` in the bus's protocol: DroneCAN's RawCommand
+    /// or RPMCommand, or Cyphal's setpoint array. `None`: it did not encode (nothing sent);
+    /// `Some(tid)`: sent, with its transfer ID when it went out whole.
+    pub fn send_command(
+        &mut self,
+        mode: CommandMode,
+        motors: &[CanMotor],
+        output: &[f64],
+        len: usize,
+    ) -> Option<Option<u8>> {
+        if let Some(c) = self.cyphal.as_mut() {
+            let tid = c.setpoint(motors, output, len, &mut self.cy_out)?;
+            let dropped = self.send_cyphal();
+            return Some((dropped == 0).then_some(tid));
+        }
+        let m = command_for(mode, motors, output, len)?;
+        Some(self.send(&m, PRIO_COMMAND))
+    }
+
+    /// Our heartbeat: `s` as DroneCAN's NodeStatus, or as Cyphal's Heartbeat (ERROR and
+    /// CRITICAL as WARNING, Cyphal's worst; the vendor code's low byte).
+    pub fn heartbeat(&mut self, s: dronecan::NodeStatus) {
+        match self.cyphal.as_mut() {
+            Some(c) => {
+                let warning = s.health >= dronecan::NodeStatus::HEALTH_ERROR;
+                c.heartbeat(s.uptime_sec, warning, s.vendor_specific_status_code as u8, &mut self.cy_out);
+                self.send_cyphal();
+            }
+            None => {
+                self.send(&Message::NodeStatus(s), PRIO_HEARTBEAT);
+            }
+        }
+    }
+
+    /// The uptime `node` last reported (NodeStatus or Heartbeat).
+    pub fn node_uptime(&self, node: u8) -> Option<u32> {
+        match &self.cyphal {
+            Some(c) => c.uptime(node),
+            None => self.sv.nodes.get(&node).map(|n| n.status.uptime_sec),
+        }
+    }
+
+    /// Sends what the Cyphal side queued; the frames the bus refused.
+    fn send_cyphal(&mut self) -> usize {
+        let bus = &self.bus;
+        let wait = self.send_wait;
+        let mut dropped = 0;
+        for f in self.cy_out.drain(..) {
+            let Ok(cf) = CanFrame::new(f.id, f.data()) else { continue };
+            let r = match wait {
+                Some(d) => bus.send_waiting(&cf, d),
+                None => bus.send(&cf),
+            };
+            dropped += usize::from(r.is_err());
+        }
+        self.tx_dropped += dropped as u64;
+        dropped
     }
 
     pub fn flush_capture(&mut self) -> anyhow::Result<()> {
@@ -406,7 +526,16 @@ mod tests {
 
     fn motor(esc_index: u8, node_id: u8, node_pinned: bool) -> CanMotor {
         let c = Curve::sampled(1.0, 3, |x| x);
-        CanMotor { esc_index, node_id, node_pinned, unique_id: None, thrust_to_command: c.clone(), rpm_to_thrust: c }
+        let subjects = hil_harness::config::can::DriveSubjects::planned(1200, esc_index).expect("plan");
+        CanMotor {
+            esc_index,
+            node_id,
+            node_pinned,
+            unique_id: None,
+            subjects,
+            thrust_to_command: c.clone(),
+            rpm_to_thrust: c,
+        }
     }
 
     #[test]

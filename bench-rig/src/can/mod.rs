@@ -4,6 +4,7 @@
 //! `bench load-cell-sim`.
 
 pub mod bridge;
+pub mod cyphal;
 pub mod decode;
 pub mod esc_sim;
 pub mod esc_test;

@@ -5,6 +5,9 @@ use std::net::Ipv4Addr;
 
 use serde::Deserialize;
 
+pub use super::cyphal::{CyphalConfig, DriveSubjects, MAX_SUBJECT_ID, Protocol};
+use super::cyphal::{CyphalToml, DriveSubjectsToml};
+
 use crate::MAX_ROTORS;
 use crate::config::Exactly;
 use crate::config::airframe::Airframe;
@@ -232,6 +235,11 @@ struct MotorToml {
     esc_index: u8,
     node_id: Option<u8>,
     unique_id: Option<UniqueId>,
+    /// Cyphal: this drive's subjects, over the plan of `[can.cyphal] drive_subject_base`.
+    feedback_subject: Option<u16>,
+    status_subject: Option<u16>,
+    power_subject: Option<u16>,
+    dynamics_subject: Option<u16>,
     thrust_to_command: Option<Curve>,
     rpm_to_thrust: Option<Curve>,
 }
@@ -240,6 +248,10 @@ struct MotorToml {
 #[serde(deny_unknown_fields)]
 pub(crate) struct CanToml {
     iface: String,
+    #[serde(default)]
+    protocol: Protocol,
+    #[serde(default)]
+    cyphal: Option<CyphalToml>,
     #[serde(default)]
     esc_sim: Option<EscSimParams>,
     #[serde(default = "d_bridge_node")]
@@ -341,6 +353,9 @@ pub struct CanMotor {
     /// `unique_id` was given: only the node with this unique ID (GetNodeInfo) is this ESC,
     /// whatever node ID an allocator gave it.
     pub unique_id: Option<UniqueId>,
+    /// Cyphal: the drive's feedback, status, power and dynamics subjects (planned for
+    /// DroneCAN too, unused there).
+    pub subjects: DriveSubjects,
     /// Thrust (N) → command (fraction of full scale, 0..1).
     pub thrust_to_command: Curve,
     /// Measured RPM → thrust (N).
@@ -351,6 +366,10 @@ pub struct CanMotor {
 #[derive(Debug, Clone, PartialEq)]
 pub struct CanConfig {
     pub iface: String,
+    /// DroneCAN or Cyphal/UDRAL.
+    pub protocol: Protocol,
+    /// `[can.cyphal]` (its defaults with DroneCAN, unused there).
+    pub cyphal: CyphalConfig,
     /// `Some`: `bench run` starts `bench esc-sim` with these parameters (virtual ESCs).
     pub esc_sim: Option<EscSimParams>,
     pub bridge_node_id: u8,
@@ -460,10 +479,16 @@ impl CanToml {
         for (f, w) in self.esc_sim.iter().flat_map(EscSimParams::warnings) {
             checks.warn(&format!("can.esc_sim.{f}"), w);
         }
-        let motors = self.resolve_motors(airframe)?;
+        if self.protocol != Protocol::Cyphal && self.cyphal.is_some() {
+            return bad("cyphal", "[can.cyphal] is for protocol = \"cyphal\"".into());
+        }
+        let cyphal = self.cyphal.unwrap_or_default().resolve()?;
+        let motors = self.resolve_motors(airframe, &cyphal)?;
         debug_assert!(motors.len() <= MAX_ROTORS);
         Ok(CanConfig {
             iface: self.iface,
+            protocol: self.protocol,
+            cyphal,
             esc_sim: self.esc_sim,
             bridge_node_id: self.bridge_node_id,
             command_rate_hz: self.command_rate_hz,
@@ -548,7 +573,7 @@ impl CanToml {
 
     /// One ESC per rotor: the `[[can.motor]]` tables (all or none) over the defaults, checked
     /// against the bridge's node id and each other.
-    fn resolve_motors(&self, airframe: &Airframe) -> Result<Vec<CanMotor>, CanFieldError> {
+    fn resolve_motors(&self, airframe: &Airframe, cyphal: &CyphalConfig) -> Result<Vec<CanMotor>, CanFieldError> {
         let n = airframe.n_rotors();
         if !self.motor.is_empty() && self.motor.len() != n {
             return bad(
@@ -561,23 +586,35 @@ impl CanToml {
         }
         let mut motors = Vec::with_capacity(n);
         for i in 0..n {
-            let m = self.rotor_esc(i, airframe.rotors[i].max_thrust_n);
+            let m = self.rotor_esc(i, airframe.rotors[i].max_thrust_n, cyphal)?;
             self.check_motor(i, &m, &motors)?;
+            if self.protocol == Protocol::Cyphal {
+                check_subjects(i, &m, &motors, cyphal)?;
+            }
             motors.push(m);
         }
         Ok(motors)
     }
 
     /// Rotor i's ESC: its `[[can.motor]]` table, else the i-th ESC from `esc_node_id_base`.
-    fn rotor_esc(&self, i: usize, max_thrust_n: f64) -> CanMotor {
+    fn rotor_esc(&self, i: usize, max_thrust_n: f64, cyphal: &CyphalConfig) -> Result<CanMotor, CanFieldError> {
         let k = max_thrust_n;
         let max_rpm = self.max_rpm;
         // Defaults: command ∝ RPM (what esc-sim does), thrust ∝ RPM².
         let default_rpm_to_thrust = Curve::sampled(max_rpm, 21, |r| k * (r / max_rpm).powi(2));
         let default_thrust_to_command =
             Curve(default_rpm_to_thrust.points().iter().map(|p| [p[1], p[0] / max_rpm]).collect::<Vec<_>>());
-        match self.motor.get(i) {
+        let plan = |e: u8| DriveSubjects::planned(cyphal.drive_subject_base, e);
+        Ok(match self.motor.get(i) {
             Some(m) => CanMotor {
+                subjects: DriveSubjectsToml {
+                    feedback: m.feedback_subject,
+                    status: m.status_subject,
+                    power: m.power_subject,
+                    dynamics: m.dynamics_subject,
+                }
+                .over(plan(m.esc_index))
+                .or_else(|e| bad(&format!("motor[{i}].feedback_subject"), e))?,
                 esc_index: m.esc_index,
                 node_id: m.node_id.unwrap_or(self.esc_node_id_base.saturating_add(m.esc_index)),
                 node_pinned: m.node_id.is_some(),
@@ -586,6 +623,9 @@ impl CanToml {
                 rpm_to_thrust: m.rpm_to_thrust.clone().unwrap_or(default_rpm_to_thrust),
             },
             None => CanMotor {
+                subjects: DriveSubjectsToml::default()
+                    .over(plan(i as u8))
+                    .or_else(|e| bad("cyphal.drive_subject_base", format!("rotor {}: {e}", i + 1)))?,
                 esc_index: i as u8,
                 node_id: self.esc_node_id_base.saturating_add(i as u8),
                 node_pinned: false,
@@ -593,7 +633,7 @@ impl CanToml {
                 thrust_to_command: default_thrust_to_command,
                 rpm_to_thrust: default_rpm_to_thrust,
             },
-        }
+        })
     }
 
     /// Rotor i's ESC against the limits of the protocol and the ESCs before it.
@@ -617,6 +657,24 @@ impl CanToml {
         }
         Ok(())
     }
+}
+
+/// Cyphal: rotor i's drive subjects in range and apart from the group's and every other drive's.
+fn check_subjects(i: usize, m: &CanMotor, before: &[CanMotor], c: &CyphalConfig) -> Result<(), CanFieldError> {
+    for (what, s) in m.subjects.all() {
+        let field = format!("motor[{i}].{what}_subject");
+        if s > MAX_SUBJECT_ID {
+            return bad(&field, format!("{s} outside 0..={MAX_SUBJECT_ID}"));
+        }
+        if s == c.setpoint_subject || s == c.readiness_subject {
+            return bad(&field, format!("{s} is the group's setpoint or readiness subject"));
+        }
+        let twice = m.subjects.all().iter().filter(|(_, o)| *o == s).count() > 1;
+        if twice || before.iter().any(|o| o.subjects.all().iter().any(|(_, x)| *x == s)) {
+            return bad(&field, format!("subject {s} is used twice (each drive publishes on subjects of its own)"));
+        }
+    }
+    Ok(())
 }
 
 impl CanMotor {

@@ -4,6 +4,7 @@
 pub mod airframe;
 pub mod budgets;
 pub mod can;
+pub mod cyphal;
 pub mod ranges;
 pub mod scenario;
 

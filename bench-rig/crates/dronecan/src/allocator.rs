@@ -117,7 +117,7 @@ impl Allocator {
 
     /// The preferred ID when free, else the nearest free one above it, else below; with no
     /// preference, the highest free one (as pydronecan's and ArduPilot's allocators do).
-    fn free_id(&self, preferred: u8) -> Option<u8> {
+    pub fn free_id(&self, preferred: u8) -> Option<u8> {
         let taken =
             |id: u8| self.reserved.contains(&id) || self.online.contains(&id) || self.table.values().any(|&v| v == id);
         let start = if (1..=MAX_ALLOCATED_ID).contains(&preferred) { preferred } else { MAX_ALLOCATED_ID };

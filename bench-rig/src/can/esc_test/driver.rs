@@ -12,7 +12,7 @@ use hil_harness::MAX_ROTORS;
 use hil_harness::bus::monotonic_ns;
 use hil_harness::config::can::{CanConfig, CanMotor};
 
-use crate::can::bridge::{CAPTURE_FILE, PRIO_COMMAND, PRIO_HEARTBEAT, command_for, interlock_config, node_status};
+use crate::can::bridge::{CAPTURE_FILE, interlock_config, node_status};
 use crate::can::esc_test::outputs::Outputs;
 use crate::can::esc_test::profile::{CutOffs, Plan};
 use crate::can::esc_test::report::BusNotes;
@@ -226,16 +226,16 @@ impl<'a> Driver<'a> {
     fn send_raw(&mut self, now: u64) {
         self.live = self.il.output().iter().any(|c| raw_command(*c) != 0);
         self.link.arming(now, self.il.esc_armed());
-        let Some(m) = command_for(self.can.command, &self.motors, self.il.output(), self.raw_len) else { return };
-        self.link.send(&m, PRIO_COMMAND);
+        if self.link.send_command(self.can.command, &self.motors, self.il.output(), self.raw_len).is_none() {
+            return;
+        }
         self.il.sent(now);
     }
 
     fn heartbeat_if_due(&mut self, now: u64) {
         if now >= self.heartbeat_ns {
             self.heartbeat_ns += 1_000_000_000;
-            let m = node_status(&self.il, now - self.start_ns);
-            self.link.send(&m, PRIO_HEARTBEAT);
+            self.link.heartbeat(node_status(&self.il, now - self.start_ns));
         }
     }
 
@@ -380,7 +380,7 @@ impl<'a> Driver<'a> {
     /// The uptime ESC j's node last reported, s.
     fn uptime(&self, j: usize) -> Option<u32> {
         let node = self.link.map.node_of(j)?;
-        self.link.sv.nodes.get(&node).map(|n| n.status.uptime_sec)
+        self.link.node_uptime(node)
     }
 
     /// Runs the plan to its end, a cut-off or a signal; every ending goes through the zero
@@ -635,7 +635,16 @@ mod tests {
         let thrust_to_command =
             Curve::try_from(rpm_to_thrust.points().iter().map(|p| [p[1], p[0] / 10_000.0]).collect::<Vec<_>>())
                 .expect("curve");
-        CanMotor { esc_index: 0, node_id: 20, node_pinned: false, unique_id: None, thrust_to_command, rpm_to_thrust }
+        let subjects = hil_harness::config::can::DriveSubjects::planned(1200, 0).expect("plan");
+        CanMotor {
+            esc_index: 0,
+            node_id: 20,
+            node_pinned: false,
+            unique_id: None,
+            subjects,
+            thrust_to_command,
+            rpm_to_thrust,
+        }
     }
 
     fn sample(t: f64, command: f64, rpm: f64) -> Sample {

@@ -26,10 +26,27 @@ pub struct TableEntry {
     pub name: String,
 }
 
+/// A Cyphal node allocated by plug-and-play: it sends only a 48-bit hash of its unique ID;
+/// the unique ID and name are filled in once GetInfo answered.
+#[derive(Debug, Clone, Serialize, Deserialize, PartialEq)]
+#[serde(deny_unknown_fields)]
+pub struct PnpEntry {
+    /// 12 hex digits.
+    pub unique_id_hash: String,
+    pub node_id: u8,
+    #[serde(default)]
+    pub unique_id: String,
+    #[serde(default)]
+    pub name: String,
+}
+
 #[derive(Debug, Default, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 struct TableFile {
     nodes: Vec<TableEntry>,
+    /// Cyphal's allocations; node IDs are unique across both lists.
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    cyphal: Vec<PnpEntry>,
 }
 
 pub fn hex(uid: &UniqueId) -> String {
@@ -52,6 +69,8 @@ pub struct Dna {
     path: PathBuf,
     names: BTreeMap<UniqueId, String>,
     pub allocator: Allocator,
+    /// Cyphal's allocations, by unique-ID hash.
+    pub cyphal: BTreeMap<u64, PnpEntry>,
 }
 
 impl Dna {
@@ -81,7 +100,30 @@ impl Dna {
             names.insert(uid, e.name.clone());
         }
         let timeout = (FOLLOWUP_TIMEOUT_NS as f64 / speed.max(1e-3)) as u64;
-        Ok(Self { path: path.to_path_buf(), names, allocator: Allocator::new(table, &[local_id, 126, 127], timeout) })
+        let mut allocator = Allocator::new(table, &[local_id, 126, 127], timeout);
+        let mut cyphal = BTreeMap::new();
+        for (i, e) in file.cyphal.into_iter().enumerate() {
+            let hash = u64::from_str_radix(&e.unique_id_hash, 16).ok().filter(|_| e.unique_id_hash.len() == 12);
+            let hash = hash.with_context(|| {
+                format!(
+                    "DNA table {}: cyphal[{i}].unique_id_hash {:?} is not 12 hex digits",
+                    path.display(),
+                    e.unique_id_hash
+                )
+            })?;
+            let taken = allocator.table().values().any(|&id| id == e.node_id)
+                || cyphal.values().any(|c: &PnpEntry| c.node_id == e.node_id);
+            if !(1..=dronecan::allocator::MAX_ALLOCATED_ID).contains(&e.node_id) || taken {
+                anyhow::bail!(
+                    "DNA table {}: cyphal[{i}].node_id {} is outside 1..=125 or given twice",
+                    path.display(),
+                    e.node_id
+                );
+            }
+            allocator.note_online(e.node_id);
+            cyphal.insert(hash, e);
+        }
+        Ok(Self { path: path.to_path_buf(), names, allocator, cyphal })
     }
 
     pub fn path(&self) -> &Path {
@@ -110,6 +152,44 @@ impl Dna {
             Allocated::Part { .. } | Allocated::Ignored => None,
         };
         (reply, note)
+    }
+
+    /// A Cyphal plug-and-play request (the hash of a unique ID): the node ID to answer with,
+    /// and a line for the user when it is a new allocation or the table is full.
+    pub fn on_pnp_request(&mut self, hash: u64) -> (Option<u8>, Option<String>) {
+        if let Some(e) = self.cyphal.get(&hash) {
+            return (Some(e.node_id), None);
+        }
+        let Some(id) = self.allocator.free_id(0) else {
+            return (
+                None,
+                Some(format!("PnP: no node ID free for unique-ID hash {hash:012x} (table {})", self.path.display())),
+            );
+        };
+        self.allocator.note_online(id);
+        let e = PnpEntry {
+            unique_id_hash: format!("{hash:012x}"),
+            node_id: id,
+            unique_id: String::new(),
+            name: String::new(),
+        };
+        self.cyphal.insert(hash, e);
+        if let Err(e) = self.save() {
+            tracing::warn!("{e:#}");
+        }
+        (Some(id), Some(format!("PnP: unique-ID hash {hash:012x} is node {id} (a free ID)")))
+    }
+
+    /// A Cyphal node's GetInfo: its unique ID and name go into its entry.
+    pub fn learn_cyphal(&mut self, node_id: u8, unique_id: &UniqueId, name: &str) {
+        let Some(e) = self.cyphal.values_mut().find(|e| e.node_id == node_id) else { return };
+        let (u, n) = (hex(unique_id), name.to_string());
+        if e.unique_id != u || e.name != n {
+            (e.unique_id, e.name) = (u, n);
+            if let Err(e) = self.save() {
+                tracing::warn!("{e:#}");
+            }
+        }
     }
 
     /// Remembers a node's name (from GetNodeInfo) and says when the table disagrees with
@@ -151,7 +231,8 @@ impl Dna {
                 name: self.names.get(u).cloned().unwrap_or_default(),
             })
             .collect();
-        let text = serde_json::to_string_pretty(&TableFile { nodes })?;
+        let cyphal = self.cyphal.values().cloned().collect();
+        let text = serde_json::to_string_pretty(&TableFile { nodes, cyphal })?;
         let dir = self.path.parent().unwrap_or(Path::new("."));
         std::fs::create_dir_all(dir).with_context(|| format!("creating {}", dir.display()))?;
         let tmp = dir.join(format!(".dna.json.{}", std::process::id()));
