@@ -8,6 +8,7 @@ use anyhow::Context;
 use clap::{Args, Subcommand};
 use serde::Serialize;
 
+use crate::can::node::tools::ProtocolArg;
 use crate::exit::{CliError, terminal_safe};
 use dronecan::{DecodedLog, LogDecoder, LoggedNode, LoggedTransfer, Message, Route};
 
@@ -129,6 +130,9 @@ pub fn json_lines(d: &DecodedLog) -> Result<String, serde_json::Error> {
 pub fn run(args: &CanArgs) -> Result<ExitCode, CliError> {
     match &args.command {
         CanCommand::Decode(a) => decode(a),
+        CanCommand::Nodes(a) if a.bus.protocol == ProtocolArg::Cyphal => crate::can::cyphal::tools::nodes(a),
+        CanCommand::Param(a) if a.bus.protocol == ProtocolArg::Cyphal => crate::can::cyphal::tools::param(a),
+        CanCommand::Restart(a) if a.bus.protocol == ProtocolArg::Cyphal => crate::can::cyphal::tools::restart(a),
         CanCommand::Nodes(a) => crate::can::node::tools::nodes(a),
         CanCommand::Param(a) => crate::can::node::tools::param(a),
         CanCommand::Restart(a) => crate::can::node::tools::restart(a),

@@ -47,11 +47,11 @@ macro_rules! to_array {
 }
 
 fn too_big(ty: &str, v: &str) -> EncodeError {
-    EncodeError::Value { field: "register value", why: format!("{v} does not fit {ty}") }
+    EncodeError::Value { field: "register value", why: format!("{v} does not fit {}", ty.to_lowercase()) }
 }
 
 fn too_many(ty: &str) -> EncodeError {
-    EncodeError::Value { field: "register value", why: format!("more elements than {ty} holds") }
+    EncodeError::Value { field: "register value", why: format!("more elements than {} holds", ty.to_lowercase()) }
 }
 
 impl Value {

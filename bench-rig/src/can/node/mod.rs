@@ -25,6 +25,8 @@ pub enum RequestError {
     Bus(#[from] crate::can::io::CanIoError),
     #[error("node {node}: {kind} response: {error}")]
     Decode { node: u8, kind: &'static str, error: dronecan::DecodeError },
+    #[error("Cyphal: {0}")]
+    Cyphal(String),
 }
 
 /// The bench as a node: its bus, its services and what it heard.

@@ -19,6 +19,10 @@ pub struct NodeBusArgs {
     /// `mcast:N[:IFACE]` (N 0..=9; IFACE defaults to lo, never the default route's).
     #[arg(long)]
     pub iface: String,
+    /// The bus's protocol: DroneCAN (params, RestartNode) or Cyphal (registers,
+    /// ExecuteCommand, plug-and-play allocation).
+    #[arg(long, value_enum, default_value_t = ProtocolArg::Dronecan)]
+    pub protocol: ProtocolArg,
     /// The bench's own node ID on the bus.
     #[arg(long, default_value_t = 127, value_parser = clap::value_parser!(u8).range(1..=127))]
     pub node_id: u8,
@@ -38,6 +42,12 @@ pub struct NodeBusArgs {
     /// Print JSON instead of text.
     #[arg(long)]
     pub json: bool,
+}
+
+#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
+pub enum ProtocolArg {
+    Dronecan,
+    Cyphal,
 }
 
 pub fn parse_speed(s: &str) -> Result<f64, String> {
@@ -79,6 +89,16 @@ pub struct NodesArgs {
     pub listen_s: f64,
 }
 
+impl NodesArgs {
+    /// `--listen-s` checked, in wall time.
+    pub fn listen(&self) -> Result<Duration, CliError> {
+        if !(self.listen_s.is_finite() && self.listen_s > 0.0 && self.listen_s <= 3600.0) {
+            return Err(CliError::usage(anyhow::anyhow!("--listen-s {}: give 0 < s <= 3600", self.listen_s)));
+        }
+        Ok(self.bus.scaled(Duration::from_secs_f64(self.listen_s)))
+    }
+}
+
 #[derive(Debug, Args)]
 pub struct ParamArgs {
     #[command(flatten)]
@@ -88,9 +108,11 @@ pub struct ParamArgs {
     pub node: u8,
     /// A parameter's name; without it, every parameter is listed.
     pub name: Option<String>,
-    /// A new value (integer, real, true/false or text, as the parameter's type is).
+    /// A new value (integer, real, true/false or text, as the parameter's type is; on Cyphal,
+    /// as the register's kind is, its elements separated by spaces or commas).
     pub value: Option<String>,
-    /// Save the parameters to the node's non-volatile memory (param.ExecuteOpcode SAVE).
+    /// Save the parameters to the node's non-volatile memory (param.ExecuteOpcode SAVE; on
+    /// Cyphal, ExecuteCommand STORE_PERSISTENT_STATES).
     #[arg(long)]
     pub save: bool,
 }
@@ -138,11 +160,9 @@ fn mode(m: u8) -> &'static str {
 }
 
 pub fn nodes(args: &NodesArgs) -> Result<ExitCode, CliError> {
-    if !(args.listen_s.is_finite() && args.listen_s > 0.0 && args.listen_s <= 3600.0) {
-        return Err(CliError::usage(anyhow::anyhow!("--listen-s {}: give 0 < s <= 3600", args.listen_s)));
-    }
+    let listen = args.listen()?;
     let mut nb = args.bus.open()?;
-    nb.listen(args.bus.scaled(Duration::from_secs_f64(args.listen_s))).map_err(fail)?;
+    nb.listen(listen).map_err(fail)?;
     let ids: Vec<u8> = nb.sv.nodes.keys().copied().filter(|&id| id != nb.sv.local_id).collect();
     let mut rows = Vec::new();
     for id in ids {
@@ -172,7 +192,7 @@ pub fn nodes(args: &NodesArgs) -> Result<ExitCode, CliError> {
     Ok(ExitCode::SUCCESS)
 }
 
-fn print_nodes(rows: &[NodeRow], json: bool) -> Result<(), CliError> {
+pub fn print_nodes(rows: &[NodeRow], json: bool) -> Result<(), CliError> {
     if json {
         println!("{}", serde_json::to_string_pretty(rows).map_err(anyhow::Error::from)?);
         return Ok(());
