@@ -179,7 +179,13 @@ impl Value {
             Value::Real { bits, values } => {
                 want(values.len())?;
                 let v: Vec<f64> = parts.iter().map(|s| s.parse().map_err(|_| num(s))).collect::<Result<_, _>>()?;
-                Value::Real { bits: *bits, values: v }
+                // As the node will hold it, so that reading it back compares equal.
+                let held = |x: f64| match bits {
+                    32 => f64::from(x as f32),
+                    16 => half::f16::from_f64(x).to_f64(),
+                    _ => x,
+                };
+                Value::Real { bits: *bits, values: v.into_iter().map(held).collect() }
             }
         })
         .and_then(|v| v.to_c().map(|_| v).map_err(|e| e.to_string()))
@@ -198,7 +204,9 @@ impl std::fmt::Display for Value {
             Value::Bit(b) => write!(f, "{}", join(&b.iter().map(|x| u8::from(*x)).collect::<Vec<_>>())),
             Value::Integer { values, .. } => write!(f, "{}", join(values)),
             Value::Natural { values, .. } => write!(f, "{}", join(values)),
-            Value::Real { values, .. } => write!(f, "{}", join(values)),
+            // A real32 shown as f32 prints as written (1047.2, not 1047.199951171875).
+            Value::Real { bits: 64, values } => write!(f, "{}", join(values)),
+            Value::Real { values, .. } => write!(f, "{}", join(&values.iter().map(|v| *v as f32).collect::<Vec<_>>())),
         }
     }
 }
@@ -272,6 +280,9 @@ mod tests {
         let r = Value::Real { bits: 32, values: vec![0.0] };
         assert!(r.parse_like("1e39").is_err(), "beyond f32: refused");
         assert_eq!(r.parse_like("nan").map(|v| v.kind()), Ok("real32[1]".into()));
+        let held = r.parse_like("1047.2").expect("real32");
+        assert_eq!(held, Value::Real { bits: 32, values: vec![f64::from(1047.2f32)] }, "as a real32 holds it");
+        assert_eq!(held.to_string(), "1047.2");
         let s = Value::String(b"x".to_vec());
         assert_eq!(s.parse_like("two words").expect("string"), Value::String(b"two words".to_vec()));
     }

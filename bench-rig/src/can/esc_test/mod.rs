@@ -165,10 +165,13 @@ pub fn run(args: &EscTestArgs) -> Result<ExitCode, CliError> {
     report.finish(args, &outputs, &out)
 }
 
-/// SIGINT and SIGTERM set the flag the test loop polls.
+/// SIGINT, SIGTERM, SIGHUP (the terminal closed) and SIGQUIT set the flag the test loop
+/// polls: each ends at zero and disarmed, outputs written (SIGHUP's default killed esc-test
+/// with the motors at their last command until the ESCs' own time-out).
 fn stop_on_signals() -> Result<Arc<AtomicBool>, CliError> {
     let stop = Arc::new(AtomicBool::new(false));
-    for sig in [signal_hook::consts::SIGINT, signal_hook::consts::SIGTERM] {
+    use signal_hook::consts::{SIGHUP, SIGINT, SIGQUIT, SIGTERM};
+    for sig in [SIGINT, SIGTERM, SIGHUP, SIGQUIT] {
         signal_hook::flag::register(sig, Arc::clone(&stop)).context("installing the signal handler")?;
     }
     Ok(stop)
