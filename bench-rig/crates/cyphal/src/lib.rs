@@ -8,6 +8,7 @@ pub mod errors;
 pub mod node;
 pub mod pnp;
 pub mod register;
+pub mod sim;
 pub mod transport;
 pub mod udral;
 

@@ -83,6 +83,7 @@ impl CyphalSide {
         // Another node's setpoint on the group's subject is a second master.
         dec.subscribe(Port::Message { subject: can.cyphal.setpoint_subject }, udral::SETPOINT_EXTENT)?;
         dec.subscribe(Port::Message { subject: ports::HEARTBEAT }, 12)?;
+        dec.subscribe(Port::Message { subject: cyphal::sim::ESC_SIM_ANSWERED_SUBJECT }, 5)?;
         dec.subscribe(Port::Message { subject: ports::NODE_ID_ALLOCATION }, 48)?;
         dec.subscribe(Port::Response { service: ports::GET_INFO, destination: can.bridge_node_id }, SERVICE_EXTENT)?;
         Ok(CyphalSide {
@@ -161,6 +162,15 @@ impl CyphalSide {
             Port::Message { subject: ports::NODE_ID_ALLOCATION } => {
                 self.on_allocation(&t, out);
                 Heard::Other
+            }
+            Port::Message { subject: cyphal::sim::ESC_SIM_ANSWERED_SUBJECT } => {
+                match cyphal::sim::EscSimAnswered::decode(&t.payload) {
+                    Some(a) => Heard::Answered(dronecan::EscSimAnswered {
+                        command_transfer_id: a.command_transfer_id,
+                        answered: a.answered,
+                    }),
+                    None => Heard::Other,
+                }
             }
             Port::Message { subject } if subject == self.cfg.setpoint_subject => {
                 t.source.map_or(Heard::Other, |node| Heard::ForeignCommand { node })

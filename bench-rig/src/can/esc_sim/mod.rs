@@ -16,7 +16,7 @@ use anyhow::{Context, bail};
 use clap::Args;
 use hil_harness::Scenario;
 use hil_harness::bus::{self, BusConfig, RoleNode, SubscriberOptions};
-use hil_harness::config::can::{CanConfig, EscSimParams};
+use hil_harness::config::can::{CanConfig, EscSimParams, Protocol};
 use hil_harness::config::scenario::FaultKind;
 use hil_harness::wire::{EscCommand, FaultCommand, HEADER_FINAL, HEADER_PREROLL, Role, control_kind};
 
@@ -24,7 +24,10 @@ use crate::can::io::{BusFrame, CanBus};
 use crate::roles::Clock;
 use dronecan::{self, EscSimAnswered, Message, NodeStatus, Receiver, Transmitter};
 
+mod cyphal;
 mod motor;
+
+use cyphal::CyphalEscs;
 
 /// The node esc-sim's ends of answers come from: none of its ESCs (a silent ESC sends nothing),
 /// and outside the range a DNA allocator gives (1..=125).
@@ -172,7 +175,13 @@ fn set_up(args: &EscSimArgs) -> anyhow::Result<Escs> {
         }
     };
     tracing::info!(iface, escs = motors.len(), ?clock, "esc-sim up");
-    Ok(Escs::new(scenario, bus_can, link, motors, Params { max_rpm, model: sim, status_hz, clock, dt_s }))
+    let cyphal = match can.as_ref().filter(|c| c.protocol == Protocol::Cyphal) {
+        Some(c) => Some(CyphalEscs::new(c, &motors, if clock == Clock::Lockstep { 1.0 / dt_s } else { status_hz })?),
+        None => None,
+    };
+    let mut escs = Escs::new(scenario, bus_can, link, motors, Params { max_rpm, model: sim, status_hz, clock, dt_s });
+    escs.cyphal = cyphal;
+    Ok(escs)
 }
 
 /// One motor per rotor of the scenario's `[can]` table, else `--escs` of them (default 4)
@@ -224,6 +233,8 @@ struct Escs {
     pending: Vec<(u64, FaultKind)>,
     cycle: u64,
     stop_asked: bool,
+    /// `[can] protocol = "cyphal"`: UDRAL drives instead of DroneCAN ESCs.
+    cyphal: Option<CyphalEscs>,
 }
 
 impl Escs {
@@ -248,6 +259,7 @@ impl Escs {
             pending: Vec::new(),
             cycle: 0,
             stop_asked: false,
+            cyphal: None,
         }
     }
 
@@ -313,6 +325,9 @@ impl Escs {
     /// Drains the socket; a RawCommand sets the motors' commands, and in lockstep steps them
     /// one cycle and answers with a Status per ESC. `true` when a RawCommand came.
     fn receive(&mut self, now: u64) -> anyhow::Result<bool> {
+        if self.cyphal.is_some() {
+            return self.receive_cyphal(now);
+        }
         let mut commanded = false;
         while let Some(r) = self.bus.recv()? {
             let BusFrame::Extended(f) = r.frame else { continue };
@@ -356,6 +371,48 @@ impl Escs {
         Ok(commanded)
     }
 
+    /// Cyphal: readiness, and each setpoint array as a RawCommand is taken above.
+    fn receive_cyphal(&mut self, now: u64) -> anyhow::Result<bool> {
+        let mut commanded = false;
+        while let Some(r) = self.bus.recv()? {
+            let BusFrame::Extended(f) = r.frame else { continue };
+            let Some(c) = self.cyphal.as_mut() else { break };
+            let Some(sp) = c.hear(&f, r.wall_ns, now, &self.own) else { continue };
+            for m in &mut self.motors {
+                m.command = c.command(&sp, m, now);
+            }
+            commanded = true;
+            self.last_command = now;
+            if self.p.clock == Clock::Lockstep {
+                if let Some(l) = &self.link {
+                    follow_cycle(l, &mut self.cycle)?;
+                }
+                apply_due(&mut self.pending, self.cycle, &mut self.motors, self.scenario.as_ref(), self.p.max_rpm);
+                let answered = self.step_and_report(self.p.dt_s)?;
+                if let Some(c) = self.cyphal.as_mut() {
+                    c.answered(sp.transfer_id, answered);
+                }
+                self.flush_cyphal(true);
+            }
+        }
+        Ok(commanded)
+    }
+
+    /// What the Cyphal side queued, on the bus (`wait`: lockstep answers need every frame).
+    fn flush_cyphal(&mut self, wait: bool) {
+        let Some(c) = self.cyphal.as_mut() else { return };
+        for f in c.frames() {
+            let sent = if wait {
+                self.bus.send_waiting(&f, crate::can::bridge::LOCKSTEP_SEND_WAIT)
+            } else {
+                self.bus.send(&f)
+            };
+            if let Err(e) = sent {
+                tracing::warn!(error = %e, "esc-sim: frame dropped");
+            }
+        }
+    }
+
     /// Real time: faults as they fall due, and the motors stepped and reported at the Status rate.
     fn realtime_status(&mut self, now: u64) -> anyhow::Result<()> {
         apply_due(&mut self.pending, self.cycle, &mut self.motors, self.scenario.as_ref(), self.p.max_rpm);
@@ -377,20 +434,35 @@ impl Escs {
         let v = pack_voltage(&self.p.model, self.motors.iter().map(|m| m.current_a));
         let lockstep = self.p.clock == Clock::Lockstep;
         let mut answered = 0u32;
-        for m in &mut self.motors {
+        let now = bus::monotonic_ns();
+        for (i, m) in self.motors.iter_mut().enumerate() {
             if !m.silent {
-                let s = Message::EscStatus(m.status(v));
-                send(&self.bus, &mut self.tx, &s, 16, m.node_id, lockstep)?;
+                let s = m.status(v);
+                match self.cyphal.as_mut() {
+                    Some(c) => c.report(i, &s, now),
+                    None => send(&self.bus, &mut self.tx, &Message::EscStatus(s), 16, m.node_id, lockstep)?,
+                }
                 // ESC indices 0..20, as RawCommand has them (the message's 20 bits).
                 answered |= 1u32.checked_shl(u32::from(m.esc_index)).unwrap_or(0) & 0xF_FFFF;
             }
         }
+        if let Some(c) = self.cyphal.as_mut() {
+            c.reported();
+        }
+        self.flush_cyphal(lockstep);
         Ok(answered)
     }
 
     /// Each ESC that is not silent sends its NodeStatus.
     fn heartbeat(&mut self, now: u64) -> anyhow::Result<()> {
         let uptime = ((now - self.start) / 1_000_000_000) as u32;
+        if let Some(c) = self.cyphal.as_mut() {
+            for (i, _) in self.motors.iter().enumerate().filter(|(_, m)| !m.silent) {
+                c.heartbeat(i, uptime);
+            }
+            self.flush_cyphal(false);
+            return Ok(());
+        }
         for m in self.motors.iter().filter(|m| !m.silent) {
             let ns = Message::NodeStatus(NodeStatus {
                 uptime_sec: uptime,

@@ -1,0 +1,117 @@
+//! `hexa-rotor2-fail-cyphal` in lockstep: the bridge and esc-sim speak Cyphal/UDRAL (one
+//! setpoint array, readiness, per-drive feedback, power and dynamics) on the SITL bus
+//! `mcast:0:lo` in a network namespace of the test's own. It meets the DroneCAN scenario's
+//! expectations, repeats itself message by message, and pycyphal (tests/python/cyphal_decode.py)
+//! decodes every transfer on the bus with 0 errors.
+
+use std::path::{Path, PathBuf};
+use std::process::{Command, Stdio};
+use std::time::Duration;
+
+use hil_tests::netns::NetNs;
+use hil_tests::{TempDir, Watched, bench_exe, edited_scenario, repo, run_id, streams};
+use serde_json::Value;
+
+const LIMIT: Duration = Duration::from_secs(600);
+
+fn scenario(dir: &Path) -> PathBuf {
+    edited_scenario(dir, "hexa-rotor2-fail-cyphal.toml", "s.toml", &[("iface = \"vcan0\"", "iface = \"mcast:0:lo\"")])
+}
+
+fn fly(ns: &NetNs, f: &Path, out: &Path, id: &str) -> std::process::Output {
+    let mut c = ns.command(bench_exe());
+    let (f, o) = (f.to_str().expect("utf8"), out.to_str().expect("utf8"));
+    c.args(["run", f, "--lockstep", "--json", "--out", o, "--run-id", id]);
+    c.stdout(Stdio::piped()).stderr(Stdio::piped());
+    Watched::spawn(c, LIMIT).run(id).wait()
+}
+
+fn text(o: &std::process::Output) -> String {
+    hil_tests::output_text(o)
+}
+
+/// pycyphal's decode of `capture`: (its summary, the transfers' lines). Its candump parser
+/// takes only interface names, so the SITL bus's `mcast:0:lo` is named `mcast0` in a copy.
+fn pycyphal(capture: &Path) -> (Value, Vec<Value>) {
+    let renamed = capture.with_extension("renamed.log");
+    let log = std::fs::read_to_string(capture).expect("capture");
+    std::fs::write(&renamed, log.replace(" mcast:0:lo ", " mcast0 ")).expect("copy");
+    let capture = renamed.as_path();
+    let mut types = serde_json::json!({
+        "subject:1100": "reg.udral.service.actuator.common.sp.Vector31.0.1",
+        "subject:1101": "reg.udral.service.common.Readiness.0.1",
+    });
+    for i in 0..6 {
+        let b = 1200 + 4 * i;
+        types[format!("subject:{b}")] = "reg.udral.service.actuator.common.Feedback.0.1".into();
+        types[format!("subject:{}", b + 1)] = "reg.udral.service.actuator.common.Status.0.1".into();
+        types[format!("subject:{}", b + 2)] = "reg.udral.physics.electricity.PowerTs.0.1".into();
+        types[format!("subject:{}", b + 3)] = "reg.udral.physics.dynamics.rotation.PlanarTs.0.1".into();
+    }
+    let o = Command::new("python3")
+        .arg(repo().join("tests/python/cyphal_decode.py"))
+        .arg(capture)
+        .args(["--types", &types.to_string()])
+        .output()
+        .expect("python3 runs");
+    let out = String::from_utf8_lossy(&o.stdout);
+    let lines: Vec<Value> = out.lines().filter_map(|l| serde_json::from_str(l).ok()).collect();
+    let bad: Vec<&Value> = lines.iter().filter(|l| l["error"].is_string()).take(5).collect();
+    assert!(o.status.success(), "pycyphal: {bad:?}\n{}", String::from_utf8_lossy(&o.stderr));
+    let summary = lines.last().cloned().expect("a summary");
+    (summary, lines)
+}
+
+mod mcast {
+    use super::*;
+
+    #[test]
+    fn rotor_2_drive_fails_the_monitor_switches_to_m2_and_a_rerun_is_identical() {
+        let probe = Command::new("python3").args(["-c", "import pycyphal"]).output();
+        if !probe.is_ok_and(|o| o.status.success()) {
+            hil_harness::testkit::skip(
+                "python3 with pycyphal is missing (tools/test installs tools/py-requirements.txt)",
+            );
+            return;
+        }
+        let Some(ns) = NetNs::new() else { return };
+        let (a, b) = (TempDir::new("cy-ls-a"), TempDir::new("cy-ls-b"));
+        let f = scenario(a.path());
+        let out = fly(&ns, &f, a.path(), &run_id("cya"));
+        assert!(out.status.success(), "{}", text(&out));
+        let v: Value = serde_json::from_slice(&out.stdout).expect("json summary");
+        assert!(v["expectations"].as_array().expect("e").iter().all(|e| e["passed"] == true), "{v}");
+        assert_eq!(v["mode_switches"][0]["to"], "M2", "{v}");
+
+        let sa = streams(&a.path().join("run.mcap"));
+        let online = |t_ns: u64| {
+            sa["/esc/telemetry"]
+                .iter()
+                .filter(|(t, _)| *t <= t_ns)
+                .filter_map(|(_, body)| {
+                    let online = body["online"].as_array()?;
+                    Some(online.iter().enumerate().map(|(i, b)| u64::from(*b == true) << i).sum::<u64>())
+                })
+                .next_back()
+                .expect("telemetry")
+        };
+        assert_eq!(online(4_000_000_000), 0b11_1111, "every drive online before the failure");
+        assert_eq!(online(12_000_000_000), 0b11_1101, "rotor 2's drive offline after it went silent");
+        // The drives' power subject: the pack's voltage reaches the recording.
+        let volts = &sa["/esc/telemetry"].last().expect("telemetry").1["voltage_v"][0];
+        assert!(volts.as_f64().is_some_and(|v| (10.0..20.0).contains(&v)), "voltage {volts}");
+
+        // pycyphal reads every transfer: the bench's setpoints and readiness, the drives' subjects.
+        let (s, lines) = pycyphal(&a.path().join("can-bus.log"));
+        assert_eq!(s["errors"], 0, "{s}");
+        let setpoints = lines.iter().filter(|l| l["port"] == 1100 && l["type"].is_string()).count();
+        assert!(setpoints >= 12_000, "one setpoint a cycle: {setpoints} ({s})");
+        let untyped: Vec<&Value> = lines.iter().filter(|l| l["port"].is_u64() && l["type"].is_null()).collect();
+        assert!(untyped.iter().all(|l| l["port"] == 6200), "only esc-sim's answers have no standard type");
+
+        let out2 = fly(&ns, &f, b.path(), &run_id("cyb"));
+        assert!(out2.status.success(), "second run: {}", text(&out2));
+        let parted = hil_tests::first_differences(&sa, &streams(&b.path().join("run.mcap")));
+        assert!(parted.is_empty(), "the rerun differs:\n{parted}");
+    }
+}
