@@ -62,6 +62,55 @@ fn pycyphal(capture: &Path) -> (Value, Vec<Value>) {
     (summary, lines)
 }
 
+/// `bench can decode --protocol cyphal` of `capture` (JSON lines).
+fn bench_decode(capture: &Path, scenario: &Path) -> Vec<Value> {
+    let o = Command::new(bench_exe())
+        .args(["can", "decode", "--protocol", "cyphal", "--scenario"])
+        .arg(scenario)
+        .arg(capture)
+        .output()
+        .expect("bench runs");
+    assert!(o.status.success(), "{}", text(&o));
+    String::from_utf8_lossy(&o.stdout).lines().map(|l| serde_json::from_str(l).expect("a JSON line")).collect()
+}
+
+/// The bench's decode agrees with pycyphal's on every transfer: the same transfers in the
+/// same order, and the same values of what esc-sim and the bridge sent.
+fn assert_decodes_agree(ours: &[Value], theirs: &[Value]) {
+    let theirs: Vec<&Value> = theirs.iter().filter(|t| t["port"].is_u64()).collect();
+    assert_eq!(ours.len(), theirs.len(), "transfers");
+    let num = |v: &Value| v.as_f64().unwrap_or(f64::NAN);
+    let same = |a: f64, b: f64| a == b || (a.is_nan() && b.is_nan());
+    for (i, (o, t)) in ours.iter().zip(&theirs).enumerate() {
+        for k in ["kind", "port", "source", "transfer_id", "priority"] {
+            assert_eq!(o[k], t[k], "transfer {i}: {k}\nours {o}\npycyphal {t}");
+        }
+        let (f, v) = (&o["fields"], &t["value"]);
+        let pairs: Vec<(f64, f64)> = match o["type"].as_str().unwrap_or("") {
+            "reg.udral.physics.dynamics.rotation.PlanarTs.0.1" => vec![(
+                num(&f["angular_velocity_rad_s"]),
+                num(&v["value"]["kinematics"]["angular_velocity"]["radian_per_second"]),
+            )],
+            "reg.udral.physics.electricity.PowerTs.0.1" => vec![
+                (num(&f["voltage_v"]), num(&v["value"]["voltage"]["volt"])),
+                (num(&f["current_a"]), num(&v["value"]["current"]["ampere"])),
+            ],
+            "reg.udral.service.actuator.common.Feedback.0.1" => {
+                vec![(num(&f["demand_factor_pct"]), num(&v["demand_factor_pct"]))]
+            }
+            "reg.udral.service.actuator.common.sp" => {
+                let ours = f["value"].as_array().expect("setpoints");
+                let all = v["value"].as_array().expect("setpoints");
+                (0..all.len()).map(|k| (ours.get(k).map_or(0.0, num), num(&all[k]))).collect()
+            }
+            _ => vec![],
+        };
+        for (a, b) in pairs {
+            assert!(same(a, b), "transfer {i}: {a} against pycyphal's {b}\nours {o}\npycyphal {t}");
+        }
+    }
+}
+
 mod mcast {
     use super::*;
 
@@ -108,6 +157,8 @@ mod mcast {
         assert!(setpoints >= 12_000, "one setpoint a cycle: {setpoints} ({s})");
         let untyped: Vec<&Value> = lines.iter().filter(|l| l["port"].is_u64() && l["type"].is_null()).collect();
         assert!(untyped.iter().all(|l| l["port"] == 6200), "only esc-sim's answers have no standard type");
+        let ours = bench_decode(&a.path().join("can-bus.log"), &f);
+        assert_decodes_agree(&ours, &lines);
 
         let out2 = fly(&ns, &f, b.path(), &run_id("cyb"));
         assert!(out2.status.success(), "second run: {}", text(&out2));

@@ -45,6 +45,14 @@ pub struct DecodeArgs {
     /// Multi-frame transfer timeout, ms (timestamped logs only).
     #[arg(long, default_value_t = 2000)]
     pub timeout_ms: u64,
+    /// The log's protocol: DroneCAN, or Cyphal/CAN (each transfer with its type where its
+    /// port says it: the node services' fixed ports and the UDRAL subjects of `--scenario`).
+    #[arg(long, value_enum, default_value_t = ProtocolArg::Dronecan)]
+    pub protocol: ProtocolArg,
+    /// Cyphal: the scenario whose `[can.cyphal]` and `[[can.motor]]` subjects name the UDRAL
+    /// subjects (default: the default plan, setpoint 1100, readiness 1101, drives from 1200).
+    #[arg(long, value_name = "FILE", requires = "protocol")]
+    pub scenario: Option<PathBuf>,
 }
 
 /// One decoded transfer as printed: the message's own fields under `fields`.
@@ -155,7 +163,24 @@ fn decode(args: &DecodeArgs) -> Result<ExitCode, CliError> {
             (terminal_safe(&p.display().to_string()), Box::new(std::io::BufReader::new(f)))
         }
     };
+    if args.protocol == ProtocolArg::Cyphal {
+        return decode_cyphal(&name, input, args);
+    }
+    if args.scenario.is_some() {
+        return Err(CliError::usage(anyhow::anyhow!("--scenario names Cyphal subjects: give --protocol cyphal")));
+    }
     decode_stream(&name, input, args)
+}
+
+fn decode_cyphal(name: &str, mut input: Box<dyn BufRead>, args: &DecodeArgs) -> Result<ExitCode, CliError> {
+    let scenario = match &args.scenario {
+        Some(p) => Some(hil_harness::Scenario::load(p).map_err(|e| CliError::usage(e.into()))?),
+        None => None,
+    };
+    let plan = crate::can::cyphal::decode::Plan::new(scenario.as_ref().and_then(|s| s.can.as_ref()));
+    let (_, _, bad) = crate::can::cyphal::decode::decode_stream(name, &mut *input, &plan, next_line)
+        .with_context(|| format!("reading {name}"))?;
+    Ok(if bad > 0 && !args.lenient { ExitCode::from(1) } else { ExitCode::SUCCESS })
 }
 
 /// Streams the log: each transfer is printed as its last frame is read, memory stays bounded
