@@ -40,8 +40,7 @@ fn bridge_side(capture: &Path) -> (Vec<(f64, bool)>, Option<u64>) {
             (l["t"].as_f64().unwrap_or(0.0), zero)
         })
         .collect();
-    let readiness =
-        lines.iter().filter(ours).filter(|l| l["port"] == 1101).next_back().and_then(|l| l["value"]["value"].as_u64());
+    let readiness = lines.iter().filter(ours).rfind(|l| l["port"] == 1101).and_then(|l| l["value"]["value"].as_u64());
     (setpoints, readiness)
 }
 

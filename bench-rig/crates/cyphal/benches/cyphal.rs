@@ -1,7 +1,8 @@
 //! `cyphal`: the Cyphal/CAN codec work the bridge does every cycle, without the socket.
-//! `setpoint_encode`: six setpoints → sp.Vector6 → transfer ID → CAN frames (12 payload bytes
-//! + CRC: two frames). `dynamics_decode`: the four frames of one drive's dynamics (23 bytes +
-//! CRC) → reassembled by canadensis, CRC-checked, decoded: what the bridge does per drive.
+//! `setpoint_encode`: six setpoints → sp.Vector6 → transfer ID → CAN frames (12 payload
+//! bytes and the CRC: two frames). `dynamics_decode`: the four frames of one drive's dynamics
+//! (23 bytes and the CRC) → reassembled by canadensis, CRC-checked, decoded: what the bridge
+//! does per drive.
 
 use std::hint::black_box;
 
