@@ -14,6 +14,7 @@ pub mod am32;
 pub mod foxglove;
 pub mod mountns;
 pub mod netns;
+pub mod pycyphal;
 pub mod tmux;
 
 /// The `bench` binary cargo built next to this test (`tools/test` builds it first: `cargo test`
@@ -305,4 +306,17 @@ pub fn rotor_fault_at(summary: &serde_json::Value, cycle: u64, rotor: usize) -> 
     summary["plant_timing"]["faults_applied"]
         .as_array()
         .is_some_and(|a| a.iter().any(|f| f[0] == cycle && f[1].as_str().is_some_and(|k| k.contains(&name))))
+}
+
+/// The `online` bits of the last `/esc/telemetry` at or before `t_ns` (bit i: rotor i + 1).
+pub fn online_at(streams: &BTreeMap<String, Vec<(u64, serde_json::Value)>>, t_ns: u64) -> u64 {
+    streams["/esc/telemetry"]
+        .iter()
+        .filter(|(t, _)| *t <= t_ns)
+        .filter_map(|(_, body)| {
+            let online = body["online"].as_array()?;
+            Some(online.iter().enumerate().map(|(i, b)| u64::from(*b == true) << i).sum::<u64>())
+        })
+        .next_back()
+        .expect("telemetry")
 }

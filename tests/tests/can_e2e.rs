@@ -131,17 +131,7 @@ mod vcan {
             "plant {plants}, commands {cmds}, telemetry {tels}"
         );
         // Rotor 2's ESC (bit 1) went silent at 5 s: online before, offline at the end; rotor 1 stays.
-        let online = |t_ns: u64| {
-            a["/esc/telemetry"]
-                .iter()
-                .filter(|(t, _)| *t <= t_ns)
-                .filter_map(|(_, body)| {
-                    let online = body["online"].as_array()?;
-                    Some(online.iter().enumerate().map(|(i, b)| u64::from(*b == true) << i).sum::<u64>())
-                })
-                .next_back()
-                .expect("telemetry")
-        };
+        let online = |t_ns| hil_tests::online_at(&a, t_ns);
         assert_eq!(online(4_000_000_000) & 0b11, 0b11, "both ESCs online before the failure");
         assert_eq!(online(12_000_000_000) & 0b11, 0b01, "rotor 2's ESC offline after it went silent");
         assert!(

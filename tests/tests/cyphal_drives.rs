@@ -20,11 +20,7 @@ struct Drive {
 
 impl Drive {
     fn start(dir: &Path) -> Option<Drive> {
-        let probe = Command::new("python3").args(["-c", "import pycyphal"]).output();
-        if !probe.is_ok_and(|o| o.status.success()) {
-            hil_harness::testkit::skip(
-                "python3 with pycyphal is missing (tools/test installs tools/py-requirements.txt into target/py-venv)",
-            );
+        if !hil_tests::pycyphal::available() {
             return None;
         }
         let mut c = Command::new("python3");
@@ -106,26 +102,6 @@ fn allocated(dir: &Path) -> u64 {
     t["cyphal"][0]["node_id"].as_u64().expect("node id")
 }
 
-/// pycyphal's decoder over `capture`: its summary line (exit 0: every transfer decoded).
-fn pycyphal_decodes(capture: &Path) -> serde_json::Value {
-    let types = r#"{"subject:1100": "reg.udral.service.actuator.common.sp.Vector31.0.1",
-        "subject:1101": "reg.udral.service.common.Readiness.0.1",
-        "subject:1200": "reg.udral.service.actuator.common.Feedback.0.1",
-        "subject:1201": "reg.udral.service.actuator.common.Status.0.1",
-        "subject:1202": "reg.udral.physics.electricity.PowerTs.0.1",
-        "subject:1203": "reg.udral.physics.dynamics.rotation.PlanarTs.0.1"}"#;
-    let o = Command::new("python3")
-        .arg(repo().join("tests/python/cyphal_decode.py"))
-        .arg(capture)
-        .args(["--types", types])
-        .output()
-        .expect("python3 runs");
-    let out = String::from_utf8_lossy(&o.stdout);
-    let errors: Vec<&str> = out.lines().filter(|l| l.contains("\"error\": \"")).take(5).collect();
-    assert!(o.status.success(), "pycyphal: {errors:?}\n{}", String::from_utf8_lossy(&o.stderr));
-    serde_json::from_str(out.lines().last().expect("a summary")).expect("JSON")
-}
-
 fn a_pycyphal_drive_is_allocated_configured_and_spun_by_esc_test() {
     let dir = TempDir::new("cy-drive");
     let d = dir.path();
@@ -164,7 +140,8 @@ fn a_pycyphal_drive_is_allocated_configured_and_spun_by_esc_test() {
     assert!(rows.iter().all(|r| (r[4] - 16.0).abs() < 1e-6), "the drive's power subject gives the voltage");
 
     // Every transfer on the bus, the bench's and the drive's, decodes with pycyphal.
-    let s = pycyphal_decodes(&d.join("run/can-bus.log"));
+    let lines = hil_tests::pycyphal::decode(&d.join("run/can-bus.log"), &hil_tests::pycyphal::plan_types(1), true);
+    let s = lines.last().cloned().expect("a summary");
     assert_eq!((s["errors"].as_u64(), s["untyped"].as_u64()), (Some(0), Some(0)), "{s}");
     assert!(s["transfers"].as_u64().is_some_and(|n| n > 300), "{s}");
     drive.wait_for(

@@ -10,26 +10,14 @@ use std::process::{Command, Stdio};
 use std::time::{Duration, Instant};
 
 use hil_tests::netns::NetNs;
-use hil_tests::{TempDir, Watched, bench_exe, edited_scenario, repo, role_pid, run_id};
+use hil_tests::{TempDir, Watched, bench_exe, edited_scenario, role_pid, run_id};
 use serde_json::Value;
 
 const LIMIT: Duration = Duration::from_secs(300);
 
 /// The bridge's (node 100) setpoints as (time, all zero) and its last readiness, by pycyphal.
 fn bridge_side(capture: &Path) -> (Vec<(f64, bool)>, Option<u64>) {
-    let renamed = capture.with_extension("renamed.log");
-    let log = std::fs::read_to_string(capture).expect("capture");
-    std::fs::write(&renamed, log.replace(" mcast:0:lo ", " mcast0 ")).expect("copy");
-    let types = r#"{"subject:1100": "reg.udral.service.actuator.common.sp.Vector31.0.1",
-        "subject:1101": "reg.udral.service.common.Readiness.0.1"}"#;
-    let o = Command::new("python3")
-        .arg(repo().join("tests/python/cyphal_decode.py"))
-        .arg(&renamed)
-        .args(["--types", types])
-        .output()
-        .expect("python3 runs");
-    let lines: Vec<Value> =
-        String::from_utf8_lossy(&o.stdout).lines().filter_map(|l| serde_json::from_str(l).ok()).collect();
+    let lines = hil_tests::pycyphal::decode(capture, &hil_tests::pycyphal::plan_types(0), false);
     let ours = |l: &&Value| l["source"] == 100 && l["error"].is_null();
     let setpoints = lines
         .iter()

@@ -9,7 +9,7 @@ use std::process::{Command, Stdio};
 use std::time::Duration;
 
 use hil_tests::netns::NetNs;
-use hil_tests::{TempDir, Watched, bench_exe, edited_scenario, repo, run_id, streams};
+use hil_tests::{TempDir, Watched, bench_exe, edited_scenario, run_id, streams};
 use serde_json::Value;
 
 const LIMIT: Duration = Duration::from_secs(600);
@@ -28,38 +28,6 @@ fn fly(ns: &NetNs, f: &Path, out: &Path, id: &str) -> std::process::Output {
 
 fn text(o: &std::process::Output) -> String {
     hil_tests::output_text(o)
-}
-
-/// pycyphal's decode of `capture`: (its summary, the transfers' lines). Its candump parser
-/// takes only interface names, so the SITL bus's `mcast:0:lo` is named `mcast0` in a copy.
-fn pycyphal(capture: &Path) -> (Value, Vec<Value>) {
-    let renamed = capture.with_extension("renamed.log");
-    let log = std::fs::read_to_string(capture).expect("capture");
-    std::fs::write(&renamed, log.replace(" mcast:0:lo ", " mcast0 ")).expect("copy");
-    let capture = renamed.as_path();
-    let mut types = serde_json::json!({
-        "subject:1100": "reg.udral.service.actuator.common.sp.Vector31.0.1",
-        "subject:1101": "reg.udral.service.common.Readiness.0.1",
-    });
-    for i in 0..6 {
-        let b = 1200 + 4 * i;
-        types[format!("subject:{b}")] = "reg.udral.service.actuator.common.Feedback.0.1".into();
-        types[format!("subject:{}", b + 1)] = "reg.udral.service.actuator.common.Status.0.1".into();
-        types[format!("subject:{}", b + 2)] = "reg.udral.physics.electricity.PowerTs.0.1".into();
-        types[format!("subject:{}", b + 3)] = "reg.udral.physics.dynamics.rotation.PlanarTs.0.1".into();
-    }
-    let o = Command::new("python3")
-        .arg(repo().join("tests/python/cyphal_decode.py"))
-        .arg(capture)
-        .args(["--types", &types.to_string()])
-        .output()
-        .expect("python3 runs");
-    let out = String::from_utf8_lossy(&o.stdout);
-    let lines: Vec<Value> = out.lines().filter_map(|l| serde_json::from_str(l).ok()).collect();
-    let bad: Vec<&Value> = lines.iter().filter(|l| l["error"].is_string()).take(5).collect();
-    assert!(o.status.success(), "pycyphal: {bad:?}\n{}", String::from_utf8_lossy(&o.stderr));
-    let summary = lines.last().cloned().expect("a summary");
-    (summary, lines)
 }
 
 /// `bench can decode --protocol cyphal` of `capture` (JSON lines).
@@ -133,17 +101,7 @@ mod mcast {
         assert_eq!(v["mode_switches"][0]["to"], "M2", "{v}");
 
         let sa = streams(&a.path().join("run.mcap"));
-        let online = |t_ns: u64| {
-            sa["/esc/telemetry"]
-                .iter()
-                .filter(|(t, _)| *t <= t_ns)
-                .filter_map(|(_, body)| {
-                    let online = body["online"].as_array()?;
-                    Some(online.iter().enumerate().map(|(i, b)| u64::from(*b == true) << i).sum::<u64>())
-                })
-                .next_back()
-                .expect("telemetry")
-        };
+        let online = |t_ns| hil_tests::online_at(&sa, t_ns);
         assert_eq!(online(4_000_000_000), 0b11_1111, "every drive online before the failure");
         assert_eq!(online(12_000_000_000), 0b11_1101, "rotor 2's drive offline after it went silent");
         // The drives' power subject: the pack's voltage reaches the recording.
@@ -151,7 +109,9 @@ mod mcast {
         assert!(volts.as_f64().is_some_and(|v| (10.0..20.0).contains(&v)), "voltage {volts}");
 
         // pycyphal reads every transfer: the bench's setpoints and readiness, the drives' subjects.
-        let (s, lines) = pycyphal(&a.path().join("can-bus.log"));
+        let lines =
+            hil_tests::pycyphal::decode(&a.path().join("can-bus.log"), &hil_tests::pycyphal::plan_types(6), true);
+        let s = lines.last().cloned().expect("a summary");
         assert_eq!(s["errors"], 0, "{s}");
         let setpoints = lines.iter().filter(|l| l["port"] == 1100 && l["type"].is_string()).count();
         assert!(setpoints >= 12_000, "one setpoint a cycle: {setpoints} ({s})");

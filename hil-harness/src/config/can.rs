@@ -607,14 +607,18 @@ impl CanToml {
         let plan = |e: u8| DriveSubjects::planned(cyphal.drive_subject_base, e);
         Ok(match self.motor.get(i) {
             Some(m) => CanMotor {
-                subjects: DriveSubjectsToml {
-                    feedback: m.feedback_subject,
-                    status: m.status_subject,
-                    power: m.power_subject,
-                    dynamics: m.dynamics_subject,
-                }
-                .over(plan(m.esc_index))
-                .or_else(|e| bad(&format!("motor[{i}].feedback_subject"), e))?,
+                subjects: {
+                    let given = DriveSubjectsToml {
+                        feedback: m.feedback_subject,
+                        status: m.status_subject,
+                        power: m.power_subject,
+                        dynamics: m.dynamics_subject,
+                    };
+                    if given.any() && self.protocol != Protocol::Cyphal {
+                        return bad(&format!("motor[{i}]"), "the *_subject keys are for protocol = \"cyphal\"".into());
+                    }
+                    given.over(plan(m.esc_index)).or_else(|(what, e)| bad(&format!("motor[{i}].{what}_subject"), e))?
+                },
                 esc_index: m.esc_index,
                 node_id: m.node_id.unwrap_or(self.esc_node_id_base.saturating_add(m.esc_index)),
                 node_pinned: m.node_id.is_some(),
@@ -625,7 +629,7 @@ impl CanToml {
             None => CanMotor {
                 subjects: DriveSubjectsToml::default()
                     .over(plan(i as u8))
-                    .or_else(|e| bad("cyphal.drive_subject_base", format!("rotor {}: {e}", i + 1)))?,
+                    .or_else(|(_, e)| bad("cyphal.drive_subject_base", format!("rotor {}: {e}", i + 1)))?,
                 esc_index: i as u8,
                 node_id: self.esc_node_id_base.saturating_add(i as u8),
                 node_pinned: false,

@@ -24,8 +24,9 @@ impl Protocol {
     }
 }
 
-/// The largest subject ID (Cyphal/CAN: 13 bits).
-pub const MAX_SUBJECT_ID: u16 = 8191;
+/// The largest subject ID a config may give: 0..=6143 is the integrator's; 6144..=8191 are
+/// fixed IDs (vendors' and the standard's: Heartbeat 7509, esc-sim's answers 6200).
+pub const MAX_SUBJECT_ID: u16 = 6143;
 
 /// A drive's four subjects, in UDRAL's order.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -148,10 +149,16 @@ pub(crate) struct DriveSubjectsToml {
 }
 
 impl DriveSubjectsToml {
-    /// Over the plan for `esc_index`; `None` where the plan runs past 8191 and nothing is given.
-    pub(crate) fn over(self, plan: Option<DriveSubjects>) -> Result<DriveSubjects, String> {
-        let pick = |given: Option<u16>, planned: Option<u16>, what: &str| {
-            given.or(planned).ok_or_else(|| format!("the plan puts {what} past {MAX_SUBJECT_ID}: give it"))
+    /// Any given.
+    pub(crate) fn any(&self) -> bool {
+        self.feedback.or(self.status).or(self.power).or(self.dynamics).is_some()
+    }
+
+    /// Over the plan for `esc_index`; where the plan runs past 6143 and nothing is given, the
+    /// subject's name and why.
+    pub(crate) fn over(self, plan: Option<DriveSubjects>) -> Result<DriveSubjects, (&'static str, String)> {
+        let pick = |given: Option<u16>, planned: Option<u16>, what: &'static str| {
+            given.or(planned).ok_or((what, format!("the plan puts {what} past {MAX_SUBJECT_ID}: give it")))
         };
         Ok(DriveSubjects {
             feedback: pick(self.feedback, plan.map(|p| p.feedback), "feedback")?,
@@ -170,10 +177,10 @@ mod tests {
     fn the_plan_gives_four_subjects_a_drive_and_stops_at_8191() {
         let p = DriveSubjects::planned(1200, 2).expect("fits");
         assert_eq!((p.feedback, p.status, p.power, p.dynamics), (1208, 1209, 1210, 1211));
-        assert_eq!(DriveSubjects::planned(8190, 0), None);
+        assert_eq!(DriveSubjects::planned(6141, 0), None);
         let given = DriveSubjectsToml { feedback: Some(5), ..Default::default() };
         assert_eq!(given.over(Some(p)).expect("over").feedback, 5);
-        assert!(given.over(None).is_err());
+        assert_eq!(given.over(None).expect_err("past").0, "status");
     }
 
     #[test]

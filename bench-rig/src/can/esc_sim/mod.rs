@@ -355,14 +355,7 @@ impl Escs {
                 commanded = true;
                 self.last_command = now;
                 if self.p.clock == Clock::Lockstep {
-                    // The plant published this cycle's EscCommand before the bridge sent this
-                    // RawCommand, but maybe after the drain at the top of the loop: take it now,
-                    // or a fault due this cycle would land one cycle late in some runs.
-                    if let Some(l) = &self.link {
-                        follow_cycle(l, &mut self.cycle)?;
-                    }
-                    apply_due(&mut self.pending, self.cycle, &mut self.motors, self.scenario.as_ref(), self.p.max_rpm);
-                    let answered = self.step_and_report(self.p.dt_s)?;
+                    let answered = self.lockstep_step()?;
                     let end = Message::EscSimAnswered(EscSimAnswered { command_transfer_id: t.transfer_id, answered });
                     send(&self.bus, &mut self.tx, &end, PRIO_ANSWERED, ANSWER_NODE, true)?;
                 }
@@ -384,11 +377,7 @@ impl Escs {
             commanded = true;
             self.last_command = now;
             if self.p.clock == Clock::Lockstep {
-                if let Some(l) = &self.link {
-                    follow_cycle(l, &mut self.cycle)?;
-                }
-                apply_due(&mut self.pending, self.cycle, &mut self.motors, self.scenario.as_ref(), self.p.max_rpm);
-                let answered = self.step_and_report(self.p.dt_s)?;
+                let answered = self.lockstep_step()?;
                 if let Some(c) = self.cyphal.as_mut() {
                     c.answered(sp.transfer_id, answered);
                 }
@@ -396,6 +385,18 @@ impl Escs {
             }
         }
         Ok(commanded)
+    }
+
+    /// Lockstep, on a command: the faults due this cycle, then one step reported. The plant
+    /// published this cycle's EscCommand before the bridge sent the command, but maybe after
+    /// the drain at the top of the loop: take it now, or a fault due this cycle would land one
+    /// cycle late in some runs.
+    fn lockstep_step(&mut self) -> anyhow::Result<u32> {
+        if let Some(l) = &self.link {
+            follow_cycle(l, &mut self.cycle)?;
+        }
+        apply_due(&mut self.pending, self.cycle, &mut self.motors, self.scenario.as_ref(), self.p.max_rpm);
+        self.step_and_report(self.p.dt_s)
     }
 
     /// What the Cyphal side queued, on the bus (`wait`: lockstep answers need every frame).
