@@ -179,7 +179,16 @@ impl Value {
             Value::Real { bits, values } => {
                 want(values.len())?;
                 let v: Vec<f64> = parts.iter().map(|s| s.parse().map_err(|_| num(s))).collect::<Result<_, _>>()?;
-                // As the node will hold it, so that reading it back compares equal.
+                // Refused beyond the kind's range (a finite value never becomes infinite), then
+                // held as the node will hold it, so that reading it back compares equal.
+                let max = match bits {
+                    32 => f64::from(f32::MAX),
+                    16 => 65504.0,
+                    _ => f64::MAX,
+                };
+                if let Some(x) = v.iter().find(|x| x.is_finite() && x.abs() > max) {
+                    return Err(format!("{x} does not fit {}", self.kind()));
+                }
                 let held = |x: f64| match bits {
                     32 => f64::from(x as f32),
                     16 => half::f16::from_f64(x).to_f64(),
