@@ -1,15 +1,17 @@
 //! `hexa-rotor2-fail-cyphal` in lockstep: the bridge and esc-sim speak Cyphal/UDRAL (one
-//! setpoint array, readiness, per-drive feedback, power and dynamics) on the SITL bus
-//! `mcast:0:lo` in a network namespace of the test's own. It meets the DroneCAN scenario's
-//! expectations, repeats itself message by message, and pycyphal (tests/python/cyphal_decode.py)
-//! decodes every transfer on the bus with 0 errors.
+//! setpoint array, readiness, per-drive feedback, power and dynamics). On the SITL bus
+//! `mcast:0:lo` in a network namespace of the test's own (`mcast::`, the whole 12 s) it meets
+//! the DroneCAN scenario's expectations, repeats itself message by message, and pycyphal
+//! (tests/python/cyphal_decode.py) decodes every transfer on the bus with 0 errors, as
+//! `bench can decode` does. On vcan0 (`vcan::`, under UML in CI) the shipped scenario flies
+//! 6.5 s, past the failure and the switch to M2, twice: the same expectations, the same streams.
 
 use std::path::{Path, PathBuf};
 use std::process::{Command, Stdio};
 use std::time::Duration;
 
 use hil_tests::netns::NetNs;
-use hil_tests::{TempDir, Watched, bench_exe, edited_scenario, run_id, streams};
+use hil_tests::{TempDir, Watched, bench_exe, edited_scenario, repo, run_id, streams};
 use serde_json::Value;
 
 const LIMIT: Duration = Duration::from_secs(600);
@@ -121,6 +123,38 @@ mod mcast {
         assert_decodes_agree(&ours, &lines);
 
         let out2 = fly(&ns, &f, b.path(), &run_id("cyb"));
+        assert!(out2.status.success(), "second run: {}", text(&out2));
+        let parted = hil_tests::first_differences(&sa, &streams(&b.path().join("run.mcap")));
+        assert!(parted.is_empty(), "the rerun differs:\n{parted}");
+    }
+}
+
+mod vcan {
+    use super::*;
+
+    fn fly(out: &Path, id: &str) -> std::process::Output {
+        let f = repo().join("configs/scenarios/hexa-rotor2-fail-cyphal.toml");
+        let (f, o) = (f.to_str().expect("utf8"), out.to_str().expect("utf8"));
+        let mut c = Command::new(bench_exe());
+        c.args(["run", f, "--lockstep", "--duration-s", "6.5", "--json", "--out", o, "--run-id", id]);
+        c.stdout(Stdio::piped()).stderr(Stdio::piped());
+        Watched::spawn(c, LIMIT).run(id).wait()
+    }
+
+    #[test]
+    fn the_cyphal_scenario_meets_its_expectations_and_a_rerun_is_identical() {
+        if !hil_tests::vcan_gate("vcan0") {
+            return;
+        }
+        let (a, b) = (TempDir::new("cy-vc-a"), TempDir::new("cy-vc-b"));
+        let out = fly(a.path(), &run_id("cyva"));
+        assert!(out.status.success(), "{}", text(&out));
+        let v: Value = serde_json::from_slice(&out.stdout).expect("json summary");
+        let e = v["expectations"].as_array().expect("expectations");
+        assert!(e.len() == 7 && e.iter().all(|e| e["passed"] == true), "{v}");
+        let sa = streams(&a.path().join("run.mcap"));
+        assert_eq!(hil_tests::online_at(&sa, 6_500_000_000), 0b11_1101, "rotor 2's drive offline after 5 s");
+        let out2 = fly(b.path(), &run_id("cyvb"));
         assert!(out2.status.success(), "second run: {}", text(&out2));
         let parted = hil_tests::first_differences(&sa, &streams(&b.path().join("run.mcap")));
         assert!(parted.is_empty(), "the rerun differs:\n{parted}");
