@@ -122,10 +122,7 @@ fn fields(plan: &Plan, t: &Transfer) -> Option<Decoded> {
             ("uavcan.node.GetInfo.1.0", v)
         }),
         Port::Request { service, .. } | Port::Response { service, .. } => {
-            let name = crate::can::cyphal::node_bus::service_name(service);
-            if name == "a Cyphal service" {
-                return None;
-            }
+            let name = crate::can::cyphal::node_bus::service_name(service)?;
             Ok((name, json!({ "bytes": p.len() })))
         }
     })

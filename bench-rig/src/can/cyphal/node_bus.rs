@@ -172,16 +172,18 @@ impl CyphalBus {
                 return Ok(p);
             }
         }
-        Err(RequestError::NoResponse { node, kind: service_name(service), waited_ms: started.elapsed().as_millis() })
+        let kind = service_name(service).unwrap_or("a Cyphal service");
+        Err(RequestError::NoResponse { node, kind, waited_ms: started.elapsed().as_millis() })
     }
 }
 
-pub fn service_name(service: u16) -> &'static str {
-    match service {
+/// The standard service on `service`, of those the tools ask.
+pub fn service_name(service: u16) -> Option<&'static str> {
+    Some(match service {
         ports::GET_INFO => "uavcan.node.GetInfo",
         ports::REGISTER_ACCESS => "uavcan.register.Access",
         ports::REGISTER_LIST => "uavcan.register.List",
         ports::EXECUTE_COMMAND => "uavcan.node.ExecuteCommand",
-        _ => "a Cyphal service",
-    }
+        _ => return None,
+    })
 }
